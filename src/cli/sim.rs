@@ -1,0 +1,98 @@
+//! `fsvd sim`: the scenario offline, recorded to one MCAP file.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use fsvd::config::RunConfig;
+use fsvd::messages::topics::AnyMessage;
+use fsvd::messages::CONTRACT_VERSION;
+use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
+use fsvd::sim::offline::{OfflineRun, Sink};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct SimArgs {
+    /// Built-in scenario name or path to a scenario TOML file.
+    #[arg(long, default_value = "reference-flight-v1")]
+    scenario: String,
+    /// Seed of every random stream (overrides the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Duration in seconds (overrides the scenario's).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Output MCAP file.
+    #[arg(long, default_value = "logs/sim.mcap")]
+    out: PathBuf,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+struct McapSink(McapLogWriter);
+
+impl Sink for McapSink {
+    type Error = RecordError;
+    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), RecordError> {
+        // Offline the recorder receives each message when it is published.
+        let log_time = message.t_pub_ns();
+        self.0.write(topic, &message, log_time)
+    }
+}
+
+pub fn run(args: SimArgs) -> Result<()> {
+    let mut cfg = RunConfig::resolve(&args.scenario)?;
+    if let Some(seed) = args.seed {
+        cfg.scenario.seed = seed;
+    }
+    if let Some(duration) = args.duration {
+        anyhow::ensure!(
+            duration.is_finite() && duration > 0.0,
+            "--duration must be a positive number of seconds (got {duration})"
+        );
+        cfg.scenario.duration_s = duration;
+        cfg.scenario.evaluation_window_s[1] = cfg.scenario.evaluation_window_s[1].min(duration);
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create output folder {}", dir.display()))?;
+    }
+    let metadata = RunMetadata {
+        seed: cfg.scenario.seed,
+        scenario: cfg.scenario.name.clone(),
+        config_toml: cfg.to_toml(),
+        clock_mode: "offline".to_string(),
+        git_revision: GIT_REVISION.to_string(),
+        contract_version: CONTRACT_VERSION,
+        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+    };
+    let started = Instant::now();
+    let mut sink = McapSink(McapLogWriter::create(&args.out, &metadata)?);
+    let mut run = OfflineRun::new(&cfg);
+    run.run(&mut sink)?;
+    let messages = sink.0.messages_written();
+    let path = sink.0.finish()?;
+    let wall_s = started.elapsed().as_secs_f64();
+    if args.json {
+        let summary = serde_json::json!({
+            "scenario": cfg.scenario.name,
+            "seed": cfg.scenario.seed,
+            "duration_s": cfg.scenario.duration_s,
+            "messages": messages,
+            "wall_s": wall_s,
+            "out": path.display().to_string(),
+        });
+        println!("{summary}");
+    } else {
+        eprintln!(
+            "fsvd sim: {} seed {} — {:.0} s simulated in {:.2} s wall, {} messages → {}",
+            cfg.scenario.name,
+            cfg.scenario.seed,
+            cfg.scenario.duration_s,
+            wall_s,
+            messages,
+            path.display()
+        );
+    }
+    Ok(())
+}

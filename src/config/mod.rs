@@ -1,0 +1,301 @@
+//! Run configuration: TOML files with a default for every field, unknown keys rejected, and
+//! values validated with an error that names the file, the key and the reason.
+//!
+//! A run is described by a scenario file; it may name the vehicle, sensor and controller
+//! files it uses (relative to itself), and whatever it does not name takes the built-in
+//! defaults, which are the files under `config/` compiled into the binary (a test keeps the
+//! two equal).
+
+mod controller;
+mod scenario;
+mod sensors;
+mod vehicle;
+
+pub use controller::*;
+pub use scenario::*;
+pub use sensors::*;
+pub use vehicle::*;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// A configuration problem, always one line: where, which key, why.
+#[derive(Debug, Error, Clone, PartialEq, Eq)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {reason}")]
+    Unreadable { file: String, reason: String },
+    #[error("{file}:{line}:{column}: {reason}")]
+    Syntax {
+        file: String,
+        line: usize,
+        column: usize,
+        reason: String,
+    },
+    #[error("{file}: `{key}`: {reason}")]
+    Invalid {
+        file: String,
+        key: String,
+        reason: String,
+    },
+    #[error("unknown scenario `{0}`: give a built-in name ({names}) or a path to a .toml file", names = BUILTIN_SCENARIOS.join(", "))]
+    UnknownScenario(String),
+}
+
+/// Collects the first invalid value of a section, with its dotted key.
+pub struct Validator<'a> {
+    file: &'a str,
+    prefix: String,
+}
+
+impl<'a> Validator<'a> {
+    pub fn new(file: &'a str) -> Self {
+        Self {
+            file,
+            prefix: String::new(),
+        }
+    }
+
+    /// A validator for a nested table `name`.
+    pub fn section(&self, name: &str) -> Validator<'a> {
+        let prefix = if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        };
+        Validator {
+            file: self.file,
+            prefix,
+        }
+    }
+
+    pub fn fail(&self, key: &str, reason: impl Into<String>) -> ConfigError {
+        let key = if self.prefix.is_empty() {
+            key.to_string()
+        } else {
+            format!("{}.{key}", self.prefix)
+        };
+        ConfigError::Invalid {
+            file: self.file.to_string(),
+            key,
+            reason: reason.into(),
+        }
+    }
+
+    pub fn finite(&self, key: &str, value: f64) -> Result<f64, ConfigError> {
+        if value.is_finite() {
+            Ok(value)
+        } else {
+            Err(self.fail(key, format!("must be a finite number (got {value})")))
+        }
+    }
+
+    pub fn positive(&self, key: &str, value: f64) -> Result<f64, ConfigError> {
+        self.finite(key, value)?;
+        if value > 0.0 {
+            Ok(value)
+        } else {
+            Err(self.fail(key, format!("must be > 0 (got {value})")))
+        }
+    }
+
+    pub fn non_negative(&self, key: &str, value: f64) -> Result<f64, ConfigError> {
+        self.finite(key, value)?;
+        if value >= 0.0 {
+            Ok(value)
+        } else {
+            Err(self.fail(key, format!("must be ≥ 0 (got {value})")))
+        }
+    }
+
+    pub fn in_range(&self, key: &str, value: f64, lo: f64, hi: f64) -> Result<f64, ConfigError> {
+        self.finite(key, value)?;
+        if (lo..=hi).contains(&value) {
+            Ok(value)
+        } else {
+            Err(self.fail(key, format!("must lie in [{lo}, {hi}] (got {value})")))
+        }
+    }
+
+    /// A sensor or loop rate whose period is a whole number of 10 ms ticks, so that every
+    /// sample is valid exactly at a tick of the 100 Hz grid (DESIGN §3).
+    pub fn tick_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
+        self.positive(key, rate_hz)?;
+        let ticks = 100.0 / rate_hz;
+        if (ticks - ticks.round()).abs() > 1e-9 || ticks.round() < 1.0 {
+            return Err(self.fail(
+                key,
+                format!("must divide 100 Hz (100, 50, 25, 20, 10, 5, 4, …; got {rate_hz})"),
+            ));
+        }
+        Ok(rate_hz)
+    }
+}
+
+/// Sections implement this to check their values after parsing.
+pub trait Validate {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError>;
+}
+
+/// Parses and validates one TOML section file. `label` names it in errors.
+pub fn parse_toml<T: DeserializeOwned + Validate>(
+    label: &str,
+    text: &str,
+) -> Result<T, ConfigError> {
+    let value: T = toml::from_str(text).map_err(|e| {
+        let (line, column) = e
+            .span()
+            .map(|span| {
+                let before = &text[..span.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let column = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+                (line, column)
+            })
+            .unwrap_or((1, 1));
+        ConfigError::Syntax {
+            file: label.to_string(),
+            line,
+            column,
+            reason: e.message().replace('\n', " "),
+        }
+    })?;
+    value.validate(&Validator::new(label))?;
+    Ok(value)
+}
+
+pub fn read_file(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|e| ConfigError::Unreadable {
+        file: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// Everything one run needs, after validation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub scenario: ScenarioConfig,
+    pub vehicle: VehicleConfig,
+    pub sensors: SensorsConfig,
+    pub controller: ControllerConfig,
+}
+
+/// Built-in scenarios, compiled from `config/`.
+pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1"];
+
+const BUILTIN_FILES: &[(&str, &str)] = &[
+    (
+        "config/scenarios/reference-flight-v1.toml",
+        include_str!("../../config/scenarios/reference-flight-v1.toml"),
+    ),
+    (
+        "config/vehicles/quadrotor.toml",
+        include_str!("../../config/vehicles/quadrotor.toml"),
+    ),
+    (
+        "config/sensors.toml",
+        include_str!("../../config/sensors.toml"),
+    ),
+    (
+        "config/controller.toml",
+        include_str!("../../config/controller.toml"),
+    ),
+];
+
+impl RunConfig {
+    /// A scenario given by built-in name or by path to a scenario file.
+    pub fn resolve(name_or_path: &str) -> Result<Self, ConfigError> {
+        if BUILTIN_SCENARIOS.contains(&name_or_path) {
+            return Self::builtin(name_or_path);
+        }
+        let path = Path::new(name_or_path);
+        if path.extension().is_some_and(|e| e == "toml") || path.exists() {
+            return Self::load(path);
+        }
+        Err(ConfigError::UnknownScenario(name_or_path.to_string()))
+    }
+
+    /// The built-in scenario `name`, from the copies of `config/` compiled into the binary.
+    pub fn builtin(name: &str) -> Result<Self, ConfigError> {
+        let file = format!("config/scenarios/{name}.toml");
+        let text =
+            builtin_text(&file).ok_or_else(|| ConfigError::UnknownScenario(name.to_string()))?;
+        let scenario: ScenarioConfig = parse_toml(&file, text)?;
+        let base = Path::new("config/scenarios");
+        let load = |rel: &Option<PathBuf>| -> Option<(String, &'static str)> {
+            let rel = rel.as_ref()?;
+            let label = normalise(&base.join(rel));
+            builtin_text(&label).map(|t| (label, t))
+        };
+        let vehicle = match load(&scenario.vehicle_file) {
+            Some((label, text)) => parse_toml(&label, text)?,
+            None => VehicleConfig::default(),
+        };
+        let sensors = match load(&scenario.sensors_file) {
+            Some((label, text)) => parse_toml(&label, text)?,
+            None => SensorsConfig::default(),
+        };
+        let controller = match load(&scenario.controller_file) {
+            Some((label, text)) => parse_toml(&label, text)?,
+            None => ControllerConfig::default(),
+        };
+        Ok(Self {
+            scenario,
+            vehicle,
+            sensors,
+            controller,
+        })
+    }
+
+    /// A scenario file on disk; the files it names are read relative to it.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let label = path.display().to_string();
+        let scenario: ScenarioConfig = parse_toml(&label, &read_file(path)?)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        fn section<T: DeserializeOwned + Validate + Default>(
+            base: &Path,
+            rel: &Option<PathBuf>,
+        ) -> Result<T, ConfigError> {
+            match rel {
+                Some(rel) => {
+                    let path = base.join(rel);
+                    parse_toml(&path.display().to_string(), &read_file(&path)?)
+                }
+                None => Ok(T::default()),
+            }
+        }
+        Ok(Self {
+            vehicle: section(base, &scenario.vehicle_file)?,
+            sensors: section(base, &scenario.sensors_file)?,
+            controller: section(base, &scenario.controller_file)?,
+            scenario,
+        })
+    }
+
+    /// The whole configuration as TOML, for the MCAP metadata record.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# configuration not serialisable: {e}"))
+    }
+}
+
+fn builtin_text(label: &str) -> Option<&'static str> {
+    BUILTIN_FILES
+        .iter()
+        .find(|(name, _)| *name == label)
+        .map(|(_, text)| *text)
+}
+
+/// `config/scenarios/../sensors.toml` → `config/sensors.toml`, for built-in look-up.
+fn normalise(path: &Path) -> String {
+    let mut parts: Vec<&str> = Vec::new();
+    for part in path.iter().filter_map(|p| p.to_str()) {
+        match part {
+            "." => {}
+            ".." => {
+                parts.pop();
+            }
+            other => parts.push(other),
+        }
+    }
+    parts.join("/")
+}

@@ -1,0 +1,109 @@
+//! What is flown: trajectory, duration, origin, seed, actuator noise.
+
+use super::{ConfigError, Validate, Validator};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TrajectoryKind {
+    /// DESIGN §6.1, frozen: on the ground 0–25 s, climb to 50 m, northward slalom, hover.
+    #[serde(rename = "reference-flight-v1")]
+    ReferenceFlightV1,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioConfig {
+    pub name: String,
+    pub trajectory: TrajectoryKind,
+    pub duration_s: f64,
+    /// Seed of every random stream of the run (each sensor derives its own from it).
+    pub seed: u64,
+    pub origin: OriginConfig,
+    /// White noise σ_U added per motor to the applied voltage, held per 10 ms tick, V.
+    pub actuator_noise_v: f64,
+    /// [start, end] of the evaluation window, s from the scenario's start.
+    pub evaluation_window_s: [f64; 2],
+    /// Vehicle parameters file, relative to this file; built-in defaults when absent.
+    pub vehicle_file: Option<PathBuf>,
+    pub sensors_file: Option<PathBuf>,
+    pub controller_file: Option<PathBuf>,
+}
+
+/// The origin of the local NED frame: the start point.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OriginConfig {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Height above the WGS84 ellipsoid, m.
+    pub height_m: f64,
+}
+
+impl Default for OriginConfig {
+    /// TU Darmstadt, Lichtwiese: the dissertation's test site.
+    fn default() -> Self {
+        Self {
+            lat_deg: 49.861,
+            lon_deg: 8.681,
+            height_m: 160.0,
+        }
+    }
+}
+
+impl Default for ScenarioConfig {
+    fn default() -> Self {
+        Self {
+            name: "reference-flight-v1".to_string(),
+            trajectory: TrajectoryKind::ReferenceFlightV1,
+            duration_s: 100.0,
+            seed: 1,
+            origin: OriginConfig::default(),
+            actuator_noise_v: 0.0,
+            evaluation_window_s: [30.0, 100.0],
+            vehicle_file: None,
+            sensors_file: None,
+            controller_file: None,
+        }
+    }
+}
+
+impl ScenarioConfig {
+    /// Number of 10 ms ticks in the run.
+    pub fn ticks(&self) -> u64 {
+        (self.duration_s * 100.0).round() as u64
+    }
+}
+
+impl Validate for ScenarioConfig {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
+        if self.name.trim().is_empty() {
+            return Err(v.fail("name", "must not be empty"));
+        }
+        v.in_range("duration_s", self.duration_s, 0.01, 86_400.0)?;
+        let o = v.section("origin");
+        o.in_range("lat_deg", self.origin.lat_deg, -89.0, 89.0)?;
+        o.in_range("lon_deg", self.origin.lon_deg, -180.0, 180.0)?;
+        o.in_range("height_m", self.origin.height_m, -500.0, 9_000.0)?;
+        v.non_negative("actuator_noise_v", self.actuator_noise_v)?;
+        let [start, end] = self.evaluation_window_s;
+        v.non_negative("evaluation_window_s", start)?;
+        v.finite("evaluation_window_s", end)?;
+        if start >= end {
+            return Err(v.fail(
+                "evaluation_window_s",
+                format!("start {start} s must be before end {end} s"),
+            ));
+        }
+        if end > self.duration_s + 1e-9 {
+            return Err(v.fail(
+                "evaluation_window_s",
+                format!(
+                    "end {end} s lies after the scenario's end (duration_s = {})",
+                    self.duration_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+}

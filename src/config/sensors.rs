@@ -1,0 +1,203 @@
+//! Sensor models' parameters (dissertation Tables 5.2–5.3 as DESIGN §7 reads them).
+
+use super::{ConfigError, Validate, Validator};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorsConfig {
+    pub imu: ImuConfig,
+    pub baro: BaroConfig,
+    pub mag: MagConfig,
+    pub gps: GpsConfig,
+    pub motor_speed: MotorSpeedConfig,
+    pub odometer: OdometerConfig,
+}
+
+/// One inertial axis triple: white noise, a random-constant initial bias, and a first-order
+/// Gauss-Markov drift `μ̇ = −μ/τ + w`, w of density `drift_density` (unit/√s).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InertialAxisConfig {
+    /// White-noise standard deviation per sample.
+    pub noise: f64,
+    /// Standard deviation of the initial bias, drawn once per run.
+    pub initial_bias_sigma: f64,
+    /// Correlation time τ of the drift, s.
+    pub drift_tau_s: f64,
+    /// Density σ_w of the drift's driving noise, unit/√s (Table 5.3's "RW noise 1e-4" is the
+    /// σ per 100 Hz sample: 1e-4 · √100 = 1e-3 /√s).
+    pub drift_density: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    pub rate_hz: f64,
+    /// Accelerometer, m/s².
+    pub accel: InertialAxisConfig,
+    /// Gyroscope, rad/s.
+    pub gyro: InertialAxisConfig,
+}
+
+impl Default for ImuConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            accel: InertialAxisConfig {
+                noise: 5.8e-2,
+                initial_bias_sigma: 0.5,
+                drift_tau_s: 100.0,
+                drift_density: 1e-3,
+            },
+            gyro: InertialAxisConfig {
+                noise: 1.4e-2,
+                initial_bias_sigma: 2.0e-2,
+                drift_tau_s: 100.0,
+                drift_density: 1e-3,
+            },
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaroConfig {
+    pub rate_hz: f64,
+    /// White noise, Pa (5.8 Pa ≙ 0.49 m near the ground).
+    pub noise_pa: f64,
+    /// Standard deviation of the per-run weather offset, Pa.
+    pub offset_sigma_pa: f64,
+}
+
+impl Default for BaroConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            noise_pa: 5.8,
+            offset_sigma_pa: 100.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MagConfig {
+    pub rate_hz: f64,
+    /// White noise on the normalised field, per axis.
+    pub noise: f64,
+    /// Declination, degrees east of north (≈ 3° at Darmstadt).
+    pub declination_deg: f64,
+    /// Inclination, degrees below the horizon (≈ 65° at Darmstadt).
+    pub inclination_deg: f64,
+}
+
+impl Default for MagConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 20.0,
+            noise: 1.29e-2,
+            declination_deg: 3.0,
+            inclination_deg: 65.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GpsConfig {
+    pub rate_hz: f64,
+    /// White noise per horizontal axis, m.
+    pub horizontal_sigma_m: f64,
+    /// White noise on height, m.
+    pub vertical_sigma_m: f64,
+    /// White noise per velocity axis, m/s.
+    pub velocity_sigma_mps: f64,
+}
+
+impl Default for GpsConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 4.0,
+            horizontal_sigma_m: 3.0,
+            vertical_sigma_m: 4.5,
+            velocity_sigma_mps: 0.1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorSpeedConfig {
+    pub rate_hz: f64,
+    pub noise_radps: f64,
+}
+
+impl Default for MotorSpeedConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            noise_radps: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OdometerConfig {
+    pub rate_hz: f64,
+    pub noise_mps: f64,
+    /// True scale factor of the odometer (measured = scale · true speed + noise).
+    pub scale: f64,
+}
+
+impl Default for OdometerConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 100.0,
+            noise_mps: 0.05,
+            scale: 1.0,
+        }
+    }
+}
+
+impl InertialAxisConfig {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
+        v.non_negative("noise", self.noise)?;
+        v.non_negative("initial_bias_sigma", self.initial_bias_sigma)?;
+        v.positive("drift_tau_s", self.drift_tau_s)?;
+        v.non_negative("drift_density", self.drift_density)?;
+        Ok(())
+    }
+}
+
+impl Validate for SensorsConfig {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
+        let imu = v.section("imu");
+        imu.tick_rate("rate_hz", self.imu.rate_hz)?;
+        self.imu.accel.validate(&imu.section("accel"))?;
+        self.imu.gyro.validate(&imu.section("gyro"))?;
+        let baro = v.section("baro");
+        baro.tick_rate("rate_hz", self.baro.rate_hz)?;
+        baro.non_negative("noise_pa", self.baro.noise_pa)?;
+        baro.non_negative("offset_sigma_pa", self.baro.offset_sigma_pa)?;
+        let mag = v.section("mag");
+        mag.tick_rate("rate_hz", self.mag.rate_hz)?;
+        mag.non_negative("noise", self.mag.noise)?;
+        mag.in_range("declination_deg", self.mag.declination_deg, -180.0, 180.0)?;
+        mag.in_range("inclination_deg", self.mag.inclination_deg, -90.0, 90.0)?;
+        let gps = v.section("gps");
+        gps.tick_rate("rate_hz", self.gps.rate_hz)?;
+        gps.non_negative("horizontal_sigma_m", self.gps.horizontal_sigma_m)?;
+        gps.non_negative("vertical_sigma_m", self.gps.vertical_sigma_m)?;
+        gps.non_negative("velocity_sigma_mps", self.gps.velocity_sigma_mps)?;
+        let ms = v.section("motor_speed");
+        ms.tick_rate("rate_hz", self.motor_speed.rate_hz)?;
+        ms.non_negative("noise_radps", self.motor_speed.noise_radps)?;
+        let odo = v.section("odometer");
+        odo.tick_rate("rate_hz", self.odometer.rate_hz)?;
+        odo.non_negative("noise_mps", self.odometer.noise_mps)?;
+        odo.positive("scale", self.odometer.scale)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,128 @@
+//! The quadrotor's physical parameters (dissertation Table 4.1, DESIGN §6.1).
+
+use super::{ConfigError, Validate, Validator};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleConfig {
+    /// Armature resistance R_A, Ω.
+    pub armature_resistance_ohm: f64,
+    /// Rotor + motor inertia J_M, kg m².
+    pub motor_inertia_kgm2: f64,
+    /// Motor flux constant Ψ, V s/rad (= N m/A).
+    pub motor_flux_vs: f64,
+    /// Load torque per thrust k_T, m (rotor drag torque = k_T · F).
+    pub torque_per_thrust_m: f64,
+    /// Bearing friction k_m, N m s/rad (not identified in the dissertation: 0).
+    pub bearing_friction_nms: f64,
+    /// Rotational drag C_m about x and y, N m s².
+    pub rot_drag_xy: f64,
+    /// Rotational drag C_m about z, N m s².
+    pub rot_drag_z: f64,
+    /// Mass m, kg.
+    pub mass_kg: f64,
+    /// Arm length l (centre to rotor), m.
+    pub arm_m: f64,
+    /// Inertia J_x = J_y, kg m².
+    pub inertia_xy_kgm2: f64,
+    /// Inertia J_z, kg m².
+    pub inertia_z_kgm2: f64,
+    /// Thrust coefficient C_T0, N s².
+    pub thrust_ct0: f64,
+    /// Inflow coupling C_T1, N s/m.
+    pub thrust_ct1: f64,
+    /// Inflow drag C_T2, N s²/m².
+    pub thrust_ct2: f64,
+    /// Translational drag C_w along body x and y, N s²/m².
+    pub drag_xy: f64,
+    /// Translational drag C_w along body z, N s²/m².
+    pub drag_z: f64,
+    /// Battery voltage U_bat (4S LiPo), V: commands are clamped to [0, U_bat].
+    pub battery_v: f64,
+    pub ground: GroundConfig,
+}
+
+/// The truth's compliant ground contact: a spring-damper with regularised Coulomb friction at
+/// each of the four rotor positions (the feet), so the vehicle rests level without sinking or
+/// bouncing. The filters do not model it (DESIGN §6.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundConfig {
+    pub enabled: bool,
+    /// Vertical stiffness per foot, N/m.
+    pub stiffness_npm: f64,
+    /// Vertical damping per foot, N s/m.
+    pub damping_nspm: f64,
+    /// Coulomb friction coefficient.
+    pub friction_coeff: f64,
+    /// Tangential damping per foot below the friction limit, N s/m.
+    pub friction_damping_nspm: f64,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        Self {
+            armature_resistance_ohm: 2.2708e-1,
+            motor_inertia_kgm2: 5.2553e-5,
+            motor_flux_vs: 6.7140e-3,
+            torque_per_thrust_m: 3.1130e-2,
+            bearing_friction_nms: 0.0,
+            rot_drag_xy: 7.4156e-2,
+            rot_drag_z: 5.0643e-2,
+            mass_kg: 1.4770,
+            arm_m: 0.2750,
+            inertia_xy_kgm2: 1.152e-2,
+            inertia_z_kgm2: 2.180e-2,
+            thrust_ct0: 1.5278e-5,
+            thrust_ct1: -2.5224e-4,
+            thrust_ct2: 1.3077e-2,
+            drag_xy: 8.0e-2,
+            drag_z: 8.0e-2,
+            battery_v: 14.8,
+            ground: GroundConfig::default(),
+        }
+    }
+}
+
+impl Default for GroundConfig {
+    fn default() -> Self {
+        // 4 × 5 kN/m sinks 0.7 mm under the weight; the heave mode (≈ 116 rad/s) and the
+        // tilt mode (≈ 256 rad/s) stay well inside RK4's stability limit at 2 ms.
+        Self {
+            enabled: true,
+            stiffness_npm: 5.0e3,
+            damping_nspm: 86.0,
+            friction_coeff: 0.8,
+            friction_damping_nspm: 200.0,
+        }
+    }
+}
+
+impl Validate for VehicleConfig {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
+        v.positive("armature_resistance_ohm", self.armature_resistance_ohm)?;
+        v.positive("motor_inertia_kgm2", self.motor_inertia_kgm2)?;
+        v.positive("motor_flux_vs", self.motor_flux_vs)?;
+        v.positive("torque_per_thrust_m", self.torque_per_thrust_m)?;
+        v.non_negative("bearing_friction_nms", self.bearing_friction_nms)?;
+        v.non_negative("rot_drag_xy", self.rot_drag_xy)?;
+        v.non_negative("rot_drag_z", self.rot_drag_z)?;
+        v.positive("mass_kg", self.mass_kg)?;
+        v.positive("arm_m", self.arm_m)?;
+        v.positive("inertia_xy_kgm2", self.inertia_xy_kgm2)?;
+        v.positive("inertia_z_kgm2", self.inertia_z_kgm2)?;
+        v.positive("thrust_ct0", self.thrust_ct0)?;
+        v.finite("thrust_ct1", self.thrust_ct1)?;
+        v.non_negative("thrust_ct2", self.thrust_ct2)?;
+        v.non_negative("drag_xy", self.drag_xy)?;
+        v.non_negative("drag_z", self.drag_z)?;
+        v.positive("battery_v", self.battery_v)?;
+        let g = v.section("ground");
+        g.positive("stiffness_npm", self.ground.stiffness_npm)?;
+        g.non_negative("damping_nspm", self.ground.damping_nspm)?;
+        g.non_negative("friction_coeff", self.ground.friction_coeff)?;
+        g.non_negative("friction_damping_nspm", self.ground.friction_damping_nspm)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,19 @@
+//! fsvd — Full State Vehicle Dynamics navigation (A. Sendobry, TU Darmstadt, 2013) beside a
+//! conventional INS/GPS, as one library under thin process shells.
+//!
+//! The folders show the architecture:
+//! - `messages` — the versioned message contract (bus and log types, topics);
+//! - `config` — TOML configuration with defaults and validation;
+//! - `models` — vehicle physics, gravity, geodesy, atmosphere, rotations;
+//! - `sensors` — sensor emulators and their stochastic models;
+//! - `sim` — trajectory, truth simulator, flight controller, the offline run;
+//! - `recording` — MCAP writing and reading.
+//!
+//! None of them knows about the bus or the clock: processes wire them up.
+
+pub mod config;
+pub mod messages;
+pub mod models;
+pub mod recording;
+pub mod sensors;
+pub mod sim;

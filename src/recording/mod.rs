@@ -1,0 +1,47 @@
+//! Recording and reading MCAP logs (DESIGN §5): one channel per topic, CDR messages with
+//! `ros2msg` schemas (lossless, NaN included, and decoded by Foxglove and the PyPI
+//! `mcap-ros2-support` reader without this project's code), zstd chunks flushed at least
+//! every second of log time, and a metadata record describing the run.
+
+mod reader;
+mod writer;
+
+pub use reader::*;
+pub use writer::*;
+
+/// Name of the MCAP metadata record that describes a run.
+pub const RUN_METADATA: &str = "fsvd.run";
+
+/// What a log says about the run that made it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunMetadata {
+    pub seed: u64,
+    pub scenario: String,
+    /// The whole run configuration as TOML.
+    pub config_toml: String,
+    pub clock_mode: String,
+    pub git_revision: String,
+    pub contract_version: u32,
+    pub command_line: String,
+}
+
+impl RunMetadata {
+    pub fn to_map(&self) -> std::collections::BTreeMap<String, String> {
+        [
+            ("seed", self.seed.to_string()),
+            ("scenario", self.scenario.clone()),
+            ("config", self.config_toml.clone()),
+            ("clock_mode", self.clock_mode.clone()),
+            ("git_revision", self.git_revision.clone()),
+            ("contract_version", self.contract_version.to_string()),
+            ("command_line", self.command_line.clone()),
+            ("fsvd_version", env!("CARGO_PKG_VERSION").to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+}
+
+/// The git revision this binary was built from (set by build.rs; "unknown" outside git).
+pub const GIT_REVISION: &str = env!("FSVD_GIT_REVISION");

@@ -1,0 +1,124 @@
+use super::RUN_METADATA;
+use crate::messages::topics::{AnyMessage, DecodeError};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ReadError {
+    #[error("cannot read log {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("log {path} is damaged after message {index}: {source}")]
+    Damaged {
+        path: PathBuf,
+        index: usize,
+        source: mcap::McapError,
+    },
+    #[error("log {path}: message {index} on {topic}: {source}")]
+    Decode {
+        path: PathBuf,
+        index: usize,
+        topic: String,
+        source: DecodeError,
+    },
+    #[error("log {path}: channel {topic} has message encoding `{encoding}`, expected `cdr`")]
+    Encoding {
+        path: PathBuf,
+        topic: String,
+        encoding: String,
+    },
+}
+
+/// One decoded message of a log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedMessage {
+    pub topic: String,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub message: AnyMessage,
+}
+
+/// A whole log file in memory.
+pub struct McapLog {
+    path: PathBuf,
+    data: Vec<u8>,
+}
+
+impl McapLog {
+    pub fn open(path: &Path) -> Result<Self, ReadError> {
+        let data = std::fs::read(path).map_err(|source| ReadError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            data,
+        })
+    }
+
+    /// Every message in file order, decoded through the contract.
+    pub fn messages(&self) -> Result<Vec<LoggedMessage>, ReadError> {
+        let stream = mcap::MessageStream::new(&self.data).map_err(|source| ReadError::Damaged {
+            path: self.path.clone(),
+            index: 0,
+            source,
+        })?;
+        let mut out = Vec::new();
+        for (index, item) in stream.enumerate() {
+            let m = item.map_err(|source| ReadError::Damaged {
+                path: self.path.clone(),
+                index,
+                source,
+            })?;
+            if m.channel.message_encoding != "cdr" {
+                return Err(ReadError::Encoding {
+                    path: self.path.clone(),
+                    topic: m.channel.topic.clone(),
+                    encoding: m.channel.message_encoding.clone(),
+                });
+            }
+            let schema_name = m
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.as_str())
+                .unwrap_or("");
+            let message =
+                AnyMessage::decode(schema_name, &m.data).map_err(|source| ReadError::Decode {
+                    path: self.path.clone(),
+                    index,
+                    topic: m.channel.topic.clone(),
+                    source,
+                })?;
+            out.push(LoggedMessage {
+                topic: m.channel.topic.clone(),
+                log_time_ns: m.log_time,
+                publish_time_ns: m.publish_time,
+                message,
+            });
+        }
+        Ok(out)
+    }
+
+    /// The run's metadata record, if the file has one.
+    pub fn run_metadata(&self) -> Result<Option<BTreeMap<String, String>>, ReadError> {
+        let damaged = |source| ReadError::Damaged {
+            path: self.path.clone(),
+            index: 0,
+            source,
+        };
+        let Some(summary) = mcap::Summary::read(&self.data).map_err(damaged)? else {
+            return Ok(None);
+        };
+        for index in &summary.metadata_indexes {
+            if index.name == RUN_METADATA {
+                let record = mcap::read::metadata(&self.data, index).map_err(damaged)?;
+                return Ok(Some(record.metadata));
+            }
+        }
+        Ok(None)
+    }
+}

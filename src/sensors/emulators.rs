@@ -1,0 +1,269 @@
+use super::noise::{normal, normal3, stream, GaussMarkov3, StreamId};
+use crate::config::{
+    BaroConfig, GpsConfig, ImuConfig, MagConfig, MotorSpeedConfig, OdometerConfig,
+};
+use crate::messages::*;
+use crate::models::atmosphere::isa_pressure;
+use crate::models::geodesy::LocalFrame;
+use crate::models::rotation::{dcm_nb, from_wxyz};
+use nalgebra::{Quaternion, Vector3};
+use rand_chacha::ChaCha8Rng;
+
+/// Sample period of a rate that divides 100 Hz, ns (validated in the configuration).
+pub fn period_ns(rate_hz: f64) -> u64 {
+    (1e9 / rate_hz).round() as u64
+}
+
+/// Whether a sensor with this period samples at `t_ns` (samples lie on multiples of the period).
+pub fn is_due(t_ns: u64, period_ns: u64) -> bool {
+    t_ns % period_ns == 0
+}
+
+fn vec3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+fn c_bn(q_nb: [f64; 4]) -> nalgebra::Matrix3<f64> {
+    dcm_nb(&Quaternion::new(q_nb[0], q_nb[1], q_nb[2], q_nb[3])).transpose()
+}
+
+/// Accelerometer and gyroscope: specific force (ground contact included) and body rate, each
+/// with white noise, an initial bias and a Gauss-Markov drift (eq. 4.40–4.41).
+pub struct ImuEmulator {
+    pub period_ns: u64,
+    cfg: ImuConfig,
+    accel_bias0: Vector3<f64>,
+    gyro_bias0: Vector3<f64>,
+    accel_drift: GaussMarkov3,
+    gyro_drift: GaussMarkov3,
+    accel_rng: ChaCha8Rng,
+    gyro_rng: ChaCha8Rng,
+}
+
+impl ImuEmulator {
+    pub fn new(cfg: &ImuConfig, seed: u64) -> Self {
+        let mut accel_rng = stream(seed, StreamId::Accelerometer);
+        let mut gyro_rng = stream(seed, StreamId::Gyroscope);
+        let dt = 1.0 / cfg.rate_hz;
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            accel_bias0: normal3(&mut accel_rng, cfg.accel.initial_bias_sigma),
+            gyro_bias0: normal3(&mut gyro_rng, cfg.gyro.initial_bias_sigma),
+            accel_drift: GaussMarkov3::new(cfg.accel.drift_tau_s, cfg.accel.drift_density, dt),
+            gyro_drift: GaussMarkov3::new(cfg.gyro.drift_tau_s, cfg.gyro.drift_density, dt),
+            cfg: cfg.clone(),
+            accel_rng,
+            gyro_rng,
+        }
+    }
+
+    /// The measurement and the true bias at the truth sample's time.
+    pub fn sample(&mut self, truth: &TruthState) -> (Imu, TruthImuError) {
+        let accel_bias = self.accel_bias0 + self.accel_drift.step(&mut self.accel_rng);
+        let gyro_bias = self.gyro_bias0 + self.gyro_drift.step(&mut self.gyro_rng);
+        let accel = vec3(truth.specific_force_b_mps2)
+            + accel_bias
+            + normal3(&mut self.accel_rng, self.cfg.accel.noise);
+        let gyro = vec3(truth.omega_b_radps)
+            + gyro_bias
+            + normal3(&mut self.gyro_rng, self.cfg.gyro.noise);
+        let imu = Imu {
+            t_valid_ns: truth.t_valid_ns,
+            accel_b_mps2: accel.into(),
+            gyro_b_radps: gyro.into(),
+            ..Default::default()
+        };
+        let error = TruthImuError {
+            t_valid_ns: truth.t_valid_ns,
+            accel_bias_b_mps2: accel_bias.into(),
+            gyro_bias_b_radps: gyro_bias.into(),
+            ..Default::default()
+        };
+        (imu, error)
+    }
+}
+
+/// ISA pressure of the true height, plus the run's weather offset and white noise (eq. 4.43).
+pub struct BaroEmulator {
+    pub period_ns: u64,
+    noise_pa: f64,
+    offset_pa: f64,
+    origin_height_m: f64,
+    rng: ChaCha8Rng,
+}
+
+impl BaroEmulator {
+    pub fn new(cfg: &BaroConfig, origin_height_m: f64, seed: u64) -> Self {
+        let mut rng = stream(seed, StreamId::Barometer);
+        let offset_pa = normal(&mut rng) * cfg.offset_sigma_pa;
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            noise_pa: cfg.noise_pa,
+            offset_pa,
+            origin_height_m,
+            rng,
+        }
+    }
+
+    pub fn sample(&mut self, truth: &TruthState) -> (Baro, TruthBaroError) {
+        let height = self.origin_height_m - truth.p_n_m[2];
+        let pressure =
+            isa_pressure(height) + self.offset_pa + normal(&mut self.rng) * self.noise_pa;
+        let baro = Baro {
+            t_valid_ns: truth.t_valid_ns,
+            pressure_pa: pressure,
+            temperature_k: f64::NAN,
+            ..Default::default()
+        };
+        let error = TruthBaroError {
+            t_valid_ns: truth.t_valid_ns,
+            offset_pa: self.offset_pa,
+            ..Default::default()
+        };
+        (baro, error)
+    }
+}
+
+/// The Earth's field as a unit vector in NED from declination (east of north) and inclination
+/// (below the horizon). Near Darmstadt ≈ [0.422, 0.022, 0.906] (DESIGN §7).
+pub fn magnetic_field_n(declination_deg: f64, inclination_deg: f64) -> Vector3<f64> {
+    let (sd, cd) = declination_deg.to_radians().sin_cos();
+    let (si, ci) = inclination_deg.to_radians().sin_cos();
+    Vector3::new(ci * cd, ci * sd, si)
+}
+
+/// Normalised field in the body frame with white noise (eq. 4.33–4.34, 4.42).
+pub struct MagEmulator {
+    pub period_ns: u64,
+    field_n: Vector3<f64>,
+    noise: f64,
+    rng: ChaCha8Rng,
+}
+
+impl MagEmulator {
+    pub fn new(cfg: &MagConfig, seed: u64) -> Self {
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            field_n: magnetic_field_n(cfg.declination_deg, cfg.inclination_deg),
+            noise: cfg.noise,
+            rng: stream(seed, StreamId::Magnetometer),
+        }
+    }
+
+    pub fn sample(&mut self, truth: &TruthState) -> Mag {
+        let field = c_bn(truth.q_nb) * self.field_n + normal3(&mut self.rng, self.noise);
+        Mag {
+            t_valid_ns: truth.t_valid_ns,
+            field_b: field.into(),
+            unit: MAG_UNIT_NORMALISED,
+            ..Default::default()
+        }
+    }
+}
+
+/// WGS84 position and NED velocity with white noise (eq. 4.30–4.32 done exactly, ch. 4.4.2).
+pub struct GpsEmulator {
+    pub period_ns: u64,
+    cfg: GpsConfig,
+    frame: LocalFrame,
+    rng: ChaCha8Rng,
+}
+
+impl GpsEmulator {
+    pub fn new(cfg: &GpsConfig, frame: LocalFrame, seed: u64) -> Self {
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            cfg: cfg.clone(),
+            frame,
+            rng: stream(seed, StreamId::Gps),
+        }
+    }
+
+    pub fn sample(&mut self, truth: &TruthState) -> Gps {
+        let c = &self.cfg;
+        let noise = Vector3::new(
+            normal(&mut self.rng) * c.horizontal_sigma_m,
+            normal(&mut self.rng) * c.horizontal_sigma_m,
+            normal(&mut self.rng) * c.vertical_sigma_m,
+        );
+        let geo = self.frame.to_geodetic(&(vec3(truth.p_n_m) + noise));
+        let vel = vec3(truth.v_n_mps) + normal3(&mut self.rng, c.velocity_sigma_mps);
+        Gps {
+            t_valid_ns: truth.t_valid_ns,
+            lat_deg: geo.lat_rad.to_degrees(),
+            lon_deg: geo.lon_rad.to_degrees(),
+            height_m: geo.height_m,
+            vel_n_mps: vel.into(),
+            speed_mps: vel.xy().norm(),
+            course_deg: vel.y.atan2(vel.x).to_degrees().rem_euclid(360.0),
+            std_horizontal_m: c.horizontal_sigma_m,
+            std_vertical_m: c.vertical_sigma_m,
+            std_velocity_mps: c.velocity_sigma_mps,
+            fix_type: 3,
+            flags: GPS_FLAG_VELOCITY | GPS_FLAG_SPEED_COURSE | GPS_FLAG_HEIGHT,
+            num_satellites: 9,
+            ..Default::default()
+        }
+    }
+}
+
+/// Rotor speeds with white noise.
+pub struct MotorSpeedEmulator {
+    pub period_ns: u64,
+    noise: f64,
+    rng: ChaCha8Rng,
+}
+
+impl MotorSpeedEmulator {
+    pub fn new(cfg: &MotorSpeedConfig, seed: u64) -> Self {
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            noise: cfg.noise_radps,
+            rng: stream(seed, StreamId::MotorSpeed),
+        }
+    }
+
+    pub fn sample(&mut self, truth: &TruthState) -> MotorSpeed {
+        let mut omega = truth.motor_omega_radps;
+        for w in omega.iter_mut() {
+            *w += normal(&mut self.rng) * self.noise;
+        }
+        MotorSpeed {
+            t_valid_ns: truth.t_valid_ns,
+            omega_radps: omega,
+            ..Default::default()
+        }
+    }
+}
+
+/// Speed along the body x axis with a scale factor and white noise (ground vehicle, ch. 4.3).
+pub struct OdometerEmulator {
+    pub period_ns: u64,
+    cfg: OdometerConfig,
+    rng: ChaCha8Rng,
+}
+
+impl OdometerEmulator {
+    pub fn new(cfg: &OdometerConfig, seed: u64) -> Self {
+        Self {
+            period_ns: period_ns(cfg.rate_hz),
+            cfg: cfg.clone(),
+            rng: stream(seed, StreamId::Odometer),
+        }
+    }
+
+    pub fn sample(&mut self, truth: &TruthState) -> Odometer {
+        let speed = self.cfg.scale * truth.v_b_mps[0] + normal(&mut self.rng) * self.cfg.noise_mps;
+        Odometer {
+            t_valid_ns: truth.t_valid_ns,
+            speed_mps: speed,
+            wheel_speed_mps: [f64::NAN; 4],
+            ..Default::default()
+        }
+    }
+}
+
+/// The attitude of a truth sample as a unit quaternion.
+pub fn truth_attitude(truth: &TruthState) -> nalgebra::UnitQuaternion<f64> {
+    from_wxyz(truth.q_nb)
+}

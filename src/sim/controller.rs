@@ -1,0 +1,185 @@
+//! Cascaded flight controller (ch. 4.2.5, Fig. 4.9–4.10): position → acceleration → thrust
+//! vector and attitude → body rates → moments; the inverse mixer of eq. 4.18 turns force and
+//! moments into four thrusts, and the inverse of eq. 4.16 with the steady-state motor turns
+//! thrusts into voltages, with the current inflow. A per-motor speed loop (as an ESC runs)
+//! shortens the ≈ 80 ms motor lag.
+//!
+//! At tick k it computes from the state valid at t_k and stamps its command t_{k+1}: the
+//! command applies as a zero-order hold over [t_{k+1}, t_{k+2}) (DESIGN §3).
+
+use super::trajectory::Reference;
+use super::TICK_NS;
+use crate::config::{ControllerConfig, VehicleConfig};
+use crate::messages::{MotorCommand, COMMAND_MODE_VOLTAGE};
+use crate::models::quadrotor::{rotor_position, QuadrotorParams};
+use crate::models::rotation::log_map;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
+
+/// The state the controller closes its loops on (from truth or from an estimate).
+#[derive(Debug, Clone, Copy)]
+pub struct Feedback {
+    pub p_n: Vector3<f64>,
+    pub v_n: Vector3<f64>,
+    pub q_nb: UnitQuaternion<f64>,
+    pub omega_b: Vector3<f64>,
+    /// Rotor speeds, when the source knows them (truth, FSVD); the speed loop is off otherwise.
+    pub motor_omega: Option<Vector4<f64>>,
+}
+
+pub struct FlightController {
+    cfg: ControllerConfig,
+    params: QuadrotorParams<f64>,
+    battery_v: f64,
+    gravity: f64,
+    integral: Vector3<f64>,
+    landed: bool,
+}
+
+impl FlightController {
+    pub fn new(cfg: &ControllerConfig, vehicle: &VehicleConfig, gravity: f64) -> Self {
+        Self {
+            cfg: cfg.clone(),
+            params: QuadrotorParams::from_config(vehicle),
+            battery_v: vehicle.battery_v,
+            gravity,
+            integral: Vector3::zeros(),
+            landed: true,
+        }
+    }
+
+    /// The command that applies from t = 0 until the first computed one (t_1): idle, landed.
+    pub fn initial_command(&self) -> MotorCommand {
+        self.command(0, [self.cfg.idle_voltage_v; 4])
+    }
+
+    fn command(&self, t_valid_ns: u64, voltage_v: [f64; 4]) -> MotorCommand {
+        MotorCommand {
+            t_valid_ns,
+            voltage_v,
+            pwm: [f64::NAN; 4],
+            battery_v: self.battery_v,
+            landed: self.landed as u8,
+            armed: 1,
+            mode: COMMAND_MODE_VOLTAGE,
+            ..Default::default()
+        }
+    }
+
+    /// The command computed at tick `t_k_ns`, valid from `t_k_ns + 10 ms`.
+    pub fn step(&mut self, t_k_ns: u64, reference: &Reference, fb: &Feedback) -> MotorCommand {
+        let t_valid = t_k_ns + TICK_NS;
+        if reference.on_ground_phase {
+            self.landed = true;
+            self.integral = Vector3::zeros();
+            return self.command(t_valid, [self.cfg.idle_voltage_v; 4]);
+        }
+        let p = &self.params;
+        let gains = &self.cfg.position;
+        let dt = TICK_NS as f64 * 1e-9;
+
+        // Position loop → acceleration demand (NED).
+        let e_p = reference.p_n - fb.p_n;
+        let e_v = reference.v_n - fb.v_n;
+        if !self.landed {
+            self.integral += e_p * dt;
+        }
+        let kp = Vector3::new(gains.kp_xy, gains.kp_xy, gains.kp_z);
+        let kd = Vector3::new(gains.kd_xy, gains.kd_xy, gains.kd_z);
+        let ki = Vector3::new(gains.ki_xy, gains.ki_xy, gains.ki_z);
+        let limit = gains.integral_limit_mps2;
+        let integral_term = ki
+            .component_mul(&self.integral)
+            .map(|a| a.clamp(-limit, limit));
+        // Anti-windup: keep the stored integral at the clamp.
+        for i in 0..3 {
+            if ki[i] > 0.0 {
+                self.integral[i] = integral_term[i] / ki[i];
+            }
+        }
+        let a_cmd = reference.a_n + kp.component_mul(&e_p) + kd.component_mul(&e_v) + integral_term;
+
+        // Thrust vector: m (a − g) minus the drag the air applies at the current velocity.
+        let c_nb = fb.q_nb.to_rotation_matrix().into_inner();
+        let v_b = c_nb.transpose() * fb.v_n;
+        let drag_n = c_nb * -p.drag.component_mul(&v_b.component_mul(&v_b.abs()));
+        let mut f_des = (a_cmd - Vector3::new(0.0, 0.0, self.gravity)) * p.mass - drag_n;
+        // Tilt limit: keep the vertical part, shrink the horizontal part.
+        let max_tilt = self.cfg.max_tilt_deg.to_radians();
+        let up = (-f_des.z).max(0.1 * p.mass * self.gravity);
+        let horizontal = f_des.xy();
+        let max_h = up * max_tilt.tan();
+        let h = if horizontal.norm() > max_h {
+            horizontal * (max_h / horizontal.norm())
+        } else {
+            horizontal
+        };
+        f_des = Vector3::new(h.x, h.y, -up);
+
+        // Desired attitude: body z against the thrust, body x towards the demanded heading.
+        let b3 = -f_des.normalize();
+        let heading = Vector3::new(reference.yaw.cos(), reference.yaw.sin(), 0.0);
+        let b2 = b3.cross(&heading).normalize();
+        let b1 = b2.cross(&b3);
+        let q_des = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[b1, b2, b3]),
+        ));
+
+        // Attitude loop → body-rate demand, with the heading rate fed forward.
+        let e_att = log_map(&(fb.q_nb.inverse() * q_des));
+        let k_att = Vector3::new(
+            self.cfg.attitude.kp_roll_pitch,
+            self.cfg.attitude.kp_roll_pitch,
+            self.cfg.attitude.kp_yaw,
+        );
+        let omega_des = k_att.component_mul(&e_att)
+            + c_nb.transpose() * Vector3::new(0.0, 0.0, reference.yaw_rate);
+
+        // Rate loop → moments, cancelling gyroscopic and rotational-drag moments.
+        let k_rate = Vector3::new(
+            self.cfg.rate.kp_roll_pitch,
+            self.cfg.rate.kp_roll_pitch,
+            self.cfg.rate.kp_yaw,
+        );
+        let alpha = k_rate.component_mul(&(omega_des - fb.omega_b));
+        let w = fb.omega_b;
+        let moment = p.inertia.component_mul(&alpha)
+            + w.cross(&p.inertia.component_mul(&w))
+            + p.rot_drag.component_mul(&w.component_mul(&w.abs()));
+
+        // Collective thrust along the actual body axis.
+        let thrust_axis = c_nb * Vector3::new(0.0, 0.0, -1.0);
+        let total = f_des.dot(&thrust_axis).max(0.0);
+        if self.landed && total >= p.mass * self.gravity {
+            self.landed = false;
+        }
+
+        // Inverse mixer (eq. 4.18 with M_i ≈ k_T F_i in steady state).
+        let (l, kt) = (p.arm, p.torque_per_thrust);
+        let base = total / 4.0;
+        let mut thrust = Vector4::new(
+            base + moment.y / (2.0 * l) - moment.z / (4.0 * kt),
+            base - moment.x / (2.0 * l) + moment.z / (4.0 * kt),
+            base - moment.y / (2.0 * l) - moment.z / (4.0 * kt),
+            base + moment.x / (2.0 * l) + moment.z / (4.0 * kt),
+        );
+        let max_speed = p.steady_state_speed(self.battery_v, 0.0);
+        let max_thrust = p.ct0 * max_speed * max_speed;
+        thrust = thrust.map(|f| f.clamp(0.0, max_thrust));
+
+        // Thrust → voltage with each rotor's inflow, plus the motor-speed loop.
+        let mut voltage = [0.0; 4];
+        for i in 0..4 {
+            let v1 = -(v_b + fb.omega_b.cross(&rotor_position(l, i))).z;
+            let omega_des = p.speed_for_thrust(thrust[i], v1);
+            let mut u = p.steady_state_voltage(omega_des, thrust[i]);
+            if let Some(measured) = fb.motor_omega {
+                let gain =
+                    p.armature_resistance * p.motor_inertia * self.cfg.motor_speed_gain_per_s
+                        / p.motor_flux;
+                u += gain * (omega_des - measured[i]);
+            }
+            voltage[i] = u.clamp(0.0, self.battery_v);
+        }
+        self.command(t_valid, voltage)
+    }
+}

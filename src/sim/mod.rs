@@ -1,0 +1,19 @@
+//! Simulation and control: the scenario's demanded trajectory, the truth simulator, the
+//! flight controller, and the offline run that drives them (with the sensor emulators) tick by
+//! tick without a bus.
+
+pub mod controller;
+pub mod offline;
+pub mod trajectory;
+pub mod truth;
+
+/// One control tick: 10 ms (DESIGN §3).
+pub const TICK_NS: u64 = 10_000_000;
+/// Truth integration sub-steps per tick: 500 Hz.
+pub const SUBSTEPS: u64 = 5;
+pub const SUBSTEP_NS: u64 = TICK_NS / SUBSTEPS;
+
+/// Nanoseconds → seconds.
+pub fn secs(t_ns: u64) -> f64 {
+    t_ns as f64 * 1e-9
+}
