@@ -34,7 +34,7 @@ impl<'a> CdrWriter<'a> {
     }
 
     fn align(&mut self, size: usize) {
-        while (self.buf.len() - self.origin) % size != 0 {
+        while !(self.buf.len() - self.origin).is_multiple_of(size) {
             self.buf.push(0);
         }
     }

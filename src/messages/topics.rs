@@ -46,6 +46,9 @@ pub const AID_ZERO_VELOCITY: u32 = 100;
 pub const AID_ZERO_RATE: u32 = 101;
 
 /// Any contract message, tagged by type. Filters, schedulers and recorders pass these.
+// Variants differ in size (an Estimate is ~10 Imus), but they are fixed-size Copy structs:
+// boxing would cost an allocation per sample on the 100 Hz path for no gain.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AnyMessage {
     Imu(Imu),

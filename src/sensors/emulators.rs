@@ -5,7 +5,7 @@ use crate::config::{
 use crate::messages::*;
 use crate::models::atmosphere::isa_pressure;
 use crate::models::geodesy::LocalFrame;
-use crate::models::rotation::{dcm_nb, from_wxyz};
+use crate::models::rotation::dcm_nb;
 use nalgebra::{Quaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 
@@ -16,7 +16,7 @@ pub fn period_ns(rate_hz: f64) -> u64 {
 
 /// Whether a sensor with this period samples at `t_ns` (samples lie on multiples of the period).
 pub fn is_due(t_ns: u64, period_ns: u64) -> bool {
-    t_ns % period_ns == 0
+    t_ns.is_multiple_of(period_ns)
 }
 
 fn vec3(a: [f64; 3]) -> Vector3<f64> {
@@ -261,9 +261,4 @@ impl OdometerEmulator {
             ..Default::default()
         }
     }
-}
-
-/// The attitude of a truth sample as a unit quaternion.
-pub fn truth_attitude(truth: &TruthState) -> nalgebra::UnitQuaternion<f64> {
-    from_wxyz(truth.q_nb)
 }

@@ -93,10 +93,11 @@ mod tests {
         let mid = reference_flight_v1(60.0);
         assert!((mid.v_n.x - 3.75).abs() < 1e-9, "{}", mid.v_n.x);
         // Slalom: 10 m amplitude inside the window; heading ±30°, period 10 s.
-        let s = reference_flight_v1(45.0);
-        assert!((s.p_n.y - 10.0).abs() < 1e-9);
-        let y = reference_flight_v1(37.5);
-        assert!((y.yaw - 30f64.to_radians()).abs() < 1e-9);
+        // sin(2π·5/20) = 1 at 35 s, where the window has just risen to 1; −1 at 45 s.
+        assert!((reference_flight_v1(35.0).p_n.y - 10.0).abs() < 1e-9);
+        assert!((reference_flight_v1(45.0).p_n.y + 10.0).abs() < 1e-9);
+        // sin(2π·12.5/10) = 1 at 42.5 s.
+        assert!((reference_flight_v1(42.5).yaw - 30f64.to_radians()).abs() < 1e-9);
     }
 
     #[test]

@@ -1,0 +1,146 @@
+//! The `fsvd` binary as a user meets it: bad input gives one line and a non-zero exit, never a
+//! panic; a good run writes a log that an independent reader decodes.
+
+use std::process::{Command, Output};
+
+fn fsvd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fsvd"))
+        .args(args)
+        .output()
+        .expect("run fsvd")
+}
+
+fn assert_one_line_error(out: &Output, expect: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "succeeded: {stderr}");
+    assert!(!stderr.contains("panicked"), "panicked: {stderr}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "not one line: {stderr}");
+    assert!(
+        lines[0].starts_with("fsvd: error: ") && lines[0].contains(expect),
+        "`{}` lacks `{expect}`",
+        lines[0]
+    );
+}
+
+#[test]
+fn unknown_scenario_missing_or_invalid_config_and_unwritable_output_are_one_line_errors() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("x.mcap");
+    let out = out.to_str().expect("utf-8 path");
+    assert_one_line_error(
+        &fsvd(&["sim", "--scenario", "figure-eight", "--out", out]),
+        "unknown scenario `figure-eight`",
+    );
+    assert_one_line_error(
+        &fsvd(&["sim", "--scenario", "no/such/file.toml", "--out", out]),
+        "no/such/file.toml: cannot read",
+    );
+    assert_one_line_error(
+        &fsvd(&[
+            "sim",
+            "--scenario",
+            "tests/fixtures/config/invalid-negative-mass.toml",
+            "--out",
+            out,
+        ]),
+        "`mass_kg`: must be > 0",
+    );
+    // A regular file where a folder should be: no user, root included, can create under it.
+    let blocker = dir.path().join("a-file");
+    std::fs::write(&blocker, b"").expect("write");
+    let under_file = blocker.join("x.mcap");
+    assert_one_line_error(
+        &fsvd(&["sim", "--out", under_file.to_str().expect("utf-8")]),
+        "cannot create",
+    );
+    assert_one_line_error(
+        &fsvd(&["sim", "--duration=-3", "--out", out]),
+        "--duration must be a positive number",
+    );
+}
+
+#[test]
+fn sim_json_summary_is_one_object_on_stdout() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("short.mcap");
+    let out = fsvd(&[
+        "sim",
+        "--seed",
+        "3",
+        "--duration",
+        "2",
+        "--json",
+        "--out",
+        path.to_str().expect("utf-8"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).expect("utf-8");
+    assert_eq!(stdout.lines().count(), 1, "{stdout}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
+    assert_eq!(summary["seed"], 3);
+    assert!(summary["messages"].as_u64().expect("count") > 2000);
+    assert!(path.exists());
+}
+
+/// The Done-when check of the foundation issue, with the PyPI `mcap` reader and
+/// `mcap-ros2-support` (installed by `pip install -r tools/requirements.txt`).
+#[test]
+fn independent_reader_decodes_a_full_flight_at_every_rate() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("x.mcap");
+    let path = path.to_str().expect("utf-8");
+    let out = fsvd(&["sim", "--seed", "1", "--out", path]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let check = Command::new("python3")
+        .args(["tools/check_mcap.py", path, "--json"])
+        .output()
+        .expect("python3");
+    assert!(
+        check.status.success(),
+        "independent reader failed (pip install -r tools/requirements.txt?): {}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&check.stdout).expect("JSON report");
+    let topic = |name: &str| &report["topics"][name];
+    for (name, rate, count) in [
+        ("/truth/state", 500.0, 50_001),
+        ("/cmd/motor_voltage", 100.0, 10_002),
+        ("/sensor/imu", 100.0, 10_001),
+        ("/sensor/baro", 100.0, 10_001),
+        ("/sensor/motor_speed", 100.0, 10_001),
+        ("/sensor/mag", 20.0, 2_001),
+        ("/sensor/gps", 4.0, 401),
+        ("/truth/imu_error", 100.0, 10_001),
+        ("/truth/baro_error", 100.0, 10_001),
+    ] {
+        let measured = topic(name)["rate_hz"].as_f64().unwrap_or(0.0);
+        assert!(
+            (measured - rate).abs() < 0.01 * rate,
+            "{name}: {measured} Hz"
+        );
+        assert_eq!(topic(name)["count"], count, "{name}");
+    }
+    let height = report["truth_max"]["height_m"].as_f64().expect("height");
+    let north = report["truth_max"]["north_m"].as_f64().expect("north");
+    assert!((height - 50.0).abs() < 1.0, "climbed to {height} m");
+    assert!((north - 120.0).abs() < 1.0, "reached x = {north} m");
+    let keys = report["metadata_keys"].to_string();
+    for key in [
+        "seed",
+        "config",
+        "git_revision",
+        "contract_version",
+        "clock_mode",
+    ] {
+        assert!(keys.contains(key), "metadata lacks {key}: {keys}");
+    }
+}

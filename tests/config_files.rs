@@ -1,0 +1,110 @@
+//! Configuration: defaults equal the files under config/, valid fixtures load, and every
+//! invalid fixture is refused with a one-line error naming the file, the key and the reason.
+
+use fsvd::config::*;
+use std::path::{Path, PathBuf};
+
+const FIXTURES: &str = "tests/fixtures/config";
+
+fn fixtures(prefix: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(FIXTURES)
+        .expect("fixture folder")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix))
+        })
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "no {prefix}* fixtures");
+    files
+}
+
+#[test]
+fn built_in_defaults_are_the_files_under_config() {
+    let from_files = RunConfig::load(Path::new("config/scenarios/reference-flight-v1.toml"))
+        .expect("config files load");
+    let builtin = RunConfig::builtin("reference-flight-v1").expect("built-in");
+    assert_eq!(from_files, builtin);
+    assert_eq!(builtin.vehicle, VehicleConfig::default());
+    assert_eq!(builtin.sensors, SensorsConfig::default());
+    assert_eq!(builtin.controller, ControllerConfig::default());
+    assert_eq!(builtin.scenario.origin, OriginConfig::default());
+    assert_eq!(builtin.scenario.duration_s, 100.0);
+    assert_eq!(builtin.scenario.actuator_noise_v, 0.0);
+    // Table 4.1, spot checks.
+    assert_eq!(builtin.vehicle.mass_kg, 1.4770);
+    assert_eq!(builtin.vehicle.thrust_ct0, 1.5278e-5);
+    assert_eq!(builtin.vehicle.battery_v, 14.8);
+}
+
+#[test]
+fn valid_fixtures_load() {
+    for path in fixtures("valid-") {
+        let cfg = RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(!cfg.scenario.name.is_empty());
+    }
+    let noisy =
+        RunConfig::load(Path::new("tests/fixtures/config/valid-short-noisy.toml")).expect("loads");
+    assert_eq!(noisy.sensors.gps.rate_hz, 10.0);
+    assert_eq!(
+        noisy.sensors.imu,
+        SensorsConfig::default().imu,
+        "unnamed keys keep their defaults"
+    );
+    assert_eq!(noisy.scenario.seed, 7);
+}
+
+#[test]
+fn invalid_fixtures_are_refused_with_file_key_and_reason_on_one_line() {
+    for path in fixtures("invalid-") {
+        let text = std::fs::read_to_string(&path).expect("fixture");
+        let expect = text
+            .lines()
+            .find_map(|l| l.strip_prefix("# expect: "))
+            .unwrap_or_else(|| panic!("{} has no `# expect:` line", path.display()));
+        let err = RunConfig::load(&path)
+            .expect_err(&format!("{} was accepted", path.display()))
+            .to_string();
+        assert!(
+            err.contains(expect),
+            "{}: error `{err}` lacks `{expect}`",
+            path.display()
+        );
+        assert!(
+            !err.contains('\n'),
+            "{}: error spans lines: {err}",
+            path.display()
+        );
+        assert!(
+            err.contains(".toml"),
+            "{}: error names no file: {err}",
+            path.display()
+        );
+    }
+}
+
+#[test]
+fn scenarios_resolve_by_name_or_path() {
+    assert!(RunConfig::resolve("reference-flight-v1").is_ok());
+    assert!(RunConfig::resolve("config/scenarios/reference-flight-v1.toml").is_ok());
+    let err = RunConfig::resolve("figure-eight")
+        .expect_err("unknown name accepted")
+        .to_string();
+    assert!(
+        err.contains("unknown scenario `figure-eight`") && err.contains("reference-flight-v1"),
+        "{err}"
+    );
+    let err = RunConfig::resolve("nowhere/missing.toml")
+        .expect_err("missing file accepted")
+        .to_string();
+    assert!(err.contains("nowhere/missing.toml: cannot read"), "{err}");
+}
+
+#[test]
+fn a_run_config_survives_its_own_toml_dump() {
+    let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
+    let back: RunConfig = toml::from_str(&cfg.to_toml()).expect("dump parses");
+    assert_eq!(back, cfg);
+}
