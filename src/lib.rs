@@ -12,6 +12,8 @@
 //! None of them knows about the bus or the clock: processes wire them up.
 
 pub mod config;
+pub mod eval;
+pub mod filters;
 pub mod messages;
 pub mod models;
 pub mod recording;

@@ -74,11 +74,7 @@ fn sim_json_summary_is_one_object_on_stdout() {
         "--out",
         path.to_str().expect("utf-8"),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8(out.stdout).expect("utf-8");
     assert_eq!(stdout.lines().count(), 1, "{stdout}");
     let summary: serde_json::Value = serde_json::from_str(&stdout).expect("JSON");
@@ -95,11 +91,7 @@ fn independent_reader_decodes_a_full_flight_at_every_rate() {
     let path = dir.path().join("x.mcap");
     let path = path.to_str().expect("utf-8");
     let out = fsvd(&["sim", "--seed", "1", "--out", path]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let check = Command::new("python3")
         .args(["tools/check_mcap.py", path, "--json"])
         .output()
@@ -123,10 +115,7 @@ fn independent_reader_decodes_a_full_flight_at_every_rate() {
         ("/truth/baro_error", 100.0, 10_001),
     ] {
         let measured = topic(name)["rate_hz"].as_f64().unwrap_or(0.0);
-        assert!(
-            (measured - rate).abs() < 0.01 * rate,
-            "{name}: {measured} Hz"
-        );
+        assert!((measured - rate).abs() < 0.01 * rate, "{name}: {measured} Hz");
         assert_eq!(topic(name)["count"], count, "{name}");
     }
     let height = report["truth_max"]["height_m"].as_f64().expect("height");
@@ -134,13 +123,7 @@ fn independent_reader_decodes_a_full_flight_at_every_rate() {
     assert!((height - 50.0).abs() < 1.0, "climbed to {height} m");
     assert!((north - 120.0).abs() < 1.0, "reached x = {north} m");
     let keys = report["metadata_keys"].to_string();
-    for key in [
-        "seed",
-        "config",
-        "git_revision",
-        "contract_version",
-        "clock_mode",
-    ] {
+    for key in ["seed", "config", "git_revision", "contract_version", "clock_mode"] {
         assert!(keys.contains(key), "metadata lacks {key}: {keys}");
     }
 }

@@ -23,8 +23,8 @@ fn fixtures(prefix: &str) -> Vec<PathBuf> {
 
 #[test]
 fn built_in_defaults_are_the_files_under_config() {
-    let from_files = RunConfig::load(Path::new("config/scenarios/reference-flight-v1.toml"))
-        .expect("config files load");
+    let from_files =
+        RunConfig::load(Path::new("config/scenarios/reference-flight-v1.toml")).expect("config files load");
     let builtin = RunConfig::builtin("reference-flight-v1").expect("built-in");
     assert_eq!(from_files, builtin);
     assert_eq!(builtin.vehicle, VehicleConfig::default());
@@ -45,8 +45,7 @@ fn valid_fixtures_load() {
         let cfg = RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert!(!cfg.scenario.name.is_empty());
     }
-    let noisy =
-        RunConfig::load(Path::new("tests/fixtures/config/valid-short-noisy.toml")).expect("loads");
+    let noisy = RunConfig::load(Path::new("tests/fixtures/config/valid-short-noisy.toml")).expect("loads");
     assert_eq!(noisy.sensors.gps.rate_hz, 10.0);
     assert_eq!(
         noisy.sensors.imu,
@@ -72,16 +71,8 @@ fn invalid_fixtures_are_refused_with_file_key_and_reason_on_one_line() {
             "{}: error `{err}` lacks `{expect}`",
             path.display()
         );
-        assert!(
-            !err.contains('\n'),
-            "{}: error spans lines: {err}",
-            path.display()
-        );
-        assert!(
-            err.contains(".toml"),
-            "{}: error names no file: {err}",
-            path.display()
-        );
+        assert!(!err.contains('\n'), "{}: error spans lines: {err}", path.display());
+        assert!(err.contains(".toml"), "{}: error names no file: {err}", path.display());
     }
 }
 

@@ -36,11 +36,7 @@ fn no_type_has_interior_padding_and_names_carry_the_version() {
             assert_eq!(f.offset, end, "{type_name}.{}: padding before it", f.name);
             end = f.offset + f.size;
         }
-        assert!(
-            size - end < 8,
-            "{type_name}: {} bytes of tail padding",
-            size - end
-        );
+        assert!(size - end < 8, "{type_name}: {} bytes of tail padding", size - end);
         assert_eq!(&fields[0].name, &"t_valid_ns");
         assert_eq!(&fields[1].name, &"t_pub_ns");
         assert_eq!(&fields[2].name, &"seq");
@@ -124,10 +120,7 @@ fn cdr_decoding_refuses_damaged_payloads() {
     ));
     let mut longer = bytes.clone();
     longer.push(0);
-    assert!(matches!(
-        Gps::decode_cdr(&longer),
-        Err(cdr::CdrError::TrailingBytes(1))
-    ));
+    assert!(matches!(Gps::decode_cdr(&longer), Err(cdr::CdrError::TrailingBytes(1))));
     let mut big_endian = bytes.clone();
     big_endian[1] = 0x00;
     assert!(matches!(
@@ -170,10 +163,7 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
         assert_eq!(r.publish_time_ns, m.t_pub_ns());
         assert_eq!(encoded(&r.message), encoded(m), "{topic}");
     }
-    let meta = log
-        .run_metadata()
-        .expect("metadata")
-        .expect("has run metadata");
+    let meta = log.run_metadata().expect("metadata").expect("has run metadata");
     assert_eq!(meta["seed"], "42");
     assert_eq!(meta["contract_version"], CONTRACT_VERSION.to_string());
     assert_eq!(meta["clock_mode"], "offline");

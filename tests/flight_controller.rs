@@ -49,11 +49,7 @@ fn tracks_the_reference_flight_within_1_m_rms_after_take_off() {
         .filter(|t| t.t_valid_ns as f64 * 1e-9 > lift_off)
         .map(|t| {
             let r = reference_flight_v1(t.t_valid_ns as f64 * 1e-9);
-            let d = [
-                t.p_n_m[0] - r.p_n.x,
-                t.p_n_m[1] - r.p_n.y,
-                t.p_n_m[2] - r.p_n.z,
-            ];
+            let d = [t.p_n_m[0] - r.p_n.x, t.p_n_m[1] - r.p_n.y, t.p_n_m[2] - r.p_n.z];
             d.iter().map(|x| x * x).sum::<f64>()
         })
         .collect();
@@ -92,14 +88,6 @@ fn commands_are_stamped_for_the_next_tick_and_landed_clears_at_weight() {
         "landed set again in flight"
     );
     // While landed, the vehicle is on the ground.
-    let truth_at = |t_ns: u64| {
-        run.truth
-            .iter()
-            .find(|s| s.t_valid_ns == t_ns)
-            .expect("truth sample")
-    };
-    assert_eq!(
-        truth_at(run.commands[first_airborne - 1].t_valid_ns).on_ground,
-        1
-    );
+    let truth_at = |t_ns: u64| run.truth.iter().find(|s| s.t_valid_ns == t_ns).expect("truth sample");
+    assert_eq!(truth_at(run.commands[first_airborne - 1].t_valid_ns).on_ground, 1);
 }

@@ -52,8 +52,7 @@ fn motor_time_constant_is_about_80_ms() {
     let (omega0, u0) = params.hover(gravity());
     let u1 = u0 + 0.1;
     let target = params.steady_state_speed(u1, 0.0);
-    let mut sim =
-        TruthSimulator::from_state(&airborne(), gravity(), at_rest(omega0, -10.0), 0.0, 1);
+    let mut sim = TruthSimulator::from_state(&airborne(), gravity(), at_rest(omega0, -10.0), 0.0, 1);
     let threshold = omega0 + (1.0 - (-1.0f64).exp()) * (target - omega0);
     let mut t_cross = None;
     for k in 1..=1000 {
@@ -74,10 +73,7 @@ fn with_motors_off_it_falls_at_g_then_at_a_drag_limited_speed() {
     let mut sim = TruthSimulator::from_state(&vehicle, g, at_rest(0.0, -5000.0), 0.0, 1);
     run(&mut sim, [0.0; 4], 0.1);
     let accel = sim.state().v_b.z / 0.1;
-    assert!(
-        (accel - g).abs() < 0.01 * g,
-        "initial fall acceleration {accel}"
-    );
+    assert!((accel - g).abs() < 0.01 * g, "initial fall acceleration {accel}");
     run(&mut sim, [0.0; 4], 19.9);
     // Drag and the windmilling rotors' inflow drag (C_T2 per rotor) balance the weight.
     let expected = (vehicle.mass_kg * g / (vehicle.drag_z + 4.0 * vehicle.thrust_ct2)).sqrt();
@@ -97,11 +93,7 @@ fn response(extra: [f64; 4]) -> Vector3<f64> {
     let params = QuadrotorParams::from_config(&VehicleConfig::default());
     let (omega, u) = params.hover(gravity());
     let mut sim = TruthSimulator::from_state(&airborne(), gravity(), at_rest(omega, -10.0), 0.0, 1);
-    run(
-        &mut sim,
-        [u + extra[0], u + extra[1], u + extra[2], u + extra[3]],
-        0.2,
-    );
+    run(&mut sim, [u + extra[0], u + extra[1], u + extra[2], u + extra[3]], 0.2);
     sim.state().omega_b
 }
 
@@ -114,16 +106,10 @@ fn voltage_differences_turn_the_vehicle_the_right_way() {
     assert!(roll.x > 0.1 && roll.y.abs() < 0.05 * roll.x, "roll {roll}");
     // More thrust on the front rotor (1) pitches the nose up: ω_y > 0.
     let pitch = response([0.5, 0.0, 0.0, 0.0]);
-    assert!(
-        pitch.y > 0.1 && pitch.x.abs() < 0.05 * pitch.y,
-        "pitch {pitch}"
-    );
+    assert!(pitch.y > 0.1 && pitch.x.abs() < 0.05 * pitch.y, "pitch {pitch}");
     // More current in rotors 2 and 4 yaws clockwise seen from above (M_z = −M1 + M2 − M3 + M4).
     let yaw = response([0.0, 0.5, 0.0, 0.5]);
-    assert!(
-        yaw.z > 0.01 && yaw.x.abs() < 1e-9 && yaw.y.abs() < 1e-9,
-        "yaw {yaw}"
-    );
+    assert!(yaw.z > 0.01 && yaw.x.abs() < 1e-9 && yaw.y.abs() < 1e-9, "yaw {yaw}");
 }
 
 #[test]
@@ -139,11 +125,7 @@ fn torque_free_rotation_conserves_angular_momentum_and_energy() {
     vehicle.inertia_z_kgm2 = 2.180e-2;
     let mut state = at_rest(0.0, -100.0);
     state.omega_b = Vector3::new(1.0, -2.0, 3.0);
-    let j = Vector3::new(
-        vehicle.inertia_xy_kgm2,
-        vehicle.inertia_xy_kgm2,
-        vehicle.inertia_z_kgm2,
-    );
+    let j = Vector3::new(vehicle.inertia_xy_kgm2, vehicle.inertia_xy_kgm2, vehicle.inertia_z_kgm2);
     let momentum = |s: &BodyState| dcm_nb(&s.q_nb) * j.component_mul(&s.omega_b);
     let energy = |s: &BodyState| 0.5 * s.omega_b.dot(&j.component_mul(&s.omega_b));
     let mut sim = TruthSimulator::from_state(&vehicle, gravity(), state, 0.0, 1);
@@ -184,12 +166,22 @@ fn it_rests_on_the_ground_at_idle_and_lifts_off_above_hover_thrust() {
     // Above hover voltage it lifts off and climbs.
     let (_, hover_u) = QuadrotorParams::from_config(&vehicle).hover(g);
     run(&mut sim, [hover_u + 1.0; 4], 2.0);
-    assert!(
-        sim.state().p_n.z < -0.5,
-        "did not lift off: z = {}",
-        sim.state().p_n.z
-    );
+    assert!(sim.state().p_n.z < -0.5, "did not lift off: z = {}", sim.state().p_n.z);
     assert_eq!(sim.sample().on_ground, 0);
+}
+
+#[test]
+fn actuator_noise_does_not_move_the_parked_vehicle() {
+    let mut sim = TruthSimulator::on_ground(&VehicleConfig::default(), gravity(), 3.0, 0.010, 4);
+    run(&mut sim, [3.0; 4], 25.0);
+    let s = sim.state();
+    let yaw = 2.0 * s.q_nb.k.atan2(s.q_nb.w);
+    assert!(
+        yaw.abs() < 1e-3,
+        "parked vehicle turned {:.3}° in 25 s",
+        yaw.to_degrees()
+    );
+    assert!(s.p_n.xy().norm() < 1e-4, "parked vehicle slid {} m", s.p_n.xy().norm());
 }
 
 #[test]

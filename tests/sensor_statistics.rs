@@ -51,12 +51,7 @@ fn imu_white_noise_has_its_configured_sigma() {
             gyro.push(m.gyro_b_radps[i] - t.omega_b_radps[i] - e.gyro_bias_b_radps[i]);
         }
     }
-    close(
-        std_dev(&accel),
-        cfg.accel.noise,
-        0.02,
-        "accelerometer noise",
-    );
+    close(std_dev(&accel), cfg.accel.noise, 0.02, "accelerometer noise");
     close(std_dev(&gyro), cfg.gyro.noise, 0.02, "gyroscope noise");
 }
 
@@ -124,12 +119,7 @@ fn gauss_markov_drift_has_its_stationary_sigma_and_correlation_time() {
         }
         values.extend_from_slice(fine.value.as_slice());
     }
-    close(
-        std_dev(&values),
-        expected,
-        0.06,
-        "drift after 100 s at 100 Hz",
-    );
+    close(std_dev(&values), expected, 0.06, "drift after 100 s at 100 Hz");
 }
 
 #[test]
@@ -144,19 +134,9 @@ fn barometer_noise_and_weather_offset() {
     }
     close(std_dev(&noise), cfg.noise_pa, 0.02, "barometer noise");
     let offsets: Vec<f64> = (0..2000)
-        .map(|seed| {
-            BaroEmulator::new(&cfg, 160.0, seed)
-                .sample(&truth(0))
-                .1
-                .offset_pa
-        })
+        .map(|seed| BaroEmulator::new(&cfg, 160.0, seed).sample(&truth(0)).1.offset_pa)
         .collect();
-    close(
-        std_dev(&offsets),
-        cfg.offset_sigma_pa,
-        0.05,
-        "weather offset",
-    );
+    close(std_dev(&offsets), cfg.offset_sigma_pa, 0.05, "weather offset");
 }
 
 #[test]
@@ -177,24 +157,9 @@ fn gps_position_and_velocity_noise() {
         }
         assert_eq!(m.std_horizontal_m, cfg.horizontal_sigma_m);
     }
-    close(
-        std_dev(&horizontal),
-        cfg.horizontal_sigma_m,
-        0.02,
-        "GPS horizontal",
-    );
-    close(
-        std_dev(&vertical),
-        cfg.vertical_sigma_m,
-        0.03,
-        "GPS vertical",
-    );
-    close(
-        std_dev(&velocity),
-        cfg.velocity_sigma_mps,
-        0.02,
-        "GPS velocity",
-    );
+    close(std_dev(&horizontal), cfg.horizontal_sigma_m, 0.02, "GPS horizontal");
+    close(std_dev(&vertical), cfg.vertical_sigma_m, 0.03, "GPS vertical");
+    close(std_dev(&velocity), cfg.velocity_sigma_mps, 0.02, "GPS velocity");
 }
 
 #[test]
@@ -217,12 +182,7 @@ fn magnetometer_measures_the_normalised_field_in_the_body_frame() {
             field.z,
         ];
         let m = mag.sample(&t);
-        noise.extend(
-            m.field_b
-                .iter()
-                .zip(expected)
-                .map(|(measured, e)| measured - e),
-        );
+        noise.extend(m.field_b.iter().zip(expected).map(|(measured, e)| measured - e));
     }
     close(std_dev(&noise), cfg.noise, 0.02, "magnetometer noise");
     cfg.noise = 0.0;
@@ -246,18 +206,10 @@ fn motor_speed_and_odometer_noise() {
         }
         od.push(odo.sample(&t).speed_mps - 0.99 * t.v_b_mps[0]);
     }
-    close(
-        std_dev(&ms),
-        cfg.motor_speed.noise_radps,
-        0.02,
-        "motor speed",
-    );
+    close(std_dev(&ms), cfg.motor_speed.noise_radps, 0.02, "motor speed");
     close(std_dev(&od), cfg.odometer.noise_mps, 0.02, "odometer");
     let mean = od.iter().sum::<f64>() / od.len() as f64;
-    assert!(
-        mean.abs() < 0.002,
-        "odometer scale not applied: mean residual {mean}"
-    );
+    assert!(mean.abs() < 0.002, "odometer scale not applied: mean residual {mean}");
 }
 
 #[test]
@@ -271,10 +223,7 @@ fn every_sensor_has_its_own_stream() {
     for k in 0..1000 {
         let (ma, _) = ea.sample(&truth(k));
         let (mb, _) = eb.sample(&truth(k));
-        assert_eq!(
-            ma.accel_b_mps2.map(f64::to_bits),
-            mb.accel_b_mps2.map(f64::to_bits)
-        );
+        assert_eq!(ma.accel_b_mps2.map(f64::to_bits), mb.accel_b_mps2.map(f64::to_bits));
         assert_ne!(ma.gyro_b_radps, mb.gyro_b_radps);
     }
     // And different seeds give different noise.

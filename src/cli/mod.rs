@@ -1,5 +1,6 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
+mod montecarlo;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +20,8 @@ struct Cli {
 enum Command {
     /// Run a scenario offline in one process (no bus) and record it to MCAP.
     Sim(sim::SimArgs),
+    /// Monte Carlo over seeded flights: every filter against truth, with plots.
+    Montecarlo(montecarlo::MonteCarloArgs),
 }
 
 pub fn main() -> i32 {
@@ -26,6 +29,7 @@ pub fn main() -> i32 {
     init_logging();
     let result = match cli.command {
         Command::Sim(args) => sim::run(args),
+        Command::Montecarlo(args) => montecarlo::run(args),
     };
     match result {
         Ok(()) => 0,

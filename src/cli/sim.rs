@@ -54,8 +54,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         cfg.scenario.evaluation_window_s[1] = cfg.scenario.evaluation_window_s[1].min(duration);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create output folder {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     }
     let metadata = RunMetadata {
         seed: cfg.scenario.seed,

@@ -34,11 +34,7 @@ pub enum ConfigError {
         reason: String,
     },
     #[error("{file}: `{key}`: {reason}")]
-    Invalid {
-        file: String,
-        key: String,
-        reason: String,
-    },
+    Invalid { file: String, key: String, reason: String },
     #[error("unknown scenario `{0}`: give a built-in name ({names}) or a path to a .toml file", names = BUILTIN_SCENARIOS.join(", "))]
     UnknownScenario(String),
 }
@@ -139,10 +135,7 @@ pub trait Validate {
 }
 
 /// Parses and validates one TOML section file. `label` names it in errors.
-pub fn parse_toml<T: DeserializeOwned + Validate>(
-    label: &str,
-    text: &str,
-) -> Result<T, ConfigError> {
+pub fn parse_toml<T: DeserializeOwned + Validate>(label: &str, text: &str) -> Result<T, ConfigError> {
     let value: T = toml::from_str(text).map_err(|e| {
         let (line, column) = e
             .span()
@@ -192,14 +185,8 @@ const BUILTIN_FILES: &[(&str, &str)] = &[
         "config/vehicles/quadrotor.toml",
         include_str!("../../config/vehicles/quadrotor.toml"),
     ),
-    (
-        "config/sensors.toml",
-        include_str!("../../config/sensors.toml"),
-    ),
-    (
-        "config/controller.toml",
-        include_str!("../../config/controller.toml"),
-    ),
+    ("config/sensors.toml", include_str!("../../config/sensors.toml")),
+    ("config/controller.toml", include_str!("../../config/controller.toml")),
 ];
 
 impl RunConfig {
@@ -218,8 +205,7 @@ impl RunConfig {
     /// The built-in scenario `name`, from the copies of `config/` compiled into the binary.
     pub fn builtin(name: &str) -> Result<Self, ConfigError> {
         let file = format!("config/scenarios/{name}.toml");
-        let text =
-            builtin_text(&file).ok_or_else(|| ConfigError::UnknownScenario(name.to_string()))?;
+        let text = builtin_text(&file).ok_or_else(|| ConfigError::UnknownScenario(name.to_string()))?;
         let scenario: ScenarioConfig = parse_toml(&file, text)?;
         let base = Path::new("config/scenarios");
         let load = |rel: &Option<PathBuf>| -> Option<(String, &'static str)> {

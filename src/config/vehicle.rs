@@ -87,14 +87,18 @@ impl Default for VehicleConfig {
 
 impl Default for GroundConfig {
     fn default() -> Self {
-        // 4 × 5 kN/m sinks 0.7 mm under the weight; the heave mode (≈ 116 rad/s) and the
-        // tilt mode (≈ 256 rad/s) stay well inside RK4's stability limit at 2 ms.
+        // 4 × 5 kN/m sinks 0.5 mm under the weight left by idle thrust. Every contact mode
+        // must stay inside RK4's stability limit (|λ| dt < 2.8 at dt = 2 ms): heave
+        // ≈ 116 rad/s and tilt ≈ 256 rad/s oscillations, the roll damping 2 c l²/J_xy
+        // ≈ 790 /s, the yaw friction 4 c_t l²/J_z ≈ 555 /s. (At 200 N s/m the yaw mode had
+        // |λ| dt = 5.5: actuator noise excited it, the Coulomb cap saturated it, and the
+        // chatter spun the parked vehicle at 2°/s.)
         Self {
             enabled: true,
             stiffness_npm: 5.0e3,
-            damping_nspm: 86.0,
+            damping_nspm: 60.0,
             friction_coeff: 0.8,
-            friction_damping_nspm: 200.0,
+            friction_damping_nspm: 40.0,
         }
     }
 }
@@ -123,6 +127,22 @@ impl Validate for VehicleConfig {
         g.non_negative("damping_nspm", self.ground.damping_nspm)?;
         g.non_negative("friction_coeff", self.ground.friction_coeff)?;
         g.non_negative("friction_damping_nspm", self.ground.friction_damping_nspm)?;
+        // The stiffest contact modes must stay inside RK4's stability region at 2 ms.
+        let dt = 0.002;
+        let yaw = 4.0 * self.ground.friction_damping_nspm * self.arm_m.powi(2) / self.inertia_z_kgm2 * dt;
+        let roll = 2.0 * self.ground.damping_nspm * self.arm_m.powi(2) / self.inertia_xy_kgm2 * dt;
+        if yaw > 2.0 {
+            return Err(g.fail(
+                "friction_damping_nspm",
+                format!("makes the yaw friction mode unstable at 500 Hz (|λ|·dt = {yaw:.2} > 2)"),
+            ));
+        }
+        if roll > 2.0 {
+            return Err(g.fail(
+                "damping_nspm",
+                format!("makes the tilt damping mode unstable at 500 Hz (|λ|·dt = {roll:.2} > 2)"),
+            ));
+        }
         Ok(())
     }
 }

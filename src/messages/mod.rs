@@ -395,9 +395,9 @@ contract_message! {
         pub var_motor_omega: [f64; 4],
         pub param_value: [f64; 8],
         pub param_var: [f64; 8],
-        /// Innovations fused since the previous estimate.
+        /// Measurements fused since the filter started.
         pub fused_count: u32,
-        /// Innovations rejected since the previous estimate.
+        /// Measurements rejected since the filter started.
         pub rejected_count: u32,
         /// Bit per sensor rank (`topics::SensorRank`): set while that input is fresh.
         pub fresh_inputs: u32,
@@ -519,12 +519,7 @@ contract_message! {
 /// Every contract type with its schema, for documents and tests that walk them all.
 pub fn all_layouts() -> Vec<(&'static str, &'static str, usize, Vec<FieldLayout>)> {
     fn entry<M: Message>() -> (&'static str, &'static str, usize, Vec<FieldLayout>) {
-        (
-            M::TYPE_NAME,
-            M::SCHEMA_NAME,
-            core::mem::size_of::<M>(),
-            M::layout(),
-        )
+        (M::TYPE_NAME, M::SCHEMA_NAME, core::mem::size_of::<M>(), M::layout())
     }
     vec![
         entry::<Imu>(),
@@ -548,8 +543,7 @@ pub fn all_layouts() -> Vec<(&'static str, &'static str, usize, Vec<FieldLayout>
 
 /// A human-readable dump of every type's layout: the pinned contract document.
 pub fn layout_document() -> String {
-    let mut doc =
-        format!("# fsvd message contract v{CONTRACT_VERSION}: sizes and offsets in bytes\n");
+    let mut doc = format!("# fsvd message contract v{CONTRACT_VERSION}: sizes and offsets in bytes\n");
     for (type_name, schema, size, fields) in all_layouts() {
         doc.push_str(&format!("\n{type_name} ({schema}) size {size}\n"));
         for f in fields {

@@ -19,8 +19,7 @@ pub fn isa_height(pressure_pa: f64) -> f64 {
 
 /// dp/dh at height `h_m`, Pa/m (negative).
 pub fn isa_pressure_gradient(h_m: f64) -> f64 {
-    -P0_PA * EXPONENT * LAPSE_K_PER_M / T0_K
-        * (1.0 - LAPSE_K_PER_M * h_m / T0_K).powf(EXPONENT - 1.0)
+    -P0_PA * EXPONENT * LAPSE_K_PER_M / T0_K * (1.0 - LAPSE_K_PER_M * h_m / T0_K).powf(EXPONENT - 1.0)
 }
 
 #[cfg(test)]

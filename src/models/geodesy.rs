@@ -65,17 +65,7 @@ pub fn ecef_to_geodetic(r: &Vector3<f64>) -> Geodetic {
 pub fn ecef_to_ned_rotation(lat_rad: f64, lon_rad: f64) -> Matrix3<f64> {
     let (sl, cl) = lat_rad.sin_cos();
     let (so, co) = lon_rad.sin_cos();
-    Matrix3::new(
-        -sl * co,
-        -sl * so,
-        cl,
-        -so,
-        co,
-        0.0,
-        -cl * co,
-        -cl * so,
-        -sl,
-    )
+    Matrix3::new(-sl * co, -sl * so, cl, -so, co, 0.0, -cl * co, -cl * so, -sl)
 }
 
 /// A local NED frame with its origin at a geodetic point.

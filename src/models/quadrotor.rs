@@ -77,8 +77,7 @@ impl QuadrotorParams<f64> {
 
     /// Steady-state voltage that holds a rotor at `omega` producing `thrust` (ω̇ = 0 in eq. 4.12).
     pub fn steady_state_voltage(&self, omega: f64, thrust: f64) -> f64 {
-        let current =
-            (self.torque_per_thrust * thrust + self.bearing_friction * omega) / self.motor_flux;
+        let current = (self.torque_per_thrust * thrust + self.bearing_friction * omega) / self.motor_flux;
         self.armature_resistance * current + self.motor_flux * omega
     }
 
@@ -89,8 +88,8 @@ impl QuadrotorParams<f64> {
         let b = self.torque_per_thrust * self.ct1 * v1
             + self.bearing_friction
             + self.motor_flux.powi(2) / self.armature_resistance;
-        let c = -(self.motor_flux * voltage / self.armature_resistance
-            + self.torque_per_thrust * self.ct2 * v1.abs() * v1);
+        let c =
+            -(self.motor_flux * voltage / self.armature_resistance + self.torque_per_thrust * self.ct2 * v1.abs() * v1);
         ((-b + (b * b - 4.0 * a * c).max(0.0).sqrt()) / (2.0 * a)).max(0.0)
     }
 
@@ -147,8 +146,7 @@ pub fn rotor_output<T: RealField + Copy>(
         thrust[i] = p.ct0 * w * w + p.ct1 * v1 * w - p.ct2 * v1.abs() * v1;
         current[i] = (voltage[i] - p.motor_flux * w) / p.armature_resistance;
         motor_accel[i] =
-            (p.motor_flux * current[i] - p.torque_per_thrust * thrust[i] - p.bearing_friction * w)
-                / p.motor_inertia;
+            (p.motor_flux * current[i] - p.torque_per_thrust * thrust[i] - p.bearing_friction * w) / p.motor_inertia;
     }
     let total = thrust[0] + thrust[1] + thrust[2] + thrust[3];
     let drag = -p.drag.component_mul(&v_b.component_mul(&v_b.abs()));
@@ -159,9 +157,7 @@ pub fn rotor_output<T: RealField + Copy>(
         p.arm * (thrust[0] - thrust[2]),
         -reaction[0] + reaction[1] - reaction[2] + reaction[3],
     );
-    let moment_b = moment_m
-        - p.rot_drag
-            .component_mul(&omega_b.component_mul(&omega_b.abs()));
+    let moment_b = moment_m - p.rot_drag.component_mul(&omega_b.component_mul(&omega_b.abs()));
     RotorOutput {
         thrust,
         current,
@@ -217,8 +213,7 @@ pub fn derivative<T: RealField + Copy>(
     let g_n = Vector3::new(T::zero(), T::zero(), gravity);
     let v_b_dot = specific_force_b + c_nb.transpose() * g_n - omega_b.cross(v_b);
     let j_omega = p.inertia.component_mul(omega_b);
-    let omega_dot =
-        (rotors.moment_b + external.moment_b - omega_b.cross(&j_omega)).component_div(&p.inertia);
+    let omega_dot = (rotors.moment_b + external.moment_b - omega_b.cross(&j_omega)).component_div(&p.inertia);
     Derivative {
         p_n: c_nb * v_b,
         v_b: v_b_dot,

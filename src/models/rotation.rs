@@ -35,10 +35,7 @@ pub fn dcm_nb<T: RealField + Copy>(q: &Quaternion<T>) -> Matrix3<T> {
 }
 
 /// q̇ = ½ q ⊗ [0, ω_b] (eq. 4.1c).
-pub fn quaternion_rate<T: RealField + Copy>(
-    q: &Quaternion<T>,
-    omega_b: &Vector3<T>,
-) -> Quaternion<T> {
+pub fn quaternion_rate<T: RealField + Copy>(q: &Quaternion<T>, omega_b: &Vector3<T>) -> Quaternion<T> {
     let half = T::one() / (T::one() + T::one());
     (q * Quaternion::from_imag(*omega_b)) * half
 }
@@ -64,11 +61,7 @@ pub fn exp_map<T: RealField + Copy>(theta: &Vector3<T>) -> Quaternion<T> {
 /// Log map of a unit quaternion to a rotation vector (shortest rotation, w taken ≥ 0).
 pub fn log_map(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     let q = q.quaternion();
-    let (w, v) = if q.w < 0.0 {
-        (-q.w, -q.imag())
-    } else {
-        (q.w, q.imag())
-    };
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
     let s = v.norm();
     if s < 1e-12 {
         return v * 2.0;

@@ -7,10 +7,7 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum ReadError {
     #[error("cannot read log {path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("log {path} is damaged after message {index}: {source}")]
     Damaged {
         path: PathBuf,
@@ -80,19 +77,13 @@ impl McapLog {
                     encoding: m.channel.message_encoding.clone(),
                 });
             }
-            let schema_name = m
-                .channel
-                .schema
-                .as_ref()
-                .map(|s| s.name.as_str())
-                .unwrap_or("");
-            let message =
-                AnyMessage::decode(schema_name, &m.data).map_err(|source| ReadError::Decode {
-                    path: self.path.clone(),
-                    index,
-                    topic: m.channel.topic.clone(),
-                    source,
-                })?;
+            let schema_name = m.channel.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
+            let message = AnyMessage::decode(schema_name, &m.data).map_err(|source| ReadError::Decode {
+                path: self.path.clone(),
+                index,
+                topic: m.channel.topic.clone(),
+                source,
+            })?;
             out.push(LoggedMessage {
                 topic: m.channel.topic.clone(),
                 log_time_ns: m.log_time,

@@ -9,15 +9,9 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum RecordError {
     #[error("cannot create log {path}: {source}")]
-    Create {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Create { path: PathBuf, source: std::io::Error },
     #[error("writing log {path}: {source}")]
-    Write {
-        path: PathBuf,
-        source: mcap::McapError,
-    },
+    Write { path: PathBuf, source: mcap::McapError },
 }
 
 /// Chunks end at least once per second of log time, so a crash loses at most the last second.
@@ -105,12 +99,7 @@ impl McapLogWriter {
 
     /// Records `msg` on `topic`. `log_time_ns` is when the recorder received it; the MCAP
     /// publish time is the message's own `t_pub_ns` (DESIGN §5).
-    pub fn write(
-        &mut self,
-        topic: &str,
-        msg: &AnyMessage,
-        log_time_ns: u64,
-    ) -> Result<(), RecordError> {
+    pub fn write(&mut self, topic: &str, msg: &AnyMessage, log_time_ns: u64) -> Result<(), RecordError> {
         let channel_id = self.channel(topic, msg)?;
         let sequence = self.channel_seq.entry(channel_id).or_insert(0);
         let header = mcap::records::MessageHeader {

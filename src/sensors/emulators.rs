@@ -1,7 +1,5 @@
 use super::noise::{normal, normal3, stream, GaussMarkov3, StreamId};
-use crate::config::{
-    BaroConfig, GpsConfig, ImuConfig, MagConfig, MotorSpeedConfig, OdometerConfig,
-};
+use crate::config::{BaroConfig, GpsConfig, ImuConfig, MagConfig, MotorSpeedConfig, OdometerConfig};
 use crate::messages::*;
 use crate::models::atmosphere::isa_pressure;
 use crate::models::geodesy::LocalFrame;
@@ -61,12 +59,8 @@ impl ImuEmulator {
     pub fn sample(&mut self, truth: &TruthState) -> (Imu, TruthImuError) {
         let accel_bias = self.accel_bias0 + self.accel_drift.step(&mut self.accel_rng);
         let gyro_bias = self.gyro_bias0 + self.gyro_drift.step(&mut self.gyro_rng);
-        let accel = vec3(truth.specific_force_b_mps2)
-            + accel_bias
-            + normal3(&mut self.accel_rng, self.cfg.accel.noise);
-        let gyro = vec3(truth.omega_b_radps)
-            + gyro_bias
-            + normal3(&mut self.gyro_rng, self.cfg.gyro.noise);
+        let accel = vec3(truth.specific_force_b_mps2) + accel_bias + normal3(&mut self.accel_rng, self.cfg.accel.noise);
+        let gyro = vec3(truth.omega_b_radps) + gyro_bias + normal3(&mut self.gyro_rng, self.cfg.gyro.noise);
         let imu = Imu {
             t_valid_ns: truth.t_valid_ns,
             accel_b_mps2: accel.into(),
@@ -107,8 +101,7 @@ impl BaroEmulator {
 
     pub fn sample(&mut self, truth: &TruthState) -> (Baro, TruthBaroError) {
         let height = self.origin_height_m - truth.p_n_m[2];
-        let pressure =
-            isa_pressure(height) + self.offset_pa + normal(&mut self.rng) * self.noise_pa;
+        let pressure = isa_pressure(height) + self.offset_pa + normal(&mut self.rng) * self.noise_pa;
         let baro = Baro {
             t_valid_ns: truth.t_valid_ns,
             pressure_pa: pressure,

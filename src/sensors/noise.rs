@@ -36,11 +36,7 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
 
 /// Three independent normal draws of standard deviation `sigma`.
 pub fn normal3(rng: &mut ChaCha8Rng, sigma: f64) -> Vector3<f64> {
-    Vector3::new(
-        normal(rng) * sigma,
-        normal(rng) * sigma,
-        normal(rng) * sigma,
-    )
+    Vector3::new(normal(rng) * sigma, normal(rng) * sigma, normal(rng) * sigma)
 }
 
 /// First-order Gauss-Markov process μ̇ = −μ/τ + w, w white of density σ_w, discretised

@@ -10,9 +10,9 @@
 use super::trajectory::Reference;
 use super::TICK_NS;
 use crate::config::{ControllerConfig, VehicleConfig};
-use crate::messages::{MotorCommand, COMMAND_MODE_VOLTAGE};
+use crate::messages::{Estimate, MotorCommand, TruthState, COMMAND_MODE_VOLTAGE};
 use crate::models::quadrotor::{rotor_position, QuadrotorParams};
-use crate::models::rotation::log_map;
+use crate::models::rotation::{from_wxyz, log_map};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
 
 /// The state the controller closes its loops on (from truth or from an estimate).
@@ -24,6 +24,35 @@ pub struct Feedback {
     pub omega_b: Vector3<f64>,
     /// Rotor speeds, when the source knows them (truth, FSVD); the speed loop is off otherwise.
     pub motor_omega: Option<Vector4<f64>>,
+}
+
+impl Feedback {
+    pub fn from_truth(t: &TruthState) -> Self {
+        Feedback {
+            p_n: Vector3::from(t.p_n_m),
+            v_n: Vector3::from(t.v_n_mps),
+            q_nb: from_wxyz(t.q_nb),
+            omega_b: Vector3::from(t.omega_b_radps),
+            motor_omega: Some(Vector4::from(t.motor_omega_radps)),
+        }
+    }
+
+    /// From a filter's estimate: rotor speeds only where the filter estimates them.
+    pub fn from_estimate(e: &Estimate) -> Self {
+        let omega = Vector3::from(e.omega_b_radps);
+        let motors = Vector4::from(e.motor_omega_radps);
+        Feedback {
+            p_n: Vector3::from(e.p_n_m),
+            v_n: Vector3::from(e.v_n_mps),
+            q_nb: from_wxyz(e.q_nb),
+            omega_b: if omega.iter().all(|w| w.is_finite()) {
+                omega
+            } else {
+                Vector3::zeros()
+            },
+            motor_omega: motors.iter().all(|w| w.is_finite()).then_some(motors),
+        }
+    }
 }
 
 pub struct FlightController {
@@ -87,9 +116,7 @@ impl FlightController {
         let kd = Vector3::new(gains.kd_xy, gains.kd_xy, gains.kd_z);
         let ki = Vector3::new(gains.ki_xy, gains.ki_xy, gains.ki_z);
         let limit = gains.integral_limit_mps2;
-        let integral_term = ki
-            .component_mul(&self.integral)
-            .map(|a| a.clamp(-limit, limit));
+        let integral_term = ki.component_mul(&self.integral).map(|a| a.clamp(-limit, limit));
         // Anti-windup: keep the stored integral at the clamp.
         for i in 0..3 {
             if ki[i] > 0.0 {
@@ -120,9 +147,9 @@ impl FlightController {
         let heading = Vector3::new(reference.yaw.cos(), reference.yaw.sin(), 0.0);
         let b2 = b3.cross(&heading).normalize();
         let b1 = b2.cross(&b3);
-        let q_des = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-            Matrix3::from_columns(&[b1, b2, b3]),
-        ));
+        let q_des = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+            b1, b2, b3,
+        ])));
 
         // Attitude loop → body-rate demand, with the heading rate fed forward.
         let e_att = log_map(&(fb.q_nb.inverse() * q_des));
@@ -131,8 +158,7 @@ impl FlightController {
             self.cfg.attitude.kp_roll_pitch,
             self.cfg.attitude.kp_yaw,
         );
-        let omega_des = k_att.component_mul(&e_att)
-            + c_nb.transpose() * Vector3::new(0.0, 0.0, reference.yaw_rate);
+        let omega_des = k_att.component_mul(&e_att) + c_nb.transpose() * Vector3::new(0.0, 0.0, reference.yaw_rate);
 
         // Rate loop → moments, cancelling gyroscopic and rotational-drag moments.
         let k_rate = Vector3::new(
@@ -173,9 +199,7 @@ impl FlightController {
             let omega_des = p.speed_for_thrust(thrust[i], v1);
             let mut u = p.steady_state_voltage(omega_des, thrust[i]);
             if let Some(measured) = fb.motor_omega {
-                let gain =
-                    p.armature_resistance * p.motor_inertia * self.cfg.motor_speed_gain_per_s
-                        / p.motor_flux;
+                let gain = p.armature_resistance * p.motor_inertia * self.cfg.motor_speed_gain_per_s / p.motor_flux;
                 u += gain * (omega_des - measured[i]);
             }
             voltage[i] = u.clamp(0.0, self.battery_v);

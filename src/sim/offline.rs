@@ -8,13 +8,13 @@ use super::trajectory::reference_flight_v1;
 use super::truth::TruthSimulator;
 use super::TICK_NS;
 use crate::config::{RunConfig, SensorsConfig, TrajectoryKind};
+use crate::filters::scheduler::TickScheduler;
+use crate::filters::{AidingSet, Filter, FilterContext};
 use crate::messages::topics::{self, AnyMessage};
-use crate::messages::{Message, MotorCommand, TruthState};
+use crate::messages::{Estimate, Innovation, MotorCommand, TruthState, STATUS_INITIALISING};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::gravity::normal_gravity;
-use crate::models::rotation::from_wxyz;
 use crate::sensors::*;
-use nalgebra::{Vector3, Vector4};
 use std::collections::{HashMap, VecDeque};
 
 /// Where an offline run's messages go.
@@ -30,31 +30,50 @@ pub struct Publisher {
 }
 
 impl Publisher {
-    pub fn publish<S: Sink, M: Message + Into<AnyMessage>>(
-        &mut self,
-        sink: &mut S,
-        topic: &str,
-        mut msg: M,
-        t_pub_ns: u64,
-    ) -> Result<(), S::Error> {
+    /// Stamps `msg` with its publication time and the topic's next sequence number.
+    pub fn stamp(&mut self, topic: &str, msg: &mut AnyMessage, t_pub_ns: u64) {
         let seq = self.seq.entry(topic.to_string()).or_insert(0);
         msg.set_publication(t_pub_ns, *seq);
         *seq += 1;
-        sink.publish(topic, msg.into())
     }
 }
 
-impl Feedback {
-    pub fn from_truth(t: &TruthState) -> Self {
-        let v3 = |a: [f64; 3]| Vector3::new(a[0], a[1], a[2]);
-        Feedback {
-            p_n: v3(t.p_n_m),
-            v_n: v3(t.v_n_mps),
-            q_nb: from_wxyz(t.q_nb),
-            omega_b: v3(t.omega_b_radps),
-            motor_omega: Some(Vector4::from_row_slice(&t.motor_omega_radps)),
+/// A filter with its scheduler and topics, as the offline run drives it.
+pub struct Estimator {
+    pub filter: Box<dyn Filter>,
+    scheduler: TickScheduler,
+    estimate_topic: String,
+    innovation_topic: String,
+    pub last_estimate: Option<Estimate>,
+    /// Thread CPU time of each tick's fusion, ns.
+    pub tick_cpu_ns: Vec<u64>,
+    records: Vec<Innovation>,
+}
+
+impl Estimator {
+    pub fn new(filter: Box<dyn Filter>) -> Self {
+        let name = filter.name();
+        Self {
+            estimate_topic: topics::estimate(name),
+            innovation_topic: topics::innovation(name),
+            filter,
+            scheduler: TickScheduler::default(),
+            last_estimate: None,
+            tick_cpu_ns: Vec::new(),
+            records: Vec::new(),
         }
     }
+}
+
+/// CPU time consumed by the calling thread, ns: parallel runs do not inflate it.
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the valid pointer we pass.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// The quadrotor's sensors, each at its own rate.
@@ -78,39 +97,27 @@ impl SensorSuite {
     }
 
     /// Samples every sensor due at the truth sample's time, in canonical rank order.
-    pub fn sample<S: Sink>(
-        &mut self,
-        truth: &TruthState,
-        publisher: &mut Publisher,
-        sink: &mut S,
-        t_pub: u64,
-    ) -> Result<(), S::Error> {
+    pub fn sample(&mut self, truth: &TruthState, out: &mut Vec<(&'static str, AnyMessage)>) {
         let t = truth.t_valid_ns;
         if is_due(t, self.imu.period_ns) {
             let (imu, error) = self.imu.sample(truth);
-            publisher.publish(sink, topics::IMU, imu, t_pub)?;
-            publisher.publish(sink, topics::TRUTH_IMU_ERROR, error, t_pub)?;
+            out.push((topics::IMU, imu.into()));
+            out.push((topics::TRUTH_IMU_ERROR, error.into()));
         }
         if is_due(t, self.motor_speed.period_ns) {
-            publisher.publish(
-                sink,
-                topics::MOTOR_SPEED,
-                self.motor_speed.sample(truth),
-                t_pub,
-            )?;
+            out.push((topics::MOTOR_SPEED, self.motor_speed.sample(truth).into()));
         }
         if is_due(t, self.baro.period_ns) {
             let (baro, error) = self.baro.sample(truth);
-            publisher.publish(sink, topics::BARO, baro, t_pub)?;
-            publisher.publish(sink, topics::TRUTH_BARO_ERROR, error, t_pub)?;
+            out.push((topics::BARO, baro.into()));
+            out.push((topics::TRUTH_BARO_ERROR, error.into()));
         }
         if is_due(t, self.mag.period_ns) {
-            publisher.publish(sink, topics::MAG, self.mag.sample(truth), t_pub)?;
+            out.push((topics::MAG, self.mag.sample(truth).into()));
         }
         if is_due(t, self.gps.period_ns) {
-            publisher.publish(sink, topics::GPS, self.gps.sample(truth), t_pub)?;
+            out.push((topics::GPS, self.gps.sample(truth).into()));
         }
-        Ok(())
     }
 }
 
@@ -123,14 +130,54 @@ pub struct OfflineRun {
     controller: FlightController,
     sensors: SensorSuite,
     publisher: Publisher,
+    pub estimators: Vec<Estimator>,
+    /// Index of the estimator the controller closes its loop on; truth when `None`.
+    feedback: Option<usize>,
     /// Commands not yet applied, oldest first; the front applies to the current tick.
     commands: VecDeque<MotorCommand>,
     last_truth: TruthState,
     tick: u64,
+    outbox: Vec<(&'static str, AnyMessage)>,
+}
+
+/// The filters' view of a run: the nominal models of its configuration.
+pub fn filter_context(cfg: &RunConfig, aiding: AidingSet) -> FilterContext {
+    let o = &cfg.scenario.origin;
+    let origin = Geodetic::from_degrees(o.lat_deg, o.lon_deg, o.height_m);
+    FilterContext {
+        frame: LocalFrame::new(origin),
+        gravity: normal_gravity(origin.lat_rad, origin.height_m),
+        sensors: cfg.sensors.clone(),
+        vehicle: cfg.vehicle.clone(),
+        actuator_noise_v: cfg.scenario.actuator_noise_v,
+        aiding,
+    }
 }
 
 impl OfflineRun {
+    /// The scenario alone: truth, controller on truth feedback, sensors.
     pub fn new(cfg: &RunConfig) -> Self {
+        let mut run = Self::build(cfg);
+        run.feedback = None;
+        run
+    }
+
+    /// The scenario with filters beside it. The controller takes its feedback from the filter
+    /// `cfg.controller.feedback` names, or from truth.
+    pub fn with_filters(cfg: &RunConfig, filters: Vec<Box<dyn Filter>>) -> Result<Self, String> {
+        let mut run = Self::build(cfg);
+        run.estimators = filters.into_iter().map(Estimator::new).collect();
+        let wanted = cfg.controller.feedback.as_str();
+        run.feedback = match wanted {
+            "truth" => None,
+            name => Some(run.estimators.iter().position(|e| e.filter.name() == name).ok_or_else(|| {
+                format!("controller feedback `{name}` is not among the running filters (add it to --filters, or use `truth`)")
+            })?),
+        };
+        Ok(run)
+    }
+
+    fn build(cfg: &RunConfig) -> Self {
         let o = &cfg.scenario.origin;
         let origin = Geodetic::from_degrees(o.lat_deg, o.lon_deg, o.height_m);
         let gravity = normal_gravity(origin.lat_rad, origin.height_m);
@@ -154,8 +201,69 @@ impl OfflineRun {
             truth,
             controller,
             publisher: Publisher::default(),
+            estimators: Vec::new(),
+            feedback: None,
             last_truth,
             tick: 0,
+            outbox: Vec::new(),
+        }
+    }
+
+    /// Stamps and publishes one message; sensor samples and commands also go to every filter.
+    fn publish<S: Sink>(
+        &mut self,
+        sink: &mut S,
+        topic: &'static str,
+        mut msg: AnyMessage,
+        t_pub: u64,
+    ) -> Result<(), S::Error> {
+        self.publisher.stamp(topic, &mut msg, t_pub);
+        if msg.sensor_rank().is_some() {
+            for e in &mut self.estimators {
+                if let Err(late) = e.scheduler.push(msg) {
+                    e.records.push(late);
+                }
+            }
+        }
+        sink.publish(topic, msg)
+    }
+
+    fn publish_owned<S: Sink>(
+        &mut self,
+        sink: &mut S,
+        topic: &str,
+        mut msg: AnyMessage,
+        t_pub: u64,
+    ) -> Result<(), S::Error> {
+        self.publisher.stamp(topic, &mut msg, t_pub);
+        sink.publish(topic, msg)
+    }
+
+    /// Each filter fuses everything valid up to t_k and publishes its innovations and estimate.
+    fn run_filters<S: Sink>(&mut self, sink: &mut S, t_k: u64) -> Result<(), S::Error> {
+        for i in 0..self.estimators.len() {
+            let e = &mut self.estimators[i];
+            let start = thread_cpu_ns();
+            let estimate = e.scheduler.tick(e.filter.as_mut(), t_k, &mut e.records);
+            e.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
+            e.last_estimate = Some(estimate);
+            let records = std::mem::take(&mut e.records);
+            let (innovation_topic, estimate_topic) = (e.innovation_topic.clone(), e.estimate_topic.clone());
+            for r in &records {
+                self.publish_owned(sink, &innovation_topic, (*r).into(), t_k)?;
+            }
+            self.publish_owned(sink, &estimate_topic, estimate.into(), t_k)?;
+            let mut records = records;
+            records.clear();
+            self.estimators[i].records = records;
+        }
+        Ok(())
+    }
+
+    fn feedback(&self) -> Feedback {
+        match self.feedback.and_then(|i| self.estimators[i].last_estimate) {
+            Some(e) if e.status != STATUS_INITIALISING => Feedback::from_estimate(&e),
+            _ => Feedback::from_truth(&self.last_truth),
         }
     }
 
@@ -177,31 +285,31 @@ impl OfflineRun {
         let t_k = self.tick * TICK_NS;
         if self.tick == 0 {
             let initial = self.commands[0];
-            self.publisher
-                .publish(sink, topics::MOTOR_COMMAND, initial, 0)?;
-            self.publisher
-                .publish(sink, topics::TRUTH_STATE, self.last_truth, 0)?;
+            self.publish(sink, topics::MOTOR_COMMAND, initial.into(), 0)?;
+            self.publish(sink, topics::TRUTH_STATE, self.last_truth.into(), 0)?;
         } else {
             let command = self
                 .commands
                 .pop_front()
                 .unwrap_or_else(|| self.controller.initial_command());
             for sample in self.truth.step_tick(&command.voltage_v) {
-                self.publisher
-                    .publish(sink, topics::TRUTH_STATE, sample, t_k)?;
+                self.publish(sink, topics::TRUTH_STATE, sample.into(), t_k)?;
                 self.last_truth = sample;
             }
         }
-        self.sensors
-            .sample(&self.last_truth, &mut self.publisher, sink, t_k)?;
+        let mut outbox = std::mem::take(&mut self.outbox);
+        self.sensors.sample(&self.last_truth, &mut outbox);
+        for (topic, msg) in outbox.drain(..) {
+            self.publish(sink, topic, msg, t_k)?;
+        }
+        self.outbox = outbox;
+        self.run_filters(sink, t_k)?;
         let reference = match self.cfg.scenario.trajectory {
             TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
         };
-        let command =
-            self.controller
-                .step(t_k, &reference, &Feedback::from_truth(&self.last_truth));
-        self.publisher
-            .publish(sink, topics::MOTOR_COMMAND, command, t_k)?;
+        let feedback = self.feedback();
+        let command = self.controller.step(t_k, &reference, &feedback);
+        self.publish(sink, topics::MOTOR_COMMAND, command.into(), t_k)?;
         self.commands.push_back(command);
         self.tick += 1;
         Ok(())

@@ -66,8 +66,7 @@ pub fn ground_contact(ground: &GroundConfig, arm: f64, s: &BodyState) -> (Extern
         }
         touching = true;
         let foot_vel_n = c_nb * (s.v_b + s.omega_b.cross(&r));
-        let normal_force =
-            (ground.stiffness_npm * foot_n.z + ground.damping_nspm * foot_vel_n.z).max(0.0);
+        let normal_force = (ground.stiffness_npm * foot_n.z + ground.damping_nspm * foot_vel_n.z).max(0.0);
         let mut tangential = -foot_vel_n.xy() * ground.friction_damping_nspm;
         let limit = ground.friction_coeff * normal_force;
         if tangential.norm() > limit {

@@ -1,0 +1,140 @@
+//! `fsvd montecarlo`: N seeded flights, every filter against truth, summary, CSV and plots.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use fsvd::config::RunConfig;
+use fsvd::eval::montecarlo::{run_monte_carlo, Case, MonteCarlo};
+use fsvd::eval::plots::write_plots;
+use fsvd::filters::{AidingSet, FILTER_NAMES};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct MonteCarloArgs {
+    /// Number of runs (seeds 1..=N).
+    #[arg(long, default_value_t = 200)]
+    runs: usize,
+    /// Parallel jobs (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Comma-separated filters (default: every filter the library has).
+    #[arg(long, value_delimiter = ',')]
+    filters: Option<Vec<String>>,
+    /// systematic | identical | actuator-noise
+    #[arg(long, default_value = "identical")]
+    case: Case,
+    /// thesis | full
+    #[arg(long, default_value = "thesis")]
+    aiding: AidingSet,
+    /// Built-in scenario name or scenario file.
+    #[arg(long, default_value = "reference-flight-v1")]
+    scenario: String,
+    /// Output folder (default logs/montecarlo-<case>-<aiding>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The dissertation's figures (ch. 5.3, Fig. 5.5, 5.8, 5.18; DESIGN §9).
+const DISSERTATION: &[(&str, &str, &str)] = &[
+    ("pos_err_mean_m", "≈ 1.4", "< 0.5"),
+    ("vel_err_mean_mps", "≈ 0.6", "< 0.1"),
+    ("quat_err_mean", "≥ 2× FSVD", "—"),
+    ("ba_err_mean_mps2", "≈ 0.04", "a few 1e-3"),
+];
+
+fn markdown(mc: &MonteCarlo) -> String {
+    let mut out = format!(
+        "# Monte Carlo: {} runs, case `{}`, aiding `{}`\n\nWindow {:?} s; wall time {:.1} s. Errors are means over runs and over the window; NEES medians over the window of the run-averaged NEES (3 is ideal; 95 % band for {} runs: [{:.2}, {:.2}]).\n\n",
+        mc.runs,
+        mc.case.name(),
+        mc.aiding.name(),
+        mc.window_s,
+        mc.wall_s,
+        mc.runs,
+        fsvd::eval::stats::nees_band(3.0, mc.runs.max(1)).0,
+        fsvd::eval::stats::nees_band(3.0, mc.runs.max(1)).1
+    );
+    let figures: Vec<_> = mc.filters.iter().map(|f| (f.name.clone(), mc.figures(f))).collect();
+    out.push_str("| figure |");
+    for (name, _) in &figures {
+        out.push_str(&format!(" {name} |"));
+    }
+    out.push_str(" dissertation INS/GPS | dissertation FSVD |\n|---|");
+    for _ in &figures {
+        out.push_str("---|");
+    }
+    out.push_str("---|---|\n");
+    let Some((_, first)) = figures.first() else {
+        return out;
+    };
+    for key in first.keys() {
+        out.push_str(&format!("| `{key}` |"));
+        for (_, f) in &figures {
+            out.push_str(&format!(" {:.4} |", f[key]));
+        }
+        let (ins, fsvd) = DISSERTATION
+            .iter()
+            .find(|(k, _, _)| k == key)
+            .map(|(_, a, b)| (*a, *b))
+            .unwrap_or(("", ""));
+        out.push_str(&format!(" {ins} | {fsvd} |\n"));
+    }
+    out
+}
+
+pub fn run(args: MonteCarloArgs) -> Result<()> {
+    anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
+    let base = RunConfig::resolve(&args.scenario)?;
+    let filters: Vec<String> = args
+        .filters
+        .unwrap_or_else(|| FILTER_NAMES.iter().map(|s| s.to_string()).collect());
+    for f in &filters {
+        anyhow::ensure!(
+            FILTER_NAMES.contains(&f.as_str()),
+            "unknown filter `{f}` (known: {})",
+            FILTER_NAMES.join(", ")
+        );
+    }
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let out = args
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("logs/montecarlo-{}-{}", args.case.name(), args.aiding.name())));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create output folder {}", out.display()))?;
+
+    let bar = ProgressBar::new(args.runs as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} runs  {elapsed} elapsed, ~{eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("montecarlo {} {}", args.case.name(), args.aiding.name()));
+    let mc = run_monte_carlo(&base, args.case, args.aiding, &filters, args.runs, jobs, &|| bar.inc(1))
+        .map_err(anyhow::Error::msg)?;
+    bar.finish_and_clear();
+
+    let summary = markdown(&mc);
+    std::fs::write(out.join("summary.md"), &summary)
+        .with_context(|| format!("cannot write {}/summary.md", out.display()))?;
+    std::fs::write(out.join("mean_curves.csv"), mc.to_csv())
+        .with_context(|| format!("cannot write {}/mean_curves.csv", out.display()))?;
+    let json = mc.to_json();
+    std::fs::write(out.join("summary.json"), json.to_string())
+        .with_context(|| format!("cannot write {}/summary.json", out.display()))?;
+    let plots = write_plots(&mc, &out).map_err(anyhow::Error::msg)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        println!("{summary}");
+        eprintln!(
+            "wrote {}/summary.md, mean_curves.csv, summary.json and {} plots",
+            out.display(),
+            plots.len()
+        );
+    }
+    Ok(())
+}

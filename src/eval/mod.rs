@@ -1,0 +1,104 @@
+//! Evaluation (DESIGN §9): errors against truth per time step in the n frame, NEES per 3-D
+//! block, statistics over runs and over the window. Monte Carlo and `fsvd eval` share it.
+
+pub mod montecarlo;
+pub mod plots;
+pub mod stats;
+
+use crate::messages::{Estimate, TruthImuError, TruthState};
+use crate::models::rotation::{from_wxyz, log_map};
+use nalgebra::{Matrix3, Vector3, Vector4};
+
+/// One filter's errors at one time step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepErrors {
+    pub pos_m: f64,
+    pub vel_mps: f64,
+    pub att_deg: f64,
+    /// ‖q − q̂‖ with both quaternions taken with w ≥ 0 (eq. 5.4).
+    pub quat: f64,
+    pub ba_mps2: f64,
+    pub bw_radps: f64,
+    pub nees_pos: f64,
+    pub nees_vel: f64,
+    pub nees_att: f64,
+    /// The filter's own σ of the same norms: √trace of the block.
+    pub sigma_pos_m: f64,
+    pub sigma_vel_mps: f64,
+    pub sigma_att_deg: f64,
+    pub sigma_ba_mps2: f64,
+    pub sigma_bw_radps: f64,
+}
+
+/// A metric's name and accessor.
+pub type Metric = (&'static str, fn(&StepErrors) -> f64);
+
+/// Names and accessors of every metric, for CSV columns and aggregation.
+pub const METRICS: [Metric; 14] = [
+    ("pos_err_m", |e| e.pos_m),
+    ("vel_err_mps", |e| e.vel_mps),
+    ("att_err_deg", |e| e.att_deg),
+    ("quat_err", |e| e.quat),
+    ("ba_err_mps2", |e| e.ba_mps2),
+    ("bw_err_radps", |e| e.bw_radps),
+    ("nees_pos", |e| e.nees_pos),
+    ("nees_vel", |e| e.nees_vel),
+    ("nees_att", |e| e.nees_att),
+    ("sigma_pos_m", |e| e.sigma_pos_m),
+    ("sigma_vel_mps", |e| e.sigma_vel_mps),
+    ("sigma_att_deg", |e| e.sigma_att_deg),
+    ("sigma_ba_mps2", |e| e.sigma_ba_mps2),
+    ("sigma_bw_radps", |e| e.sigma_bw_radps),
+];
+
+fn sym(u: &[f64; 6]) -> Matrix3<f64> {
+    Matrix3::new(u[0], u[1], u[2], u[1], u[3], u[4], u[2], u[4], u[5])
+}
+
+/// e ᵀ P⁻¹ e; NaN when P is not positive definite.
+pub fn nees(e: &Vector3<f64>, p: &Matrix3<f64>) -> f64 {
+    match p.cholesky() {
+        Some(c) => e.dot(&c.solve(e)),
+        None => f64::NAN,
+    }
+}
+
+fn wxyz_positive(q: [f64; 4]) -> Vector4<f64> {
+    let s = if q[0] < 0.0 { -1.0 } else { 1.0 };
+    Vector4::new(q[0], q[1], q[2], q[3]) * s
+}
+
+/// The errors of `est` against the truth valid at the same time.
+pub fn step_errors(est: &Estimate, truth: &TruthState, imu_error: Option<&TruthImuError>) -> StepErrors {
+    let dp = Vector3::from(truth.p_n_m) - Vector3::from(est.p_n_m);
+    let dv = Vector3::from(truth.v_n_mps) - Vector3::from(est.v_n_mps);
+    let q_true = from_wxyz(truth.q_nb);
+    let q_est = from_wxyz(est.q_nb);
+    // Body-side attitude error δθ = Log(q̂⁻¹ ⊗ q), the convention of the published covariance.
+    let dtheta = log_map(&(q_est.inverse() * q_true));
+    let (p_pos, p_vel, p_att) = (sym(&est.cov_p_n), sym(&est.cov_v_n), sym(&est.cov_att));
+    let (ba, bw) = match imu_error {
+        Some(t) => (
+            (Vector3::from(t.accel_bias_b_mps2) - Vector3::from(est.accel_bias_b_mps2)).norm(),
+            (Vector3::from(t.gyro_bias_b_radps) - Vector3::from(est.gyro_bias_b_radps)).norm(),
+        ),
+        None => (f64::NAN, f64::NAN),
+    };
+    let sum3 = |v: [f64; 3]| (v[0] + v[1] + v[2]).sqrt();
+    StepErrors {
+        pos_m: dp.norm(),
+        vel_mps: dv.norm(),
+        att_deg: dtheta.norm().to_degrees(),
+        quat: (wxyz_positive(truth.q_nb) - wxyz_positive(est.q_nb)).norm(),
+        ba_mps2: ba,
+        bw_radps: bw,
+        nees_pos: nees(&dp, &p_pos),
+        nees_vel: nees(&dv, &p_vel),
+        nees_att: nees(&dtheta, &p_att),
+        sigma_pos_m: p_pos.trace().sqrt(),
+        sigma_vel_mps: p_vel.trace().sqrt(),
+        sigma_att_deg: p_att.trace().sqrt().to_degrees(),
+        sigma_ba_mps2: sum3(est.var_accel_bias),
+        sigma_bw_radps: sum3(est.var_gyro_bias),
+    }
+}

@@ -1,0 +1,370 @@
+//! Monte Carlo (DESIGN §9, ch. 5.3): N seeded flights of the scenario, every filter evaluated
+//! against truth at every tick, errors and NEES averaged over runs. Runs execute in parallel,
+//! but their results are summed in run order, so the figures do not depend on `--jobs`.
+
+use super::stats::{mean, median, nees_band, percentile};
+use super::{step_errors, StepErrors, METRICS};
+use crate::config::RunConfig;
+use crate::filters::{make_filter, AidingSet};
+use crate::messages::topics::{self, AnyMessage};
+use crate::messages::{TruthImuError, TruthState};
+use crate::sim::offline::{filter_context, OfflineRun, Sink};
+use crate::sim::TICK_NS;
+use std::collections::BTreeMap;
+use std::convert::Infallible;
+
+/// Which randomness the truth has (the filters always keep their nominal R, Q and P0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Case {
+    /// Every random source zeroed (ch. 5.3.1): model, integrator and filter must agree.
+    Systematic,
+    /// Filter and truth parameters equal, σ_U = 0: the reproduction.
+    Identical,
+    /// As identical, with σ_U = 10 mV on every motor, known to the filters.
+    ActuatorNoise,
+}
+
+impl std::str::FromStr for Case {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "systematic" => Ok(Self::Systematic),
+            "identical" => Ok(Self::Identical),
+            "actuator-noise" => Ok(Self::ActuatorNoise),
+            other => Err(format!(
+                "unknown case `{other}` (systematic, identical, actuator-noise)"
+            )),
+        }
+    }
+}
+
+impl Case {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Systematic => "systematic",
+            Self::Identical => "identical",
+            Self::ActuatorNoise => "actuator-noise",
+        }
+    }
+
+    /// The truth's configuration for run `seed` and the filters' nominal one.
+    pub fn configure(&self, base: &RunConfig, seed: u64) -> (RunConfig, RunConfig) {
+        let mut nominal = base.clone();
+        nominal.scenario.seed = seed;
+        if *self == Self::ActuatorNoise {
+            nominal.scenario.actuator_noise_v = 0.010;
+        }
+        let mut truth = nominal.clone();
+        if *self == Self::Systematic {
+            let s = &mut truth.sensors;
+            for axis in [&mut s.imu.accel, &mut s.imu.gyro] {
+                axis.noise = 0.0;
+                axis.initial_bias_sigma = 0.0;
+                axis.drift_density = 0.0;
+            }
+            s.baro.noise_pa = 0.0;
+            s.baro.offset_sigma_pa = 0.0;
+            s.mag.noise = 0.0;
+            s.gps.horizontal_sigma_m = 0.0;
+            s.gps.vertical_sigma_m = 0.0;
+            s.gps.velocity_sigma_mps = 0.0;
+            s.motor_speed.noise_radps = 0.0;
+            s.odometer.noise_mps = 0.0;
+            truth.scenario.actuator_noise_v = 0.0;
+        }
+        (truth, nominal)
+    }
+}
+
+/// Collects each filter's errors at every tick.
+struct EvalSink {
+    /// `/estimate/<filter>` per filter, in the order of the results.
+    estimate_topics: Vec<String>,
+    truth: Option<TruthState>,
+    imu_error: Option<TruthImuError>,
+    errors: Vec<Vec<StepErrors>>,
+}
+
+impl Sink for EvalSink {
+    type Error = Infallible;
+    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Infallible> {
+        match message {
+            AnyMessage::TruthState(t) => self.truth = Some(t),
+            AnyMessage::TruthImuError(e) => self.imu_error = Some(e),
+            AnyMessage::Estimate(e) => {
+                let filter = self.estimate_topics.iter().position(|t| t == topic);
+                if let (Some(i), Some(t)) = (filter, self.truth.filter(|t| t.t_valid_ns == e.t_valid_ns)) {
+                    let imu = self.imu_error.filter(|x| x.t_valid_ns == e.t_valid_ns);
+                    self.errors[i].push(step_errors(&e, &t, imu.as_ref()));
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// One run's per-tick errors and per-tick filter CPU times, per filter.
+pub struct RunResult {
+    pub errors: Vec<Vec<StepErrors>>,
+    pub tick_cpu_ns: Vec<Vec<u64>>,
+}
+
+/// Runs one seeded flight with the filters beside it.
+pub fn run_one(
+    base: &RunConfig,
+    case: Case,
+    aiding: AidingSet,
+    filters: &[String],
+    seed: u64,
+) -> Result<RunResult, String> {
+    let (truth_cfg, nominal) = case.configure(base, seed);
+    let ctx = filter_context(&nominal, aiding);
+    let built = filters
+        .iter()
+        .map(|f| make_filter(f, &ctx))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
+    let mut sink = EvalSink {
+        estimate_topics: filters.iter().map(|f| topics::estimate(f)).collect(),
+        truth: None,
+        imu_error: None,
+        errors: vec![Vec::new(); filters.len()],
+    };
+    let Ok(()) = run.run(&mut sink);
+    Ok(RunResult {
+        errors: sink.errors,
+        tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
+    })
+}
+
+/// Sums over runs, per filter and tick.
+pub struct FilterAggregate {
+    pub name: String,
+    /// Per tick, per metric: sum over runs of finite values, and their count.
+    sums: Vec<[f64; METRICS.len()]>,
+    counts: Vec<[u32; METRICS.len()]>,
+    /// Per run: the window mean of the position error.
+    pub run_window_pos_m: Vec<f64>,
+    pub tick_cpu_ns: Vec<u64>,
+}
+
+impl FilterAggregate {
+    /// Mean over runs of metric `m` at every tick.
+    pub fn mean_curve(&self, m: usize) -> Vec<f64> {
+        self.sums
+            .iter()
+            .zip(&self.counts)
+            .map(|(s, c)| if c[m] > 0 { s[m] / c[m] as f64 } else { f64::NAN })
+            .collect()
+    }
+}
+
+pub struct MonteCarlo {
+    pub case: Case,
+    pub aiding: AidingSet,
+    pub runs: usize,
+    pub window_s: [f64; 2],
+    pub t_s: Vec<f64>,
+    pub filters: Vec<FilterAggregate>,
+    pub wall_s: f64,
+}
+
+impl MonteCarlo {
+    pub fn new(base: &RunConfig, case: Case, aiding: AidingSet, filters: &[String], runs: usize) -> Self {
+        let ticks = base.scenario.ticks() as usize + 1;
+        Self {
+            case,
+            aiding,
+            runs: 0,
+            window_s: base.scenario.evaluation_window_s,
+            t_s: (0..ticks).map(|k| (k as u64 * TICK_NS) as f64 * 1e-9).collect(),
+            filters: filters
+                .iter()
+                .map(|name| FilterAggregate {
+                    name: name.clone(),
+                    sums: vec![[0.0; METRICS.len()]; ticks],
+                    counts: vec![[0; METRICS.len()]; ticks],
+                    run_window_pos_m: Vec::with_capacity(runs),
+                    tick_cpu_ns: Vec::new(),
+                })
+                .collect(),
+            wall_s: 0.0,
+        }
+    }
+
+    fn in_window(&self, k: usize) -> bool {
+        let t = self.t_s[k];
+        t >= self.window_s[0] - 1e-9 && t <= self.window_s[1] + 1e-9
+    }
+
+    /// Adds one run; runs must be added in seed order for bit-reproducible sums.
+    pub fn add(&mut self, result: RunResult) {
+        self.runs += 1;
+        for (f, (errors, cpu)) in result.errors.into_iter().zip(result.tick_cpu_ns).enumerate() {
+            let mut window = Vec::new();
+            for (k, e) in errors.iter().enumerate().take(self.t_s.len()) {
+                if self.in_window(k) {
+                    window.push(e.pos_m);
+                }
+                let agg = &mut self.filters[f];
+                for (m, (_, get)) in METRICS.iter().enumerate() {
+                    let v = get(e);
+                    if v.is_finite() {
+                        agg.sums[k][m] += v;
+                        agg.counts[k][m] += 1;
+                    }
+                }
+            }
+            let agg = &mut self.filters[f];
+            agg.run_window_pos_m.push(mean(&window));
+            agg.tick_cpu_ns.extend(cpu);
+        }
+    }
+
+    fn window_values(&self, curve: &[f64]) -> Vec<f64> {
+        curve
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| self.in_window(*k))
+            .map(|(_, v)| *v)
+            .collect()
+    }
+
+    /// The figures of one filter, as the JSON summary names them.
+    pub fn figures(&self, f: &FilterAggregate) -> BTreeMap<&'static str, f64> {
+        let metric = |name: &str| METRICS.iter().position(|(n, _)| *n == name).unwrap_or(0);
+        let window_mean = |name: &str| mean(&self.window_values(&f.mean_curve(metric(name))));
+        let (lo, hi) = nees_band(3.0, self.runs.max(1));
+        let nees = |name: &str| {
+            let w = self.window_values(&f.mean_curve(metric(name)));
+            let inside = w.iter().filter(|v| (lo..=hi).contains(*v)).count();
+            (median(&w), inside as f64 / w.len().max(1) as f64)
+        };
+        let (np, npf) = nees("nees_pos");
+        let (nv, nvf) = nees("nees_vel");
+        let (na, naf) = nees("nees_att");
+        let cpu_us: Vec<f64> = f.tick_cpu_ns.iter().map(|&n| n as f64 * 1e-3).collect();
+        let run_means: Vec<f64> = f.run_window_pos_m.iter().copied().filter(|v| v.is_finite()).collect();
+        BTreeMap::from([
+            ("pos_err_mean_m", window_mean("pos_err_m")),
+            ("vel_err_mean_mps", window_mean("vel_err_mps")),
+            ("att_err_mean_deg", window_mean("att_err_deg")),
+            ("quat_err_mean", window_mean("quat_err")),
+            ("ba_err_mean_mps2", window_mean("ba_err_mps2")),
+            ("bw_err_mean_radps", window_mean("bw_err_radps")),
+            ("pos_err_run_min_m", run_means.iter().copied().fold(f64::NAN, f64::min)),
+            ("pos_err_run_max_m", run_means.iter().copied().fold(f64::NAN, f64::max)),
+            ("nees_pos_median", np),
+            ("nees_vel_median", nv),
+            ("nees_att_median", na),
+            ("nees_pos_frac_in_95", npf),
+            ("nees_vel_frac_in_95", nvf),
+            ("nees_att_frac_in_95", naf),
+            ("tick_us_median", median(&cpu_us)),
+            ("tick_us_p99", percentile(&cpu_us, 99.0)),
+        ])
+    }
+
+    /// The one-line JSON object of `fsvd montecarlo --json`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let filters: serde_json::Map<String, serde_json::Value> = self
+            .filters
+            .iter()
+            .map(|f| (f.name.clone(), serde_json::json!(self.figures(f))))
+            .collect();
+        serde_json::json!({
+            "case": self.case.name(),
+            "aiding": self.aiding.name(),
+            "runs": self.runs,
+            "window_s": self.window_s,
+            "wall_s": self.wall_s,
+            "nees_band_95": nees_band(3.0, self.runs.max(1)),
+            "filters": filters,
+        })
+    }
+
+    /// Per-tick mean curves: one row per tick, columns per filter and metric.
+    pub fn to_csv(&self) -> String {
+        let mut out = String::from("t_s");
+        for f in &self.filters {
+            for (m, _) in METRICS.iter() {
+                out.push_str(&format!(",{}.{m}", f.name));
+            }
+        }
+        out.push('\n');
+        let curves: Vec<Vec<Vec<f64>>> = self
+            .filters
+            .iter()
+            .map(|f| (0..METRICS.len()).map(|m| f.mean_curve(m)).collect())
+            .collect();
+        for (k, t) in self.t_s.iter().enumerate() {
+            out.push_str(&format!("{t:.2}"));
+            for c in &curves {
+                for m in c {
+                    out.push_str(&format!(",{}", m[k]));
+                }
+            }
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// Runs `runs` flights (seeds 1..=runs) on `jobs` threads; `progress` is called once per
+/// finished run. Results are added in seed order.
+pub fn run_monte_carlo(
+    base: &RunConfig,
+    case: Case,
+    aiding: AidingSet,
+    filters: &[String],
+    runs: usize,
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<MonteCarlo, String> {
+    let started = std::time::Instant::now();
+    let mut mc = MonteCarlo::new(base, case, aiding, filters, runs);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RunResult, String>)>();
+    let mut failure = None;
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1).min(runs.max(1)) {
+            let tx = tx.clone();
+            let next = &next;
+            scope.spawn(move || loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= runs {
+                    break;
+                }
+                let result = run_one(base, case, aiding, filters, i as u64 + 1);
+                if tx.send((i, result)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        let mut pending: BTreeMap<usize, RunResult> = BTreeMap::new();
+        let mut next_to_add = 0;
+        for (i, result) in rx {
+            progress();
+            match result {
+                Ok(r) => {
+                    pending.insert(i, r);
+                }
+                Err(e) => {
+                    failure.get_or_insert(format!("run {}: {e}", i + 1));
+                    next.store(runs, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+            while let Some(r) = pending.remove(&next_to_add) {
+                mc.add(r);
+                next_to_add += 1;
+            }
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    mc.wall_s = started.elapsed().as_secs_f64();
+    Ok(mc)
+}

@@ -1,0 +1,224 @@
+//! PNG plots in the style of the dissertation's figures: a metric against time, the mean over
+//! runs per filter (solid) with the filters' own σ (dashed). Text is drawn with the DejaVu
+//! font compiled into the binary, so no system font is needed.
+
+use super::montecarlo::MonteCarlo;
+use super::METRICS;
+use plotters::prelude::*;
+use std::path::Path;
+
+const COLOURS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is valid; if registration failed anyway, plots would lack text.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+    });
+}
+
+/// One figure: (file stem, title, y label, metric, σ metric).
+const FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
+    (
+        "position_error",
+        "Spherical position error (cf. Fig. 5.5)",
+        "|dp| [m]",
+        "pos_err_m",
+        Some("sigma_pos_m"),
+    ),
+    (
+        "velocity_error",
+        "Spherical velocity error (cf. Fig. 5.8)",
+        "|dv| [m/s]",
+        "vel_err_mps",
+        Some("sigma_vel_mps"),
+    ),
+    (
+        "quaternion_error",
+        "Quaternion error (cf. Fig. 5.11)",
+        "|dq|",
+        "quat_err",
+        None,
+    ),
+    (
+        "attitude_error",
+        "Attitude error angle (cf. Fig. 5.14)",
+        "angle [deg]",
+        "att_err_deg",
+        Some("sigma_att_deg"),
+    ),
+    (
+        "accel_bias_error",
+        "Accelerometer bias error (cf. Fig. 5.18)",
+        "|dba| [m/s^2]",
+        "ba_err_mps2",
+        Some("sigma_ba_mps2"),
+    ),
+    (
+        "gyro_bias_error",
+        "Gyroscope bias error",
+        "|dbw| [rad/s]",
+        "bw_err_radps",
+        Some("sigma_bw_radps"),
+    ),
+    (
+        "nees_position",
+        "Position NEES, mean over runs (3 ideal)",
+        "NEES",
+        "nees_pos",
+        None,
+    ),
+    (
+        "nees_velocity",
+        "Velocity NEES, mean over runs (3 ideal)",
+        "NEES",
+        "nees_vel",
+        None,
+    ),
+    (
+        "nees_attitude",
+        "Attitude NEES, mean over runs (3 ideal)",
+        "NEES",
+        "nees_att",
+        None,
+    ),
+];
+
+/// Writes every figure as `<dir>/<stem>.png`; returns the files written.
+pub fn write_plots(mc: &MonteCarlo, dir: &Path) -> Result<Vec<std::path::PathBuf>, String> {
+    register_font();
+    let metric = |name: &str| METRICS.iter().position(|(n, _)| *n == name);
+    let mut files = Vec::new();
+    for (stem, title, ylabel, name, sigma) in FIGURES {
+        let Some(m) = metric(name) else { continue };
+        let path = dir.join(format!("{stem}.png"));
+        let curves: Vec<(String, Vec<f64>, Option<Vec<f64>>)> = mc
+            .filters
+            .iter()
+            .map(|f| {
+                (
+                    f.name.clone(),
+                    f.mean_curve(m),
+                    sigma.and_then(metric).map(|s| f.mean_curve(s)),
+                )
+            })
+            .collect();
+        let nees_band = name
+            .starts_with("nees")
+            .then(|| super::stats::nees_band(3.0, mc.runs.max(1)));
+        draw(
+            &path,
+            &format!(
+                "{title} — {} runs, {} case, {} aiding",
+                mc.runs,
+                mc.case.name(),
+                mc.aiding.name()
+            ),
+            ylabel,
+            &mc.t_s,
+            &curves,
+            nees_band,
+            mc.window_s,
+        )
+        .map_err(|e| format!("plot {}: {e}", path.display()))?;
+        files.push(path);
+    }
+    Ok(files)
+}
+
+type Curve = (String, Vec<f64>, Option<Vec<f64>>);
+
+fn draw(
+    path: &Path,
+    title: &str,
+    ylabel: &str,
+    t: &[f64],
+    curves: &[Curve],
+    band: Option<(f64, f64)>,
+    window: [f64; 2],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    // Scale to what the window shows, so the take-off transient does not flatten the curves.
+    let in_window = |k: usize| t[k] >= window[0];
+    let mut y_max: f64 = 0.0;
+    for (_, mean, sigma) in curves {
+        for (k, v) in mean.iter().enumerate() {
+            if in_window(k) && v.is_finite() {
+                y_max = y_max.max(*v);
+            }
+        }
+        if let Some(s) = sigma {
+            for (k, v) in s.iter().enumerate() {
+                if in_window(k) && v.is_finite() {
+                    y_max = y_max.max(*v);
+                }
+            }
+        }
+    }
+    if let Some((_, hi)) = band {
+        y_max = y_max.max(hi);
+    }
+    let y_max = if y_max > 0.0 { y_max * 1.15 } else { 1.0 };
+    let t_end = t.last().copied().unwrap_or(1.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_end, 0.0..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc(ylabel)
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    if let Some((lo, hi)) = band {
+        for level in [lo, hi] {
+            chart.draw_series(LineSeries::new([(0.0, level), (t_end, level)], BLACK.mix(0.4)))?;
+        }
+    }
+    for (i, (name, mean, sigma)) in curves.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let points = t
+            .iter()
+            .zip(mean)
+            .filter(|(_, v)| v.is_finite())
+            .map(|(t, v)| (*t, v.min(y_max)));
+        chart
+            .draw_series(LineSeries::new(points, colour.stroke_width(2)))?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+        if let Some(s) = sigma {
+            let points: Vec<(f64, f64)> = t
+                .iter()
+                .zip(s)
+                .filter(|(_, v)| v.is_finite())
+                .map(|(t, v)| (*t, v.min(y_max)))
+                .collect();
+            // Dashed: every other 0.5 s segment.
+            for seg in points.chunks(50).step_by(2) {
+                chart.draw_series(LineSeries::new(seg.iter().copied(), colour.mix(0.7)))?;
+            }
+            chart
+                .draw_series(std::iter::once(PathElement::new(Vec::<(f64, f64)>::new(), colour)))?
+                .label(format!("{name} own σ (dashed)"))
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 8, y), (x + 12, y), (x + 20, y)], colour.mix(0.7))
+                });
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

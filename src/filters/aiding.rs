@@ -1,0 +1,302 @@
+//! Measurement models both filters share, so that a comparison differs only in the filter:
+//! GPS to local NED, barometer calibration and height, accelerometer levelling, and the
+//! magnetometer as heading (eq. 4.35–4.38) or as a vector.
+
+use super::ekf::{Block, Measurement};
+use crate::config::SensorsConfig;
+use crate::messages::{topics::SensorRank, Baro, Gps, Mag};
+use crate::models::atmosphere::{isa_height, isa_pressure, isa_pressure_gradient};
+use crate::models::geodesy::{Geodetic, LocalFrame};
+use crate::models::rotation::dcm_nb;
+use crate::sensors::magnetic_field_n;
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// A GPS fix in the local NED frame, with the per-axis standard deviations it claims (the
+/// configured values where it claims none).
+pub fn gps_position_n(frame: &LocalFrame, gps: &Gps, cfg: &SensorsConfig) -> (Vector3<f64>, Vector3<f64>) {
+    let p = frame.to_ned(&Geodetic::from_degrees(gps.lat_deg, gps.lon_deg, gps.height_m));
+    let or = |v: f64, d: f64| if v.is_finite() && v > 0.0 { v } else { d };
+    let h = or(gps.std_horizontal_m, cfg.gps.horizontal_sigma_m);
+    let v = or(gps.std_vertical_m, cfg.gps.vertical_sigma_m);
+    (p, Vector3::new(h, h, v))
+}
+
+pub fn gps_velocity_sigma(gps: &Gps, cfg: &SensorsConfig) -> f64 {
+    if gps.std_velocity_mps.is_finite() && gps.std_velocity_mps > 0.0 {
+        gps.std_velocity_mps
+    } else {
+        cfg.gps.velocity_sigma_mps
+    }
+}
+
+/// The barometer calibrated on the ground against the known start height (ch. 4.4.2): while
+/// the vehicle stands at the origin, the offset is the running mean of (p − ISA(h₀)).
+#[derive(Debug, Clone)]
+pub struct BaroCalibration {
+    origin_height_m: f64,
+    sum_pa: f64,
+    count: u64,
+    frozen: bool,
+}
+
+impl BaroCalibration {
+    pub fn new(origin_height_m: f64) -> Self {
+        Self {
+            origin_height_m,
+            sum_pa: 0.0,
+            count: 0,
+            frozen: false,
+        }
+    }
+
+    /// Adds a sample while on the ground at the origin; after the first take-off it is frozen.
+    pub fn observe(&mut self, baro: &Baro, landed: bool) {
+        if !landed {
+            self.frozen = true;
+        }
+        if !self.frozen && baro.pressure_pa.is_finite() {
+            self.sum_pa += baro.pressure_pa - isa_pressure(self.origin_height_m);
+            self.count += 1;
+        }
+    }
+
+    pub fn offset_pa(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum_pa / self.count as f64)
+    }
+
+    /// NED down position from a pressure, and its standard deviation.
+    pub fn down_m(&self, baro: &Baro, noise_pa: f64) -> Option<(f64, f64)> {
+        let offset = self.offset_pa()?;
+        let height = isa_height(baro.pressure_pa - offset);
+        let sigma = noise_pa / -isa_pressure_gradient(height);
+        Some((self.origin_height_m - height, sigma))
+    }
+}
+
+/// Roll and pitch from a specific force at rest: the accelerometer sees −g along body z.
+pub fn level(accel_b: &Vector3<f64>) -> (f64, f64) {
+    let roll = (-accel_b.y).atan2(-accel_b.z);
+    let pitch = accel_b.x.atan2((accel_b.y * accel_b.y + accel_b.z * accel_b.z).sqrt());
+    (roll, pitch)
+}
+
+/// The reference field in NED, normalised (the same model the emulator uses; a real system
+/// would take it from a geomagnetic model at the origin).
+pub fn field_n(cfg: &SensorsConfig) -> Vector3<f64> {
+    magnetic_field_n(cfg.mag.declination_deg, cfg.mag.inclination_deg)
+}
+
+/// Heading of a body-frame field at a given roll and pitch, rad.
+pub fn mag_heading(field_b: &Vector3<f64>, roll: f64, pitch: f64, declination_rad: f64) -> f64 {
+    let tilt = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+    let h = tilt * field_b;
+    declination_rad - h.y.atan2(h.x)
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+}
+
+/// The magnetometer as a heading measurement (eq. 4.35–4.38): the measured field is rotated
+/// into NED by the estimated attitude and the direction of its horizontal part is the
+/// observation; the reference field's direction is its prediction.
+///
+/// The measured heading depends on the estimated tilt too (the field dips 65°, so a tilt
+/// error moves vertical field into the horizontal plane), and that error is not white: it is
+/// the levelling error, tied to the accelerometer bias. H therefore carries the heading's full
+/// sensitivity to δθ, tilt included, found by central differences of the heading function;
+/// with H on yaw alone the filter takes the tilt leak for noise, averages it away and becomes
+/// overconfident (run-averaged attitude NEES ≈ 58 measured with that choice).
+pub fn mag_heading_measurement(
+    n: usize,
+    att: Block,
+    q_nb: &UnitQuaternion<f64>,
+    mag: &Mag,
+    cfg: &SensorsConfig,
+) -> Measurement {
+    let field = field_n(cfg);
+    let heading_in = |q: &UnitQuaternion<f64>, field_b: &Vector3<f64>| {
+        let m = q * field_b;
+        m.y.atan2(m.x)
+    };
+    let linearise_at = q_nb;
+    let measured = heading_in(q_nb, &Vector3::from(mag.field_b));
+    let predicted = field.y.atan2(field.x);
+    // The heading an estimate q₀ would measure if the truth were q₀ ⊗ Exp(δθ).
+    let synthetic = |dtheta: &Vector3<f64>| {
+        let q = UnitQuaternion::from_quaternion(linearise_at.quaternion() * crate::models::rotation::exp_map(dtheta));
+        heading_in(linearise_at, &(q.inverse() * field))
+    };
+    let eps = 1e-6;
+    let mut h = DMatrix::zeros(1, n);
+    for j in 0..3 {
+        let mut d = Vector3::zeros();
+        d[j] = eps;
+        h[(0, att.start + j)] = wrap(synthetic(&d) - synthetic(&-d)) / (2.0 * eps);
+    }
+    let sigma = cfg.mag.noise / field.xy().norm();
+    Measurement {
+        source: SensorRank::Mag as u32,
+        sample_seq: mag.seq,
+        t_valid_ns: mag.t_valid_ns,
+        observation: DVector::from_element(1, measured),
+        innovation: DVector::from_element(1, wrap(measured - predicted)),
+        h,
+        r: DMatrix::from_element(1, 1, sigma * sigma),
+    }
+}
+
+/// The magnetometer as a normalised 3-D vector: h = C_bn B_n, ∂h/∂δθ = [ĥ]× for the body-side
+/// attitude error.
+pub fn mag_vector_measurement(
+    n: usize,
+    att: Block,
+    q_nb: &UnitQuaternion<f64>,
+    mag: &Mag,
+    cfg: &SensorsConfig,
+) -> Measurement {
+    let predicted = dcm_nb(q_nb.quaternion()).transpose() * field_n(cfg);
+    let measured = Vector3::from(mag.field_b);
+    let mut h = DMatrix::zeros(3, n);
+    h.view_mut((0, att.start), (3, 3)).copy_from(&skew(&predicted));
+    Measurement {
+        source: SensorRank::Mag as u32,
+        sample_seq: mag.seq,
+        t_valid_ns: mag.t_valid_ns,
+        observation: DVector::from_column_slice(measured.as_slice()),
+        innovation: DVector::from_column_slice((measured - predicted).as_slice()),
+        h,
+        r: DMatrix::identity(3, 3) * cfg.mag.noise.powi(2),
+    }
+}
+
+/// Levelled attitude from a specific force and a magnetometer sample.
+pub fn initial_attitude(accel_b: &Vector3<f64>, mag_b: &Vector3<f64>, cfg: &SensorsConfig) -> UnitQuaternion<f64> {
+    let (roll, pitch) = level(accel_b);
+    let yaw = mag_heading(mag_b, roll, pitch, cfg.mag.declination_deg.to_radians());
+    UnitQuaternion::from_euler_angles(roll, pitch, yaw)
+}
+
+/// The initial attitude and its first-order error statistics (DESIGN §8 initialisation).
+pub struct InitialAttitude {
+    pub q_nb: UnitQuaternion<f64>,
+    /// Covariance of δθ₀ = Log(q̂₀⁻¹ q).
+    pub p_att: Matrix3<f64>,
+    /// Cross-covariance of δθ₀ with the accelerometer-bias error δb_a (b̂_a = 0).
+    pub p_att_accel_bias: Matrix3<f64>,
+}
+
+/// Levels and heads from one IMU and one magnetometer sample, and derives P0 from the
+/// Jacobians of that very map: the levelling error is the accelerometer bias seen through g,
+/// and the heading error is the magnetometer noise plus that tilt error seen through the
+/// field's inclination. Deriving it this way carries every tilt–heading–bias correlation; an
+/// uncorrelated P0 lets the first magnetometer updates "learn" a combination that was already
+/// zero and leaves the filter overconfident.
+pub fn initial_attitude_with_covariance(
+    accel_b: &Vector3<f64>,
+    mag_b: &Vector3<f64>,
+    cfg: &SensorsConfig,
+) -> InitialAttitude {
+    let q0 = initial_attitude(accel_b, mag_b, cfg);
+    let eps = 1e-6;
+    // Column j: ∂/∂u_j Log(q₀⁻¹ q₀(u + Δu)), u the accelerometer or magnetometer vector.
+    let jacobian = |perturb: &dyn Fn(&Vector3<f64>) -> UnitQuaternion<f64>| {
+        let mut j = Matrix3::zeros();
+        for k in 0..3 {
+            let mut d = Vector3::zeros();
+            d[k] = eps;
+            let plus = crate::models::rotation::log_map(&(q0.inverse() * perturb(&d)));
+            let minus = crate::models::rotation::log_map(&(q0.inverse() * perturb(&-d)));
+            j.set_column(k, &((plus - minus) / (2.0 * eps)));
+        }
+        j
+    };
+    let a = jacobian(&|d| initial_attitude(&(accel_b + d), mag_b, cfg));
+    let m = jacobian(&|d| initial_attitude(accel_b, &(mag_b + d), cfg));
+    // The truth is what bias- and noise-free inputs would give: δθ₀ ≈ −A (b_a + n_a) − M n_m.
+    let imu = &cfg.imu.accel;
+    let bias_var = imu.initial_bias_sigma.powi(2);
+    let accel_var = bias_var + imu.noise.powi(2);
+    let p_att = a * a.transpose() * accel_var + m * m.transpose() * cfg.mag.noise.powi(2);
+    InitialAttitude {
+        q_nb: q0,
+        p_att,
+        p_att_accel_bias: -a * bias_var,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Mag;
+    use crate::models::rotation::{exp_map, log_map};
+
+    fn random_attitudes() -> Vec<UnitQuaternion<f64>> {
+        vec![
+            UnitQuaternion::identity(),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 0.7),
+            UnitQuaternion::from_euler_angles(-0.4, 0.3, -2.5),
+            UnitQuaternion::from_euler_angles(0.05, 0.02, 3.0),
+        ]
+    }
+
+    /// With the truth at q̂ ⊗ Exp(δθ) and a noise-free magnetometer, the innovation must be
+    /// H δθ to first order — for small errors in any direction, tilt included.
+    #[test]
+    fn magnetometer_models_predict_their_innovations() {
+        let cfg = SensorsConfig::default();
+        let field = field_n(&cfg);
+        let att = Block::new("theta", 0, 3);
+        for q_est in random_attitudes() {
+            for dtheta in [
+                Vector3::new(1e-4, 0.0, 0.0),
+                Vector3::new(0.0, -2e-4, 0.0),
+                Vector3::new(0.0, 0.0, 3e-4),
+                Vector3::new(1e-4, 1e-4, -1e-4),
+            ] {
+                let q_true = UnitQuaternion::from_quaternion(q_est.quaternion() * exp_map(&dtheta));
+                assert!((log_map(&(q_est.inverse() * q_true)) - dtheta).norm() < 1e-12);
+                let mag = Mag {
+                    field_b: (q_true.inverse() * field).into(),
+                    ..Default::default()
+                };
+                let heading = mag_heading_measurement(3, att, &q_est, &mag, &cfg);
+                let predicted = (&heading.h * DVector::from_column_slice(dtheta.as_slice()))[0];
+                assert!(
+                    (heading.innovation[0] - predicted).abs() < 1e-3 * dtheta.norm(),
+                    "heading: {} vs {predicted}",
+                    heading.innovation[0]
+                );
+                let vector = mag_vector_measurement(3, att, &q_est, &mag, &cfg);
+                let predicted = &vector.h * DVector::from_column_slice(dtheta.as_slice());
+                assert!((&vector.innovation - predicted).norm() < 1e-3 * dtheta.norm(), "vector");
+            }
+        }
+    }
+
+    #[test]
+    fn levelling_and_heading_recover_an_attitude_and_p0_predicts_the_bias_effect() {
+        let cfg = SensorsConfig::default();
+        let field = field_n(&cfg);
+        let g = 9.81;
+        let q = UnitQuaternion::from_euler_angles(0.05, -0.03, 1.2);
+        let accel = q.inverse() * Vector3::new(0.0, 0.0, -g);
+        let mag = q.inverse() * field;
+        let init = initial_attitude_with_covariance(&accel, &mag, &cfg);
+        assert!(log_map(&(init.q_nb.inverse() * q)).norm() < 1e-9);
+        // A bias b shifts the levelled attitude by δθ ≈ −A b, where P_θb = −A σ².
+        let b = Vector3::new(0.02, -0.03, 0.01);
+        let biased = initial_attitude(&(accel + b), &mag, &cfg);
+        let dtheta = log_map(&(biased.inverse() * q));
+        let sigma2 = cfg.imu.accel.initial_bias_sigma.powi(2);
+        let predicted = init.p_att_accel_bias * b / sigma2;
+        assert!(
+            (dtheta - predicted).norm() < 1e-2 * dtheta.norm(),
+            "{dtheta} vs {predicted}"
+        );
+    }
+}

@@ -1,0 +1,579 @@
+//! The INS/GPS baseline (ch. 2.1–2.2, DESIGN §8): strapdown mechanisation with the IMU as
+//! input, an error-state EKF over [δp_n, δv_n, δθ, δb_a, δb_ω] (15), and the aiding of the
+//! chosen set. Done right where the dissertation is not: the mechanisation is
+//! v̇_n = C_nb (f̃ − b_a) + g_n with gravity pointing down (+z in NED), and the attitude error
+//! is body-side, q = q̂ ⊗ Exp(δθ).
+//!
+//! Process noise is specified as densities and discretised with each step's dt, so a
+//! different IMU rate needs no retuning: white accelerometer/gyro noise of σ per sample at the
+//! IMU period T is a density σ²T; bias random walks take the drift's density σ_w².
+//! Between IMU samples the inputs are integrated with the trapezoidal rule: the filter
+//! predicts with the last sample held, and when the next sample arrives with nothing fused in
+//! between it re-integrates that interval from its snapshot with the mean of both samples. A
+//! held sample acts as a half-period lag of the specific force (measured: 10 cm and 6 cm/s in
+//! the noise-free case, against < 1 cm with the trapezoid).
+
+use super::aiding::*;
+use super::ekf::{h_identity, Block, Ekf, Measurement};
+use super::{AidingSet, Filter, FilterContext, InputFreshness};
+use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
+use crate::messages::*;
+use crate::models::rotation::{exp_map, to_wxyz};
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+
+const P: Block = Block::new("p_n", 0, 3);
+const V: Block = P.then("v_n", 3);
+const ATT: Block = V.then("theta", 3);
+const BA: Block = ATT.then("accel_bias", 3);
+const BW: Block = BA.then("gyro_bias", 3);
+const N: usize = BW.end();
+const _: () = assert!(N == 15);
+
+/// Standard deviation of the zero-velocity aid while landed, m/s.
+const ZERO_VELOCITY_SIGMA: f64 = 0.01;
+/// Extra standard deviation of the zero-rate aid beyond gyro noise, rad/s.
+const ZERO_RATE_SIGMA: f64 = 1e-3;
+
+#[derive(Debug, Clone)]
+struct Nominal {
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    ba: Vector3<f64>,
+    bw: Vector3<f64>,
+}
+
+pub struct InsGps {
+    ctx: FilterContext,
+    t_ns: u64,
+    x: Option<Nominal>,
+    ekf: Ekf,
+    /// The last finite IMU sample, held as the mechanisation's input.
+    imu: Option<Imu>,
+    /// State and covariance right after the last IMU sample, while only prediction has
+    /// happened since: the start of the trapezoidal re-integration.
+    snapshot: Option<(Nominal, DMatrix<f64>, u64)>,
+    imu_period_s: f64,
+    first_mag: Option<Mag>,
+    first_baro: Option<Baro>,
+    baro: BaroCalibration,
+    landed: bool,
+    /// The attitude the filter initialised with: the linearisation point while landed.
+    rest_attitude: Option<UnitQuaternion<f64>>,
+    status: u8,
+    freshness: InputFreshness,
+    fused: u32,
+    rejected: u32,
+}
+
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// The nominal state after `dt` with the IMU sample held: v̇_n = C_nb (f̃ − b_a) + g_n,
+/// q̇ = ½ q ⊗ [0, ω̃ − b_ω], ṗ_n = v_n. The specific force is rotated with the mid-step
+/// attitude, which makes the step second order and exactly the map `transition` linearises.
+fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
+    let f = v3(imu.accel_b_mps2) - x.ba;
+    let w = v3(imu.gyro_b_radps) - x.bw;
+    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))));
+    let a_n = q_mid * f + Vector3::new(0.0, 0.0, gravity);
+    Nominal {
+        p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
+        v: x.v + a_n * dt,
+        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
+        ba: x.ba,
+        bw: x.bw,
+    }
+}
+
+/// Error-state transition Φ = exp(F dt) to second order, with
+/// δṗ = δv, δv̇ = −C_nb [f]× δθ − C_nb δb_a, δθ̇ = −[ω]× δθ − δb_ω, ḃ = 0.
+/// C_nb is taken at mid-step, as the mechanisation takes it: a C_nb frozen at the start
+/// misses the ½ C [ω]×[f]× dt² of the attitude turning during the step.
+///
+/// `rest` (landed): the Jacobian is taken at rest — f = −C_bn(q₀) g_n and ω = 0 at the
+/// attitude the filter initialised with (first-estimate Jacobians), not at the noisy samples
+/// and the moving estimate. At rest tilt and horizontal accelerometer bias are observable
+/// only together, along δb_a = −[f]× δθ; a Jacobian that moves with noise turns that
+/// direction a little every step, and the zero-velocity aid, which pins the combination very
+/// precisely, then "observes" each half — measured: the σ of tilt shrinking from 2.1° to 1.0°
+/// over 25 s on the ground while its error stayed at 3.7°.
+fn transition(x: &Nominal, imu: &Imu, gravity: f64, rest: Option<&UnitQuaternion<f64>>, dt: f64) -> DMatrix<f64> {
+    let (f, w) = match rest {
+        Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
+        None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
+    };
+    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
+        .to_rotation_matrix()
+        .into_inner();
+    let mut f_mat = DMatrix::zeros(N, N);
+    f_mat
+        .view_mut((P.start, V.start), (3, 3))
+        .copy_from(&Matrix3::identity());
+    f_mat
+        .view_mut((V.start, ATT.start), (3, 3))
+        .copy_from(&(-c_nb * skew(&f)));
+    f_mat.view_mut((V.start, BA.start), (3, 3)).copy_from(&(-c_nb));
+    f_mat.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&(-skew(&w)));
+    f_mat
+        .view_mut((ATT.start, BW.start), (3, 3))
+        .copy_from(&(-Matrix3::identity()));
+    DMatrix::identity(N, N) + &f_mat * dt + &f_mat * &f_mat * (0.5 * dt * dt)
+}
+
+/// Correlation time given to the linearisation error below, s.
+const LINEARISATION_TAU_S: f64 = 2.0;
+
+/// Velocity process-noise density (m²/s³) for what the first-order error model drops: with a
+/// tilt error θ_t and a heading error θ_h, gravity leaks g·θ_t·θ_h + ½ g θ_t² into the
+/// velocity error — ≈ 0.1 m/s² just after take-off, when levelling leaves θ_t ≈ 5° (the
+/// accelerometer bias) and θ_h ≈ 10° (that tilt seen through the field's 65° dip), as large
+/// as the first-order signal. Sized from the filter's own attitude covariance and modelled as
+/// a Gauss-Markov error of correlation time τ (density σ² · 2τ), it vanishes once the attitude
+/// is known (≈ 1e-7 of the accelerometer's own density at a 1° attitude σ).
+fn linearisation_noise(p_att: &DMatrix<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
+    let c = q_nb.to_rotation_matrix().into_inner();
+    let p3 = p_att.fixed_view::<3, 3>(0, 0).into_owned();
+    let p_n = c * p3 * c.transpose();
+    let tilt = 0.5 * (p_n[(0, 0)] + p_n[(1, 1)]);
+    let heading = p_n[(2, 2)];
+    gravity * gravity * (tilt * heading + 0.5 * tilt * tilt) * 2.0 * LINEARISATION_TAU_S
+}
+
+/// x ⊕ δx: the nominal state moved by an error-state vector (attitude on the body side).
+fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
+    let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
+    Nominal {
+        p: x.p + seg(P),
+        v: x.v + seg(V),
+        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&seg(ATT))),
+        ba: x.ba + seg(BA),
+        bw: x.bw + seg(BW),
+    }
+}
+
+impl InsGps {
+    pub fn new(ctx: &FilterContext) -> Self {
+        Self {
+            imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
+            baro: BaroCalibration::new(ctx.frame.origin.height_m),
+            ctx: ctx.clone(),
+            t_ns: 0,
+            x: None,
+            ekf: Ekf::new(DMatrix::identity(N, N)),
+            imu: None,
+            snapshot: None,
+            first_mag: None,
+            first_baro: None,
+            landed: true,
+            rest_attitude: None,
+            status: STATUS_INITIALISING,
+            freshness: InputFreshness::default(),
+            fused: 0,
+            rejected: 0,
+        }
+    }
+
+    /// Initialises at the first GPS fix once an IMU, a magnetometer and a barometer sample
+    /// are in (DESIGN §8): position from the fix and the calibrated barometer, attitude from
+    /// levelling and magnetometer heading, velocity zero while landed, biases zero with P0
+    /// from the sensors' initial-bias σ — the levelling error is that bias seen through g, so
+    /// tilt and horizontal accelerometer bias start correlated.
+    fn initialise(&mut self, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(_)) = (self.imu, self.first_mag, self.first_baro) else {
+            return;
+        };
+        let s = &self.ctx.sensors;
+        let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
+        let down = self
+            .baro
+            .down_m(&self.first_baro.unwrap_or_default(), s.baro.noise_pa)
+            .map(|d| d.0)
+            .unwrap_or(p_gps.z);
+        let init = initial_attitude_with_covariance(&v3(imu.accel_b_mps2), &v3(mag.field_b), s);
+        self.x = Some(Nominal {
+            p: Vector3::new(p_gps.x, p_gps.y, down),
+            v: Vector3::zeros(),
+            q: init.q_nb,
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+        });
+        let mut p0 = DMatrix::zeros(N, N);
+        for i in 0..2 {
+            p0[(P.start + i, P.start + i)] = sigma[i].powi(2);
+        }
+        p0[(P.start + 2, P.start + 2)] = (s.baro.noise_pa / 11.0).powi(2) + 0.01;
+        for i in 0..3 {
+            p0[(V.start + i, V.start + i)] = ZERO_VELOCITY_SIGMA.powi(2);
+            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
+            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
+        }
+        self.rest_attitude = Some(init.q_nb);
+        p0.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&init.p_att);
+        p0.view_mut((ATT.start, BA.start), (3, 3))
+            .copy_from(&init.p_att_accel_bias);
+        p0.view_mut((BA.start, ATT.start), (3, 3))
+            .copy_from(&init.p_att_accel_bias.transpose());
+        self.ekf = Ekf::new(p0);
+        self.status = STATUS_VALID;
+    }
+
+    /// Strapdown mechanisation over `dt` with an IMU sample held, and covariance propagation.
+    fn mechanise(&mut self, imu: Imu, dt: f64) {
+        let Some(x) = self.x.as_mut() else {
+            return;
+        };
+        let g = self.ctx.gravity;
+        let rest = self.rest_attitude.filter(|_| self.landed);
+        let phi = transition(x, &imu, g, rest.as_ref(), dt);
+        *x = mechanise(x, &imu, g, dt);
+
+        let s = &self.ctx.sensors.imu;
+        let mut q = DMatrix::zeros(N, N);
+        let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
+        let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
+        for i in 0..3 {
+            q[(V.start + i, V.start + i)] = accel_density * dt;
+            q[(ATT.start + i, ATT.start + i)] = gyro_density * dt;
+            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
+            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+            // Floor: position takes a trace of discretisation error (documented, tiny).
+            q[(P.start + i, P.start + i)] = 1e-8 * dt;
+        }
+        let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &x.q, g) * dt;
+        for i in 0..3 {
+            q[(V.start + i, V.start + i)] += nl;
+        }
+        self.ekf.propagate(&phi, &q);
+    }
+
+    /// Fuses one measurement and applies its correction to the nominal state.
+    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+        let (record, dx) = self.ekf.update(&m);
+        if let (Some(dx), Some(x)) = (dx, self.x.as_mut()) {
+            *x = retract(x, &dx);
+            // A fusion inside the interval ends the chance to re-integrate it.
+            if self.snapshot.as_ref().is_some_and(|(_, _, t0)| *t0 < self.t_ns) {
+                self.snapshot = None;
+            }
+            self.fused += 1;
+        } else {
+            self.rejected += 1;
+        }
+        out.push(record);
+        if let Err(divergence) = self.ekf.check() {
+            tracing::error!(
+                filter = "ins",
+                t_ns = self.t_ns,
+                "{divergence}; re-initialising at the next GPS fix"
+            );
+            self.x = None;
+            self.status = STATUS_INVALID;
+        }
+    }
+
+    fn measurement(
+        &self,
+        source: u32,
+        seq: u64,
+        z: DVector<f64>,
+        h_x: DVector<f64>,
+        h: DMatrix<f64>,
+        r: DMatrix<f64>,
+    ) -> Measurement {
+        Measurement {
+            source,
+            sample_seq: seq,
+            t_valid_ns: self.t_ns,
+            innovation: &z - h_x,
+            observation: z,
+            h,
+            r,
+        }
+    }
+
+    /// Redoes the interval since the last IMU sample with the mean of it and `next`.
+    fn reintegrate(&mut self, next: &Imu) {
+        let (Some((x, p, t0)), Some(prev)) = (self.snapshot.take(), self.imu) else {
+            return;
+        };
+        if t0 >= self.t_ns {
+            return;
+        }
+        let mean = |a: [f64; 3], b: [f64; 3]| std::array::from_fn(|i| 0.5 * (a[i] + b[i]));
+        let averaged = Imu {
+            accel_b_mps2: mean(prev.accel_b_mps2, next.accel_b_mps2),
+            gyro_b_radps: mean(prev.gyro_b_radps, next.gyro_b_radps),
+            ..prev
+        };
+        self.x = Some(x);
+        self.ekf.p = p;
+        self.mechanise(averaged, (self.t_ns - t0) as f64 * 1e-9);
+    }
+
+    fn landed_aids(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x.as_ref() else { return };
+        let zv = self.measurement(
+            AID_ZERO_VELOCITY,
+            imu.seq,
+            DVector::zeros(3),
+            DVector::from_column_slice(x.v.as_slice()),
+            h_identity(N, V),
+            DMatrix::identity(3, 3) * ZERO_VELOCITY_SIGMA.powi(2),
+        );
+        self.apply(zv, out);
+        let Some(x) = self.x.as_ref() else { return };
+        // At rest the gyro reads its bias: ω̃ = b_ω + noise.
+        let r = self.ctx.sensors.imu.gyro.noise.powi(2) + ZERO_RATE_SIGMA.powi(2);
+        let zr = self.measurement(
+            AID_ZERO_RATE,
+            imu.seq,
+            DVector::from_column_slice(&imu.gyro_b_radps),
+            DVector::from_column_slice(x.bw.as_slice()),
+            h_identity(N, BW),
+            DMatrix::identity(3, 3) * r,
+        );
+        self.apply(zr, out);
+    }
+
+    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x.as_ref() else {
+            self.initialise(gps);
+            return;
+        };
+        let (p, sigma) = gps_position_n(&self.ctx.frame, gps, &self.ctx.sensors);
+        let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
+        let rank = SensorRank::Gps as u32;
+        let full = self.ctx.aiding == AidingSet::Full;
+        let dims = if full { 3 } else { 2 };
+        let h = h_identity(N, P).rows(0, dims).into_owned();
+        let r = DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s)));
+        let m = self.measurement(
+            rank,
+            gps.seq,
+            DVector::from_column_slice(&p.as_slice()[..dims]),
+            DVector::from_column_slice(&x.p.as_slice()[..dims]),
+            h,
+            r,
+        );
+        self.apply(m, out);
+        if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
+            let Some(x) = self.x.as_ref() else { return };
+            let m = self.measurement(
+                rank,
+                gps.seq,
+                DVector::from_column_slice(&gps.vel_n_mps),
+                DVector::from_column_slice(x.v.as_slice()),
+                h_identity(N, V),
+                DMatrix::identity(3, 3) * sv * sv,
+            );
+            self.apply(m, out);
+        }
+    }
+
+    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
+        self.baro.observe(baro, self.landed);
+        if self.first_baro.is_none() {
+            self.first_baro = Some(*baro);
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        let Some((down, sigma)) = self.baro.down_m(baro, self.ctx.sensors.baro.noise_pa) else {
+            return;
+        };
+        let h = h_identity(N, P).rows(2, 1).into_owned();
+        let m = self.measurement(
+            SensorRank::Baro as u32,
+            baro.seq,
+            DVector::from_element(1, down),
+            DVector::from_element(1, x.p.z),
+            h,
+            DMatrix::from_element(1, 1, sigma * sigma),
+        );
+        self.apply(m, out);
+    }
+
+    fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
+        if self.first_mag.is_none() {
+            self.first_mag = Some(*mag);
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        if self.landed {
+            // Standing still, every sample repeats the initial heading's geometry: the
+            // first-order model's error (tan I · δθ²/2, ≈ 8 mrad at a 3.7° levelling error) is
+            // then constant, and 500 repetitions would make the filter believe the heading–tilt
+            // combination to 1.4 mrad (measured: attitude NEES 35 at lift-off). The
+            // initialisation took one sample; fusion resumes in flight.
+            return;
+        }
+        let m = match self.ctx.aiding {
+            AidingSet::Thesis => mag_heading_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
+            AidingSet::Full => mag_vector_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
+        };
+        self.apply(m, out);
+    }
+}
+
+impl Filter for InsGps {
+    fn name(&self) -> &'static str {
+        "ins"
+    }
+
+    fn predict_to(&mut self, t_ns: u64) {
+        if t_ns > self.t_ns {
+            if let Some(imu) = self.imu {
+                if imu.t_valid_ns == self.t_ns {
+                    // Leaving the sample's time with everything valid there fused.
+                    self.snapshot = self.x.clone().map(|x| (x, self.ekf.p.clone(), self.t_ns));
+                }
+                self.mechanise(imu, (t_ns - self.t_ns) as f64 * 1e-9);
+            }
+            self.t_ns = t_ns;
+        }
+    }
+
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        self.freshness.saw(sample);
+        match sample {
+            AnyMessage::MotorCommand(c) => self.landed = c.landed != 0,
+            AnyMessage::Imu(imu) => {
+                if imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+                    self.reintegrate(imu);
+                    self.imu = Some(*imu);
+                    if self.landed {
+                        self.landed_aids(imu, out);
+                    }
+                } else {
+                    self.rejected += 1;
+                    out.push(Innovation {
+                        t_valid_ns: imu.t_valid_ns,
+                        sample_seq: imu.seq,
+                        source: SensorRank::Imu as u32,
+                        verdict: VERDICT_REJECTED_NOT_FINITE,
+                        observation: [imu.accel_b_mps2[0], imu.accel_b_mps2[1], imu.accel_b_mps2[2]],
+                        innovation: [f64::NAN; 3],
+                        innovation_var: [f64::NAN; 3],
+                        test_ratio: f64::NAN,
+                        dim: 3,
+                        ..Default::default()
+                    });
+                }
+            }
+            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
+            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
+            AnyMessage::Mag(mag) => self.fuse_mag(mag, out),
+            _ => {}
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        let mut e = Estimate {
+            t_valid_ns: self.t_ns,
+            status: self.status,
+            landed: self.landed as u8,
+            ..Default::default()
+        };
+        e.fresh_inputs = self.freshness.mask(self.t_ns);
+        e.fused_count = self.fused;
+        e.rejected_count = self.rejected;
+        e.motor_omega_radps = [f64::NAN; 4];
+        e.var_motor_omega = [f64::NAN; 4];
+        e.param_value = [f64::NAN; 8];
+        e.param_var = [f64::NAN; 8];
+        let Some(x) = self.x.as_ref() else {
+            e.p_n_m = [f64::NAN; 3];
+            e.q_nb = [f64::NAN; 4];
+            return e;
+        };
+        let c_bn = x.q.to_rotation_matrix().into_inner().transpose();
+        let v_b = c_bn * x.v;
+        e.p_n_m = x.p.into();
+        e.v_n_mps = x.v.into();
+        e.v_b_mps = v_b.into();
+        e.q_nb = to_wxyz(&x.q);
+        e.omega_b_radps = self
+            .imu
+            .map(|i| (v3(i.gyro_b_radps) - x.bw).into())
+            .unwrap_or([f64::NAN; 3]);
+        e.accel_bias_b_mps2 = x.ba.into();
+        e.gyro_bias_b_radps = x.bw.into();
+        e.cov_p_n = self.ekf.upper_triangle(P);
+        e.cov_v_n = self.ekf.upper_triangle(V);
+        e.cov_att = self.ekf.upper_triangle(ATT);
+        e.var_accel_bias = self.ekf.diagonal(BA);
+        e.var_gyro_bias = self.ekf.diagonal(BW);
+        e.var_omega_b = self.ekf.diagonal(BW);
+        // v_b = C_bn v_n: δv_b = C_bn δv_n + [v_b]× δθ.
+        let mut j = DMatrix::zeros(3, N);
+        j.view_mut((0, V.start), (3, 3)).copy_from(&c_bn);
+        j.view_mut((0, ATT.start), (3, 3)).copy_from(&skew(&v_b));
+        let cov_vb = &j * &self.ekf.p * j.transpose();
+        e.var_v_b = [cov_vb[(0, 0)], cov_vb[(1, 1)], cov_vb[(2, 2)]];
+        e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::rotation::log_map;
+
+    /// y ⊖ x: the error-state vector from x to y.
+    fn local(y: &Nominal, x: &Nominal) -> DVector<f64> {
+        let mut d = DVector::zeros(N);
+        d.rows_mut(P.start, 3).copy_from(&(y.p - x.p));
+        d.rows_mut(V.start, 3).copy_from(&(y.v - x.v));
+        d.rows_mut(ATT.start, 3).copy_from(&log_map(&(x.q.inverse() * y.q)));
+        d.rows_mut(BA.start, 3).copy_from(&(y.ba - x.ba));
+        d.rows_mut(BW.start, 3).copy_from(&(y.bw - x.bw));
+        d
+    }
+
+    /// Φ against central finite differences of the mechanisation at random states, the
+    /// attitude error starting at exactly zero.
+    #[test]
+    fn transition_matches_finite_differences_of_the_mechanisation() {
+        let states = [
+            (UnitQuaternion::identity(), [0.0, 0.0, -9.81], [0.0; 3]),
+            (
+                UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+                [1.5, -0.7, -10.2],
+                [0.4, -0.3, 0.8],
+            ),
+            (
+                UnitQuaternion::from_euler_angles(-0.1, 0.5, -2.9),
+                [-2.0, 3.0, -8.0],
+                [-1.0, 0.2, 0.1],
+            ),
+        ];
+        let dt = 0.01;
+        for (q, f, w) in states {
+            let x = Nominal {
+                p: Vector3::new(5.0, -3.0, -20.0),
+                v: Vector3::new(2.0, -1.0, 0.5),
+                q,
+                ba: Vector3::new(0.1, -0.2, 0.05),
+                bw: Vector3::new(0.01, 0.0, -0.02),
+            };
+            let imu = Imu {
+                accel_b_mps2: f,
+                gyro_b_radps: w,
+                ..Default::default()
+            };
+            let phi = transition(&x, &imu, 9.81, None, dt);
+            let base = mechanise(&x, &imu, 9.81, dt);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = DVector::zeros(N);
+                d[j] = eps;
+                let plus = local(&mechanise(&retract(&x, &d), &imu, 9.81, dt), &base);
+                let minus = local(&mechanise(&retract(&x, &-d), &imu, 9.81, dt), &base);
+                let column = (plus - minus) / (2.0 * eps);
+                let err = (&column - phi.column(j)).norm();
+                // Φ is exp(F dt) to second order: the remainder is O(dt³ |F|³), ≈ 1e-5 here
+                // against entries of order g·dt = 0.1; a sign or factor error is ≥ 1e-3.
+                assert!(err < 5e-5, "column {j} ({}): {err:e}\n{column}\n{}", j, phi.column(j));
+            }
+        }
+    }
+}

@@ -1,0 +1,103 @@
+//! Filters: the shared EKF core, the canonical tick scheduler, the measurement models both
+//! filters use, and the filters themselves. Nothing here knows about the bus or the clock:
+//! samples go in as contract messages, estimates and innovation records come out.
+
+pub mod aiding;
+pub mod ekf;
+pub mod ins;
+pub mod scheduler;
+
+use crate::config::{SensorsConfig, VehicleConfig};
+use crate::messages::topics::AnyMessage;
+use crate::messages::{Estimate, Innovation};
+use crate::models::geodesy::LocalFrame;
+
+/// Which sensors aid both filters of a comparison (DESIGN §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AidingSet {
+    /// GPS horizontal position, barometric height, magnetometer heading (+ IMU, motor speed).
+    Thesis,
+    /// Adds GPS height and velocity and the 3-D magnetometer vector.
+    Full,
+}
+
+impl std::str::FromStr for AidingSet {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "thesis" => Ok(Self::Thesis),
+            "full" => Ok(Self::Full),
+            other => Err(format!("unknown aiding set `{other}` (thesis, full)")),
+        }
+    }
+}
+
+impl AidingSet {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Thesis => "thesis",
+            Self::Full => "full",
+        }
+    }
+}
+
+/// What a filter knows about the world: the nominal models, never the truth's draws.
+#[derive(Debug, Clone)]
+pub struct FilterContext {
+    pub frame: LocalFrame,
+    pub gravity: f64,
+    pub sensors: SensorsConfig,
+    pub vehicle: VehicleConfig,
+    /// σ_U of the voltage the FSVD assumes, V.
+    pub actuator_noise_v: f64,
+    pub aiding: AidingSet,
+}
+
+/// A navigation filter driven sample by sample in canonical order by the `TickScheduler`.
+pub trait Filter: Send {
+    fn name(&self) -> &'static str;
+    /// Predicts to `t_ns` (never backwards). Before initialisation only the time moves.
+    fn predict_to(&mut self, t_ns: u64);
+    /// Fuses one sample valid at the filter's current time, appending the innovation records.
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>);
+    /// The estimate at the filter's current time.
+    fn estimate(&self) -> Estimate;
+}
+
+/// Names of the filters the library has.
+pub const FILTER_NAMES: &[&str] = &["ins"];
+
+/// Builds a filter by name.
+pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
+    match name {
+        "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
+        other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
+    }
+}
+
+/// When each input was last seen, for `Estimate::fresh_inputs`.
+#[derive(Debug, Clone, Default)]
+pub struct InputFreshness {
+    last_ns: [Option<u64>; 7],
+}
+
+impl InputFreshness {
+    /// An input is fresh while its last sample is at most this old.
+    pub const TIMEOUT_NS: u64 = 500_000_000;
+
+    pub fn saw(&mut self, sample: &AnyMessage) {
+        if let Some(rank) = sample.sensor_rank() {
+            self.last_ns[rank as usize] = Some(sample.t_valid_ns());
+        }
+    }
+
+    /// Bit per `SensorRank` whose last sample is fresh at `t_ns`.
+    pub fn mask(&self, t_ns: u64) -> u32 {
+        self.last_ns
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.is_some_and(|t| t_ns.saturating_sub(t) <= Self::TIMEOUT_NS))
+            .fold(0, |m, (i, _)| m | 1 << i)
+    }
+}

@@ -1,0 +1,64 @@
+//! The tick scheduler (DESIGN §3): samples are fused in the canonical order (t_valid, sensor
+//! rank, seq), never in order of arrival; the filter predicts to each sample's time, fuses it,
+//! and at the end predicts to the tick. The offline run, the bus estimator and replay all
+//! drive their filters through this one piece, so they give the same bits.
+
+use super::Filter;
+use crate::messages::topics::AnyMessage;
+use crate::messages::{Estimate, Innovation, VERDICT_REJECTED_LATE};
+
+#[derive(Default)]
+pub struct TickScheduler {
+    pending: Vec<AnyMessage>,
+    /// Everything valid up to here has been fused: an older sample is late.
+    fused_until_ns: Option<u64>,
+    pub late_samples: u64,
+}
+
+impl TickScheduler {
+    /// Queues a sample. A sample valid at or before the last tick is late: it is not fused,
+    /// and its record says so.
+    pub fn push(&mut self, sample: AnyMessage) -> Result<(), Innovation> {
+        let Some(rank) = sample.sensor_rank() else {
+            return Ok(());
+        };
+        if self.fused_until_ns.is_some_and(|t| sample.t_valid_ns() <= t) {
+            self.late_samples += 1;
+            return Err(Innovation {
+                t_valid_ns: sample.t_valid_ns(),
+                sample_seq: sample.seq(),
+                source: rank as u32,
+                verdict: VERDICT_REJECTED_LATE,
+                observation: [f64::NAN; 3],
+                innovation: [f64::NAN; 3],
+                innovation_var: [f64::NAN; 3],
+                test_ratio: f64::NAN,
+                ..Default::default()
+            });
+        }
+        self.pending.push(sample);
+        Ok(())
+    }
+
+    /// Fuses every queued sample valid up to `t_k_ns` in canonical order, predicts to the tick
+    /// and returns the estimate valid at it.
+    pub fn tick(&mut self, filter: &mut dyn Filter, t_k_ns: u64, out: &mut Vec<Innovation>) -> Estimate {
+        let mut due: Vec<AnyMessage> = Vec::new();
+        self.pending.retain(|m| {
+            if m.t_valid_ns() <= t_k_ns {
+                due.push(*m);
+                false
+            } else {
+                true
+            }
+        });
+        due.sort_by_key(|m| (m.t_valid_ns(), m.sensor_rank(), m.seq()));
+        for sample in &due {
+            filter.predict_to(sample.t_valid_ns());
+            filter.fuse(sample, out);
+        }
+        filter.predict_to(t_k_ns);
+        self.fused_until_ns = Some(t_k_ns);
+        filter.estimate()
+    }
+}
