@@ -3,10 +3,11 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::config::RunConfig;
+use fsvd::filters::{make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
 use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
-use fsvd::sim::offline::{OfflineRun, Sink};
+use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -24,6 +25,12 @@ pub struct SimArgs {
     /// Output MCAP file.
     #[arg(long, default_value = "logs/sim.mcap")]
     out: PathBuf,
+    /// Comma-separated filters to run beside the simulation (e.g. `ins`).
+    #[arg(long, value_delimiter = ',')]
+    filters: Vec<String>,
+    /// Aiding set of the filters: thesis | full.
+    #[arg(long, default_value = "thesis")]
+    aiding: AidingSet,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -67,7 +74,14 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     let started = Instant::now();
     let mut sink = McapSink(McapLogWriter::create(&args.out, &metadata)?);
-    let mut run = OfflineRun::new(&cfg);
+    let ctx = filter_context(&cfg, args.aiding);
+    let filters = args
+        .filters
+        .iter()
+        .map(|f| make_filter(f, &ctx))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(anyhow::Error::msg)?;
+    let mut run = OfflineRun::with_filters(&cfg, filters).map_err(anyhow::Error::msg)?;
     run.run(&mut sink)?;
     let messages = sink.0.messages_written();
     let path = sink.0.finish()?;

@@ -111,10 +111,16 @@ fn wrap(a: f64) -> f64 {
 /// sensitivity to δθ, tilt included, found by central differences of the heading function;
 /// with H on yaw alone the filter takes the tilt leak for noise, averages it away and becomes
 /// overconfident (run-averaged attitude NEES ≈ 58 measured with that choice).
+///
+/// Its second-order terms are not small after levelling — the tilt leak (≈ 2.1×) times
+/// products of a ≈ 5° tilt and a ≈ 10° heading error add ≈ 0.03 rad, as much as the
+/// magnetometer's noise — so R carries them, sized from the attitude covariance `p_att_n`
+/// (NED axes); they vanish once the attitude is known.
 pub fn mag_heading_measurement(
     n: usize,
     att: Block,
     q_nb: &UnitQuaternion<f64>,
+    p_att_n: &Matrix3<f64>,
     mag: &Mag,
     cfg: &SensorsConfig,
 ) -> Measurement {
@@ -123,13 +129,12 @@ pub fn mag_heading_measurement(
         let m = q * field_b;
         m.y.atan2(m.x)
     };
-    let linearise_at = q_nb;
     let measured = heading_in(q_nb, &Vector3::from(mag.field_b));
     let predicted = field.y.atan2(field.x);
     // The heading an estimate q₀ would measure if the truth were q₀ ⊗ Exp(δθ).
     let synthetic = |dtheta: &Vector3<f64>| {
-        let q = UnitQuaternion::from_quaternion(linearise_at.quaternion() * crate::models::rotation::exp_map(dtheta));
-        heading_in(linearise_at, &(q.inverse() * field))
+        let q = UnitQuaternion::from_quaternion(q_nb.quaternion() * crate::models::rotation::exp_map(dtheta));
+        heading_in(q_nb, &(q.inverse() * field))
     };
     let eps = 1e-6;
     let mut h = DMatrix::zeros(1, n);
@@ -139,6 +144,9 @@ pub fn mag_heading_measurement(
         h[(0, att.start + j)] = wrap(synthetic(&d) - synthetic(&-d)) / (2.0 * eps);
     }
     let sigma = cfg.mag.noise / field.xy().norm();
+    let leak = field.z / field.xy().norm();
+    let tilt = 0.5 * (p_att_n[(0, 0)] + p_att_n[(1, 1)]);
+    let second_order = leak * leak * (tilt * p_att_n[(2, 2)] + 0.5 * tilt * tilt);
     Measurement {
         source: SensorRank::Mag as u32,
         sample_seq: mag.seq,
@@ -146,7 +154,7 @@ pub fn mag_heading_measurement(
         observation: DVector::from_element(1, measured),
         innovation: DVector::from_element(1, wrap(measured - predicted)),
         h,
-        r: DMatrix::from_element(1, 1, sigma * sigma),
+        r: DMatrix::from_element(1, 1, sigma * sigma + second_order),
     }
 }
 
@@ -264,7 +272,7 @@ mod tests {
                     field_b: (q_true.inverse() * field).into(),
                     ..Default::default()
                 };
-                let heading = mag_heading_measurement(3, att, &q_est, &mag, &cfg);
+                let heading = mag_heading_measurement(3, att, &q_est, &Matrix3::zeros(), &mag, &cfg);
                 let predicted = (&heading.h * DVector::from_column_slice(dtheta.as_slice()))[0];
                 assert!(
                     (heading.innovation[0] - predicted).abs() < 1e-3 * dtheta.norm(),

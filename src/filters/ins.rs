@@ -407,7 +407,11 @@ impl InsGps {
             return;
         }
         let m = match self.ctx.aiding {
-            AidingSet::Thesis => mag_heading_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
+            AidingSet::Thesis => {
+                let c = x.q.to_rotation_matrix().into_inner();
+                let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
+                mag_heading_measurement(N, ATT, &x.q, &p_att_n, mag, &self.ctx.sensors)
+            }
             AidingSet::Full => mag_vector_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
         };
         self.apply(m, out);

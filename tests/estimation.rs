@@ -1,0 +1,352 @@
+//! The estimation core: gating, bad input, divergence, canonical order, determinism.
+
+use fsvd::config::RunConfig;
+use fsvd::eval::montecarlo::{run_monte_carlo, Case};
+use fsvd::filters::ekf::{h_identity, Block, Ekf, Measurement};
+use fsvd::filters::scheduler::TickScheduler;
+use fsvd::filters::{make_filter, AidingSet, Filter};
+use fsvd::messages::topics::{self, AnyMessage, SensorRank};
+use fsvd::messages::*;
+use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use nalgebra::{DMatrix, DVector};
+use std::convert::Infallible;
+
+fn measurement(z: f64, r: f64) -> Measurement {
+    let block = Block::new("x", 0, 1);
+    Measurement {
+        source: 1,
+        sample_seq: 0,
+        t_valid_ns: 0,
+        observation: DVector::from_element(1, z),
+        innovation: DVector::from_element(1, z),
+        h: h_identity(2, block),
+        r: DMatrix::from_element(1, 1, r),
+    }
+}
+
+#[test]
+fn the_gate_rejects_outliers_and_bad_input_without_touching_the_covariance() {
+    let mut ekf = Ekf::new(DMatrix::identity(2, 2));
+    let before = ekf.p.clone();
+    let (record, dx) = ekf.update(&measurement(100.0, 1.0));
+    assert_eq!(record.verdict, VERDICT_REJECTED_GATE);
+    assert!(record.test_ratio > 1.0 && dx.is_none() && ekf.p == before);
+    let (record, dx) = ekf.update(&measurement(f64::NAN, 1.0));
+    assert_eq!(record.verdict, VERDICT_REJECTED_NOT_FINITE);
+    assert!(dx.is_none() && ekf.p == before);
+    let (record, _) = ekf.update(&measurement(0.1, -5.0));
+    assert_eq!(record.verdict, VERDICT_REJECTED_BAD_VARIANCE);
+    // A good one is fused; the covariance shrinks and stays symmetric positive definite.
+    let (record, dx) = ekf.update(&measurement(0.5, 1.0));
+    assert_eq!(record.verdict, VERDICT_FUSED);
+    assert!((dx.expect("fused")[0] - 0.25).abs() < 1e-12);
+    assert!((ekf.p[(0, 0)] - 0.5).abs() < 1e-12 && ekf.p == ekf.p.transpose());
+    assert!(ekf.check().is_ok());
+    ekf.p[(1, 1)] = f64::NAN;
+    assert!(ekf.check().is_err(), "NaN covariance not reported");
+    ekf.p[(1, 1)] = -1.0;
+    assert!(ekf.check().is_err(), "negative variance not reported");
+}
+
+/// Runs the scenario with the INS and lets `tamper` change samples before the filter sees them.
+struct Tamper<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>> {
+    filter: Box<dyn Filter>,
+    scheduler: TickScheduler,
+    tamper: F,
+    records: Vec<Innovation>,
+    estimates: Vec<Estimate>,
+    truth: Vec<TruthState>,
+}
+
+impl<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>> Sink for Tamper<F> {
+    type Error = Infallible;
+    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Infallible> {
+        if let AnyMessage::TruthState(t) = message {
+            if t.t_valid_ns % 10_000_000 == 0 {
+                self.truth.push(t);
+            }
+        }
+        if message.sensor_rank().is_some() {
+            if let Some(m) = (self.tamper)(topic, message) {
+                if let Err(late) = self.scheduler.push(m) {
+                    self.records.push(late);
+                }
+            }
+        }
+        // The clean run's estimate arrives right after the tick's sensor samples.
+        if topic == topics::estimate("ins") {
+            let e = self
+                .scheduler
+                .tick(self.filter.as_mut(), message.t_valid_ns(), &mut self.records);
+            self.estimates.push(e);
+        }
+        Ok(())
+    }
+}
+
+fn run_tampered<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(tamper: F) -> Tamper<F> {
+    let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let ctx = filter_context(&cfg, AidingSet::Thesis);
+    let mut sink = Tamper {
+        filter: make_filter("ins", &ctx).expect("ins"),
+        scheduler: TickScheduler::default(),
+        tamper,
+        records: Vec::new(),
+        estimates: Vec::new(),
+        truth: Vec::new(),
+    };
+    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter("ins", &ctx).expect("ins")]).expect("run");
+    let Ok(()) = run.run(&mut sink);
+    sink
+}
+
+fn final_error(t: &Tamper<impl FnMut(&str, AnyMessage) -> Option<AnyMessage>>) -> f64 {
+    let (e, truth) = (t.estimates.last().expect("estimate"), t.truth.last().expect("truth"));
+    (0..3)
+        .map(|i| (e.p_n_m[i] - truth.p_n_m[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[test]
+fn nan_samples_and_far_outliers_are_rejected_with_their_reason_and_do_not_poison_the_state() {
+    let clean = run_tampered(|_, m| Some(m));
+    let mut count = 0u64;
+    let tampered = run_tampered(|_, m| {
+        count += 1;
+        Some(match m {
+            AnyMessage::Gps(mut g) if count % 7 == 0 => {
+                g.lat_deg += 0.01; // 1.1 km off
+                AnyMessage::Gps(g)
+            }
+            AnyMessage::Baro(mut b) if count % 11 == 0 => {
+                b.pressure_pa = f64::NAN;
+                AnyMessage::Baro(b)
+            }
+            AnyMessage::Imu(mut i) if count % 13 == 0 => {
+                i.gyro_b_radps[1] = f64::NAN;
+                AnyMessage::Imu(i)
+            }
+            other => other,
+        })
+    });
+    let verdict = |v: u8, source: SensorRank| {
+        tampered
+            .records
+            .iter()
+            .filter(|r| r.verdict == v && r.source == source as u32)
+            .count()
+    };
+    assert!(
+        verdict(VERDICT_REJECTED_GATE, SensorRank::Gps) >= 10,
+        "far GPS fixes not gated"
+    );
+    assert!(
+        verdict(VERDICT_REJECTED_NOT_FINITE, SensorRank::Baro) >= 100,
+        "NaN pressures not rejected"
+    );
+    assert!(
+        verdict(VERDICT_REJECTED_NOT_FINITE, SensorRank::Imu) >= 100,
+        "NaN IMU samples not rejected"
+    );
+    assert!(
+        tampered.estimates.iter().all(|e| e.p_n_m.iter().all(|v| v.is_finite())),
+        "NaN reached the state"
+    );
+    let (clean_err, tampered_err) = (final_error(&clean), final_error(&tampered));
+    assert!(
+        tampered_err < clean_err + 2.0,
+        "outliers dragged the estimate: {tampered_err} m against {clean_err} m"
+    );
+    assert_eq!(tampered.estimates.last().map(|e| e.status), Some(STATUS_VALID));
+}
+
+#[test]
+fn a_diverging_filter_says_so() {
+    let run = run_tampered(|_, m| {
+        Some(match m {
+            // An absurd but finite rate drives the covariance to infinity.
+            AnyMessage::Imu(mut i) if i.t_valid_ns == 40_000_000_000 => {
+                i.gyro_b_radps = [1e300; 3];
+                AnyMessage::Imu(i)
+            }
+            other => other,
+        })
+    });
+    let after: Vec<&Estimate> = run
+        .estimates
+        .iter()
+        .filter(|e| e.t_valid_ns > 40_000_000_000)
+        .take(30)
+        .collect();
+    assert!(
+        after.iter().any(|e| e.status == STATUS_INVALID),
+        "divergence not flagged"
+    );
+}
+
+/// Records the order in which samples reach it.
+#[derive(Default)]
+struct Recorder {
+    order: Vec<(u64, Option<SensorRank>, u64)>,
+    t: u64,
+}
+
+impl Filter for Recorder {
+    fn name(&self) -> &'static str {
+        "recorder"
+    }
+    fn predict_to(&mut self, t_ns: u64) {
+        assert!(t_ns >= self.t, "predicted backwards");
+        self.t = t_ns;
+    }
+    fn fuse(&mut self, sample: &AnyMessage, _: &mut Vec<Innovation>) {
+        assert_eq!(sample.t_valid_ns(), self.t, "fused away from its time");
+        self.order
+            .push((sample.t_valid_ns(), sample.sensor_rank(), sample.seq()));
+    }
+    fn estimate(&self) -> Estimate {
+        Estimate {
+            t_valid_ns: self.t,
+            ..Default::default()
+        }
+    }
+}
+
+#[test]
+fn the_scheduler_fuses_in_canonical_order_whatever_the_arrival_order() {
+    let at = |t: u64, seq: u64| (t * 10_000_000, seq);
+    let (t1, s1) = at(1, 1);
+    let (t2, s2) = at(2, 2);
+    let arrivals: Vec<AnyMessage> = vec![
+        Gps {
+            t_valid_ns: t2,
+            seq: s2,
+            ..Default::default()
+        }
+        .into(),
+        Imu {
+            t_valid_ns: t2,
+            seq: s2,
+            ..Default::default()
+        }
+        .into(),
+        Baro {
+            t_valid_ns: t1,
+            seq: s1,
+            ..Default::default()
+        }
+        .into(),
+        MotorCommand {
+            t_valid_ns: t2,
+            seq: s2,
+            ..Default::default()
+        }
+        .into(),
+        Imu {
+            t_valid_ns: t1,
+            seq: s1,
+            ..Default::default()
+        }
+        .into(),
+        Mag {
+            t_valid_ns: t2,
+            seq: s2,
+            ..Default::default()
+        }
+        .into(),
+        Imu {
+            t_valid_ns: t2,
+            seq: s2 + 1,
+            ..Default::default()
+        }
+        .into(),
+    ];
+    let mut scheduler = TickScheduler::default();
+    for m in arrivals {
+        scheduler.push(m).expect("not late");
+    }
+    let mut filter = Recorder::default();
+    let mut out = Vec::new();
+    let e = scheduler.tick(&mut filter, 30_000_000, &mut out);
+    assert_eq!(e.t_valid_ns, 30_000_000, "did not predict to the tick");
+    let ranks: Vec<_> = filter
+        .order
+        .iter()
+        .map(|(t, r, s)| (*t / 10_000_000, r.expect("rank"), *s))
+        .collect();
+    use SensorRank as R;
+    assert_eq!(
+        ranks,
+        vec![
+            (1, R::Imu, 1),
+            (1, R::Baro, 1),
+            (2, R::MotorCommand, 2),
+            (2, R::Imu, 2),
+            (2, R::Imu, 3),
+            (2, R::Mag, 2),
+            (2, R::Gps, 2)
+        ]
+    );
+    // A sample older than the tick just fused is late: refused with its reason.
+    let late = scheduler
+        .push(
+            Baro {
+                t_valid_ns: 20_000_000,
+                seq: 9,
+                ..Default::default()
+            }
+            .into(),
+        )
+        .expect_err("accepted late");
+    assert_eq!(
+        (late.verdict, late.source, late.sample_seq),
+        (VERDICT_REJECTED_LATE, SensorRank::Baro as u32, 9)
+    );
+    assert_eq!(scheduler.late_samples, 1);
+}
+
+#[test]
+fn monte_carlo_figures_do_not_depend_on_the_number_of_jobs() {
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let filters = vec!["ins".to_string()];
+    let figures = |jobs| {
+        let mc = run_monte_carlo(&base, Case::Identical, AidingSet::Thesis, &filters, 3, jobs, &|| {}).expect("runs");
+        let mut f = mc.figures(&mc.filters[0]);
+        f.remove("tick_us_median");
+        f.remove("tick_us_p99");
+        f.into_iter().map(|(k, v)| (k, v.to_bits())).collect::<Vec<_>>()
+    };
+    assert_eq!(figures(1), figures(2));
+}
+
+#[test]
+fn the_controller_can_fly_on_the_ins_estimate() {
+    let mut cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    cfg.controller.feedback = "ins".into();
+    let ctx = filter_context(&cfg, AidingSet::Thesis);
+    struct Last(Option<TruthState>);
+    impl Sink for Last {
+        type Error = Infallible;
+        fn publish(&mut self, _: &str, m: AnyMessage) -> Result<(), Infallible> {
+            if let AnyMessage::TruthState(t) = m {
+                self.0 = Some(t);
+            }
+            Ok(())
+        }
+    }
+    let mut sink = Last(None);
+    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter("ins", &ctx).expect("ins")]).expect("run");
+    let Ok(()) = run.run(&mut sink);
+    let end = sink.0.expect("truth").p_n_m;
+    // Flying on the estimate, the truth ends within the INS's few-metre error of the goal.
+    assert!(
+        (end[0] - 120.0).abs() < 6.0 && (end[2] + 50.0).abs() < 6.0,
+        "ended at {end:?}"
+    );
+    cfg.controller.feedback = "fsvd-unknown".into();
+    assert!(
+        OfflineRun::with_filters(&cfg, vec![]).is_err(),
+        "unknown feedback source accepted"
+    );
+}
