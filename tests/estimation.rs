@@ -62,7 +62,7 @@ impl<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>> Sink for Tamper<F> {
     type Error = Infallible;
     fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Infallible> {
         if let AnyMessage::TruthState(t) = message {
-            if t.t_valid_ns % 10_000_000 == 0 {
+            if t.t_valid_ns.is_multiple_of(10_000_000) {
                 self.truth.push(t);
             }
         }
@@ -115,15 +115,15 @@ fn nan_samples_and_far_outliers_are_rejected_with_their_reason_and_do_not_poison
     let tampered = run_tampered(|_, m| {
         count += 1;
         Some(match m {
-            AnyMessage::Gps(mut g) if count % 7 == 0 => {
+            AnyMessage::Gps(mut g) if count.is_multiple_of(7) => {
                 g.lat_deg += 0.01; // 1.1 km off
                 AnyMessage::Gps(g)
             }
-            AnyMessage::Baro(mut b) if count % 11 == 0 => {
+            AnyMessage::Baro(mut b) if count.is_multiple_of(11) => {
                 b.pressure_pa = f64::NAN;
                 AnyMessage::Baro(b)
             }
-            AnyMessage::Imu(mut i) if count % 13 == 0 => {
+            AnyMessage::Imu(mut i) if count.is_multiple_of(13) => {
                 i.gyro_b_radps[1] = f64::NAN;
                 AnyMessage::Imu(i)
             }
