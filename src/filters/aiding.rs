@@ -237,6 +237,25 @@ pub fn initial_attitude_with_covariance(
     }
 }
 
+/// Correlation time given to the linearisation error below, s.
+const LINEARISATION_TAU_S: f64 = 2.0;
+
+/// Velocity process-noise density (m²/s³) for what the first-order error model drops: with a
+/// tilt error θ_t and a heading error θ_h, gravity leaks g·θ_t·θ_h + ½ g θ_t² into the
+/// velocity error — ≈ 0.1 m/s² just after take-off, when levelling leaves θ_t ≈ 5° (the
+/// accelerometer bias) and θ_h ≈ 10° (that tilt seen through the field's 65° dip), as large
+/// as the first-order signal. Sized from the filter's own attitude covariance and modelled as
+/// a Gauss-Markov error of correlation time τ (density σ² · 2τ), it vanishes once the attitude
+/// is known (≈ 1e-7 of the accelerometer's own density at a 1° attitude σ).
+pub fn linearisation_noise(p_att: &DMatrix<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
+    let c = q_nb.to_rotation_matrix().into_inner();
+    let p3 = p_att.fixed_view::<3, 3>(0, 0).into_owned();
+    let p_n = c * p3 * c.transpose();
+    let tilt = 0.5 * (p_n[(0, 0)] + p_n[(1, 1)]);
+    let heading = p_n[(2, 2)];
+    gravity * gravity * (tilt * heading + 0.5 * tilt * tilt) * 2.0 * LINEARISATION_TAU_S
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

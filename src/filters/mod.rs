@@ -4,6 +4,7 @@
 
 pub mod aiding;
 pub mod ekf;
+pub mod fsvd;
 pub mod ins;
 pub mod scheduler;
 
@@ -66,11 +67,12 @@ pub trait Filter: Send {
 }
 
 /// Names of the filters the library has.
-pub const FILTER_NAMES: &[&str] = &["ins"];
+pub const FILTER_NAMES: &[&str] = &["fsvd", "ins"];
 
 /// Builds a filter by name.
 pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
     match name {
+        "fsvd" => Ok(Box::new(fsvd::Fsvd::new(ctx))),
         "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
         other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
     }

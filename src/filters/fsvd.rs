@@ -1,0 +1,898 @@
+//! The Full State Vehicle Dynamics filter for the quadrotor (ch. 3, eq. 3.1–3.8; DESIGN §8):
+//! the prediction is driven only by the four motor voltages through the vehicle model — the
+//! same generic equations the truth integrates (`models::quadrotor`) — and every sensor, the
+//! IMU too, is a measurement: the accelerometer sees the model's specific force plus its bias,
+//! the gyroscope the body rate plus its bias, the motor-speed sensor the rotor speeds.
+//!
+//! Error state (22): [δp_n, δv_b, δθ, δb_a, δb_ω, δω_b, δω_M]; the attitude error is
+//! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
+//! by forward-mode dual numbers (num-dual), through a branch-free exponential map.
+//!
+//! While the command says *landed* the model would predict a free fall (the filter does not
+//! model the ground): the prediction then holds the vehicle at rest, the accelerometer is
+//! modelled as at rest (−C_bn g_n + b_a), and the filter takes the same ground aids as the
+//! INS — zero velocity and zero rate — with the same first-estimate linearisation.
+//!
+//! Process noise is only what the truth injects — the bias drift and σ_U on the voltages,
+//! held per 10 ms tick as the truth holds it (eq. 3.6, B Σ_A Bᵀ) — plus a small floor for
+//! discretisation, stated below as densities.
+
+use super::aiding::*;
+use super::ekf::{h_identity, Block, Ekf, Measurement};
+use super::{AidingSet, Filter, FilterContext, InputFreshness};
+use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
+use crate::messages::*;
+use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
+use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
+use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
+use num_dual::{jacobian, DualSVec64};
+
+const P: Block = Block::new("p_n", 0, 3);
+const VB: Block = P.then("v_b", 3);
+const ATT: Block = VB.then("theta", 3);
+const BA: Block = ATT.then("accel_bias", 3);
+const BW: Block = BA.then("gyro_bias", 3);
+const W: Block = BW.then("omega_b", 3);
+const WM: Block = W.then("motor_omega", 4);
+const N: usize = WM.end();
+const _: () = assert!(N == 22);
+
+/// Process-noise floors (densities) for what discretisation and rounding leave; the truth
+/// itself injects no process noise but the voltage noise.
+const FLOOR_P: f64 = 1e-8; // m²/s
+const FLOOR_VB: f64 = 1e-8; // m²/s³
+const FLOOR_ATT: f64 = 1e-10; // rad²/s
+const FLOOR_W: f64 = 1e-10; // rad²/s³
+const FLOOR_WM: f64 = 1e-4; // rad²/s³
+/// The truth's integration step; the filter integrates its model with the same.
+const SUBSTEP_S: f64 = 0.002;
+const ZERO_VELOCITY_SIGMA: f64 = 0.01;
+const ZERO_RATE_SIGMA: f64 = 1e-3;
+/// How far above the start height the vehicle still counts as standing on the ground, m.
+const GROUND_MARGIN_M: f64 = 0.05;
+
+type Dual = DualSVec64<N>;
+
+/// How the prediction treats the ground (the filter does not model the contact).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// The command says landed: the vehicle stands still on its feet; everything but the
+    /// rotors is held and the ground aids apply.
+    Landed,
+    /// The command has cleared but the rotors cannot yet lift the vehicle: position and
+    /// velocity are held, the attitude follows the body rate (a random walk the gyroscope
+    /// pins), since the controller's moments already rock the vehicle on its feet — holding
+    /// the attitude here lost 0.006 rad of real rotation at every take-off.
+    OnGround,
+    Flying,
+}
+
+/// Random-walk density of the body rate while on the ground after the command cleared,
+/// rad²/s³: loose, so the gyroscope alone decides the rate.
+const ON_GROUND_RATE_DENSITY: f64 = 1.0;
+
+/// The nominal state in any scalar (f64, or dual numbers for Jacobians).
+#[derive(Debug, Clone, Copy)]
+struct State<T: RealField + Copy> {
+    p: Vector3<T>,
+    v_b: Vector3<T>,
+    q: Quaternion<T>,
+    ba: Vector3<T>,
+    bw: Vector3<T>,
+    w: Vector3<T>,
+    wm: Vector4<T>,
+}
+
+fn seg3<T: RealField + Copy>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
+    Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2])
+}
+
+/// x̂ ⊕ δx in the scalar of δx.
+fn retract<T: RealField + Copy + From<f64>>(x: &State<f64>, dx: &SVector<T, N>) -> State<T> {
+    let c3 = |v: &Vector3<f64>| v.map(T::from);
+    let q = Quaternion::new(T::from(x.q.w), T::from(x.q.i), T::from(x.q.j), T::from(x.q.k)) * exp_map(&seg3(dx, ATT));
+    State {
+        p: c3(&x.p) + seg3(dx, P),
+        v_b: c3(&x.v_b) + seg3(dx, VB),
+        q,
+        ba: c3(&x.ba) + seg3(dx, BA),
+        bw: c3(&x.bw) + seg3(dx, BW),
+        w: c3(&x.w) + seg3(dx, W),
+        wm: x.wm.map(T::from) + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
+    }
+}
+
+/// What the model says about the vehicle at one instant.
+struct Rates<T: RealField + Copy> {
+    p: Vector3<T>,
+    v_b: Vector3<T>,
+    q: Quaternion<T>,
+    w: Vector3<T>,
+    wm: Vector4<T>,
+}
+
+/// eq. 4.1 with the motors (eq. 4.12) in flight; on the ground position and velocity are held
+/// (and, landed, attitude and rate too) and the motors spin as they would without inflow.
+fn rates<T: RealField + Copy>(
+    params: &QuadrotorParams<T>,
+    gravity: T,
+    x: &State<T>,
+    u: &Vector4<T>,
+    mode: Mode,
+) -> Rates<T> {
+    let still = Vector3::zeros();
+    match mode {
+        Mode::Landed | Mode::OnGround => {
+            let motors = rotor_output(params, &still, &still, &x.wm, u).motor_accel;
+            let q = if mode == Mode::OnGround {
+                crate::models::rotation::quaternion_rate(&x.q, &x.w)
+            } else {
+                Quaternion::new(T::zero(), T::zero(), T::zero(), T::zero())
+            };
+            Rates {
+                p: still,
+                v_b: still,
+                q,
+                w: still,
+                wm: motors,
+            }
+        }
+        Mode::Flying => {
+            let d = derivative(params, gravity, &x.q, &x.v_b, &x.w, &x.wm, u, &External::none());
+            Rates {
+                p: d.p_n,
+                v_b: d.v_b,
+                q: d.q,
+                w: d.omega_b,
+                wm: d.motor_omega,
+            }
+        }
+    }
+}
+
+fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
+    State {
+        p: x.p + k.p * h,
+        v_b: x.v_b + k.v_b * h,
+        q: x.q + k.q * h,
+        ba: x.ba,
+        bw: x.bw,
+        w: x.w + k.w * h,
+        wm: x.wm + k.wm * h,
+    }
+}
+
+/// RK4 over `dt` in sub-steps of the truth's 2 ms, the voltage held (zero-order hold).
+fn integrate(
+    params: &QuadrotorParams<f64>,
+    gravity: f64,
+    x: &State<f64>,
+    u: &Vector4<f64>,
+    mode: Mode,
+    dt: f64,
+) -> State<f64> {
+    let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
+    let h = dt / steps as f64;
+    let mut s = *x;
+    for _ in 0..steps {
+        let k1 = rates(params, gravity, &s, u, mode);
+        let k2 = rates(params, gravity, &axpy(&s, &k1, h / 2.0), u, mode);
+        let k3 = rates(params, gravity, &axpy(&s, &k2, h / 2.0), u, mode);
+        let k4 = rates(params, gravity, &axpy(&s, &k3, h), u, mode);
+        let sum =
+            |a: &dyn Fn(&Rates<f64>) -> SVector<f64, 4>| (a(&k1) + a(&k2) * 2.0 + a(&k3) * 2.0 + a(&k4)) * (h / 6.0);
+        let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
+        let dp = sum(&|k| v3(k.p));
+        let dv = sum(&|k| v3(k.v_b));
+        let dw = sum(&|k| v3(k.w));
+        let dq = sum(&|k| SVector::<f64, 4>::new(k.q.w, k.q.i, k.q.j, k.q.k));
+        let dwm = sum(&|k| k.wm);
+        s.p += dp.xyz();
+        s.v_b += dv.xyz();
+        s.w += dw.xyz();
+        s.q = (s.q + Quaternion::new(dq[0], dq[1], dq[2], dq[3])).normalize();
+        s.wm = (s.wm + dwm).map(|w| w.max(0.0));
+    }
+    s
+}
+
+/// The accelerometer's model: the specific force of the model (eq. 4.1b, DESIGN §7) plus
+/// its bias; at rest the ground carries the weight, so it is −C_bn g_n + b_a.
+fn specific_force<T: RealField + Copy>(
+    params: &QuadrotorParams<T>,
+    gravity: T,
+    x: &State<T>,
+    u: &Vector4<T>,
+    at_rest: bool,
+) -> Vector3<T> {
+    if at_rest {
+        return dcm_nb(&x.q).transpose() * Vector3::new(T::zero(), T::zero(), -gravity) + x.ba;
+    }
+    rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b / params.mass + x.ba
+}
+
+pub struct Fsvd {
+    ctx: FilterContext,
+    params: QuadrotorParams<f64>,
+    dual_params: QuadrotorParams<Dual>,
+    battery_v: f64,
+    t_ns: u64,
+    x: Option<State<f64>>,
+    ekf: Ekf,
+    /// The voltages of the latest command, clamped as reality clamps them.
+    input: Vector4<f64>,
+    first_imu: Option<Imu>,
+    first_mag: Option<Mag>,
+    first_baro: Option<Baro>,
+    first_motor_speed: Option<MotorSpeed>,
+    baro: BaroCalibration,
+    landed: bool,
+    /// The attitude the filter initialised with: the linearisation point while landed.
+    rest_attitude: Option<UnitQuaternion<f64>>,
+    status: u8,
+    freshness: InputFreshness,
+    fused: u32,
+    rejected: u32,
+}
+
+impl Fsvd {
+    pub fn new(ctx: &FilterContext) -> Self {
+        let params = QuadrotorParams::from_config(&ctx.vehicle);
+        Self {
+            dual_params: params.cast::<Dual>(),
+            params,
+            battery_v: ctx.vehicle.battery_v,
+            baro: BaroCalibration::new(ctx.frame.origin.height_m),
+            ctx: ctx.clone(),
+            t_ns: 0,
+            x: None,
+            ekf: Ekf::new(DMatrix::identity(N, N)),
+            input: Vector4::zeros(),
+            first_imu: None,
+            first_mag: None,
+            first_baro: None,
+            first_motor_speed: None,
+            landed: true,
+            rest_attitude: None,
+            status: STATUS_INITIALISING,
+            freshness: InputFreshness::default(),
+            fused: 0,
+            rejected: 0,
+        }
+    }
+
+    /// Landed while the command says so; on the ground after it clears until the model's
+    /// thrust can lift the vehicle off the start height (the rotors take ≈ 80 ms to reach the
+    /// thrust the command asks for; predicting a sag meanwhile cost 0.14 m/s at lift-off in
+    /// the noise-free case); flying otherwise.
+    fn mode(&self) -> Mode {
+        if self.landed {
+            return Mode::Landed;
+        }
+        let Some(x) = self.x else { return Mode::Flying };
+        let p = &self.params;
+        let thrust: f64 = x.wm.iter().map(|w| p.ct0 * w * w).sum();
+        if x.p.z > -GROUND_MARGIN_M && x.v_b.norm() < 0.05 && thrust < p.mass * self.ctx.gravity {
+            Mode::OnGround
+        } else {
+            Mode::Flying
+        }
+    }
+
+    /// Initialises at the first GPS fix with the same rules as the INS (DESIGN §8), plus the
+    /// rotor speeds from the first motor-speed sample.
+    fn initialise(&mut self, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(baro), Some(ms)) =
+            (self.first_imu, self.first_mag, self.first_baro, self.first_motor_speed)
+        else {
+            return;
+        };
+        let s = &self.ctx.sensors;
+        let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
+        let down = self.baro.down_m(&baro, s.baro.noise_pa).map(|d| d.0).unwrap_or(p_gps.z);
+        let init = initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &Vector3::from(mag.field_b), s);
+        self.x = Some(State {
+            p: Vector3::new(p_gps.x, p_gps.y, down),
+            v_b: Vector3::zeros(),
+            q: *init.q_nb.quaternion(),
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+            w: Vector3::zeros(),
+            wm: Vector4::from(ms.omega_radps),
+        });
+        self.rest_attitude = Some(init.q_nb);
+        let mut p0 = DMatrix::zeros(N, N);
+        for i in 0..2 {
+            p0[(P.start + i, P.start + i)] = sigma[i].powi(2);
+        }
+        p0[(P.start + 2, P.start + 2)] = (s.baro.noise_pa / 11.0).powi(2) + 0.01;
+        for i in 0..3 {
+            p0[(VB.start + i, VB.start + i)] = ZERO_VELOCITY_SIGMA.powi(2);
+            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
+            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
+            p0[(W.start + i, W.start + i)] = ZERO_RATE_SIGMA.powi(2);
+        }
+        for i in 0..4 {
+            p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
+        }
+        p0.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&init.p_att);
+        p0.view_mut((ATT.start, BA.start), (3, 3))
+            .copy_from(&init.p_att_accel_bias);
+        p0.view_mut((BA.start, ATT.start), (3, 3))
+            .copy_from(&init.p_att_accel_bias.transpose());
+        self.ekf = Ekf::new(p0);
+        self.status = STATUS_VALID;
+    }
+
+    /// Φ = exp(F dt) with F from the model by dual numbers, evaluated at `x` (mid-step).
+    fn transition(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
+        let mode = self.mode();
+        let g = Dual::from(self.ctx.gravity);
+        let u = self.input.map(Dual::from);
+        let params = &self.dual_params;
+        let (_, jac) = jacobian(
+            |dx: SVector<Dual, N>| {
+                let s = retract(x, &dx);
+                let r = rates(params, g, &s, &u, mode);
+                let mut out = SVector::<Dual, 13>::zeros();
+                out.fixed_rows_mut::<3>(0).copy_from(&r.p);
+                out.fixed_rows_mut::<3>(3).copy_from(&r.v_b);
+                out.fixed_rows_mut::<3>(6).copy_from(&r.w);
+                out.fixed_rows_mut::<4>(9).copy_from(&r.wm);
+                out
+            },
+            &SVector::<f64, N>::zeros(),
+        );
+        let mut f = DMatrix::zeros(N, N);
+        for (row, block) in [(0, P), (3, VB), (6, W)] {
+            f.view_mut((block.start, 0), (3, N))
+                .copy_from(&jac.fixed_rows::<3>(row));
+        }
+        f.view_mut((WM.start, 0), (4, N)).copy_from(&jac.fixed_rows::<4>(9));
+        if mode != Mode::Landed {
+            // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
+            f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&-skew(&x.w));
+            f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
+        }
+        // exp(F dt) to fourth order: the rotors' inflow coupling (≈ 73 rad/s² per m/s) times
+        // their own pole (≈ 12.6 /s) leaves a third-order term of 0.3 %, which a second-order
+        // series would drop.
+        let a = f * dt;
+        let a2 = &a * &a;
+        let a3 = &a2 * &a;
+        let a4 = &a3 * &a;
+        DMatrix::identity(N, N) + a + a2 * 0.5 + a3 * (1.0 / 6.0) + a4 * (1.0 / 24.0)
+    }
+
+    fn process_noise(&self, dt: f64) -> DMatrix<f64> {
+        let s = &self.ctx.sensors.imu;
+        let mut q = DMatrix::zeros(N, N);
+        // Voltage noise σ_U held over the step: δω_M = Ψ/(R_A J_M) σ_U dt (eq. 3.6).
+        let p = &self.params;
+        let gain = p.motor_flux / (p.armature_resistance * p.motor_inertia);
+        let input = (gain * self.ctx.actuator_noise_v * dt).powi(2);
+        for i in 0..3 {
+            q[(P.start + i, P.start + i)] = FLOOR_P * dt;
+            q[(VB.start + i, VB.start + i)] = FLOOR_VB * dt;
+            q[(ATT.start + i, ATT.start + i)] = FLOOR_ATT * dt;
+            q[(W.start + i, W.start + i)] = FLOOR_W * dt;
+            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
+            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+        }
+        for i in 0..4 {
+            q[(WM.start + i, WM.start + i)] = FLOOR_WM * dt + input;
+        }
+        // Gravity's second-order leak through a large attitude error, as in the INS: in body
+        // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
+        if self.mode() == Mode::OnGround {
+            for i in 0..3 {
+                q[(W.start + i, W.start + i)] += ON_GROUND_RATE_DENSITY * dt;
+            }
+        }
+        if let (Some(x), Mode::Flying) = (self.x, self.mode()) {
+            let q_nb = UnitQuaternion::from_quaternion(x.q);
+            let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
+            for i in 0..3 {
+                q[(VB.start + i, VB.start + i)] += nl;
+            }
+        }
+        q
+    }
+
+    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+        let (record, dx) = self.ekf.update(&m);
+        if let (Some(dx), Some(x)) = (dx, self.x.as_mut()) {
+            let dx = SVector::<f64, N>::from_column_slice(dx.as_slice());
+            let mut next = retract(x, &dx);
+            next.q = next.q.normalize();
+            next.wm = next.wm.map(|w| w.max(0.0));
+            *x = next;
+            self.fused += 1;
+        } else {
+            self.rejected += 1;
+        }
+        out.push(record);
+        if let Err(divergence) = self.ekf.check() {
+            tracing::error!(
+                filter = "fsvd",
+                t_ns = self.t_ns,
+                "{divergence}; re-initialising at the next GPS fix"
+            );
+            self.x = None;
+            self.status = STATUS_INVALID;
+        }
+    }
+
+    fn measurement(
+        &self,
+        source: u32,
+        seq: u64,
+        z: &[f64],
+        h_x: &[f64],
+        h: DMatrix<f64>,
+        r: DMatrix<f64>,
+    ) -> Measurement {
+        let z = DVector::from_column_slice(z);
+        Measurement {
+            source,
+            sample_seq: seq,
+            t_valid_ns: self.t_ns,
+            innovation: &z - DVector::from_column_slice(h_x),
+            observation: z,
+            h,
+            r,
+        }
+    }
+
+    fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x else { return };
+        let (gyro_var, accel_var) = (
+            self.ctx.sensors.imu.gyro.noise.powi(2),
+            self.ctx.sensors.imu.accel.noise.powi(2),
+        );
+        // Gyroscope: ω_b + b_ω.
+        let mut h = DMatrix::zeros(3, N);
+        h.view_mut((0, W.start), (3, 3)).copy_from(&Matrix3::identity());
+        h.view_mut((0, BW.start), (3, 3)).copy_from(&Matrix3::identity());
+        let predicted = x.w + x.bw;
+        let m = self.measurement(
+            SensorRank::Imu as u32,
+            imu.seq,
+            &imu.gyro_b_radps,
+            predicted.as_slice(),
+            h,
+            DMatrix::identity(3, 3) * gyro_var,
+        );
+        self.apply(m, out);
+        // Accelerometer: the model's specific force + b_a, H by dual numbers. At rest the
+        // attitude part is taken at the first estimate (see the INS's `transition`).
+        let Some(x) = self.x else { return };
+        let mode = self.mode();
+        let at_rest = mode != Mode::Flying;
+        let g = Dual::from(self.ctx.gravity);
+        let u = self.input.map(Dual::from);
+        let params = &self.dual_params;
+        let linearise_at = match (mode, self.rest_attitude) {
+            (Mode::Landed, Some(q0)) => State {
+                q: *q0.quaternion(),
+                ..x
+            },
+            _ => x,
+        };
+        let (_, h) = jacobian(
+            |dx: SVector<Dual, N>| specific_force(params, g, &retract(&linearise_at, &dx), &u, at_rest),
+            &SVector::<f64, N>::zeros(),
+        );
+        let predicted = specific_force(&self.params, self.ctx.gravity, &x, &self.input, at_rest);
+        let h = DMatrix::from_iterator(3, N, h.iter().copied());
+        let m = self.measurement(
+            SensorRank::Imu as u32,
+            imu.seq,
+            &imu.accel_b_mps2,
+            predicted.as_slice(),
+            h,
+            DMatrix::identity(3, 3) * accel_var,
+        );
+        self.apply(m, out);
+        if self.landed {
+            self.landed_aids(imu.seq, out);
+        }
+    }
+
+    fn landed_aids(&mut self, seq: u64, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x else { return };
+        let zv = self.measurement(
+            AID_ZERO_VELOCITY,
+            seq,
+            &[0.0; 3],
+            x.v_b.as_slice(),
+            h_identity(N, VB),
+            DMatrix::identity(3, 3) * ZERO_VELOCITY_SIGMA.powi(2),
+        );
+        self.apply(zv, out);
+        let Some(x) = self.x else { return };
+        let zr = self.measurement(
+            AID_ZERO_RATE,
+            seq,
+            &[0.0; 3],
+            x.w.as_slice(),
+            h_identity(N, W),
+            DMatrix::identity(3, 3) * ZERO_RATE_SIGMA.powi(2),
+        );
+        self.apply(zr, out);
+    }
+
+    fn fuse_motor_speed(&mut self, ms: &MotorSpeed, out: &mut Vec<Innovation>) {
+        let r = DMatrix::from_element(1, 1, self.ctx.sensors.motor_speed.noise_radps.powi(2));
+        for i in 0..4 {
+            let Some(x) = self.x else { return };
+            let h = h_identity(N, WM).rows(i, 1).into_owned();
+            let m = self.measurement(
+                SensorRank::MotorSpeed as u32,
+                ms.seq,
+                &[ms.omega_radps[i]],
+                &[x.wm[i]],
+                h,
+                r.clone(),
+            );
+            self.apply(m, out);
+        }
+    }
+
+    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x else {
+            self.initialise(gps);
+            return;
+        };
+        let (p, sigma) = gps_position_n(&self.ctx.frame, gps, &self.ctx.sensors);
+        let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
+        let full = self.ctx.aiding == AidingSet::Full;
+        let dims = if full { 3 } else { 2 };
+        let h = h_identity(N, P).rows(0, dims).into_owned();
+        let r = DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s)));
+        let m = self.measurement(
+            SensorRank::Gps as u32,
+            gps.seq,
+            &p.as_slice()[..dims],
+            &x.p.as_slice()[..dims],
+            h,
+            r,
+        );
+        self.apply(m, out);
+        if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
+            let Some(x) = self.x else { return };
+            // v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
+            let c = dcm_nb(&x.q);
+            let mut h = DMatrix::zeros(3, N);
+            h.view_mut((0, VB.start), (3, 3)).copy_from(&c);
+            h.view_mut((0, ATT.start), (3, 3)).copy_from(&(-c * skew(&x.v_b)));
+            let v_n = c * x.v_b;
+            let m = self.measurement(
+                SensorRank::Gps as u32,
+                gps.seq,
+                &gps.vel_n_mps,
+                v_n.as_slice(),
+                h,
+                DMatrix::identity(3, 3) * sv * sv,
+            );
+            self.apply(m, out);
+        }
+    }
+
+    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
+        self.baro.observe(baro, self.landed);
+        if self.first_baro.is_none() {
+            self.first_baro = Some(*baro);
+        }
+        let Some(x) = self.x else { return };
+        let Some((down, sigma)) = self.baro.down_m(baro, self.ctx.sensors.baro.noise_pa) else {
+            return;
+        };
+        let h = h_identity(N, P).rows(2, 1).into_owned();
+        let m = self.measurement(
+            SensorRank::Baro as u32,
+            baro.seq,
+            &[down],
+            &[x.p.z],
+            h,
+            DMatrix::from_element(1, 1, sigma * sigma),
+        );
+        self.apply(m, out);
+    }
+
+    fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
+        if self.first_mag.is_none() {
+            self.first_mag = Some(*mag);
+        }
+        let Some(x) = self.x else { return };
+        if self.landed {
+            // As in the INS: standing still the samples repeat the initial geometry.
+            return;
+        }
+        let q = UnitQuaternion::from_quaternion(x.q);
+        let m = match self.ctx.aiding {
+            AidingSet::Thesis => {
+                let c = q.to_rotation_matrix().into_inner();
+                let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
+                mag_heading_measurement(N, ATT, &q, &p_att_n, mag, &self.ctx.sensors)
+            }
+            AidingSet::Full => mag_vector_measurement(N, ATT, &q, mag, &self.ctx.sensors),
+        };
+        self.apply(m, out);
+    }
+
+    fn reject_not_finite(&mut self, source: SensorRank, t_valid_ns: u64, seq: u64, out: &mut Vec<Innovation>) {
+        self.rejected += 1;
+        out.push(Innovation {
+            t_valid_ns,
+            sample_seq: seq,
+            source: source as u32,
+            verdict: VERDICT_REJECTED_NOT_FINITE,
+            observation: [f64::NAN; 3],
+            innovation: [f64::NAN; 3],
+            innovation_var: [f64::NAN; 3],
+            test_ratio: f64::NAN,
+            ..Default::default()
+        });
+    }
+}
+
+impl Filter for Fsvd {
+    fn name(&self) -> &'static str {
+        "fsvd"
+    }
+
+    fn predict_to(&mut self, t_ns: u64) {
+        if t_ns <= self.t_ns {
+            return;
+        }
+        let dt = (t_ns - self.t_ns) as f64 * 1e-9;
+        if let Some(x) = self.x {
+            // F at mid-step: a Jacobian frozen at the start misses how the state moves within
+            // the step (measured: 0.4 % on the rotor rows against the integrated model).
+            let mode = self.mode();
+            let mid = integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, 0.5 * dt);
+            let phi = self.transition(&mid, dt);
+            let q = self.process_noise(dt);
+            self.x = Some(integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, dt));
+            self.ekf.propagate(&phi, &q);
+        }
+        self.t_ns = t_ns;
+    }
+
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        self.freshness.saw(sample);
+        match sample {
+            AnyMessage::MotorCommand(c) => {
+                if c.voltage_v.iter().all(|u| u.is_finite()) {
+                    self.input = Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.battery_v));
+                } else {
+                    self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
+                }
+                self.landed = c.landed != 0;
+            }
+            AnyMessage::Imu(imu) => {
+                if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+                    self.reject_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+                    return;
+                }
+                if self.first_imu.is_none() {
+                    self.first_imu = Some(*imu);
+                }
+                self.fuse_imu(imu, out);
+            }
+            AnyMessage::MotorSpeed(ms) => {
+                if self.first_motor_speed.is_none() && ms.omega_radps.iter().all(|w| w.is_finite()) {
+                    self.first_motor_speed = Some(*ms);
+                }
+                if self.x.is_some() {
+                    self.fuse_motor_speed(ms, out);
+                }
+            }
+            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
+            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
+            AnyMessage::Mag(mag) => self.fuse_mag(mag, out),
+            _ => {}
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        let mut e = Estimate {
+            t_valid_ns: self.t_ns,
+            status: self.status,
+            landed: self.landed as u8,
+            fresh_inputs: self.freshness.mask(self.t_ns),
+            fused_count: self.fused,
+            rejected_count: self.rejected,
+            param_value: [f64::NAN; 8],
+            param_var: [f64::NAN; 8],
+            ..Default::default()
+        };
+        let Some(x) = self.x else {
+            e.p_n_m = [f64::NAN; 3];
+            e.q_nb = [f64::NAN; 4];
+            return e;
+        };
+        let c = dcm_nb(&x.q);
+        let v_n = c * x.v_b;
+        e.p_n_m = x.p.into();
+        e.v_n_mps = v_n.into();
+        e.v_b_mps = x.v_b.into();
+        e.q_nb = to_wxyz(&UnitQuaternion::from_quaternion(x.q));
+        e.omega_b_radps = x.w.into();
+        e.accel_bias_b_mps2 = x.ba.into();
+        e.gyro_bias_b_radps = x.bw.into();
+        e.motor_omega_radps = x.wm.into();
+        e.cov_p_n = self.ekf.upper_triangle(P);
+        e.cov_att = self.ekf.upper_triangle(ATT);
+        // v_n = C_nb v_b: its covariance through the full Jacobian, attitude included.
+        let mut j = DMatrix::zeros(3, N);
+        j.view_mut((0, VB.start), (3, 3)).copy_from(&c);
+        j.view_mut((0, ATT.start), (3, 3)).copy_from(&(-c * skew(&x.v_b)));
+        let cov_vn = &j * &self.ekf.p * j.transpose();
+        e.cov_v_n = [
+            cov_vn[(0, 0)],
+            cov_vn[(0, 1)],
+            cov_vn[(0, 2)],
+            cov_vn[(1, 1)],
+            cov_vn[(1, 2)],
+            cov_vn[(2, 2)],
+        ];
+        e.var_v_b = self.ekf.diagonal(VB);
+        e.var_accel_bias = self.ekf.diagonal(BA);
+        e.var_gyro_bias = self.ekf.diagonal(BW);
+        e.var_omega_b = self.ekf.diagonal(W);
+        e.var_motor_omega = self.ekf.diagonal(WM);
+        e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RunConfig;
+    use crate::models::rotation::log_map;
+    use crate::sim::offline::filter_context;
+
+    fn local(y: &State<f64>, x: &State<f64>) -> SVector<f64, N> {
+        let mut d = SVector::<f64, N>::zeros();
+        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
+        d.fixed_rows_mut::<3>(VB.start).copy_from(&(y.v_b - x.v_b));
+        let qx = UnitQuaternion::from_quaternion(x.q);
+        let qy = UnitQuaternion::from_quaternion(y.q);
+        d.fixed_rows_mut::<3>(ATT.start)
+            .copy_from(&log_map(&(qx.inverse() * qy)));
+        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
+        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
+        d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
+        d.fixed_rows_mut::<4>(WM.start).copy_from(&(y.wm - x.wm));
+        d
+    }
+
+    fn filter() -> Fsvd {
+        let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
+        let mut f = Fsvd::new(&filter_context(&cfg, AidingSet::Thesis));
+        f.landed = false;
+        f.input = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        f
+    }
+
+    fn states() -> Vec<State<f64>> {
+        let q = |r, p, y| *UnitQuaternion::from_euler_angles(r, p, y).quaternion();
+        vec![
+            State {
+                p: Vector3::zeros(),
+                v_b: Vector3::zeros(),
+                q: Quaternion::identity(),
+                ba: Vector3::zeros(),
+                bw: Vector3::zeros(),
+                w: Vector3::zeros(),
+                wm: Vector4::repeat(487.0),
+            },
+            State {
+                p: Vector3::new(10.0, -4.0, -30.0),
+                v_b: Vector3::new(2.5, -1.2, 0.4),
+                q: q(0.2, -0.15, 1.3),
+                ba: Vector3::new(0.3, -0.2, 0.1),
+                bw: Vector3::new(0.01, -0.02, 0.005),
+                w: Vector3::new(0.3, -0.5, 0.2),
+                wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+            },
+        ]
+    }
+
+    /// Φ against central finite differences of the integrated model, at zero attitude error.
+    #[test]
+    fn transition_matches_finite_differences_of_the_model() {
+        let f = filter();
+        let dt = 0.01;
+        for x in states() {
+            let mid = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, 0.5 * dt);
+            let phi = f.transition(&mid, dt);
+            let base = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, dt);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = SVector::<f64, N>::zeros();
+                d[j] = eps;
+                let plus = local(
+                    &integrate(&f.params, f.ctx.gravity, &retract(&x, &d), &f.input, Mode::Flying, dt),
+                    &base,
+                );
+                let minus = local(
+                    &integrate(&f.params, f.ctx.gravity, &retract(&x, &-d), &f.input, Mode::Flying, dt),
+                    &base,
+                );
+                let column = (plus - minus) / (2.0 * eps);
+                let scale = phi.column(j).norm().max(1.0);
+                let err = (column - SVector::<f64, N>::from_column_slice(phi.column(j).as_slice())).norm();
+                // Fourth-order Φ at mid-step: what remains is the state moving within the step,
+                // ≤ 3e-4 here; a dropped term or a sign error is ≥ 1e-2.
+                assert!(
+                    err < 1e-3 * scale,
+                    "column {j} off by {err:e}: fd {column:?} phi {:?}",
+                    phi.column(j).as_slice()
+                );
+            }
+        }
+    }
+
+    /// The accelerometer's H against central finite differences of its model.
+    #[test]
+    fn accelerometer_jacobian_matches_finite_differences() {
+        let f = filter();
+        let g = Dual::from(f.ctx.gravity);
+        let u = f.input.map(Dual::from);
+        for x in states() {
+            let (_, h) = jacobian(
+                |dx: SVector<Dual, N>| specific_force(&f.dual_params, g, &retract(&x, &dx), &u, false),
+                &SVector::<f64, N>::zeros(),
+            );
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = SVector::<f64, N>::zeros();
+                d[j] = eps;
+                let fd = (specific_force(&f.params, f.ctx.gravity, &retract(&x, &d), &f.input, false)
+                    - specific_force(&f.params, f.ctx.gravity, &retract(&x, &-d), &f.input, false))
+                    / (2.0 * eps);
+                assert!(
+                    (fd - h.column(j)).norm() < 1e-6 * (1.0 + fd.norm()),
+                    "column {j}: {fd} vs {}",
+                    h.column(j)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_model_holds_still_while_landed_and_predicts_flight_otherwise() {
+        let mut f = filter();
+        let x = states()[0];
+        let hover_u = Vector4::repeat(f.params.hover(f.ctx.gravity).1);
+        f.input = hover_u;
+        let rest = integrate(
+            &f.params,
+            f.ctx.gravity,
+            &State {
+                wm: Vector4::repeat(300.0),
+                ..x
+            },
+            &hover_u,
+            Mode::Landed,
+            0.5,
+        );
+        assert_eq!(rest.p, Vector3::zeros());
+        assert!(rest.wm[0] > 400.0, "motors did not spin up at rest");
+        let hover = integrate(
+            &f.params,
+            f.ctx.gravity,
+            &State {
+                wm: Vector4::repeat(f.params.hover(f.ctx.gravity).0),
+                ..x
+            },
+            &hover_u,
+            Mode::Flying,
+            1.0,
+        );
+        assert!(hover.v_b.norm() < 1e-6, "hover drifted: {}", hover.v_b);
+    }
+}
