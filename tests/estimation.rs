@@ -350,3 +350,49 @@ fn the_controller_can_fly_on_the_ins_estimate() {
         "unknown feedback source accepted"
     );
 }
+
+/// DESIGN §9's cheapest proof that model, integrator and filter agree: with every random
+/// source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
+#[test]
+fn noise_free_flights_are_followed_to_millimetres() {
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let filters = vec!["fsvd".to_string(), "ins".to_string()];
+    let mc = run_monte_carlo(&base, Case::Systematic, AidingSet::Thesis, &filters, 1, 2, &|| {}).expect("runs");
+    let fsvd = mc.figures(&mc.filters[0]);
+    let ins = mc.figures(&mc.filters[1]);
+    assert!(
+        fsvd["pos_err_mean_m"] < 0.01 && fsvd["vel_err_mean_mps"] < 0.01,
+        "fsvd {fsvd:?}"
+    );
+    assert!(
+        ins["pos_err_mean_m"] < 0.05 && ins["vel_err_mean_mps"] < 0.05,
+        "ins {ins:?}"
+    );
+}
+
+/// The dissertation's claim in small: on the same sensors the FSVD beats the INS/GPS by more
+/// than 2× in position and 4× in velocity (10 runs; the README has the 200-run figures).
+#[test]
+fn the_fsvd_beats_the_ins_on_the_same_sensors() {
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let filters = vec!["fsvd".to_string(), "ins".to_string()];
+    let mc = run_monte_carlo(&base, Case::Identical, AidingSet::Thesis, &filters, 10, 2, &|| {}).expect("runs");
+    let fsvd = mc.figures(&mc.filters[0]);
+    let ins = mc.figures(&mc.filters[1]);
+    assert!(
+        fsvd["pos_err_mean_m"] * 2.0 < ins["pos_err_mean_m"],
+        "position: fsvd {} ins {}",
+        fsvd["pos_err_mean_m"],
+        ins["pos_err_mean_m"]
+    );
+    assert!(
+        fsvd["vel_err_mean_mps"] * 4.0 < ins["vel_err_mean_mps"],
+        "velocity: fsvd {} ins {}",
+        fsvd["vel_err_mean_mps"],
+        ins["vel_err_mean_mps"]
+    );
+    for key in ["nees_pos_median", "nees_vel_median", "nees_att_median"] {
+        assert!((1.0..6.0).contains(&fsvd[key]), "fsvd {key} = {}", fsvd[key]);
+        assert!((1.0..6.0).contains(&ins[key]), "ins {key} = {}", ins[key]);
+    }
+}

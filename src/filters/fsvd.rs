@@ -19,7 +19,7 @@
 
 use super::aiding::*;
 use super::ekf::{h_identity, Block, Ekf, Measurement};
-use super::{AidingSet, Filter, FilterContext, InputFreshness};
+use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
@@ -231,6 +231,7 @@ pub struct Fsvd {
     rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
     freshness: InputFreshness,
+    divergence_log: LogLimiter,
     fused: u32,
     rejected: u32,
 }
@@ -256,6 +257,7 @@ impl Fsvd {
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
+            divergence_log: LogLimiter::default(),
             fused: 0,
             rejected: 0,
         }
@@ -364,23 +366,62 @@ impl Fsvd {
         DMatrix::identity(N, N) + a + a2 * 0.5 + a3 * (1.0 / 6.0) + a4 * (1.0 / 24.0)
     }
 
-    fn process_noise(&self, dt: f64) -> DMatrix<f64> {
+    /// B = ∂f/∂u (22 × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
+    /// the motor current's reaction torque (eq. 4.18, M_i = Ψ I_i), the yaw rate at once.
+    fn input_jacobian(&self, x: &State<f64>, mode: Mode) -> DMatrix<f64> {
+        type DualU = DualSVec64<4>;
+        let params = self.params.cast::<DualU>();
+        let g = DualU::from(self.ctx.gravity);
+        let state = State {
+            p: x.p.map(DualU::from),
+            v_b: x.v_b.map(DualU::from),
+            q: Quaternion::new(
+                DualU::from(x.q.w),
+                DualU::from(x.q.i),
+                DualU::from(x.q.j),
+                DualU::from(x.q.k),
+            ),
+            ba: x.ba.map(DualU::from),
+            bw: x.bw.map(DualU::from),
+            w: x.w.map(DualU::from),
+            wm: x.wm.map(DualU::from),
+        };
+        let (_, jac) = jacobian(
+            |u: SVector<DualU, 4>| {
+                let r = rates(&params, g, &state, &u, mode);
+                let mut out = SVector::<DualU, 10>::zeros();
+                out.fixed_rows_mut::<3>(0).copy_from(&r.v_b);
+                out.fixed_rows_mut::<3>(3).copy_from(&r.w);
+                out.fixed_rows_mut::<4>(6).copy_from(&r.wm);
+                out
+            },
+            &self.input,
+        );
+        let mut b = DMatrix::zeros(N, 4);
+        b.view_mut((VB.start, 0), (3, 4)).copy_from(&jac.fixed_rows::<3>(0));
+        b.view_mut((W.start, 0), (3, 4)).copy_from(&jac.fixed_rows::<3>(3));
+        b.view_mut((WM.start, 0), (4, 4)).copy_from(&jac.fixed_rows::<4>(6));
+        b
+    }
+
+    fn process_noise(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
         let s = &self.ctx.sensors.imu;
         let mut q = DMatrix::zeros(N, N);
-        // Voltage noise σ_U held over the step: δω_M = Ψ/(R_A J_M) σ_U dt (eq. 3.6).
-        let p = &self.params;
-        let gain = p.motor_flux / (p.armature_resistance * p.motor_inertia);
-        let input = (gain * self.ctx.actuator_noise_v * dt).powi(2);
+        // Voltage noise σ_U, held over the step as the truth holds it: B Σ_A Bᵀ dt² (eq. 3.6).
+        if self.ctx.actuator_noise_v > 0.0 {
+            let b = self.input_jacobian(x, self.mode()) * dt;
+            q += &b * b.transpose() * self.ctx.actuator_noise_v.powi(2);
+        }
         for i in 0..3 {
-            q[(P.start + i, P.start + i)] = FLOOR_P * dt;
-            q[(VB.start + i, VB.start + i)] = FLOOR_VB * dt;
-            q[(ATT.start + i, ATT.start + i)] = FLOOR_ATT * dt;
-            q[(W.start + i, W.start + i)] = FLOOR_W * dt;
-            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
-            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+            q[(P.start + i, P.start + i)] += FLOOR_P * dt;
+            q[(VB.start + i, VB.start + i)] += FLOOR_VB * dt;
+            q[(ATT.start + i, ATT.start + i)] += FLOOR_ATT * dt;
+            q[(W.start + i, W.start + i)] += FLOOR_W * dt;
+            q[(BA.start + i, BA.start + i)] += s.accel.drift_density.powi(2) * dt;
+            q[(BW.start + i, BW.start + i)] += s.gyro.drift_density.powi(2) * dt;
         }
         for i in 0..4 {
-            q[(WM.start + i, WM.start + i)] = FLOOR_WM * dt + input;
+            q[(WM.start + i, WM.start + i)] += FLOOR_WM * dt;
         }
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
@@ -413,11 +454,14 @@ impl Fsvd {
         }
         out.push(record);
         if let Err(divergence) = self.ekf.check() {
-            tracing::error!(
-                filter = "fsvd",
-                t_ns = self.t_ns,
-                "{divergence}; re-initialising at the next GPS fix"
-            );
+            if let Some(held_back) = self.divergence_log.allow(self.t_ns) {
+                tracing::error!(
+                    filter = "fsvd",
+                    t_ns = self.t_ns,
+                    held_back,
+                    "{divergence}; re-initialising at the next GPS fix"
+                );
+            }
             self.x = None;
             self.status = STATUS_INVALID;
         }
@@ -653,7 +697,7 @@ impl Filter for Fsvd {
             let mode = self.mode();
             let mid = integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, 0.5 * dt);
             let phi = self.transition(&mid, dt);
-            let q = self.process_noise(dt);
+            let q = self.process_noise(&mid, dt);
             self.x = Some(integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, dt));
             self.ekf.propagate(&phi, &q);
         }

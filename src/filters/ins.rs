@@ -15,7 +15,7 @@
 
 use super::aiding::*;
 use super::ekf::{h_identity, Block, Ekf, Measurement};
-use super::{AidingSet, Filter, FilterContext, InputFreshness};
+use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
 use crate::models::rotation::{exp_map, to_wxyz};
@@ -62,6 +62,7 @@ pub struct InsGps {
     rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
     freshness: InputFreshness,
+    divergence_log: LogLimiter,
     fused: u32,
     rejected: u32,
 }
@@ -151,6 +152,7 @@ impl InsGps {
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
+            divergence_log: LogLimiter::default(),
             fused: 0,
             rejected: 0,
         }
@@ -244,11 +246,14 @@ impl InsGps {
         }
         out.push(record);
         if let Err(divergence) = self.ekf.check() {
-            tracing::error!(
-                filter = "ins",
-                t_ns = self.t_ns,
-                "{divergence}; re-initialising at the next GPS fix"
-            );
+            if let Some(held_back) = self.divergence_log.allow(self.t_ns) {
+                tracing::error!(
+                    filter = "ins",
+                    t_ns = self.t_ns,
+                    held_back,
+                    "{divergence}; re-initialising at the next GPS fix"
+                );
+            }
             self.x = None;
             self.status = STATUS_INVALID;
         }

@@ -103,3 +103,25 @@ impl InputFreshness {
             .fold(0, |m, (i, _)| m | 1 << i)
     }
 }
+
+/// Lets a repeated warning through at most once per interval of the filter's clock, counting
+/// what it held back, so a misbehaving input cannot flood the log.
+#[derive(Debug, Clone, Default)]
+pub struct LogLimiter {
+    last_ns: Option<u64>,
+    suppressed: u64,
+}
+
+impl LogLimiter {
+    pub const INTERVAL_NS: u64 = 10_000_000_000;
+
+    /// `Some(n)` when the message may be logged now, with n messages held back since the last.
+    pub fn allow(&mut self, t_ns: u64) -> Option<u64> {
+        if self.last_ns.is_some_and(|last| t_ns < last + Self::INTERVAL_NS) {
+            self.suppressed += 1;
+            return None;
+        }
+        self.last_ns = Some(t_ns);
+        Some(std::mem::take(&mut self.suppressed))
+    }
+}
