@@ -51,6 +51,7 @@ pub struct Measurement {
 #[error("filter diverged: {0}")]
 pub struct Divergence(pub String);
 
+#[derive(Debug, Clone)]
 pub struct Ekf {
     pub p: DMatrix<f64>,
 }

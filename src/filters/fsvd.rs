@@ -211,6 +211,7 @@ fn specific_force<T: RealField + Copy>(
     rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b / params.mass + x.ba
 }
 
+#[derive(Clone)]
 pub struct Fsvd {
     ctx: FilterContext,
     params: QuadrotorParams<f64>,

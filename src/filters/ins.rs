@@ -43,6 +43,7 @@ struct Nominal {
     bw: Vector3<f64>,
 }
 
+#[derive(Clone)]
 pub struct InsGps {
     ctx: FilterContext,
     t_ns: u64,

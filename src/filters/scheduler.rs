@@ -7,7 +7,7 @@ use super::Filter;
 use crate::messages::topics::AnyMessage;
 use crate::messages::{Estimate, Innovation, VERDICT_REJECTED_LATE};
 
-#[derive(Default)]
+#[derive(Default, Clone)]
 pub struct TickScheduler {
     pending: Vec<AnyMessage>,
     /// Everything valid up to here has been fused: an older sample is late.
