@@ -55,7 +55,11 @@ fn prepared<F: Filter + Clone>(mut filter: F, samples: &[AnyMessage], t_ns: u64)
 fn bench_tick<F: Filter + Clone>(c: &mut Criterion, name: &str, filter: F, samples: &[AnyMessage]) {
     let t_ns = 40 * 1_000_000_000 - TICK_NS;
     let (filter, scheduler) = prepared(filter, samples, t_ns);
-    let tick: Vec<AnyMessage> = samples.iter().copied().filter(|m| m.t_valid_ns() > t_ns && m.t_valid_ns() <= t_ns + TICK_NS).collect();
+    let tick: Vec<AnyMessage> = samples
+        .iter()
+        .copied()
+        .filter(|m| m.t_valid_ns() > t_ns && m.t_valid_ns() <= t_ns + TICK_NS)
+        .collect();
     c.bench_function(name, |b| {
         b.iter_batched(
             || (filter.clone(), scheduler.clone(), Vec::with_capacity(64)),

@@ -3,6 +3,8 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::config::RunConfig;
+use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
+use fsvd::eval::TruthEvaluator;
 use fsvd::filters::{make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
@@ -36,14 +38,19 @@ pub struct SimArgs {
     json: bool,
 }
 
-struct McapSink(McapLogWriter);
+/// Records every message and evaluates the filters against truth on the way.
+struct McapSink {
+    writer: McapLogWriter,
+    evaluator: TruthEvaluator,
+}
 
 impl Sink for McapSink {
     type Error = RecordError;
     fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), RecordError> {
+        self.evaluator.observe(topic, &message);
         // Offline the recorder receives each message when it is published.
         let log_time = message.t_pub_ns();
-        self.0.write(topic, &message, log_time)
+        self.writer.write(topic, &message, log_time)
     }
 }
 
@@ -73,7 +80,10 @@ pub fn run(args: SimArgs) -> Result<()> {
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
     };
     let started = Instant::now();
-    let mut sink = McapSink(McapLogWriter::create(&args.out, &metadata)?);
+    let mut sink = McapSink {
+        writer: McapLogWriter::create(&args.out, &metadata)?,
+        evaluator: TruthEvaluator::new(&args.filters),
+    };
     let ctx = filter_context(&cfg, args.aiding);
     let filters = args
         .filters
@@ -83,9 +93,20 @@ pub fn run(args: SimArgs) -> Result<()> {
         .map_err(anyhow::Error::msg)?;
     let mut run = OfflineRun::with_filters(&cfg, filters).map_err(anyhow::Error::msg)?;
     run.run(&mut sink)?;
-    let messages = sink.0.messages_written();
-    let path = sink.0.finish()?;
+    let messages = sink.writer.messages_written();
+    let path = sink.writer.finish()?;
     let wall_s = started.elapsed().as_secs_f64();
+    // One run through the Monte Carlo's aggregation gives the same window figures.
+    let mut evaluation = MonteCarlo::new(&cfg, Case::Identical, args.aiding, &args.filters, 1);
+    evaluation.add(RunResult {
+        errors: std::mem::take(&mut sink.evaluator.errors),
+        tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
+    });
+    let figures: serde_json::Map<String, serde_json::Value> = evaluation
+        .filters
+        .iter()
+        .map(|f| (f.name.clone(), serde_json::json!(evaluation.figures(f))))
+        .collect();
     if args.json {
         let summary = serde_json::json!({
             "scenario": cfg.scenario.name,
@@ -94,6 +115,8 @@ pub fn run(args: SimArgs) -> Result<()> {
             "messages": messages,
             "wall_s": wall_s,
             "out": path.display().to_string(),
+            "window_s": cfg.scenario.evaluation_window_s,
+            "filters": figures,
         });
         println!("{summary}");
     } else {
@@ -106,6 +129,20 @@ pub fn run(args: SimArgs) -> Result<()> {
             messages,
             path.display()
         );
+        let [t0, t1] = cfg.scenario.evaluation_window_s;
+        for (name, f) in &figures {
+            let v = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
+            eprintln!(
+                "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against truth ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}; {:.0} µs per tick",
+                v("pos_err_mean_m"),
+                v("vel_err_mean_mps"),
+                v("att_err_mean_deg"),
+                v("nees_pos_median"),
+                v("nees_vel_median"),
+                v("nees_att_median"),
+                v("tick_us_median")
+            );
+        }
     }
     Ok(())
 }

@@ -5,8 +5,10 @@ pub mod montecarlo;
 pub mod plots;
 pub mod stats;
 
+use crate::messages::topics::{self, AnyMessage};
 use crate::messages::{Estimate, TruthImuError, TruthState};
 use crate::models::rotation::{from_wxyz, log_map};
+use crate::sim::offline::Sink;
 use nalgebra::{Matrix3, Vector3, Vector4};
 
 /// One filter's errors at one time step.
@@ -100,5 +102,49 @@ pub fn step_errors(est: &Estimate, truth: &TruthState, imu_error: Option<&TruthI
         sigma_att_deg: p_att.trace().sqrt().to_degrees(),
         sigma_ba_mps2: sum3(est.var_accel_bias),
         sigma_bw_radps: sum3(est.var_gyro_bias),
+    }
+}
+
+/// Evaluates each filter's estimates against the truth valid at the same tick, as a run
+/// publishes them (truth and the IMU's true errors come before the tick's estimates).
+pub struct TruthEvaluator {
+    /// `/estimate/<filter>` per filter, in the order of `errors`.
+    estimate_topics: Vec<String>,
+    truth: Option<TruthState>,
+    imu_error: Option<TruthImuError>,
+    pub errors: Vec<Vec<StepErrors>>,
+}
+
+impl TruthEvaluator {
+    pub fn new(filters: &[String]) -> Self {
+        Self {
+            estimate_topics: filters.iter().map(|f| topics::estimate(f)).collect(),
+            truth: None,
+            imu_error: None,
+            errors: vec![Vec::new(); filters.len()],
+        }
+    }
+
+    pub fn observe(&mut self, topic: &str, message: &AnyMessage) {
+        match message {
+            AnyMessage::TruthState(t) => self.truth = Some(*t),
+            AnyMessage::TruthImuError(e) => self.imu_error = Some(*e),
+            AnyMessage::Estimate(e) => {
+                let filter = self.estimate_topics.iter().position(|t| t == topic);
+                if let (Some(i), Some(t)) = (filter, self.truth.filter(|t| t.t_valid_ns == e.t_valid_ns)) {
+                    let imu = self.imu_error.filter(|x| x.t_valid_ns == e.t_valid_ns);
+                    self.errors[i].push(step_errors(e, &t, imu.as_ref()));
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+impl Sink for TruthEvaluator {
+    type Error = std::convert::Infallible;
+    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Self::Error> {
+        self.observe(topic, &message);
+        Ok(())
     }
 }

@@ -3,15 +3,12 @@
 //! but their results are summed in run order, so the figures do not depend on `--jobs`.
 
 use super::stats::{mean, median, nees_band, percentile};
-use super::{step_errors, StepErrors, METRICS};
+use super::{StepErrors, TruthEvaluator, METRICS};
 use crate::config::RunConfig;
 use crate::filters::{make_filter, AidingSet};
-use crate::messages::topics::{self, AnyMessage};
-use crate::messages::{TruthImuError, TruthState};
-use crate::sim::offline::{filter_context, OfflineRun, Sink};
+use crate::sim::offline::{filter_context, OfflineRun};
 use crate::sim::TICK_NS;
 use std::collections::BTreeMap;
-use std::convert::Infallible;
 
 /// Which randomness the truth has (the filters always keep their nominal R, Q and P0).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -76,34 +73,6 @@ impl Case {
     }
 }
 
-/// Collects each filter's errors at every tick.
-struct EvalSink {
-    /// `/estimate/<filter>` per filter, in the order of the results.
-    estimate_topics: Vec<String>,
-    truth: Option<TruthState>,
-    imu_error: Option<TruthImuError>,
-    errors: Vec<Vec<StepErrors>>,
-}
-
-impl Sink for EvalSink {
-    type Error = Infallible;
-    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Infallible> {
-        match message {
-            AnyMessage::TruthState(t) => self.truth = Some(t),
-            AnyMessage::TruthImuError(e) => self.imu_error = Some(e),
-            AnyMessage::Estimate(e) => {
-                let filter = self.estimate_topics.iter().position(|t| t == topic);
-                if let (Some(i), Some(t)) = (filter, self.truth.filter(|t| t.t_valid_ns == e.t_valid_ns)) {
-                    let imu = self.imu_error.filter(|x| x.t_valid_ns == e.t_valid_ns);
-                    self.errors[i].push(step_errors(&e, &t, imu.as_ref()));
-                }
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-}
-
 /// One run's per-tick errors and per-tick filter CPU times, per filter.
 pub struct RunResult {
     pub errors: Vec<Vec<StepErrors>>,
@@ -125,12 +94,7 @@ pub fn run_one(
         .map(|f| make_filter(f, &ctx))
         .collect::<Result<Vec<_>, _>>()?;
     let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
-    let mut sink = EvalSink {
-        estimate_topics: filters.iter().map(|f| topics::estimate(f)).collect(),
-        truth: None,
-        imu_error: None,
-        errors: vec![Vec::new(); filters.len()],
-    };
+    let mut sink = TruthEvaluator::new(filters);
     let Ok(()) = run.run(&mut sink);
     Ok(RunResult {
         errors: sink.errors,
