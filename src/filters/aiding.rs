@@ -33,6 +33,50 @@ pub fn gps_velocity_sigma(gps: &Gps, cfg: &SensorsConfig) -> f64 {
     }
 }
 
+/// The GPS position fix as a measurement of the position block: north and east (thesis), or
+/// all three axes (full aiding).
+pub fn gps_position_measurement(
+    n: usize,
+    p_block: Block,
+    estimate_p_n: &Vector3<f64>,
+    frame: &LocalFrame,
+    gps: &Gps,
+    cfg: &SensorsConfig,
+    dims: usize,
+) -> Measurement {
+    let (p, sigma) = gps_position_n(frame, gps, cfg);
+    Measurement {
+        source: SensorRank::Gps as u32,
+        sample_seq: gps.seq,
+        t_valid_ns: gps.t_valid_ns,
+        observation: DVector::from_column_slice(&p.as_slice()[..dims]),
+        innovation: DVector::from_column_slice(&(p - estimate_p_n).as_slice()[..dims]),
+        h: super::ekf::h_identity(n, p_block).rows(0, dims).into_owned(),
+        r: DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s))),
+    }
+}
+
+/// The calibrated barometer as a measurement of the NED down position; `None` until calibrated.
+pub fn baro_measurement(
+    n: usize,
+    p_block: Block,
+    estimate_down_m: f64,
+    calibration: &BaroCalibration,
+    baro: &Baro,
+    cfg: &SensorsConfig,
+) -> Option<Measurement> {
+    let (down, sigma) = calibration.down_m(baro, cfg.baro.noise_pa)?;
+    Some(Measurement {
+        source: SensorRank::Baro as u32,
+        sample_seq: baro.seq,
+        t_valid_ns: baro.t_valid_ns,
+        observation: DVector::from_element(1, down),
+        innovation: DVector::from_element(1, down - estimate_down_m),
+        h: super::ekf::h_identity(n, p_block).rows(2, 1).into_owned(),
+        r: DMatrix::from_element(1, 1, sigma * sigma),
+    })
+}
+
 /// The barometer calibrated on the ground against the known start height (ch. 4.4.2): while
 /// the vehicle stands at the origin, the offset is the running mean of (p − ISA(h₀)).
 #[derive(Debug, Clone)]

@@ -179,6 +179,21 @@ impl Ekf {
     }
 }
 
+/// The record of a sample refused before any fusion (late, not finite, …).
+pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> Innovation {
+    Innovation {
+        t_valid_ns,
+        sample_seq,
+        source,
+        verdict,
+        observation: [f64::NAN; 3],
+        innovation: [f64::NAN; 3],
+        innovation_var: [f64::NAN; 3],
+        test_ratio: f64::NAN,
+        ..Default::default()
+    }
+}
+
 /// H for a measurement that observes `block` directly (identity there, zero elsewhere).
 pub fn h_identity(n: usize, block: Block) -> DMatrix<f64> {
     let mut h = DMatrix::zeros(block.dim, n);

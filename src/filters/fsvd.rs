@@ -18,7 +18,7 @@
 //! discretisation, stated below as densities.
 
 use super::aiding::*;
-use super::ekf::{h_identity, Block, Ekf, Measurement};
+use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
 use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
@@ -589,19 +589,16 @@ impl Fsvd {
             self.initialise(gps);
             return;
         };
-        let (p, sigma) = gps_position_n(&self.ctx.frame, gps, &self.ctx.sensors);
         let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
         let full = self.ctx.aiding == AidingSet::Full;
-        let dims = if full { 3 } else { 2 };
-        let h = h_identity(N, P).rows(0, dims).into_owned();
-        let r = DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s)));
-        let m = self.measurement(
-            SensorRank::Gps as u32,
-            gps.seq,
-            &p.as_slice()[..dims],
-            &x.p.as_slice()[..dims],
-            h,
-            r,
+        let m = gps_position_measurement(
+            N,
+            P,
+            &x.p,
+            &self.ctx.frame,
+            gps,
+            &self.ctx.sensors,
+            if full { 3 } else { 2 },
         );
         self.apply(m, out);
         if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
@@ -630,19 +627,9 @@ impl Fsvd {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x else { return };
-        let Some((down, sigma)) = self.baro.down_m(baro, self.ctx.sensors.baro.noise_pa) else {
-            return;
-        };
-        let h = h_identity(N, P).rows(2, 1).into_owned();
-        let m = self.measurement(
-            SensorRank::Baro as u32,
-            baro.seq,
-            &[down],
-            &[x.p.z],
-            h,
-            DMatrix::from_element(1, 1, sigma * sigma),
-        );
-        self.apply(m, out);
+        if let Some(m) = baro_measurement(N, P, x.p.z, &self.baro, baro, &self.ctx.sensors) {
+            self.apply(m, out);
+        }
     }
 
     fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
@@ -668,17 +655,7 @@ impl Fsvd {
 
     fn reject_not_finite(&mut self, source: SensorRank, t_valid_ns: u64, seq: u64, out: &mut Vec<Innovation>) {
         self.rejected += 1;
-        out.push(Innovation {
-            t_valid_ns,
-            sample_seq: seq,
-            source: source as u32,
-            verdict: VERDICT_REJECTED_NOT_FINITE,
-            observation: [f64::NAN; 3],
-            innovation: [f64::NAN; 3],
-            innovation_var: [f64::NAN; 3],
-            test_ratio: f64::NAN,
-            ..Default::default()
-        });
+        out.push(refused(source as u32, t_valid_ns, seq, VERDICT_REJECTED_NOT_FINITE));
     }
 }
 

@@ -14,7 +14,7 @@
 //! the noise-free case, against < 1 cm with the trapezoid).
 
 use super::aiding::*;
-use super::ekf::{h_identity, Block, Ekf, Measurement};
+use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
 use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
@@ -329,26 +329,15 @@ impl InsGps {
             self.initialise(gps);
             return;
         };
-        let (p, sigma) = gps_position_n(&self.ctx.frame, gps, &self.ctx.sensors);
         let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
-        let rank = SensorRank::Gps as u32;
         let full = self.ctx.aiding == AidingSet::Full;
         let dims = if full { 3 } else { 2 };
-        let h = h_identity(N, P).rows(0, dims).into_owned();
-        let r = DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s)));
-        let m = self.measurement(
-            rank,
-            gps.seq,
-            DVector::from_column_slice(&p.as_slice()[..dims]),
-            DVector::from_column_slice(&x.p.as_slice()[..dims]),
-            h,
-            r,
-        );
+        let m = gps_position_measurement(N, P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
         self.apply(m, out);
         if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
             let Some(x) = self.x.as_ref() else { return };
             let m = self.measurement(
-                rank,
+                SensorRank::Gps as u32,
                 gps.seq,
                 DVector::from_column_slice(&gps.vel_n_mps),
                 DVector::from_column_slice(x.v.as_slice()),
@@ -365,19 +354,9 @@ impl InsGps {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x.as_ref() else { return };
-        let Some((down, sigma)) = self.baro.down_m(baro, self.ctx.sensors.baro.noise_pa) else {
-            return;
-        };
-        let h = h_identity(N, P).rows(2, 1).into_owned();
-        let m = self.measurement(
-            SensorRank::Baro as u32,
-            baro.seq,
-            DVector::from_element(1, down),
-            DVector::from_element(1, x.p.z),
-            h,
-            DMatrix::from_element(1, 1, sigma * sigma),
-        );
-        self.apply(m, out);
+        if let Some(m) = baro_measurement(N, P, x.p.z, &self.baro, baro, &self.ctx.sensors) {
+            self.apply(m, out);
+        }
     }
 
     fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
@@ -436,18 +415,12 @@ impl Filter for InsGps {
                     }
                 } else {
                     self.rejected += 1;
-                    out.push(Innovation {
-                        t_valid_ns: imu.t_valid_ns,
-                        sample_seq: imu.seq,
-                        source: SensorRank::Imu as u32,
-                        verdict: VERDICT_REJECTED_NOT_FINITE,
-                        observation: [imu.accel_b_mps2[0], imu.accel_b_mps2[1], imu.accel_b_mps2[2]],
-                        innovation: [f64::NAN; 3],
-                        innovation_var: [f64::NAN; 3],
-                        test_ratio: f64::NAN,
-                        dim: 3,
-                        ..Default::default()
-                    });
+                    out.push(refused(
+                        SensorRank::Imu as u32,
+                        imu.t_valid_ns,
+                        imu.seq,
+                        VERDICT_REJECTED_NOT_FINITE,
+                    ));
                 }
             }
             AnyMessage::Gps(gps) => self.fuse_gps(gps, out),

@@ -3,6 +3,7 @@
 //! and at the end predicts to the tick. The offline run, the bus estimator and replay all
 //! drive their filters through this one piece, so they give the same bits.
 
+use super::ekf::refused;
 use super::Filter;
 use crate::messages::topics::AnyMessage;
 use crate::messages::{Estimate, Innovation, VERDICT_REJECTED_LATE};
@@ -24,17 +25,12 @@ impl TickScheduler {
         };
         if self.fused_until_ns.is_some_and(|t| sample.t_valid_ns() <= t) {
             self.late_samples += 1;
-            return Err(Innovation {
-                t_valid_ns: sample.t_valid_ns(),
-                sample_seq: sample.seq(),
-                source: rank as u32,
-                verdict: VERDICT_REJECTED_LATE,
-                observation: [f64::NAN; 3],
-                innovation: [f64::NAN; 3],
-                innovation_var: [f64::NAN; 3],
-                test_ratio: f64::NAN,
-                ..Default::default()
-            });
+            return Err(refused(
+                rank as u32,
+                sample.t_valid_ns(),
+                sample.seq(),
+                VERDICT_REJECTED_LATE,
+            ));
         }
         self.pending.push(sample);
         Ok(())
