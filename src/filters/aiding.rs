@@ -202,6 +202,20 @@ pub fn mag_heading_measurement(
     }
 }
 
+/// Tilt standard deviation above which the magnetometer heading is not fused, rad.
+///
+/// Through the field's dip a tilt error θ_t leaks tan(I)·θ_t into the tilt-compensated heading
+/// and its second-order part is nearly constant while the geometry is (a straight climb): R
+/// cannot carry it, since 20 Hz averaging still manufactures confidence — measured on the INS
+/// at take-off: attitude NEES 3.0 → 5.5 within 2 s with a 5° tilt σ. Below 1.5° the term is
+/// under a quarter of the magnetometer's own noise.
+pub const MAG_HEADING_MAX_TILT_SIGMA: f64 = 0.026;
+
+/// Whether the attitude covariance (NED axes) allows a magnetometer heading fusion.
+pub fn heading_fusable(p_att_n: &Matrix3<f64>) -> bool {
+    0.5 * (p_att_n[(0, 0)] + p_att_n[(1, 1)]) < MAG_HEADING_MAX_TILT_SIGMA.powi(2)
+}
+
 /// The magnetometer as a normalised 3-D vector: h = C_bn B_n, ∂h/∂δθ = [ĥ]× for the body-side
 /// attitude error.
 pub fn mag_vector_measurement(
@@ -281,8 +295,10 @@ pub fn initial_attitude_with_covariance(
     }
 }
 
-/// Correlation time given to the linearisation error below, s.
-const LINEARISATION_TAU_S: f64 = 2.0;
+/// Correlation time given to the linearisation error below, s. Measured on the INS, 200 runs:
+/// 2 s left velocity pessimistic (NEES 2.41), 0.5 s attitude overconfident (3.35); 1 s gives
+/// 2.99 / 2.81 / 3.10 for position / velocity / attitude.
+const LINEARISATION_TAU_S: f64 = 1.0;
 
 /// Velocity process-noise density (m²/s³) for what the first-order error model drops: with a
 /// tilt error θ_t and a heading error θ_h, gravity leaks g·θ_t·θ_h + ½ g θ_t² into the

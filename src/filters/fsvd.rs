@@ -646,6 +646,9 @@ impl Fsvd {
             AidingSet::Thesis => {
                 let c = q.to_rotation_matrix().into_inner();
                 let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
+                if !heading_fusable(&p_att_n) {
+                    return;
+                }
                 mag_heading_measurement(N, ATT, &q, &p_att_n, mag, &self.ctx.sensors)
             }
             AidingSet::Full => mag_vector_measurement(N, ATT, &q, mag, &self.ctx.sensors),
