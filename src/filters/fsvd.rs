@@ -19,7 +19,7 @@
 
 use super::aiding::*;
 use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
-use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
+use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
@@ -232,9 +232,7 @@ pub struct Fsvd {
     rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
     freshness: InputFreshness,
-    divergence_log: LogLimiter,
-    fused: u32,
-    rejected: u32,
+    ledger: FusionLedger,
 }
 
 impl Fsvd {
@@ -258,9 +256,7 @@ impl Fsvd {
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
-            divergence_log: LogLimiter::default(),
-            fused: 0,
-            rejected: 0,
+            ledger: FusionLedger::default(),
         }
     }
 
@@ -442,29 +438,21 @@ impl Fsvd {
     }
 
     fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
-        let (record, dx) = self.ekf.update(&m);
-        if let (Some(dx), Some(x)) = (dx, self.x.as_mut()) {
-            let dx = SVector::<f64, N>::from_column_slice(dx.as_slice());
-            let mut next = retract(x, &dx);
-            next.q = next.q.normalize();
-            next.wm = next.wm.map(|w| w.max(0.0));
-            *x = next;
-            self.fused += 1;
-        } else {
-            self.rejected += 1;
-        }
-        out.push(record);
-        if let Err(divergence) = self.ekf.check() {
-            if let Some(held_back) = self.divergence_log.allow(self.t_ns) {
-                tracing::error!(
-                    filter = "fsvd",
-                    t_ns = self.t_ns,
-                    held_back,
-                    "{divergence}; re-initialising at the next GPS fix"
-                );
+        match self.ledger.fuse(&mut self.ekf, &m, out, "fsvd", self.t_ns) {
+            Fusion::Fused(dx) => {
+                if let Some(x) = self.x.as_mut() {
+                    let dx = SVector::<f64, N>::from_column_slice(dx.as_slice());
+                    let mut next = retract(x, &dx);
+                    next.q = next.q.normalize();
+                    next.wm = next.wm.map(|w| w.max(0.0));
+                    *x = next;
+                }
             }
-            self.x = None;
-            self.status = STATUS_INVALID;
+            Fusion::Refused => {}
+            Fusion::Diverged => {
+                self.x = None;
+                self.status = STATUS_INVALID;
+            }
         }
     }
 
@@ -657,8 +645,10 @@ impl Fsvd {
     }
 
     fn reject_not_finite(&mut self, source: SensorRank, t_valid_ns: u64, seq: u64, out: &mut Vec<Innovation>) {
-        self.rejected += 1;
-        out.push(refused(source as u32, t_valid_ns, seq, VERDICT_REJECTED_NOT_FINITE));
+        self.ledger.refuse(
+            refused(source as u32, t_valid_ns, seq, VERDICT_REJECTED_NOT_FINITE),
+            out,
+        );
     }
 }
 
@@ -727,8 +717,8 @@ impl Filter for Fsvd {
             status: self.status,
             landed: self.landed as u8,
             fresh_inputs: self.freshness.mask(self.t_ns),
-            fused_count: self.fused,
-            rejected_count: self.rejected,
+            fused_count: self.ledger.fused,
+            rejected_count: self.ledger.rejected,
             param_value: [f64::NAN; 8],
             param_var: [f64::NAN; 8],
             ..Default::default()

@@ -15,7 +15,7 @@
 
 use super::aiding::*;
 use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
-use super::{AidingSet, Filter, FilterContext, InputFreshness, LogLimiter};
+use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
 use crate::models::rotation::{exp_map, to_wxyz};
@@ -63,9 +63,7 @@ pub struct InsGps {
     rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
     freshness: InputFreshness,
-    divergence_log: LogLimiter,
-    fused: u32,
-    rejected: u32,
+    ledger: FusionLedger,
 }
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
@@ -153,9 +151,7 @@ impl InsGps {
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
-            divergence_log: LogLimiter::default(),
-            fused: 0,
-            rejected: 0,
+            ledger: FusionLedger::default(),
         }
     }
 
@@ -234,29 +230,21 @@ impl InsGps {
 
     /// Fuses one measurement and applies its correction to the nominal state.
     fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
-        let (record, dx) = self.ekf.update(&m);
-        if let (Some(dx), Some(x)) = (dx, self.x.as_mut()) {
-            *x = retract(x, &dx);
-            // A fusion inside the interval ends the chance to re-integrate it.
-            if self.snapshot.as_ref().is_some_and(|(_, _, t0)| *t0 < self.t_ns) {
-                self.snapshot = None;
+        match self.ledger.fuse(&mut self.ekf, &m, out, "ins", self.t_ns) {
+            Fusion::Fused(dx) => {
+                if let Some(x) = self.x.as_mut() {
+                    *x = retract(x, &dx);
+                }
+                // A fusion inside the interval ends the chance to re-integrate it.
+                if self.snapshot.as_ref().is_some_and(|(_, _, t0)| *t0 < self.t_ns) {
+                    self.snapshot = None;
+                }
             }
-            self.fused += 1;
-        } else {
-            self.rejected += 1;
-        }
-        out.push(record);
-        if let Err(divergence) = self.ekf.check() {
-            if let Some(held_back) = self.divergence_log.allow(self.t_ns) {
-                tracing::error!(
-                    filter = "ins",
-                    t_ns = self.t_ns,
-                    held_back,
-                    "{divergence}; re-initialising at the next GPS fix"
-                );
+            Fusion::Refused => {}
+            Fusion::Diverged => {
+                self.x = None;
+                self.status = STATUS_INVALID;
             }
-            self.x = None;
-            self.status = STATUS_INVALID;
         }
     }
 
@@ -417,13 +405,13 @@ impl Filter for InsGps {
                         self.landed_aids(imu, out);
                     }
                 } else {
-                    self.rejected += 1;
-                    out.push(refused(
+                    let record = refused(
                         SensorRank::Imu as u32,
                         imu.t_valid_ns,
                         imu.seq,
                         VERDICT_REJECTED_NOT_FINITE,
-                    ));
+                    );
+                    self.ledger.refuse(record, out);
                 }
             }
             AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
@@ -441,8 +429,8 @@ impl Filter for InsGps {
             ..Default::default()
         };
         e.fresh_inputs = self.freshness.mask(self.t_ns);
-        e.fused_count = self.fused;
-        e.rejected_count = self.rejected;
+        e.fused_count = self.ledger.fused;
+        e.rejected_count = self.ledger.rejected;
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
         e.param_value = [f64::NAN; 8];

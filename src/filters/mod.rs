@@ -125,3 +125,58 @@ impl LogLimiter {
         Some(std::mem::take(&mut self.suppressed))
     }
 }
+
+/// What a fusion came to, for the filter to act on.
+pub enum Fusion {
+    /// Fused: apply this error-state correction to the nominal state.
+    Fused(nalgebra::DVector<f64>),
+    /// Refused (gate, NaN, bad variance); the record says why.
+    Refused,
+    /// The covariance is no longer one: re-initialise.
+    Diverged,
+}
+
+/// The counts, records and divergence verdict every filter keeps for its fusions.
+#[derive(Debug, Clone, Default)]
+pub struct FusionLedger {
+    pub fused: u32,
+    pub rejected: u32,
+    divergence_log: LogLimiter,
+}
+
+impl FusionLedger {
+    /// Fuses `m` through the core, records the verdict, and checks the covariance after it.
+    pub fn fuse(
+        &mut self,
+        ekf: &mut ekf::Ekf,
+        m: &ekf::Measurement,
+        out: &mut Vec<Innovation>,
+        filter: &str,
+        t_ns: u64,
+    ) -> Fusion {
+        let (record, dx) = ekf.update(m);
+        out.push(record);
+        match dx {
+            Some(_) => self.fused += 1,
+            None => self.rejected += 1,
+        }
+        if let Err(divergence) = ekf.check() {
+            if let Some(held_back) = self.divergence_log.allow(t_ns) {
+                tracing::error!(
+                    filter,
+                    t_ns,
+                    held_back,
+                    "{divergence}; re-initialising at the next GPS fix"
+                );
+            }
+            return Fusion::Diverged;
+        }
+        dx.map_or(Fusion::Refused, Fusion::Fused)
+    }
+
+    /// A sample refused before fusion.
+    pub fn refuse(&mut self, record: Innovation, out: &mut Vec<Innovation>) {
+        self.rejected += 1;
+        out.push(record);
+    }
+}
