@@ -32,7 +32,11 @@ pub struct Publisher {
 impl Publisher {
     /// Stamps `msg` with its publication time and the topic's next sequence number.
     pub fn stamp(&mut self, topic: &str, msg: &mut AnyMessage, t_pub_ns: u64) {
-        let seq = self.seq.entry(topic.to_string()).or_insert(0);
+        // Look up before inserting: no allocation per message once a topic is known.
+        let seq = match self.seq.get_mut(topic) {
+            Some(seq) => seq,
+            None => self.seq.entry(topic.to_string()).or_insert(0),
+        };
         msg.set_publication(t_pub_ns, *seq);
         *seq += 1;
     }
