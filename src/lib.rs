@@ -11,6 +11,7 @@
 //!
 //! None of them knows about the bus or the clock: processes wire them up.
 
+pub mod bus;
 pub mod config;
 pub mod eval;
 pub mod filters;

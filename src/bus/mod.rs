@@ -1,0 +1,272 @@
+//! The bus: the contract's topics as iceoryx2 shared-memory services (DESIGN §2, §12).
+//!
+//! - Every topic is a publish-subscribe service named `<prefix><topic>` (`run-7/sensor/imu`), so
+//!   two runs or two tests with different prefixes never see each other's samples — services
+//!   that share a name interfere silently.
+//! - Every service is opened with the same explicit limits (`BusLimits`): on `open_or_create`
+//!   they are minimums an existing service must meet, and iceoryx2's defaults are small.
+//! - Subscribers have no file descriptor: each topic is paired with an event service of the
+//!   same name, the publisher notifies after each send, and a subscriber blocks on its listener.
+//! - Safe overflow stays on, so a slow subscriber never blocks a publisher; the subscriber
+//!   counts what it lost from gaps in the per-publisher sequence numbers.
+//! - `ipc::Service` ports are `!Send`: a bus and its ports live on one thread.
+
+use crate::messages::Message;
+use core::fmt::Debug;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::time::Duration;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum BusError {
+    #[error("bus: cannot create the iceoryx2 node: {0}")]
+    Node(String),
+    #[error("bus: service `{service}`: {reason}")]
+    Service { service: String, reason: String },
+    #[error("bus: `{service}`: {reason}")]
+    Port { service: String, reason: String },
+}
+
+/// Limits every service is opened with.
+#[derive(Debug, Clone, Copy)]
+pub struct BusLimits {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    /// Samples a subscriber buffers before the oldest is dropped: one tick of the fastest
+    /// topic (500 Hz truth: 5 per tick) with room to spare.
+    pub subscriber_buffer: usize,
+    /// Notifiers and listeners per event service.
+    pub max_notifiers: usize,
+    pub max_listeners: usize,
+}
+
+impl Default for BusLimits {
+    fn default() -> Self {
+        Self {
+            max_publishers: 4,
+            max_subscribers: 16,
+            max_nodes: 32,
+            subscriber_buffer: 64,
+            max_notifiers: 4,
+            max_listeners: 16,
+        }
+    }
+}
+
+/// One process's view of the bus of a run.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    prefix: String,
+    limits: BusLimits,
+}
+
+impl Bus {
+    /// The bus of the run `prefix` (letters, digits, `-`, `_`).
+    pub fn new(prefix: &str, limits: BusLimits) -> Result<Self, BusError> {
+        if prefix.is_empty()
+            || !prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(BusError::Node(format!(
+                "run prefix `{prefix}` must be letters, digits, `-` or `_`"
+            )));
+        }
+        // The configuration is built here, not searched for on disk: every process of a run
+        // must agree on it, and the service limits that matter are set per service below.
+        let config = iceoryx2::config::Config::default();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node(format!("{e:?}")))?;
+        Ok(Self {
+            node,
+            prefix: prefix.to_string(),
+            limits,
+        })
+    }
+
+    /// The iceoryx2 service name of a topic on this run's bus.
+    pub fn service_name(&self, topic: &str) -> String {
+        format!("{}{}", self.prefix, topic)
+    }
+
+    fn name(&self, topic: &str) -> Result<(String, ServiceName), BusError> {
+        let service = self.service_name(topic);
+        let name = ServiceName::new(&service).map_err(|e| BusError::Service {
+            service: service.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        Ok((service, name))
+    }
+
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        ),
+        BusError,
+    > {
+        let (service, name) = self.name(topic)?;
+        let event = self
+            .node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(self.limits.max_notifiers)
+            .max_listeners(self.limits.max_listeners)
+            .max_nodes(self.limits.max_nodes)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: service.clone(),
+                reason: format!("event: {e:?}"),
+            })?;
+        Ok((service, event))
+    }
+
+    fn pubsub<M: Message + Debug + ZeroCopySend>(
+        &self,
+        topic: &str,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+        ),
+        BusError,
+    > {
+        let (service, name) = self.name(topic)?;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<M>()
+            .max_publishers(self.limits.max_publishers)
+            .max_subscribers(self.limits.max_subscribers)
+            .max_nodes(self.limits.max_nodes)
+            .subscriber_max_buffer_size(self.limits.subscriber_buffer)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| BusError::Service {
+                service: service.clone(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok((service, factory))
+    }
+
+    pub fn publisher<M: Message + Debug + ZeroCopySend>(&self, topic: &str) -> Result<BusPublisher<M>, BusError> {
+        let (service, factory) = self.pubsub::<M>(topic)?;
+        let port_err = |e: String| BusError::Port {
+            service: service.clone(),
+            reason: e,
+        };
+        let publisher = factory
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_err(format!("publisher: {e:?}")))?;
+        let (_, event) = self.event(topic)?;
+        let notifier = event
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(format!("notifier: {e:?}")))?;
+        Ok(BusPublisher {
+            service,
+            publisher,
+            notifier,
+            seq: 0,
+        })
+    }
+
+    pub fn subscriber<M: Message + Debug + ZeroCopySend>(&self, topic: &str) -> Result<BusSubscriber<M>, BusError> {
+        let (service, factory) = self.pubsub::<M>(topic)?;
+        let port_err = |e: String| BusError::Port {
+            service: service.clone(),
+            reason: e,
+        };
+        let subscriber = factory
+            .subscriber_builder()
+            .buffer_size(self.limits.subscriber_buffer)
+            .create()
+            .map_err(|e| port_err(format!("subscriber: {e:?}")))?;
+        let (_, event) = self.event(topic)?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(format!("listener: {e:?}")))?;
+        Ok(BusSubscriber {
+            service,
+            subscriber,
+            listener,
+            next_seq: None,
+            lost: 0,
+        })
+    }
+}
+
+/// Publishes one topic: stamps `t_pub_ns` and the sequence number, sends, notifies.
+pub struct BusPublisher<M: Message + Debug + ZeroCopySend> {
+    service: String,
+    publisher: Publisher<ipc::Service, M, ()>,
+    notifier: Notifier<ipc::Service>,
+    seq: u64,
+}
+
+impl<M: Message + Debug + ZeroCopySend> BusPublisher<M> {
+    pub fn send(&mut self, mut msg: M, t_pub_ns: u64) -> Result<(), BusError> {
+        msg.set_publication(t_pub_ns, self.seq);
+        self.publisher.send_copy(msg).map_err(|e| BusError::Port {
+            service: self.service.clone(),
+            reason: format!("send: {e:?}"),
+        })?;
+        self.seq += 1;
+        self.notifier.notify().map_err(|e| BusError::Port {
+            service: self.service.clone(),
+            reason: format!("notify: {e:?}"),
+        })?;
+        Ok(())
+    }
+}
+
+/// Receives one topic, counting samples lost to overflow from sequence gaps.
+pub struct BusSubscriber<M: Message + Debug + ZeroCopySend> {
+    service: String,
+    subscriber: Subscriber<ipc::Service, M, ()>,
+    listener: Listener<ipc::Service>,
+    next_seq: Option<u64>,
+    /// Samples skipped by the publisher's sequence since this subscriber started.
+    pub lost: u64,
+}
+
+impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
+    /// The next buffered sample, if any.
+    pub fn try_receive(&mut self) -> Result<Option<M>, BusError> {
+        let Some(sample) = self.subscriber.receive().map_err(|e| BusError::Port {
+            service: self.service.clone(),
+            reason: format!("receive: {e:?}"),
+        })?
+        else {
+            return Ok(None);
+        };
+        let msg = *sample.payload();
+        let seq = msg.seq();
+        if let Some(expected) = self.next_seq {
+            self.lost += seq.saturating_sub(expected);
+        }
+        self.next_seq = Some(seq + 1);
+        Ok(Some(msg))
+    }
+
+    /// Blocks until a publisher notifies or `timeout` passes, without polling; returns the
+    /// number of notifications seen (0 on timeout).
+    pub fn wait(&mut self, timeout: Duration) -> Result<u64, BusError> {
+        self.listener.timed_wait(|_| {}, timeout).map_err(|e| BusError::Port {
+            service: self.service.clone(),
+            reason: format!("wait: {e:?}"),
+        })
+    }
+}
