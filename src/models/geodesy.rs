@@ -92,19 +92,6 @@ impl LocalFrame {
     pub fn to_geodetic(&self, p_n: &Vector3<f64>) -> Geodetic {
         ecef_to_geodetic(&(self.origin_ecef + self.r_ne.transpose() * p_n))
     }
-
-    /// ECEF vector (velocity, direction) → NED at the origin.
-    pub fn rotate_ecef_to_ned(&self, v_e: &Vector3<f64>) -> Vector3<f64> {
-        self.r_ne * v_e
-    }
-
-    pub fn ecef_to_ned_matrix(&self) -> Matrix3<f64> {
-        self.r_ne
-    }
-
-    pub fn ecef_to_ned_point(&self, r_e: &Vector3<f64>) -> Vector3<f64> {
-        self.r_ne * (r_e - self.origin_ecef)
-    }
 }
 
 #[cfg(test)]

@@ -68,14 +68,3 @@ pub fn log_map(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     }
     v * (2.0 * s.atan2(w) / s)
 }
-
-/// ZYX Euler angles [roll, pitch, yaw] of q_nb, rad.
-pub fn euler_rpy(q: &UnitQuaternion<f64>) -> [f64; 3] {
-    let (r, p, y) = q.euler_angles();
-    [r, p, y]
-}
-
-/// The rotation angle between two attitudes, rad (attitude error angle of DESIGN §9).
-pub fn angle_between(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
-    a.angle_to(b)
-}

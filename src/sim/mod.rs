@@ -12,8 +12,3 @@ pub const TICK_NS: u64 = 10_000_000;
 /// Truth integration sub-steps per tick: 500 Hz.
 pub const SUBSTEPS: u64 = 5;
 pub const SUBSTEP_NS: u64 = TICK_NS / SUBSTEPS;
-
-/// Nanoseconds → seconds.
-pub fn secs(t_ns: u64) -> f64 {
-    t_ns as f64 * 1e-9
-}

@@ -279,10 +279,6 @@ impl OfflineRun {
         self.tick > self.total_ticks()
     }
 
-    pub fn current_tick(&self) -> u64 {
-        self.tick
-    }
-
     /// Runs tick k: integrates (t_{k−1}, t_k] with the command valid at t_{k−1}, publishes the
     /// truth samples, the sensor samples valid at t_k and the command for t_{k+1}.
     pub fn step<S: Sink>(&mut self, sink: &mut S) -> Result<(), S::Error> {
