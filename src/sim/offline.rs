@@ -232,34 +232,21 @@ impl OfflineRun {
         sink.publish(topic, msg)
     }
 
-    fn publish_owned<S: Sink>(
-        &mut self,
-        sink: &mut S,
-        topic: &str,
-        mut msg: AnyMessage,
-        t_pub: u64,
-    ) -> Result<(), S::Error> {
-        self.publisher.stamp(topic, &mut msg, t_pub);
-        sink.publish(topic, msg)
-    }
-
     /// Each filter fuses everything valid up to t_k and publishes its innovations and estimate.
     fn run_filters<S: Sink>(&mut self, sink: &mut S, t_k: u64) -> Result<(), S::Error> {
-        for i in 0..self.estimators.len() {
-            let e = &mut self.estimators[i];
+        for e in &mut self.estimators {
             let start = thread_cpu_ns();
             let estimate = e.scheduler.tick(e.filter.as_mut(), t_k, &mut e.records);
             e.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
             e.last_estimate = Some(estimate);
-            let records = std::mem::take(&mut e.records);
-            let (innovation_topic, estimate_topic) = (e.innovation_topic.clone(), e.estimate_topic.clone());
-            for r in &records {
-                self.publish_owned(sink, &innovation_topic, (*r).into(), t_k)?;
+            for r in e.records.drain(..) {
+                let mut msg = r.into();
+                self.publisher.stamp(&e.innovation_topic, &mut msg, t_k);
+                sink.publish(&e.innovation_topic, msg)?;
             }
-            self.publish_owned(sink, &estimate_topic, estimate.into(), t_k)?;
-            let mut records = records;
-            records.clear();
-            self.estimators[i].records = records;
+            let mut msg = estimate.into();
+            self.publisher.stamp(&e.estimate_topic, &mut msg, t_k);
+            sink.publish(&e.estimate_topic, msg)?;
         }
         Ok(())
     }
