@@ -159,7 +159,8 @@ fn wrap(a: f64) -> f64 {
 /// Its second-order terms are not small after levelling — the tilt leak (≈ 2.1×) times
 /// products of a ≈ 5° tilt and a ≈ 10° heading error add ≈ 0.03 rad, as much as the
 /// magnetometer's noise — so R carries them, sized from the attitude covariance `p_att_n`
-/// (NED axes); they vanish once the attitude is known.
+/// (NED axes); they vanish once the attitude is known. `None` while the tilt is too uncertain
+/// for a heading (`heading_fusable`).
 pub fn mag_heading_measurement(
     n: usize,
     att: Block,
@@ -167,7 +168,10 @@ pub fn mag_heading_measurement(
     p_att_n: &Matrix3<f64>,
     mag: &Mag,
     cfg: &SensorsConfig,
-) -> Measurement {
+) -> Option<Measurement> {
+    if !heading_fusable(p_att_n) {
+        return None;
+    }
     let field = field_n(cfg);
     let heading_in = |q: &UnitQuaternion<f64>, field_b: &Vector3<f64>| {
         let m = q * field_b;
@@ -191,7 +195,7 @@ pub fn mag_heading_measurement(
     let leak = field.z / field.xy().norm();
     let tilt = 0.5 * (p_att_n[(0, 0)] + p_att_n[(1, 1)]);
     let second_order = leak * leak * (tilt * p_att_n[(2, 2)] + 0.5 * tilt * tilt);
-    Measurement {
+    Some(Measurement {
         source: SensorRank::Mag as u32,
         sample_seq: mag.seq,
         t_valid_ns: mag.t_valid_ns,
@@ -199,7 +203,7 @@ pub fn mag_heading_measurement(
         innovation: DVector::from_element(1, wrap(measured - predicted)),
         h,
         r: DMatrix::from_element(1, 1, sigma * sigma + second_order),
-    }
+    })
 }
 
 /// Tilt standard deviation above which the magnetometer heading is not fused, rad.
@@ -238,6 +242,47 @@ pub fn mag_vector_measurement(
         h,
         r: DMatrix::identity(3, 3) * cfg.mag.noise.powi(2),
     }
+}
+
+/// The error-state blocks both filters initialise alike.
+pub struct SharedBlocks {
+    pub position: Block,
+    /// NED velocity (INS) or body velocity (FSVD): zero while landed either way.
+    pub velocity: Block,
+    pub attitude: Block,
+    pub accel_bias: Block,
+    pub gyro_bias: Block,
+}
+
+/// Standard deviation of the zero velocity a landed vehicle starts with, m/s.
+pub const LANDED_VELOCITY_SIGMA: f64 = 0.01;
+
+/// P0 of the blocks both filters share (DESIGN §8): horizontal position from the fix's σ,
+/// height from one barometer sample (5.8 Pa at ≈ 11 Pa/m) plus 0.1 m, velocity zero while
+/// landed, attitude and its correlation with the accelerometer bias from the levelling map,
+/// the biases from the sensors' initial-bias σ.
+pub fn shared_initial_covariance(
+    p0: &mut DMatrix<f64>,
+    b: &SharedBlocks,
+    fix_sigma: &Vector3<f64>,
+    init: &InitialAttitude,
+    cfg: &SensorsConfig,
+) {
+    for i in 0..2 {
+        p0[(b.position.start + i, b.position.start + i)] = fix_sigma[i].powi(2);
+    }
+    p0[(b.position.start + 2, b.position.start + 2)] = (cfg.baro.noise_pa / 11.0).powi(2) + 0.01;
+    for i in 0..3 {
+        p0[(b.velocity.start + i, b.velocity.start + i)] = LANDED_VELOCITY_SIGMA.powi(2);
+        p0[(b.accel_bias.start + i, b.accel_bias.start + i)] = cfg.imu.accel.initial_bias_sigma.powi(2);
+        p0[(b.gyro_bias.start + i, b.gyro_bias.start + i)] = cfg.imu.gyro.initial_bias_sigma.powi(2);
+    }
+    p0.view_mut((b.attitude.start, b.attitude.start), (3, 3))
+        .copy_from(&init.p_att);
+    p0.view_mut((b.attitude.start, b.accel_bias.start), (3, 3))
+        .copy_from(&init.p_att_accel_bias);
+    p0.view_mut((b.accel_bias.start, b.attitude.start), (3, 3))
+        .copy_from(&init.p_att_accel_bias.transpose());
 }
 
 /// Levelled attitude from a specific force and a magnetometer sample.
@@ -305,8 +350,11 @@ const LINEARISATION_TAU_S: f64 = 1.0;
 /// velocity error — ≈ 0.1 m/s² just after take-off, when levelling leaves θ_t ≈ 5° (the
 /// accelerometer bias) and θ_h ≈ 10° (that tilt seen through the field's 65° dip), as large
 /// as the first-order signal. Sized from the filter's own attitude covariance and modelled as
-/// a Gauss-Markov error of correlation time τ (density σ² · 2τ), it vanishes once the attitude
-/// is known (≈ 1e-7 of the accelerometer's own density at a 1° attitude σ).
+/// a Gauss-Markov error of correlation time τ (density σ² · 2τ). It scales with the fourth
+/// power of the attitude σ: ≈ 5× the accelerometer's own density (3.4e-5 m²/s³) at the INS's
+/// steady 1.6°, 0.8× at 1°, 1e-4× at the FSVD's 0.1° — so it shapes the INS's covariance
+/// throughout, as tuned by measurement (see `LINEARISATION_TAU_S`), and the FSVD's only at
+/// take-off.
 pub fn linearisation_noise(p_att: &DMatrix<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
     let c = q_nb.to_rotation_matrix().into_inner();
     let p3 = p_att.fixed_view::<3, 3>(0, 0).into_owned();
@@ -351,7 +399,8 @@ mod tests {
                     field_b: (q_true.inverse() * field).into(),
                     ..Default::default()
                 };
-                let heading = mag_heading_measurement(3, att, &q_est, &Matrix3::zeros(), &mag, &cfg);
+                let heading = mag_heading_measurement(3, att, &q_est, &Matrix3::zeros(), &mag, &cfg)
+                    .expect("fusable at zero tilt σ");
                 let predicted = (&heading.h * DVector::from_column_slice(dtheta.as_slice()))[0];
                 assert!(
                     (heading.innovation[0] - predicted).abs() < 1e-3 * dtheta.norm(),

@@ -46,7 +46,6 @@ const FLOOR_W: f64 = 1e-10; // rad²/s³
 const FLOOR_WM: f64 = 1e-4; // rad²/s³
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
-const ZERO_VELOCITY_SIGMA: f64 = 0.01;
 const ZERO_RATE_SIGMA: f64 = 1e-3;
 /// How far above the start height the vehicle still counts as standing on the ground, m.
 const GROUND_MARGIN_M: f64 = 0.05;
@@ -301,24 +300,20 @@ impl Fsvd {
         });
         self.rest_attitude = Some(init.q_nb);
         let mut p0 = DMatrix::zeros(N, N);
-        for i in 0..2 {
-            p0[(P.start + i, P.start + i)] = sigma[i].powi(2);
-        }
-        p0[(P.start + 2, P.start + 2)] = (s.baro.noise_pa / 11.0).powi(2) + 0.01;
+        let blocks = SharedBlocks {
+            position: P,
+            velocity: VB,
+            attitude: ATT,
+            accel_bias: BA,
+            gyro_bias: BW,
+        };
+        shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
         for i in 0..3 {
-            p0[(VB.start + i, VB.start + i)] = ZERO_VELOCITY_SIGMA.powi(2);
-            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
-            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
             p0[(W.start + i, W.start + i)] = ZERO_RATE_SIGMA.powi(2);
         }
         for i in 0..4 {
             p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
         }
-        p0.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&init.p_att);
-        p0.view_mut((ATT.start, BA.start), (3, 3))
-            .copy_from(&init.p_att_accel_bias);
-        p0.view_mut((BA.start, ATT.start), (3, 3))
-            .copy_from(&init.p_att_accel_bias.transpose());
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
     }
@@ -540,7 +535,7 @@ impl Fsvd {
             &[0.0; 3],
             x.v_b.as_slice(),
             h_identity(N, VB),
-            DMatrix::identity(3, 3) * ZERO_VELOCITY_SIGMA.powi(2),
+            DMatrix::identity(3, 3) * LANDED_VELOCITY_SIGMA.powi(2),
         );
         self.apply(zv, out);
         let Some(x) = self.x else { return };
@@ -634,10 +629,10 @@ impl Fsvd {
             AidingSet::Thesis => {
                 let c = q.to_rotation_matrix().into_inner();
                 let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
-                if !heading_fusable(&p_att_n) {
+                let Some(m) = mag_heading_measurement(N, ATT, &q, &p_att_n, mag, &self.ctx.sensors) else {
                     return;
-                }
-                mag_heading_measurement(N, ATT, &q, &p_att_n, mag, &self.ctx.sensors)
+                };
+                m
             }
             AidingSet::Full => mag_vector_measurement(N, ATT, &q, mag, &self.ctx.sensors),
         };

@@ -29,8 +29,6 @@ const BW: Block = BA.then("gyro_bias", 3);
 const N: usize = BW.end();
 const _: () = assert!(N == 15);
 
-/// Standard deviation of the zero-velocity aid while landed, m/s.
-const ZERO_VELOCITY_SIGMA: f64 = 0.01;
 /// Extra standard deviation of the zero-rate aid beyond gyro noise, rad/s.
 const ZERO_RATE_SIGMA: f64 = 1e-3;
 
@@ -180,21 +178,15 @@ impl InsGps {
             bw: Vector3::zeros(),
         });
         let mut p0 = DMatrix::zeros(N, N);
-        for i in 0..2 {
-            p0[(P.start + i, P.start + i)] = sigma[i].powi(2);
-        }
-        p0[(P.start + 2, P.start + 2)] = (s.baro.noise_pa / 11.0).powi(2) + 0.01;
-        for i in 0..3 {
-            p0[(V.start + i, V.start + i)] = ZERO_VELOCITY_SIGMA.powi(2);
-            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
-            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
-        }
+        let blocks = SharedBlocks {
+            position: P,
+            velocity: V,
+            attitude: ATT,
+            accel_bias: BA,
+            gyro_bias: BW,
+        };
+        shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
         self.rest_attitude = Some(init.q_nb);
-        p0.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&init.p_att);
-        p0.view_mut((ATT.start, BA.start), (3, 3))
-            .copy_from(&init.p_att_accel_bias);
-        p0.view_mut((BA.start, ATT.start), (3, 3))
-            .copy_from(&init.p_att_accel_bias.transpose());
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
     }
@@ -295,7 +287,7 @@ impl InsGps {
             DVector::zeros(3),
             DVector::from_column_slice(x.v.as_slice()),
             h_identity(N, V),
-            DMatrix::identity(3, 3) * ZERO_VELOCITY_SIGMA.powi(2),
+            DMatrix::identity(3, 3) * LANDED_VELOCITY_SIGMA.powi(2),
         );
         self.apply(zv, out);
         let Some(x) = self.x.as_ref() else { return };
@@ -364,10 +356,10 @@ impl InsGps {
             AidingSet::Thesis => {
                 let c = x.q.to_rotation_matrix().into_inner();
                 let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
-                if !heading_fusable(&p_att_n) {
+                let Some(m) = mag_heading_measurement(N, ATT, &x.q, &p_att_n, mag, &self.ctx.sensors) else {
                     return;
-                }
-                mag_heading_measurement(N, ATT, &x.q, &p_att_n, mag, &self.ctx.sensors)
+                };
+                m
             }
             AidingSet::Full => mag_vector_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
         };
