@@ -5,7 +5,7 @@
 use super::ekf::{Block, Measurement};
 use crate::config::SensorsConfig;
 use crate::messages::{topics::SensorRank, Baro, Gps, Mag};
-use crate::models::atmosphere::{isa_height, isa_pressure, isa_pressure_gradient};
+use crate::models::atmosphere::{isa_pressure, isa_pressure_gradient};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::rotation::dcm_nb;
 use crate::sensors::magnetic_field_n;
@@ -56,69 +56,61 @@ pub fn gps_position_measurement(
     }
 }
 
-/// The calibrated barometer as a measurement of the NED down position; `None` until calibrated.
-pub fn baro_measurement(
-    n: usize,
-    p_block: Block,
-    estimate_down_m: f64,
-    calibration: &BaroCalibration,
-    baro: &Baro,
-    cfg: &SensorsConfig,
-) -> Option<Measurement> {
-    let (down, sigma) = calibration.down_m(baro, cfg.baro.noise_pa)?;
-    Some(Measurement {
-        source: SensorRank::Baro as u32,
-        sample_seq: baro.seq,
-        t_valid_ns: baro.t_valid_ns,
-        observation: DVector::from_element(1, down),
-        innovation: DVector::from_element(1, down - estimate_down_m),
-        h: super::ekf::h_identity(n, p_block).rows(2, 1).into_owned(),
-        r: DMatrix::from_element(1, 1, sigma * sigma),
-    })
+/// The barometer against its weather offset, which both filters carry as a state (DESIGN §7:
+/// "estimated as a state — the same way in both filters"). The offset is constant, so every
+/// sample in flight shares its error; calibrating it on the ground and then fusing each sample
+/// as independent (the dissertation's ch. 4.4.2) let the vertical covariance shrink below
+/// that shared error — vertical normalised error² 1.85 where 1 is consistent. As a state, the
+/// ground phase calibrates it against the known start height just the same (the position is
+/// held there), and the filter knows what it does not know in flight.
+///
+/// z = p (Pa), h = ISA(h₀ − down) + offset, in Pa: the ISA gradient changes by 0.6 % over
+/// 50 m, so a height-domain offset would carry a 5 cm model error at the top of the flight.
+pub struct Barometer {
+    /// The filter's NED position block (its third row is down).
+    pub position: Block,
+    /// The filter's one-row offset block, Pa.
+    pub offset: Block,
+    pub origin_height_m: f64,
 }
 
-/// The barometer calibrated on the ground against the known start height (ch. 4.4.2): while
-/// the vehicle stands at the origin, the offset is the running mean of (p − ISA(h₀)).
-#[derive(Debug, Clone)]
-pub struct BaroCalibration {
-    origin_height_m: f64,
-    sum_pa: f64,
-    count: u64,
-    frozen: bool,
+impl Barometer {
+    pub fn measurement(
+        &self,
+        n: usize,
+        estimate_down_m: f64,
+        estimate_offset_pa: f64,
+        baro: &Baro,
+        cfg: &SensorsConfig,
+    ) -> Measurement {
+        let height = self.origin_height_m - estimate_down_m;
+        let predicted = isa_pressure(height) + estimate_offset_pa;
+        let mut h = DMatrix::zeros(1, n);
+        h[(0, self.position.start + 2)] = -isa_pressure_gradient(height);
+        h[(0, self.offset.start)] = 1.0;
+        Measurement {
+            source: SensorRank::Baro as u32,
+            sample_seq: baro.seq,
+            t_valid_ns: baro.t_valid_ns,
+            observation: DVector::from_element(1, baro.pressure_pa),
+            innovation: DVector::from_element(1, baro.pressure_pa - predicted),
+            h,
+            r: DMatrix::from_element(1, 1, cfg.baro.noise_pa.powi(2)),
+        }
+    }
 }
 
-impl BaroCalibration {
-    pub fn new(origin_height_m: f64) -> Self {
-        Self {
-            origin_height_m,
-            sum_pa: 0.0,
-            count: 0,
-            frozen: false,
-        }
-    }
+/// The vehicle starts at the origin of the local frame, whose height is known (ch. 4.4.2);
+/// this is how well: the feet settle by a few millimetres.
+pub const START_HEIGHT_SIGMA_M: f64 = 0.01;
 
-    /// Adds a sample while on the ground at the origin; after the first take-off it is frozen.
-    pub fn observe(&mut self, baro: &Baro, landed: bool) {
-        if !landed {
-            self.frozen = true;
-        }
-        if !self.frozen && baro.pressure_pa.is_finite() {
-            self.sum_pa += baro.pressure_pa - isa_pressure(self.origin_height_m);
-            self.count += 1;
-        }
-    }
-
-    pub fn offset_pa(&self) -> Option<f64> {
-        (self.count > 0).then(|| self.sum_pa / self.count as f64)
-    }
-
-    /// NED down position from a pressure, and its standard deviation.
-    pub fn down_m(&self, baro: &Baro, noise_pa: f64) -> Option<(f64, f64)> {
-        let offset = self.offset_pa()?;
-        let height = isa_height(baro.pressure_pa - offset);
-        let sigma = noise_pa / -isa_pressure_gradient(height);
-        Some((self.origin_height_m - height, sigma))
-    }
+/// The offset the first sample implies with the vehicle at the start height, and its variance.
+pub fn initial_baro_offset(baro: &Baro, origin_height_m: f64, cfg: &SensorsConfig) -> (f64, f64) {
+    let gradient = isa_pressure_gradient(origin_height_m);
+    (
+        baro.pressure_pa - isa_pressure(origin_height_m),
+        cfg.baro.noise_pa.powi(2) + (gradient * START_HEIGHT_SIGMA_M).powi(2),
+    )
 }
 
 /// Roll and pitch from a specific force at rest: the accelerometer sees −g along body z.
@@ -271,7 +263,7 @@ pub fn shared_initial_covariance(
     for i in 0..2 {
         p0[(b.position.start + i, b.position.start + i)] = fix_sigma[i].powi(2);
     }
-    p0[(b.position.start + 2, b.position.start + 2)] = (cfg.baro.noise_pa / 11.0).powi(2) + 0.01;
+    p0[(b.position.start + 2, b.position.start + 2)] = START_HEIGHT_SIGMA_M.powi(2);
     for i in 0..3 {
         p0[(b.velocity.start + i, b.velocity.start + i)] = LANDED_VELOCITY_SIGMA.powi(2);
         p0[(b.accel_bias.start + i, b.accel_bias.start + i)] = cfg.imu.accel.initial_bias_sigma.powi(2);
@@ -369,6 +361,36 @@ mod tests {
     use super::*;
     use crate::messages::Mag;
     use crate::models::rotation::{exp_map, log_map};
+
+    /// The barometer's H against central differences of its prediction in down and offset,
+    /// at the ground and at the top of the flight.
+    #[test]
+    fn barometer_jacobian_matches_finite_differences() {
+        let cfg = SensorsConfig::default();
+        let model = Barometer {
+            position: Block::new("p_n", 0, 3),
+            offset: Block::new("baro_offset", 3, 1),
+            origin_height_m: 160.0,
+        };
+        let baro = Baro {
+            pressure_pa: 99_000.0,
+            ..Default::default()
+        };
+        let predicted = |down: f64, offset_pa: f64| {
+            let m = model.measurement(4, down, offset_pa, &baro, &cfg);
+            baro.pressure_pa - m.innovation[0]
+        };
+        for (down, offset_pa) in [(0.0, 0.0), (-50.0, 120.0), (-3.0, -250.0)] {
+            let m = model.measurement(4, down, offset_pa, &baro, &cfg);
+            let eps = 1e-3;
+            let d_down = (predicted(down + eps, offset_pa) - predicted(down - eps, offset_pa)) / (2.0 * eps);
+            let d_offset = (predicted(down, offset_pa + eps) - predicted(down, offset_pa - eps)) / (2.0 * eps);
+            assert!((m.h[(0, 2)] - d_down).abs() < 1e-6, "{} vs {d_down}", m.h[(0, 2)]);
+            assert!((m.h[(0, 3)] - d_offset).abs() < 1e-6);
+            assert_eq!(m.h.iter().filter(|v| **v != 0.0).count(), 2);
+            assert_eq!(m.r[(0, 0)], cfg.baro.noise_pa.powi(2));
+        }
+    }
 
     fn random_attitudes() -> Vec<UnitQuaternion<f64>> {
         vec![

@@ -4,7 +4,9 @@
 //! IMU too, is a measurement: the accelerometer sees the model's specific force plus its bias,
 //! the gyroscope the body rate plus its bias, the motor-speed sensor the rotor speeds.
 //!
-//! Error state (22): [δp_n, δv_b, δθ, δb_a, δb_ω, δω_b, δω_M]; the attitude error is
+//! Error state (23): [δp_n, δv_b, δθ, δb_a, δb_ω, δω_b, δω_M, δ barometer offset]; the
+//! barometer's weather offset is a state in both filters (see `aiding::baro_measurement`). The
+//! attitude error is
 //! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
 //! by forward-mode dual numbers (num-dual), through a branch-free exponential map.
 //!
@@ -34,16 +36,23 @@ const BA: Block = ATT.then("accel_bias", 3);
 const BW: Block = BA.then("gyro_bias", 3);
 const W: Block = BW.then("omega_b", 3);
 const WM: Block = W.then("motor_omega", 4);
-const N: usize = WM.end();
-const _: () = assert!(N == 22);
+const BARO: Block = WM.then("baro_offset", 1);
+const N: usize = BARO.end();
+const _: () = assert!(N == 23);
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
-/// itself injects no process noise but the voltage noise.
-const FLOOR_P: f64 = 1e-8; // m²/s
-const FLOOR_VB: f64 = 1e-8; // m²/s³
-const FLOOR_ATT: f64 = 1e-10; // rad²/s
-const FLOOR_W: f64 = 1e-10; // rad²/s³
-const FLOOR_WM: f64 = 1e-4; // rad²/s³
+/// itself injects no process noise but the voltage noise and the bias drift, and the filter
+/// integrates the same model with the same step. They are not small by default: the model
+/// pins the state so well that a floor of 1e-4 rad²/s³ on the rotor speeds (≈ 2 mrad/s of
+/// rotor-speed wander) was the largest source of tilt variance — the tilt's normalised error²
+/// was 0.45 where 1 is consistent — and 1e-10 rad²/s on the attitude still held the attitude
+/// NEES at 2.8 and the velocity's at 2.3 (20 runs). These values are two orders below
+/// anything measurable in the Monte Carlo.
+const FLOOR_P: f64 = 1e-10; // m²/s
+const FLOOR_VB: f64 = 1e-10; // m²/s³
+const FLOOR_ATT: f64 = 1e-12; // rad²/s
+const FLOOR_W: f64 = 1e-12; // rad²/s³
+const FLOOR_WM: f64 = 1e-8; // rad²/s³
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
 const ZERO_RATE_SIGMA: f64 = 1e-3;
@@ -69,6 +78,12 @@ enum Mode {
 /// Random-walk density of the body rate while on the ground after the command cleared,
 /// rad²/s³: loose, so the gyroscope alone decides the rate.
 const ON_GROUND_RATE_DENSITY: f64 = 1.0;
+/// Random-walk density of the body velocity in the same phase, m²/s³. The truth stands on
+/// sprung feet: as thrust nears the weight they extend and the vehicle is already rising
+/// (13 mm/s at the instant the model's thrust reaches the weight) while the held velocity
+/// claims 0.2 mm/s — a velocity NEES of 4 000 at every lift-off. The phase lasts ≈ 0.1 s,
+/// so this lets ≈ 1 cm/s of doubt in.
+const ON_GROUND_VELOCITY_DENSITY: f64 = 1e-3;
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
 #[derive(Debug, Clone, Copy)]
@@ -80,6 +95,7 @@ struct State<T: RealField + Copy> {
     bw: Vector3<T>,
     w: Vector3<T>,
     wm: Vector4<T>,
+    baro_offset_pa: T,
 }
 
 fn seg3<T: RealField + Copy>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
@@ -98,6 +114,7 @@ fn retract<T: RealField + Copy + From<f64>>(x: &State<f64>, dx: &SVector<T, N>) 
         bw: c3(&x.bw) + seg3(dx, BW),
         w: c3(&x.w) + seg3(dx, W),
         wm: x.wm.map(T::from) + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
+        baro_offset_pa: T::from(x.baro_offset_pa) + dx[BARO.start],
     }
 }
 
@@ -158,6 +175,7 @@ fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
         bw: x.bw,
         w: x.w + k.w * h,
         wm: x.wm + k.wm * h,
+        baro_offset_pa: x.baro_offset_pa,
     }
 }
 
@@ -225,7 +243,6 @@ pub struct Fsvd {
     first_mag: Option<Mag>,
     first_baro: Option<Baro>,
     first_motor_speed: Option<MotorSpeed>,
-    baro: BaroCalibration,
     landed: bool,
     /// The attitude the filter initialised with: the linearisation point while landed.
     rest_attitude: Option<UnitQuaternion<f64>>,
@@ -241,7 +258,6 @@ impl Fsvd {
             dual_params: params.cast::<Dual>(),
             params,
             battery_v: ctx.vehicle.battery_v,
-            baro: BaroCalibration::new(ctx.frame.origin.height_m),
             ctx: ctx.clone(),
             t_ns: 0,
             x: None,
@@ -287,16 +303,17 @@ impl Fsvd {
         };
         let s = &self.ctx.sensors;
         let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
-        let down = self.baro.down_m(&baro, s.baro.noise_pa).map(|d| d.0).unwrap_or(p_gps.z);
+        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
         let init = initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &Vector3::from(mag.field_b), s);
         self.x = Some(State {
-            p: Vector3::new(p_gps.x, p_gps.y, down),
+            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
             v_b: Vector3::zeros(),
             q: *init.q_nb.quaternion(),
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             w: Vector3::zeros(),
             wm: Vector4::from(ms.omega_radps),
+            baro_offset_pa,
         });
         self.rest_attitude = Some(init.q_nb);
         let mut p0 = DMatrix::zeros(N, N);
@@ -314,6 +331,7 @@ impl Fsvd {
         for i in 0..4 {
             p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
         }
+        p0[(BARO.start, BARO.start)] = baro_offset_var;
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
     }
@@ -377,6 +395,7 @@ impl Fsvd {
             bw: x.bw.map(DualU::from),
             w: x.w.map(DualU::from),
             wm: x.wm.map(DualU::from),
+            baro_offset_pa: DualU::from(x.baro_offset_pa),
         };
         let (_, jac) = jacobian(
             |u: SVector<DualU, 4>| {
@@ -420,6 +439,7 @@ impl Fsvd {
         if self.mode() == Mode::OnGround {
             for i in 0..3 {
                 q[(W.start + i, W.start + i)] += ON_GROUND_RATE_DENSITY * dt;
+                q[(VB.start + i, VB.start + i)] += ON_GROUND_VELOCITY_DENSITY * dt;
             }
         }
         if let (Some(x), Mode::Flying) = (self.x, self.mode()) {
@@ -605,14 +625,17 @@ impl Fsvd {
     }
 
     fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        self.baro.observe(baro, self.landed);
         if self.first_baro.is_none() {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x else { return };
-        if let Some(m) = baro_measurement(N, P, x.p.z, &self.baro, baro, &self.ctx.sensors) {
-            self.apply(m, out);
-        }
+        let model = Barometer {
+            position: P,
+            offset: BARO,
+            origin_height_m: self.ctx.frame.origin.height_m,
+        };
+        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        self.apply(m, out);
     }
 
     fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
@@ -716,6 +739,7 @@ impl Filter for Fsvd {
             rejected_count: self.ledger.rejected,
             param_value: [f64::NAN; 8],
             param_var: [f64::NAN; 8],
+            param_id: [param::BARO_OFFSET, 0, 0, 0, 0, 0, 0, 0],
             ..Default::default()
         };
         let Some(x) = self.x else {
@@ -753,6 +777,8 @@ impl Filter for Fsvd {
         e.var_gyro_bias = self.ekf.diagonal(BW);
         e.var_omega_b = self.ekf.diagonal(W);
         e.var_motor_omega = self.ekf.diagonal(WM);
+        e.param_value[0] = x.baro_offset_pa;
+        e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
         e
     }
 }
@@ -776,6 +802,7 @@ mod tests {
         d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
         d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
         d.fixed_rows_mut::<4>(WM.start).copy_from(&(y.wm - x.wm));
+        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
         d
     }
 
@@ -798,6 +825,7 @@ mod tests {
                 bw: Vector3::zeros(),
                 w: Vector3::zeros(),
                 wm: Vector4::repeat(487.0),
+                baro_offset_pa: 0.0,
             },
             State {
                 p: Vector3::new(10.0, -4.0, -30.0),
@@ -807,6 +835,7 @@ mod tests {
                 bw: Vector3::new(0.01, -0.02, 0.005),
                 w: Vector3::new(0.3, -0.5, 0.2),
                 wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+                baro_offset_pa: -120.0,
             },
         ]
     }

@@ -1,6 +1,6 @@
 //! The INS/GPS baseline (ch. 2.1–2.2, DESIGN §8): strapdown mechanisation with the IMU as
 //! input, an error-state EKF over [δp_n, δv_n, δθ, δb_a, δb_ω] (15), and the aiding of the
-//! chosen set. Done right where the dissertation is not: the mechanisation is
+//! chosen set, and the barometer's weather offset (Pa) as a 16th state shared in form with the FSVD. Done right where the dissertation is not: the mechanisation is
 //! v̇_n = C_nb (f̃ − b_a) + g_n with gravity pointing down (+z in NED), and the attitude error
 //! is body-side, q = q̂ ⊗ Exp(δθ).
 //!
@@ -26,8 +26,9 @@ const V: Block = P.then("v_n", 3);
 const ATT: Block = V.then("theta", 3);
 const BA: Block = ATT.then("accel_bias", 3);
 const BW: Block = BA.then("gyro_bias", 3);
-const N: usize = BW.end();
-const _: () = assert!(N == 15);
+const BARO: Block = BW.then("baro_offset", 1);
+const N: usize = BARO.end();
+const _: () = assert!(N == 16);
 
 /// Extra standard deviation of the zero-rate aid beyond gyro noise, rad/s.
 const ZERO_RATE_SIGMA: f64 = 1e-3;
@@ -39,6 +40,7 @@ struct Nominal {
     q: UnitQuaternion<f64>,
     ba: Vector3<f64>,
     bw: Vector3<f64>,
+    baro_offset_pa: f64,
 }
 
 #[derive(Clone)]
@@ -55,7 +57,6 @@ pub struct InsGps {
     imu_period_s: f64,
     first_mag: Option<Mag>,
     first_baro: Option<Baro>,
-    baro: BaroCalibration,
     landed: bool,
     /// The attitude the filter initialised with: the linearisation point while landed.
     rest_attitude: Option<UnitQuaternion<f64>>,
@@ -82,6 +83,7 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
         q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
         ba: x.ba,
         bw: x.bw,
+        baro_offset_pa: x.baro_offset_pa,
     }
 }
 
@@ -129,6 +131,7 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
         q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&seg(ATT))),
         ba: x.ba + seg(BA),
         bw: x.bw + seg(BW),
+        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
     }
 }
 
@@ -136,7 +139,6 @@ impl InsGps {
     pub fn new(ctx: &FilterContext) -> Self {
         Self {
             imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
-            baro: BaroCalibration::new(ctx.frame.origin.height_m),
             ctx: ctx.clone(),
             t_ns: 0,
             x: None,
@@ -154,28 +156,26 @@ impl InsGps {
     }
 
     /// Initialises at the first GPS fix once an IMU, a magnetometer and a barometer sample
-    /// are in (DESIGN §8): position from the fix and the calibrated barometer, attitude from
+    /// are in (DESIGN §8): position from the fix and the known start height, the barometer's
+    /// offset from its first sample there, attitude from
     /// levelling and magnetometer heading, velocity zero while landed, biases zero with P0
     /// from the sensors' initial-bias σ — the levelling error is that bias seen through g, so
     /// tilt and horizontal accelerometer bias start correlated.
     fn initialise(&mut self, gps: &Gps) {
-        let (Some(imu), Some(mag), Some(_)) = (self.imu, self.first_mag, self.first_baro) else {
+        let (Some(imu), Some(mag), Some(baro)) = (self.imu, self.first_mag, self.first_baro) else {
             return;
         };
         let s = &self.ctx.sensors;
         let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
-        let down = self
-            .baro
-            .down_m(&self.first_baro.unwrap_or_default(), s.baro.noise_pa)
-            .map(|d| d.0)
-            .unwrap_or(p_gps.z);
+        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
         let init = initial_attitude_with_covariance(&v3(imu.accel_b_mps2), &v3(mag.field_b), s);
         self.x = Some(Nominal {
-            p: Vector3::new(p_gps.x, p_gps.y, down),
+            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
             v: Vector3::zeros(),
             q: init.q_nb,
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
+            baro_offset_pa,
         });
         let mut p0 = DMatrix::zeros(N, N);
         let blocks = SharedBlocks {
@@ -186,6 +186,7 @@ impl InsGps {
             gyro_bias: BW,
         };
         shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
+        p0[(BARO.start, BARO.start)] = baro_offset_var;
         self.rest_attitude = Some(init.q_nb);
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
@@ -329,14 +330,17 @@ impl InsGps {
     }
 
     fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        self.baro.observe(baro, self.landed);
         if self.first_baro.is_none() {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x.as_ref() else { return };
-        if let Some(m) = baro_measurement(N, P, x.p.z, &self.baro, baro, &self.ctx.sensors) {
-            self.apply(m, out);
-        }
+        let model = Barometer {
+            position: P,
+            offset: BARO,
+            origin_height_m: self.ctx.frame.origin.height_m,
+        };
+        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        self.apply(m, out);
     }
 
     fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
@@ -427,6 +431,7 @@ impl Filter for InsGps {
         e.var_motor_omega = [f64::NAN; 4];
         e.param_value = [f64::NAN; 8];
         e.param_var = [f64::NAN; 8];
+        e.param_id[0] = param::BARO_OFFSET;
         let Some(x) = self.x.as_ref() else {
             e.p_n_m = [f64::NAN; 3];
             e.q_nb = [f64::NAN; 4];
@@ -449,6 +454,8 @@ impl Filter for InsGps {
         e.cov_att = self.ekf.upper_triangle(ATT);
         e.var_accel_bias = self.ekf.diagonal(BA);
         e.var_gyro_bias = self.ekf.diagonal(BW);
+        e.param_value[0] = x.baro_offset_pa;
+        e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
         e.var_omega_b = self.ekf.diagonal(BW);
         // v_b = C_bn v_n: δv_b = C_bn δv_n + [v_b]× δθ.
         let mut j = DMatrix::zeros(3, N);
@@ -473,6 +480,7 @@ mod tests {
         d.rows_mut(ATT.start, 3).copy_from(&log_map(&(x.q.inverse() * y.q)));
         d.rows_mut(BA.start, 3).copy_from(&(y.ba - x.ba));
         d.rows_mut(BW.start, 3).copy_from(&(y.bw - x.bw));
+        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
         d
     }
 
@@ -501,6 +509,7 @@ mod tests {
                 q,
                 ba: Vector3::new(0.1, -0.2, 0.05),
                 bw: Vector3::new(0.01, 0.0, -0.02),
+                baro_offset_pa: 80.0,
             };
             let imu = Imu {
                 accel_b_mps2: f,

@@ -12,11 +12,6 @@ pub fn isa_pressure(h_m: f64) -> f64 {
     P0_PA * (1.0 - LAPSE_K_PER_M * h_m / T0_K).powf(EXPONENT)
 }
 
-/// The ISA height of a static pressure, m (inverse of `isa_pressure`).
-pub fn isa_height(pressure_pa: f64) -> f64 {
-    T0_K / LAPSE_K_PER_M * (1.0 - (pressure_pa / P0_PA).powf(1.0 / EXPONENT))
-}
-
 /// dp/dh at height `h_m`, Pa/m (negative).
 pub fn isa_pressure_gradient(h_m: f64) -> f64 {
     -P0_PA * EXPONENT * LAPSE_K_PER_M / T0_K * (1.0 - LAPSE_K_PER_M * h_m / T0_K).powf(EXPONENT - 1.0)
@@ -27,12 +22,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn isa_matches_its_table_and_inverts() {
+    fn isa_matches_its_table_and_its_gradient() {
         assert!((isa_pressure(0.0) - 101_325.0).abs() < 1e-9);
         // ICAO table: 1000 m → 89 874.6 Pa.
         assert!((isa_pressure(1000.0) - 89_874.6).abs() < 5.0);
         for h in [-100.0, 0.0, 160.0, 210.0, 3000.0] {
-            assert!((isa_height(isa_pressure(h)) - h).abs() < 1e-6);
+            let numeric = (isa_pressure(h + 0.5) - isa_pressure(h - 0.5)) / 1.0;
+            assert!((isa_pressure_gradient(h) - numeric).abs() < 1e-6, "{h}");
         }
         // Near the ground 5.8 Pa ≙ about 0.49 m (DESIGN §7).
         let metres = 5.8 / -isa_pressure_gradient(160.0);
