@@ -7,7 +7,9 @@
 //! - `models` — vehicle physics, gravity, geodesy, atmosphere, rotations;
 //! - `sensors` — sensor emulators and their stochastic models;
 //! - `sim` — trajectory, truth simulator, flight controller, the offline run;
-//! - `recording` — MCAP writing and reading.
+//! - `recording` — MCAP writing and reading;
+//! - `bus` and `runtime` — iceoryx2 services, the stepped clock, health and stops, which
+//!   the process shells in `src/cli` wire to the library.
 //!
 //! None of them knows about the bus or the clock: processes wire them up.
 
@@ -18,5 +20,6 @@ pub mod filters;
 pub mod messages;
 pub mod models;
 pub mod recording;
+pub mod runtime;
 pub mod sensors;
 pub mod sim;

@@ -11,6 +11,7 @@
 //!   counts what it lost from gaps in the per-publisher sequence numbers.
 //! - `ipc::Service` ports are `!Send`: a bus and its ports live on one thread.
 
+use crate::messages::topics::AnyMessage;
 use crate::messages::Message;
 use core::fmt::Debug;
 use iceoryx2::port::listener::Listener;
@@ -48,11 +49,12 @@ pub struct BusLimits {
 impl Default for BusLimits {
     fn default() -> Self {
         Self {
-            max_publishers: 4,
+            // `/ack` has one publisher and one subscriber per participant (≈ 11).
+            max_publishers: 16,
             max_subscribers: 16,
             max_nodes: 32,
             subscriber_buffer: 64,
-            max_notifiers: 4,
+            max_notifiers: 16,
             max_listeners: 16,
         }
     }
@@ -202,7 +204,7 @@ impl Bus {
             service,
             subscriber,
             listener,
-            next_seq: None,
+            next_seq: Default::default(),
             lost: 0,
         })
     }
@@ -237,7 +239,7 @@ pub struct BusSubscriber<M: Message + Debug + ZeroCopySend> {
     service: String,
     subscriber: Subscriber<ipc::Service, M, ()>,
     listener: Listener<ipc::Service>,
-    next_seq: Option<u64>,
+    next_seq: std::collections::HashMap<iceoryx2::identifiers::UniquePublisherId, u64>,
     /// Samples skipped by the publisher's sequence since this subscriber started.
     pub lost: u64,
 }
@@ -254,10 +256,11 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
         };
         let msg = *sample.payload();
         let seq = msg.seq();
-        if let Some(expected) = self.next_seq {
+        // Sequence numbers are per publisher, and a topic like `/ack` has many.
+        let publisher = sample.header().publisher_id();
+        if let Some(expected) = self.next_seq.insert(publisher, seq + 1) {
             self.lost += seq.saturating_sub(expected);
         }
-        self.next_seq = Some(seq + 1);
         Ok(Some(msg))
     }
 
@@ -268,5 +271,54 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
             service: self.service.clone(),
             reason: format!("wait: {e:?}"),
         })
+    }
+}
+
+/// A subscriber of any contract type, for the recorder: samples come out as `AnyMessage`.
+pub trait AnySubscriber {
+    fn topic(&self) -> &str;
+    /// Appends every buffered sample.
+    fn drain(&mut self, out: &mut Vec<AnyMessage>) -> Result<(), BusError>;
+    fn lost(&self) -> u64;
+}
+
+struct Tagged<M: Message + Debug + ZeroCopySend> {
+    topic: String,
+    subscriber: BusSubscriber<M>,
+}
+
+impl<M: Message + Debug + ZeroCopySend> AnySubscriber for Tagged<M>
+where
+    AnyMessage: From<M>,
+{
+    fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    fn drain(&mut self, out: &mut Vec<AnyMessage>) -> Result<(), BusError> {
+        while let Some(msg) = self.subscriber.try_receive()? {
+            out.push(msg.into());
+        }
+        Ok(())
+    }
+
+    fn lost(&self) -> u64 {
+        self.subscriber.lost
+    }
+}
+
+impl Bus {
+    /// A type-erased subscriber of `topic`, carrying `M`.
+    pub fn any_subscriber<M: Message + Debug + ZeroCopySend>(
+        &self,
+        topic: &str,
+    ) -> Result<Box<dyn AnySubscriber>, BusError>
+    where
+        AnyMessage: From<M>,
+    {
+        Ok(Box::new(Tagged {
+            topic: topic.to_string(),
+            subscriber: self.subscriber::<M>(topic)?,
+        }))
     }
 }

@@ -1,6 +1,8 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
+mod launch;
 mod montecarlo;
+mod nodes;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -22,19 +24,73 @@ enum Command {
     Sim(sim::SimArgs),
     /// Monte Carlo over seeded flights: every filter against truth, with plots.
     Montecarlo(montecarlo::MonteCarloArgs),
+    /// Start a whole run as separate processes on the bus, supervise it, summarise it.
+    Launch(launch::LaunchArgs),
+    /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
+    Truth(nodes::NodeArgs),
+    /// Process: one sensor emulator.
+    Sensor(nodes::sensor::SensorArgs),
+    /// Process: the flight controller (100 Hz).
+    Control(nodes::NodeArgs),
+    /// Process: the estimator daemon for one filter.
+    Estimate(nodes::estimate::EstimateArgs),
+    /// Process: the recorder of every topic to MCAP.
+    Record(nodes::record::RecordArgs),
 }
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
-    init_logging();
+    // A process of a run logs to stderr and to its file in the run's log folder.
+    let node = match &cli.command {
+        Command::Truth(a) | Command::Control(a) => Some((a.clone(), None)),
+        Command::Sensor(a) => Some((a.node.clone(), Some(format!("sensor-{}", a.kind)))),
+        Command::Estimate(a) => Some((a.node.clone(), Some(format!("estimate-{}", a.filter)))),
+        Command::Record(a) => Some((a.node.clone(), None)),
+        _ => None,
+    };
+    let name = match (&cli.command, &node) {
+        (Command::Truth(_), _) => "truth".to_string(),
+        (Command::Control(_), _) => "control".to_string(),
+        (Command::Record(_), _) => "record".to_string(),
+        (_, Some((_, Some(n)))) => n.clone(),
+        _ => "fsvd".to_string(),
+    };
+    let file = match node.as_ref().map(|(a, _)| nodes::log_file(a, &name)) {
+        Some(Ok(f)) => f,
+        Some(Err(e)) => {
+            eprintln!("fsvd: error: {}", one_line(&e));
+            return 2;
+        }
+        None => None,
+    };
+    init_logging(file, node.is_some().then_some(name.as_str()));
+    if node.is_some() {
+        fsvd::runtime::install_stop_handlers();
+    }
     let result = match cli.command {
         Command::Sim(args) => sim::run(args),
         Command::Montecarlo(args) => montecarlo::run(args),
+        Command::Launch(args) => launch::run(args),
+        Command::Truth(args) => nodes::truth::run(args),
+        Command::Sensor(args) => nodes::sensor::run(args),
+        Command::Control(args) => nodes::control::run(args),
+        Command::Estimate(args) => nodes::estimate::run(args),
+        Command::Record(args) => nodes::record::run(args),
     };
     match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("fsvd: error: {}", one_line(&e));
+            let line = one_line(&e);
+            // Into the process's log file; stderr gets the line below once.
+            tracing::error!(target: "exit", "{line}");
+            eprintln!(
+                "fsvd{}: error: {line}",
+                if name == "fsvd" {
+                    String::new()
+                } else {
+                    format!(" {name}")
+                }
+            );
             2
         }
     }
@@ -49,12 +105,29 @@ fn one_line(e: &anyhow::Error) -> String {
         .replace('\n', " ")
 }
 
-fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("FSVD_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
+/// Logging through `tracing` only: stderr (warnings and errors for a process of a run, whose
+/// stderr the launcher shares) and, for a process, its log file at `FSVD_LOG` (default info).
+fn init_logging(file: Option<std::fs::File>, process: Option<&str>) {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::{fmt, EnvFilter, Layer};
+    let level = || EnvFilter::try_from_env("FSVD_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let stderr_level = if process.is_some() {
+        EnvFilter::new("warn,exit=off")
+    } else {
+        EnvFilter::new("info,exit=off")
+    };
+    let stderr = fmt::layer()
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)
-        .init();
+        .with_filter(stderr_level);
+    let file = file.map(|f| {
+        fmt::layer()
+            .with_writer(std::sync::Mutex::new(f))
+            .with_ansi(false)
+            .with_target(false)
+            .with_filter(level())
+    });
+    tracing_subscriber::registry().with(stderr).with(file).init();
 }

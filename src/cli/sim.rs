@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
 use fsvd::eval::TruthEvaluator;
 use fsvd::filters::{make_filter, AidingSet};
@@ -55,18 +54,7 @@ impl Sink for McapSink {
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
-    let mut cfg = RunConfig::resolve(&args.scenario)?;
-    if let Some(seed) = args.seed {
-        cfg.scenario.seed = seed;
-    }
-    if let Some(duration) = args.duration {
-        anyhow::ensure!(
-            duration.is_finite() && duration > 0.0,
-            "--duration must be a positive number of seconds (got {duration})"
-        );
-        cfg.scenario.duration_s = duration;
-        cfg.scenario.evaluation_window_s[1] = cfg.scenario.evaluation_window_s[1].min(duration);
-    }
+    let cfg = super::nodes::resolve_config(&args.scenario, args.seed, args.duration)?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     }

@@ -15,6 +15,8 @@ pub const GPS: &str = "/sensor/gps";
 pub const MOTOR_SPEED: &str = "/sensor/motor_speed";
 pub const ODOMETER: &str = "/sensor/odometer";
 pub const CLOCK: &str = "/clock";
+/// Stepped-clock watermarks of every participant (DESIGN §3).
+pub const ACK: &str = "/ack";
 
 pub fn estimate(filter: &str) -> String {
     format!("/estimate/{filter}")
@@ -168,6 +170,12 @@ macro_rules! any_from {
     ($($t:ident),+) => {
         $( impl From<$t> for AnyMessage {
             fn from(m: $t) -> Self { AnyMessage::$t(m) }
+        }
+        impl TryFrom<AnyMessage> for $t {
+            type Error = AnyMessage;
+            fn try_from(m: AnyMessage) -> Result<Self, AnyMessage> {
+                match m { AnyMessage::$t(x) => Ok(x), other => Err(other) }
+            }
         } )+
     };
 }

@@ -67,6 +67,27 @@ impl Estimator {
             records: Vec::new(),
         }
     }
+
+    /// Offers a sample or command to the filter's scheduler; one older than what the filter
+    /// has fused becomes an innovation record, published with the next tick's.
+    pub fn offer(&mut self, msg: AnyMessage) {
+        if let Err(late) = self.scheduler.push(msg) {
+            self.records.push(late);
+        }
+    }
+
+    /// Fuses everything valid up to t_k in canonical order and hands `emit` the innovation
+    /// records, then the estimate, in the order they are published.
+    pub fn tick<E>(&mut self, t_k: u64, mut emit: impl FnMut(&str, AnyMessage) -> Result<(), E>) -> Result<(), E> {
+        let start = thread_cpu_ns();
+        let estimate = self.scheduler.tick(self.filter.as_mut(), t_k, &mut self.records);
+        self.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
+        self.last_estimate = Some(estimate);
+        for r in self.records.drain(..) {
+            emit(&self.innovation_topic, r.into())?;
+        }
+        emit(&self.estimate_topic, estimate.into())
+    }
 }
 
 /// CPU time consumed by the calling thread, ns: parallel runs do not inflate it.
@@ -80,47 +101,69 @@ pub fn thread_cpu_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// The quadrotor's sensors, each at its own rate.
+/// The quadrotor's sensors, each at its own rate — all of them offline, or one per
+/// emulator process (each draws from its own stream, so the samples are the same either way).
 pub struct SensorSuite {
-    imu: ImuEmulator,
-    baro: BaroEmulator,
-    mag: MagEmulator,
-    gps: GpsEmulator,
-    motor_speed: MotorSpeedEmulator,
+    imu: Option<ImuEmulator>,
+    baro: Option<BaroEmulator>,
+    mag: Option<MagEmulator>,
+    gps: Option<GpsEmulator>,
+    motor_speed: Option<MotorSpeedEmulator>,
 }
 
 impl SensorSuite {
     pub fn new(cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Self {
         Self {
-            imu: ImuEmulator::new(&cfg.imu, seed),
-            baro: BaroEmulator::new(&cfg.baro, frame.origin.height_m, seed),
-            mag: MagEmulator::new(&cfg.mag, seed),
-            gps: GpsEmulator::new(&cfg.gps, frame, seed),
-            motor_speed: MotorSpeedEmulator::new(&cfg.motor_speed, seed),
+            imu: Some(ImuEmulator::new(&cfg.imu, seed)),
+            baro: Some(BaroEmulator::new(&cfg.baro, frame.origin.height_m, seed)),
+            mag: Some(MagEmulator::new(&cfg.mag, seed)),
+            gps: Some(GpsEmulator::new(&cfg.gps, frame, seed)),
+            motor_speed: Some(MotorSpeedEmulator::new(&cfg.motor_speed, seed)),
         }
+    }
+
+    /// Only the sensor `name` (imu, motor_speed, baro, mag, gps); `None` for another name.
+    pub fn only(name: &str, cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Option<Self> {
+        let mut all = Self::new(cfg, frame, seed);
+        let mut one = Self {
+            imu: None,
+            baro: None,
+            mag: None,
+            gps: None,
+            motor_speed: None,
+        };
+        match name {
+            "imu" => one.imu = all.imu.take(),
+            "baro" => one.baro = all.baro.take(),
+            "mag" => one.mag = all.mag.take(),
+            "gps" => one.gps = all.gps.take(),
+            "motor_speed" => one.motor_speed = all.motor_speed.take(),
+            _ => return None,
+        }
+        Some(one)
     }
 
     /// Samples every sensor due at the truth sample's time, in canonical rank order.
     pub fn sample(&mut self, truth: &TruthState, out: &mut Vec<(&'static str, AnyMessage)>) {
         let t = truth.t_valid_ns;
-        if is_due(t, self.imu.period_ns) {
-            let (imu, error) = self.imu.sample(truth);
-            out.push((topics::IMU, imu.into()));
+        if let Some(imu) = self.imu.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            let (sample, error) = imu.sample(truth);
+            out.push((topics::IMU, sample.into()));
             out.push((topics::TRUTH_IMU_ERROR, error.into()));
         }
-        if is_due(t, self.motor_speed.period_ns) {
-            out.push((topics::MOTOR_SPEED, self.motor_speed.sample(truth).into()));
+        if let Some(motor_speed) = self.motor_speed.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            out.push((topics::MOTOR_SPEED, motor_speed.sample(truth).into()));
         }
-        if is_due(t, self.baro.period_ns) {
-            let (baro, error) = self.baro.sample(truth);
-            out.push((topics::BARO, baro.into()));
+        if let Some(baro) = self.baro.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            let (sample, error) = baro.sample(truth);
+            out.push((topics::BARO, sample.into()));
             out.push((topics::TRUTH_BARO_ERROR, error.into()));
         }
-        if is_due(t, self.mag.period_ns) {
-            out.push((topics::MAG, self.mag.sample(truth).into()));
+        if let Some(mag) = self.mag.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            out.push((topics::MAG, mag.sample(truth).into()));
         }
-        if is_due(t, self.gps.period_ns) {
-            out.push((topics::GPS, self.gps.sample(truth).into()));
+        if let Some(gps) = self.gps.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            out.push((topics::GPS, gps.sample(truth).into()));
         }
     }
 }
@@ -142,6 +185,31 @@ pub struct OfflineRun {
     last_truth: TruthState,
     tick: u64,
     outbox: Vec<(&'static str, AnyMessage)>,
+}
+
+/// The local frame at the scenario's origin and the normal gravity there.
+pub fn run_frame(cfg: &RunConfig) -> (LocalFrame, f64) {
+    let o = &cfg.scenario.origin;
+    let origin = Geodetic::from_degrees(o.lat_deg, o.lon_deg, o.height_m);
+    (LocalFrame::new(origin), normal_gravity(origin.lat_rad, origin.height_m))
+}
+
+/// The simulator a run starts with: on the ground at the origin, motors at idle.
+pub fn initial_truth(cfg: &RunConfig, gravity: f64) -> TruthSimulator {
+    TruthSimulator::on_ground(
+        &cfg.vehicle,
+        gravity,
+        cfg.controller.idle_voltage_v,
+        cfg.scenario.actuator_noise_v,
+        cfg.scenario.seed,
+    )
+}
+
+/// The reference the controller follows at t_k.
+pub fn reference_at(cfg: &RunConfig, t_k: u64) -> super::trajectory::Reference {
+    match cfg.scenario.trajectory {
+        TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
+    }
 }
 
 /// The filters' view of a run: the nominal models of its configuration.
@@ -182,18 +250,9 @@ impl OfflineRun {
     }
 
     fn build(cfg: &RunConfig) -> Self {
-        let o = &cfg.scenario.origin;
-        let origin = Geodetic::from_degrees(o.lat_deg, o.lon_deg, o.height_m);
-        let gravity = normal_gravity(origin.lat_rad, origin.height_m);
-        let frame = LocalFrame::new(origin);
+        let (frame, gravity) = run_frame(cfg);
         let seed = cfg.scenario.seed;
-        let truth = TruthSimulator::on_ground(
-            &cfg.vehicle,
-            gravity,
-            cfg.controller.idle_voltage_v,
-            cfg.scenario.actuator_noise_v,
-            seed,
-        );
+        let truth = initial_truth(cfg, gravity);
         let controller = FlightController::new(&cfg.controller, &cfg.vehicle, gravity);
         let last_truth = truth.sample();
         Self {
@@ -224,9 +283,7 @@ impl OfflineRun {
         self.publisher.stamp(topic, &mut msg, t_pub);
         if msg.sensor_rank().is_some() {
             for e in &mut self.estimators {
-                if let Err(late) = e.scheduler.push(msg) {
-                    e.records.push(late);
-                }
+                e.offer(msg);
             }
         }
         sink.publish(topic, msg)
@@ -234,19 +291,12 @@ impl OfflineRun {
 
     /// Each filter fuses everything valid up to t_k and publishes its innovations and estimate.
     fn run_filters<S: Sink>(&mut self, sink: &mut S, t_k: u64) -> Result<(), S::Error> {
+        let publisher = &mut self.publisher;
         for e in &mut self.estimators {
-            let start = thread_cpu_ns();
-            let estimate = e.scheduler.tick(e.filter.as_mut(), t_k, &mut e.records);
-            e.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
-            e.last_estimate = Some(estimate);
-            for r in e.records.drain(..) {
-                let mut msg = r.into();
-                self.publisher.stamp(&e.innovation_topic, &mut msg, t_k);
-                sink.publish(&e.innovation_topic, msg)?;
-            }
-            let mut msg = estimate.into();
-            self.publisher.stamp(&e.estimate_topic, &mut msg, t_k);
-            sink.publish(&e.estimate_topic, msg)?;
+            e.tick(t_k, |topic, mut msg| {
+                publisher.stamp(topic, &mut msg, t_k);
+                sink.publish(topic, msg)
+            })?;
         }
         Ok(())
     }
@@ -291,9 +341,7 @@ impl OfflineRun {
         }
         self.outbox = outbox;
         self.run_filters(sink, t_k)?;
-        let reference = match self.cfg.scenario.trajectory {
-            TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
-        };
+        let reference = reference_at(&self.cfg, t_k);
         let feedback = self.feedback();
         let command = self.controller.step(t_k, &reference, &feedback);
         self.publish(sink, topics::MOTOR_COMMAND, command.into(), t_k)?;

@@ -1,0 +1,69 @@
+//! `fsvd estimate --filter NAME`: the estimator daemon — any filter of the library, fed by the
+//! sensors and the motor commands, fusing in canonical order through the shared scheduler.
+
+use super::{no_loss, ticks, Node, NodeArgs};
+use anyhow::Result;
+use clap::Args;
+use fsvd::bus::AnySubscriber;
+use fsvd::filters::make_filter;
+use fsvd::messages::topics::{self, AnyMessage};
+use fsvd::messages::*;
+use fsvd::sim::offline::{filter_context, Estimator};
+use fsvd::sim::TICK_NS;
+
+#[derive(Args, Debug, Clone)]
+pub struct EstimateArgs {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// The filter to run (fsvd | ins).
+    #[arg(long)]
+    pub filter: String,
+}
+
+pub fn run(args: EstimateArgs) -> Result<()> {
+    let cfg = args.node.run.config()?;
+    let ctx = filter_context(&cfg, args.node.run.aiding);
+    let filter = make_filter(&args.filter, &ctx).map_err(anyhow::Error::msg)?;
+    let mut estimator = Estimator::new(filter);
+    let name = format!("estimate-{}", args.filter);
+    let mut node = Node::connect(&args.node, &name)?;
+    let roster = node.clock.roster().clone();
+    let sensors = roster.sensors();
+    let control = roster.index("control").unwrap_or(0);
+    let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
+        node.bus.any_subscriber::<Imu>(topics::IMU)?,
+        node.bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,
+        node.bus.any_subscriber::<Baro>(topics::BARO)?,
+        node.bus.any_subscriber::<Mag>(topics::MAG)?,
+        node.bus.any_subscriber::<Gps>(topics::GPS)?,
+        node.bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
+    ];
+    let mut estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;
+    let mut innovation_out = node.bus.publisher::<Innovation>(&topics::innovation(&args.filter))?;
+    node.clock.ready()?;
+    let mut received = Vec::new();
+    for t_k in ticks(&cfg) {
+        // The sensors' samples for t_k, and the command the controller stamped for t_k a tick ago.
+        node.clock.wait_done(&sensors, t_k)?;
+        if t_k > 0 {
+            node.clock.wait_done(&[control], t_k - TICK_NS)?;
+        }
+        for input in inputs.iter_mut() {
+            input.drain(&mut received)?;
+            no_loss(&format!("{name}: {}", input.topic()), input.lost())?;
+        }
+        for msg in received.drain(..) {
+            estimator.offer(msg);
+        }
+        estimator.tick(t_k, |_, msg| -> Result<()> {
+            match msg {
+                AnyMessage::Estimate(e) => estimate_out.send(e, t_k)?,
+                AnyMessage::Innovation(i) => innovation_out.send(i, t_k)?,
+                _ => {}
+            }
+            Ok(())
+        })?;
+        node.tick_done(t_k)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,94 @@
+//! `fsvd sensor --kind NAME`: one sensor emulator, sampling the truth at the end of each tick.
+
+use super::{no_loss, ticks, Node, NodeArgs};
+use anyhow::Result;
+use clap::Args;
+use fsvd::messages::topics::{self, AnyMessage, TRUTH_STATE};
+use fsvd::messages::*;
+use fsvd::runtime::QUADROTOR_SENSORS;
+use fsvd::sim::offline::{run_frame, SensorSuite};
+
+#[derive(Args, Debug, Clone)]
+pub struct SensorArgs {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// imu | motor_speed | baro | mag | gps.
+    #[arg(long)]
+    pub kind: String,
+}
+
+/// Publishes one topic's samples at a publication time.
+type Send = Box<dyn FnMut(AnyMessage, u64) -> Result<()>>;
+
+/// The publishers one emulator needs, by topic.
+struct Outputs {
+    bus_topics: Vec<(&'static str, Send)>,
+}
+
+fn output<M>(node: &Node, topic: &'static str) -> Result<(&'static str, Send)>
+where
+    M: Message + core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + TryFrom<AnyMessage>,
+{
+    let mut publisher = node.bus.publisher::<M>(topic)?;
+    Ok((
+        topic,
+        Box::new(move |msg: AnyMessage, t_pub: u64| {
+            let Ok(m) = M::try_from(msg) else {
+                anyhow::bail!("sensor: a {topic} sample of another type");
+            };
+            publisher.send(m, t_pub)?;
+            Ok(())
+        }),
+    ))
+}
+
+pub fn run(args: SensorArgs) -> Result<()> {
+    let cfg = args.node.run.config()?;
+    let kind = args.kind.as_str();
+    let (frame, _) = run_frame(&cfg);
+    let mut suite = SensorSuite::only(kind, &cfg.sensors, frame, cfg.scenario.seed)
+        .ok_or_else(|| anyhow::anyhow!("unknown sensor `{kind}` (one of {})", QUADROTOR_SENSORS.join(", ")))?;
+    let name = format!("sensor-{kind}");
+    let mut node = Node::connect(&args.node, &name)?;
+    let mut outputs = Outputs {
+        bus_topics: match kind {
+            "imu" => vec![
+                output::<Imu>(&node, topics::IMU)?,
+                output::<TruthImuError>(&node, topics::TRUTH_IMU_ERROR)?,
+            ],
+            "baro" => vec![
+                output::<Baro>(&node, topics::BARO)?,
+                output::<TruthBaroError>(&node, topics::TRUTH_BARO_ERROR)?,
+            ],
+            "mag" => vec![output::<Mag>(&node, topics::MAG)?],
+            "gps" => vec![output::<Gps>(&node, topics::GPS)?],
+            _ => vec![output::<MotorSpeed>(&node, topics::MOTOR_SPEED)?],
+        },
+    };
+    let mut truth_in = node.bus.subscriber::<TruthState>(TRUTH_STATE)?;
+    let truth_index = node.clock.roster().index("truth").unwrap_or(0);
+    node.clock.ready()?;
+    let mut last_truth: Option<TruthState> = None;
+    let mut samples = Vec::new();
+    for t_k in ticks(&cfg) {
+        node.clock.wait_done(&[truth_index], t_k)?;
+        while let Some(t) = truth_in.try_receive()? {
+            last_truth = Some(t);
+        }
+        no_loss(&format!("{name}: /truth/state"), truth_in.lost)?;
+        let truth = last_truth
+            .filter(|t| t.t_valid_ns == t_k)
+            .ok_or_else(|| anyhow::anyhow!("{name}: no truth sample for t = {:.2} s", t_k as f64 * 1e-9))?;
+        suite.sample(&truth, &mut samples);
+        for (topic, msg) in samples.drain(..) {
+            let (_, send) = outputs
+                .bus_topics
+                .iter_mut()
+                .find(|(t, _)| *t == topic)
+                .ok_or_else(|| anyhow::anyhow!("{name}: no publisher for {topic}"))?;
+            send(msg, t_k)?;
+        }
+        node.tick_done(t_k)?;
+    }
+    Ok(())
+}

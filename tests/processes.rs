@@ -1,0 +1,270 @@
+//! The run as separate processes on the bus (`fsvd launch --clock stepped`): the same bits as
+//! the offline run, processes really separate, a recorder killed mid-run leaving a readable
+//! file, two runs at once not seeing each other, and a participant that stops acking
+//! aborting the run with its name. Every launch gets its own service prefix.
+
+use fsvd::messages::topics::AnyMessage;
+use fsvd::recording::McapLog;
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn fsvd() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fsvd"))
+}
+
+fn unique(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("fsvd-test-{test}-{}-{nanos}", std::process::id())
+}
+
+fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
+    let out = dir.join(format!("{name}.mcap"));
+    let output = fsvd()
+        .arg("launch")
+        .args(extra)
+        .args(["--prefix", &unique(name), "--json", "--out"])
+        .arg(&out)
+        .output()
+        .expect("run fsvd launch");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "launch failed: {}\n{}",
+        stdout,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1, "--json must print exactly one line: {stdout}");
+    serde_json::from_str(lines[0]).expect("one JSON object")
+}
+
+/// Every estimate and innovation by (topic, seq), encoded with `t_pub_ns` zeroed.
+fn filter_outputs(path: &Path) -> BTreeMap<(String, u64), Vec<u8>> {
+    let log = McapLog::open(path).expect("open log");
+    let mut out = BTreeMap::new();
+    for m in log.messages().expect("read log") {
+        if !(m.topic.starts_with("/estimate/") || m.topic.starts_with("/innovation/")) {
+            continue;
+        }
+        let mut msg = m.message;
+        let seq = msg.seq();
+        msg.set_publication(0, seq);
+        let mut bytes = Vec::new();
+        msg.encode_cdr(&mut bytes);
+        out.insert((m.topic.clone(), seq), bytes);
+    }
+    out
+}
+
+#[test]
+fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let offline = dir.path().join("sim.mcap");
+    let status = fsvd()
+        .args(["sim", "--seed", "1", "--filters", "fsvd,ins", "--out"])
+        .arg(&offline)
+        .stderr(Stdio::null())
+        .status()
+        .expect("run fsvd sim");
+    assert!(status.success());
+    let started = Instant::now();
+    let summary = launch_json(dir.path(), "stepped", &["--clock", "stepped", "--seed", "1"]);
+    let wall = started.elapsed().as_secs_f64();
+    eprintln!("100 s stepped launch: {wall:.1} s wall");
+
+    let a = filter_outputs(&offline);
+    let b = filter_outputs(Path::new(summary["out"].as_str().expect("out")));
+    assert!(a.len() > 20_000, "{} filter messages", a.len());
+    assert_eq!(a.len(), b.len(), "message counts differ");
+    let differing: Vec<_> = a
+        .iter()
+        .filter(|(k, v)| b.get(*k) != Some(v))
+        .map(|(k, _)| k.clone())
+        .collect();
+    assert!(
+        differing.is_empty(),
+        "{} of {} messages differ, first {:?}",
+        differing.len(),
+        a.len(),
+        differing.first()
+    );
+    assert_eq!(summary["sequence_gaps"], 0);
+
+    // Really separate processes: one pid per participant in the health topics.
+    let log = McapLog::open(Path::new(summary["out"].as_str().expect("out"))).expect("open");
+    let mut pids: BTreeMap<String, BTreeSet<u32>> = BTreeMap::new();
+    for m in log.messages().expect("read") {
+        if let AnyMessage::Health(h) = m.message {
+            pids.entry(m.topic.clone()).or_default().insert(h.pid);
+        }
+    }
+    assert_eq!(pids.len(), 10, "{pids:?}");
+    let distinct: BTreeSet<u32> = pids.values().flatten().copied().collect();
+    assert_eq!(distinct.len(), 10, "{pids:?}");
+    assert!(pids.values().all(|p| p.len() == 1));
+    assert!(!distinct.contains(&std::process::id()));
+}
+
+#[test]
+fn two_launches_at_once_on_different_prefixes_do_not_cross_talk() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (d1, d2) = (dir.path().to_path_buf(), dir.path().to_path_buf());
+    let first = std::thread::spawn(move || launch_json(&d1, "first", &["--seed", "3", "--duration", "8"]));
+    let second = std::thread::spawn(move || launch_json(&d2, "second", &["--seed", "4", "--duration", "8"]));
+    let (a, b) = (first.join().expect("first"), second.join().expect("second"));
+    for s in [&a, &b] {
+        // 8 s: 801 ticks; the truth at 500 Hz, the IMU at 100 Hz, one estimate per tick.
+        assert_eq!(s["messages"]["/truth/state"], 4001, "{s}");
+        assert_eq!(s["messages"]["/sensor/imu"], 801);
+        assert_eq!(s["messages"]["/estimate/fsvd"], 801);
+        assert_eq!(s["sequence_gaps"], 0);
+    }
+    let truth = |s: &serde_json::Value| -> Vec<[f64; 3]> {
+        let log = McapLog::open(Path::new(s["out"].as_str().expect("out"))).expect("open");
+        log.messages()
+            .expect("read")
+            .into_iter()
+            .filter_map(|m| match m.message {
+                AnyMessage::Imu(i) => Some(i.accel_b_mps2),
+                _ => None,
+            })
+            .collect()
+    };
+    assert_ne!(truth(&a), truth(&b), "different seeds must give different IMU samples");
+}
+
+/// Starts a launch in the background and returns it with the pid of every process it names.
+fn launch_background(dir: &Path, name: &str, extra: &[&str]) -> (std::process::Child, BTreeMap<String, u32>, PathBuf) {
+    let out = dir.join(format!("{name}.mcap"));
+    let mut child = fsvd()
+        .arg("launch")
+        .args(extra)
+        .args(["--prefix", &unique(name), "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn launch");
+    let stderr = child.stderr.take().expect("stderr");
+    let mut lines = BufReader::new(stderr).lines();
+    let mut pids = BTreeMap::new();
+    while pids.len() < 10 {
+        let line = lines.next().expect("launch output").expect("line");
+        if let Some(rest) = line.strip_prefix("fsvd launch: ") {
+            let parts: Vec<&str> = rest.split(' ').collect();
+            if parts.len() == 3 && parts[1] == "pid" {
+                pids.insert(parts[0].to_string(), parts[2].parse().expect("pid"));
+            }
+        }
+    }
+    // Keep reading so the launcher never blocks on a full pipe; the rest goes to a string.
+    let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
+    std::mem::forget(rest);
+    (child, pids, out)
+}
+
+fn wait_with_timeout(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        assert!(started.elapsed() < limit, "launch did not end within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_recorder_killed_mid_run_leaves_a_file_an_independent_reader_reads_to_its_last_chunk() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut child, pids, out) = launch_background(dir.path(), "killed", &["--seed", "2"]);
+    // Let a few seconds of run time be recorded, then kill the recorder outright.
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: kill(2) on a pid the launcher reported for its recorder child.
+    unsafe {
+        libc::kill(pids["record"] as libc::pid_t, libc::SIGKILL);
+    }
+    let status = wait_with_timeout(&mut child, Duration::from_secs(30));
+    assert!(
+        !status.success(),
+        "the recorder is critical: its death must fail the run"
+    );
+    let output = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/salvage_mcap.py"))
+        .arg(&out)
+        .output()
+        .expect("python3");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+    assert_eq!(report["complete"], false, "{report}");
+    let truth = report["topics"]["/truth/state"].as_u64().unwrap_or(0);
+    let last_s = report["last_t_valid_ns"].as_u64().unwrap_or(0) as f64 * 1e-9;
+    eprintln!(
+        "salvaged: {truth} truth samples up to t = {last_s:.2} s ({})",
+        report["ended"]
+    );
+    assert!(truth > 500 && last_s >= 1.0, "{report}");
+    assert!(
+        report["topics"]["/estimate/fsvd"].as_u64().unwrap_or(0) > 100,
+        "{report}"
+    );
+}
+
+#[test]
+fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("stalled.mcap");
+    let mut child = fsvd()
+        .args([
+            "launch",
+            "--seed",
+            "5",
+            "--ack-timeout",
+            "2",
+            "--prefix",
+            &unique("stalled"),
+            "--out",
+        ])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn launch");
+    let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
+    let mut gps = None;
+    let mut seen = Vec::new();
+    for line in lines.by_ref() {
+        let line = line.expect("line");
+        if let Some(pid) = line.strip_prefix("fsvd launch: sensor-gps pid ") {
+            gps = pid.trim().parse::<i32>().ok();
+        }
+        seen.push(line);
+        if seen.iter().any(|l| l.starts_with("fsvd launch: record pid")) {
+            break;
+        }
+    }
+    let gps = gps.expect("gps pid");
+    std::thread::sleep(Duration::from_millis(1000));
+    // SAFETY: kill(2) on the pid the launcher reported for its GPS emulator.
+    unsafe {
+        libc::kill(gps, libc::SIGSTOP);
+    }
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let status = wait_with_timeout(&mut child, Duration::from_secs(30));
+    // SAFETY: as above; the launcher has already killed it, this only avoids a stopped orphan.
+    unsafe {
+        libc::kill(gps, libc::SIGKILL);
+    }
+    let text = rest.join("\n");
+    assert!(!status.success(), "{text}");
+    assert!(
+        text.contains("`sensor-gps` did not ack"),
+        "the abort must name the stalled participant:\n{text}"
+    );
+}
