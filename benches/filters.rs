@@ -83,15 +83,15 @@ fn benches(c: &mut Criterion) {
     bench_tick(c, "fsvd tick (all updates, t = 40 s)", Fsvd::new(&ctx), &samples.0);
     bench_tick(c, "ins tick (all updates, t = 40 s)", InsGps::new(&ctx), &samples.0);
 
-    // The FSVD model's Jacobian by dual numbers: 13 rates against a 22-dimensional error.
-    type D = DualSVec64<22>;
+    // The FSVD model's Jacobian by dual numbers: 13 rates against a 23-dimensional error (the filter's; the barometer offset does not enter the model).
+    type D = DualSVec64<23>;
     let params = QuadrotorParams::from_config(&cfg.vehicle).cast::<D>();
     let g = D::from(9.81);
     let u = Vector4::new(7.3, 7.0, 6.9, 7.2).map(D::from);
-    c.bench_function("quadrotor model Jacobian (num-dual, 13 x 22)", |b| {
+    c.bench_function("quadrotor model Jacobian (num-dual, 13 x 23)", |b| {
         b.iter(|| {
             jacobian(
-                |dx: SVector<D, 22>| {
+                |dx: SVector<D, 23>| {
                     let v = Vector3::new(dx[3], dx[4], dx[5]) + Vector3::new(2.0, -1.0, 0.5).map(D::from);
                     let w = Vector3::new(dx[15], dx[16], dx[17]) + Vector3::new(0.2, -0.1, 0.3).map(D::from);
                     let wm = Vector4::new(dx[18], dx[19], dx[20], dx[21]) + Vector4::repeat(D::from(487.0));
@@ -104,7 +104,7 @@ fn benches(c: &mut Criterion) {
                     out.fixed_rows_mut::<4>(9).copy_from(&d.motor_omega);
                     out
                 },
-                black_box(&SVector::<f64, 22>::zeros()),
+                black_box(&SVector::<f64, 23>::zeros()),
             )
         })
     });
