@@ -268,3 +268,35 @@ fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
         "the abort must name the stalled participant:\n{text}"
     );
 }
+
+#[test]
+fn sigterm_to_the_launcher_stops_every_process_cleanly_and_closes_the_recording() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut child, pids, out) = launch_background(dir.path(), "sigterm", &["--seed", "6"]);
+    std::thread::sleep(Duration::from_millis(2000));
+    // SAFETY: kill(2) on the launcher we spawned.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let status = wait_with_timeout(&mut child, Duration::from_secs(20));
+    assert!(!status.success(), "an interrupted run is not a successful one");
+    for (name, pid) in &pids {
+        // SAFETY: signal 0 only asks whether the process exists.
+        let alive = unsafe { libc::kill(*pid as libc::pid_t, 0) } == 0;
+        assert!(!alive, "{name} (pid {pid}) survived the launcher");
+    }
+    let output = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/salvage_mcap.py"))
+        .arg(&out)
+        .output()
+        .expect("python3");
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+    assert_eq!(
+        report["complete"], true,
+        "the recorder must close its file on SIGTERM: {report}"
+    );
+    assert!(
+        report["topics"]["/estimate/fsvd"].as_u64().unwrap_or(0) > 10,
+        "{report}"
+    );
+}

@@ -79,6 +79,11 @@ pub fn main() -> i32 {
     };
     match result {
         Ok(()) => 0,
+        Err(e) if is_requested_stop(&e) => {
+            // SIGINT/SIGTERM asked this process to stop: a clean end, files closed.
+            tracing::info!("stopped on request (SIGINT/SIGTERM)");
+            0
+        }
         Err(e) => {
             let line = one_line(&e);
             // Into the process's log file; stderr gets the line below once.
@@ -94,6 +99,13 @@ pub fn main() -> i32 {
             2
         }
     }
+}
+
+fn is_requested_stop(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<fsvd::runtime::stepped::SteppedError>(),
+        Some(fsvd::runtime::stepped::SteppedError::Stopped)
+    )
 }
 
 /// The error and its causes on one line.
