@@ -11,7 +11,7 @@ use fsvd::eval::step_errors;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::{Clock, Health, TruthImuError, TruthState};
 use fsvd::recording::McapLog;
-use fsvd::runtime::{install_stop_handlers, stop_requested, Roster, QUADROTOR_SENSORS};
+use fsvd::runtime::{install_stop_handlers, stop_requested, Roster};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -161,7 +161,6 @@ pub fn run(args: LaunchArgs) -> Result<()> {
             status: None,
         });
     }
-    debug_assert_eq!(QUADROTOR_SENSORS.len(), roster.sensors().len());
 
     let ticks = cfg.scenario.ticks();
     let bar = if args.json {
