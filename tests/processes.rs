@@ -163,9 +163,8 @@ fn launch_background(dir: &Path, name: &str, extra: &[&str]) -> (std::process::C
             }
         }
     }
-    // Keep reading so the launcher never blocks on a full pipe; the rest goes to a string.
-    let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>().join("\n"));
-    std::mem::forget(rest);
+    // Keep draining so the launcher never blocks on a full pipe.
+    std::thread::spawn(move || lines.map_while(Result::ok).for_each(drop));
     (child, pids, out)
 }
 

@@ -3,13 +3,14 @@
 //! the end, then summarised from the recording.
 
 use super::nodes::{ClockMode, RunArgs};
+use super::summary::{print_filter_lines, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
-use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
+use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::step_errors;
 use fsvd::messages::topics::{self, AnyMessage};
-use fsvd::messages::{Clock, Health, TruthImuError, TruthState};
+use fsvd::messages::{Clock, TruthImuError, TruthState};
 use fsvd::recording::McapLog;
 use fsvd::runtime::{install_stop_handlers, stop_requested, Roster};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -112,9 +113,10 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         args.run.clock == ClockMode::Stepped,
         "--clock wall is not available yet: the wall-clock loop is the real-time issue's work"
     );
+    // An unknown filter is refused here, in one line, rather than by a child mid-start.
+    let ctx = fsvd::sim::offline::filter_context(&cfg, args.run.aiding);
     for f in &args.run.filters {
-        fsvd::filters::make_filter(f, &fsvd::sim::offline::filter_context(&cfg, args.run.aiding))
-            .map_err(anyhow::Error::msg)?;
+        fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
     }
     args.run.ack_timeout()?;
     let run_name = unique_run_name(&args.run, &cfg.scenario.name, cfg.scenario.seed);
@@ -153,7 +155,14 @@ pub fn run(args: LaunchArgs) -> Result<()> {
             n => cmd.args(["estimate", "--filter", &n["estimate-".len()..]]),
         };
         cmd.args(&common).stdin(Stdio::null()).stdout(Stdio::null());
-        let child = cmd.spawn().with_context(|| format!("cannot start `{name}`"))?;
+        let child = match cmd.spawn() {
+            Ok(child) => child,
+            Err(e) => {
+                // Those already started would otherwise wait for the rest until they time out.
+                stop_all(&mut processes);
+                return Err(e).with_context(|| format!("cannot start `{name}`"));
+            }
+        };
         eprintln!("fsvd launch: {name} pid {}", child.id());
         processes.push(Process {
             name: name.clone(),
@@ -227,18 +236,21 @@ fn summarise(
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut truth: HashMap<u64, TruthState> = HashMap::new();
     let mut imu_error: HashMap<u64, TruthImuError> = HashMap::new();
-    let mut last_health: BTreeMap<String, Health> = BTreeMap::new();
+    // Every recorded topic has one publisher: a jump in its sequence is a lost sample.
+    let mut next_seq: HashMap<&str, u64> = HashMap::new();
+    let mut gaps = 0;
     for m in &messages {
         *counts.entry(m.topic.clone()).or_default() += 1;
+        let seq = m.message.seq();
+        if let Some(expected) = next_seq.insert(&m.topic, seq + 1) {
+            gaps += seq.saturating_sub(expected);
+        }
         match m.message {
             AnyMessage::TruthState(t) => {
                 truth.insert(t.t_valid_ns, t);
             }
             AnyMessage::TruthImuError(e) => {
                 imu_error.insert(e.t_valid_ns, e);
-            }
-            AnyMessage::Health(h) => {
-                last_health.insert(m.topic.clone(), h);
             }
             _ => {}
         }
@@ -254,21 +266,12 @@ fn summarise(
             errors[i].push(step_errors(&e, t, imu_error.get(&e.t_valid_ns)));
         }
     }
-    let mut evaluation = MonteCarlo::new(cfg, Case::Identical, args.run.aiding, filters, 1);
-    evaluation.add(RunResult {
+    // The estimators' tick times stay in their processes (their health topics, later).
+    let result = RunResult {
         errors,
         tick_cpu_ns: vec![Vec::new(); filters.len()],
-    });
-    let figures: serde_json::Map<String, serde_json::Value> = evaluation
-        .filters
-        .iter()
-        .map(|f| {
-            let mut fig = evaluation.figures(f);
-            fig.retain(|k, _| !k.starts_with("tick_us"));
-            (f.name.clone(), serde_json::json!(fig))
-        })
-        .collect();
-    let gaps: u64 = last_health.values().map(|h| h.sequence_gaps).sum();
+    };
+    let figures = window_figures(cfg, args.run.aiding, filters, result);
     let pids: BTreeMap<&str, u32> = processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     if args.json {
         let summary = serde_json::json!({
@@ -299,19 +302,7 @@ fn summarise(
         gaps,
         out.display()
     );
-    let [t0, t1] = cfg.scenario.evaluation_window_s;
-    for (name, f) in &figures {
-        let v = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
-        eprintln!(
-            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against truth ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}",
-            v("pos_err_mean_m"),
-            v("vel_err_mean_mps"),
-            v("att_err_mean_deg"),
-            v("nees_pos_median"),
-            v("nees_vel_median"),
-            v("nees_att_median"),
-        );
-    }
+    print_filter_lines(cfg, &figures);
     for (topic, n) in &counts {
         eprintln!("  {topic:<24} {n:>7}");
     }

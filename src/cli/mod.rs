@@ -4,6 +4,7 @@ mod launch;
 mod montecarlo;
 mod nodes;
 mod sim;
+mod summary;
 
 use clap::{Parser, Subcommand};
 
@@ -41,21 +42,19 @@ enum Command {
 pub fn main() -> i32 {
     let cli = Cli::parse();
     // A process of a run logs to stderr and to its file in the run's log folder.
-    let node = match &cli.command {
-        Command::Truth(a) | Command::Control(a) => Some((a.clone(), None)),
-        Command::Sensor(a) => Some((a.node.clone(), Some(format!("sensor-{}", a.kind)))),
-        Command::Estimate(a) => Some((a.node.clone(), Some(format!("estimate-{}", a.filter)))),
-        Command::Record(a) => Some((a.node.clone(), None)),
+    let node: Option<(&nodes::NodeArgs, String)> = match &cli.command {
+        Command::Truth(a) => Some((a, "truth".to_string())),
+        Command::Control(a) => Some((a, "control".to_string())),
+        Command::Record(a) => Some((&a.node, "record".to_string())),
+        Command::Sensor(a) => Some((&a.node, format!("sensor-{}", a.kind))),
+        Command::Estimate(a) => Some((&a.node, format!("estimate-{}", a.filter))),
         _ => None,
     };
-    let name = match (&cli.command, &node) {
-        (Command::Truth(_), _) => "truth".to_string(),
-        (Command::Control(_), _) => "control".to_string(),
-        (Command::Record(_), _) => "record".to_string(),
-        (_, Some((_, Some(n)))) => n.clone(),
-        _ => "fsvd".to_string(),
-    };
-    let file = match node.as_ref().map(|(a, _)| nodes::log_file(a, &name)) {
+    let name = node
+        .as_ref()
+        .map(|(_, n)| n.clone())
+        .unwrap_or_else(|| "fsvd".to_string());
+    let file = match node.as_ref().map(|(a, n)| nodes::log_file(a, n)) {
         Some(Ok(f)) => f,
         Some(Err(e)) => {
             eprintln!("fsvd: error: {}", one_line(&e));

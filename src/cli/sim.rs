@@ -1,8 +1,9 @@
 //! `fsvd sim`: the scenario offline, recorded to one MCAP file.
 
+use super::summary::{print_filter_lines, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
+use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::TruthEvaluator;
 use fsvd::filters::{make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
@@ -84,17 +85,11 @@ pub fn run(args: SimArgs) -> Result<()> {
     let messages = sink.writer.messages_written();
     let path = sink.writer.finish()?;
     let wall_s = started.elapsed().as_secs_f64();
-    // One run through the Monte Carlo's aggregation gives the same window figures.
-    let mut evaluation = MonteCarlo::new(&cfg, Case::Identical, args.aiding, &args.filters, 1);
-    evaluation.add(RunResult {
+    let result = RunResult {
         errors: std::mem::take(&mut sink.evaluator.errors),
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
-    });
-    let figures: serde_json::Map<String, serde_json::Value> = evaluation
-        .filters
-        .iter()
-        .map(|f| (f.name.clone(), serde_json::json!(evaluation.figures(f))))
-        .collect();
+    };
+    let figures = window_figures(&cfg, args.aiding, &args.filters, result);
     if args.json {
         let summary = serde_json::json!({
             "scenario": cfg.scenario.name,
@@ -117,20 +112,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             messages,
             path.display()
         );
-        let [t0, t1] = cfg.scenario.evaluation_window_s;
-        for (name, f) in &figures {
-            let v = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
-            eprintln!(
-                "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against truth ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}; {:.0} µs per tick",
-                v("pos_err_mean_m"),
-                v("vel_err_mean_mps"),
-                v("att_err_mean_deg"),
-                v("nees_pos_median"),
-                v("nees_vel_median"),
-                v("nees_att_median"),
-                v("tick_us_median")
-            );
-        }
+        print_filter_lines(&cfg, &figures);
     }
     Ok(())
 }

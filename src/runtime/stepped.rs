@@ -48,9 +48,9 @@ pub struct Stepped {
     acks_out: BusPublisher<Ack>,
     acks_in: BusSubscriber<Ack>,
     progress: Vec<Progress>,
-    /// This participant's limit per wait; `base_timeout` is the run's configured one.
+    /// This participant's limit per wait, and its limit while the others connect.
     timeout: Duration,
-    base_timeout: Duration,
+    connect_timeout: Duration,
     announced: bool,
     last_announcement: Instant,
 }
@@ -74,9 +74,11 @@ impl Stepped {
             me: index as u32,
             pid: std::process::id(),
             // The coordinator waits on everyone, so its diagnosis names the participant that
-            // stopped; the others wait twice as long so that diagnosis comes first.
+            // stopped; the others wait twice as long so that diagnosis comes first. Starting
+            // ten processes that open some seventy services each takes seconds on a loaded
+            // two-core machine, so the connection phase has its own, longer limit.
             timeout: if index == 0 { timeout } else { timeout * 2 },
-            base_timeout: timeout,
+            connect_timeout: timeout.max(CONNECT_TIMEOUT) * if index == 0 { 1 } else { 2 },
             announced: false,
             last_announcement: Instant::now(),
         })
@@ -169,22 +171,16 @@ impl Stepped {
 
     /// Waits until every participant in `who` has announced its ports.
     pub fn wait_ready(&mut self, who: &[usize]) -> Result<(), SteppedError> {
-        // Starting ten processes that open some seventy services each takes seconds on a
-        // loaded two-core machine; the connection phase gets its own, longer limit.
-        self.wait(who, "that it is connected", self.connect_timeout(), true, |p| {
+        self.wait(who, "that it is connected", self.connect_timeout, true, |p| {
             p != Progress::Unheard
         })
-    }
-
-    fn connect_timeout(&self) -> Duration {
-        self.timeout.max(CONNECT_TIMEOUT) + (self.timeout - self.base_timeout)
     }
 
     /// Waits until every participant in `who` has acked t_k.
     pub fn wait_done(&mut self, who: &[usize], t_k: u64) -> Result<(), SteppedError> {
         let what = format!("t = {:.2} s", t_k as f64 * 1e-9);
         // Tick 0 follows the connection phase, which may still be under way.
-        let timeout = if t_k == 0 { self.connect_timeout() } else { self.timeout };
+        let timeout = if t_k == 0 { self.connect_timeout } else { self.timeout };
         self.wait(
             who,
             &what,

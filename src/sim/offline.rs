@@ -49,8 +49,10 @@ pub struct Estimator {
     estimate_topic: String,
     innovation_topic: String,
     pub last_estimate: Option<Estimate>,
-    /// Thread CPU time of each tick's fusion, ns.
+    /// Thread CPU time of each tick's fusion, ns — kept for a run's statistics; a daemon that
+    /// runs for hours turns it off (`keep_tick_cpu`), or it would grow without bound.
     pub tick_cpu_ns: Vec<u64>,
+    pub keep_tick_cpu: bool,
     records: Vec<Innovation>,
 }
 
@@ -64,6 +66,7 @@ impl Estimator {
             scheduler: TickScheduler::default(),
             last_estimate: None,
             tick_cpu_ns: Vec::new(),
+            keep_tick_cpu: true,
             records: Vec::new(),
         }
     }
@@ -79,9 +82,11 @@ impl Estimator {
     /// Fuses everything valid up to t_k in canonical order and hands `emit` the innovation
     /// records, then the estimate, in the order they are published.
     pub fn tick<E>(&mut self, t_k: u64, mut emit: impl FnMut(&str, AnyMessage) -> Result<(), E>) -> Result<(), E> {
-        let start = thread_cpu_ns();
+        let start = self.keep_tick_cpu.then(thread_cpu_ns);
         let estimate = self.scheduler.tick(self.filter.as_mut(), t_k, &mut self.records);
-        self.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
+        if let Some(start) = start {
+            self.tick_cpu_ns.push(thread_cpu_ns().saturating_sub(start));
+        }
         self.last_estimate = Some(estimate);
         for r in self.records.drain(..) {
             emit(&self.innovation_topic, r.into())?;

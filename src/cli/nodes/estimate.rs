@@ -25,6 +25,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let ctx = filter_context(&cfg, args.node.run.aiding);
     let filter = make_filter(&args.filter, &ctx).map_err(anyhow::Error::msg)?;
     let mut estimator = Estimator::new(filter);
+    estimator.keep_tick_cpu = false;
     let name = format!("estimate-{}", args.filter);
     let mut node = Node::connect(&args.node, &name)?;
     let roster = node.clock.roster().clone();

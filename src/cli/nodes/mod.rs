@@ -105,8 +105,6 @@ pub struct Node {
     pub clock: Stepped,
     health: BusPublisher<Health>,
     pub ticks: u64,
-    /// Sequence gaps seen on this process's subscriptions.
-    pub gaps: u64,
 }
 
 /// Health goes out once per second of run time.
@@ -127,7 +125,6 @@ impl Node {
             clock,
             health,
             ticks: 0,
-            gaps: 0,
         })
     }
 
@@ -137,7 +134,8 @@ impl Node {
             let health = Health {
                 t_valid_ns: t_k,
                 ticks: self.ticks,
-                sequence_gaps: self.gaps,
+                // Stepped mode ends the run at the first gap (`no_loss`): none to report.
+                sequence_gaps: 0,
                 pid: std::process::id(),
                 contract_version: CONTRACT_VERSION,
                 ..Default::default()

@@ -1,0 +1,50 @@
+//! The per-filter figures a run prints, shared by `fsvd sim` and `fsvd launch`: one run
+//! through the Monte Carlo's aggregation, so a single run and a Monte Carlo name and compute
+//! their figures the same way.
+
+use fsvd::config::RunConfig;
+use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
+use fsvd::filters::AidingSet;
+
+pub type Figures = serde_json::Map<String, serde_json::Value>;
+
+/// Window figures per filter from one run's per-tick errors (and tick CPU times, if measured:
+/// without them the `tick_us_*` figures are left out).
+pub fn window_figures(cfg: &RunConfig, aiding: AidingSet, filters: &[String], result: RunResult) -> Figures {
+    let timed = result.tick_cpu_ns.iter().any(|t| !t.is_empty());
+    let mut evaluation = MonteCarlo::new(cfg, Case::Identical, aiding, filters, 1);
+    evaluation.add(result);
+    evaluation
+        .filters
+        .iter()
+        .map(|f| {
+            let mut fig = evaluation.figures(f);
+            if !timed {
+                fig.retain(|k, _| !k.starts_with("tick_us"));
+            }
+            (f.name.clone(), serde_json::json!(fig))
+        })
+        .collect()
+}
+
+/// One line per filter on stderr: errors against truth over the window, NEES, tick time.
+pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures) {
+    let [t0, t1] = cfg.scenario.evaluation_window_s;
+    for (name, f) in figures {
+        let v = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
+        let tick = f
+            .get("tick_us_median")
+            .and_then(|t| t.as_f64())
+            .map(|t| format!("; {t:.0} µs per tick"))
+            .unwrap_or_default();
+        eprintln!(
+            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against truth ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}",
+            v("pos_err_mean_m"),
+            v("vel_err_mean_mps"),
+            v("att_err_mean_deg"),
+            v("nees_pos_median"),
+            v("nees_vel_median"),
+            v("nees_att_median"),
+        );
+    }
+}
