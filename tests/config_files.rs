@@ -99,3 +99,22 @@ fn a_run_config_survives_its_own_toml_dump() {
     let back: RunConfig = toml::from_str(&cfg.to_toml()).expect("dump parses");
     assert_eq!(back, cfg);
 }
+
+#[test]
+fn a_recorded_run_config_loads_as_a_scenario_file_and_is_validated() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
+    let path = dir.path().join("recorded.toml");
+    std::fs::write(&path, cfg.to_toml()).expect("write");
+    assert_eq!(RunConfig::resolve(&path.display().to_string()).expect("loads"), cfg);
+    // A recorded configuration is checked like any other: a wrong key or value is named.
+    let bad = cfg.to_toml().replace("thrust_ct0 =", "thrust_c0 =");
+    std::fs::write(&path, bad).expect("write");
+    let e = RunConfig::load(&path).expect_err("unknown key").to_string();
+    assert!(e.contains("thrust_c0") && !e.contains('\n'), "{e}");
+    let mut negative = cfg.clone();
+    negative.vehicle.motor_inertia_kgm2 = -1.0;
+    std::fs::write(&path, negative.to_toml()).expect("write");
+    let e = RunConfig::load(&path).expect_err("negative inertia").to_string();
+    assert!(e.contains("vehicle.motor_inertia_kgm2"), "{e}");
+}

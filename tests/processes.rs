@@ -3,6 +3,9 @@
 //! file, two runs at once not seeing each other, and a participant that stops acking
 //! aborting the run with its name. Every launch gets its own service prefix.
 
+mod common;
+
+use common::{assert_same_filter_outputs, fsvd, unique};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::recording::McapLog;
 use std::collections::{BTreeMap, BTreeSet};
@@ -10,18 +13,6 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn fsvd() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_fsvd"))
-}
-
-fn unique(test: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!("fsvd-test-{test}-{}-{nanos}", std::process::id())
-}
 
 fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
     let out = dir.join(format!("{name}.mcap"));
@@ -44,24 +35,6 @@ fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(lines[0]).expect("one JSON object")
 }
 
-/// Every estimate and innovation by (topic, seq), encoded with `t_pub_ns` zeroed.
-fn filter_outputs(path: &Path) -> BTreeMap<(String, u64), Vec<u8>> {
-    let log = McapLog::open(path).expect("open log");
-    let mut out = BTreeMap::new();
-    for m in log.messages().expect("read log") {
-        if !(m.topic.starts_with("/estimate/") || m.topic.starts_with("/innovation/")) {
-            continue;
-        }
-        let mut msg = m.message;
-        let seq = msg.seq();
-        msg.set_publication(0, seq);
-        let mut bytes = Vec::new();
-        msg.encode_cdr(&mut bytes);
-        out.insert((m.topic.clone(), seq), bytes);
-    }
-    out
-}
-
 #[test]
 fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -78,22 +51,7 @@ fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
     let wall = started.elapsed().as_secs_f64();
     eprintln!("100 s stepped launch: {wall:.1} s wall");
 
-    let a = filter_outputs(&offline);
-    let b = filter_outputs(Path::new(summary["out"].as_str().expect("out")));
-    assert!(a.len() > 20_000, "{} filter messages", a.len());
-    assert_eq!(a.len(), b.len(), "message counts differ");
-    let differing: Vec<_> = a
-        .iter()
-        .filter(|(k, v)| b.get(*k) != Some(v))
-        .map(|(k, _)| k.clone())
-        .collect();
-    assert!(
-        differing.is_empty(),
-        "{} of {} messages differ, first {:?}",
-        differing.len(),
-        a.len(),
-        differing.first()
-    );
+    assert_same_filter_outputs(&offline, Path::new(summary["out"].as_str().expect("out")), 20_000);
     assert_eq!(summary["sequence_gaps"], 0);
 
     // Really separate processes: one pid per participant in the health topics.

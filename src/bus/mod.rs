@@ -322,3 +322,46 @@ impl Bus {
         }))
     }
 }
+
+/// A publisher of any contract type, for the replayer: a message of another type than the
+/// topic's is refused, not sent.
+pub trait AnyPublisher {
+    fn topic(&self) -> &str;
+    fn send(&mut self, msg: AnyMessage, t_pub_ns: u64) -> Result<(), BusError>;
+}
+
+struct TaggedPublisher<M: Message + Debug + ZeroCopySend> {
+    topic: String,
+    publisher: BusPublisher<M>,
+}
+
+impl<M: Message + Debug + ZeroCopySend> AnyPublisher for TaggedPublisher<M>
+where
+    M: TryFrom<AnyMessage>,
+{
+    fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    fn send(&mut self, msg: AnyMessage, t_pub_ns: u64) -> Result<(), BusError> {
+        let schema = msg.schema_name();
+        let typed = M::try_from(msg).map_err(|_| BusError::Port {
+            service: self.publisher.service.clone(),
+            reason: format!("a {schema} is not this topic's type"),
+        })?;
+        self.publisher.send(typed, t_pub_ns)
+    }
+}
+
+impl Bus {
+    /// A type-erased publisher of `topic`, carrying `M`.
+    pub fn any_publisher<M>(&self, topic: &str) -> Result<Box<dyn AnyPublisher>, BusError>
+    where
+        M: Message + Debug + ZeroCopySend + TryFrom<AnyMessage>,
+    {
+        Ok(Box::new(TaggedPublisher {
+            topic: topic.to_string(),
+            publisher: self.publisher::<M>(topic)?,
+        }))
+    }
+}

@@ -2,19 +2,20 @@
 //! emulators, the controller, one estimator per filter and the recorder — supervised until
 //! the end, then summarised from the recording.
 
-use super::nodes::{ClockMode, RunArgs};
+use super::nodes::{ClockMode, Inputs, RunArgs};
 use super::summary::{print_filter_lines, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
-use fsvd::eval::montecarlo::RunResult;
-use fsvd::eval::step_errors;
-use fsvd::messages::topics::{self, AnyMessage};
-use fsvd::messages::{Clock, TruthImuError, TruthState};
+use fsvd::config::RunConfig;
+use fsvd::eval::log::{errors_against_truth, Traffic};
+use fsvd::filters::AidingSet;
+use fsvd::messages::topics;
+use fsvd::messages::Clock;
 use fsvd::recording::McapLog;
 use fsvd::runtime::{install_stop_handlers, stop_requested, Roster};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -34,13 +35,13 @@ pub struct LaunchArgs {
     json: bool,
 }
 
-struct Process {
+pub struct Process {
     name: String,
     child: Child,
     status: Option<ExitStatus>,
 }
 
-fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
+pub fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos())
@@ -57,7 +58,7 @@ fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
 }
 
 /// The arguments every process of the run gets.
-fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
+pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
     let mut a = vec!["--scenario".to_string(), run.scenario.clone()];
     if let Some(seed) = run.seed {
         a.extend(["--seed".to_string(), seed.to_string()]);
@@ -72,6 +73,12 @@ fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
         run.aiding.name().to_string(),
         "--clock".to_string(),
         "stepped".to_string(),
+        "--inputs".to_string(),
+        match run.inputs {
+            Inputs::Sim => "sim",
+            Inputs::Replay => "replay",
+        }
+        .to_string(),
         "--ack-timeout".to_string(),
         run.ack_timeout.to_string(),
         "--prefix".to_string(),
@@ -137,24 +144,78 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         .unwrap_or_else(|| format!("fsvd-{}", run_name.replace('.', "_")));
     // Validate the prefix here, in one line, rather than in ten children.
     let observer = Bus::new(&prefix, BusLimits::default())?;
-    let mut clock_in = observer.subscriber::<Clock>(topics::CLOCK)?;
 
-    let exe = std::env::current_exe().context("cannot find the fsvd executable")?;
-    let common = common_args(&args.run, &prefix, &log_dir);
     let roster = Roster::quadrotor(&args.run.filters);
-    install_stop_handlers();
+    let common = common_args(&args.run, &prefix, &log_dir);
     let started = Instant::now();
+    let processes = run_roster(
+        &roster,
+        |name, cmd| {
+            match name {
+                "truth" => cmd.arg("truth"),
+                "control" => cmd.arg("control"),
+                "record" => cmd.args(["record", "--out"]).arg(&out),
+                n if n.starts_with("sensor-") => cmd.args(["sensor", "--kind", &n["sensor-".len()..]]),
+                n => cmd.args(["estimate", "--filter", &n["estimate-".len()..]]),
+            };
+        },
+        &common,
+        &observer,
+        &RunProgress {
+            who: "fsvd launch",
+            ticks: cfg.scenario.ticks(),
+            label: format!("{} stepped", cfg.scenario.name),
+            hidden: args.json,
+            out: &out,
+            log_dir: &log_dir,
+        },
+    )?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let header = format!(
+        "fsvd launch: {} seed {} — {:.0} s stepped",
+        cfg.scenario.name, cfg.scenario.seed, cfg.scenario.duration_s
+    );
+    summarise(&Summary {
+        header,
+        json: args.json,
+        cfg: &cfg,
+        aiding: args.run.aiding,
+        filters: &args.run.filters,
+        out: &out,
+        processes: &processes,
+        wall_s,
+    })
+}
+
+/// How a run's progress is shown and where its files are.
+pub struct RunProgress<'a> {
+    /// The command, as it names itself in its messages (`fsvd launch`).
+    pub who: &'static str,
+    pub ticks: u64,
+    pub label: String,
+    pub hidden: bool,
+    pub out: &'a Path,
+    pub log_dir: &'a Path,
+}
+
+/// Starts one process per participant of `roster` (`command` adds each one's subcommand),
+/// supervises them with a progress bar from the run's `/clock` until all have exited, and
+/// stops them all when one fails or a stop is requested.
+pub fn run_roster(
+    roster: &Roster,
+    command: impl Fn(&str, &mut Command),
+    common: &[String],
+    observer: &Bus,
+    progress: &RunProgress,
+) -> Result<Vec<Process>> {
+    let mut clock_in = observer.subscriber::<Clock>(topics::CLOCK)?;
+    let exe = std::env::current_exe().context("cannot find the fsvd executable")?;
+    install_stop_handlers();
     let mut processes = Vec::new();
     for name in &roster.names {
         let mut cmd = Command::new(&exe);
-        match name.as_str() {
-            "truth" => cmd.arg("truth"),
-            "control" => cmd.arg("control"),
-            "record" => cmd.args(["record", "--out"]).arg(&out),
-            n if n.starts_with("sensor-") => cmd.args(["sensor", "--kind", &n["sensor-".len()..]]),
-            n => cmd.args(["estimate", "--filter", &n["estimate-".len()..]]),
-        };
-        cmd.args(&common).stdin(Stdio::null()).stdout(Stdio::null());
+        command(name, &mut cmd);
+        cmd.args(common).stdin(Stdio::null()).stdout(Stdio::null());
         let child = match cmd.spawn() {
             Ok(child) => child,
             Err(e) => {
@@ -163,25 +224,24 @@ pub fn run(args: LaunchArgs) -> Result<()> {
                 return Err(e).with_context(|| format!("cannot start `{name}`"));
             }
         };
-        eprintln!("fsvd launch: {name} pid {}", child.id());
+        eprintln!("{}: {name} pid {}", progress.who, child.id());
         processes.push(Process {
             name: name.clone(),
             child,
             status: None,
         });
     }
-
-    let ticks = cfg.scenario.ticks();
-    let bar = if args.json {
+    let (out, log_dir) = (progress.out, progress.log_dir);
+    let bar = if progress.hidden {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(ticks)
+        ProgressBar::new(progress.ticks)
     };
     bar.set_style(
         ProgressStyle::with_template("{spinner} {msg} [{bar:40}] {pos}/{len} ticks, {elapsed} elapsed")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    bar.set_message(format!("{} stepped", cfg.scenario.name));
+    bar.set_message(progress.label.clone());
     let failure = loop {
         if stop_requested() {
             break Some("interrupted (SIGINT/SIGTERM)".to_string());
@@ -220,90 +280,60 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         stop_all(&mut processes);
         anyhow::bail!("run aborted: {reason}; the recording so far is {}", out.display());
     }
-    let wall_s = started.elapsed().as_secs_f64();
-    summarise(&args, &cfg, &out, &processes, wall_s)
+    Ok(processes)
 }
 
-fn summarise(
-    args: &LaunchArgs,
-    cfg: &fsvd::config::RunConfig,
-    out: &Path,
-    processes: &[Process],
-    wall_s: f64,
-) -> Result<()> {
-    let log = McapLog::open(out)?;
+/// What a run's summary is made of.
+pub struct Summary<'a> {
+    pub header: String,
+    pub json: bool,
+    pub cfg: &'a RunConfig,
+    pub aiding: AidingSet,
+    pub filters: &'a [String],
+    pub out: &'a Path,
+    pub processes: &'a [Process],
+    pub wall_s: f64,
+}
+
+/// The summary of a finished run, from its recording: message counts, sequence gaps and
+/// every filter's figures against the recorded truth.
+pub fn summarise(s: &Summary) -> Result<()> {
+    let log = McapLog::open(s.out)?;
     let messages = log.messages()?;
-    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
-    let mut truth: HashMap<u64, TruthState> = HashMap::new();
-    let mut imu_error: HashMap<u64, TruthImuError> = HashMap::new();
-    // Every recorded topic has one publisher: a jump in its sequence is a lost sample.
-    let mut next_seq: HashMap<&str, u64> = HashMap::new();
-    let mut gaps = 0;
-    for m in &messages {
-        *counts.entry(m.topic.clone()).or_default() += 1;
-        let seq = m.message.seq();
-        if let Some(expected) = next_seq.insert(&m.topic, seq + 1) {
-            gaps += seq.saturating_sub(expected);
-        }
-        match m.message {
-            AnyMessage::TruthState(t) => {
-                truth.insert(t.t_valid_ns, t);
-            }
-            AnyMessage::TruthImuError(e) => {
-                imu_error.insert(e.t_valid_ns, e);
-            }
-            _ => {}
-        }
-    }
-    let filters = &args.run.filters;
-    let mut errors = vec![Vec::new(); filters.len()];
-    for m in &messages {
-        let AnyMessage::Estimate(e) = m.message else { continue };
-        let Some(i) = filters.iter().position(|f| topics::estimate(f) == m.topic) else {
-            continue;
-        };
-        if let Some(t) = truth.get(&e.t_valid_ns) {
-            errors[i].push(step_errors(&e, t, imu_error.get(&e.t_valid_ns)));
-        }
-    }
-    // The estimators' tick times stay in their processes (their health topics, later).
-    let result = RunResult {
-        errors,
-        tick_cpu_ns: vec![Vec::new(); filters.len()],
-    };
-    let figures = window_figures(cfg, args.run.aiding, filters, result);
-    let pids: BTreeMap<&str, u32> = processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
-    if args.json {
+    let traffic = Traffic::of(&messages);
+    let result = errors_against_truth(&messages, s.filters);
+    let figures = window_figures(s.cfg, s.aiding, s.filters, result);
+    let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
+    let gaps: u64 = traffic.sequence_gaps.values().sum();
+    if s.json {
         let summary = serde_json::json!({
-            "scenario": cfg.scenario.name,
-            "seed": cfg.scenario.seed,
+            "scenario": s.cfg.scenario.name,
+            "seed": s.cfg.scenario.seed,
             "clock": "stepped",
-            "duration_s": cfg.scenario.duration_s,
-            "wall_s": wall_s,
-            "out": out.display().to_string(),
-            "window_s": cfg.scenario.evaluation_window_s,
+            "duration_s": s.cfg.scenario.duration_s,
+            "wall_s": s.wall_s,
+            "out": s.out.display().to_string(),
+            "window_s": s.cfg.scenario.evaluation_window_s,
             "processes": pids,
-            "messages": counts,
+            "messages": traffic.counts,
             "sequence_gaps": gaps,
             "filters": figures,
         });
         println!("{summary}");
         return Ok(());
     }
-    let total: u64 = counts.values().sum();
+    let total: u64 = traffic.counts.values().sum();
     eprintln!(
-        "fsvd launch: {} seed {} — {:.0} s stepped across {} processes in {:.1} s wall; {} messages, {} sequence gaps → {}",
-        cfg.scenario.name,
-        cfg.scenario.seed,
-        cfg.scenario.duration_s,
-        processes.len(),
-        wall_s,
+        "{} across {} processes in {:.1} s wall; {} messages, {} sequence gaps → {}",
+        s.header,
+        s.processes.len(),
+        s.wall_s,
         total,
         gaps,
-        out.display()
+        s.out.display()
     );
-    print_filter_lines(cfg, &figures);
-    for (topic, n) in &counts {
+    print_filter_lines(s.cfg, &figures);
+    for (topic, n) in &traffic.counts {
         eprintln!("  {topic:<24} {n:>7}");
     }
     Ok(())

@@ -1,8 +1,11 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
+mod eval;
+mod inspect;
 mod launch;
 mod montecarlo;
 mod nodes;
+mod replay;
 mod sim;
 mod summary;
 
@@ -27,12 +30,20 @@ enum Command {
     Montecarlo(montecarlo::MonteCarloArgs),
     /// Start a whole run as separate processes on the bus, supervise it, summarise it.
     Launch(launch::LaunchArgs),
+    /// Replay a recorded log's inputs through the estimators on the bus into a new log.
+    Replay(replay::ReplayArgs),
+    /// What a log holds: metadata, topics and rates, gaps, deadlines, rejections, damage.
+    Inspect(inspect::InspectArgs),
+    /// Every estimate in a log against its truth or reference: figures, JSON, plots.
+    Eval(eval::EvalArgs),
     /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
     Truth(nodes::NodeArgs),
     /// Process: one sensor emulator.
     Sensor(nodes::sensor::SensorArgs),
     /// Process: the flight controller (100 Hz).
     Control(nodes::NodeArgs),
+    /// Process: the replayer of a recorded log, coordinator of a replay's stepped clock.
+    Play(nodes::replay::PlayArgs),
     /// Process: the estimator daemon for one filter.
     Estimate(nodes::estimate::EstimateArgs),
     /// Process: the recorder of every topic to MCAP.
@@ -46,6 +57,7 @@ pub fn main() -> i32 {
         Command::Truth(a) => Some((a, "truth".to_string())),
         Command::Control(a) => Some((a, "control".to_string())),
         Command::Record(a) => Some((&a.node, "record".to_string())),
+        Command::Play(a) => Some((&a.node, fsvd::runtime::REPLAYER.to_string())),
         Command::Sensor(a) => Some((&a.node, format!("sensor-{}", a.kind))),
         Command::Estimate(a) => Some((&a.node, format!("estimate-{}", a.filter))),
         _ => None,
@@ -75,6 +87,10 @@ pub fn main() -> i32 {
         Command::Control(args) => nodes::control::run(args),
         Command::Estimate(args) => nodes::estimate::run(args),
         Command::Record(args) => nodes::record::run(args),
+        Command::Replay(args) => replay::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Play(args) => nodes::replay::run(args),
     };
     match result {
         Ok(()) => 0,

@@ -11,9 +11,19 @@ pub type Figures = serde_json::Map<String, serde_json::Value>;
 /// Window figures per filter from one run's per-tick errors (and tick CPU times, if measured:
 /// without them the `tick_us_*` figures are left out).
 pub fn window_figures(cfg: &RunConfig, aiding: AidingSet, filters: &[String], result: RunResult) -> Figures {
-    let timed = result.tick_cpu_ns.iter().any(|t| !t.is_empty());
+    figures_of(&one_run(cfg, aiding, filters, result))
+}
+
+/// One run as a Monte Carlo of one: its curves are the run's, its figures a run's figures.
+pub fn one_run(cfg: &RunConfig, aiding: AidingSet, filters: &[String], result: RunResult) -> MonteCarlo {
     let mut evaluation = MonteCarlo::new(cfg, Case::Identical, aiding, filters, 1);
     evaluation.add(result);
+    evaluation
+}
+
+/// The window figures of a one-run evaluation (without `tick_us_*` when no tick was timed).
+pub fn figures_of(evaluation: &MonteCarlo) -> Figures {
+    let timed = evaluation.filters.iter().any(|f| !f.tick_cpu_ns.is_empty());
     evaluation
         .filters
         .iter()

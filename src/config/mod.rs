@@ -166,11 +166,21 @@ pub fn read_file(path: &Path) -> Result<String, ConfigError> {
 
 /// Everything one run needs, after validation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     pub scenario: ScenarioConfig,
     pub vehicle: VehicleConfig,
     pub sensors: SensorsConfig,
     pub controller: ControllerConfig,
+}
+
+impl Validate for RunConfig {
+    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
+        self.scenario.validate(&v.section("scenario"))?;
+        self.vehicle.validate(&v.section("vehicle"))?;
+        self.sensors.validate(&v.section("sensors"))?;
+        self.controller.validate(&v.section("controller"))
+    }
 }
 
 /// Built-in scenarios, compiled from `config/`.
@@ -233,10 +243,16 @@ impl RunConfig {
         })
     }
 
-    /// A scenario file on disk; the files it names are read relative to it.
+    /// A scenario file on disk; the files it names are read relative to it. A file whose
+    /// top level has a `[scenario]` table is a whole run's configuration as a log records it
+    /// (`to_toml`), so a replay runs with exactly the configuration that was recorded.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let label = path.display().to_string();
-        let scenario: ScenarioConfig = parse_toml(&label, &read_file(path)?)?;
+        let text = read_file(path)?;
+        if toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.get("scenario").is_some_and(|s| s.is_table())) {
+            return Self::from_recorded(&label, &text);
+        }
+        let scenario: ScenarioConfig = parse_toml(&label, &text)?;
         let base = path.parent().unwrap_or(Path::new("."));
         fn section<T: DeserializeOwned + Validate + Default>(
             base: &Path,
@@ -256,6 +272,12 @@ impl RunConfig {
             controller: section(base, &scenario.controller_file)?,
             scenario,
         })
+    }
+
+    /// A whole run's configuration as `to_toml` wrote it, every section validated.
+    pub fn from_recorded(label: &str, text: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = parse_toml(label, text)?;
+        Ok(cfg)
     }
 
     /// The whole configuration as TOML, for the MCAP metadata record.

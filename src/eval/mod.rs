@@ -1,6 +1,7 @@
 //! Evaluation (DESIGN §9): errors against truth per time step in the n frame, NEES per 3-D
 //! block, statistics over runs and over the window. Monte Carlo and `fsvd eval` share it.
 
+pub mod log;
 pub mod montecarlo;
 pub mod plots;
 pub mod stats;
@@ -30,6 +31,29 @@ pub struct StepErrors {
     pub sigma_att_deg: f64,
     pub sigma_ba_mps2: f64,
     pub sigma_bw_radps: f64,
+}
+
+impl StepErrors {
+    /// A step with nothing to score: every metric NaN, so it counts in no statistic.
+    pub fn unscored() -> Self {
+        let n = f64::NAN;
+        Self {
+            pos_m: n,
+            vel_mps: n,
+            att_deg: n,
+            quat: n,
+            ba_mps2: n,
+            bw_radps: n,
+            nees_pos: n,
+            nees_vel: n,
+            nees_att: n,
+            sigma_pos_m: n,
+            sigma_vel_mps: n,
+            sigma_att_deg: n,
+            sigma_ba_mps2: n,
+            sigma_bw_radps: n,
+        }
+    }
 }
 
 /// A metric's name and accessor.

@@ -203,7 +203,8 @@ impl MonteCarlo {
         let nees = |name: &str| {
             let w = self.window_values(&f.mean_curve(metric(name)));
             let inside = w.iter().filter(|v| (lo..=hi).contains(*v)).count();
-            (median(&w), inside as f64 / w.len().max(1) as f64)
+            let scored = w.iter().filter(|v| v.is_finite()).count();
+            (median(&w), inside as f64 / scored.max(1) as f64)
         };
         let (np, npf) = nees("nees_pos");
         let (nv, nvf) = nees("nees_vel");

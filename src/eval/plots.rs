@@ -7,11 +7,15 @@ use super::METRICS;
 use plotters::prelude::*;
 use std::path::Path;
 
-const COLOURS: [RGBColor; 4] = [
+const COLOURS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
     RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
 ];
 
 fn register_font() {
@@ -90,7 +94,7 @@ const FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
 ];
 
 /// Writes every figure as `<dir>/<stem>.png`; returns the files written.
-pub fn write_plots(mc: &MonteCarlo, dir: &Path) -> Result<Vec<std::path::PathBuf>, String> {
+pub fn write_plots(mc: &MonteCarlo, dir: &Path, subtitle: &str) -> Result<Vec<std::path::PathBuf>, String> {
     register_font();
     let metric = |name: &str| METRICS.iter().position(|(n, _)| *n == name);
     let mut files = Vec::new();
@@ -113,12 +117,7 @@ pub fn write_plots(mc: &MonteCarlo, dir: &Path) -> Result<Vec<std::path::PathBuf
             .then(|| super::stats::nees_band(3.0, mc.runs.max(1)));
         draw(
             &path,
-            &format!(
-                "{title} — {} runs, {} case, {} aiding",
-                mc.runs,
-                mc.case.name(),
-                mc.aiding.name()
-            ),
+            &format!("{title} — {subtitle}"),
             ylabel,
             &mc.t_s,
             &curves,
@@ -211,6 +210,105 @@ fn draw(
                 .legend(move |(x, y)| {
                     PathElement::new([(x, y), (x + 8, y), (x + 12, y), (x + 20, y)], colour.mix(0.7))
                 });
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// A named series of (x, y) points.
+pub type Series = (String, Vec<(f64, f64)>);
+
+/// The horizontal track: east on x, north on y, one line per series (truth or reference
+/// first, drawn black).
+pub fn write_track(path: &Path, title: &str, tracks: &[Series]) -> Result<(), String> {
+    register_font();
+    draw_xy(path, title, "east [m]", "north [m]", tracks, false, None)
+        .map_err(|e| format!("plot {}: {e}", path.display()))
+}
+
+/// Values against time, as points (`scatter`) or lines, with an optional horizontal limit.
+pub fn write_series(
+    path: &Path,
+    title: &str,
+    ylabel: &str,
+    series: &[Series],
+    scatter: bool,
+    limit: Option<f64>,
+) -> Result<(), String> {
+    register_font();
+    draw_xy(path, title, "time [s]", ylabel, series, scatter, limit)
+        .map_err(|e| format!("plot {}: {e}", path.display()))
+}
+
+fn draw_xy(
+    path: &Path,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[Series],
+    scatter: bool,
+    limit: Option<f64>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let finite = series
+        .iter()
+        .flat_map(|(_, p)| p.iter())
+        .filter(|(x, y)| x.is_finite() && y.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in finite {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if let Some(l) = limit {
+        y0 = y0.min(0.0);
+        y1 = y1.max(l);
+    }
+    // No finite point, or all at one x: a unit range keeps the axes drawable.
+    if x0.partial_cmp(&x1) != Some(std::cmp::Ordering::Less) {
+        (x0, x1) = (x0.min(0.0), x0.max(0.0) + 1.0);
+    }
+    if y0.partial_cmp(&y1) != Some(std::cmp::Ordering::Less) {
+        (y0, y1) = (y0.min(0.0), y0.max(0.0) + 1.0);
+    }
+    let pad = 0.05 * (y1 - y0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
+    chart
+        .configure_mesh()
+        .x_desc(xlabel)
+        .y_desc(ylabel)
+        .label_style(("sans-serif", 14))
+        .draw()?;
+    if let Some(l) = limit {
+        chart.draw_series(LineSeries::new([(x0, l), (x1, l)], BLACK.mix(0.5)))?;
+    }
+    for (i, (name, points)) in series.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let pts = points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite());
+        if scatter {
+            chart
+                .draw_series(pts.map(|p| Circle::new(p, 1, colour.filled())))?
+                .label(name.clone())
+                .legend(move |(x, y)| Circle::new((x + 10, y), 3, colour.filled()));
+        } else {
+            chart
+                .draw_series(LineSeries::new(pts, colour.stroke_width(2)))?
+                .label(name.clone())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
         }
     }
     chart

@@ -42,6 +42,31 @@ pub enum SensorRank {
     Odometer = 6,
 }
 
+impl SensorRank {
+    /// The sensor of an `Innovation::source` value, by name.
+    pub fn name_of(source: u32) -> Option<&'static str> {
+        Some(match source {
+            0 => "motor_command",
+            1 => "imu",
+            2 => "motor_speed",
+            3 => "baro",
+            4 => "mag",
+            5 => "gps",
+            6 => "odometer",
+            _ => return None,
+        })
+    }
+}
+
+/// The name of an `Innovation::source`: a sensor or a pseudo-measurement.
+pub fn source_name(source: u32) -> &'static str {
+    match source {
+        AID_ZERO_VELOCITY => "zero_velocity",
+        AID_ZERO_RATE => "zero_rate",
+        s => SensorRank::name_of(s).unwrap_or("unknown"),
+    }
+}
+
 /// `Innovation::source` of the zero-velocity pseudo-measurement while landed.
 pub const AID_ZERO_VELOCITY: u32 = 100;
 /// `Innovation::source` of the zero-rate pseudo-measurement while landed.

@@ -4,6 +4,7 @@
 //! every second of log time, and a metadata record describing the run.
 
 mod reader;
+pub mod replay;
 mod writer;
 
 pub use reader::*;

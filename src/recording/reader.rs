@@ -21,6 +21,11 @@ pub enum ReadError {
         topic: String,
         source: DecodeError,
     },
+    #[error(
+        "log {path} follows message contract version {found}; this fsvd reads version {}",
+        crate::messages::CONTRACT_VERSION
+    )]
+    Contract { path: PathBuf, found: String },
     #[error("log {path}: channel {topic} has message encoding `{encoding}`, expected `cdr`")]
     Encoding {
         path: PathBuf,
@@ -56,14 +61,39 @@ impl McapLog {
         })
     }
 
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Size of the file, bytes.
+    pub fn len_bytes(&self) -> usize {
+        self.data.len()
+    }
+
     /// Every message in file order, decoded through the contract.
     pub fn messages(&self) -> Result<Vec<LoggedMessage>, ReadError> {
+        let (messages, damage) = self.messages_until_damage();
+        match damage {
+            Some(e) => Err(e),
+            None => Ok(messages),
+        }
+    }
+
+    /// Every message up to the first that cannot be read, and what stopped the reading: a
+    /// recorder killed mid-run leaves a file whose last chunk is cut, and what came before it
+    /// is still worth replaying and inspecting.
+    pub fn messages_until_damage(&self) -> (Vec<LoggedMessage>, Option<ReadError>) {
+        let mut out = Vec::new();
+        let error = self.read_into(&mut out).err();
+        (out, error)
+    }
+
+    fn read_into(&self, out: &mut Vec<LoggedMessage>) -> Result<(), ReadError> {
         let stream = mcap::MessageStream::new(&self.data).map_err(|source| ReadError::Damaged {
             path: self.path.clone(),
             index: 0,
             source,
         })?;
-        let mut out = Vec::new();
         for (index, item) in stream.enumerate() {
             let m = item.map_err(|source| ReadError::Damaged {
                 path: self.path.clone(),
@@ -91,7 +121,7 @@ impl McapLog {
                 message,
             });
         }
-        Ok(out)
+        Ok(())
     }
 
     /// The run's metadata record, if the file has one.

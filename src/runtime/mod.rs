@@ -26,6 +26,30 @@ impl Roster {
         Self { names }
     }
 
+    /// A replay: one replayer publishes every recorded input, the estimators and the
+    /// recorder run as in a live run.
+    pub fn replay(filters: &[String]) -> Self {
+        let mut names = vec![REPLAYER.to_string()];
+        names.extend(filters.iter().map(|f| format!("estimate-{f}")));
+        names.push("record".to_string());
+        Self { names }
+    }
+
+    /// Indices of the participants whose watermark says a tick's sensor samples are out:
+    /// the sensor emulators, or the replayer.
+    pub fn sensor_producers(&self) -> Vec<usize> {
+        match self.index(REPLAYER) {
+            Some(i) => vec![i],
+            None => self.sensors(),
+        }
+    }
+
+    /// Index of the participant that publishes the motor commands: the controller, or the
+    /// replayer.
+    pub fn command_producer(&self) -> Option<usize> {
+        self.index("control").or_else(|| self.index(REPLAYER))
+    }
+
     pub fn index(&self, name: &str) -> Option<usize> {
         self.names.iter().position(|n| n == name)
     }
@@ -45,6 +69,9 @@ impl Roster {
             .collect()
     }
 }
+
+/// The replayer's name in a replay's roster (its coordinator).
+pub const REPLAYER: &str = "replay";
 
 static STOP: AtomicBool = AtomicBool::new(false);
 

@@ -29,8 +29,10 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let name = format!("estimate-{}", args.filter);
     let mut node = Node::connect(&args.node, &name)?;
     let roster = node.clock.roster().clone();
-    let sensors = roster.sensors();
-    let control = roster.index("control").unwrap_or(0);
+    let sensors = roster.sensor_producers();
+    let control = roster
+        .command_producer()
+        .ok_or_else(|| anyhow::anyhow!("{name}: the run has no producer of motor commands"))?;
     let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
         node.bus.any_subscriber::<Imu>(topics::IMU)?,
         node.bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,

@@ -5,6 +5,7 @@
 pub mod control;
 pub mod estimate;
 pub mod record;
+pub mod replay;
 pub mod sensor;
 pub mod truth;
 
@@ -14,7 +15,7 @@ use fsvd::bus::{Bus, BusLimits, BusPublisher};
 use fsvd::config::RunConfig;
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics;
-use fsvd::messages::{Health, CONTRACT_VERSION};
+use fsvd::messages::{Clock, Health, CLOCK_MODE_STEPPED, CONTRACT_VERSION};
 use fsvd::runtime::stepped::Stepped;
 use fsvd::runtime::Roster;
 use std::path::PathBuf;
@@ -26,6 +27,15 @@ pub enum ClockMode {
     Stepped,
     /// CLOCK_MONOTONIC, live (the real-time issue).
     Wall,
+}
+
+/// What produces a run's inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Inputs {
+    /// The truth simulator, the sensor emulators and the controller.
+    Sim,
+    /// One replayer of a recorded log.
+    Replay,
 }
 
 /// What every process of a run is told, identically.
@@ -49,6 +59,9 @@ pub struct RunArgs {
     /// Clock mode.
     #[arg(long, value_enum, default_value = "stepped")]
     pub clock: ClockMode,
+    /// What produces the inputs: the simulation, or a replayer.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub inputs: Inputs,
     /// Seconds a participant may take to ack a tick before the run aborts.
     #[arg(long, default_value_t = 5.0)]
     pub ack_timeout: f64,
@@ -94,7 +107,12 @@ pub fn resolve_config(scenario: &str, seed: Option<u64>, duration: Option<f64>) 
             "--duration must be a positive number of seconds (got {duration})"
         );
         cfg.scenario.duration_s = duration;
-        cfg.scenario.evaluation_window_s[1] = cfg.scenario.evaluation_window_s[1].min(duration);
+        let window = &mut cfg.scenario.evaluation_window_s;
+        window[1] = window[1].min(duration);
+        // A run shorter than the window's start is scored over the whole run.
+        if window[0] >= window[1] {
+            window[0] = 0.0;
+        }
     }
     Ok(cfg)
 }
@@ -117,7 +135,10 @@ impl Node {
             "--clock wall is not available yet: the wall-clock loop is the real-time issue's work"
         );
         let bus = Bus::new(&args.prefix, BusLimits::default())?;
-        let roster = Roster::quadrotor(&args.run.filters);
+        let roster = match args.run.inputs {
+            Inputs::Sim => Roster::quadrotor(&args.run.filters),
+            Inputs::Replay => Roster::replay(&args.run.filters),
+        };
         let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?).map_err(anyhow::Error::msg)?;
         let health = bus.publisher::<Health>(&topics::health(name))?;
         Ok(Self {
@@ -145,6 +166,17 @@ impl Node {
         self.ticks += 1;
         self.clock.ack(t_k)?;
         Ok(())
+    }
+}
+
+/// The coordinator's `/clock` sample for tick t_k in stepped mode.
+pub fn stepped_clock(t_k: u64) -> Clock {
+    Clock {
+        t_valid_ns: t_k,
+        tick: t_k / fsvd::sim::TICK_NS,
+        speed: 1.0,
+        mode: CLOCK_MODE_STEPPED,
+        ..Default::default()
     }
 }
 

@@ -34,6 +34,8 @@ pub fn run(args: RecordArgs) -> Result<()> {
         bus.any_subscriber::<Baro>(topics::BARO)?,
         bus.any_subscriber::<Mag>(topics::MAG)?,
         bus.any_subscriber::<Gps>(topics::GPS)?,
+        bus.any_subscriber::<ReferenceState>(topics::REFERENCE_STATE)?,
+        bus.any_subscriber::<Odometer>(topics::ODOMETER)?,
         bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
         bus.any_subscriber::<Clock>(topics::CLOCK)?,
     ];

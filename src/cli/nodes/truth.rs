@@ -1,9 +1,9 @@
 //! `fsvd truth`: the truth simulator at 500 Hz and the coordinator of the stepped clock.
 
-use super::{no_loss, ticks, Node, NodeArgs};
+use super::{no_loss, stepped_clock, ticks, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{CLOCK, MOTOR_COMMAND, TRUTH_STATE};
-use fsvd::messages::{Clock, MotorCommand, TruthState, CLOCK_MODE_STEPPED};
+use fsvd::messages::{Clock, MotorCommand, TruthState};
 use fsvd::sim::offline::{initial_truth, run_frame};
 use fsvd::sim::TICK_NS;
 use std::collections::BTreeMap;
@@ -48,14 +48,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
                 truth_out.send(sample, t_k)?;
             }
         }
-        let clock = Clock {
-            t_valid_ns: t_k,
-            tick: t_k / TICK_NS,
-            speed: 1.0,
-            mode: CLOCK_MODE_STEPPED,
-            ..Default::default()
-        };
-        clock_out.send(clock, t_k)?;
+        clock_out.send(stepped_clock(t_k), t_k)?;
         node.tick_done(t_k)?;
         last_t = t_k;
     }

@@ -1,0 +1,81 @@
+//! `fsvd play --log FILE.mcap`: the replayer process — the coordinator of a replay's stepped
+//! clock, publishing each tick the recorded inputs (and truth, for evaluation) that the plan
+//! assigns to it, in place of the truth simulator, the sensor emulators and the controller.
+
+use super::{stepped_clock, ticks, Node, NodeArgs};
+use anyhow::Result;
+use clap::Args;
+use fsvd::bus::AnyPublisher;
+use fsvd::messages::topics::CLOCK;
+use fsvd::messages::*;
+use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
+use fsvd::recording::McapLog;
+use fsvd::runtime::REPLAYER;
+use fsvd::sim::TICK_NS;
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Clone)]
+pub struct PlayArgs {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// The recorded log to replay.
+    #[arg(long)]
+    pub log: PathBuf,
+    /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
+    #[arg(long)]
+    pub gnss_outage: Option<Outage>,
+}
+
+pub fn run(args: PlayArgs) -> Result<()> {
+    let cfg = args.node.run.config()?;
+    let log = McapLog::open(&args.log)?;
+    let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
+    // The launcher has printed the plan's warnings; the log file keeps them too.
+    for w in &plan.warnings {
+        tracing::info!("{w}");
+    }
+    let mut node = Node::connect(&args.node, REPLAYER)?;
+    let bus = &node.bus;
+    let mut publishers: Vec<Box<dyn AnyPublisher>> = Vec::new();
+    for (topic, schema) in REPLAYED_TOPICS {
+        publishers.push(match schema {
+            "fsvd_msgs/TruthState" => bus.any_publisher::<TruthState>(topic)?,
+            "fsvd_msgs/TruthImuError" => bus.any_publisher::<TruthImuError>(topic)?,
+            "fsvd_msgs/TruthBaroError" => bus.any_publisher::<TruthBaroError>(topic)?,
+            "fsvd_msgs/ReferenceState" => bus.any_publisher::<ReferenceState>(topic)?,
+            "fsvd_msgs/Imu" => bus.any_publisher::<Imu>(topic)?,
+            "fsvd_msgs/MotorSpeed" => bus.any_publisher::<MotorSpeed>(topic)?,
+            "fsvd_msgs/Baro" => bus.any_publisher::<Baro>(topic)?,
+            "fsvd_msgs/Mag" => bus.any_publisher::<Mag>(topic)?,
+            "fsvd_msgs/Gps" => bus.any_publisher::<Gps>(topic)?,
+            "fsvd_msgs/Odometer" => bus.any_publisher::<Odometer>(topic)?,
+            _ => bus.any_publisher::<MotorCommand>(topic)?,
+        });
+    }
+    let mut clock_out = bus.publisher::<Clock>(CLOCK)?;
+    node.clock.ready()?;
+    let others = node.clock.others();
+    node.clock.wait_ready(&others)?;
+    tracing::info!(
+        messages = plan.messages.len(),
+        last_tick_s = plan.last_tick_ns as f64 * 1e-9,
+        "every participant connected; replay starts"
+    );
+    let mut cursor = 0;
+    let mut last_t = 0;
+    for t_k in ticks(&cfg) {
+        if t_k > 0 {
+            // As the truth simulator does: tick k starts when everyone is done with t_{k−1}.
+            node.clock.wait_done(&others, t_k - TICK_NS)?;
+        }
+        for &(_, index, msg) in plan.tick(&mut cursor, t_k) {
+            publishers[index].send(msg, t_k)?;
+        }
+        clock_out.send(stepped_clock(t_k), t_k)?;
+        node.tick_done(t_k)?;
+        last_t = t_k;
+    }
+    node.clock.wait_done(&others, last_t)?;
+    tracing::info!(ticks = node.ticks, "replay complete");
+    Ok(())
+}

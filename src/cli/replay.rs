@@ -1,0 +1,196 @@
+//! `fsvd replay FILE.mcap`: a recorded run's inputs back onto the bus — the replayer in place
+//! of truth, sensors and controller — with the named estimator daemons and a recorder writing
+//! a new log; then the same summary as `fsvd launch`, from the new log.
+
+use super::launch::{common_args, run_roster, summarise, unique_run_name, RunProgress, Summary};
+use super::nodes::{ClockMode, Inputs, RunArgs};
+use anyhow::{Context, Result};
+use clap::Args;
+use fsvd::bus::{Bus, BusLimits};
+use fsvd::config::RunConfig;
+use fsvd::filters::AidingSet;
+use fsvd::recording::replay::{Outage, ReplayPlan};
+use fsvd::recording::McapLog;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// The recorded log.
+    pub file: PathBuf,
+    /// Clock of the replay: stepped (deterministic, as fast as the machine allows).
+    #[arg(long, value_enum, default_value = "stepped")]
+    pub clock: ClockMode,
+    /// Filters to run (default: those the log holds estimates of).
+    #[arg(long, value_delimiter = ',')]
+    pub filters: Option<Vec<String>>,
+    /// Aiding set (default: the recorded run's, else thesis).
+    #[arg(long)]
+    pub aiding: Option<AidingSet>,
+    /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
+    #[arg(long)]
+    pub gnss_outage: Option<Outage>,
+    /// The new log (default `logs/<run>/<run>.mcap`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Seconds a participant may take to ack a tick before the replay aborts.
+    #[arg(long, default_value_t = 5.0)]
+    pub ack_timeout: f64,
+    /// Print the summary as one JSON object on one line, the only output on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
+/// with a warning), lasting until `end_ns`, its evaluation window cut to fit.
+pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
+    let mut cfg = match metadata.get("config") {
+        Some(text) => RunConfig::from_recorded(&format!("{} (recorded configuration)", file.display()), text)?,
+        None => {
+            eprintln!(
+                "{who}: warning: {} records no configuration: using the built-in reference-flight-v1 models and window",
+                file.display()
+            );
+            RunConfig::builtin("reference-flight-v1")?
+        }
+    };
+    cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
+    let window = &mut cfg.scenario.evaluation_window_s;
+    window[1] = window[1].min(cfg.scenario.duration_s);
+    if window[0] >= window[1] {
+        window[0] = 0.0;
+    }
+    Ok(cfg)
+}
+
+/// The value of `--flag VALUE` in a recorded command line.
+pub fn recorded_flag<'a>(command_line: &'a str, flag: &str) -> Option<&'a str> {
+    let mut words = command_line.split_whitespace();
+    while let Some(w) = words.next() {
+        if w == flag {
+            return words.next();
+        }
+        if let Some(v) = w.strip_prefix(flag).and_then(|r| r.strip_prefix('=')) {
+            return Some(v);
+        }
+    }
+    None
+}
+
+pub fn run(args: ReplayArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.clock == ClockMode::Stepped,
+        "--clock {:?} is not available yet: replay runs on the stepped clock; the scaled clock is the real-time issue's work",
+        args.clock
+    );
+    let log = McapLog::open(&args.file)?;
+    let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
+    for w in &plan.warnings {
+        eprintln!("fsvd replay: warning: {w}");
+    }
+    anyhow::ensure!(
+        !plan.messages.is_empty(),
+        "{}: no motor command, sensor or truth message to replay",
+        args.file.display()
+    );
+    let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
+    // The replay lasts as long as the log has input.
+    let cfg = log_config(&metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    let filters = match args.filters.clone() {
+        Some(f) => f,
+        None if !plan.recorded_filters.is_empty() => plan.recorded_filters.clone(),
+        None => vec!["fsvd".to_string(), "ins".to_string()],
+    };
+    let aiding = match args.aiding {
+        Some(a) => a,
+        None => metadata
+            .get("command_line")
+            .and_then(|c| recorded_flag(c, "--aiding"))
+            .and_then(|a| a.parse().ok())
+            .unwrap_or(AidingSet::Thesis),
+    };
+    let ctx = fsvd::sim::offline::filter_context(&cfg, aiding);
+    for f in &filters {
+        fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
+    }
+
+    let mut run = RunArgs {
+        scenario: String::new(),
+        seed: None,
+        duration: None,
+        filters: filters.clone(),
+        aiding,
+        clock: ClockMode::Stepped,
+        inputs: Inputs::Replay,
+        ack_timeout: args.ack_timeout,
+    };
+    run.ack_timeout()?;
+    let run_name = format!(
+        "replay-{}",
+        unique_run_name(&run, &cfg.scenario.name, cfg.scenario.seed)
+    );
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("logs").join(&run_name).join(format!("{run_name}.mcap")));
+    let log_dir = out
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    std::fs::create_dir_all(&log_dir).with_context(|| format!("cannot create {}", log_dir.display()))?;
+    // Every process reads the configuration the log recorded, from one file.
+    let config_path = log_dir.join(format!("{run_name}.run.toml"));
+    std::fs::write(&config_path, cfg.to_toml()).with_context(|| format!("cannot write {}", config_path.display()))?;
+    run.scenario = config_path.display().to_string();
+    let prefix = format!("fsvd-{}", run_name.replace('.', "_"));
+    let observer = Bus::new(&prefix, BusLimits::default())?;
+    let common = common_args(&run, &prefix, &log_dir);
+    let roster = fsvd::runtime::Roster::replay(&filters);
+    let started = Instant::now();
+    let processes = run_roster(
+        &roster,
+        |name, cmd| {
+            match name {
+                fsvd::runtime::REPLAYER => {
+                    cmd.args(["play", "--log"]).arg(&args.file);
+                    if let Some(o) = args.gnss_outage {
+                        cmd.arg(format!("--gnss-outage={}:{}", o.start_s, o.end_s));
+                    }
+                }
+                "record" => {
+                    cmd.args(["record", "--out"]).arg(&out);
+                }
+                n => {
+                    cmd.args(["estimate", "--filter", &n["estimate-".len()..]]);
+                }
+            };
+        },
+        &common,
+        &observer,
+        &RunProgress {
+            who: "fsvd replay",
+            ticks: cfg.scenario.ticks(),
+            label: format!("replay of {}", args.file.display()),
+            hidden: args.json,
+            out: &out,
+            log_dir: &log_dir,
+        },
+    )?;
+    let wall_s = started.elapsed().as_secs_f64();
+    summarise(&Summary {
+        header: format!(
+            "fsvd replay: {} — {:.0} s stepped",
+            args.file.display(),
+            cfg.scenario.duration_s
+        ),
+        json: args.json,
+        cfg: &cfg,
+        aiding,
+        filters: &filters,
+        out: &out,
+        processes: &processes,
+        wall_s,
+    })
+}

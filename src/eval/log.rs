@@ -1,0 +1,147 @@
+//! Evaluation of a recorded log (`fsvd launch`'s summary, `fsvd replay`, `fsvd inspect`,
+//! `fsvd eval`): what traffic it holds, and every estimate in it against the recorded truth or
+//! reference — through the same per-step errors and aggregation as Monte Carlo.
+
+use super::montecarlo::RunResult;
+use super::{step_errors, StepErrors};
+use crate::messages::topics::{self, AnyMessage};
+use crate::messages::{TruthImuError, TruthState};
+use crate::recording::LoggedMessage;
+use crate::sim::TICK_NS;
+use std::collections::{BTreeMap, HashMap};
+
+/// Per-topic traffic of a log.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Traffic {
+    pub counts: BTreeMap<String, u64>,
+    /// Samples missing from each topic's sequence (every recorded topic has one publisher).
+    pub sequence_gaps: BTreeMap<String, u64>,
+    /// First and last log time per topic, ns.
+    pub span_ns: BTreeMap<String, (u64, u64)>,
+    /// The largest step between consecutive log times per topic, ns, and where it starts.
+    pub largest_gap_ns: BTreeMap<String, (u64, u64)>,
+    pub schemas: BTreeMap<String, &'static str>,
+}
+
+impl Traffic {
+    pub fn of(messages: &[LoggedMessage]) -> Self {
+        let mut t = Self::default();
+        let mut next_seq: HashMap<&str, u64> = HashMap::new();
+        let mut last_time: HashMap<&str, u64> = HashMap::new();
+        for m in messages {
+            let topic = m.topic.as_str();
+            *t.counts.entry(m.topic.clone()).or_default() += 1;
+            t.schemas.entry(m.topic.clone()).or_insert(m.message.schema_name());
+            let gaps = t.sequence_gaps.entry(m.topic.clone()).or_default();
+            let seq = m.message.seq();
+            if let Some(expected) = next_seq.insert(topic, seq + 1) {
+                *gaps += seq.saturating_sub(expected);
+            }
+            let span = t
+                .span_ns
+                .entry(m.topic.clone())
+                .or_insert((m.log_time_ns, m.log_time_ns));
+            span.0 = span.0.min(m.log_time_ns);
+            span.1 = span.1.max(m.log_time_ns);
+            if let Some(previous) = last_time.insert(topic, m.log_time_ns) {
+                let step = m.log_time_ns.saturating_sub(previous);
+                let largest = t.largest_gap_ns.entry(m.topic.clone()).or_insert((0, previous));
+                if step > largest.0 {
+                    *largest = (step, previous);
+                }
+            }
+        }
+        t
+    }
+
+    pub fn total_gaps(&self) -> u64 {
+        self.sequence_gaps.values().sum()
+    }
+}
+
+/// What estimates are scored against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Against {
+    /// The simulator's truth (`/truth/state`), with the IMU's true errors for bias errors.
+    Truth,
+    /// A recorded reference solution (`/reference/state`): position, velocity, attitude.
+    Reference,
+}
+
+/// The filters a log holds estimates of, in order of first appearance.
+pub fn logged_filters(messages: &[LoggedMessage]) -> Vec<String> {
+    let mut filters: Vec<String> = Vec::new();
+    for m in messages {
+        if let Some(f) = m.topic.strip_prefix("/estimate/") {
+            if !filters.iter().any(|x| x == f) {
+                filters.push(f.to_string());
+            }
+        }
+    }
+    filters
+}
+
+/// Every estimate of `filters` against the truth recorded for the same time.
+pub fn errors_against_truth(messages: &[LoggedMessage], filters: &[String]) -> RunResult {
+    errors_against(messages, filters, Against::Truth)
+}
+
+/// What estimates are scored against, by time: the truth, or the reference as a truth state
+/// (pose and velocity; a reference has no rates or sensor errors).
+pub fn scored_against(messages: &[LoggedMessage], against: Against) -> HashMap<u64, TruthState> {
+    let mut states = HashMap::new();
+    for m in messages {
+        match (against, m.message) {
+            (Against::Truth, AnyMessage::TruthState(t)) => {
+                states.insert(t.t_valid_ns, t);
+            }
+            (Against::Reference, AnyMessage::ReferenceState(r)) => {
+                let as_truth = TruthState {
+                    t_valid_ns: r.t_valid_ns,
+                    p_n_m: r.p_n_m,
+                    v_n_mps: r.v_n_mps,
+                    q_nb: r.q_nb,
+                    ..Default::default()
+                };
+                states.insert(r.t_valid_ns, as_truth);
+            }
+            _ => {}
+        }
+    }
+    states
+}
+
+/// Every estimate of `filters` against the truth or the reference recorded for the same
+/// time (an estimate with no such record is not scored).
+pub fn errors_against(messages: &[LoggedMessage], filters: &[String], against: Against) -> RunResult {
+    let truth = scored_against(messages, against);
+    let mut imu_error: HashMap<u64, TruthImuError> = HashMap::new();
+    if against == Against::Truth {
+        for m in messages {
+            if let AnyMessage::TruthImuError(e) = m.message {
+                imu_error.insert(e.t_valid_ns, e);
+            }
+        }
+    }
+    // Indexed by tick, as Monte Carlo aggregates them: a tick without a scored estimate
+    // (no estimate, or nothing to score it against) stays NaN and counts nowhere.
+    let mut errors: Vec<Vec<StepErrors>> = vec![Vec::new(); filters.len()];
+    for m in messages {
+        let AnyMessage::Estimate(e) = m.message else { continue };
+        let Some(i) = filters.iter().position(|f| topics::estimate(f) == m.topic) else {
+            continue;
+        };
+        if let Some(t) = truth.get(&e.t_valid_ns) {
+            let k = (e.t_valid_ns / TICK_NS) as usize;
+            if errors[i].len() <= k {
+                errors[i].resize(k + 1, StepErrors::unscored());
+            }
+            errors[i][k] = step_errors(&e, t, imu_error.get(&e.t_valid_ns));
+        }
+    }
+    RunResult {
+        errors,
+        // The estimators' tick times stay in their processes and their health topics.
+        tick_cpu_ns: vec![Vec::new(); filters.len()],
+    }
+}

@@ -1,0 +1,205 @@
+//! What a replay publishes, tick by tick, from a recorded log (DESIGN §1 use 2): the inputs
+//! of the estimators (motor commands, sensors) and what evaluates them (truth, the truth's
+//! sensor errors, a reference), never the recorded estimates. Knows nothing of the bus: the
+//! replayer process walks the plan and publishes it.
+
+use super::{LoggedMessage, McapLog, ReadError};
+use crate::messages::topics::{self, AnyMessage};
+use crate::messages::CONTRACT_VERSION;
+use crate::sim::TICK_NS;
+use std::collections::BTreeMap;
+
+/// Topics a replay republishes, in the order the recording's own producers publish them
+/// within a tick; each with the one message type the contract gives it.
+pub const REPLAYED_TOPICS: [(&str, &str); 11] = [
+    (topics::TRUTH_STATE, "fsvd_msgs/TruthState"),
+    (topics::TRUTH_IMU_ERROR, "fsvd_msgs/TruthImuError"),
+    (topics::TRUTH_BARO_ERROR, "fsvd_msgs/TruthBaroError"),
+    (topics::REFERENCE_STATE, "fsvd_msgs/ReferenceState"),
+    (topics::IMU, "fsvd_msgs/Imu"),
+    (topics::MOTOR_SPEED, "fsvd_msgs/MotorSpeed"),
+    (topics::BARO, "fsvd_msgs/Baro"),
+    (topics::MAG, "fsvd_msgs/Mag"),
+    (topics::GPS, "fsvd_msgs/Gps"),
+    (topics::ODOMETER, "fsvd_msgs/Odometer"),
+    (topics::MOTOR_COMMAND, "fsvd_msgs/MotorCommand"),
+];
+
+/// What the estimators and the recorder wrote, which a replay makes anew.
+fn is_output(topic: &str) -> bool {
+    topic.starts_with("/estimate/")
+        || topic.starts_with("/innovation/")
+        || topic.starts_with("/health/")
+        || topic == topics::CLOCK
+        || topic == topics::ACK
+}
+
+/// GNSS samples withheld from a replay: valid in [start, end], seconds from the log's start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+impl std::str::FromStr for Outage {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parse = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite() && *v >= 0.0);
+        match s.split_once(':').map(|(a, b)| (parse(a), parse(b))) {
+            Some((Some(start_s), Some(end_s))) if start_s < end_s => Ok(Self { start_s, end_s }),
+            _ => Err(format!(
+                "`{s}` is not START:END in seconds with 0 ≤ START < END (e.g. 20:40)"
+            )),
+        }
+    }
+}
+
+/// The recorded inputs by the tick that publishes them.
+#[derive(Debug)]
+pub struct ReplayPlan {
+    /// `(t_k, index into REPLAYED_TOPICS, message)`, in tick order, and within a tick in the
+    /// order the topics are listed (the canonical order the recording's producers kept).
+    pub messages: Vec<(u64, usize, AnyMessage)>,
+    /// The last tick with input: the replay runs 0 ..= last_tick_ns.
+    pub last_tick_ns: u64,
+    /// Filters the log holds estimates of.
+    pub recorded_filters: Vec<String>,
+    /// Messages per replayed topic (index as in REPLAYED_TOPICS).
+    pub counts: [u64; REPLAYED_TOPICS.len()],
+    /// One line per thing the replay left out or could not trust, saying what and where.
+    pub warnings: Vec<String>,
+}
+
+impl ReplayPlan {
+    /// Reads `log` and plans its replay. A damaged file is replayed up to the damage (with a
+    /// warning); a log of another contract version is refused.
+    pub fn from_log(log: &McapLog, outage: Option<Outage>) -> Result<Self, ReadError> {
+        let metadata = log.run_metadata().ok().flatten();
+        if let Some(version) = metadata.as_ref().and_then(|m| m.get("contract_version")) {
+            if version.parse::<u32>().ok() != Some(CONTRACT_VERSION) {
+                return Err(ReadError::Contract {
+                    path: log.path().to_path_buf(),
+                    found: version.clone(),
+                });
+            }
+        }
+        let (messages, damage) = log.messages_until_damage();
+        let mut plan = Self::from_messages(&messages, outage);
+        if let Some(e) = damage {
+            // Everything before the damage is whole: replay it, and say where it ends.
+            plan.warnings.push(format!(
+                "{e}; replaying the {} messages before it (to t = {:.2} s)",
+                messages.len(),
+                plan.last_tick_ns as f64 * 1e-9
+            ));
+        }
+        Ok(plan)
+    }
+
+    /// Plans the replay of messages in file order.
+    pub fn from_messages(messages: &[LoggedMessage], outage: Option<Outage>) -> Self {
+        let start_ns = messages.iter().map(|m| m.log_time_ns).min().unwrap_or(0);
+        let mut warnings = Vec::new();
+        let mut unknown: BTreeMap<&str, u64> = BTreeMap::new();
+        let mut mistyped: BTreeMap<&str, (u64, &'static str)> = BTreeMap::new();
+        let mut backwards: BTreeMap<usize, (u64, u64)> = BTreeMap::new();
+        let mut last_valid: [Option<u64>; REPLAYED_TOPICS.len()] = [None; REPLAYED_TOPICS.len()];
+        let mut counts = [0; REPLAYED_TOPICS.len()];
+        let mut withheld = 0;
+        let mut planned = Vec::new();
+        let mut recorded_filters = Vec::new();
+        for m in messages {
+            if let Some(f) = m.topic.strip_prefix("/estimate/") {
+                if !recorded_filters.iter().any(|r| r == f) {
+                    recorded_filters.push(f.to_string());
+                }
+            }
+            let Some(index) = REPLAYED_TOPICS.iter().position(|(t, _)| *t == m.topic) else {
+                if !is_output(&m.topic) {
+                    *unknown.entry(&m.topic).or_default() += 1;
+                }
+                continue;
+            };
+            if m.message.schema_name() != REPLAYED_TOPICS[index].1 {
+                mistyped.entry(&m.topic).or_insert((0, m.message.schema_name())).0 += 1;
+                continue;
+            }
+            // A time that runs backwards on a topic cannot be fused in order: left out, counted.
+            let t_valid = m.message.t_valid_ns();
+            if last_valid[index].is_some_and(|last| t_valid < last) {
+                backwards.entry(index).or_insert((0, t_valid)).0 += 1;
+                continue;
+            }
+            last_valid[index] = Some(t_valid);
+            if let (Some(o), AnyMessage::Gps(_)) = (outage, &m.message) {
+                let t_s = t_valid.saturating_sub(start_ns) as f64 * 1e-9;
+                if t_s >= o.start_s && t_s <= o.end_s {
+                    withheld += 1;
+                    continue;
+                }
+            }
+            // Published at the first tick at or after the time it was recorded as available:
+            // a stepped log's log time is its tick already.
+            let t_k = m.log_time_ns.saturating_sub(start_ns).div_ceil(TICK_NS) * TICK_NS;
+            counts[index] += 1;
+            planned.push((t_k, index, m.message));
+        }
+        for (topic, n) in unknown {
+            warnings.push(format!(
+                "topic {topic} ({n} messages) is not one the replay knows: not replayed"
+            ));
+        }
+        for (topic, (n, schema)) in mistyped {
+            warnings.push(format!(
+                "topic {topic} carries {schema} ({n} messages), not its contract type: not replayed"
+            ));
+        }
+        for (index, (n, first)) in backwards {
+            warnings.push(format!(
+                "topic {}: time runs backwards {n} times (first at t_valid = {:.3} s): those samples left out",
+                REPLAYED_TOPICS[index].0,
+                first as f64 * 1e-9
+            ));
+        }
+        if let Some(o) = outage {
+            warnings.push(format!(
+                "GNSS outage {}–{} s: {withheld} GPS samples withheld",
+                o.start_s, o.end_s
+            ));
+        }
+        // Stable: within a tick, file order per topic and the canonical topic order.
+        planned.sort_by_key(|&(t_k, index, _)| (t_k, index));
+        // A command is valid from the tick after the one that sends it: the last one does
+        // not lengthen the run.
+        let last_tick_ns = planned
+            .iter()
+            .rev()
+            .find(|p| !matches!(p.2, AnyMessage::MotorCommand(_)))
+            .or(planned.last())
+            .map(|p| p.0)
+            .unwrap_or(0);
+        Self {
+            last_tick_ns,
+            messages: planned,
+            recorded_filters,
+            counts,
+            warnings,
+        }
+    }
+
+    /// Messages of tick `t_k`, given a cursor that walks the plan once.
+    pub fn tick<'a>(&'a self, cursor: &mut usize, t_k: u64) -> &'a [(u64, usize, AnyMessage)] {
+        let start = *cursor;
+        while *cursor < self.messages.len() && self.messages[*cursor].0 <= t_k {
+            *cursor += 1;
+        }
+        &self.messages[start..*cursor]
+    }
+
+    pub fn has(&self, topic: &str) -> bool {
+        REPLAYED_TOPICS
+            .iter()
+            .position(|(t, _)| *t == topic)
+            .is_some_and(|i| self.counts[i] > 0)
+    }
+}

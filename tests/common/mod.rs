@@ -1,0 +1,72 @@
+//! Helpers the process-level tests share: the binary, unique service prefixes, and the
+//! filter outputs of a log in a form two logs can be compared by.
+#![allow(dead_code)] // each test file uses its own subset
+
+use fsvd::recording::McapLog;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+pub fn fsvd() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fsvd"))
+}
+
+/// A service prefix no other test (or run) shares: tests that share one interfere silently.
+pub fn unique(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("fsvd-test-{test}-{}-{nanos}", std::process::id())
+}
+
+/// Runs fsvd with `args`, expects success and exactly one line on stdout: the JSON summary.
+pub fn json_of(args: &[&str]) -> serde_json::Value {
+    let output = fsvd().args(args).output().expect("run fsvd");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "fsvd {args:?} failed: {stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1, "--json must print exactly one line: {stdout}");
+    serde_json::from_str(lines[0]).expect("one JSON object")
+}
+
+/// Every estimate and innovation by (topic, seq), encoded with `t_pub_ns` zeroed.
+pub fn filter_outputs(path: &Path) -> BTreeMap<(String, u64), Vec<u8>> {
+    let log = McapLog::open(path).expect("open log");
+    let mut out = BTreeMap::new();
+    for m in log.messages().expect("read log") {
+        if !(m.topic.starts_with("/estimate/") || m.topic.starts_with("/innovation/")) {
+            continue;
+        }
+        let mut msg = m.message;
+        let seq = msg.seq();
+        msg.set_publication(0, seq);
+        let mut bytes = Vec::new();
+        msg.encode_cdr(&mut bytes);
+        out.insert((m.topic.clone(), seq), bytes);
+    }
+    out
+}
+
+/// Asserts two logs hold the same filter outputs, bit for bit.
+pub fn assert_same_filter_outputs(a: &Path, b: &Path, at_least: usize) {
+    let (a, b) = (filter_outputs(a), filter_outputs(b));
+    assert!(a.len() >= at_least, "{} filter messages", a.len());
+    assert_eq!(a.len(), b.len(), "message counts differ");
+    let differing: Vec<_> = a
+        .iter()
+        .filter(|(k, v)| b.get(*k) != Some(v))
+        .map(|(k, _)| k.clone())
+        .collect();
+    assert!(
+        differing.is_empty(),
+        "{} of {} messages differ, first {:?}",
+        differing.len(),
+        a.len(),
+        differing.first()
+    );
+}

@@ -1,0 +1,271 @@
+//! Replay, inspection and evaluation of logs (`fsvd replay | inspect | eval`): a stepped
+//! replay gives the recorded estimates bit for bit (a fresh launch's, and the committed golden
+//! log's), a GNSS outage withholds exactly its window, a log written by a program outside
+//! fsvd replays and evaluates, and damaged files give errors and partial results, not panics.
+
+mod common;
+
+use common::{assert_same_filter_outputs, fsvd, json_of, unique};
+use fsvd::messages::topics::AnyMessage;
+use fsvd::recording::replay::ReplayPlan;
+use fsvd::recording::McapLog;
+use std::path::{Path, PathBuf};
+
+/// The committed golden log: `fsvd launch --clock stepped --duration 4 --seed 1` (README,
+/// "Replay and the golden log", says how to regenerate it when a change to the estimates is
+/// intended).
+fn golden() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/golden-stepped-4s.mcap")
+}
+
+fn replay_json(log: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let (log, out) = (log.display().to_string(), out.display().to_string());
+    let mut args = vec!["replay", log.as_str(), "--json", "--out", out.as_str()];
+    args.extend_from_slice(extra);
+    json_of(&args)
+}
+
+#[test]
+fn a_stepped_replay_gives_the_launch_logs_estimates_bit_for_bit_and_eval_inspect_agree() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let recorded = dir.path().join("launch/launch.mcap");
+    let (rec, prefix) = (recorded.display().to_string(), unique("replay-src"));
+    let launch = json_of(&[
+        "launch",
+        "--clock",
+        "stepped",
+        "--seed",
+        "2",
+        "--duration",
+        "40",
+        "--prefix",
+        &prefix,
+        "--json",
+        "--out",
+        &rec,
+    ]);
+    let replayed = dir.path().join("replay/replay.mcap");
+    let replay = replay_json(&recorded, &replayed, &[]);
+    // 40 s × 100 Hz × 2 filters of estimates, and their innovations.
+    assert_same_filter_outputs(&recorded, &replayed, 8_000);
+    assert_eq!(replay["sequence_gaps"], 0);
+    assert_eq!(launch["filters"], replay["filters"], "the replay's summary differs");
+    for topic in ["/sensor/imu", "/sensor/gps", "/cmd/motor_voltage", "/truth/state"] {
+        assert_eq!(launch["messages"][topic], replay["messages"][topic], "{topic}");
+    }
+    // `fsvd eval` and `fsvd inspect` give the launch summary's figures from its log.
+    let eval = json_of(&["eval", &rec, "--json"]);
+    for (filter, figures) in launch["filters"].as_object().expect("filters") {
+        for (name, value) in figures.as_object().expect("figures") {
+            assert_eq!(&eval["filters"][filter][name], value, "eval {filter}.{name}");
+        }
+        assert!(eval["filters"][filter]["frac_in_2sigma"].as_f64().expect("frac") > 0.5);
+    }
+    let inspect = json_of(&["inspect", &rec, "--json"]);
+    assert_eq!(inspect["complete"], true);
+    assert_eq!(inspect["sequence_gaps"], launch["sequence_gaps"]);
+    for (topic, n) in launch["messages"].as_object().expect("messages") {
+        assert_eq!(&inspect["topics"][topic]["count"], n, "{topic}");
+    }
+    let imu_rate = inspect["topics"]["/sensor/imu"]["rate_hz"].as_f64().expect("rate");
+    assert!((imu_rate - 100.0).abs() < 0.01, "{imu_rate}");
+    assert_eq!(inspect["metadata"]["seed"], "2");
+}
+
+#[test]
+fn the_golden_log_replays_to_its_recorded_estimates() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let replayed = dir.path().join("golden-replay.mcap");
+    replay_json(&golden(), &replayed, &[]);
+    assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
+}
+
+fn count(log: &Path, topic: &str, keep: impl Fn(&AnyMessage) -> bool) -> usize {
+    let log = McapLog::open(log).expect("open");
+    let messages = log.messages().expect("read");
+    messages.iter().filter(|m| m.topic == topic && keep(&m.message)).count()
+}
+
+#[test]
+fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let replayed = dir.path().join("outage.mcap");
+    let summary = replay_json(&golden(), &replayed, &["--gnss-outage", "1:2"]);
+    let inside = |m: &AnyMessage| (1_000_000_000..=2_000_000_000).contains(&m.t_valid_ns());
+    let all = count(&golden(), "/sensor/gps", |_| true);
+    let withheld = count(&golden(), "/sensor/gps", inside);
+    assert_eq!(withheld, 5, "4 Hz fixes at 1.00, 1.25, 1.50, 1.75, 2.00 s");
+    assert_eq!(summary["messages"]["/sensor/gps"], (all - withheld) as u64);
+    assert_eq!(count(&replayed, "/sensor/gps", inside), 0);
+    // Everything else is replayed whole.
+    assert_eq!(
+        count(&replayed, "/sensor/imu", |_| true),
+        count(&golden(), "/sensor/imu", |_| true)
+    );
+}
+
+/// Writes the golden log's inputs and truth as an outside program would, with the `mcap`
+/// crate directly: no fsvd writer, no metadata record (unless `contract_version` is given),
+/// no chunk compression, log time = the time each message is valid for.
+fn write_outside_log(path: &Path, contract_version: Option<&str>) {
+    let source = std::fs::read(golden()).expect("read golden");
+    let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    let mut writer = mcap::WriteOptions::new()
+        .compression(None)
+        .profile("")
+        .create(file)
+        .expect("writer");
+    let mut channels = std::collections::HashMap::new();
+    for item in mcap::MessageStream::new(&source).expect("stream") {
+        let m = item.expect("message");
+        let topic = m.channel.topic.clone();
+        let wanted = topic.starts_with("/sensor/") || topic.starts_with("/truth/") || topic == "/cmd/motor_voltage";
+        if !wanted {
+            continue;
+        }
+        let id = match channels.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let schema = m.channel.schema.as_ref().expect("schema");
+                let schema_id = writer
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .expect("schema");
+                let id = writer
+                    .add_channel(schema_id, &topic, "cdr", &Default::default())
+                    .expect("channel");
+                channels.insert(topic.clone(), id);
+                id
+            }
+        };
+        // CDR: 4-byte encapsulation header, then t_valid_ns first (the contract's layout).
+        let t_valid = u64::from_le_bytes(m.data[4..12].try_into().expect("t_valid"));
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: t_valid,
+            publish_time: t_valid,
+        };
+        writer.write_to_known_channel(&header, &m.data).expect("write");
+    }
+    if let Some(v) = contract_version {
+        let metadata = mcap::records::Metadata {
+            name: "fsvd.run".to_string(),
+            metadata: [("contract_version".to_string(), v.to_string())].into_iter().collect(),
+        };
+        writer.write_metadata(&metadata).expect("metadata");
+    }
+    writer.finish().expect("finish");
+}
+
+#[test]
+fn a_log_written_outside_fsvd_replays_and_evaluates() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let outside = dir.path().join("outside.mcap");
+    write_outside_log(&outside, None);
+    let replayed = dir.path().join("outside-replay.mcap");
+    let summary = replay_json(&outside, &replayed, &["--filters", "fsvd,ins"]);
+    assert_eq!(summary["sequence_gaps"], 0);
+    // The same samples, at their valid times: the filters see the same inputs by the same
+    // tick, so they give the golden run's estimates.
+    assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
+    let eval = json_of(&["eval", &replayed.display().to_string(), "--json"]);
+    for filter in ["fsvd", "ins"] {
+        let p = eval["filters"][filter]["pos_err_mean_m"].as_f64().expect("figure");
+        assert!(p.is_finite() && p < 5.0, "{filter}: {p}");
+    }
+}
+
+#[test]
+fn a_log_of_another_contract_version_is_refused_in_one_line() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("v99.mcap");
+    write_outside_log(&path, Some("99"));
+    let output = fsvd()
+        .args(["replay", &path.display().to_string(), "--out"])
+        .arg(dir.path().join("never.mcap"))
+        .output()
+        .expect("run");
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("contract version 99"), "{stderr}");
+}
+
+#[test]
+fn a_truncated_log_is_inspected_to_its_damage_and_replayed_up_to_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = std::fs::read(golden()).expect("read");
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &data[..data.len() * 6 / 10]).expect("write");
+    let inspect = json_of(&["inspect", &cut.display().to_string(), "--json"]);
+    assert_eq!(inspect["complete"], false);
+    assert!(
+        inspect["damage"].as_str().expect("damage").contains("damaged"),
+        "{inspect}"
+    );
+    let readable = inspect["messages"].as_u64().expect("count");
+    assert!(readable > 1000, "{readable}");
+    let replayed = dir.path().join("cut-replay.mcap");
+    let summary = replay_json(&cut, &replayed, &[]);
+    let estimates = summary["messages"]["/estimate/fsvd"].as_u64().expect("estimates");
+    assert!(
+        (50..400).contains(&estimates),
+        "{estimates} estimates from the readable part"
+    );
+}
+
+/// Deterministic pseudo-random offsets (a 64-bit LCG): the same damage on every run.
+fn offsets(n: usize, len: usize, seed: u64) -> Vec<usize> {
+    let mut x = seed;
+    (0..n)
+        .map(|_| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 33) as usize % len
+        })
+        .collect()
+}
+
+#[test]
+fn damaged_logs_give_errors_or_partial_reads_never_panics() {
+    let data = std::fs::read(golden()).expect("read");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("damaged.mcap");
+    let mut cases: Vec<(String, Vec<u8>)> = Vec::new();
+    for cut in offsets(40, data.len(), 1) {
+        cases.push((format!("cut at {cut}"), data[..cut].to_vec()));
+    }
+    for at in offsets(60, data.len(), 2) {
+        let mut d = data.clone();
+        d[at] ^= 0x5a;
+        cases.push((format!("byte {at} flipped"), d));
+    }
+    cases.push(("empty".to_string(), Vec::new()));
+    cases.push((
+        "not an MCAP file".to_string(),
+        b"this is not an mcap file at all".to_vec(),
+    ));
+    let mut panicked = Vec::new();
+    let mut damaged = 0;
+    for (what, bytes) in &cases {
+        std::fs::write(&path, bytes).expect("write");
+        let outcome = std::panic::catch_unwind(|| {
+            let log = McapLog::open(&path).expect("open");
+            let _ = log.run_metadata();
+            let (_, damage) = log.messages_until_damage();
+            let _ = ReplayPlan::from_log(&log, None);
+            damage.is_some()
+        });
+        match outcome {
+            Ok(true) => damaged += 1,
+            Ok(false) => {}
+            Err(_) => panicked.push(what.clone()),
+        }
+    }
+    assert!(panicked.is_empty(), "readers panicked on: {panicked:?}");
+    // Every cut and the two non-files are damage the readers must notice.
+    assert!(
+        damaged >= 42,
+        "only {damaged} of {} damaged files reported",
+        cases.len()
+    );
+}
