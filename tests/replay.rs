@@ -106,7 +106,8 @@ fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
 
 /// Writes the golden log's inputs and truth as an outside program would, with the `mcap`
 /// crate directly: no fsvd writer, no metadata record (unless `contract_version` is given),
-/// no chunk compression, log time = the time each message is valid for.
+/// no chunk compression, log time = the time each message is valid for, and a topic of its
+/// own whose schema the contract does not know.
 fn write_outside_log(path: &Path, contract_version: Option<&str>) {
     let source = std::fs::read(golden()).expect("read golden");
     let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
@@ -147,6 +148,24 @@ fn write_outside_log(path: &Path, contract_version: Option<&str>) {
         };
         writer.write_to_known_channel(&header, &m.data).expect("write");
     }
+    // Another program's topic in the same file: a schema the contract does not have.
+    let camera_schema = writer
+        .add_schema("vendor_msgs/CameraFrame", "ros2msg", b"uint8[] pixels")
+        .expect("schema");
+    let camera = writer
+        .add_channel(camera_schema, "/camera/front", "cdr", &Default::default())
+        .expect("channel");
+    for k in 0..10u64 {
+        let header = mcap::records::MessageHeader {
+            channel_id: camera,
+            sequence: k as u32,
+            log_time: k * 100_000_000,
+            publish_time: k * 100_000_000,
+        };
+        writer
+            .write_to_known_channel(&header, &[0, 1, 0, 0, 7, 7, 7])
+            .expect("write");
+    }
     if let Some(v) = contract_version {
         let metadata = mcap::records::Metadata {
             name: "fsvd.run".to_string(),
@@ -168,6 +187,9 @@ fn a_log_written_outside_fsvd_replays_and_evaluates() {
     // The same samples, at their valid times: the filters see the same inputs by the same
     // tick, so they give the golden run's estimates.
     assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
+    let inspect = json_of(&["inspect", &outside.display().to_string(), "--json"]);
+    assert_eq!(inspect["foreign_topics"]["/camera/front"]["count"], 10, "{inspect}");
+    assert_eq!(inspect["complete"], true);
     let eval = json_of(&["eval", &replayed.display().to_string(), "--json"]);
     for filter in ["fsvd", "ins"] {
         let p = eval["filters"][filter]["pos_err_mean_m"].as_f64().expect("figure");
@@ -268,4 +290,25 @@ fn damaged_logs_give_errors_or_partial_reads_never_panics() {
         "only {damaged} of {} damaged files reported",
         cases.len()
     );
+}
+
+#[test]
+fn a_scaled_replay_keeps_the_recorded_timing_and_gives_the_same_estimates() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let replayed = dir.path().join("scaled.mcap");
+    let started = std::time::Instant::now();
+    let summary = replay_json(&golden(), &replayed, &["--clock", "scaled", "--speed", "2"]);
+    let wall = started.elapsed().as_secs_f64();
+    // 4 s of log at 2×: the ticks are held to their deadlines, never run ahead of them.
+    assert!(wall >= 2.0, "{wall} s");
+    eprintln!("4 s log at 2×: {wall:.2} s wall");
+    assert_eq!(summary["clock"], "scaled");
+    assert_eq!(summary["sequence_gaps"], 0);
+    let replayer = &summary["health"]["replay"];
+    assert!(replayer["wake_late_max_us"].as_f64().is_some(), "{summary}");
+    assert_eq!(replayer["drops"], 0);
+    // Nothing lost, nothing late: the same estimates as the stepped run that recorded them.
+    assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
+    let inspect = json_of(&["inspect", &replayed.display().to_string(), "--json"]);
+    assert_eq!(inspect["metadata"]["clock_mode"], "scaled");
 }

@@ -38,8 +38,9 @@ pub struct BusLimits {
     pub max_publishers: usize,
     pub max_subscribers: usize,
     pub max_nodes: usize,
-    /// Samples a subscriber buffers before the oldest is dropped: one tick of the fastest
-    /// topic (500 Hz truth: 5 per tick) with room to spare.
+    /// Samples a subscriber buffers before the oldest is dropped. A replay on the scaled
+    /// clock at 10× delivers ten ticks of traffic in 10 ms (an FSVD's innovations: ~90), and a
+    /// recorder on a loaded two-core machine may be descheduled for tens of ms.
     pub subscriber_buffer: usize,
     /// Notifiers and listeners per event service.
     pub max_notifiers: usize,
@@ -53,7 +54,7 @@ impl Default for BusLimits {
             max_publishers: 16,
             max_subscribers: 16,
             max_nodes: 32,
-            subscriber_buffer: 64,
+            subscriber_buffer: 256,
             max_notifiers: 16,
             max_listeners: 16,
         }

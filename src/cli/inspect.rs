@@ -53,7 +53,9 @@ struct HealthSummary {
 pub fn run(args: InspectArgs) -> Result<()> {
     let log = McapLog::open(&args.file)?;
     let metadata = log.run_metadata().ok().flatten();
-    let (messages, damage) = log.messages_until_damage();
+    let contents = log.read();
+    let (messages, damage) = (contents.messages, contents.damage);
+    let summary_count = log.summary_message_count();
     let traffic = Traffic::of(&messages);
     let first = messages.iter().map(|m| m.log_time_ns).min().unwrap_or(0);
     let last = messages.iter().map(|m| m.log_time_ns).max().unwrap_or(0);
@@ -178,6 +180,9 @@ pub fn run(args: InspectArgs) -> Result<()> {
             "command_line": meta("command_line"),
             "config_bytes": meta("config").map(|c| c.len()),
         },
+        // A finished file's summary section counts every message it holds, foreign ones too.
+        "summary_section": summary_count.map(|n| json!({ "message_count": n })),
+        "foreign_topics": contents.foreign.iter().map(|(t, (schema, n))| (t.clone(), json!({ "schema": schema, "count": n }))).collect::<serde_json::Map<_, _>>(),
         "sequence_gaps": traffic.total_gaps(),
         "topics": topics,
         "health": health_json,
@@ -227,6 +232,19 @@ fn print_human(s: &serde_json::Value) {
     );
     if let Some(c) = m["command_line"].as_str() {
         println!("  made by: {c}");
+    }
+    match s["summary_section"]["message_count"].as_u64() {
+        Some(n) => println!("  summary section: {n} messages"),
+        None => println!("  no summary section (the writer did not finish the file)"),
+    }
+    if let Some(f) = s["foreign_topics"].as_object().filter(|f| !f.is_empty()) {
+        for (t, v) in f {
+            println!(
+                "  foreign topic {t}: {} messages of `{}` (outside the contract, skipped)",
+                v["count"],
+                str_of(&v["schema"])
+            );
+        }
     }
     println!("  {} sequence gaps", s["sequence_gaps"]);
     println!(

@@ -10,7 +10,7 @@ use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
 use fsvd::eval::log::{errors_against_truth, Traffic};
 use fsvd::filters::AidingSet;
-use fsvd::messages::topics;
+use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::Clock;
 use fsvd::recording::McapLog;
 use fsvd::runtime::{install_stop_handlers, stop_requested, Roster};
@@ -46,10 +46,7 @@ pub fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos())
         .unwrap_or(0);
-    let clock = match args.clock {
-        ClockMode::Stepped => "stepped",
-        ClockMode::Wall => "wall",
-    };
+    let clock = args.clock.name();
     format!(
         "{scenario}-s{seed}-{clock}-{}-{}",
         std::process::id(),
@@ -72,7 +69,9 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
         "--aiding".to_string(),
         run.aiding.name().to_string(),
         "--clock".to_string(),
-        "stepped".to_string(),
+        run.clock.name().to_string(),
+        "--speed".to_string(),
+        run.speed.to_string(),
         "--inputs".to_string(),
         match run.inputs {
             Inputs::Sim => "sim",
@@ -118,7 +117,8 @@ pub fn run(args: LaunchArgs) -> Result<()> {
     let cfg = args.run.config()?;
     anyhow::ensure!(
         args.run.clock == ClockMode::Stepped,
-        "--clock wall is not available yet: the wall-clock loop is the real-time issue's work"
+        "--clock {} is not available for a simulated run yet: the wall-clock loop is the real-time issue's work (fsvd replay runs scaled)",
+        args.run.clock.name()
     );
     // An unknown filter is refused here, in one line, rather than by a child mid-start.
     let ctx = fsvd::sim::offline::filter_context(&cfg, args.run.aiding);
@@ -177,6 +177,7 @@ pub fn run(args: LaunchArgs) -> Result<()> {
     );
     summarise(&Summary {
         header,
+        clock: ClockMode::Stepped,
         json: args.json,
         cfg: &cfg,
         aiding: args.run.aiding,
@@ -286,6 +287,7 @@ pub fn run_roster(
 /// What a run's summary is made of.
 pub struct Summary<'a> {
     pub header: String,
+    pub clock: ClockMode,
     pub json: bool,
     pub cfg: &'a RunConfig,
     pub aiding: AidingSet,
@@ -305,11 +307,39 @@ pub fn summarise(s: &Summary) -> Result<()> {
     let figures = window_figures(s.cfg, s.aiding, s.filters, result);
     let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     let gaps: u64 = traffic.sequence_gaps.values().sum();
+    // Per process, from its health reports: final losses and, on the scaled clock, the
+    // lateness of its ticks (median of the per-second medians, worst p99, worst).
+    let mut reports: BTreeMap<String, Vec<fsvd::messages::Health>> = BTreeMap::new();
+    for m in &messages {
+        if let AnyMessage::Health(h) = m.message {
+            reports
+                .entry(m.topic.trim_start_matches("/health/").to_string())
+                .or_default()
+                .push(h);
+        }
+    }
+    let mut health = serde_json::Map::new();
+    for (process, r) in &reports {
+        let Some(last) = r.last() else { continue };
+        let us = |f: fn(&fsvd::messages::Health) -> u64| r.iter().map(|h| f(h) as f64 * 1e-3).collect::<Vec<_>>();
+        let worst = |v: Vec<f64>| v.into_iter().fold(0.0, f64::max);
+        health.insert(
+            process.clone(),
+            serde_json::json!({
+                "ticks": last.ticks,
+                "drops": last.drops,
+                "skipped_ticks": last.skipped_ticks,
+                "wake_late_p50_us": fsvd::eval::stats::median(&us(|h| h.wake_late_p50_ns)),
+                "wake_late_p99_us": worst(us(|h| h.wake_late_p99_ns)),
+                "wake_late_max_us": worst(us(|h| h.wake_late_max_ns)),
+            }),
+        );
+    }
     if s.json {
         let summary = serde_json::json!({
             "scenario": s.cfg.scenario.name,
             "seed": s.cfg.scenario.seed,
-            "clock": "stepped",
+            "clock": s.clock.name(),
             "duration_s": s.cfg.scenario.duration_s,
             "wall_s": s.wall_s,
             "out": s.out.display().to_string(),
@@ -317,6 +347,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "processes": pids,
             "messages": traffic.counts,
             "sequence_gaps": gaps,
+            "health": health,
             "filters": figures,
         });
         println!("{summary}");
@@ -333,6 +364,16 @@ pub fn summarise(s: &Summary) -> Result<()> {
         s.out.display()
     );
     print_filter_lines(s.cfg, &figures);
+    if s.clock == ClockMode::Scaled {
+        if let Some(h) = health.get(fsvd::runtime::REPLAYER) {
+            eprintln!(
+                "  scaled clock: ticks published late by median {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+                h["wake_late_p50_us"].as_f64().unwrap_or(f64::NAN),
+                h["wake_late_p99_us"].as_f64().unwrap_or(f64::NAN),
+                h["wake_late_max_us"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
     for (topic, n) in &traffic.counts {
         eprintln!("  {topic:<24} {n:>7}");
     }

@@ -19,9 +19,13 @@ use std::time::Instant;
 pub struct ReplayArgs {
     /// The recorded log.
     pub file: PathBuf,
-    /// Clock of the replay: stepped (deterministic, as fast as the machine allows).
+    /// Clock of the replay: stepped (deterministic, as fast as the machine allows) or scaled
+    /// (the recorded timing at `--speed` times real time).
     #[arg(long, value_enum, default_value = "stepped")]
     pub clock: ClockMode,
+    /// Speed of the scaled clock: run seconds per wall second.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
     /// Filters to run (default: those the log holds estimates of).
     #[arg(long, value_delimiter = ',')]
     pub filters: Option<Vec<String>>,
@@ -80,9 +84,13 @@ pub fn recorded_flag<'a>(command_line: &'a str, flag: &str) -> Option<&'a str> {
 
 pub fn run(args: ReplayArgs) -> Result<()> {
     anyhow::ensure!(
-        args.clock == ClockMode::Stepped,
-        "--clock {:?} is not available yet: replay runs on the stepped clock; the scaled clock is the real-time issue's work",
-        args.clock
+        args.clock != ClockMode::Wall,
+        "--clock wall is not a replay's clock: use stepped (deterministic) or scaled --speed X"
+    );
+    anyhow::ensure!(
+        args.speed.is_finite() && args.speed > 0.0,
+        "--speed must be a positive number (got {})",
+        args.speed
     );
     let log = McapLog::open(&args.file)?;
     let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
@@ -121,7 +129,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         duration: None,
         filters: filters.clone(),
         aiding,
-        clock: ClockMode::Stepped,
+        clock: args.clock,
+        speed: args.speed,
         inputs: Inputs::Replay,
         ack_timeout: args.ack_timeout,
     };
@@ -172,7 +181,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         &RunProgress {
             who: "fsvd replay",
             ticks: cfg.scenario.ticks(),
-            label: format!("replay of {}", args.file.display()),
+            label: format!("replay of {} ({})", args.file.display(), args.clock.name()),
             hidden: args.json,
             out: &out,
             log_dir: &log_dir,
@@ -180,10 +189,15 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     )?;
     let wall_s = started.elapsed().as_secs_f64();
     summarise(&Summary {
+        clock: args.clock,
         header: format!(
-            "fsvd replay: {} — {:.0} s stepped",
+            "fsvd replay: {} — {:.0} s {}",
             args.file.display(),
-            cfg.scenario.duration_s
+            cfg.scenario.duration_s,
+            match args.clock {
+                ClockMode::Scaled => format!("on the scaled clock at {}×", args.speed),
+                other => other.name().to_string(),
+            }
         ),
         json: args.json,
         cfg: &cfg,

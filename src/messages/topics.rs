@@ -153,6 +153,12 @@ impl AnyMessage {
     }
 
     /// Decodes a CDR payload by its `ros2msg` schema name.
+    /// Whether `schema_name` is one of the contract's types: decoding nothing as it fails
+    /// on the payload, not on the name.
+    pub fn knows_schema(schema_name: &str) -> bool {
+        !matches!(Self::decode(schema_name, &[]), Err(DecodeError::UnknownSchema(_)))
+    }
+
     pub fn decode(schema_name: &str, data: &[u8]) -> Result<Self, DecodeError> {
         macro_rules! by_schema {
             ($($t:ident),+) => {

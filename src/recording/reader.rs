@@ -43,6 +43,16 @@ pub struct LoggedMessage {
     pub message: AnyMessage,
 }
 
+/// What reading a log gave.
+#[derive(Debug, Default)]
+pub struct LogContents {
+    pub messages: Vec<LoggedMessage>,
+    /// What stopped the reading before the end, if anything.
+    pub damage: Option<ReadError>,
+    /// Topic → (schema, messages) of schemas outside the contract.
+    pub foreign: BTreeMap<String, (String, u64)>,
+}
+
 /// A whole log file in memory.
 pub struct McapLog {
     path: PathBuf,
@@ -83,12 +93,31 @@ impl McapLog {
     /// recorder killed mid-run leaves a file whose last chunk is cut, and what came before it
     /// is still worth replaying and inspecting.
     pub fn messages_until_damage(&self) -> (Vec<LoggedMessage>, Option<ReadError>) {
-        let mut out = Vec::new();
-        let error = self.read_into(&mut out).err();
-        (out, error)
+        let contents = self.read();
+        (contents.messages, contents.damage)
     }
 
-    fn read_into(&self, out: &mut Vec<LoggedMessage>) -> Result<(), ReadError> {
+    /// The whole readable content: the contract's messages up to any damage, and the topics
+    /// of schemas outside the contract (another program's, in a shared log), which are
+    /// counted and skipped rather than taken for damage.
+    pub fn read(&self) -> LogContents {
+        let mut contents = LogContents::default();
+        contents.damage = self.read_into(&mut contents.messages, &mut contents.foreign).err();
+        contents
+    }
+
+    /// The message count of the file's summary section, when it has one (a file whose writer
+    /// did not finish has none).
+    pub fn summary_message_count(&self) -> Option<u64> {
+        let summary = mcap::Summary::read(&self.data).ok()??;
+        summary.stats.map(|s| s.message_count)
+    }
+
+    fn read_into(
+        &self,
+        out: &mut Vec<LoggedMessage>,
+        foreign: &mut BTreeMap<String, (String, u64)>,
+    ) -> Result<(), ReadError> {
         let stream = mcap::MessageStream::new(&self.data).map_err(|source| ReadError::Damaged {
             path: self.path.clone(),
             index: 0,
@@ -108,6 +137,13 @@ impl McapLog {
                 });
             }
             let schema_name = m.channel.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
+            if !AnyMessage::knows_schema(schema_name) {
+                foreign
+                    .entry(m.channel.topic.clone())
+                    .or_insert((schema_name.to_string(), 0))
+                    .1 += 1;
+                continue;
+            }
             let message = AnyMessage::decode(schema_name, &m.data).map_err(|source| ReadError::Decode {
                 path: self.path.clone(),
                 index,

@@ -83,8 +83,14 @@ impl ReplayPlan {
                 });
             }
         }
-        let (messages, damage) = log.messages_until_damage();
+        let contents = log.read();
+        let (messages, damage) = (contents.messages, contents.damage);
         let mut plan = Self::from_messages(&messages, outage);
+        for (topic, (schema, n)) in &contents.foreign {
+            plan.warnings.push(format!(
+                "topic {topic} carries `{schema}` ({n} messages), a schema outside the contract: not replayed"
+            ));
+        }
         if let Some(e) = damage {
             // Everything before the damage is whole: replay it, and say where it ends.
             plan.warnings.push(format!(

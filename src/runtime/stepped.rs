@@ -103,6 +103,26 @@ impl Stepped {
         self.send(ACK_READY, 0)
     }
 
+    /// Repeats the announcement when it is due: a participant that waits on something else
+    /// than acks until time starts (the scaled clock's `/clock`) calls this while it waits.
+    pub fn announce_if_due(&mut self) -> Result<(), SteppedError> {
+        if self.announced && self.last_announcement.elapsed() >= ANNOUNCE_EVERY {
+            self.send(ACK_READY, 0)?;
+            self.last_announcement = Instant::now();
+        }
+        Ok(())
+    }
+
+    /// This participant's limit while the others connect.
+    pub fn connect_timeout(&self) -> Duration {
+        self.connect_timeout
+    }
+
+    /// This participant's limit per wait once time runs.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
     /// Publishes the watermark t_k: everything valid up to t_k is handled and published.
     pub fn ack(&mut self, t_k: u64) -> Result<(), SteppedError> {
         self.send(t_k, t_k)
@@ -153,9 +173,8 @@ impl Stepped {
             // Wakes on any participant's ack; the slice bounds how late a stop is noticed.
             // Every ack wakes every participant: repeat at a fixed pace, not on each wake-up,
             // or the repeats feed each other.
-            if connecting && self.announced && self.last_announcement.elapsed() >= ANNOUNCE_EVERY {
-                self.send(ACK_READY, 0)?;
-                self.last_announcement = Instant::now();
+            if connecting {
+                self.announce_if_due()?;
             }
             let slice = (timeout - elapsed).min(Duration::from_millis(100));
             if let Err(e) = self.acks_in.wait(slice) {

@@ -1,7 +1,7 @@
 //! `fsvd estimate --filter NAME`: the estimator daemon — any filter of the library, fed by the
 //! sensors and the motor commands, fusing in canonical order through the shared scheduler.
 
-use super::{no_loss, ticks, Node, NodeArgs};
+use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::AnySubscriber;
@@ -43,17 +43,29 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     ];
     let mut estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;
     let mut innovation_out = node.bus.publisher::<Innovation>(&topics::innovation(&args.filter))?;
+    // Subscribed before the announcement, so the first tick reaches it.
+    let mut clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     node.clock.ready()?;
     let mut received = Vec::new();
-    for t_k in ticks(&cfg) {
-        // The sensors' samples for t_k, and the command the controller stamped for t_k a tick ago.
-        node.clock.wait_done(&sensors, t_k)?;
-        if t_k > 0 {
-            node.clock.wait_done(&[control], t_k - TICK_NS)?;
+    let mut lost_before = vec![0; inputs.len()];
+    let last_tick = cfg.scenario.ticks() * TICK_NS;
+    let mut t_k = 0;
+    loop {
+        match node.mode {
+            // The sensors' samples for t_k, and the command the controller stamped for t_k a
+            // tick ago (a replayer's watermark covers both).
+            ClockMode::Stepped => {
+                node.clock.wait_done(&sensors, t_k)?;
+                if t_k > 0 {
+                    node.clock.wait_done(&[control], t_k - TICK_NS)?;
+                }
+            }
+            // The replayer publishes a tick's samples before the tick itself.
+            _ => t_k = node.next_clock(&mut clock_in)?.t_valid_ns,
         }
-        for input in inputs.iter_mut() {
+        for (input, before) in inputs.iter_mut().zip(lost_before.iter_mut()) {
             input.drain(&mut received)?;
-            no_loss(&format!("{name}: {}", input.topic()), input.lost())?;
+            node.losses(&format!("{name}: {}", input.topic()), input.lost(), before)?;
         }
         for msg in received.drain(..) {
             estimator.offer(msg);
@@ -67,6 +79,9 @@ pub fn run(args: EstimateArgs) -> Result<()> {
             Ok(())
         })?;
         node.tick_done(t_k)?;
+        if t_k >= last_tick {
+            return Ok(());
+        }
+        t_k += TICK_NS;
     }
-    Ok(())
 }

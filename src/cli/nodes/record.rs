@@ -3,14 +3,19 @@
 //! nothing is lost; zstd chunks are closed at least every second of run time, so a kill of any
 //! process, this one included, leaves the file readable to its last chunk.
 
-use super::{no_loss, ticks, Node, NodeArgs};
+use super::{no_loss, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::AnySubscriber;
+use fsvd::config::RunConfig;
 use fsvd::messages::topics;
+use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::*;
 use fsvd::recording::{McapLogWriter, RunMetadata, GIT_REVISION};
+use fsvd::runtime::stepped::SteppedError;
+use fsvd::runtime::stop_requested;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 #[derive(Args, Debug, Clone)]
 pub struct RecordArgs {
@@ -53,33 +58,103 @@ pub fn run(args: RecordArgs) -> Result<()> {
         seed: cfg.scenario.seed,
         scenario: cfg.scenario.name.clone(),
         config_toml: cfg.to_toml(),
-        clock_mode: "stepped".to_string(),
+        clock_mode: args.node.run.clock.name().to_string(),
         git_revision: GIT_REVISION.to_string(),
         contract_version: CONTRACT_VERSION,
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
     };
     let mut writer = McapLogWriter::create(&args.out, &metadata)?;
     node.clock.ready()?;
-    let others = node.clock.others();
-    let mut received = Vec::new();
-    let result = (|| -> Result<()> {
-        for t_k in ticks(&cfg) {
-            node.clock.wait_done(&others, t_k)?;
-            for input in inputs.iter_mut() {
-                input.drain(&mut received)?;
-                no_loss(&format!("record: {}", input.topic()), input.lost())?;
-                for msg in received.drain(..) {
-                    // In stepped mode the recorder receives tick k's traffic at t_k.
-                    writer.write(input.topic(), &msg, t_k)?;
-                }
-            }
-            node.tick_done(t_k)?;
-        }
-        Ok(())
-    })();
+    let result = match node.mode {
+        ClockMode::Stepped => record_stepped(&mut node, &cfg, &mut inputs, &mut writer),
+        _ => record_scaled(&mut node, &cfg, &mut inputs, &mut writer),
+    };
     // Close the file whatever ended the run: a stop or an abort still leaves a whole file.
     let messages = writer.messages_written();
     let path = writer.finish()?;
     tracing::info!(messages, path = %path.display(), "recording closed");
     result
+}
+
+type Inputs = Vec<Box<dyn AnySubscriber>>;
+
+fn record_stepped(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer: &mut McapLogWriter) -> Result<()> {
+    let others = node.clock.others();
+    let mut received = Vec::new();
+    for t_k in ticks(cfg) {
+        node.clock.wait_done(&others, t_k)?;
+        for input in inputs.iter_mut() {
+            input.drain(&mut received)?;
+            no_loss(&format!("record: {}", input.topic()), input.lost())?;
+            for msg in received.drain(..) {
+                // In stepped mode the recorder receives tick k's traffic at t_k.
+                writer.write(input.topic(), &msg, t_k)?;
+            }
+        }
+        node.tick_done(t_k)?;
+    }
+    Ok(())
+}
+
+/// How long the recorder keeps draining after the last tick for the estimators' last outputs.
+const FINAL_DRAIN: Duration = Duration::from_millis(500);
+
+/// On the scaled clock the recorder drains every topic every millisecond and stamps each
+/// message with the latest tick it has seen on `/clock` (the run time it arrived by).
+fn record_scaled(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer: &mut McapLogWriter) -> Result<()> {
+    let last_tick = cfg.scenario.ticks() * fsvd::sim::TICK_NS;
+    let mut lost_before = vec![0; inputs.len()];
+    let mut received = Vec::new();
+    let mut round: Vec<(usize, AnyMessage)> = Vec::new();
+    let mut latest_tick: Option<u64> = None;
+    let mut quiet_since = Instant::now();
+    let mut ended: Option<Instant> = None;
+    loop {
+        for (i, input) in inputs.iter_mut().enumerate() {
+            input.drain(&mut received)?;
+            round.extend(received.drain(..).map(|m| (i, m)));
+        }
+        for (input, before) in inputs.iter().zip(lost_before.iter_mut()) {
+            node.losses(&format!("record: {}", input.topic()), input.lost(), before)?;
+        }
+        let previous = latest_tick;
+        for (_, m) in &round {
+            if let AnyMessage::Clock(c) = m {
+                latest_tick = Some(latest_tick.unwrap_or(0).max(c.t_valid_ns));
+            }
+        }
+        for (i, m) in round.drain(..) {
+            writer.write(inputs[i].topic(), &m, latest_tick.unwrap_or(0))?;
+            quiet_since = Instant::now();
+        }
+        if let Some(t) = latest_tick.filter(|t| Some(*t) != previous) {
+            node.tick_done(t)?;
+            if t >= last_tick && ended.is_none() {
+                ended = Some(Instant::now());
+            }
+        }
+        if ended.is_some_and(|e| e.elapsed() >= FINAL_DRAIN) && quiet_since.elapsed() >= FINAL_DRAIN / 5 {
+            return Ok(());
+        }
+        if stop_requested() {
+            return Err(SteppedError::Stopped.into());
+        }
+        match latest_tick {
+            None => {
+                node.clock.announce_if_due()?;
+                anyhow::ensure!(
+                    quiet_since.elapsed() < node.clock.connect_timeout(),
+                    "record: no /clock within {:.0} s: the replayer never started",
+                    node.clock.connect_timeout().as_secs_f64()
+                );
+            }
+            Some(_) if ended.is_none() => anyhow::ensure!(
+                quiet_since.elapsed() < node.clock.timeout(),
+                "record: no traffic for {:.0} s: the replayer stopped or died",
+                node.clock.timeout().as_secs_f64()
+            ),
+            _ => {}
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }

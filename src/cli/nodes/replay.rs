@@ -2,7 +2,7 @@
 //! clock, publishing each tick the recorded inputs (and truth, for evaluation) that the plan
 //! assigns to it, in place of the truth simulator, the sensor emulators and the controller.
 
-use super::{stepped_clock, ticks, Node, NodeArgs};
+use super::{clock_sample, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::AnyPublisher;
@@ -13,6 +13,7 @@ use fsvd::recording::McapLog;
 use fsvd::runtime::REPLAYER;
 use fsvd::sim::TICK_NS;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 #[derive(Args, Debug, Clone)]
 pub struct PlayArgs {
@@ -61,21 +62,65 @@ pub fn run(args: PlayArgs) -> Result<()> {
         last_tick_s = plan.last_tick_ns as f64 * 1e-9,
         "every participant connected; replay starts"
     );
+    let (mode, speed) = (node.mode, args.node.run.speed);
     let mut cursor = 0;
     let mut last_t = 0;
+    let started = Instant::now();
     for t_k in ticks(&cfg) {
-        if t_k > 0 {
+        match mode {
             // As the truth simulator does: tick k starts when everyone is done with t_{k−1}.
-            node.clock.wait_done(&others, t_k - TICK_NS)?;
+            ClockMode::Stepped if t_k > 0 => node.clock.wait_done(&others, t_k - TICK_NS)?,
+            // Each tick at its own absolute deadline, so lateness never accumulates.
+            ClockMode::Scaled => {
+                let deadline = started + Duration::from_secs_f64(t_k as f64 * 1e-9 / speed);
+                let woke = sleep_until(deadline)?;
+                node.wake_late_ns
+                    .push(woke.saturating_duration_since(deadline).as_nanos() as u64);
+            }
+            _ => {}
         }
         for &(_, index, msg) in plan.tick(&mut cursor, t_k) {
             publishers[index].send(msg, t_k)?;
         }
-        clock_out.send(stepped_clock(t_k), t_k)?;
+        clock_out.send(clock_sample(t_k, mode, speed), t_k)?;
         node.tick_done(t_k)?;
         last_t = t_k;
     }
-    node.clock.wait_done(&others, last_t)?;
+    if mode == ClockMode::Stepped {
+        node.clock.wait_done(&others, last_t)?;
+    }
+    if let Some(summary) = lateness_summary(&node.wake_late_ns) {
+        tracing::info!("scaled clock at {speed}×: {summary}");
+    }
     tracing::info!(ticks = node.ticks, "replay complete");
     Ok(())
+}
+
+/// Sleeps until `deadline` (monotonic), waking early only for a stop; returns the wake time.
+fn sleep_until(deadline: Instant) -> Result<Instant> {
+    loop {
+        let now = Instant::now();
+        if now >= deadline {
+            return Ok(now);
+        }
+        if fsvd::runtime::stop_requested() {
+            return Err(fsvd::runtime::stepped::SteppedError::Stopped.into());
+        }
+        // Short slices: a stop is noticed within 50 ms.
+        std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
+    }
+}
+
+/// Median, p99 and max of the publication lateness, for the log.
+fn lateness_summary(late_ns: &[u64]) -> Option<String> {
+    let v: Vec<f64> = late_ns.iter().map(|&n| n as f64 * 1e-3).collect();
+    let p = |q| fsvd::eval::stats::percentile(&v, q);
+    (!v.is_empty()).then(|| {
+        format!(
+            "ticks published late by median {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+            p(50.0),
+            p(99.0),
+            v.iter().copied().fold(0.0, f64::max)
+        )
+    })
 }

@@ -1,6 +1,6 @@
 //! `fsvd truth`: the truth simulator at 500 Hz and the coordinator of the stepped clock.
 
-use super::{no_loss, stepped_clock, ticks, Node, NodeArgs};
+use super::{clock_sample, no_loss, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{CLOCK, MOTOR_COMMAND, TRUTH_STATE};
 use fsvd::messages::{Clock, MotorCommand, TruthState};
@@ -48,7 +48,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
                 truth_out.send(sample, t_k)?;
             }
         }
-        clock_out.send(stepped_clock(t_k), t_k)?;
+        clock_out.send(clock_sample(t_k, ClockMode::Stepped, 1.0), t_k)?;
         node.tick_done(t_k)?;
         last_t = t_k;
     }
