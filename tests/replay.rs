@@ -106,8 +106,8 @@ fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
 
 /// Writes the golden log's inputs and truth as an outside program would, with the `mcap`
 /// crate directly: no fsvd writer, no metadata record (unless `contract_version` is given),
-/// no chunk compression, log time = the time each message is valid for, and a topic of its
-/// own whose schema the contract does not know.
+/// no chunk compression, log time = the time each message is valid for, a topic of its own
+/// whose schema the contract does not know, and one of a newer definition of a contract type.
 fn write_outside_log(path: &Path, contract_version: Option<&str>) {
     let source = std::fs::read(golden()).expect("read golden");
     let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
@@ -166,6 +166,24 @@ fn write_outside_log(path: &Path, contract_version: Option<&str>) {
             .write_to_known_channel(&header, &[0, 1, 0, 0, 7, 7, 7])
             .expect("write");
     }
+    // A contract type's name with a definition that has a field this version does not know.
+    let newer_schema = writer
+        .add_schema("fsvd_msgs/Baro", "ros2msg", b"uint64 t_valid_ns\nfloat64 humidity")
+        .expect("schema");
+    let newer = writer
+        .add_channel(newer_schema, "/sensor/baro_v2", "cdr", &Default::default())
+        .expect("channel");
+    for k in 0..3u64 {
+        let header = mcap::records::MessageHeader {
+            channel_id: newer,
+            sequence: k as u32,
+            log_time: k * 100_000_000,
+            publish_time: k * 100_000_000,
+        };
+        writer
+            .write_to_known_channel(&header, &[0, 1, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8])
+            .expect("write");
+    }
     if let Some(v) = contract_version {
         let metadata = mcap::records::Metadata {
             name: "fsvd.run".to_string(),
@@ -189,6 +207,7 @@ fn a_log_written_outside_fsvd_replays_and_evaluates() {
     assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
     let inspect = json_of(&["inspect", &outside.display().to_string(), "--json"]);
     assert_eq!(inspect["foreign_topics"]["/camera/front"]["count"], 10, "{inspect}");
+    assert_eq!(inspect["foreign_topics"]["/sensor/baro_v2"]["count"], 3, "{inspect}");
     assert_eq!(inspect["complete"], true);
     let eval = json_of(&["eval", &replayed.display().to_string(), "--json"]);
     for filter in ["fsvd", "ins"] {

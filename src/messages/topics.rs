@@ -152,13 +152,12 @@ impl AnyMessage {
         })
     }
 
-    /// Decodes a CDR payload by its `ros2msg` schema name.
-    /// Whether `schema_name` is one of the contract's types: decoding nothing as it fails
-    /// on the payload, not on the name.
+    /// Whether `schema_name` is one of the contract's types.
     pub fn knows_schema(schema_name: &str) -> bool {
-        !matches!(Self::decode(schema_name, &[]), Err(DecodeError::UnknownSchema(_)))
+        Self::contract_schema_text(schema_name).is_some()
     }
 
+    /// Decodes a CDR payload by its `ros2msg` schema name.
     pub fn decode(schema_name: &str, data: &[u8]) -> Result<Self, DecodeError> {
         macro_rules! by_schema {
             ($($t:ident),+) => {
@@ -208,6 +207,15 @@ macro_rules! any_from {
                 match m { AnyMessage::$t(x) => Ok(x), other => Err(other) }
             }
         } )+
+        impl AnyMessage {
+            /// The contract's `ros2msg` definition of `schema_name`, if it has that type.
+            pub fn contract_schema_text(schema_name: &str) -> Option<String> {
+                $( if schema_name == $t::SCHEMA_NAME {
+                    return Some($t::schema_text());
+                } )+
+                None
+            }
+        }
     };
 }
 any_from!(

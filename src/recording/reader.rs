@@ -1,5 +1,6 @@
 use super::RUN_METADATA;
 use crate::messages::topics::{AnyMessage, DecodeError};
+use crate::messages::CONTRACT_VERSION;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -123,6 +124,7 @@ impl McapLog {
             index: 0,
             source,
         })?;
+        let mut matches: std::collections::HashMap<u16, bool> = std::collections::HashMap::new();
         for (index, item) in stream.enumerate() {
             let m = item.map_err(|source| ReadError::Damaged {
                 path: self.path.clone(),
@@ -137,11 +139,19 @@ impl McapLog {
                 });
             }
             let schema_name = m.channel.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
-            if !AnyMessage::knows_schema(schema_name) {
-                foreign
-                    .entry(m.channel.topic.clone())
-                    .or_insert((schema_name.to_string(), 0))
-                    .1 += 1;
+            // A schema of the contract's name but another definition (a field this version
+            // does not know) cannot be decoded by the contract's layout: foreign too.
+            let contract = *matches.entry(m.channel.id).or_insert_with(|| {
+                let data = m.channel.schema.as_ref().map(|s| s.data.as_ref()).unwrap_or(&[][..]);
+                AnyMessage::contract_schema_text(schema_name).is_some_and(|text| text.as_bytes() == data)
+            });
+            if !contract {
+                let label = if AnyMessage::knows_schema(schema_name) {
+                    format!("{schema_name} (a definition other than contract v{CONTRACT_VERSION}'s)")
+                } else {
+                    schema_name.to_string()
+                };
+                foreign.entry(m.channel.topic.clone()).or_insert((label, 0)).1 += 1;
                 continue;
             }
             let message = AnyMessage::decode(schema_name, &m.data).map_err(|source| ReadError::Decode {
