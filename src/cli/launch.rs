@@ -63,6 +63,15 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
     if let Some(d) = run.duration {
         a.extend(["--duration".to_string(), d.to_string()]);
     }
+    if let Some(p) = run.rt_priority {
+        a.extend(["--rt-priority".to_string(), p.to_string()]);
+    }
+    if run.lock_memory {
+        a.push("--lock-memory".to_string());
+    }
+    if let Some(slack) = run.timer_slack_ns {
+        a.extend(["--timer-slack-ns".to_string(), slack.to_string()]);
+    }
     a.extend([
         "--filters".to_string(),
         run.filters.join(","),
@@ -80,6 +89,10 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
         .to_string(),
         "--ack-timeout".to_string(),
         run.ack_timeout.to_string(),
+        "--grace-ms".to_string(),
+        run.grace_ms.to_string(),
+        "--budget-ms".to_string(),
+        run.budget_ms.to_string(),
         "--prefix".to_string(),
         prefix.to_string(),
         "--log-dir".to_string(),
@@ -116,10 +129,10 @@ fn stop_all(processes: &mut [Process]) {
 pub fn run(args: LaunchArgs) -> Result<()> {
     let cfg = args.run.config()?;
     anyhow::ensure!(
-        args.run.clock == ClockMode::Stepped,
-        "--clock {} is not available for a simulated run yet: the wall-clock loop is the real-time issue's work (fsvd replay runs scaled)",
-        args.run.clock.name()
+        args.run.clock != ClockMode::Scaled,
+        "--clock scaled is a replay's clock (fsvd replay --clock scaled --speed X); a simulated run is stepped or wall"
     );
+    let wall = args.run.clock == ClockMode::Wall;
     // An unknown filter is refused here, in one line, rather than by a child mid-start.
     let ctx = fsvd::sim::offline::filter_context(&cfg, args.run.aiding);
     for f in &args.run.filters {
@@ -163,8 +176,11 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         &observer,
         &RunProgress {
             who: "fsvd launch",
+            // DESIGN §3: in wall mode sensors and the controller may die; in stepped mode any
+            // missing ack aborts anyway.
+            survivable: &|name: &str| wall && (name.starts_with("sensor-") || name == "control"),
             ticks: cfg.scenario.ticks(),
-            label: format!("{} stepped", cfg.scenario.name),
+            label: format!("{} {}", cfg.scenario.name, args.run.clock.name()),
             hidden: args.json,
             out: &out,
             log_dir: &log_dir,
@@ -172,12 +188,15 @@ pub fn run(args: LaunchArgs) -> Result<()> {
     )?;
     let wall_s = started.elapsed().as_secs_f64();
     let header = format!(
-        "fsvd launch: {} seed {} — {:.0} s stepped",
-        cfg.scenario.name, cfg.scenario.seed, cfg.scenario.duration_s
+        "fsvd launch: {} seed {} — {:.0} s {}",
+        cfg.scenario.name,
+        cfg.scenario.seed,
+        cfg.scenario.duration_s,
+        args.run.clock.name()
     );
     summarise(&Summary {
         header,
-        clock: ClockMode::Stepped,
+        clock: args.run.clock,
         json: args.json,
         cfg: &cfg,
         aiding: args.run.aiding,
@@ -192,6 +211,8 @@ pub fn run(args: LaunchArgs) -> Result<()> {
 pub struct RunProgress<'a> {
     /// The command, as it names itself in its messages (`fsvd launch`).
     pub who: &'static str,
+    /// Processes whose death the run survives (reported, not fatal).
+    pub survivable: &'a dyn Fn(&str) -> bool,
     pub ticks: u64,
     pub label: String,
     pub hidden: bool,
@@ -251,11 +272,25 @@ pub fn run_roster(
         for p in processes.iter_mut().filter(|p| p.status.is_none()) {
             if let Some(status) = p.child.try_wait().ok().flatten() {
                 p.status = Some(status);
-                if !status.success() && failed.is_none() {
+                let log = log_dir.join(format!("{}.log", p.name));
+                if status.success() {
+                    continue;
+                }
+                if (progress.survivable)(&p.name) {
+                    // Live, a sensor or the controller may die: the estimators flag it and go on.
+                    bar.suspend(|| {
+                        eprintln!(
+                            "{}: `{}` exited with {status} (its log: {}); the run goes on without it",
+                            progress.who,
+                            p.name,
+                            log.display()
+                        )
+                    });
+                } else if failed.is_none() {
                     failed = Some(format!(
                         "`{}` exited with {status} (its log: {})",
                         p.name,
-                        log_dir.join(format!("{}.log", p.name)).display()
+                        log.display()
                     ));
                 }
             }

@@ -132,6 +132,11 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         clock: args.clock,
         speed: args.speed,
         inputs: Inputs::Replay,
+        grace_ms: 1.0,
+        budget_ms: 2.0,
+        rt_priority: None,
+        lock_memory: false,
+        timer_slack_ns: None,
         ack_timeout: args.ack_timeout,
     };
     run.ack_timeout()?;
@@ -180,6 +185,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         &observer,
         &RunProgress {
             who: "fsvd replay",
+            survivable: &|_: &str| false,
             ticks: cfg.scenario.ticks(),
             label: format!("replay of {} ({})", args.file.display(), args.clock.name()),
             hidden: args.json,

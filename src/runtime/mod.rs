@@ -2,6 +2,8 @@
 //! (DESIGN §3), health publication and clean stops on SIGINT/SIGTERM. Processes are thin
 //! shells over this and the library; nothing here knows a filter or a model.
 
+pub mod deadline;
+pub mod realtime;
 pub mod stepped;
 
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -71,6 +71,11 @@ impl Estimator {
         }
     }
 
+    /// Samples that came after the filter had fused past their time, so far.
+    pub fn late_samples(&self) -> u64 {
+        self.scheduler.late_samples
+    }
+
     /// Offers a sample or command to the filter's scheduler; one older than what the filter
     /// has fused becomes an innovation record, published with the next tick's.
     pub fn offer(&mut self, msg: AnyMessage) {

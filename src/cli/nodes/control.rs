@@ -1,11 +1,12 @@
 //! `fsvd control`: the flight controller at 100 Hz, on truth or on a filter's estimate.
 
-use super::{no_loss, ticks, Node, NodeArgs};
+use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{self, MOTOR_COMMAND, TRUTH_STATE};
-use fsvd::messages::{Estimate, MotorCommand, TruthState, STATUS_INITIALISING};
+use fsvd::messages::{Clock, Estimate, MotorCommand, TruthState, STATUS_INITIALISING};
 use fsvd::sim::controller::{Feedback, FlightController};
 use fsvd::sim::offline::{reference_at, run_frame};
+use fsvd::sim::TICK_NS;
 
 pub fn run(args: NodeArgs) -> Result<()> {
     let cfg = args.run.config()?;
@@ -26,6 +27,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     }
     let mut truth_in = node.bus.subscriber::<TruthState>(TRUTH_STATE)?;
     let mut command_out = node.bus.publisher::<MotorCommand>(MOTOR_COMMAND)?;
+    let mut clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     // The initial command must reach every subscriber, so it goes out once all are connected;
     // this participant's own announcement follows it, and time starts only after that.
     let others = node.clock.others();
@@ -34,28 +36,45 @@ pub fn run(args: NodeArgs) -> Result<()> {
     node.clock.ready()?;
     let mut last_truth: Option<TruthState> = None;
     let mut last_estimate: Option<Estimate> = None;
-    for t_k in ticks(&cfg) {
-        node.clock.wait_done(&deps, t_k)?;
+    let (mut truth_lost, mut estimate_lost) = (0, 0);
+    let last_tick = cfg.scenario.ticks() * TICK_NS;
+    let mut t_k = 0;
+    loop {
+        t_k = node.next_tick(&mut clock_in, &deps, t_k)?;
+        if node.mode == ClockMode::Wall {
+            // Live, a command for a tick already gone is useless: act on the latest tick.
+            while let Some(c) = clock_in.try_receive()? {
+                t_k = t_k.max(c.t_valid_ns);
+            }
+        }
         while let Some(t) = truth_in.try_receive()? {
             last_truth = Some(t);
         }
-        no_loss("control: /truth/state", truth_in.lost)?;
+        node.losses("control: /truth/state", truth_in.lost, &mut truth_lost)?;
         if let Some(sub) = estimate_in.as_mut() {
             while let Some(e) = sub.try_receive()? {
                 last_estimate = Some(e);
             }
-            no_loss("control: estimate", sub.lost)?;
+            node.losses("control: estimate", sub.lost, &mut estimate_lost)?;
         }
-        let truth = last_truth
-            .filter(|t| t.t_valid_ns == t_k)
-            .ok_or_else(|| anyhow::anyhow!("control: no truth sample for t = {:.2} s", t_k as f64 * 1e-9))?;
-        let fb = match last_estimate.filter(|e| e.t_valid_ns == t_k) {
+        let truth = match last_truth.filter(|t| t.t_valid_ns >= t_k) {
+            Some(t) => t,
+            None => anyhow::bail!("control: no truth sample for t = {:.2} s", t_k as f64 * 1e-9),
+        };
+        // Stepped: the estimate for t_k. Wall: the latest, at most a tick old (the estimator
+        // publishes t_k a grace period after the truth does).
+        let fresh =
+            |e: &Estimate| e.t_valid_ns == t_k || (node.mode == ClockMode::Wall && e.t_valid_ns + TICK_NS >= t_k);
+        let fb = match last_estimate.filter(fresh) {
             Some(e) if e.status != STATUS_INITIALISING => Feedback::from_estimate(&e),
             _ => Feedback::from_truth(&truth),
         };
         let command = controller.step(t_k, &reference_at(&cfg, t_k), &fb);
-        command_out.send(command, t_k)?;
+        command_out.send(command, node.run_time_ns(t_k))?;
         node.tick_done(t_k)?;
+        if t_k >= last_tick {
+            return Ok(());
+        }
+        t_k += TICK_NS;
     }
-    Ok(())
 }

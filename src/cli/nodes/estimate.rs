@@ -4,11 +4,15 @@
 use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
-use fsvd::bus::AnySubscriber;
+use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber};
 use fsvd::filters::make_filter;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::*;
-use fsvd::sim::offline::{filter_context, Estimator};
+use fsvd::runtime::deadline::{MissCause, TickTiming};
+use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
+use fsvd::runtime::stepped::SteppedError;
+use fsvd::runtime::stop_requested;
+use fsvd::sim::offline::{filter_context, thread_cpu_ns, Estimator};
 use fsvd::sim::TICK_NS;
 
 #[derive(Args, Debug, Clone)]
@@ -33,7 +37,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let control = roster
         .command_producer()
         .ok_or_else(|| anyhow::anyhow!("{name}: the run has no producer of motor commands"))?;
-    let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
+    let inputs: Vec<Box<dyn AnySubscriber>> = vec![
         node.bus.any_subscriber::<Imu>(topics::IMU)?,
         node.bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,
         node.bus.any_subscriber::<Baro>(topics::BARO)?,
@@ -41,13 +45,32 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         node.bus.any_subscriber::<Gps>(topics::GPS)?,
         node.bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
     ];
-    let mut estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;
-    let mut innovation_out = node.bus.publisher::<Innovation>(&topics::innovation(&args.filter))?;
+    let estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;
+    let innovation_out = node.bus.publisher::<Innovation>(&topics::innovation(&args.filter))?;
     // Subscribed before the announcement, so the first tick reaches it.
-    let mut clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
+    let clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     node.clock.ready()?;
+    let mut io = Io {
+        inputs,
+        estimate_out,
+        innovation_out,
+        clock_in,
+        lost_before: Vec::new(),
+        fresh: FreshnessWatch::default(),
+    };
+    io.lost_before = vec![0; io.inputs.len()];
+    if node.mode == ClockMode::Wall {
+        return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name);
+    }
+    let Io {
+        inputs,
+        estimate_out,
+        innovation_out,
+        clock_in,
+        lost_before,
+        ..
+    } = &mut io;
     let mut received = Vec::new();
-    let mut lost_before = vec![0; inputs.len()];
     let last_tick = cfg.scenario.ticks() * TICK_NS;
     let mut t_k = 0;
     loop {
@@ -61,7 +84,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
                 }
             }
             // The replayer publishes a tick's samples before the tick itself.
-            _ => t_k = node.next_clock(&mut clock_in)?.t_valid_ns,
+            _ => t_k = node.next_clock(clock_in)?.t_valid_ns,
         }
         for (input, before) in inputs.iter_mut().zip(lost_before.iter_mut()) {
             input.drain(&mut received)?;
@@ -84,4 +107,166 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         }
         t_k += TICK_NS;
     }
+}
+
+/// The estimator's ports.
+struct Io {
+    inputs: Vec<Box<dyn AnySubscriber>>,
+    estimate_out: BusPublisher<Estimate>,
+    innovation_out: BusPublisher<Innovation>,
+    clock_in: BusSubscriber<Clock>,
+    lost_before: Vec<u64>,
+    fresh: FreshnessWatch,
+}
+
+/// Which inputs the estimates have called fresh, to report each one going silent (and
+/// coming back) once, not every tick.
+#[derive(Default)]
+struct FreshnessWatch {
+    mask: u32,
+}
+
+impl FreshnessWatch {
+    /// Compares the estimate's fresh-input mask with the last; returns inputs newly timed out.
+    fn update(&mut self, name: &str, e: &Estimate) -> u64 {
+        let (was, now) = (self.mask, e.fresh_inputs);
+        self.mask = now;
+        let mut timeouts = 0;
+        for bit in 0..7u32 {
+            let sensor = topics::SensorRank::name_of(bit).unwrap_or("input");
+            let t = e.t_valid_ns as f64 * 1e-9;
+            match (was >> bit & 1, now >> bit & 1) {
+                (1, 0) => {
+                    timeouts += 1;
+                    tracing::warn!("{name}: {sensor} silent at t = {t:.2} s: flagged stale, estimating without it");
+                }
+                (0, 1) if was != 0 => tracing::info!("{name}: {sensor} fresh again at t = {t:.2} s"),
+                _ => {}
+            }
+        }
+        timeouts
+    }
+}
+
+/// Warnings about missed deadlines get through at most once a second, with a count of the rest.
+const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
+
+/// The wall-clock loop (DESIGN §3): ticks on absolute deadlines epoch + t_k + grace, where the
+/// epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of `/clock` or a sensor
+/// sample less its t_valid. Started by itself, with nobody's `/clock`, it follows the sensors.
+fn run_wall(
+    node: &mut Node,
+    cfg: &fsvd::config::RunConfig,
+    run: &super::RunArgs,
+    estimator: &mut Estimator,
+    io: &mut Io,
+    name: &str,
+) -> Result<()> {
+    let grace = (run.grace_ms * 1e6) as u64;
+    let budget = (run.budget_ms * 1e6) as u64;
+    let last_tick = cfg.scenario.ticks() * TICK_NS;
+    let mut received = Vec::new();
+    // Time starts with the first sample: until then, announce and wait.
+    let started = std::time::Instant::now();
+    while node.epoch_ns.is_none() {
+        drain(node, io, &mut received, name)?;
+        anyhow::ensure!(
+            started.elapsed() < node.clock.connect_timeout(),
+            "{name}: no /clock and no sensor sample within {:.0} s",
+            node.clock.connect_timeout().as_secs_f64()
+        );
+        if stop_requested() {
+            return Err(SteppedError::Stopped.into());
+        }
+        node.clock.announce_if_due()?;
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let epoch = |node: &Node| node.epoch_ns.unwrap_or(0);
+    // The first tick whose wake-up is still ahead.
+    let mut k = (monotonic_ns().saturating_sub(epoch(node) + grace)).div_ceil(TICK_NS);
+    let mut last_miss_log: Option<u64> = None;
+    let mut misses_unlogged = 0u64;
+    loop {
+        let t_k = k * TICK_NS;
+        let planned_wake = epoch(node) + t_k + grace;
+        let woke = sleep_until_ns(planned_wake).ok_or(SteppedError::Stopped)?;
+        let cpu_start = thread_cpu_ns();
+        drain(node, io, &mut received, name)?;
+        for msg in received.drain(..) {
+            estimator.offer(msg);
+        }
+        let t_pub = node.run_time_ns(t_k);
+        let (estimate_out, innovation_out) = (&mut io.estimate_out, &mut io.innovation_out);
+        estimator.tick(t_k, |_, msg| -> Result<()> {
+            match msg {
+                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub)?,
+                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub)?,
+                _ => {}
+            }
+            Ok(())
+        })?;
+        let published = monotonic_ns();
+        let timing = TickTiming {
+            planned_wake_ns: planned_wake,
+            woke_ns: woke,
+            published_ns: published,
+            due_ns: epoch(node) + t_k + budget,
+            valid_ns: epoch(node) + t_k,
+            cpu_ns: thread_cpu_ns().saturating_sub(cpu_start),
+        };
+        if let Some(cause) = node.deadlines.record(&timing) {
+            let why = match cause {
+                MissCause::LateWake => format!("woke {:.2} ms late", (woke - planned_wake.min(woke)) as f64 * 1e-6),
+                MissCause::LongCompute => format!("computed for {:.2} ms", (published - woke) as f64 * 1e-6),
+            };
+            if last_miss_log.is_none_or(|t| published >= t + MISS_LOG_EVERY_NS) {
+                tracing::warn!(
+                    "{name}: t = {:.2} s missed its deadline by {:.2} ms ({why}; {misses_unlogged} more since the last warning)",
+                    t_k as f64 * 1e-9,
+                    (published - timing.due_ns) as f64 * 1e-6
+                );
+                last_miss_log = Some(published);
+                misses_unlogged = 0;
+            } else {
+                misses_unlogged += 1;
+            }
+        }
+        if let Some(e) = estimator.last_estimate {
+            node.input_timeouts += io.fresh.update(name, &e);
+        }
+        node.late_samples = estimator.late_samples();
+        node.tick_done(t_k)?;
+        if t_k >= last_tick {
+            break;
+        }
+        let e = epoch(node);
+        k = node.deadlines.next_tick(k, monotonic_ns(), |k| e + k * TICK_NS + grace);
+    }
+    let d = &node.deadlines;
+    tracing::info!(
+        "{name}: {} ticks, {} deadlines missed ({} late wake-up, {} long compute), {} overruns skipping {} ticks; wake-up late median {} µs, p99 {} µs, max {} µs; compute p99 {} µs; {} input timeouts, {} late samples",
+        d.ticks, d.missed, d.missed_late_wake, d.missed_long_compute, d.overruns, d.skipped_ticks,
+        d.wake_late.percentile_ns(50.0) / 1000, d.wake_late.percentile_ns(99.0) / 1000, d.wake_late.max_ns() / 1000,
+        d.compute_cpu.percentile_ns(99.0) / 1000, node.input_timeouts, node.late_samples
+    );
+    Ok(())
+}
+
+/// Everything buffered on the inputs and `/clock`; sensor samples and clock ticks refine the
+/// epoch (commands do not: they are stamped for the next tick).
+fn drain(node: &mut Node, io: &mut Io, received: &mut Vec<AnyMessage>, name: &str) -> Result<()> {
+    while let Some(c) = io.clock_in.try_receive()? {
+        node.observe_epoch(c.t_valid_ns);
+    }
+    let start = received.len();
+    for (input, before) in io.inputs.iter_mut().zip(io.lost_before.iter_mut()) {
+        input.drain(received)?;
+        node.losses(&format!("{name}: {}", input.topic()), input.lost(), before)?;
+    }
+    for m in &received[start..] {
+        if !matches!(m, AnyMessage::MotorCommand(_)) {
+            node.observe_epoch(m.t_valid_ns());
+        }
+    }
+    Ok(())
 }

@@ -16,6 +16,8 @@ use fsvd::config::RunConfig;
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics;
 use fsvd::messages::{Clock, Health, CLOCK_MODE_SCALED, CLOCK_MODE_STEPPED, CONTRACT_VERSION};
+use fsvd::runtime::deadline::DeadlineMonitor;
+use fsvd::runtime::realtime::{self, monotonic_ns, RealtimeOptions};
 use fsvd::runtime::stepped::{Stepped, SteppedError};
 use fsvd::runtime::stop_requested;
 use fsvd::runtime::Roster;
@@ -75,6 +77,21 @@ pub struct RunArgs {
     /// Speed of the scaled clock: run seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
+    /// Wall clock: how long after each tick the estimator wakes, ms (its samples arrive by then).
+    #[arg(long, default_value_t = 1.0)]
+    pub grace_ms: f64,
+    /// Wall clock: how long after its tick an estimate is due, ms.
+    #[arg(long, default_value_t = 2.0)]
+    pub budget_ms: f64,
+    /// Wall clock: SCHED_FIFO priority (1–99) for every process's loop; refused → a warning.
+    #[arg(long)]
+    pub rt_priority: Option<i32>,
+    /// Wall clock: lock every process's memory (mlockall); refused → a warning.
+    #[arg(long)]
+    pub lock_memory: bool,
+    /// Wall clock: timer slack of every loop, ns (the kernel's default is 50 000).
+    #[arg(long)]
+    pub timer_slack_ns: Option<u64>,
     /// What produces the inputs: the simulation, or a replayer.
     #[arg(long, value_enum, default_value = "sim")]
     pub inputs: Inputs,
@@ -142,11 +159,19 @@ pub struct Node {
     pub mode: ClockMode,
     health: BusPublisher<Health>,
     pub ticks: u64,
-    /// Scaled clock: samples lost to full buffers, and ticks of `/clock` never seen.
+    /// Scaled and wall clock: samples lost to full buffers.
     pub drops: u64,
-    pub skipped_ticks: u64,
-    /// Scaled clock: how late each tick was published after its wall-clock deadline, ns.
-    pub wake_late_ns: Vec<u64>,
+    /// Ticks of `/clock` never seen, lost to a full buffer.
+    lost_clock_ticks: u64,
+    /// The loop's deadlines (a loop of its own: the truth simulator's, the replayer's, the
+    /// estimator's in wall mode), for the health topic.
+    pub deadlines: DeadlineMonitor,
+    /// Inputs that went silent past their timeout, and samples that came too late to fuse.
+    pub input_timeouts: u64,
+    pub late_samples: u64,
+    /// Wall clock: CLOCK_MONOTONIC at the run's t = 0, as the earliest `/clock` sample says
+    /// (it is published at epoch + t_k; the earliest arrival is the least delayed).
+    pub epoch_ns: Option<u64>,
     time_started: bool,
     last_tick_ns: u64,
 }
@@ -157,18 +182,43 @@ const HEALTH_EVERY_TICKS: u64 = 100;
 impl Node {
     pub fn connect(args: &NodeArgs, name: &str) -> Result<Self> {
         anyhow::ensure!(
-            args.run.clock != ClockMode::Wall,
-            "--clock wall is not available yet: the wall-clock loop is the real-time issue's work"
+            args.run.clock != ClockMode::Scaled || args.run.inputs == Inputs::Replay,
+            "--clock scaled needs a replayer to drive /clock (fsvd replay --clock scaled)"
         );
         anyhow::ensure!(
-            args.run.clock == ClockMode::Stepped || args.run.inputs == Inputs::Replay,
-            "--clock scaled needs a replayer to drive /clock (fsvd replay --clock scaled); the simulator runs stepped"
+            args.run.clock != ClockMode::Wall || args.run.inputs == Inputs::Sim,
+            "--clock wall is a live run's clock: replay on stepped or scaled"
         );
         anyhow::ensure!(
             args.run.speed.is_finite() && args.run.speed > 0.0,
             "--speed must be a positive number (got {})",
             args.run.speed
         );
+        anyhow::ensure!(
+            args.run.grace_ms >= 0.0 && args.run.budget_ms > args.run.grace_ms && args.run.budget_ms < 10.0,
+            "--grace-ms {} and --budget-ms {} must satisfy 0 ≤ grace < budget < 10 ms (one tick)",
+            args.run.grace_ms,
+            args.run.budget_ms
+        );
+        if args.run.clock == ClockMode::Wall {
+            let options = RealtimeOptions {
+                // The recorder's zstd chunks would take the CPU from the loops for milliseconds
+                // at a time: it stays on normal scheduling. The estimators, whose deadlines are
+                // the run's, get the priority; the producers that feed them one below.
+                fifo_priority: args.run.rt_priority.filter(|_| name != "record").map(|p| {
+                    if name.starts_with("estimate-") {
+                        p
+                    } else {
+                        (p - 1).max(1)
+                    }
+                }),
+                lock_memory: args.run.lock_memory,
+                timer_slack_ns: args.run.timer_slack_ns,
+            };
+            for refused in realtime::apply(&options) {
+                tracing::warn!("{name}: {refused}");
+            }
+        }
         let bus = Bus::new(&args.prefix, BusLimits::default())?;
         let roster = match args.run.inputs {
             Inputs::Sim => Roster::quadrotor(&args.run.filters),
@@ -183,8 +233,11 @@ impl Node {
             health,
             ticks: 0,
             drops: 0,
-            skipped_ticks: 0,
-            wake_late_ns: Vec::new(),
+            lost_clock_ticks: 0,
+            deadlines: DeadlineMonitor::default(),
+            input_timeouts: 0,
+            late_samples: 0,
+            epoch_ns: None,
             time_started: false,
             last_tick_ns: args.run.config()?.scenario.ticks() * fsvd::sim::TICK_NS,
         })
@@ -204,7 +257,17 @@ impl Node {
         Ok(())
     }
 
-    /// Scaled clock: the next tick on `/clock`, or `None` once a stop is requested. Until time
+    /// The next tick this process handles after `t_k` was due: on the stepped clock `t_k`
+    /// itself, once `producers` have acked it; on the others the next tick `/clock` announces.
+    pub fn next_tick(&mut self, clock_in: &mut BusSubscriber<Clock>, producers: &[usize], t_k: u64) -> Result<u64> {
+        if self.mode == ClockMode::Stepped {
+            self.clock.wait_done(producers, t_k)?;
+            return Ok(t_k);
+        }
+        Ok(self.next_clock(clock_in)?.t_valid_ns)
+    }
+
+    /// Scaled and wall clock: the next tick on `/clock`, or `None` once a stop is requested. Until time
     /// starts the participant keeps announcing its ports; after that, a silent `/clock` for
     /// longer than the ack timeout means the replayer died.
     pub fn next_clock(&mut self, clock_in: &mut BusSubscriber<Clock>) -> Result<Clock> {
@@ -216,14 +279,16 @@ impl Node {
         };
         loop {
             if let Some(c) = clock_in.try_receive()? {
-                let skipped = clock_in.lost.saturating_sub(self.skipped_ticks);
+                let skipped = clock_in.lost.saturating_sub(self.lost_clock_ticks);
                 if skipped > 0 {
                     tracing::warn!(
-                        "{skipped} ticks of /clock lost before t = {:.2} s: not estimated",
+                        "{skipped} ticks of /clock lost before t = {:.2} s: not handled",
                         c.t_valid_ns as f64 * 1e-9
                     );
-                    self.skipped_ticks = clock_in.lost;
+                    self.lost_clock_ticks = clock_in.lost;
+                    self.deadlines.skipped_ticks += skipped;
                 }
+                self.observe_epoch(c.t_valid_ns);
                 self.time_started = true;
                 return Ok(c);
             }
@@ -256,35 +321,60 @@ impl Node {
         Ok(())
     }
 
-    /// Health now. Lateness figures cover the ticks since the previous report, so a daemon
-    /// that runs for hours keeps no more than a second of them.
+    /// A sample valid at `t_valid_ns` arrived now: on the wall clock, the run's epoch is at
+    /// most now − t_valid.
+    pub fn observe_epoch(&mut self, t_valid_ns: u64) {
+        if self.mode == ClockMode::Wall {
+            let candidate = monotonic_ns().saturating_sub(t_valid_ns);
+            self.epoch_ns = Some(self.epoch_ns.map_or(candidate, |e| e.min(candidate)));
+        }
+    }
+
+    /// The run's time now on the wall clock (CLOCK_MONOTONIC − epoch), or `t_k` otherwise.
+    pub fn run_time_ns(&self, t_k: u64) -> u64 {
+        match (self.mode, self.epoch_ns) {
+            (ClockMode::Wall, Some(e)) => monotonic_ns().saturating_sub(e),
+            _ => t_k,
+        }
+    }
+
+    /// Health now: counts and the loop's run percentiles so far.
     fn report(&mut self, t_k: u64) -> Result<()> {
-        let late: Vec<f64> = self.wake_late_ns.iter().map(|&n| n as f64).collect();
-        let pct = |q: f64| {
-            let v = fsvd::eval::stats::percentile(&late, q);
-            if v.is_finite() {
-                v as u64
-            } else {
-                0
-            }
-        };
+        let d = &self.deadlines;
         let health = Health {
             t_valid_ns: t_k,
             ticks: self.ticks,
-            // Stepped mode ends the run at the first gap (`no_loss`); scaled counts them.
+            deadline_missed: d.missed,
+            missed_late_wake: d.missed_late_wake,
+            missed_long_compute: d.missed_long_compute,
+            overruns: d.overruns,
+            skipped_ticks: d.skipped_ticks,
+            wake_late_p50_ns: d.wake_late.percentile_ns(50.0),
+            wake_late_p99_ns: d.wake_late.percentile_ns(99.0),
+            wake_late_max_ns: d.wake_late.max_ns(),
+            compute_p99_ns: d.compute_cpu.percentile_ns(99.0),
+            compute_max_ns: d.compute_cpu.max_ns(),
+            input_timeouts: self.input_timeouts,
+            late_samples: self.late_samples,
+            // Stepped mode ends the run at the first gap (`no_loss`); the others count them.
             sequence_gaps: self.drops,
             drops: self.drops,
-            skipped_ticks: self.skipped_ticks,
-            wake_late_p50_ns: pct(50.0),
-            wake_late_p99_ns: pct(99.0),
-            wake_late_max_ns: self.wake_late_ns.iter().copied().max().unwrap_or(0),
             pid: std::process::id(),
             contract_version: CONTRACT_VERSION,
             ..Default::default()
         };
-        self.wake_late_ns.clear();
-        self.health.send(health, t_k)?;
+        let t_pub = self.run_time_ns(t_k);
+        self.health.send(health, t_pub)?;
         Ok(())
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        // Before the ports are torn down (fields drop after this).
+        if self.mode == ClockMode::Wall {
+            realtime::relinquish();
+        }
     }
 }
 

@@ -67,7 +67,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
     node.clock.ready()?;
     let result = match node.mode {
         ClockMode::Stepped => record_stepped(&mut node, &cfg, &mut inputs, &mut writer),
-        _ => record_scaled(&mut node, &cfg, &mut inputs, &mut writer),
+        _ => record_following_clock(&mut node, &cfg, &mut inputs, &mut writer),
     };
     // Close the file whatever ended the run: a stop or an abort still leaves a whole file.
     let messages = writer.messages_written();
@@ -99,9 +99,15 @@ fn record_stepped(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer:
 /// How long the recorder keeps draining after the last tick for the estimators' last outputs.
 const FINAL_DRAIN: Duration = Duration::from_millis(500);
 
-/// On the scaled clock the recorder drains every topic every millisecond and stamps each
-/// message with the latest tick it has seen on `/clock` (the run time it arrived by).
-fn record_scaled(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer: &mut McapLogWriter) -> Result<()> {
+/// On the scaled and the wall clock the recorder drains every topic every millisecond and
+/// stamps each message with the time it arrived by: the latest tick seen on `/clock` (scaled),
+/// or the run's time now (wall: CLOCK_MONOTONIC − the epoch `/clock` gives).
+fn record_following_clock(
+    node: &mut Node,
+    cfg: &RunConfig,
+    inputs: &mut Inputs,
+    writer: &mut McapLogWriter,
+) -> Result<()> {
     let last_tick = cfg.scenario.ticks() * fsvd::sim::TICK_NS;
     let mut lost_before = vec![0; inputs.len()];
     let mut received = Vec::new();
@@ -121,10 +127,12 @@ fn record_scaled(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer: 
         for (_, m) in &round {
             if let AnyMessage::Clock(c) = m {
                 latest_tick = Some(latest_tick.unwrap_or(0).max(c.t_valid_ns));
+                node.observe_epoch(c.t_valid_ns);
             }
         }
+        let log_time = node.run_time_ns(latest_tick.unwrap_or(0));
         for (i, m) in round.drain(..) {
-            writer.write(inputs[i].topic(), &m, latest_tick.unwrap_or(0))?;
+            writer.write(inputs[i].topic(), &m, log_time)?;
             quiet_since = Instant::now();
         }
         if let Some(t) = latest_tick.filter(|t| Some(*t) != previous) {

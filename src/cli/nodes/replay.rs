@@ -10,10 +10,11 @@ use fsvd::messages::topics::CLOCK;
 use fsvd::messages::*;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
 use fsvd::recording::McapLog;
+use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
+use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::REPLAYER;
 use fsvd::sim::TICK_NS;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 #[derive(Args, Debug, Clone)]
 pub struct PlayArgs {
@@ -65,17 +66,16 @@ pub fn run(args: PlayArgs) -> Result<()> {
     let (mode, speed) = (node.mode, args.node.run.speed);
     let mut cursor = 0;
     let mut last_t = 0;
-    let started = Instant::now();
+    let started = monotonic_ns();
     for t_k in ticks(&cfg) {
         match mode {
             // As the truth simulator does: tick k starts when everyone is done with t_{k−1}.
             ClockMode::Stepped if t_k > 0 => node.clock.wait_done(&others, t_k - TICK_NS)?,
             // Each tick at its own absolute deadline, so lateness never accumulates.
             ClockMode::Scaled => {
-                let deadline = started + Duration::from_secs_f64(t_k as f64 * 1e-9 / speed);
-                let woke = sleep_until(deadline)?;
-                node.wake_late_ns
-                    .push(woke.saturating_duration_since(deadline).as_nanos() as u64);
+                let deadline = started + (t_k as f64 / speed) as u64;
+                let woke = sleep_until_ns(deadline).ok_or(SteppedError::Stopped)?;
+                node.deadlines.wake_late.add(woke.saturating_sub(deadline));
             }
             _ => {}
         }
@@ -88,39 +88,15 @@ pub fn run(args: PlayArgs) -> Result<()> {
     }
     if mode == ClockMode::Stepped {
         node.clock.wait_done(&others, last_t)?;
-    }
-    if let Some(summary) = lateness_summary(&node.wake_late_ns) {
-        tracing::info!("scaled clock at {speed}×: {summary}");
+    } else {
+        let late = &node.deadlines.wake_late;
+        tracing::info!(
+            "scaled clock at {speed}×: ticks published late by median {} µs, p99 {} µs, max {} µs",
+            late.percentile_ns(50.0) / 1000,
+            late.percentile_ns(99.0) / 1000,
+            late.max_ns() / 1000
+        );
     }
     tracing::info!(ticks = node.ticks, "replay complete");
     Ok(())
-}
-
-/// Sleeps until `deadline` (monotonic), waking early only for a stop; returns the wake time.
-fn sleep_until(deadline: Instant) -> Result<Instant> {
-    loop {
-        let now = Instant::now();
-        if now >= deadline {
-            return Ok(now);
-        }
-        if fsvd::runtime::stop_requested() {
-            return Err(fsvd::runtime::stepped::SteppedError::Stopped.into());
-        }
-        // Short slices: a stop is noticed within 50 ms.
-        std::thread::sleep((deadline - now).min(Duration::from_millis(50)));
-    }
-}
-
-/// Median, p99 and max of the publication lateness, for the log.
-fn lateness_summary(late_ns: &[u64]) -> Option<String> {
-    let v: Vec<f64> = late_ns.iter().map(|&n| n as f64 * 1e-3).collect();
-    let p = |q| fsvd::eval::stats::percentile(&v, q);
-    (!v.is_empty()).then(|| {
-        format!(
-            "ticks published late by median {:.0} µs, p99 {:.0} µs, max {:.0} µs",
-            p(50.0),
-            p(99.0),
-            v.iter().copied().fold(0.0, f64::max)
-        )
-    })
 }

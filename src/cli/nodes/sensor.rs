@@ -1,12 +1,14 @@
 //! `fsvd sensor --kind NAME`: one sensor emulator, sampling the truth at the end of each tick.
 
-use super::{no_loss, ticks, Node, NodeArgs};
+use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::messages::topics::{self, AnyMessage, TRUTH_STATE};
 use fsvd::messages::*;
 use fsvd::runtime::QUADROTOR_SENSORS;
 use fsvd::sim::offline::{run_frame, SensorSuite};
+use fsvd::sim::TICK_NS;
+use std::collections::BTreeMap;
 
 #[derive(Args, Debug, Clone)]
 pub struct SensorArgs {
@@ -66,29 +68,52 @@ pub fn run(args: SensorArgs) -> Result<()> {
         },
     };
     let mut truth_in = node.bus.subscriber::<TruthState>(TRUTH_STATE)?;
+    let mut clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     let truth_index = node.clock.roster().index("truth").unwrap_or(0);
     node.clock.ready()?;
-    let mut last_truth: Option<TruthState> = None;
+    let mut truth_by_time: BTreeMap<u64, TruthState> = BTreeMap::new();
     let mut samples = Vec::new();
-    for t_k in ticks(&cfg) {
-        node.clock.wait_done(&[truth_index], t_k)?;
+    let mut lost_before = 0;
+    let last_tick = cfg.scenario.ticks() * TICK_NS;
+    let mut t_k = 0;
+    loop {
+        // The truth publishes a tick's samples before its watermark and its `/clock`.
+        t_k = node.next_tick(&mut clock_in, &[truth_index], t_k)?;
+        // By time: a follower that fell a tick behind the wall clock catches up tick by tick.
         while let Some(t) = truth_in.try_receive()? {
-            last_truth = Some(t);
+            truth_by_time.insert(t.t_valid_ns, t);
         }
-        no_loss(&format!("{name}: /truth/state"), truth_in.lost)?;
-        let truth = last_truth
-            .filter(|t| t.t_valid_ns == t_k)
-            .ok_or_else(|| anyhow::anyhow!("{name}: no truth sample for t = {:.2} s", t_k as f64 * 1e-9))?;
+        node.losses(&format!("{name}: /truth/state"), truth_in.lost, &mut lost_before)?;
+        let Some(truth) = truth_by_time.get(&t_k).copied() else {
+            anyhow::ensure!(
+                node.mode == ClockMode::Wall,
+                "{name}: no truth sample for t = {:.2} s",
+                t_k as f64 * 1e-9
+            );
+            // Live, a lost truth sample costs this tick's sample, not the emulator.
+            tracing::warn!(
+                "{name}: no truth sample for t = {:.2} s: no sample this tick",
+                t_k as f64 * 1e-9
+            );
+            node.tick_done(t_k)?;
+            t_k += TICK_NS;
+            continue;
+        };
+        truth_by_time.retain(|&t, _| t > t_k);
         suite.sample(&truth, &mut samples);
+        let t_pub = node.run_time_ns(t_k);
         for (topic, msg) in samples.drain(..) {
             let (_, send) = outputs
                 .bus_topics
                 .iter_mut()
                 .find(|(t, _)| *t == topic)
                 .ok_or_else(|| anyhow::anyhow!("{name}: no publisher for {topic}"))?;
-            send(msg, t_k)?;
+            send(msg, t_pub)?;
         }
         node.tick_done(t_k)?;
+        if t_k >= last_tick {
+            return Ok(());
+        }
+        t_k += TICK_NS;
     }
-    Ok(())
 }

@@ -1,9 +1,11 @@
 //! `fsvd truth`: the truth simulator at 500 Hz and the coordinator of the stepped clock.
 
-use super::{clock_sample, no_loss, ticks, ClockMode, Node, NodeArgs};
+use super::{clock_sample, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{CLOCK, MOTOR_COMMAND, TRUTH_STATE};
 use fsvd::messages::{Clock, MotorCommand, TruthState};
+use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
+use fsvd::runtime::stepped::SteppedError;
 use fsvd::sim::offline::{initial_truth, run_frame};
 use fsvd::sim::TICK_NS;
 use std::collections::BTreeMap;
@@ -18,6 +20,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     let mut commands_in = node.bus.subscriber::<MotorCommand>(MOTOR_COMMAND)?;
     // Commands by the start of the tick they apply to.
     let mut pending: BTreeMap<u64, MotorCommand> = BTreeMap::new();
+    let mut commands_lost = 0;
     node.clock.ready()?;
     let others = node.clock.others();
     node.clock.wait_ready(&others)?;
@@ -25,35 +28,71 @@ pub fn run(args: NodeArgs) -> Result<()> {
         participants = node.clock.roster().len(),
         "every participant connected; time starts"
     );
+    let wall = node.mode == ClockMode::Wall;
+    // Wall clock: t = 0 a moment from now, so the first `/clock` finds everyone waiting.
+    let epoch = monotonic_ns() + WALL_START_LEAD_NS;
+    if wall {
+        node.epoch_ns = Some(epoch);
+    }
+    let mut applied: Option<MotorCommand> = None;
+    let mut late_commands = 0u64;
     let mut last_t = 0;
     for t_k in ticks(&cfg) {
-        if t_k == 0 {
-            truth_out.send(truth.sample(), 0)?;
-        } else {
+        if wall {
+            let woke = sleep_until_ns(epoch + t_k).ok_or(SteppedError::Stopped)?;
+            node.deadlines.wake_late.add(woke - (epoch + t_k).min(woke));
+        } else if t_k > 0 {
             // Tick k starts only when every participant is done with t_{k−1}.
             node.clock.wait_done(&others, t_k - TICK_NS)?;
-            while let Some(c) = commands_in.try_receive()? {
-                pending.insert(c.t_valid_ns, c);
-            }
-            no_loss("truth: /cmd/motor_voltage", commands_in.lost)?;
+        }
+        while let Some(c) = commands_in.try_receive()? {
+            pending.insert(c.t_valid_ns, c);
+        }
+        node.losses("truth: /cmd/motor_voltage", commands_in.lost, &mut commands_lost)?;
+        if t_k == 0 {
+            truth_out.send(truth.sample(), node.run_time_ns(0))?;
+        } else {
             // (t_{k−1}, t_k] is flown with the command valid from t_{k−1} (zero-order hold).
-            let command = pending.remove(&(t_k - TICK_NS)).ok_or_else(|| {
-                anyhow::anyhow!(
+            let due = t_k - TICK_NS;
+            let command = match pending.remove(&due) {
+                Some(c) => c,
+                // Live, a command that has not arrived by its tick is late: the last one holds.
+                None if wall => {
+                    late_commands += 1;
+                    if late_commands.is_power_of_two() {
+                        tracing::warn!(
+                            "truth: no motor command for t = {:.2} s by its tick ({late_commands} so far): holding the last",
+                            due as f64 * 1e-9
+                        );
+                    }
+                    applied.ok_or_else(|| {
+                        anyhow::anyhow!("truth: no motor command yet at t = {:.2} s", due as f64 * 1e-9)
+                    })?
+                }
+                None => anyhow::bail!(
                     "truth: no motor command for t = {:.2} s (the controller published none)",
-                    (t_k - TICK_NS) as f64 * 1e-9
-                )
-            })?;
+                    due as f64 * 1e-9
+                ),
+            };
+            applied = Some(command);
             pending.retain(|&t, _| t >= t_k);
+            let t_pub = node.run_time_ns(t_k);
             for sample in truth.step_tick(&command.voltage_v) {
-                truth_out.send(sample, t_k)?;
+                truth_out.send(sample, t_pub)?;
             }
         }
-        clock_out.send(clock_sample(t_k, ClockMode::Stepped, 1.0), t_k)?;
+        clock_out.send(clock_sample(t_k, node.mode, 1.0), node.run_time_ns(t_k))?;
+        node.late_samples = late_commands;
         node.tick_done(t_k)?;
         last_t = t_k;
     }
     // The run ends when everyone is done with the last tick.
-    node.clock.wait_done(&others, last_t)?;
-    tracing::info!(ticks = node.ticks, "run complete");
+    if !wall {
+        node.clock.wait_done(&others, last_t)?;
+    }
+    tracing::info!(ticks = node.ticks, late_commands, "run complete");
     Ok(())
 }
+
+/// How far ahead of the moment everyone is connected the wall clock's t = 0 is set.
+const WALL_START_LEAD_NS: u64 = 200_000_000;
