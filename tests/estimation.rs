@@ -85,10 +85,15 @@ impl<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>> Sink for Tamper<F> {
 }
 
 fn run_tampered<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(tamper: F) -> Tamper<F> {
+    run_tampered_filter("ins", tamper)
+}
+
+/// As `run_tampered`, with `filter` seeing the tampered samples.
+fn run_tampered_filter<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(filter: &str, tamper: F) -> Tamper<F> {
     let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let ctx = filter_context(&cfg, AidingSet::Thesis);
     let mut sink = Tamper {
-        filter: make_filter("ins", &ctx).expect("ins"),
+        filter: make_filter(filter, &ctx).expect("filter"),
         scheduler: TickScheduler::default(),
         tamper,
         records: Vec::new(),
@@ -395,4 +400,46 @@ fn the_fsvd_beats_the_ins_on_the_same_sensors() {
         assert!((1.0..6.0).contains(&fsvd[key]), "fsvd {key} = {}", fsvd[key]);
         assert!((1.0..6.0).contains(&ins[key]), "ins {key} = {}", ins[key]);
     }
+}
+
+#[test]
+fn the_fsvd_without_motor_commands_holds_then_says_degraded_then_invalid_and_recovers() {
+    // Commands stop at 40 s (in flight) and come back at 45 s.
+    let silent = 40_000_000_000..45_000_000_000u64;
+    let t = run_tampered_filter("fsvd", |_, m| match m {
+        AnyMessage::MotorCommand(c) if silent.contains(&c.t_valid_ns) => None,
+        other => Some(other),
+    });
+    let status_at = |t_s: f64| {
+        let k = t
+            .estimates
+            .iter()
+            .position(|e| e.t_valid_ns as f64 * 1e-9 >= t_s - 1e-9)
+            .expect("tick");
+        t.estimates[k].status
+    };
+    assert_eq!(status_at(39.99), STATUS_VALID);
+    assert_eq!(status_at(40.04), STATUS_VALID, "a command is expected only once a tick");
+    assert_eq!(status_at(40.10), STATUS_DEGRADED);
+    assert_eq!(status_at(40.95), STATUS_DEGRADED);
+    assert_eq!(status_at(41.05), STATUS_INVALID);
+    assert_eq!(status_at(44.99), STATUS_INVALID);
+    assert_eq!(status_at(45.01), STATUS_VALID, "the filter recovers with its input");
+    // Held voltages with inflated input noise: the filter does not fly off while degraded.
+    let k = t
+        .estimates
+        .iter()
+        .position(|e| e.t_valid_ns >= 40_900_000_000)
+        .expect("tick");
+    let truth = t
+        .truth
+        .iter()
+        .find(|s| s.t_valid_ns == t.estimates[k].t_valid_ns)
+        .expect("truth");
+    let err = (0..3)
+        .map(|i| (t.estimates[k].p_n_m[i] - truth.p_n_m[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(err < 2.0, "{err} m after 0.9 s without commands");
+    assert!(final_error(&t) < 1.0, "{} m at the end", final_error(&t));
 }

@@ -267,11 +267,17 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
 
     /// Blocks until a publisher notifies or `timeout` passes, without polling; returns the
     /// number of notifications seen (0 on timeout).
+    /// A signal that interrupts the wait (SIGCONT after a SIGSTOP, SIGCHLD…) is a wake-up
+    /// like a timeout: the caller checks for a stop and waits on.
     pub fn wait(&mut self, timeout: Duration) -> Result<u64, BusError> {
-        self.listener.timed_wait(|_| {}, timeout).map_err(|e| BusError::Port {
-            service: self.service.clone(),
-            reason: format!("wait: {e:?}"),
-        })
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+            Err(e) => Err(BusError::Port {
+                service: self.service.clone(),
+                reason: format!("wait: {e:?}"),
+            }),
+        }
     }
 }
 

@@ -56,6 +56,13 @@ const FLOOR_WM: f64 = 1e-8; // rad²/s³
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
 const ZERO_RATE_SIGMA: f64 = 1e-3;
+/// Loss of the prediction's input (DESIGN §3): a command is stamped for the next tick, so
+/// one older than five ticks is missing. The filter then holds the last voltages with this
+/// σ (a controller's commands move by about that within a second of hover) and says
+/// *degraded*; after a second without one it says *invalid*.
+const COMMAND_STALE_NS: u64 = 50_000_000;
+const COMMAND_LOST_NS: u64 = 1_000_000_000;
+const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
 /// How far above the start height the vehicle still counts as standing on the ground, m.
 const GROUND_MARGIN_M: f64 = 0.05;
 
@@ -249,6 +256,8 @@ pub struct Fsvd {
     status: u8,
     freshness: InputFreshness,
     ledger: FusionLedger,
+    /// `t_valid` of the latest usable motor command.
+    last_command_ns: Option<u64>,
 }
 
 impl Fsvd {
@@ -272,6 +281,7 @@ impl Fsvd {
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
             ledger: FusionLedger::default(),
+            last_command_ns: None,
         }
     }
 
@@ -415,13 +425,34 @@ impl Fsvd {
         b
     }
 
+    /// How long the filter has been predicting past its latest command, ns (0 before any).
+    fn command_age_ns(&self) -> u64 {
+        self.last_command_ns.map_or(0, |t| self.t_ns.saturating_sub(t))
+    }
+
+    /// The estimate's status: the filter's own, made *degraded* or *invalid* by a lost input.
+    fn status(&self) -> u8 {
+        match self.command_age_ns() {
+            _ if self.status != STATUS_VALID => self.status,
+            age if age > COMMAND_LOST_NS => STATUS_INVALID,
+            age if age > COMMAND_STALE_NS => STATUS_DEGRADED,
+            _ => STATUS_VALID,
+        }
+    }
+
     fn process_noise(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
         let s = &self.ctx.sensors.imu;
         let mut q = DMatrix::zeros(N, N);
-        // Voltage noise σ_U, held over the step as the truth holds it: B Σ_A Bᵀ dt² (eq. 3.6).
-        if self.ctx.actuator_noise_v > 0.0 {
+        // Voltage noise σ_U, held over the step as the truth holds it: B Σ_A Bᵀ dt² (eq. 3.6);
+        // with the commands missing, the held voltages' own doubt.
+        let sigma_u = if self.command_age_ns() > COMMAND_STALE_NS {
+            HELD_VOLTAGE_SIGMA_V.max(self.ctx.actuator_noise_v)
+        } else {
+            self.ctx.actuator_noise_v
+        };
+        if sigma_u > 0.0 {
             let b = self.input_jacobian(x, self.mode()) * dt;
-            q += &b * b.transpose() * self.ctx.actuator_noise_v.powi(2);
+            q += &b * b.transpose() * sigma_u.powi(2);
         }
         for i in 0..3 {
             q[(P.start + i, P.start + i)] += FLOOR_P * dt;
@@ -698,6 +729,7 @@ impl Filter for Fsvd {
         match sample {
             AnyMessage::MotorCommand(c) => {
                 if c.voltage_v.iter().all(|u| u.is_finite()) {
+                    self.last_command_ns = Some(c.t_valid_ns);
                     self.input = Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.battery_v));
                 } else {
                     self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
@@ -732,7 +764,7 @@ impl Filter for Fsvd {
     fn estimate(&self) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
-            status: self.status,
+            status: self.status(),
             landed: self.landed as u8,
             fresh_inputs: self.freshness.mask(self.t_ns),
             fused_count: self.ledger.fused,

@@ -59,6 +59,16 @@ pub fn run(args: NodeArgs) -> Result<()> {
         }
         let truth = match last_truth.filter(|t| t.t_valid_ns >= t_k) {
             Some(t) => t,
+            None if node.mode == ClockMode::Wall => {
+                // Live, a lost truth sample costs one command (the truth holds the last).
+                tracing::warn!(
+                    "control: no truth sample for t = {:.2} s: no command this tick",
+                    t_k as f64 * 1e-9
+                );
+                node.tick_done(t_k)?;
+                t_k += TICK_NS;
+                continue;
+            }
             None => anyhow::bail!("control: no truth sample for t = {:.2} s", t_k as f64 * 1e-9),
         };
         // Stepped: the estimate for t_k. Wall: the latest, at most a tick old (the estimator

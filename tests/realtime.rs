@@ -1,0 +1,179 @@
+//! The wall clock (`fsvd launch --clock wall`): live runs as separate processes, where a
+//! sensor emulator or the controller may die or stall and the estimators carry on, flagging
+//! it. Timing is asserted only as far as a slow machine cannot break it: the figures belong
+//! in the launch summary and the README.
+
+mod common;
+
+use common::{fsvd, unique};
+use fsvd::messages::topics::{self, AnyMessage, SensorRank};
+use fsvd::messages::{STATUS_DEGRADED, STATUS_INVALID, STATUS_VALID};
+use fsvd::recording::McapLog;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+/// Starts a wall-clock launch and returns it with the pids it announced on stderr.
+fn start_wall_launch(
+    out: &Path,
+    name: &str,
+    duration: &str,
+) -> (
+    Child,
+    std::collections::HashMap<String, i32>,
+    BufReader<std::process::ChildStderr>,
+) {
+    let mut child = fsvd()
+        .args([
+            "launch",
+            "--clock",
+            "wall",
+            "--duration",
+            duration,
+            "--json",
+            "--prefix",
+            &unique(name),
+            "--out",
+        ])
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start launch");
+    let mut stderr = BufReader::new(child.stderr.take().expect("stderr"));
+    let mut pids = std::collections::HashMap::new();
+    let mut line = String::new();
+    while pids.len() < 10 {
+        line.clear();
+        assert!(
+            stderr.read_line(&mut line).expect("read stderr") > 0,
+            "launch ended early"
+        );
+        if let Some(rest) = line.trim().strip_prefix("fsvd launch: ") {
+            if let Some((name, pid)) = rest.split_once(" pid ") {
+                pids.insert(name.to_string(), pid.parse().expect("pid"));
+            }
+        }
+    }
+    (child, pids, stderr)
+}
+
+fn signal(pid: i32, sig: i32) {
+    // SAFETY: kill(2) on a pid of a process this test's launch started.
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+fn finish(mut child: Child, mut stderr: BufReader<std::process::ChildStderr>) -> (bool, String, String) {
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).expect("stderr");
+    let mut stdout = String::new();
+    std::io::Read::read_to_string(child.stdout.as_mut().expect("stdout"), &mut stdout).expect("stdout");
+    let status = child.wait().expect("wait");
+    (status.success(), stdout, rest)
+}
+
+#[test]
+fn a_killed_sensor_is_flagged_by_the_estimators_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("killed.mcap");
+    let (child, pids, stderr) = start_wall_launch(&out, "kill-gps", "6");
+    std::thread::sleep(Duration::from_secs(3));
+    signal(pids["sensor-gps"], libc::SIGKILL);
+    let (ok, stdout, stderr) = finish(child, stderr);
+    assert!(ok, "the run must survive a sensor's death: {stderr}");
+    assert!(
+        stderr.contains("`sensor-gps` exited") && stderr.contains("the run goes on"),
+        "{stderr}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    assert!(summary["health"]["estimate-fsvd"]["ticks"].as_u64().expect("ticks") >= 590);
+
+    let log = McapLog::open(&out).expect("log");
+    let messages = log.messages().expect("read");
+    let gps_bit = 1 << SensorRank::Gps as u32;
+    for filter in ["fsvd", "ins"] {
+        let estimates: Vec<_> = messages
+            .iter()
+            .filter(|m| m.topic == topics::estimate(filter))
+            .filter_map(|m| {
+                if let AnyMessage::Estimate(e) = m.message {
+                    Some(e)
+                } else {
+                    None
+                }
+            })
+            .collect();
+        // The estimator kept publishing to the end, with the GPS flagged stale.
+        let last = estimates.last().expect("estimates");
+        assert!(
+            last.t_valid_ns >= 5_900_000_000,
+            "{filter} stopped at {}",
+            last.t_valid_ns
+        );
+        assert_eq!(last.fresh_inputs & gps_bit, 0, "{filter}: GPS still called fresh");
+        let before = estimates
+            .iter()
+            .find(|e| e.t_valid_ns >= 2_000_000_000)
+            .expect("t = 2 s");
+        assert_ne!(
+            before.fresh_inputs & gps_bit,
+            0,
+            "{filter}: GPS not fresh before the kill"
+        );
+        let timeouts = messages
+            .iter()
+            .filter(|m| m.topic == topics::health(&format!("estimate-{filter}")))
+            .filter_map(|m| {
+                if let AnyMessage::Health(h) = m.message {
+                    Some(h.input_timeouts)
+                } else {
+                    None
+                }
+            })
+            .max();
+        assert!(timeouts >= Some(1), "{filter}: input timeout not counted");
+    }
+}
+
+#[test]
+fn stalled_motor_commands_make_the_fsvd_degraded_then_invalid_then_valid_again() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("stalled.mcap");
+    let (child, pids, stderr) = start_wall_launch(&out, "stall-control", "7");
+    std::thread::sleep(Duration::from_secs(2));
+    let stopped = Instant::now();
+    signal(pids["control"], libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(2500));
+    signal(pids["control"], libc::SIGCONT);
+    eprintln!("controller stopped for {:.2} s", stopped.elapsed().as_secs_f64());
+    let (ok, _, stderr) = finish(child, stderr);
+    assert!(ok, "{stderr}");
+    let log = McapLog::open(&out).expect("log");
+    let statuses: Vec<u8> = log
+        .messages()
+        .expect("read")
+        .iter()
+        .filter(|m| m.topic == topics::estimate("fsvd"))
+        .filter_map(|m| {
+            if let AnyMessage::Estimate(e) = m.message {
+                Some(e.status)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let mut changes: Vec<u8> = Vec::new();
+    for s in statuses {
+        if changes.last() != Some(&s) {
+            changes.push(s);
+        }
+    }
+    let expected = [STATUS_VALID, STATUS_DEGRADED, STATUS_INVALID, STATUS_VALID];
+    assert!(
+        changes.windows(4).any(|w| w == expected),
+        "status changes {changes:?}, expected valid → degraded → invalid → valid"
+    );
+}
