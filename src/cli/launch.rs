@@ -66,6 +66,9 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
     if let Some(p) = run.rt_priority {
         a.extend(["--rt-priority".to_string(), p.to_string()]);
     }
+    if run.external_controller {
+        a.push("--external-controller".to_string());
+    }
     if run.lock_memory {
         a.push("--lock-memory".to_string());
     }
@@ -158,7 +161,7 @@ pub fn run(args: LaunchArgs) -> Result<()> {
     // Validate the prefix here, in one line, rather than in ten children.
     let observer = Bus::new(&prefix, BusLimits::default())?;
 
-    let roster = Roster::quadrotor(&args.run.filters);
+    let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
     let common = common_args(&args.run, &prefix, &log_dir);
     let started = Instant::now();
     let processes = run_roster(
@@ -176,6 +179,7 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         &observer,
         &RunProgress {
             who: "fsvd launch",
+            filters: &args.run.filters,
             // DESIGN §3: in wall mode sensors and the controller may die; in stepped mode any
             // missing ack aborts anyway.
             survivable: &|name: &str| wall && (name.starts_with("sensor-") || name == "control"),
@@ -211,6 +215,8 @@ pub fn run(args: LaunchArgs) -> Result<()> {
 pub struct RunProgress<'a> {
     /// The command, as it names itself in its messages (`fsvd launch`).
     pub who: &'static str,
+    /// Filters whose live error against the truth the progress line shows.
+    pub filters: &'a [String],
     /// Processes whose death the run survives (reported, not fatal).
     pub survivable: &'a dyn Fn(&str) -> bool,
     pub ticks: u64,
@@ -231,6 +237,7 @@ pub fn run_roster(
     progress: &RunProgress,
 ) -> Result<Vec<Process>> {
     let mut clock_in = observer.subscriber::<Clock>(topics::CLOCK)?;
+    let mut live = LiveFigures::new(observer, progress.filters, &roster.names)?;
     let exe = std::env::current_exe().context("cannot find the fsvd executable")?;
     install_stop_handlers();
     let mut processes = Vec::new();
@@ -309,6 +316,9 @@ pub fn run_roster(
         }
         if let Some(tick) = latest {
             bar.set_position(tick);
+        }
+        if let Some(line) = live.update()? {
+            bar.set_message(format!("{} | {line}", progress.label));
         }
     };
     bar.finish_and_clear();
@@ -413,4 +423,68 @@ pub fn summarise(s: &Summary) -> Result<()> {
         eprintln!("  {topic:<24} {n:>7}");
     }
     Ok(())
+}
+
+/// What the progress line shows while a run goes: each filter's position error against the
+/// truth at its latest estimate, and the estimators' missed deadlines from their health.
+struct LiveFigures {
+    truth_in: fsvd::bus::BusSubscriber<fsvd::messages::TruthState>,
+    estimates_in: Vec<(String, fsvd::bus::BusSubscriber<fsvd::messages::Estimate>)>,
+    health_in: Vec<fsvd::bus::BusSubscriber<fsvd::messages::Health>>,
+    truth: std::collections::VecDeque<fsvd::messages::TruthState>,
+    errors: BTreeMap<String, f64>,
+    missed: BTreeMap<u32, u64>,
+}
+
+impl LiveFigures {
+    fn new(bus: &Bus, filters: &[String], processes: &[String]) -> Result<Self> {
+        Ok(Self {
+            truth_in: bus.subscriber(topics::TRUTH_STATE)?,
+            estimates_in: filters
+                .iter()
+                .map(|f| Ok((f.clone(), bus.subscriber(&topics::estimate(f))?)))
+                .collect::<Result<_>>()?,
+            health_in: processes
+                .iter()
+                .filter(|p| p.starts_with("estimate-"))
+                .map(|p| Ok(bus.subscriber(&topics::health(p))?))
+                .collect::<Result<_>>()?,
+            truth: Default::default(),
+            errors: BTreeMap::new(),
+            missed: BTreeMap::new(),
+        })
+    }
+
+    /// Takes in what arrived; the progress line's figures when there is anything to show.
+    fn update(&mut self) -> Result<Option<String>> {
+        while let Some(t) = self.truth_in.try_receive()? {
+            self.truth.push_back(t);
+            // Two seconds of truth at 500 Hz: estimates are never older than that.
+            if self.truth.len() > 1000 {
+                self.truth.pop_front();
+            }
+        }
+        for (name, sub) in &mut self.estimates_in {
+            while let Some(e) = sub.try_receive()? {
+                if let Some(t) = self.truth.iter().rev().find(|t| t.t_valid_ns == e.t_valid_ns) {
+                    let err = (0..3).map(|i| (e.p_n_m[i] - t.p_n_m[i]).powi(2)).sum::<f64>().sqrt();
+                    self.errors.insert(name.clone(), err);
+                }
+            }
+        }
+        for sub in &mut self.health_in {
+            while let Some(h) = sub.try_receive()? {
+                self.missed.insert(h.pid, h.deadline_missed);
+            }
+        }
+        if self.errors.is_empty() {
+            return Ok(None);
+        }
+        let errors: Vec<String> = self.errors.iter().map(|(f, e)| format!("{f} {e:.2} m")).collect();
+        Ok(Some(format!(
+            "{} | deadlines missed {}",
+            errors.join(", "),
+            self.missed.values().sum::<u64>()
+        )))
+    }
 }

@@ -137,6 +137,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         rt_priority: None,
         lock_memory: false,
         timer_slack_ns: None,
+        external_controller: false,
         ack_timeout: args.ack_timeout,
     };
     run.ack_timeout()?;
@@ -185,6 +186,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         &observer,
         &RunProgress {
             who: "fsvd replay",
+            filters: &filters,
             survivable: &|_: &str| false,
             ticks: cfg.scenario.ticks(),
             label: format!("replay of {} ({})", args.file.display(), args.clock.name()),

@@ -19,10 +19,14 @@ pub struct Roster {
 pub const QUADROTOR_SENSORS: [&str; 5] = ["imu", "motor_speed", "baro", "mag", "gps"];
 
 impl Roster {
-    pub fn quadrotor(filters: &[String]) -> Self {
+    /// The simulated quadrotor's run; `external_controller`: the motor commands come from a
+    /// flight controller outside the run (CONTRACT.md), so `control` is not a participant.
+    pub fn quadrotor(filters: &[String], external_controller: bool) -> Self {
         let mut names = vec!["truth".to_string()];
         names.extend(QUADROTOR_SENSORS.iter().map(|s| format!("sensor-{s}")));
-        names.push("control".to_string());
+        if !external_controller {
+            names.push("control".to_string());
+        }
         names.extend(filters.iter().map(|f| format!("estimate-{f}")));
         names.push("record".to_string());
         Self { names }

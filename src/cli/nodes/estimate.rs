@@ -34,9 +34,13 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let mut node = Node::connect(&args.node, &name)?;
     let roster = node.clock.roster().clone();
     let sensors = roster.sensor_producers();
-    let control = roster
-        .command_producer()
-        .ok_or_else(|| anyhow::anyhow!("{name}: the run has no producer of motor commands"))?;
+    // On the stepped clock the commands' producer must be a participant; live, anyone may
+    // publish them (an outside flight controller).
+    let control = roster.command_producer();
+    anyhow::ensure!(
+        control.is_some() || node.mode == ClockMode::Wall,
+        "{name}: the run has no producer of motor commands"
+    );
     let inputs: Vec<Box<dyn AnySubscriber>> = vec![
         node.bus.any_subscriber::<Imu>(topics::IMU)?,
         node.bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,
@@ -79,7 +83,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
             // tick ago (a replayer's watermark covers both).
             ClockMode::Stepped => {
                 node.clock.wait_done(&sensors, t_k)?;
-                if t_k > 0 {
+                if let (true, Some(control)) = (t_k > 0, control) {
                     node.clock.wait_done(&[control], t_k - TICK_NS)?;
                 }
             }

@@ -92,6 +92,10 @@ pub struct RunArgs {
     /// Wall clock: timer slack of every loop, ns (the kernel's default is 50 000).
     #[arg(long)]
     pub timer_slack_ns: Option<u64>,
+    /// The motor commands come from a flight controller outside the run (CONTRACT.md): no
+    /// `fsvd control` is started or waited for. Wall clock only.
+    #[arg(long)]
+    pub external_controller: bool,
     /// What produces the inputs: the simulation, or a replayer.
     #[arg(long, value_enum, default_value = "sim")]
     pub inputs: Inputs,
@@ -186,6 +190,10 @@ impl Node {
             "--clock scaled needs a replayer to drive /clock (fsvd replay --clock scaled)"
         );
         anyhow::ensure!(
+            !args.run.external_controller || args.run.clock == ClockMode::Wall,
+            "--external-controller needs --clock wall: an outside controller does not take part in the stepped clock's acks"
+        );
+        anyhow::ensure!(
             args.run.clock != ClockMode::Wall || args.run.inputs == Inputs::Sim,
             "--clock wall is a live run's clock: replay on stepped or scaled"
         );
@@ -221,7 +229,7 @@ impl Node {
         }
         let bus = Bus::new(&args.prefix, BusLimits::default())?;
         let roster = match args.run.inputs {
-            Inputs::Sim => Roster::quadrotor(&args.run.filters),
+            Inputs::Sim => Roster::quadrotor(&args.run.filters, args.run.external_controller),
             Inputs::Replay => Roster::replay(&args.run.filters),
         };
         let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?).map_err(anyhow::Error::msg)?;

@@ -65,9 +65,11 @@ pub fn run(args: NodeArgs) -> Result<()> {
                             due as f64 * 1e-9
                         );
                     }
-                    applied.ok_or_else(|| {
-                        anyhow::anyhow!("truth: no motor command yet at t = {:.2} s", due as f64 * 1e-9)
-                    })?
+                    // Before any command, the motors stand still and the vehicle on the ground.
+                    applied.unwrap_or(MotorCommand {
+                        landed: 1,
+                        ..Default::default()
+                    })
                 }
                 None => anyhow::bail!(
                     "truth: no motor command for t = {:.2} s (the controller published none)",

@@ -1,0 +1,86 @@
+//! A flight controller that is not fsvd's (`examples/outside_flight_controller.rs`: its own
+//! struct layouts from CONTRACT.md, raw iceoryx2) flies — well, holds on the ground — the
+//! simulated vehicle from its own process, while `fsvd estimate` estimates from its commands.
+
+mod common;
+
+use common::{fsvd, unique};
+use fsvd::messages::topics::{self, AnyMessage, SensorRank};
+use fsvd::messages::STATUS_VALID;
+use fsvd::recording::McapLog;
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+fn outside_controller() -> PathBuf {
+    // Cargo builds the examples beside the binary for `cargo test`.
+    let bin = PathBuf::from(env!("CARGO_BIN_EXE_fsvd"));
+    bin.parent()
+        .expect("target dir")
+        .join("examples/outside_flight_controller")
+}
+
+#[test]
+fn an_outside_flight_controller_drives_the_run_and_the_estimator_through_the_contract() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("outside.mcap");
+    let prefix = unique("outside-fc");
+    let launch = fsvd()
+        .args([
+            "launch",
+            "--clock",
+            "wall",
+            "--duration",
+            "5",
+            "--external-controller",
+            "--json",
+        ])
+        .args(["--prefix", &prefix, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start launch");
+    let controller = Command::new(outside_controller())
+        .args([&prefix, "5"])
+        .output()
+        .expect("run the outside controller (built by cargo test from examples/)");
+    let launched = launch.wait_with_output().expect("launch");
+    assert!(
+        launched.status.success(),
+        "launch: {}",
+        String::from_utf8_lossy(&launched.stderr)
+    );
+    assert!(
+        controller.status.success(),
+        "outside controller: {}",
+        String::from_utf8_lossy(&controller.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&launched.stdout).expect("one JSON line");
+    assert!(
+        summary["processes"].get("control").is_none(),
+        "fsvd's controller must not run"
+    );
+
+    let messages = McapLog::open(&out).expect("log").messages().expect("read");
+    let commands: Vec<_> = messages
+        .iter()
+        .filter_map(|m| match m.message {
+            AnyMessage::MotorCommand(c) if m.topic == topics::MOTOR_COMMAND => Some(c),
+            _ => None,
+        })
+        .collect();
+    assert!(commands.len() >= 400, "{} commands recorded", commands.len());
+    let foreign = commands.iter().find(|c| c.voltage_v != [3.0; 4] || c.landed != 1);
+    assert!(foreign.is_none(), "{foreign:?}");
+    let estimates: Vec<_> = messages
+        .iter()
+        .filter_map(|m| match m.message {
+            AnyMessage::Estimate(e) if m.topic == topics::estimate("fsvd") => Some(e),
+            _ => None,
+        })
+        .collect();
+    let last = estimates.last().expect("estimates");
+    assert_eq!(last.status, STATUS_VALID, "the FSVD predicts from the outside commands");
+    assert_ne!(last.fresh_inputs & (1 << SensorRank::MotorCommand as u32), 0);
+    assert!(last.t_valid_ns >= 4_900_000_000);
+}
