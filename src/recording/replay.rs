@@ -34,6 +34,10 @@ fn is_output(topic: &str) -> bool {
         || topic == topics::ACK
 }
 
+/// The wall-clock estimator's default grace: what was published within it after a tick was
+/// there when that tick was estimated.
+const LIVE_GRACE_NS: u64 = 1_000_000;
+
 /// GNSS samples withheld from a replay: valid in [start, end], seconds from the log's start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Outage {
@@ -144,9 +148,18 @@ impl ReplayPlan {
                     continue;
                 }
             }
-            // Published at the first tick at or after the time it was recorded as available:
-            // a stepped log's log time is its tick already.
-            let t_k = m.log_time_ns.saturating_sub(start_ns).div_ceil(TICK_NS) * TICK_NS;
+            // Available from its publication time (its log time where a writer left that 0):
+            // live, the estimator of tick t_k takes what was published by t_k + its grace, so
+            // the replay publishes it at that tick. A stepped log's times are its ticks already.
+            let available = match m.message.t_pub_ns() {
+                0 => m.log_time_ns,
+                t_pub => t_pub,
+            };
+            let t_k = available
+                .saturating_sub(start_ns)
+                .saturating_sub(LIVE_GRACE_NS)
+                .div_ceil(TICK_NS)
+                * TICK_NS;
             counts[index] += 1;
             planned.push((t_k, index, m.message));
         }
