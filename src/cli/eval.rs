@@ -23,7 +23,7 @@ pub struct EvalArgs {
     pub file: PathBuf,
     /// What the estimates are scored against (default: truth when the log has it, else the
     /// reference).
-    #[arg(long, value_enum)]
+    #[arg(long)]
     pub against: Option<Against>,
     /// Folder for the PNG plots.
     #[arg(long)]
@@ -197,9 +197,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .file_name()
             .map(|f| f.to_string_lossy().to_string())
             .unwrap_or_default();
-        let subtitle = format!("{file_name}, against {against:?}").to_lowercase();
+        let subtitle = format!("{file_name}, against {}", against.name());
         plots.extend(write_plots(&evaluation, dir, &subtitle).map_err(anyhow::Error::msg)?);
-        let mut track: Vec<Series> = vec![(format!("{against:?}").to_lowercase(), reference_track(&reference))];
+        let mut track: Vec<Series> = vec![(against.name().to_string(), reference_track(&reference))];
         track.extend(tracks.into_iter().map(|(f, p)| (f.to_string(), p)));
         let path = dir.join("track.png");
         write_track(&path, &format!("Horizontal track — {subtitle}"), &track).map_err(anyhow::Error::msg)?;
@@ -240,7 +240,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.json {
         let summary = json!({
             "file": args.file.display().to_string(),
-            "against": format!("{against:?}").to_lowercase(),
+            "against": against.name().to_string(),
             "window_s": window,
             "complete": damage.is_none(),
             "plots": plots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
@@ -252,7 +252,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     eprintln!(
         "fsvd eval: {} against {}, window {:.0}–{:.0} s",
         args.file.display(),
-        format!("{against:?}").to_lowercase(),
+        against.name(),
         window[0],
         window[1]
     );

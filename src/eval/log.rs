@@ -60,12 +60,32 @@ impl Traffic {
 }
 
 /// What estimates are scored against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Against {
     /// The simulator's truth (`/truth/state`), with the IMU's true errors for bias errors.
     Truth,
     /// A recorded reference solution (`/reference/state`): position, velocity, attitude.
     Reference,
+}
+
+impl Against {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Truth => "truth",
+            Self::Reference => "reference",
+        }
+    }
+}
+
+impl std::str::FromStr for Against {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "truth" => Ok(Self::Truth),
+            "reference" => Ok(Self::Reference),
+            other => Err(format!("unknown `{other}` (truth, reference)")),
+        }
+    }
 }
 
 /// The filters a log holds estimates of, in order of first appearance.
