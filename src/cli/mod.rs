@@ -1,6 +1,7 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
 mod eval;
+mod import;
 mod inspect;
 mod launch;
 mod montecarlo;
@@ -34,6 +35,9 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// What a log holds: metadata, topics and rates, gaps, deadlines, rejections, damage.
     Inspect(inspect::InspectArgs),
+    /// Convert a recorded drive of another format into an MCAP log of the contract's topics.
+    #[command(subcommand)]
+    Import(import::ImportSource),
     /// Every estimate in a log against its truth or reference: figures, JSON, plots.
     Eval(eval::EvalArgs),
     /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
@@ -90,6 +94,7 @@ pub fn main() -> i32 {
         Command::Replay(args) => replay::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Import(source) => import::run(source),
         Command::Play(args) => nodes::replay::run(args),
     };
     match result {

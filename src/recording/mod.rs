@@ -3,6 +3,7 @@
 //! `mcap-ros2-support` reader without this project's code), zstd chunks flushed at least
 //! every second of log time, and a metadata record describing the run.
 
+pub mod comma2k19;
 mod reader;
 pub mod replay;
 mod writer;

@@ -1,0 +1,334 @@
+//! Import of a comma2k19 drive (DESIGN §10; `tests/data/comma2k19-example1/NOTES.md`) into the
+//! project's topics: IMU, u-blox GNSS, CAN speed, magnetometer and the reference pose, on one
+//! time base whose 0 is the first reference fix, in the local NED frame at that fix.
+//!
+//! Assumptions, each stated in the import's report: the IMU, the camera and the reference's
+//! body are one frame, forward-right-down (the device; its mounting in the car is left to the
+//! filters); the accelerometer's and the gyroscope's samples share their times; the u-blox
+//! altitude is taken as ellipsoidal height; GNSS fixes are stamped with the data set's arrival
+//! time `t` (DESIGN §10), the UTC column is not used; no lever arm is applied (the reference
+//! is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this drive).
+
+use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
+use crate::config::RunConfig;
+use crate::messages::topics::{self, AnyMessage};
+use crate::messages::*;
+use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, LocalFrame};
+use crate::models::rotation::to_wxyz;
+use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ImportError {
+    #[error("{path}: {reason}")]
+    Input { path: PathBuf, reason: String },
+    #[error("{0}")]
+    Mismatch(String),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+/// A NumPy `.npy` array of little-endian float64 (the data set's only kind).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Npy {
+    pub shape: Vec<usize>,
+    pub data: Vec<f64>,
+}
+
+impl Npy {
+    /// Rows of a 1-D or 2-D array (a 1-D array has rows of one).
+    pub fn rows(&self) -> usize {
+        self.shape.first().copied().unwrap_or(0)
+    }
+
+    pub fn cols(&self) -> usize {
+        self.shape.get(1).copied().unwrap_or(1)
+    }
+
+    pub fn row(&self, i: usize) -> &[f64] {
+        let c = self.cols();
+        &self.data[i * c..(i + 1) * c]
+    }
+}
+
+/// Reads an NPY v1–v3 file of `<f8` (C order, or Fortran order up to 2-D); anything else is
+/// refused with what and where.
+pub fn read_npy(path: &Path) -> Result<Npy, ImportError> {
+    let fail = |reason: String| ImportError::Input {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| fail(format!("cannot read: {e}")))?;
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(fail("not a NumPy .npy file (no \\x93NUMPY magic)".into()));
+    }
+    let (header_len, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        v => return Err(fail(format!("NPY format version {v} is not supported"))),
+    };
+    let header = bytes
+        .get(start..start + header_len)
+        .and_then(|h| std::str::from_utf8(h).ok())
+        .ok_or_else(|| fail("header cut short or not text".into()))?;
+    if !header.contains("'descr': '<f8'") {
+        return Err(fail(format!("dtype is not little-endian float64: {}", header.trim())));
+    }
+    let fortran = header.contains("'fortran_order': True");
+    let shape_text = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|s| s.split(')').next())
+        .map(|s| s.trim().trim_start_matches('('))
+        .ok_or_else(|| fail(format!("no shape in header {}", header.trim())))?;
+    let shape = shape_text
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| fail(format!("bad shape `{shape_text}`")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let count: usize = shape.iter().product();
+    let body = &bytes[start + header_len..];
+    if body.len() != count * 8 {
+        return Err(fail(format!(
+            "shape {shape:?} needs {} bytes of data, the file has {} (truncated or damaged)",
+            count * 8,
+            body.len()
+        )));
+    }
+    let stored: Vec<f64> = body
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+        .collect();
+    let data = match (fortran, shape.as_slice()) {
+        // Column-major 2-D (how this data set stores its arrays): into rows.
+        (true, &[rows, cols]) => (0..rows * cols).map(|k| stored[(k % cols) * rows + k / cols]).collect(),
+        (true, s) if s.len() > 2 => {
+            return Err(fail(format!("Fortran-ordered {}-D arrays are not supported", s.len())))
+        }
+        _ => stored,
+    };
+    Ok(Npy { shape, data })
+}
+
+/// What an import wrote and assumed.
+#[derive(Debug, Clone)]
+pub struct ImportReport {
+    pub out: PathBuf,
+    pub counts: BTreeMap<&'static str, u64>,
+    /// Samples before the first reference fix (time 0), left out, per stream.
+    pub dropped_before_start: BTreeMap<&'static str, u64>,
+    pub origin_lat_deg: f64,
+    pub origin_lon_deg: f64,
+    pub origin_height_m: f64,
+    pub duration_s: f64,
+    pub assumptions: Vec<&'static str>,
+}
+
+pub const ASSUMPTIONS: [&str; 5] = [
+    "IMU, camera and reference body are one forward-right-down frame (the device); its mounting in the car is not removed",
+    "accelerometer and gyroscope samples share their times",
+    "u-blox altitude is ellipsoidal height",
+    "GNSS fixes are stamped with their arrival time t; the UTC column is not used",
+    "no lever arm applied: the reference is the camera's position, the fixes the antenna's",
+];
+
+/// A stream of the data set: `t` and `value` with `cols` columns, on one row count.
+struct Stream {
+    t: Npy,
+    value: Npy,
+}
+
+fn stream(dir: &Path, rel: &str, cols: usize) -> Result<Stream, ImportError> {
+    let t = read_npy(&dir.join(rel).join("t"))?;
+    let value = read_npy(&dir.join(rel).join("value"))?;
+    if value.rows() != t.rows() || value.cols() != cols {
+        return Err(ImportError::Mismatch(format!(
+            "{rel}: {} times but value has shape {:?} (expected {}×{cols})",
+            t.rows(),
+            value.shape,
+            t.rows()
+        )));
+    }
+    Ok(Stream { t, value })
+}
+
+fn array(dir: &Path, rel: &str, cols: usize, rows: usize) -> Result<Npy, ImportError> {
+    let a = read_npy(&dir.join(rel))?;
+    if a.rows() != rows || a.cols() != cols {
+        return Err(ImportError::Mismatch(format!(
+            "{rel}: shape {:?}, expected {rows}×{cols} (one row per reference frame)",
+            a.shape
+        )));
+    }
+    Ok(a)
+}
+
+fn v3(r: &[f64]) -> [f64; 3] {
+    [r[0], r[1], r[2]]
+}
+
+/// Converts the drive in `dir` to `out`.
+pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
+    let accel = stream(dir, "processed_log/IMU/accelerometer", 3)?;
+    let gyro = stream(dir, "processed_log/IMU/gyro", 3)?;
+    let mag = stream(dir, "processed_log/IMU/magnetometer", 3)?;
+    let gnss = stream(dir, "processed_log/GNSS/live_gnss_ublox", 6)?;
+    let speed = stream(dir, "processed_log/CAN/speed", 1)?;
+    let wheels = stream(dir, "processed_log/CAN/wheel_speed", 4)?;
+    let frame_t = read_npy(&dir.join("global_pose/frame_times"))?;
+    let n_ref = frame_t.rows();
+    let positions = array(dir, "global_pose/frame_positions", 3, n_ref)?;
+    let velocities = array(dir, "global_pose/frame_velocities", 3, n_ref)?;
+    let orientations = array(dir, "global_pose/frame_orientations", 4, n_ref)?;
+    if accel.t != gyro.t {
+        return Err(ImportError::Mismatch(
+            "processed_log/IMU: accelerometer and gyroscope times differ (they are fused as one sample)".into(),
+        ));
+    }
+    let wheels_match = wheels.t == speed.t;
+    if n_ref == 0 {
+        return Err(ImportError::Mismatch(
+            "global_pose/frame_times: no reference fix".into(),
+        ));
+    }
+
+    // Time 0 and the NED origin: the first reference fix.
+    let t0 = frame_t.data[0];
+    let origin = ecef_to_geodetic(&Vector3::from(v3(positions.row(0))));
+    let frame = LocalFrame::new(origin);
+    let r_ne: Matrix3<f64> = ecef_to_ned_rotation(origin.lat_rad, origin.lon_rad);
+    let to_ns = |t: f64| -> Option<u64> { (t >= t0 && t.is_finite()).then(|| ((t - t0) * 1e9).round() as u64) };
+
+    let mut messages: Vec<(u64, &'static str, AnyMessage)> = Vec::new();
+    let mut dropped: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let mut push = |topic: &'static str, t: f64, make: &dyn Fn(u64) -> AnyMessage| match to_ns(t) {
+        Some(ns) => messages.push((ns, topic, make(ns))),
+        None => *dropped.entry(topic).or_default() += 1,
+    };
+    for i in 0..n_ref {
+        let p = frame.to_ned(&ecef_to_geodetic(&Vector3::from(v3(positions.row(i)))));
+        let v = r_ne * Vector3::from(v3(velocities.row(i)));
+        let o = orientations.row(i);
+        let c_ec = UnitQuaternion::from_quaternion(Quaternion::new(o[0], o[1], o[2], o[3]));
+        let c_nb = Rotation3::from_matrix_unchecked(r_ne * c_ec.to_rotation_matrix().into_inner());
+        let q = to_wxyz(&UnitQuaternion::from_rotation_matrix(&c_nb));
+        push(topics::REFERENCE_STATE, frame_t.data[i], &|ns| {
+            AnyMessage::ReferenceState(ReferenceState {
+                t_valid_ns: ns,
+                p_n_m: p.into(),
+                v_n_mps: v.into(),
+                q_nb: q,
+                std_p_n_m: [f64::NAN; 3],
+                frame: REFERENCE_FRAME_LOCAL_NED,
+                ..Default::default()
+            })
+        });
+    }
+    for i in 0..accel.t.rows() {
+        let (a, w) = (v3(accel.value.row(i)), v3(gyro.value.row(i)));
+        push(topics::IMU, accel.t.data[i], &|ns| {
+            AnyMessage::Imu(Imu {
+                t_valid_ns: ns,
+                accel_b_mps2: a,
+                gyro_b_radps: w,
+                ..Default::default()
+            })
+        });
+    }
+    for i in 0..mag.t.rows() {
+        let m = v3(mag.value.row(i));
+        push(topics::MAG, mag.t.data[i], &|ns| {
+            AnyMessage::Mag(Mag {
+                t_valid_ns: ns,
+                field_b: m,
+                unit: MAG_UNIT_MICROTESLA,
+                ..Default::default()
+            })
+        });
+    }
+    for i in 0..gnss.t.rows() {
+        let g = gnss.value.row(i);
+        let (lat, lon, speed_mps, alt, bearing) = (g[0], g[1], g[2], g[4], g[5]);
+        push(topics::GPS, gnss.t.data[i], &|ns| {
+            AnyMessage::Gps(Gps {
+                t_valid_ns: ns,
+                lat_deg: lat,
+                lon_deg: lon,
+                height_m: alt,
+                vel_n_mps: [f64::NAN; 3],
+                speed_mps,
+                course_deg: bearing,
+                std_horizontal_m: f64::NAN,
+                std_vertical_m: f64::NAN,
+                std_velocity_mps: f64::NAN,
+                fix_type: 3,
+                flags: GPS_FLAG_SPEED_COURSE | GPS_FLAG_HEIGHT,
+                ..Default::default()
+            })
+        });
+    }
+    for i in 0..speed.t.rows() {
+        let s = speed.value.data[i];
+        let w = if wheels_match {
+            let r = wheels.value.row(i);
+            [r[0], r[1], r[2], r[3]]
+        } else {
+            [f64::NAN; 4]
+        };
+        push(topics::ODOMETER, speed.t.data[i], &|ns| {
+            AnyMessage::Odometer(Odometer {
+                t_valid_ns: ns,
+                speed_mps: s,
+                wheel_speed_mps: w,
+                ..Default::default()
+            })
+        });
+    }
+    // One time base: in time order, and per topic numbered from 0, published when valid.
+    messages.sort_by_key(|m| m.0);
+    let end_ns = messages.last().map(|m| m.0).unwrap_or(0);
+    let mut cfg = RunConfig::builtin("reference-flight-v1").map_err(|e| ImportError::Mismatch(e.to_string()))?;
+    cfg.scenario.name = "comma2k19-example1".to_string();
+    cfg.scenario.origin.lat_deg = origin.lat_rad.to_degrees();
+    cfg.scenario.origin.lon_deg = origin.lon_rad.to_degrees();
+    cfg.scenario.origin.height_m = origin.height_m;
+    cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
+    cfg.scenario.evaluation_window_s = [0.0, cfg.scenario.duration_s];
+    let metadata = RunMetadata {
+        seed: 0,
+        scenario: cfg.scenario.name.clone(),
+        config_toml: cfg.to_toml(),
+        clock_mode: "recorded".to_string(),
+        git_revision: GIT_REVISION.to_string(),
+        contract_version: CONTRACT_VERSION,
+        command_line: format!("fsvd import comma2k19 {} --out {}", dir.display(), out.display()),
+    };
+    let mut writer = McapLogWriter::create(out, &metadata)?;
+    let mut seq: BTreeMap<&'static str, u64> = BTreeMap::new();
+    for (ns, topic, mut msg) in messages {
+        let s = seq.entry(topic).or_default();
+        msg.set_publication(ns, *s);
+        *s += 1;
+        writer.write(topic, &msg, ns)?;
+    }
+    let path = writer.finish()?;
+    Ok(ImportReport {
+        out: path,
+        counts: seq,
+        dropped_before_start: dropped,
+        origin_lat_deg: origin.lat_rad.to_degrees(),
+        origin_lon_deg: origin.lon_rad.to_degrees(),
+        origin_height_m: origin.height_m,
+        duration_s: end_ns as f64 * 1e-9,
+        assumptions: ASSUMPTIONS.to_vec(),
+    })
+}
