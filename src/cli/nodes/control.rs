@@ -83,6 +83,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
         command_out.send(command, node.run_time_ns(t_k))?;
         node.tick_done(t_k)?;
         if t_k >= last_tick {
+            node.linger_after_last_tick();
             return Ok(());
         }
         t_k += TICK_NS;

@@ -377,6 +377,20 @@ impl Node {
     }
 }
 
+/// How long a producer stays after the last tick on the wall clock: tearing its ports down
+/// (unmapping the shared memory) stalls the machine for milliseconds — measured: both
+/// estimators woke 6–8 ms late at the last tick when the producers exited at once.
+const WALL_LINGER: Duration = Duration::from_millis(50);
+
+impl Node {
+    /// On the wall clock, waits until the estimators have had the last tick to themselves.
+    pub fn linger_after_last_tick(&self) {
+        if self.mode == ClockMode::Wall {
+            std::thread::sleep(WALL_LINGER);
+        }
+    }
+}
+
 impl Drop for Node {
     fn drop(&mut self) {
         // Before the ports are torn down (fields drop after this).

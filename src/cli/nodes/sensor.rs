@@ -112,6 +112,7 @@ pub fn run(args: SensorArgs) -> Result<()> {
         }
         node.tick_done(t_k)?;
         if t_k >= last_tick {
+            node.linger_after_last_tick();
             return Ok(());
         }
         t_k += TICK_NS;

@@ -92,6 +92,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     if !wall {
         node.clock.wait_done(&others, last_t)?;
     }
+    node.linger_after_last_tick();
     tracing::info!(ticks = node.ticks, late_commands, "run complete");
     Ok(())
 }
