@@ -6,13 +6,13 @@ use super::replay::{log_config, recorded_flag};
 use super::summary::{figures_of, one_run, print_filter_lines};
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::eval::log::{errors_against, logged_filters, scored_against, Against};
+use fsvd::eval::log::{errors_against, scored_against, Against};
 use fsvd::eval::plots::{write_plots, write_series, write_track, Series};
 use fsvd::eval::stats::{mean, percentile};
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::{Estimate, TruthState, VERDICT_FUSED};
-use fsvd::recording::McapLog;
+use fsvd::recording::{logged_filters, McapLog};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
@@ -111,12 +111,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .and_then(|c| recorded_flag(c, "--aiding"))
         .and_then(|a| a.parse().ok())
         .unwrap_or(AidingSet::Thesis);
-    let evaluation = one_run(&cfg, aiding, &filters, errors_against(&messages, &filters, against));
+    let reference = scored_against(&messages, against);
+    let evaluation = one_run(
+        &cfg,
+        aiding,
+        &filters,
+        errors_against(&messages, &filters, &reference, against),
+    );
     let mut figures = figures_of(&evaluation);
     let window = cfg.scenario.evaluation_window_s;
 
     // Pairs of estimate and what it is scored against, per filter; tracks; innovations.
-    let reference = scored_against(&messages, against);
     let mut pairs: BTreeMap<&str, Vec<(Estimate, TruthState)>> = BTreeMap::new();
     let mut tracks: BTreeMap<&str, Vec<(f64, f64)>> = BTreeMap::new();
     let mut innovations: BTreeMap<&str, BTreeMap<String, Vec<InnovationPoint>>> = BTreeMap::new();

@@ -59,12 +59,7 @@ pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64,
             RunConfig::builtin("reference-flight-v1")?
         }
     };
-    cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
-    let window = &mut cfg.scenario.evaluation_window_s;
-    window[1] = window[1].min(cfg.scenario.duration_s);
-    if window[0] >= window[1] {
-        window[0] = 0.0;
-    }
+    cfg.scenario.set_duration((end_ns as f64 * 1e-9).max(0.01));
     Ok(cfg)
 }
 
@@ -132,8 +127,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         clock: args.clock,
         speed: args.speed,
         inputs: Inputs::Replay,
-        grace_ms: 1.0,
-        budget_ms: 2.0,
+        grace_ms: fsvd::sim::DEFAULT_GRACE_MS,
+        budget_ms: fsvd::sim::DEFAULT_BUDGET_MS,
         rt_priority: None,
         lock_memory: false,
         timer_slack_ns: None,

@@ -69,6 +69,17 @@ impl Default for ScenarioConfig {
 }
 
 impl ScenarioConfig {
+    /// A run of `duration_s`, its evaluation window cut to fit; a run shorter than the
+    /// window's start is scored over the whole run.
+    pub fn set_duration(&mut self, duration_s: f64) {
+        self.duration_s = duration_s;
+        let window = &mut self.evaluation_window_s;
+        window[1] = window[1].min(duration_s);
+        if window[0] >= window[1] {
+            window[0] = 0.0;
+        }
+    }
+
     /// Number of 10 ms ticks in the run.
     pub fn ticks(&self) -> u64 {
         (self.duration_s * 100.0).round() as u64

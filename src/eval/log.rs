@@ -4,7 +4,7 @@
 
 use super::montecarlo::RunResult;
 use super::{step_errors, StepErrors};
-use crate::messages::topics::{self, AnyMessage};
+use crate::messages::topics::AnyMessage;
 use crate::messages::{TruthImuError, TruthState};
 use crate::recording::LoggedMessage;
 use crate::sim::TICK_NS;
@@ -88,22 +88,14 @@ impl std::str::FromStr for Against {
     }
 }
 
-/// The filters a log holds estimates of, in order of first appearance.
-pub fn logged_filters(messages: &[LoggedMessage]) -> Vec<String> {
-    let mut filters: Vec<String> = Vec::new();
-    for m in messages {
-        if let Some(f) = m.topic.strip_prefix("/estimate/") {
-            if !filters.iter().any(|x| x == f) {
-                filters.push(f.to_string());
-            }
-        }
-    }
-    filters
-}
-
 /// Every estimate of `filters` against the truth recorded for the same time.
 pub fn errors_against_truth(messages: &[LoggedMessage], filters: &[String]) -> RunResult {
-    errors_against(messages, filters, Against::Truth)
+    errors_against(
+        messages,
+        filters,
+        &scored_against(messages, Against::Truth),
+        Against::Truth,
+    )
 }
 
 /// What estimates are scored against, by time: the truth, or the reference as a truth state
@@ -131,10 +123,14 @@ pub fn scored_against(messages: &[LoggedMessage], against: Against) -> HashMap<u
     states
 }
 
-/// Every estimate of `filters` against the truth or the reference recorded for the same
-/// time (an estimate with no such record is not scored).
-pub fn errors_against(messages: &[LoggedMessage], filters: &[String], against: Against) -> RunResult {
-    let truth = scored_against(messages, against);
+/// Every estimate of `filters` against `truth` (as `scored_against` gives it) at the same
+/// time; an estimate with no such record is not scored.
+pub fn errors_against(
+    messages: &[LoggedMessage],
+    filters: &[String],
+    truth: &HashMap<u64, TruthState>,
+    against: Against,
+) -> RunResult {
     let mut imu_error: HashMap<u64, TruthImuError> = HashMap::new();
     if against == Against::Truth {
         for m in messages {
@@ -148,7 +144,8 @@ pub fn errors_against(messages: &[LoggedMessage], filters: &[String], against: A
     let mut errors: Vec<Vec<StepErrors>> = vec![Vec::new(); filters.len()];
     for m in messages {
         let AnyMessage::Estimate(e) = m.message else { continue };
-        let Some(i) = filters.iter().position(|f| topics::estimate(f) == m.topic) else {
+        let filter = m.topic.strip_prefix("/estimate/");
+        let Some(i) = filters.iter().position(|f| Some(f.as_str()) == filter) else {
             continue;
         };
         if let Some(t) = truth.get(&e.t_valid_ns) {

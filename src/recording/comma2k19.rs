@@ -95,12 +95,12 @@ pub fn read_npy(path: &Path) -> Result<Npy, ImportError> {
                 .map_err(|_| fail(format!("bad shape `{shape_text}`")))
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let count: usize = shape.iter().product();
     let body = &bytes[start + header_len..];
-    if body.len() != count * 8 {
+    // A damaged header may claim any shape: its size is checked, never trusted.
+    let needed = shape.iter().try_fold(8usize, |n, &d| n.checked_mul(d));
+    if needed != Some(body.len()) {
         return Err(fail(format!(
-            "shape {shape:?} needs {} bytes of data, the file has {} (truncated or damaged)",
-            count * 8,
+            "shape {shape:?} does not match the {} bytes of data (truncated or damaged)",
             body.len()
         )));
     }

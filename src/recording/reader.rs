@@ -189,3 +189,16 @@ impl McapLog {
         Ok(None)
     }
 }
+
+/// The filters a log holds estimates of, in order of first appearance.
+pub fn logged_filters(messages: &[LoggedMessage]) -> Vec<String> {
+    let mut filters: Vec<String> = Vec::new();
+    for m in messages {
+        if let Some(f) = m.topic.strip_prefix("/estimate/") {
+            if !filters.iter().any(|x| x == f) {
+                filters.push(f.to_string());
+            }
+        }
+    }
+    filters
+}

@@ -3,7 +3,7 @@
 //! sensor errors, a reference), never the recorded estimates. Knows nothing of the bus: the
 //! replayer process walks the plan and publishes it.
 
-use super::{LoggedMessage, McapLog, ReadError};
+use super::{logged_filters, LoggedMessage, McapLog, ReadError};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::CONTRACT_VERSION;
 use crate::sim::TICK_NS;
@@ -34,9 +34,9 @@ fn is_output(topic: &str) -> bool {
         || topic == topics::ACK
 }
 
-/// The wall-clock estimator's default grace: what was published within it after a tick was
-/// there when that tick was estimated.
-const LIVE_GRACE_NS: u64 = 1_000_000;
+/// What was published within the live estimator's grace after a tick was there when that
+/// tick was estimated.
+const LIVE_GRACE_NS: u64 = (crate::sim::DEFAULT_GRACE_MS * 1e6) as u64;
 
 /// GNSS samples withheld from a replay: valid in [start, end], seconds from the log's start.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -117,13 +117,7 @@ impl ReplayPlan {
         let mut counts = [0; REPLAYED_TOPICS.len()];
         let mut withheld = 0;
         let mut planned = Vec::new();
-        let mut recorded_filters = Vec::new();
         for m in messages {
-            if let Some(f) = m.topic.strip_prefix("/estimate/") {
-                if !recorded_filters.iter().any(|r| r == f) {
-                    recorded_filters.push(f.to_string());
-                }
-            }
             let Some(index) = REPLAYED_TOPICS.iter().position(|(t, _)| *t == m.topic) else {
                 if !is_output(&m.topic) {
                     *unknown.entry(&m.topic).or_default() += 1;
@@ -200,7 +194,7 @@ impl ReplayPlan {
         Self {
             last_tick_ns,
             messages: planned,
-            recorded_filters,
+            recorded_filters: logged_filters(messages),
             counts,
             warnings,
         }

@@ -12,7 +12,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     let cfg = args.run.config()?;
     let (_, gravity) = run_frame(&cfg);
     let mut controller = FlightController::new(&cfg.controller, &cfg.vehicle, gravity);
-    let mut node = Node::connect(&args, "control")?;
+    let mut node = Node::connect(&args, &cfg, "control")?;
     let feedback = cfg.controller.feedback.clone();
     let roster = node.clock.roster().clone();
     let truth_index = roster.index("truth").unwrap_or(0);
@@ -50,12 +50,12 @@ pub fn run(args: NodeArgs) -> Result<()> {
         while let Some(t) = truth_in.try_receive()? {
             last_truth = Some(t);
         }
-        node.losses("control: /truth/state", truth_in.lost, &mut truth_lost)?;
+        node.losses("/truth/state", truth_in.lost, &mut truth_lost)?;
         if let Some(sub) = estimate_in.as_mut() {
             while let Some(e) = sub.try_receive()? {
                 last_estimate = Some(e);
             }
-            node.losses("control: estimate", sub.lost, &mut estimate_lost)?;
+            node.losses("estimate", sub.lost, &mut estimate_lost)?;
         }
         let truth = match last_truth.filter(|t| t.t_valid_ns >= t_k) {
             Some(t) => t,

@@ -31,7 +31,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let mut estimator = Estimator::new(filter);
     estimator.keep_tick_cpu = false;
     let name = format!("estimate-{}", args.filter);
-    let mut node = Node::connect(&args.node, &name)?;
+    let mut node = Node::connect(&args.node, &cfg, &name)?;
     let roster = node.clock.roster().clone();
     let sensors = roster.sensor_producers();
     // On the stepped clock the commands' producer must be a participant; live, anyone may
@@ -61,20 +61,12 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         clock_in,
         lost_before: Vec::new(),
         fresh: FreshnessWatch::default(),
+        received: Vec::new(),
     };
     io.lost_before = vec![0; io.inputs.len()];
     if node.mode == ClockMode::Wall {
         return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name);
     }
-    let Io {
-        inputs,
-        estimate_out,
-        innovation_out,
-        clock_in,
-        lost_before,
-        ..
-    } = &mut io;
-    let mut received = Vec::new();
     let last_tick = cfg.scenario.ticks() * TICK_NS;
     let mut t_k = 0;
     loop {
@@ -88,23 +80,10 @@ pub fn run(args: EstimateArgs) -> Result<()> {
                 }
             }
             // The replayer publishes a tick's samples before the tick itself.
-            _ => t_k = node.next_clock(clock_in)?.t_valid_ns,
+            _ => t_k = node.next_clock(&mut io.clock_in)?.t_valid_ns,
         }
-        for (input, before) in inputs.iter_mut().zip(lost_before.iter_mut()) {
-            input.drain(&mut received)?;
-            node.losses(&format!("{name}: {}", input.topic()), input.lost(), before)?;
-        }
-        for msg in received.drain(..) {
-            estimator.offer(msg);
-        }
-        estimator.tick(t_k, |_, msg| -> Result<()> {
-            match msg {
-                AnyMessage::Estimate(e) => estimate_out.send(e, t_k)?,
-                AnyMessage::Innovation(i) => innovation_out.send(i, t_k)?,
-                _ => {}
-            }
-            Ok(())
-        })?;
+        io.offer_inputs(&mut node, &mut estimator)?;
+        io.tick(&mut estimator, t_k, t_k)?;
         node.tick_done(t_k)?;
         if t_k >= last_tick {
             return Ok(());
@@ -121,6 +100,47 @@ struct Io {
     clock_in: BusSubscriber<Clock>,
     lost_before: Vec<u64>,
     fresh: FreshnessWatch,
+    /// Reused every tick: no allocation on the 100 Hz path.
+    received: Vec<AnyMessage>,
+}
+
+impl Io {
+    /// Everything buffered on the inputs, to the filter's scheduler. On the wall clock the
+    /// sensor samples refine the run's epoch (commands do not: they are stamped a tick ahead).
+    fn offer_inputs(&mut self, node: &mut Node, estimator: &mut Estimator) -> Result<()> {
+        for (input, before) in self.inputs.iter_mut().zip(self.lost_before.iter_mut()) {
+            input.drain(&mut self.received)?;
+            node.losses(input.topic(), input.lost(), before)?;
+        }
+        for m in self.received.drain(..) {
+            if !matches!(m, AnyMessage::MotorCommand(_)) {
+                node.observe_epoch(m.t_valid_ns());
+            }
+            estimator.offer(m);
+        }
+        Ok(())
+    }
+
+    /// Wall clock: `/clock`'s ticks, for the epoch only.
+    fn observe_clock(&mut self, node: &mut Node) -> Result<()> {
+        while let Some(c) = self.clock_in.try_receive()? {
+            node.observe_epoch(c.t_valid_ns);
+        }
+        Ok(())
+    }
+
+    /// Fuses up to t_k and publishes the innovation records and the estimate, stamped `t_pub`.
+    fn tick(&mut self, estimator: &mut Estimator, t_k: u64, t_pub: u64) -> Result<()> {
+        let (estimate_out, innovation_out) = (&mut self.estimate_out, &mut self.innovation_out);
+        estimator.tick(t_k, |_, msg| -> Result<()> {
+            match msg {
+                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub)?,
+                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub)?,
+                _ => {}
+            }
+            Ok(())
+        })
+    }
 }
 
 /// Which inputs the estimates have called fresh, to report each one going silent (and
@@ -169,11 +189,11 @@ fn run_wall(
     let grace = (run.grace_ms * 1e6) as u64;
     let budget = (run.budget_ms * 1e6) as u64;
     let last_tick = cfg.scenario.ticks() * TICK_NS;
-    let mut received = Vec::new();
     // Time starts with the first sample: until then, announce and wait.
     let started = std::time::Instant::now();
     while node.epoch_ns.is_none() {
-        drain(node, io, &mut received, name)?;
+        io.observe_clock(node)?;
+        io.offer_inputs(node, estimator)?;
         anyhow::ensure!(
             started.elapsed() < node.clock.connect_timeout(),
             "{name}: no /clock and no sensor sample within {:.0} s",
@@ -195,20 +215,10 @@ fn run_wall(
         let planned_wake = epoch(node) + t_k + grace;
         let woke = sleep_until_ns(planned_wake).ok_or(SteppedError::Stopped)?;
         let cpu_start = thread_cpu_ns();
-        drain(node, io, &mut received, name)?;
-        for msg in received.drain(..) {
-            estimator.offer(msg);
-        }
+        io.observe_clock(node)?;
+        io.offer_inputs(node, estimator)?;
         let t_pub = node.run_time_ns(t_k);
-        let (estimate_out, innovation_out) = (&mut io.estimate_out, &mut io.innovation_out);
-        estimator.tick(t_k, |_, msg| -> Result<()> {
-            match msg {
-                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub)?,
-                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub)?,
-                _ => {}
-            }
-            Ok(())
-        })?;
+        io.tick(estimator, t_k, t_pub)?;
         let published = monotonic_ns();
         let timing = TickTiming {
             planned_wake_ns: planned_wake,
@@ -253,24 +263,5 @@ fn run_wall(
         d.wake_late.percentile_ns(50.0) / 1000, d.wake_late.percentile_ns(99.0) / 1000, d.wake_late.max_ns() / 1000,
         d.compute_cpu.percentile_ns(99.0) / 1000, node.input_timeouts, node.late_samples
     );
-    Ok(())
-}
-
-/// Everything buffered on the inputs and `/clock`; sensor samples and clock ticks refine the
-/// epoch (commands do not: they are stamped for the next tick).
-fn drain(node: &mut Node, io: &mut Io, received: &mut Vec<AnyMessage>, name: &str) -> Result<()> {
-    while let Some(c) = io.clock_in.try_receive()? {
-        node.observe_epoch(c.t_valid_ns);
-    }
-    let start = received.len();
-    for (input, before) in io.inputs.iter_mut().zip(io.lost_before.iter_mut()) {
-        input.drain(received)?;
-        node.losses(&format!("{name}: {}", input.topic()), input.lost(), before)?;
-    }
-    for m in &received[start..] {
-        if !matches!(m, AnyMessage::MotorCommand(_)) {
-            node.observe_epoch(m.t_valid_ns());
-        }
-    }
     Ok(())
 }

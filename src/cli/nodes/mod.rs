@@ -78,10 +78,10 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// Wall clock: how long after each tick the estimator wakes, ms (its samples arrive by then).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = fsvd::sim::DEFAULT_GRACE_MS)]
     pub grace_ms: f64,
     /// Wall clock: how long after its tick an estimate is due, ms.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = fsvd::sim::DEFAULT_BUDGET_MS)]
     pub budget_ms: f64,
     /// Wall clock: SCHED_FIFO priority (1–99) for every process's loop; refused → a warning.
     #[arg(long)]
@@ -143,13 +143,7 @@ pub fn resolve_config(scenario: &str, seed: Option<u64>, duration: Option<f64>) 
             duration.is_finite() && duration > 0.0,
             "--duration must be a positive number of seconds (got {duration})"
         );
-        cfg.scenario.duration_s = duration;
-        let window = &mut cfg.scenario.evaluation_window_s;
-        window[1] = window[1].min(duration);
-        // A run shorter than the window's start is scored over the whole run.
-        if window[0] >= window[1] {
-            window[0] = 0.0;
-        }
+        cfg.scenario.set_duration(duration);
     }
     Ok(cfg)
 }
@@ -178,13 +172,16 @@ pub struct Node {
     pub epoch_ns: Option<u64>,
     time_started: bool,
     last_tick_ns: u64,
+    /// The process's name in the run, for its messages.
+    name: String,
 }
 
 /// Health goes out once per second of run time.
 const HEALTH_EVERY_TICKS: u64 = 100;
 
 impl Node {
-    pub fn connect(args: &NodeArgs, name: &str) -> Result<Self> {
+    /// Connects process `name` of the run that `cfg` (the resolved `args.run`) describes.
+    pub fn connect(args: &NodeArgs, cfg: &RunConfig, name: &str) -> Result<Self> {
         anyhow::ensure!(
             args.run.clock != ClockMode::Scaled || args.run.inputs == Inputs::Replay,
             "--clock scaled needs a replayer to drive /clock (fsvd replay --clock scaled)"
@@ -247,18 +244,29 @@ impl Node {
             late_samples: 0,
             epoch_ns: None,
             time_started: false,
-            last_tick_ns: args.run.config()?.scenario.ticks() * fsvd::sim::TICK_NS,
+            last_tick_ns: cfg.scenario.ticks() * fsvd::sim::TICK_NS,
+            name: name.to_string(),
         })
     }
 
     /// A subscriber's losses: an error on the stepped clock, where nothing may be lost; on the
     /// scaled clock a count for the health topic and one warning per new loss.
-    pub fn losses(&mut self, what: &str, lost_now: u64, lost_before: &mut u64) -> Result<()> {
+    /// Called every tick for every input: it formats nothing unless something was lost.
+    pub fn losses(&mut self, topic: &str, lost_now: u64, lost_before: &mut u64) -> Result<()> {
         if self.mode == ClockMode::Stepped {
-            return no_loss(what, lost_now);
+            anyhow::ensure!(
+                lost_now == 0,
+                "{}: {topic}: {lost_now} samples lost in stepped mode (a subscriber buffer overflowed)",
+                self.name
+            );
+            return Ok(());
         }
         if lost_now > *lost_before {
-            tracing::warn!("{what}: {} samples lost to a full buffer", lost_now - *lost_before);
+            tracing::warn!(
+                "{}: {topic}: {} samples lost to a full buffer",
+                self.name,
+                lost_now - *lost_before
+            );
             self.drops += lost_now - *lost_before;
             *lost_before = lost_now;
         }
@@ -364,7 +372,7 @@ impl Node {
             compute_max_ns: d.compute_cpu.max_ns(),
             input_timeouts: self.input_timeouts,
             late_samples: self.late_samples,
-            // Stepped mode ends the run at the first gap (`no_loss`); the others count them.
+            // Stepped mode ends the run at the first gap (`losses`); the others count them.
             sequence_gaps: self.drops,
             drops: self.drops,
             pid: std::process::id(),
@@ -418,15 +426,6 @@ pub fn clock_sample(t_k: u64, mode: ClockMode, speed: f64) -> Clock {
 /// The run's ticks: t_0 = 0 … t_N = duration.
 pub fn ticks(cfg: &RunConfig) -> impl Iterator<Item = u64> {
     (0..=cfg.scenario.ticks()).map(|k| k * fsvd::sim::TICK_NS)
-}
-
-/// In stepped mode a lost sample is an error, not a count (DESIGN §3).
-pub fn no_loss(what: &str, lost: u64) -> Result<()> {
-    anyhow::ensure!(
-        lost == 0,
-        "{what}: {lost} samples lost in stepped mode (a subscriber buffer overflowed)"
-    );
-    Ok(())
 }
 
 pub fn log_file(args: &NodeArgs, name: &str) -> Result<Option<std::fs::File>> {

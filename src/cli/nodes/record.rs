@@ -3,7 +3,7 @@
 //! nothing is lost; zstd chunks are closed at least every second of run time, so a kill of any
 //! process, this one included, leaves the file readable to its last chunk.
 
-use super::{no_loss, ticks, ClockMode, Node, NodeArgs};
+use super::{ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::AnySubscriber;
@@ -28,7 +28,7 @@ pub struct RecordArgs {
 
 pub fn run(args: RecordArgs) -> Result<()> {
     let cfg = args.node.run.config()?;
-    let mut node = Node::connect(&args.node, "record")?;
+    let mut node = Node::connect(&args.node, &cfg, "record")?;
     let bus = &node.bus;
     let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
         bus.any_subscriber::<TruthState>(topics::TRUTH_STATE)?,
@@ -81,11 +81,12 @@ type Inputs = Vec<Box<dyn AnySubscriber>>;
 fn record_stepped(node: &mut Node, cfg: &RunConfig, inputs: &mut Inputs, writer: &mut McapLogWriter) -> Result<()> {
     let others = node.clock.others();
     let mut received = Vec::new();
+    let mut lost_before = vec![0; inputs.len()];
     for t_k in ticks(cfg) {
         node.clock.wait_done(&others, t_k)?;
-        for input in inputs.iter_mut() {
+        for (input, before) in inputs.iter_mut().zip(lost_before.iter_mut()) {
             input.drain(&mut received)?;
-            no_loss(&format!("record: {}", input.topic()), input.lost())?;
+            node.losses(input.topic(), input.lost(), before)?;
             for msg in received.drain(..) {
                 // In stepped mode the recorder receives tick k's traffic at t_k.
                 writer.write(input.topic(), &msg, t_k)?;
@@ -121,7 +122,7 @@ fn record_following_clock(
             round.extend(received.drain(..).map(|m| (i, m)));
         }
         for (input, before) in inputs.iter().zip(lost_before.iter_mut()) {
-            node.losses(&format!("record: {}", input.topic()), input.lost(), before)?;
+            node.losses(input.topic(), input.lost(), before)?;
         }
         let previous = latest_tick;
         for (_, m) in &round {

@@ -36,7 +36,7 @@ pub fn run(args: PlayArgs) -> Result<()> {
     for w in &plan.warnings {
         tracing::info!("{w}");
     }
-    let mut node = Node::connect(&args.node, REPLAYER)?;
+    let mut node = Node::connect(&args.node, &cfg, REPLAYER)?;
     let bus = &node.bus;
     let mut publishers: Vec<Box<dyn AnyPublisher>> = Vec::new();
     for (topic, schema) in REPLAYED_TOPICS {

@@ -51,7 +51,7 @@ pub fn run(args: SensorArgs) -> Result<()> {
     let mut suite = SensorSuite::only(kind, &cfg.sensors, frame, cfg.scenario.seed)
         .ok_or_else(|| anyhow::anyhow!("unknown sensor `{kind}` (one of {})", QUADROTOR_SENSORS.join(", ")))?;
     let name = format!("sensor-{kind}");
-    let mut node = Node::connect(&args.node, &name)?;
+    let mut node = Node::connect(&args.node, &cfg, &name)?;
     let mut outputs = Outputs {
         bus_topics: match kind {
             "imu" => vec![
@@ -83,7 +83,7 @@ pub fn run(args: SensorArgs) -> Result<()> {
         while let Some(t) = truth_in.try_receive()? {
             truth_by_time.insert(t.t_valid_ns, t);
         }
-        node.losses(&format!("{name}: /truth/state"), truth_in.lost, &mut lost_before)?;
+        node.losses("/truth/state", truth_in.lost, &mut lost_before)?;
         let Some(truth) = truth_by_time.get(&t_k).copied() else {
             anyhow::ensure!(
                 node.mode == ClockMode::Wall,

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 pub fn run(args: NodeArgs) -> Result<()> {
     let cfg = args.run.config()?;
-    let mut node = Node::connect(&args, "truth")?;
+    let mut node = Node::connect(&args, &cfg, "truth")?;
     let (_, gravity) = run_frame(&cfg);
     let mut truth = initial_truth(&cfg, gravity);
     let mut truth_out = node.bus.publisher::<TruthState>(TRUTH_STATE)?;
@@ -48,7 +48,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
         while let Some(c) = commands_in.try_receive()? {
             pending.insert(c.t_valid_ns, c);
         }
-        node.losses("truth: /cmd/motor_voltage", commands_in.lost, &mut commands_lost)?;
+        node.losses("/cmd/motor_voltage", commands_in.lost, &mut commands_lost)?;
         if t_k == 0 {
             truth_out.send(truth.sample(), node.run_time_ns(0))?;
         } else {
