@@ -147,7 +147,7 @@ fn gps_position_and_velocity_noise() {
     let (mut horizontal, mut vertical, mut velocity) = (Vec::new(), Vec::new(), Vec::new());
     for k in 0..N {
         let t = truth(k);
-        let m = gps.sample(&t);
+        let m = gps.sample(&t).expect("no outage configured");
         let p = frame.to_ned(&Geodetic::from_degrees(m.lat_deg, m.lon_deg, m.height_m));
         horizontal.push(p.x - t.p_n_m[0]);
         horizontal.push(p.y - t.p_n_m[1]);
@@ -190,13 +190,34 @@ fn magnetometer_measures_the_normalised_field_in_the_body_frame() {
     assert!((quiet.field_b[0] - field.x).abs() < 1e-12);
 }
 
+/// Fixes inside a configured outage are withheld; the others keep their noise draws.
+#[test]
+fn gps_outages_withhold_exactly_their_fixes() {
+    let mut cfg = SensorsConfig::default().gps;
+    let frame = LocalFrame::new(Geodetic::from_degrees(49.861, 8.681, 160.0));
+    let mut plain = GpsEmulator::new(&cfg, frame, 5);
+    cfg.outages_s = vec![[1.0, 2.0]];
+    let mut cut = GpsEmulator::new(&cfg, frame, 5);
+    for k in 0..400 {
+        let t = truth(k);
+        let (a, b) = (plain.sample(&t), cut.sample(&t));
+        let inside = (100..=200).contains(&k);
+        assert_eq!(b.is_none(), inside, "tick {k}");
+        if !inside {
+            assert_eq!(a.map(|g| g.lat_deg), b.map(|g| g.lat_deg));
+        }
+    }
+}
+
 #[test]
 fn motor_speed_and_odometer_noise() {
     let cfg = SensorsConfig::default();
     let mut speed = MotorSpeedEmulator::new(&cfg.motor_speed, 2);
     let mut odo_cfg = cfg.odometer.clone();
     odo_cfg.scale = 0.99;
-    let mut odo = OdometerEmulator::new(&odo_cfg, 2);
+    // Mounted as the device is in the comma2k19 car: the odometer measures along the car.
+    let c_cb = fsvd::filters::ground::car_from_device(-0.066, 0.016).0;
+    let mut odo = OdometerEmulator::new(&odo_cfg, c_cb, 2);
     let (mut ms, mut od) = (Vec::new(), Vec::new());
     for k in 0..N {
         let t = truth(k);
@@ -204,7 +225,8 @@ fn motor_speed_and_odometer_noise() {
         for i in 0..4 {
             ms.push(m.omega_radps[i] - t.motor_omega_radps[i]);
         }
-        od.push(odo.sample(&t).speed_mps - 0.99 * t.v_b_mps[0]);
+        let v_c = c_cb * nalgebra::Vector3::from(t.v_b_mps);
+        od.push(odo.sample(&t).speed_mps - 0.99 * v_c.x);
     }
     close(std_dev(&ms), cfg.motor_speed.noise_radps, 0.02, "motor speed");
     close(std_dev(&od), cfg.odometer.noise_mps, 0.02, "odometer");

@@ -6,13 +6,16 @@ use super::replay::{log_config, recorded_flag};
 use super::summary::{figures_of, one_run, print_filter_lines};
 use anyhow::{Context, Result};
 use clap::Args;
+use fsvd::eval::ground::{gnss_figures, ground_figures, Track};
 use fsvd::eval::log::{errors_against, scored_against, Against};
 use fsvd::eval::plots::{write_plots, write_series, write_track, Series};
 use fsvd::eval::stats::{mean, percentile};
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics::{self, AnyMessage};
-use fsvd::messages::{Estimate, TruthState, VERDICT_FUSED};
+use fsvd::messages::{Estimate, Gps, TruthState, VERDICT_FUSED};
+use fsvd::recording::replay::Outage;
 use fsvd::recording::{logged_filters, McapLog};
+use fsvd::sim::offline::run_frame;
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
@@ -120,6 +123,33 @@ pub fn run(args: EvalArgs) -> Result<()> {
     );
     let mut figures = figures_of(&evaluation);
     let window = cfg.scenario.evaluation_window_s;
+    // A car's log (odometer samples) gets the ground figures and the GNSS fixes' own.
+    let is_car = has(topics::ODOMETER);
+    let outage = gnss_outage(&metadata, &cfg);
+    let track = Track::new(
+        messages
+            .iter()
+            .filter_map(|m| match (against, m.message) {
+                (Against::Truth, AnyMessage::TruthState(t)) => Some(t),
+                (Against::Reference, AnyMessage::ReferenceState(r)) => Some(TruthState {
+                    t_valid_ns: r.t_valid_ns,
+                    p_n_m: r.p_n_m,
+                    v_n_mps: r.v_n_mps,
+                    q_nb: r.q_nb,
+                    ..Default::default()
+                }),
+                _ => None,
+            })
+            .collect(),
+    );
+    let fixes: Vec<Gps> = messages
+        .iter()
+        .filter_map(|m| match m.message {
+            AnyMessage::Gps(g) => Some(g),
+            _ => None,
+        })
+        .collect();
+    let gnss = is_car.then(|| gnss_figures(&fixes, &run_frame(&cfg).0, &track, window));
 
     // Pairs of estimate and what it is scored against, per filter; tracks; innovations.
     let mut pairs: BTreeMap<&str, Vec<(Estimate, TruthState)>> = BTreeMap::new();
@@ -192,6 +222,13 @@ pub fn run(args: EvalArgs) -> Result<()> {
             );
         }
         obj.insert("innovations".into(), serde_json::Value::Object(sensors));
+        if is_car {
+            let g = ground_figures(p, window, outage, &track);
+            if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(&g) {
+                obj.extend(m);
+            }
+            obj.insert("parameters".into(), parameters_at_end(&messages, name));
+        }
     }
 
     let mut plots = Vec::new();
@@ -250,6 +287,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "complete": damage.is_none(),
             "plots": plots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             "filters": figures,
+            "gnss": gnss,
+            "gnss_outage_s": outage,
         });
         println!("{summary}");
         return Ok(());
@@ -271,10 +310,65 @@ pub fn run(args: EvalArgs) -> Result<()> {
             f["frac_in_2sigma"].as_f64().unwrap_or(f64::NAN),
         );
     }
+    if let Some(g) = &gnss {
+        eprintln!(
+            "  GNSS fixes ({}): horizontal RMS {:.3} m, {:.3} m offset removed; course vs device yaw RMS {:.2}°",
+            g.fixes, g.hor_rms_m, g.hor_rms_offset_removed_m, g.course_heading_rms_deg
+        );
+        for (name, f) in &figures {
+            let num = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
+            eprintln!(
+                "  {name:>6}: horizontal RMS {:.3} m, {:.3} m offset removed; heading RMS {:.2}°{}",
+                num("hor_rms_m"),
+                num("hor_rms_offset_removed_m"),
+                num("heading_rms_deg"),
+                match outage {
+                    Some([a, b]) => format!(
+                        "; outage {a}–{b} s: max {:.2} m ({:.2} m raw) over {:.0} m",
+                        num("outage_hor_err_max_m"),
+                        num("outage_hor_err_max_raw_m"),
+                        num("outage_distance_m")
+                    ),
+                    None => String::new(),
+                }
+            );
+        }
+    }
     for p in &plots {
         eprintln!("  plot {}", p.display());
     }
     Ok(())
+}
+
+/// The GNSS outage the log was made with: a replay's `--gnss-outage`, or the scenario's.
+fn gnss_outage(metadata: &BTreeMap<String, String>, cfg: &fsvd::config::RunConfig) -> Option<[f64; 2]> {
+    metadata
+        .get("command_line")
+        .and_then(|c| recorded_flag(c, "--gnss-outage"))
+        .and_then(|o| o.parse::<Outage>().ok())
+        .map(|o| [o.start_s, o.end_s])
+        .or_else(|| cfg.sensors.gps.outages_s.first().copied())
+}
+
+/// The filter's estimated parameters in its last estimate, by name, with their σ.
+fn parameters_at_end(messages: &[fsvd::recording::LoggedMessage], filter: &str) -> serde_json::Value {
+    let topic = topics::estimate(filter);
+    let Some(last) = messages.iter().rev().find_map(|m| match m.message {
+        AnyMessage::Estimate(e) if m.topic == topic => Some(e),
+        _ => None,
+    }) else {
+        return json!({});
+    };
+    let mut out = serde_json::Map::new();
+    for k in 0..last.param_id.len() {
+        if let Some(name) = fsvd::messages::param::name_of(last.param_id[k]) {
+            out.insert(
+                name.to_string(),
+                json!({"value": last.param_value[k], "sigma": last.param_var[k].sqrt()}),
+            );
+        }
+    }
+    serde_json::Value::Object(out)
 }
 
 fn reference_track(reference: &HashMap<u64, TruthState>) -> Vec<(f64, f64)> {

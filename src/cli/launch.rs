@@ -132,6 +132,11 @@ fn stop_all(processes: &mut [Process]) {
 pub fn run(args: LaunchArgs) -> Result<()> {
     let cfg = args.run.config()?;
     anyhow::ensure!(
+        !cfg.scenario.trajectory.is_car(),
+        "{}: the car drive runs offline (fsvd sim) and its log replays through the bus (fsvd replay); the bus truth simulator flies the quadrotor",
+        cfg.scenario.name
+    );
+    anyhow::ensure!(
         args.run.clock != ClockMode::Scaled,
         "--clock scaled is a replay's clock (fsvd replay --clock scaled --speed X); a simulated run is stepped or wall"
     );

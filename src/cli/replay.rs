@@ -9,7 +9,8 @@ use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
 use fsvd::filters::AidingSet;
-use fsvd::recording::replay::{Outage, ReplayPlan};
+use fsvd::messages::topics;
+use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
 use fsvd::recording::McapLog;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -99,10 +100,25 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     );
     let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
     // The replay lasts as long as the log has input.
-    let cfg = log_config(&metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    let mut cfg = log_config(&metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    // The outage goes into the configuration every process and the recording read, so that
+    // `fsvd eval` scores the drift inside it.
+    if let Some(o) = args.gnss_outage {
+        cfg.sensors.gps.outages_s = vec![[o.start_s, o.end_s]];
+    }
+    // A car's log — odometer samples, no motor commands (an imported drive) — defaults to
+    // the car's filter and aiding set.
+    let count = |topic: &str| {
+        REPLAYED_TOPICS
+            .iter()
+            .position(|(t, _)| *t == topic)
+            .map_or(0, |i| plan.counts[i])
+    };
+    let is_car = count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0;
     let filters = match args.filters.clone() {
         Some(f) => f,
         None if !plan.recorded_filters.is_empty() => plan.recorded_filters.clone(),
+        None if is_car => vec!["navbus".to_string(), "ins".to_string()],
         None => vec!["fsvd".to_string(), "ins".to_string()],
     };
     let aiding = match args.aiding {
@@ -111,7 +127,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .get("command_line")
             .and_then(|c| recorded_flag(c, "--aiding"))
             .and_then(|a| a.parse().ok())
-            .unwrap_or(AidingSet::Thesis),
+            .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
     };
     let ctx = fsvd::sim::offline::filter_context(&cfg, aiding);
     for f in &filters {

@@ -9,6 +9,17 @@ pub enum TrajectoryKind {
     /// DESIGN §6.1, frozen: on the ground 0–25 s, climb to 50 m, northward slalom, hover.
     #[serde(rename = "reference-flight-v1")]
     ReferenceFlightV1,
+    /// The ground-vehicle issue, frozen: a kinematic car, 120 s, turns, a stop, a GNSS
+    /// outage among "buildings" (`sim::car::ground_drive_v1`).
+    #[serde(rename = "ground-drive-v1")]
+    GroundDriveV1,
+}
+
+impl TrajectoryKind {
+    /// Whether the vehicle is a car (no motors, no controller; the ground aiding set).
+    pub fn is_car(&self) -> bool {
+        matches!(self, Self::GroundDriveV1)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -24,6 +35,8 @@ pub struct ScenarioConfig {
     pub actuator_noise_v: f64,
     /// [start, end] of the evaluation window, s from the scenario's start.
     pub evaluation_window_s: [f64; 2],
+    /// A car's device mounting: its pitch and yaw relative to the car, degrees.
+    pub mount_deg: [f64; 2],
     /// Vehicle parameters file, relative to this file; built-in defaults when absent.
     pub vehicle_file: Option<PathBuf>,
     pub sensors_file: Option<PathBuf>,
@@ -61,6 +74,7 @@ impl Default for ScenarioConfig {
             origin: OriginConfig::default(),
             actuator_noise_v: 0.0,
             evaluation_window_s: [30.0, 100.0],
+            mount_deg: [0.0, 0.0],
             vehicle_file: None,
             sensors_file: None,
             controller_file: None,
@@ -97,6 +111,9 @@ impl Validate for ScenarioConfig {
         o.in_range("lon_deg", self.origin.lon_deg, -180.0, 180.0)?;
         o.in_range("height_m", self.origin.height_m, -500.0, 9_000.0)?;
         v.non_negative("actuator_noise_v", self.actuator_noise_v)?;
+        for angle in self.mount_deg {
+            v.in_range("mount_deg", angle, -45.0, 45.0)?;
+        }
         let [start, end] = self.evaluation_window_s;
         v.non_negative("evaluation_window_s", start)?;
         v.finite("evaluation_window_s", end)?;

@@ -113,6 +113,8 @@ pub struct GpsConfig {
     pub vertical_sigma_m: f64,
     /// White noise per velocity axis, m/s.
     pub velocity_sigma_mps: f64,
+    /// [start, end] s of each GNSS outage the emulator simulates ("buildings"): no fixes.
+    pub outages_s: Vec<[f64; 2]>,
 }
 
 impl Default for GpsConfig {
@@ -122,6 +124,7 @@ impl Default for GpsConfig {
             horizontal_sigma_m: 3.0,
             vertical_sigma_m: 4.5,
             velocity_sigma_mps: 0.1,
+            outages_s: Vec::new(),
         }
     }
 }
@@ -191,6 +194,12 @@ impl Validate for SensorsConfig {
         gps.non_negative("horizontal_sigma_m", self.gps.horizontal_sigma_m)?;
         gps.non_negative("vertical_sigma_m", self.gps.vertical_sigma_m)?;
         gps.non_negative("velocity_sigma_mps", self.gps.velocity_sigma_mps)?;
+        for [start, end] in &self.gps.outages_s {
+            gps.non_negative("outages_s", *start)?;
+            if end.partial_cmp(start) != Some(std::cmp::Ordering::Greater) {
+                return Err(gps.fail("outages_s", format!("outage [{start}, {end}] must end after it starts")));
+            }
+        }
         let ms = v.section("motor_speed");
         ms.tick_rate("rate_hz", self.motor_speed.rate_hz)?;
         ms.non_negative("noise_radps", self.motor_speed.noise_radps)?;

@@ -99,26 +99,29 @@ pub fn errors_against_truth(messages: &[LoggedMessage], filters: &[String]) -> R
 }
 
 /// What estimates are scored against, by time: the truth, or the reference as a truth state
-/// (pose and velocity; a reference has no rates or sensor errors).
+/// (pose and velocity; a reference has no rates or sensor errors). A recorded reference keeps
+/// its own times (20 Hz, jittered, on the comma2k19 drive): it is interpolated onto the
+/// ticks (`ground::Track`).
 pub fn scored_against(messages: &[LoggedMessage], against: Against) -> HashMap<u64, TruthState> {
     let mut states = HashMap::new();
+    let mut references: Vec<TruthState> = Vec::new();
     for m in messages {
         match (against, m.message) {
             (Against::Truth, AnyMessage::TruthState(t)) => {
                 states.insert(t.t_valid_ns, t);
             }
-            (Against::Reference, AnyMessage::ReferenceState(r)) => {
-                let as_truth = TruthState {
-                    t_valid_ns: r.t_valid_ns,
-                    p_n_m: r.p_n_m,
-                    v_n_mps: r.v_n_mps,
-                    q_nb: r.q_nb,
-                    ..Default::default()
-                };
-                states.insert(r.t_valid_ns, as_truth);
-            }
+            (Against::Reference, AnyMessage::ReferenceState(r)) => references.push(TruthState {
+                t_valid_ns: r.t_valid_ns,
+                p_n_m: r.p_n_m,
+                v_n_mps: r.v_n_mps,
+                q_nb: r.q_nb,
+                ..Default::default()
+            }),
             _ => {}
         }
+    }
+    if against == Against::Reference {
+        states = super::ground::Track::new(references).on_ticks();
     }
     states
 }

@@ -106,10 +106,16 @@ pub const START_HEIGHT_SIGMA_M: f64 = 0.01;
 
 /// The offset the first sample implies with the vehicle at the start height, and its variance.
 pub fn initial_baro_offset(baro: &Baro, origin_height_m: f64, cfg: &SensorsConfig) -> (f64, f64) {
-    let gradient = isa_pressure_gradient(origin_height_m);
+    initial_baro_offset_at(baro, origin_height_m, START_HEIGHT_SIGMA_M, cfg)
+}
+
+/// The offset a sample implies at a height known to σ `height_sigma_m` (a car starts where
+/// its GNSS fix says, not at a surveyed point), and its variance.
+pub fn initial_baro_offset_at(baro: &Baro, height_m: f64, height_sigma_m: f64, cfg: &SensorsConfig) -> (f64, f64) {
+    let gradient = isa_pressure_gradient(height_m);
     (
-        baro.pressure_pa - isa_pressure(origin_height_m),
-        cfg.baro.noise_pa.powi(2) + (gradient * START_HEIGHT_SIGMA_M).powi(2),
+        baro.pressure_pa - isa_pressure(height_m),
+        cfg.baro.noise_pa.powi(2) + (gradient * height_sigma_m).powi(2),
     )
 }
 

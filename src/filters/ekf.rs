@@ -93,6 +93,13 @@ impl Ekf {
     /// Gates and fuses one measurement. Returns the record to publish and, when fused, the
     /// error-state correction δx = K y that the filter applies to its nominal state.
     pub fn update(&mut self, m: &Measurement) -> (Innovation, Option<DVector<f64>>) {
+        self.update_gated(m, true)
+    }
+
+    /// As `update`; with `gated` false a finite sample is fused whatever its test ratio (which
+    /// is still computed and published) — for a measurement that is the model's only source
+    /// of a manoeuvre, where a rejection would turn it into a coast.
+    pub fn update_gated(&mut self, m: &Measurement, gated: bool) -> (Innovation, Option<DVector<f64>>) {
         let dim = m.innovation.len();
         let mut record = Innovation {
             t_valid_ns: m.t_valid_ns,
@@ -127,7 +134,7 @@ impl Ekf {
         let s_inv_y = chol.solve(&m.innovation);
         let nis = m.innovation.dot(&s_inv_y);
         record.test_ratio = nis / CHI2_GATE[dim.clamp(1, 3) - 1];
-        if record.test_ratio.is_nan() || record.test_ratio > 1.0 {
+        if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
             record.verdict = if record.test_ratio.is_finite() {
                 VERDICT_REJECTED_GATE
             } else {

@@ -689,6 +689,8 @@ impl Fsvd {
                 m
             }
             AidingSet::Full => mag_vector_measurement(N, ATT, &q, mag, &self.ctx.sensors),
+            // The ground sets are a car's: its magnetometer sees the car.
+            AidingSet::Ground | AidingSet::GroundNoOdometer => return,
         };
         self.apply(m, out);
     }

@@ -15,6 +15,7 @@
 
 use super::aiding::*;
 use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
+use super::ground::*;
 use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
@@ -29,6 +30,22 @@ const BW: Block = BA.then("gyro_bias", 3);
 const BARO: Block = BW.then("baro_offset", 1);
 const N: usize = BARO.end();
 const _: () = assert!(N == 16);
+// On a car (the ground aiding sets) the odometer's scale and the device's mounting follow.
+const ODO: Block = BARO.then("odometer_scale", 1);
+const MOUNT: Block = ODO.then("mount", 2);
+const LATENCY: Block = MOUNT.then("gnss_latency", 1);
+const N_GROUND: usize = LATENCY.end();
+const CAR: CarBlocks = CarBlocks {
+    velocity: V,
+    attitude: ATT,
+    odometer_scale: ODO,
+    mount: MOUNT,
+};
+const GNSS: GnssLatency = GnssLatency {
+    position: P,
+    velocity: V,
+    latency: LATENCY,
+};
 
 /// Extra standard deviation of the zero-rate aid beyond gyro noise, rad/s.
 const ZERO_RATE_SIGMA: f64 = 1e-3;
@@ -41,11 +58,32 @@ struct Nominal {
     ba: Vector3<f64>,
     bw: Vector3<f64>,
     baro_offset_pa: f64,
+    /// Ground sets only.
+    odometer_scale: f64,
+    mount: [f64; 2],
+    gnss_latency_s: f64,
+}
+
+impl Nominal {
+    fn car(&self) -> CarState {
+        CarState {
+            v_n: self.v,
+            q_nb: self.q,
+            odometer_scale: self.odometer_scale,
+            mount: self.mount,
+        }
+    }
 }
 
 #[derive(Clone)]
 pub struct InsGps {
     ctx: FilterContext,
+    /// Error-state dimension: `N` in flight, `N_GROUND` on a car.
+    n: usize,
+    /// Sum and count of the specific force seen before a car's start, for levelling.
+    accel_sum: Vector3<f64>,
+    accel_count: u32,
+    last_nonholonomic_ns: Option<u64>,
     t_ns: u64,
     x: Option<Nominal>,
     ekf: Ekf,
@@ -84,6 +122,9 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
         ba: x.ba,
         bw: x.bw,
         baro_offset_pa: x.baro_offset_pa,
+        odometer_scale: x.odometer_scale,
+        mount: x.mount,
+        gnss_latency_s: x.gnss_latency_s,
     }
 }
 
@@ -99,7 +140,14 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
 /// direction a little every step, and the zero-velocity aid, which pins the combination very
 /// precisely, then "observes" each half — measured: the σ of tilt shrinking from 2.1° to 1.0°
 /// over 25 s on the ground while its error stayed at 3.7°.
-fn transition(x: &Nominal, imu: &Imu, gravity: f64, rest: Option<&UnitQuaternion<f64>>, dt: f64) -> DMatrix<f64> {
+fn transition(
+    x: &Nominal,
+    imu: &Imu,
+    gravity: f64,
+    rest: Option<&UnitQuaternion<f64>>,
+    dt: f64,
+    n: usize,
+) -> DMatrix<f64> {
     let (f, w) = match rest {
         Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
         None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
@@ -107,7 +155,7 @@ fn transition(x: &Nominal, imu: &Imu, gravity: f64, rest: Option<&UnitQuaternion
     let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
         .to_rotation_matrix()
         .into_inner();
-    let mut f_mat = DMatrix::zeros(N, N);
+    let mut f_mat = DMatrix::zeros(n, n);
     f_mat
         .view_mut((P.start, V.start), (3, 3))
         .copy_from(&Matrix3::identity());
@@ -119,7 +167,7 @@ fn transition(x: &Nominal, imu: &Imu, gravity: f64, rest: Option<&UnitQuaternion
     f_mat
         .view_mut((ATT.start, BW.start), (3, 3))
         .copy_from(&(-Matrix3::identity()));
-    DMatrix::identity(N, N) + &f_mat * dt + &f_mat * &f_mat * (0.5 * dt * dt)
+    DMatrix::identity(n, n) + &f_mat * dt + &f_mat * &f_mat * (0.5 * dt * dt)
 }
 
 /// x ⊕ δx: the nominal state moved by an error-state vector (attitude on the body side).
@@ -132,22 +180,34 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
         ba: x.ba + seg(BA),
         bw: x.bw + seg(BW),
         baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
+        odometer_scale: x.odometer_scale + dx.get(ODO.start).copied().unwrap_or(0.0),
+        mount: [
+            x.mount[0] + dx.get(MOUNT.start).copied().unwrap_or(0.0),
+            x.mount[1] + dx.get(MOUNT.start + 1).copied().unwrap_or(0.0),
+        ],
+        gnss_latency_s: x.gnss_latency_s + dx.get(LATENCY.start).copied().unwrap_or(0.0),
     }
 }
 
 impl InsGps {
     pub fn new(ctx: &FilterContext) -> Self {
+        let n = if ctx.aiding.is_ground() { N_GROUND } else { N };
         Self {
             imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
             ctx: ctx.clone(),
+            n,
+            accel_sum: Vector3::zeros(),
+            accel_count: 0,
+            last_nonholonomic_ns: None,
             t_ns: 0,
             x: None,
-            ekf: Ekf::new(DMatrix::identity(N, N)),
+            ekf: Ekf::new(DMatrix::identity(n, n)),
             imu: None,
             snapshot: None,
             first_mag: None,
             first_baro: None,
-            landed: true,
+            // A car has no motor commands to say it landed: it starts moving.
+            landed: !ctx.aiding.is_ground(),
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
@@ -176,6 +236,9 @@ impl InsGps {
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             baro_offset_pa,
+            odometer_scale: 1.0,
+            mount: [0.0, 0.0],
+            gnss_latency_s: 0.0,
         });
         let mut p0 = DMatrix::zeros(N, N);
         let blocks = SharedBlocks {
@@ -192,6 +255,52 @@ impl InsGps {
         self.status = STATUS_VALID;
     }
 
+    /// A car's start at a fix of the moving vehicle (`MovingStart`), the same as the NavBus
+    /// filter's: biases zero with the sensors' initial-bias σ, the barometer's offset (where
+    /// there is one) from its first sample at the fix's height.
+    fn initialise_moving(&mut self, gps: &Gps) {
+        if self.imu.is_none() || self.accel_count == 0 {
+            return;
+        }
+        let s = &self.ctx.sensors;
+        let mean_accel = self.accel_sum / self.accel_count as f64;
+        let Some(start) =
+            MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, self.ctx.gravity, s)
+        else {
+            return;
+        };
+        let (baro_offset_pa, baro_var) = match self.first_baro {
+            Some(b) => initial_baro_offset_at(
+                &b,
+                self.ctx.frame.origin.height_m - start.p_n.z,
+                start.position_sigma.z,
+                s,
+            ),
+            None => (0.0, 1.0),
+        };
+        let mut p0 = DMatrix::zeros(self.n, self.n);
+        start.initial_covariance(&mut p0, P, &CAR);
+        for i in 0..3 {
+            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
+            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
+        }
+        p0[(BARO.start, BARO.start)] = baro_var;
+        p0[(LATENCY.start, LATENCY.start)] = GNSS_LATENCY_SIGMA_S.powi(2);
+        self.x = Some(Nominal {
+            p: start.p_n,
+            v: start.v_n,
+            q: start.q_nb,
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+            baro_offset_pa,
+            odometer_scale: 1.0,
+            mount: [0.0, 0.0],
+            gnss_latency_s: 0.0,
+        });
+        self.ekf = Ekf::new(p0);
+        self.status = STATUS_VALID;
+    }
+
     /// Strapdown mechanisation over `dt` with an IMU sample held, and covariance propagation.
     fn mechanise(&mut self, imu: Imu, dt: f64) {
         let Some(x) = self.x.as_mut() else {
@@ -199,11 +308,11 @@ impl InsGps {
         };
         let g = self.ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
-        let phi = transition(x, &imu, g, rest.as_ref(), dt);
+        let phi = transition(x, &imu, g, rest.as_ref(), dt, self.n);
         *x = mechanise(x, &imu, g, dt);
 
         let s = &self.ctx.sensors.imu;
-        let mut q = DMatrix::zeros(N, N);
+        let mut q = DMatrix::zeros(self.n, self.n);
         let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
         let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
         for i in 0..3 {
@@ -236,6 +345,8 @@ impl InsGps {
             Fusion::Refused => {}
             Fusion::Diverged => {
                 self.x = None;
+                self.accel_sum = Vector3::zeros();
+                self.accel_count = 0;
                 self.status = STATUS_INVALID;
             }
         }
@@ -287,7 +398,7 @@ impl InsGps {
             imu.seq,
             DVector::zeros(3),
             DVector::from_column_slice(x.v.as_slice()),
-            h_identity(N, V),
+            h_identity(self.n, V),
             DMatrix::identity(3, 3) * LANDED_VELOCITY_SIGMA.powi(2),
         );
         self.apply(zv, out);
@@ -299,7 +410,7 @@ impl InsGps {
             imu.seq,
             DVector::from_column_slice(&imu.gyro_b_radps),
             DVector::from_column_slice(x.bw.as_slice()),
-            h_identity(N, BW),
+            h_identity(self.n, BW),
             DMatrix::identity(3, 3) * r,
         );
         self.apply(zr, out);
@@ -307,13 +418,35 @@ impl InsGps {
 
     fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
         let Some(x) = self.x.as_ref() else {
-            self.initialise(gps);
+            if self.ctx.aiding.is_ground() {
+                self.initialise_moving(gps);
+            } else {
+                self.initialise(gps);
+            }
             return;
         };
+        if self.ctx.aiding.is_ground() {
+            let m = GNSS.position_measurement(
+                self.n,
+                &self.ctx.frame,
+                (&x.p, &x.v, x.gnss_latency_s),
+                gps,
+                &self.ctx.sensors,
+            );
+            self.apply(m, out);
+            let (Some(x), Some(imu)) = (self.x.as_ref(), self.imu) else {
+                return;
+            };
+            let a_n = x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, self.ctx.gravity);
+            if let Some(m) = GNSS.velocity_measurement(self.n, &x.v, &a_n, x.gnss_latency_s, gps, &self.ctx.sensors) {
+                self.apply(m, out);
+            }
+            return;
+        }
         let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
         let full = self.ctx.aiding == AidingSet::Full;
         let dims = if full { 3 } else { 2 };
-        let m = gps_position_measurement(N, P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
+        let m = gps_position_measurement(self.n, P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
         self.apply(m, out);
         if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
             let Some(x) = self.x.as_ref() else { return };
@@ -322,7 +455,7 @@ impl InsGps {
                 gps.seq,
                 DVector::from_column_slice(&gps.vel_n_mps),
                 DVector::from_column_slice(x.v.as_slice()),
-                h_identity(N, V),
+                h_identity(self.n, V),
                 DMatrix::identity(3, 3) * sv * sv,
             );
             self.apply(m, out);
@@ -339,7 +472,7 @@ impl InsGps {
             offset: BARO,
             origin_height_m: self.ctx.frame.origin.height_m,
         };
-        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        let m = model.measurement(self.n, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
         self.apply(m, out);
     }
 
@@ -366,7 +499,44 @@ impl InsGps {
                 m
             }
             AidingSet::Full => mag_vector_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
+            // The ground sets are a car's: its magnetometer sees the car.
+            AidingSet::Ground | AidingSet::GroundNoOdometer => return,
         };
+        self.apply(m, out);
+    }
+}
+
+impl InsGps {
+    /// The odometer as a velocity aid along the car's axis (with its scale), and the car's
+    /// constraint paced by it — the NavBus filter's aids, from the same functions.
+    fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
+        if !self.ctx.aiding.is_ground() {
+            return;
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        if !odo.speed_mps.is_finite() {
+            let record = refused(
+                SensorRank::Odometer as u32,
+                odo.t_valid_ns,
+                odo.seq,
+                VERDICT_REJECTED_NOT_FINITE,
+            );
+            self.ledger.refuse(record, out);
+            return;
+        }
+        if self.ctx.aiding != AidingSet::GroundNoOdometer {
+            let m = odometer_measurement(self.n, &CAR, &x.car(), odo, &self.ctx.sensors);
+            self.apply(m, out);
+        }
+        if self
+            .last_nonholonomic_ns
+            .is_some_and(|t| self.t_ns < t + NONHOLONOMIC_PERIOD_NS)
+        {
+            return;
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        self.last_nonholonomic_ns = Some(self.t_ns);
+        let m = nonholonomic_measurement(self.n, &CAR, &x.car(), self.t_ns, odo.seq);
         self.apply(m, out);
     }
 }
@@ -397,6 +567,10 @@ impl Filter for InsGps {
                 if imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
                     self.reintegrate(imu);
                     self.imu = Some(*imu);
+                    if self.x.is_none() && self.ctx.aiding.is_ground() {
+                        self.accel_sum += v3(imu.accel_b_mps2);
+                        self.accel_count += 1;
+                    }
                     if self.landed {
                         self.landed_aids(imu, out);
                     }
@@ -413,6 +587,7 @@ impl Filter for InsGps {
             AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
             AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
             AnyMessage::Mag(mag) => self.fuse_mag(mag, out),
+            AnyMessage::Odometer(odo) => self.fuse_odometer(odo, out),
             _ => {}
         }
     }
@@ -456,9 +631,22 @@ impl Filter for InsGps {
         e.var_gyro_bias = self.ekf.diagonal(BW);
         e.param_value[0] = x.baro_offset_pa;
         e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
+        if self.n == N_GROUND {
+            let params = [
+                (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
+                (param::MOUNT_PITCH, x.mount[0], MOUNT.start),
+                (param::MOUNT_YAW, x.mount[1], MOUNT.start + 1),
+                (param::GNSS_LATENCY, x.gnss_latency_s, LATENCY.start),
+            ];
+            for (slot, (id, value, index)) in params.into_iter().enumerate() {
+                e.param_id[slot + 1] = id;
+                e.param_value[slot + 1] = value;
+                e.param_var[slot + 1] = self.ekf.p[(index, index)];
+            }
+        }
         e.var_omega_b = self.ekf.diagonal(BW);
         // v_b = C_bn v_n: δv_b = C_bn δv_n + [v_b]× δθ.
-        let mut j = DMatrix::zeros(3, N);
+        let mut j = DMatrix::zeros(3, self.n);
         j.view_mut((0, V.start), (3, 3)).copy_from(&c_bn);
         j.view_mut((0, ATT.start), (3, 3)).copy_from(&skew(&v_b));
         let cov_vb = &j * &self.ekf.p * j.transpose();
@@ -510,13 +698,16 @@ mod tests {
                 ba: Vector3::new(0.1, -0.2, 0.05),
                 bw: Vector3::new(0.01, 0.0, -0.02),
                 baro_offset_pa: 80.0,
+                odometer_scale: 1.0,
+                mount: [0.0, 0.0],
+                gnss_latency_s: 0.0,
             };
             let imu = Imu {
                 accel_b_mps2: f,
                 gyro_b_radps: w,
                 ..Default::default()
             };
-            let phi = transition(&x, &imu, 9.81, None, dt);
+            let phi = transition(&x, &imu, 9.81, None, dt, N);
             let base = mechanise(&x, &imu, 9.81, dt);
             let eps = 1e-6;
             for j in 0..N {

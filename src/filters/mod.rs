@@ -5,7 +5,9 @@
 pub mod aiding;
 pub mod ekf;
 pub mod fsvd;
+pub mod ground;
 pub mod ins;
+pub mod navbus;
 pub mod scheduler;
 
 use crate::config::{SensorsConfig, VehicleConfig};
@@ -21,6 +23,11 @@ pub enum AidingSet {
     Thesis,
     /// Adds GPS height and velocity and the 3-D magnetometer vector.
     Full,
+    /// A car (DESIGN §10): GNSS position (3-D) and speed/course, barometer where there is
+    /// one, odometer with a scale state, the non-holonomic constraint; no magnetometer.
+    Ground,
+    /// `Ground` without the odometer (and its scale).
+    GroundNoOdometer,
 }
 
 impl std::str::FromStr for AidingSet {
@@ -29,7 +36,11 @@ impl std::str::FromStr for AidingSet {
         match s {
             "thesis" => Ok(Self::Thesis),
             "full" => Ok(Self::Full),
-            other => Err(format!("unknown aiding set `{other}` (thesis, full)")),
+            "ground" => Ok(Self::Ground),
+            "ground-no-odometer" => Ok(Self::GroundNoOdometer),
+            other => Err(format!(
+                "unknown aiding set `{other}` (thesis, full, ground, ground-no-odometer)"
+            )),
         }
     }
 }
@@ -39,7 +50,14 @@ impl AidingSet {
         match self {
             Self::Thesis => "thesis",
             Self::Full => "full",
+            Self::Ground => "ground",
+            Self::GroundNoOdometer => "ground-no-odometer",
         }
+    }
+
+    /// A car's set: the filters start moving and fuse the ground aids.
+    pub fn is_ground(&self) -> bool {
+        matches!(self, Self::Ground | Self::GroundNoOdometer)
     }
 }
 
@@ -67,13 +85,14 @@ pub trait Filter: Send {
 }
 
 /// Names of the filters the library has.
-pub const FILTER_NAMES: &[&str] = &["fsvd", "ins"];
+pub const FILTER_NAMES: &[&str] = &["fsvd", "ins", "navbus"];
 
 /// Builds a filter by name.
 pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
     match name {
         "fsvd" => Ok(Box::new(fsvd::Fsvd::new(ctx))),
         "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
+        "navbus" => Ok(Box::new(navbus::NavBus::new(ctx))),
         other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
     }
 }
@@ -154,7 +173,20 @@ impl FusionLedger {
         filter: &str,
         t_ns: u64,
     ) -> Fusion {
-        let (record, dx) = ekf.update(m);
+        self.fuse_gated(ekf, m, true, out, filter, t_ns)
+    }
+
+    /// As `fuse`, gated or not (`Ekf::update_gated`).
+    pub fn fuse_gated(
+        &mut self,
+        ekf: &mut ekf::Ekf,
+        m: &ekf::Measurement,
+        gated: bool,
+        out: &mut Vec<Innovation>,
+        filter: &str,
+        t_ns: u64,
+    ) -> Fusion {
+        let (record, dx) = ekf.update_gated(m, gated);
         out.push(record);
         match dx {
             Some(_) => self.fused += 1,

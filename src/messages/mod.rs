@@ -364,6 +364,25 @@ pub mod param {
     pub const DRAG_COEFF: u16 = 8;
     /// Barometer offset, Pa.
     pub const BARO_OFFSET: u16 = 9;
+    /// GNSS latency: how long a fix stamped on arrival lags its validity, s.
+    pub const GNSS_LATENCY: u16 = 10;
+
+    /// The name of a parameter id, for summaries; `None` for `NONE` or an unknown id.
+    pub fn name_of(id: u16) -> Option<&'static str> {
+        Some(match id {
+            THRUST_COEFF_CT0 => "thrust_coeff_ct0",
+            TORQUE_COEFF_KT => "torque_coeff_kt",
+            ODOMETER_SCALE => "odometer_scale",
+            MOUNT_ROLL => "mount_roll_rad",
+            MOUNT_PITCH => "mount_pitch_rad",
+            MOUNT_YAW => "mount_yaw_rad",
+            MASS => "mass_kg",
+            DRAG_COEFF => "drag_coeff",
+            BARO_OFFSET => "baro_offset_pa",
+            GNSS_LATENCY => "gnss_latency_s",
+            _ => return None,
+        })
+    }
 }
 
 contract_message! {

@@ -63,6 +63,7 @@ pub fn source_name(source: u32) -> &'static str {
     match source {
         AID_ZERO_VELOCITY => "zero_velocity",
         AID_ZERO_RATE => "zero_rate",
+        AID_NONHOLONOMIC => "nonholonomic",
         s => SensorRank::name_of(s).unwrap_or("unknown"),
     }
 }
@@ -71,6 +72,8 @@ pub fn source_name(source: u32) -> &'static str {
 pub const AID_ZERO_VELOCITY: u32 = 100;
 /// `Innovation::source` of the zero-rate pseudo-measurement while landed.
 pub const AID_ZERO_RATE: u32 = 101;
+/// `Innovation::source` of a car's non-holonomic constraint (no sideways or vertical motion).
+pub const AID_NONHOLONOMIC: u32 = 102;
 
 /// Any contract message, tagged by type. Filters, schedulers and recorders pass these.
 // Variants differ in size (an Estimate is ~10 Imus), but they are fixed-size Copy structs:

@@ -10,7 +10,7 @@
 //! is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this drive).
 
 use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
-use crate::config::RunConfig;
+use crate::config::{RunConfig, SensorsConfig};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
 use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, LocalFrame};
@@ -140,6 +140,34 @@ pub const ASSUMPTIONS: [&str; 5] = [
     "GNSS fixes are stamped with their arrival time t; the UTC column is not used",
     "no lever arm applied: the reference is the camera's position, the fixes the antenna's",
 ];
+
+/// The drive's sensors as the filters should take them, measured on the drive itself (half
+/// the standard deviation of successive differences, which removes the slow motion):
+/// the phone's accelerometer shows 0.64/0.28/0.43 m/s² per sample (the car's vibration, not
+/// the sensor's noise), its gyroscope 0.006/0.023/0.003 rad/s, the CAN speed 0.02 m/s. The
+/// accelerometer is given 1.0 m/s²: road bumps reach 1.4–2.4 m/s² for half a second, and at
+/// 0.5 the NavBus filter's drift over a 20 s GNSS outage doubled (17 m against 11 m). The
+/// biases take Table 5.5's σ (DESIGN §6.2). The u-blox reports no accuracy: 0.5 m
+/// horizontally and 1 m vertically are what it shows against the reference once the mean
+/// offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its speed
+/// (−0.01 ± 0.12 m/s against the reference). Rates are the nearest that divide 100 Hz (the
+/// IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10 Hz); the filters take each
+/// sample at its own time, and the IMU's densities are 4 % off for it.
+pub fn drive_sensors() -> SensorsConfig {
+    let mut s = SensorsConfig::default();
+    s.imu.rate_hz = 100.0;
+    s.imu.accel.noise = 1.0;
+    s.imu.accel.initial_bias_sigma = 1.0;
+    s.imu.gyro.noise = 0.015;
+    s.imu.gyro.initial_bias_sigma = 0.02;
+    s.gps.rate_hz = 10.0;
+    s.gps.horizontal_sigma_m = 0.5;
+    s.gps.vertical_sigma_m = 1.0;
+    s.gps.velocity_sigma_mps = 0.15;
+    s.odometer.rate_hz = 100.0;
+    s.odometer.noise_mps = 0.05;
+    s
+}
 
 /// A stream of the data set: `t` and `value` with `cols` columns, on one row count.
 struct Stream {
@@ -303,6 +331,7 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
     cfg.scenario.origin.height_m = origin.height_m;
     cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
     cfg.scenario.evaluation_window_s = [0.0, cfg.scenario.duration_s];
+    cfg.sensors = drive_sensors();
     let metadata = RunMetadata {
         seed: 0,
         scenario: cfg.scenario.name.clone(),

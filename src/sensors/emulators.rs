@@ -172,7 +172,9 @@ impl GpsEmulator {
         }
     }
 
-    pub fn sample(&mut self, truth: &TruthState) -> Gps {
+    /// The fix at the truth's time; `None` inside one of the configuration's outages (the
+    /// noise stream still advances, so an outage leaves the other fixes as they were).
+    pub fn sample(&mut self, truth: &TruthState) -> Option<Gps> {
         let c = &self.cfg;
         let noise = Vector3::new(
             normal(&mut self.rng) * c.horizontal_sigma_m,
@@ -181,7 +183,11 @@ impl GpsEmulator {
         );
         let geo = self.frame.to_geodetic(&(vec3(truth.p_n_m) + noise));
         let vel = vec3(truth.v_n_mps) + normal3(&mut self.rng, c.velocity_sigma_mps);
-        Gps {
+        let t = truth.t_valid_ns as f64 * 1e-9;
+        if c.outages_s.iter().any(|[start, end]| t >= *start && t <= *end) {
+            return None;
+        }
+        Some(Gps {
             t_valid_ns: truth.t_valid_ns,
             lat_deg: geo.lat_rad.to_degrees(),
             lon_deg: geo.lon_rad.to_degrees(),
@@ -196,7 +202,7 @@ impl GpsEmulator {
             flags: GPS_FLAG_VELOCITY | GPS_FLAG_SPEED_COURSE | GPS_FLAG_HEIGHT,
             num_satellites: 9,
             ..Default::default()
-        }
+        })
     }
 }
 
@@ -229,24 +235,28 @@ impl MotorSpeedEmulator {
     }
 }
 
-/// Speed along the body x axis with a scale factor and white noise (ground vehicle, ch. 4.3).
+/// Speed along the car's x axis with a scale factor and white noise (ground vehicle, ch. 4.3).
+/// The truth is the device's; `c_cb` turns its velocity into the car's frame.
 pub struct OdometerEmulator {
     pub period_ns: u64,
     cfg: OdometerConfig,
+    c_cb: nalgebra::Matrix3<f64>,
     rng: ChaCha8Rng,
 }
 
 impl OdometerEmulator {
-    pub fn new(cfg: &OdometerConfig, seed: u64) -> Self {
+    pub fn new(cfg: &OdometerConfig, c_cb: nalgebra::Matrix3<f64>, seed: u64) -> Self {
         Self {
             period_ns: period_ns(cfg.rate_hz),
             cfg: cfg.clone(),
+            c_cb,
             rng: stream(seed, StreamId::Odometer),
         }
     }
 
     pub fn sample(&mut self, truth: &TruthState) -> Odometer {
-        let speed = self.cfg.scale * truth.v_b_mps[0] + normal(&mut self.rng) * self.cfg.noise_mps;
+        let v_c = self.c_cb * vec3(truth.v_b_mps);
+        let speed = self.cfg.scale * v_c.x + normal(&mut self.rng) * self.cfg.noise_mps;
         Odometer {
             t_valid_ns: truth.t_valid_ns,
             speed_mps: speed,

@@ -2,6 +2,7 @@
 //! flight controller, and the offline run that drives them (with the sensor emulators) tick by
 //! tick without a bus.
 
+pub mod car;
 pub mod controller;
 pub mod offline;
 pub mod trajectory;

@@ -3,6 +3,7 @@
 //! a `Sink` — an MCAP file for `fsvd sim`, memory for Monte Carlo. The bus processes run the
 //! same library pieces in the same order, so both give the same numbers.
 
+use super::car::{ground_drive_v1, CarDrive, GROUND_DRIVE_V1_START_SPEED_MPS};
 use super::controller::{Feedback, FlightController};
 use super::trajectory::reference_flight_v1;
 use super::truth::TruthSimulator;
@@ -119,6 +120,7 @@ pub struct SensorSuite {
     mag: Option<MagEmulator>,
     gps: Option<GpsEmulator>,
     motor_speed: Option<MotorSpeedEmulator>,
+    odometer: Option<OdometerEmulator>,
 }
 
 impl SensorSuite {
@@ -129,6 +131,19 @@ impl SensorSuite {
             mag: Some(MagEmulator::new(&cfg.mag, seed)),
             gps: Some(GpsEmulator::new(&cfg.gps, frame, seed)),
             motor_speed: Some(MotorSpeedEmulator::new(&cfg.motor_speed, seed)),
+            odometer: None,
+        }
+    }
+
+    /// A car's sensors (the ground-vehicle issue): IMU, barometer, GNSS and odometer; its
+    /// magnetometer would see the car, and it has no rotors.
+    pub fn car(cfg: &SensorsConfig, frame: LocalFrame, mount_rad: [f64; 2], seed: u64) -> Self {
+        let c_cb = crate::filters::ground::car_from_device(mount_rad[0], mount_rad[1]).0;
+        Self {
+            mag: None,
+            motor_speed: None,
+            odometer: Some(OdometerEmulator::new(&cfg.odometer, c_cb, seed)),
+            ..Self::new(cfg, frame, seed)
         }
     }
 
@@ -141,6 +156,7 @@ impl SensorSuite {
             mag: None,
             gps: None,
             motor_speed: None,
+            odometer: None,
         };
         match name {
             "imu" => one.imu = all.imu.take(),
@@ -172,8 +188,16 @@ impl SensorSuite {
         if let Some(mag) = self.mag.as_mut().filter(|s| is_due(t, s.period_ns)) {
             out.push((topics::MAG, mag.sample(truth).into()));
         }
-        if let Some(gps) = self.gps.as_mut().filter(|s| is_due(t, s.period_ns)) {
-            out.push((topics::GPS, gps.sample(truth).into()));
+        if let Some(fix) = self
+            .gps
+            .as_mut()
+            .filter(|s| is_due(t, s.period_ns))
+            .and_then(|g| g.sample(truth))
+        {
+            out.push((topics::GPS, fix.into()));
+        }
+        if let Some(odometer) = self.odometer.as_mut().filter(|s| is_due(t, s.period_ns)) {
+            out.push((topics::ODOMETER, odometer.sample(truth).into()));
         }
     }
 }
@@ -184,6 +208,8 @@ pub struct OfflineRun {
     pub gravity: f64,
     pub frame: LocalFrame,
     truth: TruthSimulator,
+    /// The car of a ground scenario, which replaces the quadrotor and its controller.
+    car: Option<CarDrive>,
     controller: FlightController,
     sensors: SensorSuite,
     publisher: Publisher,
@@ -219,6 +245,8 @@ pub fn initial_truth(cfg: &RunConfig, gravity: f64) -> TruthSimulator {
 pub fn reference_at(cfg: &RunConfig, t_k: u64) -> super::trajectory::Reference {
     match cfg.scenario.trajectory {
         TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
+        // A car has no flight controller: the quadrotor's reference stays on the ground.
+        TrajectoryKind::GroundDriveV1 => reference_flight_v1(0.0),
     }
 }
 
@@ -264,10 +292,25 @@ impl OfflineRun {
         let seed = cfg.scenario.seed;
         let truth = initial_truth(cfg, gravity);
         let controller = FlightController::new(&cfg.controller, &cfg.vehicle, gravity);
-        let last_truth = truth.sample();
+        let mount_rad = cfg.scenario.mount_deg.map(f64::to_radians);
+        let car = match cfg.scenario.trajectory {
+            TrajectoryKind::GroundDriveV1 => Some(CarDrive::new(
+                ground_drive_v1,
+                GROUND_DRIVE_V1_START_SPEED_MPS,
+                mount_rad,
+                gravity,
+            )),
+            TrajectoryKind::ReferenceFlightV1 => None,
+        };
+        let last_truth = car.as_ref().map_or_else(|| truth.sample(), CarDrive::sample);
+        let sensors = match car {
+            Some(_) => SensorSuite::car(&cfg.sensors, frame, mount_rad, seed),
+            None => SensorSuite::new(&cfg.sensors, frame, seed),
+        };
         Self {
             commands: VecDeque::from([controller.initial_command()]),
-            sensors: SensorSuite::new(&cfg.sensors, frame, seed),
+            sensors,
+            car,
             cfg: cfg.clone(),
             gravity,
             frame,
@@ -329,6 +372,9 @@ impl OfflineRun {
     /// Runs tick k: integrates (t_{k−1}, t_k] with the command valid at t_{k−1}, publishes the
     /// truth samples, the sensor samples valid at t_k and the command for t_{k+1}.
     pub fn step<S: Sink>(&mut self, sink: &mut S) -> Result<(), S::Error> {
+        if self.car.is_some() {
+            return self.step_car(sink);
+        }
         let t_k = self.tick * TICK_NS;
         if self.tick == 0 {
             let initial = self.commands[0];
@@ -356,6 +402,28 @@ impl OfflineRun {
         let command = self.controller.step(t_k, &reference, &feedback);
         self.publish(sink, topics::MOTOR_COMMAND, command.into(), t_k)?;
         self.commands.push_back(command);
+        self.tick += 1;
+        Ok(())
+    }
+
+    /// A car's tick k: the car driven over (t_{k−1}, t_k], its truth and sensor samples at
+    /// t_k, the filters; no commands.
+    fn step_car<S: Sink>(&mut self, sink: &mut S) -> Result<(), S::Error> {
+        let t_k = self.tick * TICK_NS;
+        if let Some(car) = self.car.as_mut() {
+            if self.tick > 0 {
+                car.step_tick();
+            }
+            self.last_truth = car.sample();
+        }
+        self.publish(sink, topics::TRUTH_STATE, self.last_truth.into(), t_k)?;
+        let mut outbox = std::mem::take(&mut self.outbox);
+        self.sensors.sample(&self.last_truth, &mut outbox);
+        for (topic, msg) in outbox.drain(..) {
+            self.publish(sink, topic, msg, t_k)?;
+        }
+        self.outbox = outbox;
+        self.run_filters(sink, t_k)?;
         self.tick += 1;
         Ok(())
     }

@@ -47,6 +47,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         node.bus.any_subscriber::<Baro>(topics::BARO)?,
         node.bus.any_subscriber::<Mag>(topics::MAG)?,
         node.bus.any_subscriber::<Gps>(topics::GPS)?,
+        node.bus.any_subscriber::<Odometer>(topics::ODOMETER)?,
         node.bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
     ];
     let estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;

@@ -1,0 +1,280 @@
+//! A car's figures (DESIGN §10, the ground-vehicle issue): horizontal error raw and with the
+//! drive's mean offset removed (the reference sits ≈ 1.45 m from the GNSS antenna on the
+//! comma2k19 drive — a lever arm or receiver bias no filter can see), heading against the
+//! reference's device yaw, the drift during a GNSS outage, and the same figures for the GNSS
+//! fixes themselves, which are the floor a filter has to hold.
+
+use crate::messages::{Estimate, Gps, TruthState};
+use crate::models::geodesy::{Geodetic, LocalFrame};
+use crate::models::rotation::{from_wxyz, to_wxyz};
+use crate::sim::TICK_NS;
+use std::collections::HashMap;
+
+/// Reference solutions further apart than this are not interpolated between, ns.
+pub const MAX_REFERENCE_GAP_NS: u64 = 200_000_000;
+
+/// Truth or reference states in time order, readable at any time between two of them.
+pub struct Track {
+    states: Vec<TruthState>,
+}
+
+impl Track {
+    pub fn new(mut states: Vec<TruthState>) -> Self {
+        states.sort_by_key(|s| s.t_valid_ns);
+        states.dedup_by_key(|s| s.t_valid_ns);
+        Self { states }
+    }
+
+    pub fn states(&self) -> &[TruthState] {
+        &self.states
+    }
+
+    /// The state at `t_ns`: exact where one is recorded; else linear in position and velocity
+    /// and slerped in attitude between neighbours at most `MAX_REFERENCE_GAP_NS` apart; never
+    /// extrapolated.
+    pub fn at(&self, t_ns: u64) -> Option<TruthState> {
+        let i = self.states.partition_point(|s| s.t_valid_ns < t_ns);
+        let b = self.states.get(i)?;
+        if b.t_valid_ns == t_ns {
+            return Some(*b);
+        }
+        let a = self.states.get(i.checked_sub(1)?)?;
+        if b.t_valid_ns - a.t_valid_ns > MAX_REFERENCE_GAP_NS {
+            return None;
+        }
+        let f = (t_ns - a.t_valid_ns) as f64 / (b.t_valid_ns - a.t_valid_ns) as f64;
+        let lerp = |x: [f64; 3], y: [f64; 3]| std::array::from_fn(|k| x[k] + f * (y[k] - x[k]));
+        let (qa, qb) = (from_wxyz(a.q_nb), from_wxyz(b.q_nb));
+        let q = qa.try_slerp(&qb, f, 1e-12).unwrap_or(qa);
+        Some(TruthState {
+            t_valid_ns: t_ns,
+            p_n_m: lerp(a.p_n_m, b.p_n_m),
+            v_n_mps: lerp(a.v_n_mps, b.v_n_mps),
+            q_nb: to_wxyz(&q),
+            ..Default::default()
+        })
+    }
+
+    /// The track at every tick it spans.
+    pub fn on_ticks(&self) -> HashMap<u64, TruthState> {
+        let (Some(first), Some(last)) = (self.states.first(), self.states.last()) else {
+            return HashMap::new();
+        };
+        let mut t_k = first.t_valid_ns.div_ceil(TICK_NS) * TICK_NS;
+        let mut out = HashMap::new();
+        while t_k <= last.t_valid_ns {
+            if let Some(s) = self.at(t_k) {
+                out.insert(t_k, s);
+            }
+            t_k += TICK_NS;
+        }
+        out
+    }
+
+    /// Horizontal distance travelled in [start, end] s.
+    pub fn distance_m(&self, start_s: f64, end_s: f64) -> f64 {
+        let inside: Vec<&TruthState> = self
+            .states
+            .iter()
+            .filter(|s| in_span(s.t_valid_ns, start_s, end_s))
+            .collect();
+        inside
+            .windows(2)
+            .map(|w| (w[1].p_n_m[0] - w[0].p_n_m[0]).hypot(w[1].p_n_m[1] - w[0].p_n_m[1]))
+            .sum()
+    }
+}
+
+fn in_span(t_ns: u64, start_s: f64, end_s: f64) -> bool {
+    let t = t_ns as f64 * 1e-9;
+    t >= start_s && t <= end_s
+}
+
+/// Yaw of a [w, x, y, z] attitude (ZYX Euler), rad.
+pub fn yaw_of(q: [f64; 4]) -> f64 {
+    let [w, x, y, z] = q;
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+}
+
+fn rms(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Horizontal errors [north, east] and their mean, with their RMS raw and about the mean.
+struct Horizontal {
+    errors: Vec<[f64; 2]>,
+    mean: [f64; 2],
+}
+
+impl Horizontal {
+    fn new(errors: Vec<[f64; 2]>) -> Self {
+        let n = errors.len().max(1) as f64;
+        let mean = [
+            errors.iter().map(|e| e[0]).sum::<f64>() / n,
+            errors.iter().map(|e| e[1]).sum::<f64>() / n,
+        ];
+        Self { errors, mean }
+    }
+    fn rms(&self) -> f64 {
+        rms(&self.errors.iter().map(|e| e[0].hypot(e[1])).collect::<Vec<_>>())
+    }
+    fn rms_about(&self, offset: [f64; 2]) -> f64 {
+        rms(&self
+            .errors
+            .iter()
+            .map(|e| (e[0] - offset[0]).hypot(e[1] - offset[1]))
+            .collect::<Vec<_>>())
+    }
+}
+
+/// A filter's ground figures over the window.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GroundFigures {
+    pub hor_rms_m: f64,
+    /// About the mean [north, east] offset of the window outside any outage.
+    pub hor_rms_offset_removed_m: f64,
+    pub mean_offset_ne_m: [f64; 2],
+    pub heading_rms_deg: f64,
+    /// The largest horizontal error inside the outage, the mean offset removed.
+    pub outage_hor_err_max_m: Option<f64>,
+    pub outage_hor_err_max_raw_m: Option<f64>,
+    pub outage_distance_m: Option<f64>,
+}
+
+/// `pairs`: each estimate with the truth or reference at its time.
+pub fn ground_figures(
+    pairs: &[(Estimate, TruthState)],
+    window: [f64; 2],
+    outage: Option<[f64; 2]>,
+    track: &Track,
+) -> GroundFigures {
+    let in_outage = |t_ns: u64| outage.is_some_and(|[a, b]| in_span(t_ns, a, b));
+    let scored: Vec<&(Estimate, TruthState)> = pairs
+        .iter()
+        .filter(|(e, _)| in_span(e.t_valid_ns, window[0], window[1]) && e.p_n_m.iter().all(|v| v.is_finite()))
+        .collect();
+    let horizontal = |e: &Estimate, t: &TruthState| [e.p_n_m[0] - t.p_n_m[0], e.p_n_m[1] - t.p_n_m[1]];
+    let all = Horizontal::new(scored.iter().map(|(e, t)| horizontal(e, t)).collect());
+    let outside = Horizontal::new(
+        scored
+            .iter()
+            .filter(|(e, _)| !in_outage(e.t_valid_ns))
+            .map(|(e, t)| horizontal(e, t))
+            .collect(),
+    );
+    let offset = outside.mean;
+    let heading: Vec<f64> = scored
+        .iter()
+        .map(|(e, t)| wrap(yaw_of(e.q_nb) - yaw_of(t.q_nb)).to_degrees())
+        .collect();
+    let inside: Vec<[f64; 2]> = scored
+        .iter()
+        .filter(|(e, _)| in_outage(e.t_valid_ns))
+        .map(|(e, t)| horizontal(e, t))
+        .collect();
+    let max = |f: &dyn Fn(&[f64; 2]) -> f64| inside.iter().map(f).fold(f64::NAN, f64::max);
+    GroundFigures {
+        hor_rms_m: all.rms(),
+        hor_rms_offset_removed_m: outside.rms_about(offset),
+        mean_offset_ne_m: offset,
+        heading_rms_deg: rms(&heading),
+        outage_hor_err_max_m: outage.map(|_| max(&|e| (e[0] - offset[0]).hypot(e[1] - offset[1]))),
+        outage_hor_err_max_raw_m: outage.map(|_| max(&|e| e[0].hypot(e[1]))),
+        outage_distance_m: outage.map(|[a, b]| track.distance_m(a, b)),
+    }
+}
+
+/// The GNSS fixes' own figures against the same track over the window: the floor.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GnssFigures {
+    pub fixes: usize,
+    pub hor_rms_m: f64,
+    pub hor_rms_offset_removed_m: f64,
+    pub mean_offset_ne_m: [f64; 2],
+    /// The fixes' course against the track's device yaw, where the car moves fast enough.
+    pub course_heading_rms_deg: f64,
+}
+
+pub fn gnss_figures(fixes: &[Gps], frame: &LocalFrame, track: &Track, window: [f64; 2]) -> GnssFigures {
+    let mut errors = Vec::new();
+    let mut heading = Vec::new();
+    for g in fixes.iter().filter(|g| in_span(g.t_valid_ns, window[0], window[1])) {
+        let Some(t) = track.at(g.t_valid_ns) else { continue };
+        let p = frame.to_ned(&Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.height_m));
+        if p.iter().all(|v| v.is_finite()) {
+            errors.push([p.x - t.p_n_m[0], p.y - t.p_n_m[1]]);
+        }
+        if let Some(v) = crate::filters::ground::gnss_horizontal_velocity(g) {
+            heading.push(wrap(v[1].atan2(v[0]) - yaw_of(t.q_nb)).to_degrees());
+        }
+    }
+    let h = Horizontal::new(errors);
+    GnssFigures {
+        fixes: h.errors.len(),
+        hor_rms_m: h.rms(),
+        hor_rms_offset_removed_m: h.rms_about(h.mean),
+        mean_offset_ne_m: h.mean,
+        course_heading_rms_deg: rms(&heading),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn state(t_ms: u64, north: f64, yaw: f64) -> TruthState {
+        TruthState {
+            t_valid_ns: t_ms * 1_000_000,
+            p_n_m: [north, 0.0, 0.0],
+            v_n_mps: [10.0, 0.0, 0.0],
+            q_nb: to_wxyz(&UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_track_interpolates_inside_gaps_and_never_beyond() {
+        let track = Track::new(vec![state(0, 0.0, 0.0), state(50, 0.5, 0.1), state(400, 4.0, 0.2)]);
+        let mid = track.at(20_000_000).expect("inside");
+        assert!((mid.p_n_m[0] - 0.2).abs() < 1e-12);
+        assert!((yaw_of(mid.q_nb) - 0.04).abs() < 1e-9);
+        assert!(track.at(100_000_000).is_none(), "a 350 ms gap is not bridged");
+        assert!(track.at(401_000_000).is_none(), "no extrapolation");
+        assert_eq!(track.at(50_000_000).map(|s| s.p_n_m[0]), Some(0.5));
+        assert!((track.distance_m(0.0, 0.05) - 0.5).abs() < 1e-12);
+    }
+
+    /// A constant offset is removed and the scatter around it kept; heading errors wrap.
+    #[test]
+    fn offset_removed_rms_keeps_only_the_scatter() {
+        let track = Track::new((0..=100).map(|k| state(k * 10, k as f64 * 0.1, 3.1)).collect());
+        let pairs: Vec<(Estimate, TruthState)> = track
+            .states()
+            .iter()
+            .enumerate()
+            .map(|(k, t)| {
+                let wiggle = if k % 2 == 0 { 0.1 } else { -0.1 };
+                let e = Estimate {
+                    t_valid_ns: t.t_valid_ns,
+                    p_n_m: [t.p_n_m[0] + 1.0 + wiggle, 0.0, 0.0],
+                    q_nb: to_wxyz(&UnitQuaternion::from_euler_angles(0.0, 0.0, -3.1)),
+                    ..Default::default()
+                };
+                (e, *t)
+            })
+            .collect();
+        let f = ground_figures(&pairs, [0.0, 1.0], None, &track);
+        assert!((f.hor_rms_m - (1.0f64 + 0.01).sqrt()).abs() < 0.01, "{f:?}");
+        assert!((f.hor_rms_offset_removed_m - 0.1).abs() < 1e-3, "{f:?}");
+        assert!((f.heading_rms_deg - (2.0 * std::f64::consts::PI - 6.2).to_degrees()).abs() < 1e-6);
+        assert!(f.outage_hor_err_max_m.is_none());
+    }
+}

@@ -1,0 +1,398 @@
+//! The ground aiding set (DESIGN §10) both filters share on a car: the start from a moving
+//! vehicle, GNSS speed and course as a horizontal velocity, the odometer's speed along the
+//! car's axis with a scale state, the car's non-holonomic constraint, and the device's
+//! mounting in the car as two estimated angles.
+//!
+//! Frames: b is the device (the IMU, forward-right-down), c the car (x forward along the
+//! wheels, y right, z down). The device's attitude relative to the car is a pitch θ_m and a
+//! yaw ψ_m (roll is not observable from the car's motion and is left out):
+//! v_c = C_cb v_b with C_cb = R_z(ψ_m) R_y(θ_m). On the comma2k19 drive the reference gives
+//! θ_m ≈ −3.8°, ψ_m ≈ 0.9°.
+
+use super::aiding::{gps_position_n, level};
+use super::ekf::{h_identity, Block, Measurement};
+use crate::config::SensorsConfig;
+use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
+use crate::messages::{Gps, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY};
+use crate::models::geodesy::LocalFrame;
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+
+/// The GNSS course is used, and the filters start, only above this speed: below it the
+/// course of a receiver is noise.
+pub const MIN_COURSE_SPEED_MPS: f64 = 3.0;
+
+/// Prior σ of each mounting angle, rad: a device fixed by hand in a car.
+pub const MOUNT_SIGMA_RAD: f64 = 0.087;
+
+/// Prior σ of the odometer scale: a tyre's rolling radius is known to a few per cent.
+pub const ODOMETER_SCALE_SIGMA: f64 = 0.02;
+
+/// σ of the car's lateral and vertical velocity, m/s: the constraint "the wheels do not slip
+/// sideways or leave the road" is violated by tyre slip and suspension travel of this size.
+pub const NONHOLONOMIC_SIGMA_MPS: f64 = 0.1;
+
+/// The constraint is fused at most this often. Its violations (slip in a turn, a bump) last
+/// seconds; at the odometer's 100 Hz each sample would be taken for independent evidence.
+pub const NONHOLONOMIC_PERIOD_NS: u64 = 100_000_000;
+
+/// C_cb = R_z(ψ) R_y(θ) and its derivatives in θ and ψ.
+pub fn car_from_device(pitch: f64, yaw: f64) -> (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    let rz = Matrix3::new(cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0);
+    let ry = Matrix3::new(cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp);
+    let drz = Matrix3::new(-sy, -cy, 0.0, cy, -sy, 0.0, 0.0, 0.0, 0.0);
+    let dry = Matrix3::new(-sp, 0.0, cp, 0.0, 0.0, 0.0, -cp, 0.0, -sp);
+    (rz * ry, rz * dry, drz * ry)
+}
+
+/// Where a filter keeps what the car aids observe.
+#[derive(Debug, Clone, Copy)]
+pub struct CarBlocks {
+    /// NED velocity.
+    pub velocity: Block,
+    /// Body-side attitude error of the device.
+    pub attitude: Block,
+    pub odometer_scale: Block,
+    /// [pitch, yaw] of the device relative to the car.
+    pub mount: Block,
+}
+
+/// The part of a filter's state the car aids read.
+#[derive(Debug, Clone, Copy)]
+pub struct CarState {
+    pub v_n: Vector3<f64>,
+    pub q_nb: UnitQuaternion<f64>,
+    pub odometer_scale: f64,
+    pub mount: [f64; 2],
+}
+
+/// The car-frame velocity v_c = C_cb C_bn v_n and its 3×n Jacobian in the error state.
+/// With q = q̂ ⊗ Exp(δθ), C_bn v_n ≈ v̂_b + [v̂_b]× δθ.
+pub fn car_velocity(n: usize, b: &CarBlocks, x: &CarState) -> (Vector3<f64>, DMatrix<f64>) {
+    let c_bn = x.q_nb.to_rotation_matrix().into_inner().transpose();
+    let v_b = c_bn * x.v_n;
+    let (c_cb, d_pitch, d_yaw) = car_from_device(x.mount[0], x.mount[1]);
+    let mut j = DMatrix::zeros(3, n);
+    j.view_mut((0, b.velocity.start), (3, 3)).copy_from(&(c_cb * c_bn));
+    j.view_mut((0, b.attitude.start), (3, 3))
+        .copy_from(&(c_cb * super::aiding::skew(&v_b)));
+    j.view_mut((0, b.mount.start), (3, 1)).copy_from(&(d_pitch * v_b));
+    j.view_mut((0, b.mount.start + 1), (3, 1)).copy_from(&(d_yaw * v_b));
+    (c_cb * v_b, j)
+}
+
+/// The odometer: z = k · v_c,x, k the scale the filter estimates.
+pub fn odometer_measurement(n: usize, b: &CarBlocks, x: &CarState, odo: &Odometer, cfg: &SensorsConfig) -> Measurement {
+    let (v_c, j) = car_velocity(n, b, x);
+    let mut h = j.rows(0, 1) * x.odometer_scale;
+    h[(0, b.odometer_scale.start)] = v_c.x;
+    Measurement {
+        source: SensorRank::Odometer as u32,
+        sample_seq: odo.seq,
+        t_valid_ns: odo.t_valid_ns,
+        observation: DVector::from_element(1, odo.speed_mps),
+        innovation: DVector::from_element(1, odo.speed_mps - x.odometer_scale * v_c.x),
+        h,
+        r: DMatrix::from_element(1, 1, cfg.odometer.noise_mps.powi(2)),
+    }
+}
+
+/// The car neither slides sideways nor leaves the road: v_c,y = v_c,z = 0.
+pub fn nonholonomic_measurement(n: usize, b: &CarBlocks, x: &CarState, t_valid_ns: u64, seq: u64) -> Measurement {
+    let (v_c, j) = car_velocity(n, b, x);
+    Measurement {
+        source: AID_NONHOLONOMIC,
+        sample_seq: seq,
+        t_valid_ns,
+        observation: DVector::zeros(2),
+        innovation: DVector::from_column_slice(&[-v_c.y, -v_c.z]),
+        h: j.rows(1, 2).into_owned(),
+        r: DMatrix::identity(2, 2) * NONHOLONOMIC_SIGMA_MPS.powi(2),
+    }
+}
+
+/// A fix's horizontal velocity: its NED vector where it has one, else speed and course —
+/// `None` below `MIN_COURSE_SPEED_MPS` or without either.
+pub fn gnss_horizontal_velocity(gps: &Gps) -> Option<[f64; 2]> {
+    if gps.flags & GPS_FLAG_VELOCITY != 0 && gps.vel_n_mps[..2].iter().all(|v| v.is_finite()) {
+        let v = [gps.vel_n_mps[0], gps.vel_n_mps[1]];
+        return (v[0].hypot(v[1]) >= MIN_COURSE_SPEED_MPS).then_some(v);
+    }
+    if gps.flags & GPS_FLAG_SPEED_COURSE == 0 || !gps.speed_mps.is_finite() || !gps.course_deg.is_finite() {
+        return None;
+    }
+    if gps.speed_mps < MIN_COURSE_SPEED_MPS {
+        return None;
+    }
+    let (s, c) = gps.course_deg.to_radians().sin_cos();
+    Some([gps.speed_mps * c, gps.speed_mps * s])
+}
+
+/// Prior σ of the receiver's latency, s: what a fix stamped on arrival lags its validity by.
+/// Measured on the comma2k19 drive against its reference: ≈ 75 ms (the fixes' 1.4 m
+/// along-track offset at 17 m/s; with it removed they sit 0.24 m RMS from the reference).
+pub const GNSS_LATENCY_SIGMA_S: f64 = 0.1;
+
+/// The GNSS fix's latency τ as the ground filters carry it: a fix stamped on arrival at t is
+/// the antenna's state at t − τ, so position predicts p − τ v and velocity v − τ a_n.
+/// τ is a random constant, observable because the lag grows with speed (8–20 m/s on the
+/// drive), which a constant lever arm does not.
+#[derive(Debug, Clone, Copy)]
+pub struct GnssLatency {
+    pub position: Block,
+    pub velocity: Block,
+    /// The one-row latency block, s.
+    pub latency: Block,
+}
+
+impl GnssLatency {
+    /// The fix's position (3-D) against p − τ v.
+    pub fn position_measurement(
+        &self,
+        n: usize,
+        frame: &LocalFrame,
+        (p_n, v_n, tau_s): (&Vector3<f64>, &Vector3<f64>, f64),
+        gps: &Gps,
+        cfg: &SensorsConfig,
+    ) -> Measurement {
+        let (z, sigma) = gps_position_n(frame, gps, cfg);
+        let predicted = p_n - v_n * tau_s;
+        let mut h = h_identity(n, self.position);
+        for i in 0..3 {
+            h[(i, self.velocity.start + i)] = -tau_s;
+            h[(i, self.latency.start)] = -v_n[i];
+        }
+        Measurement {
+            source: SensorRank::Gps as u32,
+            sample_seq: gps.seq,
+            t_valid_ns: gps.t_valid_ns,
+            observation: DVector::from_column_slice(z.as_slice()),
+            innovation: DVector::from_column_slice((z - predicted).as_slice()),
+            h,
+            r: DMatrix::from_diagonal(&DVector::from_iterator(3, sigma.iter().map(|s| s * s))),
+        }
+    }
+
+    /// GNSS speed and course (or its NED velocity) against v − τ a_n, horizontally; `a_n` the
+    /// filter's acceleration, taken as known (its error times τ is millimetres per second).
+    pub fn velocity_measurement(
+        &self,
+        n: usize,
+        v_n: &Vector3<f64>,
+        a_n: &Vector3<f64>,
+        tau_s: f64,
+        gps: &Gps,
+        cfg: &SensorsConfig,
+    ) -> Option<Measurement> {
+        let z = gnss_horizontal_velocity(gps)?;
+        let sigma = super::aiding::gps_velocity_sigma(gps, cfg);
+        let predicted = v_n - a_n * tau_s;
+        let mut h = h_identity(n, self.velocity).rows(0, 2).into_owned();
+        for i in 0..2 {
+            h[(i, self.latency.start)] = -a_n[i];
+        }
+        Some(Measurement {
+            source: SensorRank::Gps as u32,
+            sample_seq: gps.seq,
+            t_valid_ns: gps.t_valid_ns,
+            observation: DVector::from_column_slice(&z),
+            innovation: DVector::from_column_slice(&[z[0] - predicted.x, z[1] - predicted.y]),
+            h,
+            r: DMatrix::identity(2, 2) * sigma * sigma,
+        })
+    }
+}
+
+/// How a filter starts on a car that is already moving (DESIGN §6.2: "start from the data,
+/// not from rest"): position from the fix, velocity from its speed and course, roll and
+/// pitch from the mean specific force since the start, the device's yaw from the course with
+/// the mounting at its prior (so the two start fully anti-correlated), the scale at 1.
+pub struct MovingStart {
+    pub p_n: Vector3<f64>,
+    pub v_n: Vector3<f64>,
+    pub q_nb: UnitQuaternion<f64>,
+    /// Position σ per axis, m.
+    pub position_sigma: Vector3<f64>,
+    /// Horizontal velocity σ, m/s.
+    pub velocity_sigma: f64,
+    /// Roll/pitch σ, rad.
+    pub tilt_sigma: f64,
+    /// Yaw σ without the mounting's share, rad.
+    pub course_sigma: f64,
+}
+
+/// Acceleration a car may have at the start that levelling takes for tilt, m/s².
+pub const START_DYNAMICS_MPS2: f64 = 1.0;
+
+/// σ of the vertical velocity at the start, m/s: a car on a road.
+pub const START_VERTICAL_VELOCITY_SIGMA_MPS: f64 = 0.3;
+
+impl MovingStart {
+    /// `None` until the fix has a horizontal velocity above `MIN_COURSE_SPEED_MPS`.
+    pub fn from_fix(
+        frame: &LocalFrame,
+        gps: &Gps,
+        mean_accel_b: &Vector3<f64>,
+        accel_samples: u32,
+        gravity: f64,
+        cfg: &SensorsConfig,
+    ) -> Option<Self> {
+        let v = gnss_horizontal_velocity(gps)?;
+        let (p, sigma) = gps_position_n(frame, gps, cfg);
+        let (roll, pitch) = level(mean_accel_b);
+        let course = v[1].atan2(v[0]);
+        let speed = v[0].hypot(v[1]);
+        let sv = super::aiding::gps_velocity_sigma(gps, cfg);
+        let accel = &cfg.imu.accel;
+        let tilt_var = accel.initial_bias_sigma.powi(2)
+            + START_DYNAMICS_MPS2.powi(2)
+            + accel.noise.powi(2) / accel_samples.max(1) as f64;
+        Some(Self {
+            p_n: p,
+            v_n: Vector3::new(v[0], v[1], 0.0),
+            q_nb: UnitQuaternion::from_euler_angles(roll, pitch, course),
+            position_sigma: sigma,
+            velocity_sigma: sv,
+            tilt_sigma: tilt_var.sqrt() / gravity,
+            course_sigma: sv / speed,
+        })
+    }
+
+    /// Writes P0 of position, velocity, attitude, odometer scale and mounting (the blocks of
+    /// `b` and `position`); the attitude's yaw and the mounting's yaw share the mounting's
+    /// prior with opposite signs.
+    pub fn initial_covariance(&self, p0: &mut DMatrix<f64>, position: Block, b: &CarBlocks) {
+        for i in 0..3 {
+            p0[(position.start + i, position.start + i)] = self.position_sigma[i].powi(2);
+        }
+        for i in 0..2 {
+            p0[(b.velocity.start + i, b.velocity.start + i)] = self.velocity_sigma.powi(2);
+        }
+        p0[(b.velocity.start + 2, b.velocity.start + 2)] = START_VERTICAL_VELOCITY_SIGMA_MPS.powi(2);
+        // Attitude in NED axes (roll, pitch, yaw errors), turned into the body-side δθ.
+        let mut p_att_n = Matrix3::from_diagonal(&Vector3::new(
+            self.tilt_sigma.powi(2),
+            self.tilt_sigma.powi(2),
+            self.course_sigma.powi(2) + MOUNT_SIGMA_RAD.powi(2),
+        ));
+        let c_bn = self.q_nb.to_rotation_matrix().into_inner().transpose();
+        p_att_n = c_bn * p_att_n * c_bn.transpose();
+        p0.view_mut((b.attitude.start, b.attitude.start), (3, 3))
+            .copy_from(&p_att_n);
+        p0[(b.odometer_scale.start, b.odometer_scale.start)] = ODOMETER_SCALE_SIGMA.powi(2);
+        for i in 0..2 {
+            p0[(b.mount.start + i, b.mount.start + i)] = MOUNT_SIGMA_RAD.powi(2);
+        }
+        // ψ_device = course − ψ_m: a mounting yaw error is the device's yaw error, negated.
+        let yaw_axis_b = c_bn * Vector3::z();
+        for i in 0..3 {
+            let c = -MOUNT_SIGMA_RAD.powi(2) * yaw_axis_b[i];
+            p0[(b.attitude.start + i, b.mount.start + 1)] = c;
+            p0[(b.mount.start + 1, b.attitude.start + i)] = c;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::rotation::exp_map;
+
+    const BLOCKS: CarBlocks = CarBlocks {
+        velocity: Block::new("v_n", 0, 3),
+        attitude: Block::new("theta", 3, 3),
+        odometer_scale: Block::new("odometer_scale", 6, 1),
+        mount: Block::new("mount", 7, 2),
+    };
+    const N: usize = 9;
+
+    fn moved(x: &CarState, d: &DVector<f64>) -> CarState {
+        CarState {
+            v_n: x.v_n + Vector3::new(d[0], d[1], d[2]),
+            q_nb: UnitQuaternion::from_quaternion(x.q_nb.quaternion() * exp_map(&Vector3::new(d[3], d[4], d[5]))),
+            odometer_scale: x.odometer_scale + d[6],
+            mount: [x.mount[0] + d[7], x.mount[1] + d[8]],
+        }
+    }
+
+    /// H of the odometer and the constraint against central differences of their predictions,
+    /// in every error-state direction, at turned, pitched and mounted states.
+    #[test]
+    fn car_aid_jacobians_match_finite_differences() {
+        let cfg = SensorsConfig::default();
+        let states = [
+            CarState {
+                v_n: Vector3::new(15.0, 2.0, -0.3),
+                q_nb: UnitQuaternion::from_euler_angles(0.02, -0.066, 0.15),
+                odometer_scale: 0.99,
+                mount: [-0.066, 0.016],
+            },
+            CarState {
+                v_n: Vector3::new(-3.0, 8.0, 0.1),
+                q_nb: UnitQuaternion::from_euler_angles(-0.1, 0.2, 2.5),
+                odometer_scale: 1.02,
+                mount: [0.1, -0.2],
+            },
+        ];
+        let odo = Odometer::default();
+        for x in states {
+            let m_odo = odometer_measurement(N, &BLOCKS, &x, &odo, &cfg);
+            let m_nhc = nonholonomic_measurement(N, &BLOCKS, &x, 0, 0);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = DVector::zeros(N);
+                d[j] = eps;
+                let predict = |x: &CarState| {
+                    let odo_pred = -odometer_measurement(N, &BLOCKS, x, &odo, &cfg).innovation[0];
+                    let nhc_pred = -nonholonomic_measurement(N, &BLOCKS, x, 0, 0).innovation;
+                    (odo_pred, nhc_pred)
+                };
+                let (op, np) = predict(&moved(&x, &d));
+                let (om, nm) = predict(&moved(&x, &-d));
+                let d_odo = (op - om) / (2.0 * eps);
+                assert!(
+                    (d_odo - m_odo.h[(0, j)]).abs() < 1e-6,
+                    "odometer column {j}: {d_odo} vs {}",
+                    m_odo.h[(0, j)]
+                );
+                let d_nhc = (np - nm) / (2.0 * eps);
+                for r in 0..2 {
+                    assert!(
+                        (d_nhc[r] - m_nhc.h[(r, j)]).abs() < 1e-6,
+                        "constraint row {r} column {j}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn speed_and_course_give_the_velocity_and_slow_fixes_none() {
+        let gps = Gps {
+            speed_mps: 10.0,
+            course_deg: 90.0,
+            vel_n_mps: [f64::NAN; 3],
+            flags: GPS_FLAG_SPEED_COURSE,
+            ..Default::default()
+        };
+        let v = gnss_horizontal_velocity(&gps).expect("fast enough");
+        assert!(v[0].abs() < 1e-12 && (v[1] - 10.0).abs() < 1e-12);
+        let slow = Gps { speed_mps: 1.0, ..gps };
+        assert!(gnss_horizontal_velocity(&slow).is_none());
+        let none = Gps { flags: 0, ..gps };
+        assert!(gnss_horizontal_velocity(&none).is_none());
+    }
+
+    /// The mounting convention: a device pitched −3.8° and yawed 0.9° in a car driving along
+    /// its axis sees the velocity [cos, −sin ψ, sin θ]-wise, as the reference shows on the drive.
+    #[test]
+    fn a_mounted_device_sees_the_cars_velocity_through_c_cb() {
+        let (pitch, yaw) = (-3.8f64.to_radians(), 0.9f64.to_radians());
+        let (c_cb, _, _) = car_from_device(pitch, yaw);
+        let v_c = Vector3::new(16.8, 0.0, 0.0);
+        let v_b = c_cb.transpose() * v_c;
+        assert!(v_b.z < -1.0 && v_b.z > -1.2, "{v_b}");
+        assert!(v_b.y < 0.0, "{v_b}");
+    }
+}

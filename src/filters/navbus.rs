@@ -1,0 +1,570 @@
+//! The FSVD for a ground vehicle whose inputs are unknown, "NavBus" (ch. 4.3, eq. 4.19–4.20,
+//! DESIGN §6.2). The vehicle model is a random walk of the body's specific force and rate, so
+//! that every IMU sample is a measurement (fused one by one), as in the quadrotor's FSVD:
+//!
+//!   ṗ_n = v_n,  v̇_n = C_nb a_b + g_n,  q̇ = ½ q ⊗ [0, ω_b],  ȧ_b = ω̇_b = 0 (random walks),
+//!   ḃ_a = ḃ_ω = 0 (Gauss-Markov drift as the sensors model it),
+//!
+//! with the accelerometer measuring a_b + b_a and the gyroscope ω_b + b_ω, and the ground
+//! aids of `ground` (GNSS position, speed/course, odometer, non-holonomic constraint).
+//!
+//! What is changed from the dissertation for real data (DESIGN §6.2), on purpose:
+//! - position is local NED metres about the run's origin, not latitude/longitude in radians
+//!   (P entries near 1e-14 rad² are numerically poor), converted with the one exact WGS84
+//!   function every part uses (`LocalFrame`);
+//! - attitude is a quaternion with a 3-D body-side tangent-space error, as in §8, instead of
+//!   Euler angles (no singularity);
+//! - Q is a density, discretised with each step's dt, so the IMU's rate (100 Hz simulated,
+//!   104 Hz on the comma2k19 drive) needs no retuning; Table 5.6's Q for a_b, diag[6 1 1]
+//!   (m/s²)², and for ω_b, diag[0.2 0.2 0.4] (rad/s)², are read as densities per second;
+//! - the filter starts from the data, moving (`MovingStart`), with the biases' P0 from the
+//!   sensors' initial-bias σ, not Table 5.6's calibrated P0;
+//! - the odometer has a scale state, and the device's mounting in the car is estimated (two
+//!   angles), since the odometer measures along the car's axis, not the device's.
+
+use super::aiding::{initial_baro_offset_at, linearisation_noise, skew, Barometer};
+use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
+use super::ground::*;
+use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
+use crate::messages::topics::{AnyMessage, SensorRank};
+use crate::messages::*;
+use crate::models::rotation::{exp_map, to_wxyz};
+use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+
+const P: Block = Block::new("p_n", 0, 3);
+const V: Block = P.then("v_n", 3);
+const ATT: Block = V.then("theta", 3);
+const A: Block = ATT.then("specific_force_b", 3);
+const W: Block = A.then("omega_b", 3);
+const BA: Block = W.then("accel_bias", 3);
+const BW: Block = BA.then("gyro_bias", 3);
+const BARO: Block = BW.then("baro_offset", 1);
+const ODO: Block = BARO.then("odometer_scale", 1);
+const MOUNT: Block = ODO.then("mount", 2);
+const LATENCY: Block = MOUNT.then("gnss_latency", 1);
+const N: usize = LATENCY.end();
+const _: () = assert!(N == 26);
+
+const CAR: CarBlocks = CarBlocks {
+    velocity: V,
+    attitude: ATT,
+    odometer_scale: ODO,
+    mount: MOUNT,
+};
+
+const GNSS: GnssLatency = GnssLatency {
+    position: P,
+    velocity: V,
+    latency: LATENCY,
+};
+
+/// Random-walk densities of the body's specific force, (m/s²)²/s (Table 5.6 as a density).
+const SPECIFIC_FORCE_DENSITY: [f64; 3] = [6.0, 1.0, 1.0];
+/// Random-walk densities of the body rate, (rad/s)²/s (Table 5.6 as a density).
+const BODY_RATE_DENSITY: [f64; 3] = [0.2, 0.2, 0.4];
+
+#[derive(Debug, Clone)]
+struct Nominal {
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    a: Vector3<f64>,
+    w: Vector3<f64>,
+    ba: Vector3<f64>,
+    bw: Vector3<f64>,
+    baro_offset_pa: f64,
+    odometer_scale: f64,
+    mount: [f64; 2],
+    gnss_latency_s: f64,
+}
+
+impl Nominal {
+    fn car(&self) -> CarState {
+        CarState {
+            v_n: self.v,
+            q_nb: self.q,
+            odometer_scale: self.odometer_scale,
+            mount: self.mount,
+        }
+    }
+}
+
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// The nominal state after dt: the specific force turned with the mid-step attitude.
+fn propagate(x: &Nominal, gravity: f64, dt: f64) -> Nominal {
+    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * (0.5 * dt))));
+    let a_n = q_mid * x.a + Vector3::new(0.0, 0.0, gravity);
+    Nominal {
+        p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
+        v: x.v + a_n * dt,
+        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * dt))),
+        ..x.clone()
+    }
+}
+
+/// Φ = exp(F dt) to second order with δṗ = δv, δv̇ = −C_nb [a]× δθ + C_nb δa,
+/// δθ̇ = −[ω]× δθ + δω, everything else constant (C_nb at mid-step, as `propagate` takes it).
+fn transition(x: &Nominal, dt: f64) -> DMatrix<f64> {
+    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * (0.5 * dt))))
+        .to_rotation_matrix()
+        .into_inner();
+    let mut f = DMatrix::zeros(N, N);
+    f.view_mut((P.start, V.start), (3, 3)).copy_from(&Matrix3::identity());
+    f.view_mut((V.start, ATT.start), (3, 3))
+        .copy_from(&(-c_nb * skew(&x.a)));
+    f.view_mut((V.start, A.start), (3, 3)).copy_from(&c_nb);
+    f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&(-skew(&x.w)));
+    f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
+    DMatrix::identity(N, N) + &f * dt + &f * &f * (0.5 * dt * dt)
+}
+
+/// x ⊕ δx (attitude on the body side).
+fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
+    let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
+    Nominal {
+        p: x.p + seg(P),
+        v: x.v + seg(V),
+        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&seg(ATT))),
+        a: x.a + seg(A),
+        w: x.w + seg(W),
+        ba: x.ba + seg(BA),
+        bw: x.bw + seg(BW),
+        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
+        odometer_scale: x.odometer_scale + dx[ODO.start],
+        mount: [x.mount[0] + dx[MOUNT.start], x.mount[1] + dx[MOUNT.start + 1]],
+        gnss_latency_s: x.gnss_latency_s + dx[LATENCY.start],
+    }
+}
+
+#[derive(Clone)]
+pub struct NavBus {
+    ctx: FilterContext,
+    t_ns: u64,
+    x: Option<Nominal>,
+    ekf: Ekf,
+    /// Sum and count of the specific force seen before the start, for levelling.
+    accel_sum: Vector3<f64>,
+    accel_count: u32,
+    last_gyro: Option<Vector3<f64>>,
+    first_baro: Option<Baro>,
+    last_nonholonomic_ns: Option<u64>,
+    status: u8,
+    freshness: InputFreshness,
+    ledger: FusionLedger,
+}
+
+impl NavBus {
+    pub fn new(ctx: &FilterContext) -> Self {
+        Self {
+            ctx: ctx.clone(),
+            t_ns: 0,
+            x: None,
+            ekf: Ekf::new(DMatrix::identity(N, N)),
+            accel_sum: Vector3::zeros(),
+            accel_count: 0,
+            last_gyro: None,
+            first_baro: None,
+            last_nonholonomic_ns: None,
+            status: STATUS_INITIALISING,
+            freshness: InputFreshness::default(),
+            ledger: FusionLedger::default(),
+        }
+    }
+
+    /// Starts at a fix of a moving car once the IMU has been seen (`MovingStart`); a and ω
+    /// start at the mean specific force and the last rate, which share the biases' errors.
+    fn initialise(&mut self, gps: &Gps) {
+        let Some(gyro) = self.last_gyro else { return };
+        if self.accel_count == 0 {
+            return;
+        }
+        let s = &self.ctx.sensors;
+        let mean_accel = self.accel_sum / self.accel_count as f64;
+        let Some(start) =
+            MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, self.ctx.gravity, s)
+        else {
+            return;
+        };
+        let (baro_offset_pa, baro_var) = match self.first_baro {
+            Some(b) => initial_baro_offset_at(
+                &b,
+                self.ctx.frame.origin.height_m - start.p_n.z,
+                start.position_sigma.z,
+                s,
+            ),
+            None => (0.0, 1.0),
+        };
+        let mut p0 = DMatrix::zeros(N, N);
+        start.initial_covariance(&mut p0, P, &CAR);
+        let (ba_var, bw_var) = (
+            s.imu.accel.initial_bias_sigma.powi(2),
+            s.imu.gyro.initial_bias_sigma.powi(2),
+        );
+        for i in 0..3 {
+            p0[(A.start + i, A.start + i)] = ba_var + s.imu.accel.noise.powi(2) + START_DYNAMICS_MPS2.powi(2);
+            p0[(W.start + i, W.start + i)] = bw_var + s.imu.gyro.noise.powi(2);
+            p0[(BA.start + i, BA.start + i)] = ba_var;
+            p0[(BW.start + i, BW.start + i)] = bw_var;
+            // a = f̃ − b_a − n: the start's a errs by minus the bias error.
+            p0[(A.start + i, BA.start + i)] = -ba_var;
+            p0[(BA.start + i, A.start + i)] = -ba_var;
+            p0[(W.start + i, BW.start + i)] = -bw_var;
+            p0[(BW.start + i, W.start + i)] = -bw_var;
+        }
+        p0[(BARO.start, BARO.start)] = baro_var;
+        p0[(LATENCY.start, LATENCY.start)] = GNSS_LATENCY_SIGMA_S.powi(2);
+        self.x = Some(Nominal {
+            p: start.p_n,
+            v: start.v_n,
+            q: start.q_nb,
+            a: mean_accel,
+            w: gyro,
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+            baro_offset_pa,
+            odometer_scale: 1.0,
+            mount: [0.0, 0.0],
+            gnss_latency_s: 0.0,
+        });
+        self.ekf = Ekf::new(p0);
+        self.status = STATUS_VALID;
+    }
+
+    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+        self.apply_gated(m, true, out);
+    }
+
+    fn apply_gated(&mut self, m: Measurement, gated: bool, out: &mut Vec<Innovation>) {
+        match self
+            .ledger
+            .fuse_gated(&mut self.ekf, &m, gated, out, "navbus", self.t_ns)
+        {
+            Fusion::Fused(dx) => {
+                if let Some(x) = self.x.as_mut() {
+                    *x = retract(x, &dx);
+                }
+            }
+            Fusion::Refused => {}
+            Fusion::Diverged => {
+                self.x = None;
+                self.accel_sum = Vector3::zeros();
+                self.accel_count = 0;
+                self.status = STATUS_INVALID;
+            }
+        }
+    }
+
+    /// One inertial axis set as a measurement: z = state + bias.
+    ///
+    /// Its noise is the sensor's σ, inflated per axis where the innovation is beyond two of
+    /// its predicted σ (R ← R·ν²/(4S)): a car's IMU sees road bumps — 1.4 to 2.4 m/s² of
+    /// vibration for half a second on the comma2k19 drive, against 0.3–0.6 elsewhere — and
+    /// taking them at the nominal σ lets the velocity aids' correlation turn them into
+    /// attitude (measured: 4° of heading within 2 s at a bump, inside a GNSS outage).
+    fn inertial(
+        &self,
+        imu: &Imu,
+        z: [f64; 3],
+        predicted: Vector3<f64>,
+        state: Block,
+        bias: Block,
+        sigma: f64,
+    ) -> Measurement {
+        let mut h = h_identity(N, state);
+        for i in 0..3 {
+            h[(i, bias.start + i)] = 1.0;
+        }
+        let nu = v3(z) - predicted;
+        let mut r = DMatrix::identity(3, 3) * sigma * sigma;
+        for i in 0..3 {
+            let (a, b) = (state.start + i, bias.start + i);
+            let s = self.ekf.p[(a, a)] + self.ekf.p[(b, b)] + 2.0 * self.ekf.p[(a, b)] + r[(i, i)];
+            r[(i, i)] *= (nu[i] * nu[i] / (4.0 * s)).max(1.0);
+        }
+        Measurement {
+            source: SensorRank::Imu as u32,
+            sample_seq: imu.seq,
+            t_valid_ns: self.t_ns,
+            observation: DVector::from_column_slice(&z),
+            innovation: DVector::from_column_slice(nu.as_slice()),
+            h,
+            r,
+        }
+    }
+
+    fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
+        if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+            let record = refused(
+                SensorRank::Imu as u32,
+                imu.t_valid_ns,
+                imu.seq,
+                VERDICT_REJECTED_NOT_FINITE,
+            );
+            self.ledger.refuse(record, out);
+            return;
+        }
+        self.last_gyro = Some(v3(imu.gyro_b_radps));
+        let Some(x) = self.x.as_ref() else {
+            self.accel_sum += v3(imu.accel_b_mps2);
+            self.accel_count += 1;
+            return;
+        };
+        let (accel_sigma, gyro_sigma) = (self.ctx.sensors.imu.accel.noise, self.ctx.sensors.imu.gyro.noise);
+        // Not gated: the IMU is the random-walk model's only news of a manoeuvre (a bump, a
+        // swerve); a rejected sample makes the filter coast on a stale rate and the next
+        // accepted one jump (measured on the comma2k19 drive: 11° of heading in one step 38 s
+        // in, inside a GNSS outage). The INS, too, takes every finite sample as its input.
+        let m = self.inertial(imu, imu.accel_b_mps2, x.a + x.ba, A, BA, accel_sigma);
+        self.apply_gated(m, false, out);
+        let Some(x) = self.x.as_ref() else { return };
+        let m = self.inertial(imu, imu.gyro_b_radps, x.w + x.bw, W, BW, gyro_sigma);
+        self.apply_gated(m, false, out);
+    }
+
+    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x.as_ref() else {
+            self.initialise(gps);
+            return;
+        };
+        let m = GNSS.position_measurement(
+            N,
+            &self.ctx.frame,
+            (&x.p, &x.v, x.gnss_latency_s),
+            gps,
+            &self.ctx.sensors,
+        );
+        self.apply(m, out);
+        let Some(x) = self.x.as_ref() else { return };
+        let a_n = x.q * x.a + Vector3::new(0.0, 0.0, self.ctx.gravity);
+        if let Some(m) = GNSS.velocity_measurement(N, &x.v, &a_n, x.gnss_latency_s, gps, &self.ctx.sensors) {
+            self.apply(m, out);
+        }
+    }
+
+    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
+        if self.first_baro.is_none() {
+            self.first_baro = Some(*baro);
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        let model = Barometer {
+            position: P,
+            offset: BARO,
+            origin_height_m: self.ctx.frame.origin.height_m,
+        };
+        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        self.apply(m, out);
+    }
+
+    fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
+        let Some(x) = self.x.as_ref() else { return };
+        if !odo.speed_mps.is_finite() {
+            let record = refused(
+                SensorRank::Odometer as u32,
+                odo.t_valid_ns,
+                odo.seq,
+                VERDICT_REJECTED_NOT_FINITE,
+            );
+            self.ledger.refuse(record, out);
+            return;
+        }
+        if self.ctx.aiding != AidingSet::GroundNoOdometer {
+            let m = odometer_measurement(N, &CAR, &x.car(), odo, &self.ctx.sensors);
+            self.apply(m, out);
+        }
+        self.nonholonomic(odo.seq, out);
+    }
+
+    /// The constraint, at most every `NONHOLONOMIC_PERIOD_NS`, paced by the odometer's samples.
+    fn nonholonomic(&mut self, seq: u64, out: &mut Vec<Innovation>) {
+        if self
+            .last_nonholonomic_ns
+            .is_some_and(|t| self.t_ns < t + NONHOLONOMIC_PERIOD_NS)
+        {
+            return;
+        }
+        let Some(x) = self.x.as_ref() else { return };
+        self.last_nonholonomic_ns = Some(self.t_ns);
+        let m = nonholonomic_measurement(N, &CAR, &x.car(), self.t_ns, seq);
+        self.apply(m, out);
+    }
+
+    fn predict(&mut self, dt: f64) {
+        let Some(x) = self.x.as_mut() else { return };
+        let g = self.ctx.gravity;
+        let phi = transition(x, dt);
+        *x = propagate(x, g, dt);
+        let s = &self.ctx.sensors.imu;
+        let mut q = DMatrix::zeros(N, N);
+        let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &x.q, g);
+        for i in 0..3 {
+            q[(A.start + i, A.start + i)] = SPECIFIC_FORCE_DENSITY[i] * dt;
+            q[(W.start + i, W.start + i)] = BODY_RATE_DENSITY[i] * dt;
+            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
+            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+            // Floor: position takes a trace of discretisation error (documented, tiny).
+            q[(P.start + i, P.start + i)] = 1e-8 * dt;
+            q[(V.start + i, V.start + i)] = nl * dt;
+        }
+        self.ekf.propagate(&phi, &q);
+    }
+}
+
+impl Filter for NavBus {
+    fn name(&self) -> &'static str {
+        "navbus"
+    }
+
+    fn predict_to(&mut self, t_ns: u64) {
+        if t_ns > self.t_ns {
+            self.predict((t_ns - self.t_ns) as f64 * 1e-9);
+            self.t_ns = t_ns;
+        }
+    }
+
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        self.freshness.saw(sample);
+        match sample {
+            AnyMessage::Imu(imu) => self.fuse_imu(imu, out),
+            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
+            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
+            AnyMessage::Odometer(odo) => self.fuse_odometer(odo, out),
+            // A car's magnetometer sees the car's steel and currents; motor commands and rotor
+            // speeds are the quadrotor's.
+            _ => {}
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        let mut e = Estimate {
+            t_valid_ns: self.t_ns,
+            status: self.status,
+            ..Default::default()
+        };
+        e.fresh_inputs = self.freshness.mask(self.t_ns);
+        e.fused_count = self.ledger.fused;
+        e.rejected_count = self.ledger.rejected;
+        e.motor_omega_radps = [f64::NAN; 4];
+        e.var_motor_omega = [f64::NAN; 4];
+        e.param_value = [f64::NAN; 8];
+        e.param_var = [f64::NAN; 8];
+        let params = [
+            (param::BARO_OFFSET, BARO.start),
+            (param::ODOMETER_SCALE, ODO.start),
+            (param::MOUNT_PITCH, MOUNT.start),
+            (param::MOUNT_YAW, MOUNT.start + 1),
+            (param::GNSS_LATENCY, LATENCY.start),
+        ];
+        for (slot, (id, _)) in params.iter().enumerate() {
+            e.param_id[slot] = *id;
+        }
+        let Some(x) = self.x.as_ref() else {
+            e.p_n_m = [f64::NAN; 3];
+            e.q_nb = [f64::NAN; 4];
+            return e;
+        };
+        let values = [
+            x.baro_offset_pa,
+            x.odometer_scale,
+            x.mount[0],
+            x.mount[1],
+            x.gnss_latency_s,
+        ];
+        for (slot, (_, index)) in params.iter().enumerate() {
+            e.param_value[slot] = values[slot];
+            e.param_var[slot] = self.ekf.p[(*index, *index)];
+        }
+        let c_bn = x.q.to_rotation_matrix().into_inner().transpose();
+        let v_b = c_bn * x.v;
+        e.p_n_m = x.p.into();
+        e.v_n_mps = x.v.into();
+        e.v_b_mps = v_b.into();
+        e.q_nb = to_wxyz(&x.q);
+        e.omega_b_radps = x.w.into();
+        e.accel_bias_b_mps2 = x.ba.into();
+        e.gyro_bias_b_radps = x.bw.into();
+        e.cov_p_n = self.ekf.upper_triangle(P);
+        e.cov_v_n = self.ekf.upper_triangle(V);
+        e.cov_att = self.ekf.upper_triangle(ATT);
+        e.var_accel_bias = self.ekf.diagonal(BA);
+        e.var_gyro_bias = self.ekf.diagonal(BW);
+        e.var_omega_b = self.ekf.diagonal(W);
+        let mut j = DMatrix::zeros(3, N);
+        j.view_mut((0, V.start), (3, 3)).copy_from(&c_bn);
+        j.view_mut((0, ATT.start), (3, 3)).copy_from(&skew(&v_b));
+        let cov_vb = &j * &self.ekf.p * j.transpose();
+        e.var_v_b = [cov_vb[(0, 0)], cov_vb[(1, 1)], cov_vb[(2, 2)]];
+        e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::rotation::log_map;
+
+    fn local(y: &Nominal, x: &Nominal) -> DVector<f64> {
+        let mut d = DVector::zeros(N);
+        d.rows_mut(P.start, 3).copy_from(&(y.p - x.p));
+        d.rows_mut(V.start, 3).copy_from(&(y.v - x.v));
+        d.rows_mut(ATT.start, 3).copy_from(&log_map(&(x.q.inverse() * y.q)));
+        d.rows_mut(A.start, 3).copy_from(&(y.a - x.a));
+        d.rows_mut(W.start, 3).copy_from(&(y.w - x.w));
+        d.rows_mut(BA.start, 3).copy_from(&(y.ba - x.ba));
+        d.rows_mut(BW.start, 3).copy_from(&(y.bw - x.bw));
+        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
+        d[ODO.start] = y.odometer_scale - x.odometer_scale;
+        d[MOUNT.start] = y.mount[0] - x.mount[0];
+        d[MOUNT.start + 1] = y.mount[1] - x.mount[1];
+        d[LATENCY.start] = y.gnss_latency_s - x.gnss_latency_s;
+        d
+    }
+
+    /// Φ against central finite differences of the propagation at turning, accelerating states.
+    #[test]
+    fn transition_matches_finite_differences_of_the_propagation() {
+        let dt = 0.01;
+        for (q, a, w) in [
+            (UnitQuaternion::identity(), [0.0, 0.0, -9.81], [0.0; 3]),
+            (
+                UnitQuaternion::from_euler_angles(0.05, -0.07, 1.3),
+                [1.5, 2.0, -9.9],
+                [0.02, -0.01, 0.3],
+            ),
+            (
+                UnitQuaternion::from_euler_angles(-0.1, 0.2, -2.9),
+                [-3.0, -1.0, -9.0],
+                [-0.1, 0.2, -0.5],
+            ),
+        ] {
+            let x = Nominal {
+                p: Vector3::new(100.0, -30.0, 2.0),
+                v: Vector3::new(15.0, -4.0, 0.2),
+                q,
+                a: v3(a),
+                w: v3(w),
+                ba: Vector3::new(0.1, -0.2, 0.05),
+                bw: Vector3::new(0.01, 0.0, -0.02),
+                baro_offset_pa: 50.0,
+                odometer_scale: 0.99,
+                mount: [-0.066, 0.016],
+                gnss_latency_s: 0.07,
+            };
+            let phi = transition(&x, dt);
+            let base = propagate(&x, 9.81, dt);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = DVector::zeros(N);
+                d[j] = eps;
+                let plus = local(&propagate(&retract(&x, &d), 9.81, dt), &base);
+                let minus = local(&propagate(&retract(&x, &-d), 9.81, dt), &base);
+                let column = (plus - minus) / (2.0 * eps);
+                let err = (&column - phi.column(j)).norm();
+                // Second order in dt: the remainder is O(dt³ |F|³); a sign error is ≥ 1e-3.
+                assert!(err < 5e-5, "column {j}: {err:e}\n{column}\n{}", phi.column(j));
+            }
+        }
+    }
+}

@@ -1,0 +1,127 @@
+//! The ground vehicle: the NavBus filter and the INS/GPS on the ground aiding set, first on
+//! the simulated drive against truth, then on the real comma2k19 drive imported, replayed
+//! through the bus and scored against its reference. The bounds are the figures measured
+//! here with a margin (README, "The ground vehicle"), so that a regression fails.
+
+mod common;
+
+use common::{fsvd, json_of};
+use std::path::Path;
+
+fn figure(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
+}
+
+#[test]
+fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_and_scale() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let log = dir.path().join("drive.mcap");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/ground-drive-v1.toml");
+    let sim = json_of(&[
+        "sim",
+        "--scenario",
+        scenario.to_str().expect("path"),
+        "--filters",
+        "navbus,ins",
+        "--aiding",
+        "ground",
+        "--out",
+        log.to_str().expect("path"),
+        "--json",
+    ]);
+    let eval = json_of(&["eval", log.to_str().expect("path"), "--json"]);
+    assert_eq!(eval["against"], "truth");
+    assert_eq!(eval["gnss_outage_s"], serde_json::json!([75.0, 95.0]));
+    for f in ["navbus", "ins"] {
+        let s = &sim["filters"][f];
+        assert!(figure(s, &["pos_err_mean_m"]) < 0.7, "{f}: {s}");
+        assert!(figure(s, &["vel_err_mean_mps"]) < 0.15, "{f}: {s}");
+        assert!(figure(s, &["nees_pos_median"]) < 4.0, "{f}: {s}");
+        let e = &eval["filters"][f];
+        assert!(figure(e, &["heading_rms_deg"]) < 1.5, "{f}: {e}");
+        assert!(figure(e, &["outage_hor_err_max_m"]) < 10.0, "{f}: {e}");
+        let distance = figure(e, &["outage_distance_m"]);
+        assert!((distance - 300.0).abs() < 1.0, "15 m/s for 20 s: {distance}");
+        // The truth: mounting −3.8° pitch, 0.9° yaw; odometer scale 0.99.
+        let p = &e["parameters"];
+        let pitch = figure(p, &["mount_pitch_rad", "value"]).to_degrees();
+        let yaw = figure(p, &["mount_yaw_rad", "value"]).to_degrees();
+        let scale = figure(p, &["odometer_scale", "value"]);
+        assert!((pitch + 3.8).abs() < 0.3, "{f}: pitch {pitch}°");
+        assert!((yaw - 0.9).abs() < 0.3, "{f}: yaw {yaw}°");
+        assert!((scale - 0.99).abs() < 0.001, "{f}: scale {scale}");
+    }
+    // The model-based filter is not the worse of the two on the same aids.
+    let hor = |f: &str| figure(&eval["filters"][f], &["hor_rms_m"]);
+    assert!(hor("navbus") <= 1.1 * hor("ins"), "{} vs {}", hor("navbus"), hor("ins"));
+}
+
+#[test]
+fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_reference() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let drive = dir.path().join("drive.mcap");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/comma2k19-example1");
+    let out = fsvd()
+        .args(["import", "comma2k19"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&drive)
+        .output()
+        .expect("import");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let path = |name: &str| dir.path().join(name).to_string_lossy().to_string();
+    let drive = drive.to_string_lossy().to_string();
+
+    // A car's log replays with the car's filters and aiding set by default.
+    let scored = path("scored.mcap");
+    let replay = json_of(&["replay", &drive, "--out", &scored, "--json"]);
+    assert_eq!(replay["sequence_gaps"], 0, "{replay}");
+    assert_eq!(
+        replay["messages"]["/estimate/navbus"],
+        replay["messages"]["/estimate/ins"]
+    );
+    let eval = json_of(&[
+        "eval",
+        &scored,
+        "--against",
+        "reference",
+        "--json",
+        "--plots",
+        &path("plots"),
+    ]);
+    assert!(Path::new(&path("plots")).join("track.png").exists());
+    let gnss = &eval["gnss"];
+    // The floor the fixes set (DESIGN §10: 1.47 m raw, 0.28 m offset removed, 0.95° course).
+    assert!((figure(gnss, &["hor_rms_m"]) - 1.47).abs() < 0.02, "{gnss}");
+    assert!(
+        (figure(gnss, &["hor_rms_offset_removed_m"]) - 0.28).abs() < 0.01,
+        "{gnss}"
+    );
+    for f in ["navbus", "ins"] {
+        let e = &eval["filters"][f];
+        assert!(figure(e, &["hor_rms_m"]) < 1.2, "{f}: {e}");
+        assert!(figure(e, &["hor_rms_offset_removed_m"]) < 0.8, "{f}: {e}");
+        assert!(figure(e, &["heading_rms_deg"]) < 1.2, "{f}: {e}");
+        let scale = figure(e, &["parameters", "odometer_scale", "value"]);
+        assert!(
+            (scale - 0.9914).abs() < 0.003,
+            "{f}: the CAN speed's scale against the reference: {scale}"
+        );
+        let latency = figure(e, &["parameters", "gnss_latency_s", "value"]);
+        assert!(latency > 0.05 && latency < 0.15, "{f}: latency {latency} s");
+    }
+
+    let outage = path("outage.mcap");
+    json_of(&["replay", &drive, "--gnss-outage", "20:40", "--out", &outage, "--json"]);
+    let eval = json_of(&["eval", &outage, "--json"]);
+    for f in ["navbus", "ins"] {
+        let e = &eval["filters"][f];
+        let distance = figure(e, &["outage_distance_m"]);
+        assert!((distance - 330.0).abs() < 15.0, "{f}: {distance} m");
+        assert!(figure(e, &["outage_hor_err_max_m"]) < 15.0, "{f}: {e}");
+    }
+}
