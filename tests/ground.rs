@@ -103,9 +103,12 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
     );
     for f in ["navbus", "ins"] {
         let e = &eval["filters"][f];
-        assert!(figure(e, &["hor_rms_m"]) < 1.2, "{f}: {e}");
-        assert!(figure(e, &["hor_rms_offset_removed_m"]) < 0.8, "{f}: {e}");
-        assert!(figure(e, &["heading_rms_deg"]) < 1.2, "{f}: {e}");
+        assert!(figure(e, &["hor_rms_m"]) < 1.0, "{f}: {e}");
+        assert!(figure(e, &["hor_rms_offset_removed_m"]) < 0.65, "{f}: {e}");
+        // Below the raw u-blox course's 0.95° against the device's yaw (the bound).
+        assert!(figure(e, &["heading_rms_deg"]) < 0.95, "{f}: {e}");
+        let pitch = figure(e, &["parameters", "mount_pitch_rad", "value"]).to_degrees();
+        assert!((-5.5..=-3.0).contains(&pitch), "{f}: mounting pitch {pitch}° (reference: −3.8°)");
         let scale = figure(e, &["parameters", "odometer_scale", "value"]);
         assert!(
             (scale - 0.9914).abs() < 0.003,
@@ -118,10 +121,14 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
     let outage = path("outage.mcap");
     json_of(&["replay", &drive, "--gnss-outage", "20:40", "--out", &outage, "--json"]);
     let eval = json_of(&["eval", &outage, "--json"]);
+    let drift = |f: &str| figure(&eval["filters"][f], &["outage_hor_err_max_m"]);
     for f in ["navbus", "ins"] {
-        let e = &eval["filters"][f];
-        let distance = figure(e, &["outage_distance_m"]);
+        let distance = figure(&eval["filters"][f], &["outage_distance_m"]);
         assert!((distance - 330.0).abs() < 15.0, "{f}: {distance} m");
-        assert!(figure(e, &["outage_hor_err_max_m"]) < 15.0, "{f}: {e}");
+        assert!(drift(f) < 7.0, "{f}: {}", eval["filters"][f]);
     }
+    // The bounds: within 2 % of the distance, and within 1.1 × the INS/GPS's.
+    let distance = figure(&eval["filters"]["navbus"], &["outage_distance_m"]);
+    assert!(drift("navbus") <= 0.02 * distance, "{} m over {distance} m", drift("navbus"));
+    assert!(drift("navbus") <= 1.1 * drift("ins"), "{} vs {}", drift("navbus"), drift("ins"));
 }

@@ -129,10 +129,13 @@ pub fn gnss_horizontal_velocity(gps: &Gps) -> Option<[f64; 2]> {
     Some([gps.speed_mps * c, gps.speed_mps * s])
 }
 
-/// Prior σ of the receiver's latency, s: what a fix stamped on arrival lags its validity by.
-/// Measured on the comma2k19 drive against its reference: ≈ 75 ms (the fixes' 1.4 m
-/// along-track offset at 17 m/s; with it removed they sit 0.24 m RMS from the reference).
-pub const GNSS_LATENCY_SIGMA_S: f64 = 0.1;
+/// P0 of the receiver's latency from the configuration's prior σ (`gps.latency_sigma_s`).
+/// On the comma2k19 drive the fixes lag the reference by ≈ 75 ms (their 1.4 m along-track
+/// offset at 17 m/s; shifted by it they sit 0.24 m RMS from the reference). A σ of 0 pins the
+/// latency at 0: its variance is then 1e-12 s², since the covariance must stay positive definite.
+pub fn initial_latency_variance(cfg: &SensorsConfig) -> f64 {
+    cfg.gps.latency_sigma_s.powi(2).max(1e-12)
+}
 
 /// The GNSS fix's latency τ as the ground filters carry it: a fix stamped on arrival at t is
 /// the antenna's state at t − τ, so position predicts p − τ v and velocity v − τ a_n.

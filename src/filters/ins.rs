@@ -285,7 +285,7 @@ impl InsGps {
             p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
         }
         p0[(BARO.start, BARO.start)] = baro_var;
-        p0[(LATENCY.start, LATENCY.start)] = GNSS_LATENCY_SIGMA_S.powi(2);
+        p0[(LATENCY.start, LATENCY.start)] = initial_latency_variance(s);
         self.x = Some(Nominal {
             p: start.p_n,
             v: start.v_n,

@@ -215,7 +215,7 @@ impl NavBus {
             p0[(BW.start + i, W.start + i)] = -bw_var;
         }
         p0[(BARO.start, BARO.start)] = baro_var;
-        p0[(LATENCY.start, LATENCY.start)] = GNSS_LATENCY_SIGMA_S.powi(2);
+        p0[(LATENCY.start, LATENCY.start)] = initial_latency_variance(s);
         self.x = Some(Nominal {
             p: start.p_n,
             v: start.v_n,
