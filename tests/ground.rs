@@ -108,7 +108,10 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
         // Below the raw u-blox course's 0.95° against the device's yaw (the bound).
         assert!(figure(e, &["heading_rms_deg"]) < 0.95, "{f}: {e}");
         let pitch = figure(e, &["parameters", "mount_pitch_rad", "value"]).to_degrees();
-        assert!((-5.5..=-3.0).contains(&pitch), "{f}: mounting pitch {pitch}° (reference: −3.8°)");
+        assert!(
+            (-5.5..=-3.0).contains(&pitch),
+            "{f}: mounting pitch {pitch}° (reference: −3.8°)"
+        );
         let scale = figure(e, &["parameters", "odometer_scale", "value"]);
         assert!(
             (scale - 0.9914).abs() < 0.003,
@@ -129,6 +132,15 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
     }
     // The bounds: within 2 % of the distance, and within 1.1 × the INS/GPS's.
     let distance = figure(&eval["filters"]["navbus"], &["outage_distance_m"]);
-    assert!(drift("navbus") <= 0.02 * distance, "{} m over {distance} m", drift("navbus"));
-    assert!(drift("navbus") <= 1.1 * drift("ins"), "{} vs {}", drift("navbus"), drift("ins"));
+    assert!(
+        drift("navbus") <= 0.02 * distance,
+        "{} m over {distance} m",
+        drift("navbus")
+    );
+    assert!(
+        drift("navbus") <= 1.1 * drift("ins"),
+        "{} vs {}",
+        drift("navbus"),
+        drift("ins")
+    );
 }
