@@ -229,7 +229,7 @@ pub type Series = (String, Vec<(f64, f64)>);
 /// first, drawn black).
 pub fn write_track(path: &Path, title: &str, tracks: &[Series]) -> Result<(), String> {
     register_font();
-    draw_xy(path, title, "east [m]", "north [m]", tracks, false, None)
+    draw_xy(path, title, "east [m]", "north [m]", tracks, Style::Track)
         .map_err(|e| format!("plot {}: {e}", path.display()))
 }
 
@@ -243,9 +243,25 @@ pub fn write_series(
     limit: Option<f64>,
 ) -> Result<(), String> {
     register_font();
-    draw_xy(path, title, "time [s]", ylabel, series, scatter, limit)
-        .map_err(|e| format!("plot {}: {e}", path.display()))
+    let style = if scatter {
+        Style::Points(limit)
+    } else {
+        Style::Lines(limit)
+    };
+    draw_xy(path, title, "time [s]", ylabel, series, style).map_err(|e| format!("plot {}: {e}", path.display()))
 }
+
+/// How `draw_xy` draws: a track in metres (lines, one scale on both axes, so that a turn looks
+/// like one), or values against time as points or lines with an optional horizontal limit.
+#[derive(Clone, Copy)]
+enum Style {
+    Track,
+    Points(Option<f64>),
+    Lines(Option<f64>),
+}
+
+/// Plot area of the 1000 × 560 bitmap, width over height (labels and caption taken off).
+const PLOT_ASPECT: f64 = 906.0 / 466.0;
 
 fn draw_xy(
     path: &Path,
@@ -253,9 +269,13 @@ fn draw_xy(
     xlabel: &str,
     ylabel: &str,
     series: &[Series],
-    scatter: bool,
-    limit: Option<f64>,
+    style: Style,
 ) -> Result<(), Box<dyn std::error::Error>> {
+    let (scatter, limit) = match style {
+        Style::Track => (false, None),
+        Style::Points(limit) => (true, limit),
+        Style::Lines(limit) => (false, limit),
+    };
     let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
     root.fill(&WHITE)?;
     let finite = series
@@ -279,6 +299,17 @@ fn draw_xy(
     }
     if y0.partial_cmp(&y1) != Some(std::cmp::Ordering::Less) {
         (y0, y1) = (y0.min(0.0), y0.max(0.0) + 1.0);
+    }
+    if matches!(style, Style::Track) {
+        // Widen the narrower span about its centre until a metre is as long on both axes.
+        let (w, h) = (x1 - x0, y1 - y0);
+        if w < h * PLOT_ASPECT {
+            let c = 0.5 * (x0 + x1);
+            (x0, x1) = (c - 0.5 * h * PLOT_ASPECT, c + 0.5 * h * PLOT_ASPECT);
+        } else {
+            let c = 0.5 * (y0 + y1);
+            (y0, y1) = (c - 0.5 * w / PLOT_ASPECT, c + 0.5 * w / PLOT_ASPECT);
+        }
     }
     let pad = 0.05 * (y1 - y0);
     let mut chart = ChartBuilder::on(&root)
