@@ -15,6 +15,7 @@ use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
 use crate::messages::{Gps, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY};
 use crate::models::geodesy::LocalFrame;
+use crate::models::rotation::log_map;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 /// The GNSS course is used, and the filters start, only above this speed: below it the
@@ -219,8 +220,13 @@ pub struct MovingStart {
     pub position_sigma: Vector3<f64>,
     /// Horizontal velocity σ, m/s.
     pub velocity_sigma: f64,
-    /// Roll/pitch σ, rad.
-    pub tilt_sigma: f64,
+    /// ∂δθ/∂f̄: how the levelled attitude's body-side error moves with the mean specific
+    /// force it was levelled from. The truth is what f̄ − b_a − d − n̄ would give, so
+    /// δθ₀ ≈ −L (b_a + d + n̄): tilt starts correlated with the accelerometer bias, as the
+    /// quadrotor's levelling does (`aiding::initial_attitude_with_covariance`).
+    pub levelling: Matrix3<f64>,
+    /// Variance of the mean specific force's noise n̄, (m/s²)².
+    pub mean_noise_var: f64,
     /// Yaw σ without the mounting's share, rad.
     pub course_sigma: f64,
 }
@@ -238,34 +244,50 @@ impl MovingStart {
         gps: &Gps,
         mean_accel_b: &Vector3<f64>,
         accel_samples: u32,
-        gravity: f64,
         cfg: &SensorsConfig,
     ) -> Option<Self> {
         let v = gnss_horizontal_velocity(gps)?;
         let (p, sigma) = gps_position_n(frame, gps, cfg);
-        let (roll, pitch) = level(mean_accel_b);
         let course = v[1].atan2(v[0]);
         let speed = v[0].hypot(v[1]);
         let sv = super::aiding::gps_velocity_sigma(gps, cfg);
-        let accel = &cfg.imu.accel;
-        let tilt_var = accel.initial_bias_sigma.powi(2)
-            + START_DYNAMICS_MPS2.powi(2)
-            + accel.noise.powi(2) / accel_samples.max(1) as f64;
+        let levelled = |f: &Vector3<f64>| {
+            let (roll, pitch) = level(f);
+            UnitQuaternion::from_euler_angles(roll, pitch, course)
+        };
+        let q0 = levelled(mean_accel_b);
+        let eps = 1e-6;
+        let mut levelling = Matrix3::zeros();
+        for k in 0..3 {
+            let mut d = Vector3::zeros();
+            d[k] = eps;
+            let plus = log_map(&(q0.inverse() * levelled(&(mean_accel_b + d))));
+            let minus = log_map(&(q0.inverse() * levelled(&(mean_accel_b - d))));
+            levelling.set_column(k, &((plus - minus) / (2.0 * eps)));
+        }
         Some(Self {
             p_n: p,
             v_n: Vector3::new(v[0], v[1], 0.0),
-            q_nb: UnitQuaternion::from_euler_angles(roll, pitch, course),
+            q_nb: q0,
             position_sigma: sigma,
             velocity_sigma: sv,
-            tilt_sigma: tilt_var.sqrt() / gravity,
+            levelling,
+            mean_noise_var: cfg.imu.accel.noise.powi(2) / accel_samples.max(1) as f64,
             course_sigma: sv / speed,
         })
     }
 
-    /// Writes P0 of position, velocity, attitude, odometer scale and mounting (the blocks of
-    /// `b` and `position`); the attitude's yaw and the mounting's yaw share the mounting's
-    /// prior with opposite signs.
-    pub fn initial_covariance(&self, p0: &mut DMatrix<f64>, position: Block, b: &CarBlocks) {
+    /// Writes P0 of position, velocity, attitude (with its correlation to the accelerometer
+    /// bias), odometer scale and mounting; the attitude's yaw and the mounting's yaw share the
+    /// mounting's prior with opposite signs. The bias's own variance is the filter's to write.
+    pub fn initial_covariance(
+        &self,
+        p0: &mut DMatrix<f64>,
+        position: Block,
+        accel_bias: Block,
+        b: &CarBlocks,
+        cfg: &SensorsConfig,
+    ) {
         for i in 0..3 {
             p0[(position.start + i, position.start + i)] = self.position_sigma[i].powi(2);
         }
@@ -273,22 +295,26 @@ impl MovingStart {
             p0[(b.velocity.start + i, b.velocity.start + i)] = self.velocity_sigma.powi(2);
         }
         p0[(b.velocity.start + 2, b.velocity.start + 2)] = START_VERTICAL_VELOCITY_SIGMA_MPS.powi(2);
-        // Attitude in NED axes (roll, pitch, yaw errors), turned into the body-side δθ.
-        let mut p_att_n = Matrix3::from_diagonal(&Vector3::new(
-            self.tilt_sigma.powi(2),
-            self.tilt_sigma.powi(2),
-            self.course_sigma.powi(2) + MOUNT_SIGMA_RAD.powi(2),
-        ));
+        // Tilt from levelling, −L (b_a + d + n̄); yaw from the course and the mounting's prior
+        // about the NED vertical, in body axes.
+        let bias_var = cfg.imu.accel.initial_bias_sigma.powi(2);
+        let l = &self.levelling;
         let c_bn = self.q_nb.to_rotation_matrix().into_inner().transpose();
-        p_att_n = c_bn * p_att_n * c_bn.transpose();
+        let yaw_axis_b = c_bn * Vector3::z();
+        let p_att = l * l.transpose() * (bias_var + START_DYNAMICS_MPS2.powi(2) + self.mean_noise_var)
+            + yaw_axis_b * yaw_axis_b.transpose() * (self.course_sigma.powi(2) + MOUNT_SIGMA_RAD.powi(2));
         p0.view_mut((b.attitude.start, b.attitude.start), (3, 3))
-            .copy_from(&p_att_n);
+            .copy_from(&p_att);
+        let p_att_bias = -l * bias_var;
+        p0.view_mut((b.attitude.start, accel_bias.start), (3, 3))
+            .copy_from(&p_att_bias);
+        p0.view_mut((accel_bias.start, b.attitude.start), (3, 3))
+            .copy_from(&p_att_bias.transpose());
         p0[(b.odometer_scale.start, b.odometer_scale.start)] = ODOMETER_SCALE_SIGMA.powi(2);
         for i in 0..2 {
             p0[(b.mount.start + i, b.mount.start + i)] = MOUNT_SIGMA_RAD.powi(2);
         }
         // ψ_device = course − ψ_m: a mounting yaw error is the device's yaw error, negated.
-        let yaw_axis_b = c_bn * Vector3::z();
         for i in 0..3 {
             let c = -MOUNT_SIGMA_RAD.powi(2) * yaw_axis_b[i];
             p0[(b.attitude.start + i, b.mount.start + 1)] = c;

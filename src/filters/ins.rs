@@ -264,9 +264,7 @@ impl InsGps {
         }
         let s = &self.ctx.sensors;
         let mean_accel = self.accel_sum / self.accel_count as f64;
-        let Some(start) =
-            MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, self.ctx.gravity, s)
-        else {
+        let Some(start) = MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, s) else {
             return;
         };
         let (baro_offset_pa, baro_var) = match self.first_baro {
@@ -279,7 +277,7 @@ impl InsGps {
             None => (0.0, 1.0),
         };
         let mut p0 = DMatrix::zeros(self.n, self.n);
-        start.initial_covariance(&mut p0, P, &CAR);
+        start.initial_covariance(&mut p0, P, BA, &CAR, s);
         for i in 0..3 {
             p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
             p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);

@@ -183,9 +183,7 @@ impl NavBus {
         }
         let s = &self.ctx.sensors;
         let mean_accel = self.accel_sum / self.accel_count as f64;
-        let Some(start) =
-            MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, self.ctx.gravity, s)
-        else {
+        let Some(start) = MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, s) else {
             return;
         };
         let (baro_offset_pa, baro_var) = match self.first_baro {
@@ -198,7 +196,7 @@ impl NavBus {
             None => (0.0, 1.0),
         };
         let mut p0 = DMatrix::zeros(N, N);
-        start.initial_covariance(&mut p0, P, &CAR);
+        start.initial_covariance(&mut p0, P, BA, &CAR, s);
         let (ba_var, bw_var) = (
             s.imu.accel.initial_bias_sigma.powi(2),
             s.imu.gyro.initial_bias_sigma.powi(2),
@@ -214,6 +212,11 @@ impl NavBus {
             p0[(W.start + i, BW.start + i)] = -bw_var;
             p0[(BW.start + i, W.start + i)] = -bw_var;
         }
+        // The start's a = f̄ errs by −(b_a + n̄), the levelled tilt by −L (b_a + d + n̄).
+        let p_att_a = start.levelling * (ba_var + start.mean_noise_var);
+        p0.view_mut((ATT.start, A.start), (3, 3)).copy_from(&p_att_a);
+        p0.view_mut((A.start, ATT.start), (3, 3))
+            .copy_from(&p_att_a.transpose());
         p0[(BARO.start, BARO.start)] = baro_var;
         p0[(LATENCY.start, LATENCY.start)] = initial_latency_variance(s);
         self.x = Some(Nominal {
