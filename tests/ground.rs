@@ -80,6 +80,12 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
     let scored = path("scored.mcap");
     let replay = json_of(&["replay", &drive, "--out", &scored, "--json"]);
     assert_eq!(replay["sequence_gaps"], 0, "{replay}");
+    // A drive has a reference and no truth: the replay's own summary scores against it.
+    assert_eq!(replay["against"], "reference", "{replay}");
+    assert!(
+        figure(&replay["filters"]["navbus"], &["pos_err_mean_m"]) < 2.0,
+        "{replay}"
+    );
     assert_eq!(
         replay["messages"]["/estimate/navbus"],
         replay["messages"]["/estimate/ins"]

@@ -300,7 +300,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         window[0],
         window[1]
     );
-    print_filter_lines(&cfg, &figures);
+    print_filter_lines(&cfg, &figures, against);
     for (name, f) in &figures {
         eprintln!(
             "  {name:>5}: RMS {:.3} m / {:.3} m/s; per axis inside ±1σ {:.2}, ±2σ {:.2} (0.68, 0.95 if consistent)",

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
-use fsvd::eval::log::{errors_against_truth, Traffic};
+use fsvd::eval::log::{errors_against, scored_against, Against, Traffic};
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::Clock;
@@ -348,12 +348,15 @@ pub struct Summary<'a> {
 }
 
 /// The summary of a finished run, from its recording: message counts, sequence gaps and
-/// every filter's figures against the recorded truth.
+/// every filter's figures against the recorded truth (or, without one, the reference).
 pub fn summarise(s: &Summary) -> Result<()> {
     let log = McapLog::open(s.out)?;
     let messages = log.messages()?;
     let traffic = Traffic::of(&messages);
-    let result = errors_against_truth(&messages, s.filters);
+    // A replayed drive has a reference and no truth: its figures are against the reference.
+    let has_truth = messages.iter().any(|m| m.topic == fsvd::messages::topics::TRUTH_STATE);
+    let against = if has_truth { Against::Truth } else { Against::Reference };
+    let result = errors_against(&messages, s.filters, &scored_against(&messages, against), against);
     let figures = window_figures(s.cfg, s.aiding, s.filters, result);
     let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     let gaps: u64 = traffic.sequence_gaps.values().sum();
@@ -394,6 +397,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "wall_s": s.wall_s,
             "out": s.out.display().to_string(),
             "window_s": s.cfg.scenario.evaluation_window_s,
+            "against": against.name(),
             "processes": pids,
             "messages": traffic.counts,
             "sequence_gaps": gaps,
@@ -413,7 +417,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
         gaps,
         s.out.display()
     );
-    print_filter_lines(s.cfg, &figures);
+    print_filter_lines(s.cfg, &figures, against);
     if s.clock == ClockMode::Scaled {
         if let Some(h) = health.get(fsvd::runtime::REPLAYER) {
             eprintln!(

@@ -112,7 +112,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             messages,
             path.display()
         );
-        print_filter_lines(&cfg, &figures);
+        print_filter_lines(&cfg, &figures, fsvd::eval::log::Against::Truth);
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! their figures the same way.
 
 use fsvd::config::RunConfig;
+use fsvd::eval::log::Against;
 use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
 use fsvd::filters::AidingSet;
 
@@ -37,8 +38,9 @@ pub fn figures_of(evaluation: &MonteCarlo) -> Figures {
         .collect()
 }
 
-/// One line per filter on stderr: errors against truth over the window, NEES, tick time.
-pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures) {
+/// One line per filter on stderr: errors against truth (or the reference) over the window,
+/// NEES, tick time.
+pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures, against: Against) {
     let [t0, t1] = cfg.scenario.evaluation_window_s;
     for (name, f) in figures {
         let v = |k: &str| f[k].as_f64().unwrap_or(f64::NAN);
@@ -48,10 +50,11 @@ pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures) {
             .map(|t| format!("; {t:.0} µs per tick"))
             .unwrap_or_default();
         eprintln!(
-            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against truth ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}",
+            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against {} ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}",
             v("pos_err_mean_m"),
             v("vel_err_mean_mps"),
             v("att_err_mean_deg"),
+            against.name(),
             v("nees_pos_median"),
             v("nees_vel_median"),
             v("nees_att_median"),

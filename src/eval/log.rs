@@ -88,16 +88,6 @@ impl std::str::FromStr for Against {
     }
 }
 
-/// Every estimate of `filters` against the truth recorded for the same time.
-pub fn errors_against_truth(messages: &[LoggedMessage], filters: &[String]) -> RunResult {
-    errors_against(
-        messages,
-        filters,
-        &scored_against(messages, Against::Truth),
-        Against::Truth,
-    )
-}
-
 /// What estimates are scored against, by time: the truth, or the reference as a truth state
 /// (pose and velocity; a reference has no rates or sensor errors). A recorded reference keeps
 /// its own times (20 Hz, jittered, on the comma2k19 drive): it is interpolated onto the
