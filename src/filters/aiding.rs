@@ -242,6 +242,22 @@ pub fn mag_vector_measurement(
     }
 }
 
+/// Variances of v_b = C_bn v_n for a state of NED velocity and body-side attitude error:
+/// δv_b = C_bn δv_n + [v_b]× δθ, so the attitude's share is carried.
+pub fn body_velocity_variance(
+    p: &DMatrix<f64>,
+    velocity: Block,
+    attitude: Block,
+    c_bn: &Matrix3<f64>,
+    v_b: &Vector3<f64>,
+) -> [f64; 3] {
+    let mut j = DMatrix::zeros(3, p.nrows());
+    j.view_mut((0, velocity.start), (3, 3)).copy_from(c_bn);
+    j.view_mut((0, attitude.start), (3, 3)).copy_from(&skew(v_b));
+    let cov = &j * p * j.transpose();
+    [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]]
+}
+
 /// The error-state blocks both filters initialise alike.
 pub struct SharedBlocks {
     pub position: Block,

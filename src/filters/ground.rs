@@ -9,11 +9,14 @@
 //! v_c = C_cb v_b with C_cb = R_z(ψ_m) R_y(θ_m). On the comma2k19 drive the reference gives
 //! θ_m ≈ −3.8°, ψ_m ≈ 0.9°.
 
-use super::aiding::{gps_position_n, level};
-use super::ekf::{h_identity, Block, Measurement};
+use super::aiding::{gps_position_n, initial_baro_offset_at, level};
+use super::ekf::{h_identity, refused, Block, Measurement};
+use super::AidingSet;
 use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
-use crate::messages::{Gps, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY};
+use crate::messages::{
+    Baro, Gps, Innovation, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY, VERDICT_REJECTED_NOT_FINITE,
+};
 use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::log_map;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
@@ -57,6 +60,8 @@ pub struct CarBlocks {
     pub odometer_scale: Block,
     /// [pitch, yaw] of the device relative to the car.
     pub mount: Block,
+    /// The GNSS receiver's latency (`GnssLatency`).
+    pub latency: Block,
 }
 
 /// The part of a filter's state the car aids read.
@@ -225,10 +230,16 @@ pub struct MovingStart {
     /// δθ₀ ≈ −L (b_a + d + n̄): tilt starts correlated with the accelerometer bias, as the
     /// quadrotor's levelling does (`aiding::initial_attitude_with_covariance`).
     pub levelling: Matrix3<f64>,
+    /// The mean specific force levelled from, m/s².
+    pub mean_accel_b: Vector3<f64>,
     /// Variance of the mean specific force's noise n̄, (m/s²)².
     pub mean_noise_var: f64,
     /// Yaw σ without the mounting's share, rad.
     pub course_sigma: f64,
+    /// The barometer's offset its first sample implies at the fix's height (0 without a
+    /// barometer), Pa, and its variance.
+    pub baro_offset_pa: f64,
+    pub baro_offset_var: f64,
 }
 
 /// Acceleration a car may have at the start that levelling takes for tilt, m/s².
@@ -237,6 +248,73 @@ pub const START_DYNAMICS_MPS2: f64 = 1.0;
 /// σ of the vertical velocity at the start, m/s: a car on a road.
 pub const START_VERTICAL_VELOCITY_SIGMA_MPS: f64 = 0.3;
 
+/// What the ground aids keep between samples: the specific force gathered before the start,
+/// to level with, and when the car's constraint was last fused.
+#[derive(Debug, Clone, Default)]
+pub struct CarAiding {
+    accel_sum: Vector3<f64>,
+    accel_count: u32,
+    last_constraint_ns: Option<u64>,
+}
+
+impl CarAiding {
+    /// An accelerometer sample taken before the start.
+    pub fn level_with(&mut self, accel_b: &[f64; 3]) {
+        self.accel_sum += Vector3::from(*accel_b);
+        self.accel_count += 1;
+    }
+
+    /// The start at this fix (`MovingStart::from_fix`); `None` before any accelerometer sample.
+    pub fn start(
+        &self,
+        frame: &LocalFrame,
+        gps: &Gps,
+        first_baro: Option<&Baro>,
+        cfg: &SensorsConfig,
+    ) -> Option<MovingStart> {
+        if self.accel_count == 0 {
+            return None;
+        }
+        let mean = self.accel_sum / self.accel_count as f64;
+        MovingStart::from_fix(frame, gps, &mean, self.accel_count, first_baro, cfg)
+    }
+
+    /// The odometer's speed as a measurement (`None` on the set without it), or the record
+    /// refusing a sample that is not finite.
+    pub fn odometer(
+        &self,
+        n: usize,
+        b: &CarBlocks,
+        x: &CarState,
+        odo: &Odometer,
+        aiding: AidingSet,
+        cfg: &SensorsConfig,
+    ) -> Result<Option<Measurement>, Innovation> {
+        if !odo.speed_mps.is_finite() {
+            return Err(refused(
+                SensorRank::Odometer as u32,
+                odo.t_valid_ns,
+                odo.seq,
+                VERDICT_REJECTED_NOT_FINITE,
+            ));
+        }
+        Ok((aiding != AidingSet::GroundNoOdometer).then(|| odometer_measurement(n, b, x, odo, cfg)))
+    }
+
+    /// Whether the constraint is due at `t_ns` (at most every `NONHOLONOMIC_PERIOD_NS`); a
+    /// `true` counts as its fusion.
+    pub fn constraint_due(&mut self, t_ns: u64) -> bool {
+        if self
+            .last_constraint_ns
+            .is_some_and(|t| t_ns < t + NONHOLONOMIC_PERIOD_NS)
+        {
+            return false;
+        }
+        self.last_constraint_ns = Some(t_ns);
+        true
+    }
+}
+
 impl MovingStart {
     /// `None` until the fix has a horizontal velocity above `MIN_COURSE_SPEED_MPS`.
     pub fn from_fix(
@@ -244,6 +322,7 @@ impl MovingStart {
         gps: &Gps,
         mean_accel_b: &Vector3<f64>,
         accel_samples: u32,
+        first_baro: Option<&Baro>,
         cfg: &SensorsConfig,
     ) -> Option<Self> {
         let v = gnss_horizontal_velocity(gps)?;
@@ -265,29 +344,41 @@ impl MovingStart {
             let minus = log_map(&(q0.inverse() * levelled(&(mean_accel_b - d))));
             levelling.set_column(k, &((plus - minus) / (2.0 * eps)));
         }
+        let (baro_offset_pa, baro_offset_var) = match first_baro {
+            Some(b) => initial_baro_offset_at(b, frame.origin.height_m - p.z, sigma.z, cfg),
+            None => (0.0, 1.0),
+        };
         Some(Self {
+            baro_offset_pa,
+            baro_offset_var,
             p_n: p,
             v_n: Vector3::new(v[0], v[1], 0.0),
             q_nb: q0,
             position_sigma: sigma,
             velocity_sigma: sv,
             levelling,
+            mean_accel_b: *mean_accel_b,
             mean_noise_var: cfg.imu.accel.noise.powi(2) / accel_samples.max(1) as f64,
             course_sigma: sv / speed,
         })
     }
 
     /// Writes P0 of position, velocity, attitude (with its correlation to the accelerometer
-    /// bias), odometer scale and mounting; the attitude's yaw and the mounting's yaw share the
-    /// mounting's prior with opposite signs. The bias's own variance is the filter's to write.
+    /// bias), the biases, odometer scale, mounting and latency; the attitude's yaw and the
+    /// mounting's yaw share the mounting's prior with opposite signs.
     pub fn initial_covariance(
         &self,
         p0: &mut DMatrix<f64>,
         position: Block,
-        accel_bias: Block,
+        (accel_bias, gyro_bias): (Block, Block),
         b: &CarBlocks,
         cfg: &SensorsConfig,
     ) {
+        for i in 0..3 {
+            p0[(accel_bias.start + i, accel_bias.start + i)] = cfg.imu.accel.initial_bias_sigma.powi(2);
+            p0[(gyro_bias.start + i, gyro_bias.start + i)] = cfg.imu.gyro.initial_bias_sigma.powi(2);
+        }
+        p0[(b.latency.start, b.latency.start)] = initial_latency_variance(cfg);
         for i in 0..3 {
             p0[(position.start + i, position.start + i)] = self.position_sigma[i].powi(2);
         }
@@ -333,6 +424,7 @@ mod tests {
         attitude: Block::new("theta", 3, 3),
         odometer_scale: Block::new("odometer_scale", 6, 1),
         mount: Block::new("mount", 7, 2),
+        latency: Block::new("gnss_latency", 9, 1),
     };
     const N: usize = 9;
 

@@ -40,6 +40,7 @@ const CAR: CarBlocks = CarBlocks {
     attitude: ATT,
     odometer_scale: ODO,
     mount: MOUNT,
+    latency: LATENCY,
 };
 const GNSS: GnssLatency = GnssLatency {
     position: P,
@@ -80,10 +81,8 @@ pub struct InsGps {
     ctx: FilterContext,
     /// Error-state dimension: `N` in flight, `N_GROUND` on a car.
     n: usize,
-    /// Sum and count of the specific force seen before a car's start, for levelling.
-    accel_sum: Vector3<f64>,
-    accel_count: u32,
-    last_nonholonomic_ns: Option<u64>,
+    /// A car's levelling before its start and the constraint's pacing (ground sets).
+    car: CarAiding,
     t_ns: u64,
     x: Option<Nominal>,
     ekf: Ekf,
@@ -196,9 +195,7 @@ impl InsGps {
             imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
             ctx: ctx.clone(),
             n,
-            accel_sum: Vector3::zeros(),
-            accel_count: 0,
-            last_nonholonomic_ns: None,
+            car: CarAiding::default(),
             t_ns: 0,
             x: None,
             ekf: Ekf::new(DMatrix::identity(n, n)),
@@ -259,38 +256,23 @@ impl InsGps {
     /// filter's: biases zero with the sensors' initial-bias σ, the barometer's offset (where
     /// there is one) from its first sample at the fix's height.
     fn initialise_moving(&mut self, gps: &Gps) {
-        if self.imu.is_none() || self.accel_count == 0 {
+        if self.imu.is_none() {
             return;
         }
         let s = &self.ctx.sensors;
-        let mean_accel = self.accel_sum / self.accel_count as f64;
-        let Some(start) = MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, s) else {
+        let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
             return;
         };
-        let (baro_offset_pa, baro_var) = match self.first_baro {
-            Some(b) => initial_baro_offset_at(
-                &b,
-                self.ctx.frame.origin.height_m - start.p_n.z,
-                start.position_sigma.z,
-                s,
-            ),
-            None => (0.0, 1.0),
-        };
         let mut p0 = DMatrix::zeros(self.n, self.n);
-        start.initial_covariance(&mut p0, P, BA, &CAR, s);
-        for i in 0..3 {
-            p0[(BA.start + i, BA.start + i)] = s.imu.accel.initial_bias_sigma.powi(2);
-            p0[(BW.start + i, BW.start + i)] = s.imu.gyro.initial_bias_sigma.powi(2);
-        }
-        p0[(BARO.start, BARO.start)] = baro_var;
-        p0[(LATENCY.start, LATENCY.start)] = initial_latency_variance(s);
+        start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
+        p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         self.x = Some(Nominal {
             p: start.p_n,
             v: start.v_n,
             q: start.q_nb,
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
-            baro_offset_pa,
+            baro_offset_pa: start.baro_offset_pa,
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
             gnss_latency_s: 0.0,
@@ -343,8 +325,7 @@ impl InsGps {
             Fusion::Refused => {}
             Fusion::Diverged => {
                 self.x = None;
-                self.accel_sum = Vector3::zeros();
-                self.accel_count = 0;
+                self.car = CarAiding::default();
                 self.status = STATUS_INVALID;
             }
         }
@@ -512,28 +493,18 @@ impl InsGps {
             return;
         }
         let Some(x) = self.x.as_ref() else { return };
-        if !odo.speed_mps.is_finite() {
-            let record = refused(
-                SensorRank::Odometer as u32,
-                odo.t_valid_ns,
-                odo.seq,
-                VERDICT_REJECTED_NOT_FINITE,
-            );
-            self.ledger.refuse(record, out);
-            return;
-        }
-        if self.ctx.aiding != AidingSet::GroundNoOdometer {
-            let m = odometer_measurement(self.n, &CAR, &x.car(), odo, &self.ctx.sensors);
-            self.apply(m, out);
-        }
-        if self
-            .last_nonholonomic_ns
-            .is_some_and(|t| self.t_ns < t + NONHOLONOMIC_PERIOD_NS)
+        match self
+            .car
+            .odometer(self.n, &CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
         {
+            Err(record) => return self.ledger.refuse(record, out),
+            Ok(Some(m)) => self.apply(m, out),
+            Ok(None) => {}
+        }
+        if !self.car.constraint_due(self.t_ns) {
             return;
         }
         let Some(x) = self.x.as_ref() else { return };
-        self.last_nonholonomic_ns = Some(self.t_ns);
         let m = nonholonomic_measurement(self.n, &CAR, &x.car(), self.t_ns, odo.seq);
         self.apply(m, out);
     }
@@ -566,8 +537,7 @@ impl Filter for InsGps {
                     self.reintegrate(imu);
                     self.imu = Some(*imu);
                     if self.x.is_none() && self.ctx.aiding.is_ground() {
-                        self.accel_sum += v3(imu.accel_b_mps2);
-                        self.accel_count += 1;
+                        self.car.level_with(&imu.accel_b_mps2);
                     }
                     if self.landed {
                         self.landed_aids(imu, out);
@@ -643,12 +613,7 @@ impl Filter for InsGps {
             }
         }
         e.var_omega_b = self.ekf.diagonal(BW);
-        // v_b = C_bn v_n: δv_b = C_bn δv_n + [v_b]× δθ.
-        let mut j = DMatrix::zeros(3, self.n);
-        j.view_mut((0, V.start), (3, 3)).copy_from(&c_bn);
-        j.view_mut((0, ATT.start), (3, 3)).copy_from(&skew(&v_b));
-        let cov_vb = &j * &self.ekf.p * j.transpose();
-        e.var_v_b = [cov_vb[(0, 0)], cov_vb[(1, 1)], cov_vb[(2, 2)]];
+        e.var_v_b = body_velocity_variance(&self.ekf.p, V, ATT, &c_bn, &v_b);
         e
     }
 }

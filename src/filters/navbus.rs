@@ -22,10 +22,10 @@
 //! - the odometer has a scale state, and the device's mounting in the car is estimated (two
 //!   angles), since the odometer measures along the car's axis, not the device's.
 
-use super::aiding::{initial_baro_offset_at, linearisation_noise, skew, Barometer};
+use super::aiding::{body_velocity_variance, linearisation_noise, skew, Barometer};
 use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
 use super::ground::*;
-use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
+use super::{Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::rotation::{exp_map, to_wxyz};
@@ -50,6 +50,7 @@ const CAR: CarBlocks = CarBlocks {
     attitude: ATT,
     odometer_scale: ODO,
     mount: MOUNT,
+    latency: LATENCY,
 };
 
 const GNSS: GnssLatency = GnssLatency {
@@ -146,11 +147,9 @@ pub struct NavBus {
     x: Option<Nominal>,
     ekf: Ekf,
     /// Sum and count of the specific force seen before the start, for levelling.
-    accel_sum: Vector3<f64>,
-    accel_count: u32,
+    car: CarAiding,
     last_gyro: Option<Vector3<f64>>,
     first_baro: Option<Baro>,
-    last_nonholonomic_ns: Option<u64>,
     status: u8,
     freshness: InputFreshness,
     ledger: FusionLedger,
@@ -163,11 +162,9 @@ impl NavBus {
             t_ns: 0,
             x: None,
             ekf: Ekf::new(DMatrix::identity(N, N)),
-            accel_sum: Vector3::zeros(),
-            accel_count: 0,
+            car: CarAiding::default(),
             last_gyro: None,
             first_baro: None,
-            last_nonholonomic_ns: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
             ledger: FusionLedger::default(),
@@ -178,25 +175,12 @@ impl NavBus {
     /// start at the mean specific force and the last rate, which share the biases' errors.
     fn initialise(&mut self, gps: &Gps) {
         let Some(gyro) = self.last_gyro else { return };
-        if self.accel_count == 0 {
-            return;
-        }
         let s = &self.ctx.sensors;
-        let mean_accel = self.accel_sum / self.accel_count as f64;
-        let Some(start) = MovingStart::from_fix(&self.ctx.frame, gps, &mean_accel, self.accel_count, s) else {
+        let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
             return;
-        };
-        let (baro_offset_pa, baro_var) = match self.first_baro {
-            Some(b) => initial_baro_offset_at(
-                &b,
-                self.ctx.frame.origin.height_m - start.p_n.z,
-                start.position_sigma.z,
-                s,
-            ),
-            None => (0.0, 1.0),
         };
         let mut p0 = DMatrix::zeros(N, N);
-        start.initial_covariance(&mut p0, P, BA, &CAR, s);
+        start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
         let (ba_var, bw_var) = (
             s.imu.accel.initial_bias_sigma.powi(2),
             s.imu.gyro.initial_bias_sigma.powi(2),
@@ -204,8 +188,6 @@ impl NavBus {
         for i in 0..3 {
             p0[(A.start + i, A.start + i)] = ba_var + s.imu.accel.noise.powi(2) + START_DYNAMICS_MPS2.powi(2);
             p0[(W.start + i, W.start + i)] = bw_var + s.imu.gyro.noise.powi(2);
-            p0[(BA.start + i, BA.start + i)] = ba_var;
-            p0[(BW.start + i, BW.start + i)] = bw_var;
             // a = f̃ − b_a − n: the start's a errs by minus the bias error.
             p0[(A.start + i, BA.start + i)] = -ba_var;
             p0[(BA.start + i, A.start + i)] = -ba_var;
@@ -217,17 +199,16 @@ impl NavBus {
         p0.view_mut((ATT.start, A.start), (3, 3)).copy_from(&p_att_a);
         p0.view_mut((A.start, ATT.start), (3, 3))
             .copy_from(&p_att_a.transpose());
-        p0[(BARO.start, BARO.start)] = baro_var;
-        p0[(LATENCY.start, LATENCY.start)] = initial_latency_variance(s);
+        p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         self.x = Some(Nominal {
             p: start.p_n,
             v: start.v_n,
             q: start.q_nb,
-            a: mean_accel,
+            a: start.mean_accel_b,
             w: gyro,
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
-            baro_offset_pa,
+            baro_offset_pa: start.baro_offset_pa,
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
             gnss_latency_s: 0.0,
@@ -253,8 +234,7 @@ impl NavBus {
             Fusion::Refused => {}
             Fusion::Diverged => {
                 self.x = None;
-                self.accel_sum = Vector3::zeros();
-                self.accel_count = 0;
+                self.car = CarAiding::default();
                 self.status = STATUS_INVALID;
             }
         }
@@ -311,8 +291,7 @@ impl NavBus {
         }
         self.last_gyro = Some(v3(imu.gyro_b_radps));
         let Some(x) = self.x.as_ref() else {
-            self.accel_sum += v3(imu.accel_b_mps2);
-            self.accel_count += 1;
+            self.car.level_with(&imu.accel_b_mps2);
             return;
         };
         let (accel_sigma, gyro_sigma) = (self.ctx.sensors.imu.accel.noise, self.ctx.sensors.imu.gyro.noise);
@@ -361,36 +340,22 @@ impl NavBus {
         self.apply(m, out);
     }
 
+    /// The odometer's speed, then the car's constraint when it is due (paced by the odometer).
     fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
         let Some(x) = self.x.as_ref() else { return };
-        if !odo.speed_mps.is_finite() {
-            let record = refused(
-                SensorRank::Odometer as u32,
-                odo.t_valid_ns,
-                odo.seq,
-                VERDICT_REJECTED_NOT_FINITE,
-            );
-            self.ledger.refuse(record, out);
-            return;
-        }
-        if self.ctx.aiding != AidingSet::GroundNoOdometer {
-            let m = odometer_measurement(N, &CAR, &x.car(), odo, &self.ctx.sensors);
-            self.apply(m, out);
-        }
-        self.nonholonomic(odo.seq, out);
-    }
-
-    /// The constraint, at most every `NONHOLONOMIC_PERIOD_NS`, paced by the odometer's samples.
-    fn nonholonomic(&mut self, seq: u64, out: &mut Vec<Innovation>) {
-        if self
-            .last_nonholonomic_ns
-            .is_some_and(|t| self.t_ns < t + NONHOLONOMIC_PERIOD_NS)
+        match self
+            .car
+            .odometer(N, &CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
         {
+            Err(record) => return self.ledger.refuse(record, out),
+            Ok(Some(m)) => self.apply(m, out),
+            Ok(None) => {}
+        }
+        if !self.car.constraint_due(self.t_ns) {
             return;
         }
         let Some(x) = self.x.as_ref() else { return };
-        self.last_nonholonomic_ns = Some(self.t_ns);
-        let m = nonholonomic_measurement(N, &CAR, &x.car(), self.t_ns, seq);
+        let m = nonholonomic_measurement(N, &CAR, &x.car(), self.t_ns, odo.seq);
         self.apply(m, out);
     }
 
@@ -494,11 +459,7 @@ impl Filter for NavBus {
         e.var_accel_bias = self.ekf.diagonal(BA);
         e.var_gyro_bias = self.ekf.diagonal(BW);
         e.var_omega_b = self.ekf.diagonal(W);
-        let mut j = DMatrix::zeros(3, N);
-        j.view_mut((0, V.start), (3, 3)).copy_from(&c_bn);
-        j.view_mut((0, ATT.start), (3, 3)).copy_from(&skew(&v_b));
-        let cov_vb = &j * &self.ekf.p * j.transpose();
-        e.var_v_b = [cov_vb[(0, 0)], cov_vb[(1, 1)], cov_vb[(2, 2)]];
+        e.var_v_b = body_velocity_variance(&self.ekf.p, V, ATT, &c_bn, &v_b);
         e
     }
 }
