@@ -150,3 +150,62 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
         drift("ins")
     );
 }
+
+/// A filter or aiding set that cannot run on the vehicle is refused in one line, and a car's
+/// Monte Carlo runs the car's filters by default.
+#[test]
+fn filters_and_aiding_sets_must_fit_the_vehicle() {
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/ground-drive-v1.toml");
+    let scenario = scenario.to_str().expect("path");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("x.mcap");
+    let out = out.to_str().expect("path");
+    for (args, says) in [
+        (
+            vec![
+                "sim",
+                "--scenario",
+                scenario,
+                "--filters",
+                "fsvd",
+                "--aiding",
+                "ground",
+                "--out",
+                out,
+            ],
+            "on a car use `navbus`",
+        ),
+        (
+            vec!["sim", "--scenario", scenario, "--filters", "navbus", "--out", out],
+            "not `thesis`",
+        ),
+        (
+            vec!["montecarlo", "--runs", "1", "--filters", "navbus"],
+            "on the quadrotor use `fsvd`",
+        ),
+        (
+            vec!["montecarlo", "--runs", "1", "--aiding", "ground"],
+            "the quadrotor's are `thesis` and `full`",
+        ),
+    ] {
+        let o = fsvd().args(&args).output().expect("run fsvd");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: {stderr}");
+    }
+    let mc = json_of(&[
+        "montecarlo",
+        "--scenario",
+        scenario,
+        "--aiding",
+        "ground",
+        "--runs",
+        "1",
+        "--out",
+        dir.path().to_str().expect("path"),
+        "--json",
+    ]);
+    let names: Vec<&String> = mc["filters"].as_object().expect("filters").keys().collect();
+    assert_eq!(names, ["ins", "navbus"]);
+}

@@ -143,8 +143,10 @@ pub fn run(args: LaunchArgs) -> Result<()> {
     let wall = args.run.clock == ClockMode::Wall;
     // An unknown filter is refused here, in one line, rather than by a child mid-start.
     let ctx = fsvd::sim::offline::filter_context(&cfg, args.run.aiding);
+    fsvd::filters::check_aiding(args.run.aiding, false).map_err(anyhow::Error::msg)?;
     for f in &args.run.filters {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
+        fsvd::filters::check_vehicle(f, false).map_err(anyhow::Error::msg)?;
     }
     args.run.ack_timeout()?;
     let run_name = unique_run_name(&args.run, &cfg.scenario.name, cfg.scenario.seed);

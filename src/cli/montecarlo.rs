@@ -5,7 +5,7 @@ use clap::Args;
 use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::{run_monte_carlo, Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
-use fsvd::filters::{AidingSet, FILTER_NAMES};
+use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FILTER_NAMES};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -23,7 +23,7 @@ pub struct MonteCarloArgs {
     /// systematic | identical | actuator-noise
     #[arg(long, default_value = "identical")]
     case: Case,
-    /// thesis | full
+    /// thesis | full (quadrotor), ground | ground-no-odometer (car)
     #[arg(long, default_value = "thesis")]
     aiding: AidingSet,
     /// Built-in scenario name or scenario file.
@@ -88,16 +88,17 @@ fn markdown(mc: &MonteCarlo) -> String {
 pub fn run(args: MonteCarloArgs) -> Result<()> {
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
     let base = RunConfig::resolve(&args.scenario)?;
-    let filters: Vec<String> = args
-        .filters
-        .unwrap_or_else(|| FILTER_NAMES.iter().map(|s| s.to_string()).collect());
+    let car = base.scenario.trajectory.is_car();
+    let filters: Vec<String> = args.filters.unwrap_or_else(|| default_filters(car));
     for f in &filters {
         anyhow::ensure!(
             FILTER_NAMES.contains(&f.as_str()),
             "unknown filter `{f}` (known: {})",
             FILTER_NAMES.join(", ")
         );
+        check_vehicle(f, car).map_err(anyhow::Error::msg)?;
     }
+    check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));

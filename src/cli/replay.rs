@@ -130,8 +130,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
     };
     let ctx = fsvd::sim::offline::filter_context(&cfg, aiding);
+    fsvd::filters::check_aiding(aiding, is_car).map_err(anyhow::Error::msg)?;
     for f in &filters {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
+        fsvd::filters::check_vehicle(f, is_car).map_err(anyhow::Error::msg)?;
     }
 
     let mut run = RunArgs {

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::TruthEvaluator;
-use fsvd::filters::{make_filter, AidingSet};
+use fsvd::filters::{check_aiding, check_vehicle, make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
 use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
@@ -30,7 +30,7 @@ pub struct SimArgs {
     /// Comma-separated filters to run beside the simulation (e.g. `ins`).
     #[arg(long, value_delimiter = ',')]
     filters: Vec<String>,
-    /// Aiding set of the filters: thesis | full.
+    /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
     #[arg(long, default_value = "thesis")]
     aiding: AidingSet,
     /// Print the summary as one JSON object on stdout.
@@ -56,6 +56,13 @@ impl Sink for McapSink {
 
 pub fn run(args: SimArgs) -> Result<()> {
     let cfg = super::nodes::resolve_config(&args.scenario, args.seed, args.duration)?;
+    let car = cfg.scenario.trajectory.is_car();
+    if !args.filters.is_empty() {
+        check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
+    }
+    for f in &args.filters {
+        check_vehicle(f, car).map_err(anyhow::Error::msg)?;
+    }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     }

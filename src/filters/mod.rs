@@ -87,6 +87,41 @@ pub trait Filter: Send {
 /// Names of the filters the library has.
 pub const FILTER_NAMES: &[&str] = &["fsvd", "ins", "navbus"];
 
+/// The filters a run of this vehicle gets by default.
+pub fn default_filters(car: bool) -> Vec<String> {
+    let names = if car { ["navbus", "ins"] } else { ["fsvd", "ins"] };
+    names.iter().map(|s| s.to_string()).collect()
+}
+
+/// Refuses a filter that cannot run on the vehicle: the quadrotor's FSVD predicts from motor
+/// voltages a car does not have, and the NavBus filter starts only on a moving car.
+pub fn check_vehicle(name: &str, car: bool) -> Result<(), String> {
+    match (name, car) {
+        ("fsvd", true) => Err("`fsvd` predicts from a quadrotor's motor voltages; on a car use `navbus`".into()),
+        ("navbus", false) => Err("`navbus` is the ground vehicle's filter; on the quadrotor use `fsvd`".into()),
+        _ => Ok(()),
+    }
+}
+
+/// Refuses an aiding set that does not fit the vehicle: a car's are the ground sets, and the
+/// quadrotor's are not.
+pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), String> {
+    if aiding.is_ground() == car {
+        return Ok(());
+    }
+    Err(if car {
+        format!(
+            "a car is aided by `ground` or `ground-no-odometer`, not `{}`",
+            aiding.name()
+        )
+    } else {
+        format!(
+            "`{}` is a car's aiding set; the quadrotor's are `thesis` and `full`",
+            aiding.name()
+        )
+    })
+}
+
 /// Builds a filter by name.
 pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
     match name {

@@ -68,7 +68,7 @@ pub struct RunArgs {
     /// Comma-separated filters of the run.
     #[arg(long, value_delimiter = ',', default_value = "fsvd,ins")]
     pub filters: Vec<String>,
-    /// Aiding set of the filters: thesis | full.
+    /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
     #[arg(long, default_value = "thesis")]
     pub aiding: AidingSet,
     /// Clock mode.
