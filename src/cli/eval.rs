@@ -6,8 +6,8 @@ use super::replay::{log_config, recorded_flag};
 use super::summary::{figures_of, one_run, print_filter_lines};
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::eval::ground::{gnss_figures, ground_figures, Track};
-use fsvd::eval::log::{errors_against, scored_against, Against};
+use fsvd::eval::ground::{gnss_figures, ground_figures};
+use fsvd::eval::log::{errors_against, scored_on, track_of, Against};
 use fsvd::eval::plots::{write_plots, write_series, write_track, Series};
 use fsvd::eval::stats::{mean, percentile};
 use fsvd::filters::AidingSet;
@@ -114,7 +114,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         .and_then(|c| recorded_flag(c, "--aiding"))
         .and_then(|a| a.parse().ok())
         .unwrap_or(AidingSet::Thesis);
-    let reference = scored_against(&messages, against);
+    let track = track_of(&messages, against);
+    let reference = scored_on(&track, against);
     let evaluation = one_run(
         &cfg,
         aiding,
@@ -126,22 +127,6 @@ pub fn run(args: EvalArgs) -> Result<()> {
     // A car's log (odometer samples) gets the ground figures and the GNSS fixes' own.
     let is_car = has(topics::ODOMETER);
     let outage = gnss_outage(&metadata, &cfg);
-    let track = Track::new(
-        messages
-            .iter()
-            .filter_map(|m| match (against, m.message) {
-                (Against::Truth, AnyMessage::TruthState(t)) => Some(t),
-                (Against::Reference, AnyMessage::ReferenceState(r)) => Some(TruthState {
-                    t_valid_ns: r.t_valid_ns,
-                    p_n_m: r.p_n_m,
-                    v_n_mps: r.v_n_mps,
-                    q_nb: r.q_nb,
-                    ..Default::default()
-                }),
-                _ => None,
-            })
-            .collect(),
-    );
     let fixes: Vec<Gps> = messages
         .iter()
         .filter_map(|m| match m.message {

@@ -2,6 +2,7 @@
 //! `fsvd eval`): what traffic it holds, and every estimate in it against the recorded truth or
 //! reference — through the same per-step errors and aggregation as Monte Carlo.
 
+use super::ground::Track;
 use super::montecarlo::RunResult;
 use super::{step_errors, StepErrors};
 use crate::messages::topics::AnyMessage;
@@ -88,32 +89,40 @@ impl std::str::FromStr for Against {
     }
 }
 
-/// What estimates are scored against, by time: the truth, or the reference as a truth state
-/// (pose and velocity; a reference has no rates or sensor errors). A recorded reference keeps
-/// its own times (20 Hz, jittered, on the comma2k19 drive): it is interpolated onto the
-/// ticks (`ground::Track`).
+/// The truth, or the reference as a truth state (pose and velocity; a reference has no rates
+/// or sensor errors), in time order.
+pub fn track_of(messages: &[LoggedMessage], against: Against) -> Track {
+    Track::new(
+        messages
+            .iter()
+            .filter_map(|m| match (against, m.message) {
+                (Against::Truth, AnyMessage::TruthState(t)) => Some(t),
+                (Against::Reference, AnyMessage::ReferenceState(r)) => Some(TruthState {
+                    t_valid_ns: r.t_valid_ns,
+                    p_n_m: r.p_n_m,
+                    v_n_mps: r.v_n_mps,
+                    q_nb: r.q_nb,
+                    ..Default::default()
+                }),
+                _ => None,
+            })
+            .collect(),
+    )
+}
+
+/// What estimates are scored against, by tick: the truth's own samples, or a recorded
+/// reference — which keeps its own times (20 Hz, jittered, on the comma2k19 drive) —
+/// interpolated onto the ticks (`Track::on_ticks`).
 pub fn scored_against(messages: &[LoggedMessage], against: Against) -> HashMap<u64, TruthState> {
-    let mut states = HashMap::new();
-    let mut references: Vec<TruthState> = Vec::new();
-    for m in messages {
-        match (against, m.message) {
-            (Against::Truth, AnyMessage::TruthState(t)) => {
-                states.insert(t.t_valid_ns, t);
-            }
-            (Against::Reference, AnyMessage::ReferenceState(r)) => references.push(TruthState {
-                t_valid_ns: r.t_valid_ns,
-                p_n_m: r.p_n_m,
-                v_n_mps: r.v_n_mps,
-                q_nb: r.q_nb,
-                ..Default::default()
-            }),
-            _ => {}
-        }
+    scored_on(&track_of(messages, against), against)
+}
+
+/// `scored_against` for a track already read (`track_of`).
+pub fn scored_on(track: &Track, against: Against) -> HashMap<u64, TruthState> {
+    match against {
+        Against::Truth => track.states().iter().map(|t| (t.t_valid_ns, *t)).collect(),
+        Against::Reference => track.on_ticks(),
     }
-    if against == Against::Reference {
-        states = super::ground::Track::new(references).on_ticks();
-    }
-    states
 }
 
 /// Every estimate of `filters` against `truth` (as `scored_against` gives it) at the same

@@ -327,6 +327,10 @@ impl MovingStart {
     ) -> Option<Self> {
         let v = gnss_horizontal_velocity(gps)?;
         let (p, sigma) = gps_position_n(frame, gps, cfg);
+        // A fix without a position (NaN latitude, say) is no start; the next one may be.
+        if !p.iter().all(|c| c.is_finite()) {
+            return None;
+        }
         let course = v[1].atan2(v[0]);
         let speed = v[0].hypot(v[1]);
         let sv = super::aiding::gps_velocity_sigma(gps, cfg);

@@ -442,7 +442,8 @@ impl InsGps {
     }
 
     fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        if self.first_baro.is_none() {
+        // The offset's start needs a pressure; a NaN one is left to the core to refuse.
+        if self.first_baro.is_none() && baro.pressure_pa.is_finite() {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x.as_ref() else { return };

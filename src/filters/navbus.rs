@@ -146,7 +146,7 @@ pub struct NavBus {
     t_ns: u64,
     x: Option<Nominal>,
     ekf: Ekf,
-    /// Sum and count of the specific force seen before the start, for levelling.
+    /// The levelling before the start and the constraint's pacing.
     car: CarAiding,
     last_gyro: Option<Vector3<f64>>,
     first_baro: Option<Baro>,
@@ -327,7 +327,8 @@ impl NavBus {
     }
 
     fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        if self.first_baro.is_none() {
+        // The offset's start needs a pressure; a NaN one is left to the core to refuse.
+        if self.first_baro.is_none() && baro.pressure_pa.is_finite() {
             self.first_baro = Some(*baro);
         }
         let Some(x) = self.x.as_ref() else { return };
@@ -484,6 +485,66 @@ mod tests {
         d[MOUNT.start + 1] = y.mount[1] - x.mount[1];
         d[LATENCY.start] = y.gnss_latency_s - x.gnss_latency_s;
         d
+    }
+
+    /// A NaN barometer sample or a fix without a position before the start neither starts
+    /// the filter nor poisons it: the next good fix starts it with a finite state.
+    #[test]
+    fn bad_samples_before_the_start_are_not_taken_for_it() {
+        let cfg = crate::config::RunConfig::builtin("reference-flight-v1").expect("built-in");
+        let ctx = crate::sim::offline::filter_context(&cfg, crate::filters::AidingSet::Ground);
+        let mut f = NavBus::new(&ctx);
+        let mut out = Vec::new();
+        let imu = Imu {
+            t_valid_ns: 10_000_000,
+            accel_b_mps2: [0.0, 0.0, -9.81],
+            gyro_b_radps: [0.0; 3],
+            ..Default::default()
+        };
+        let baro = |t_valid_ns: u64, pressure_pa: f64| Baro {
+            t_valid_ns,
+            pressure_pa,
+            ..Default::default()
+        };
+        let fix = |t_valid_ns: u64, lat_deg: f64| Gps {
+            t_valid_ns,
+            lat_deg,
+            lon_deg: cfg.scenario.origin.lon_deg,
+            height_m: cfg.scenario.origin.height_m,
+            vel_n_mps: [10.0, 0.0, 0.0],
+            flags: GPS_FLAG_VELOCITY,
+            std_horizontal_m: f64::NAN,
+            std_vertical_m: f64::NAN,
+            std_velocity_mps: f64::NAN,
+            ..Default::default()
+        };
+        let o = &cfg.scenario.origin;
+        let good_pressure = crate::models::atmosphere::isa_pressure(o.height_m);
+        let steps = [
+            AnyMessage::Imu(imu),
+            AnyMessage::Baro(baro(20_000_000, f64::NAN)),
+            AnyMessage::Gps(fix(30_000_000, f64::NAN)),
+            AnyMessage::Baro(baro(40_000_000, good_pressure)),
+        ];
+        for m in &steps {
+            f.predict_to(m.t_valid_ns());
+            f.fuse(m, &mut out);
+        }
+        assert_eq!(f.estimate().status, STATUS_INITIALISING, "a NaN fix is no start");
+        let good = AnyMessage::Gps(fix(50_000_000, o.lat_deg));
+        f.predict_to(good.t_valid_ns());
+        f.fuse(&good, &mut out);
+        let e = f.estimate();
+        assert_eq!(e.status, STATUS_VALID);
+        assert!(
+            e.p_n_m.iter().chain(&e.param_value[..5]).all(|v| v.is_finite()),
+            "{e:?}"
+        );
+        assert!(
+            e.param_value[0].abs() < 1.0,
+            "offset from the good sample: {}",
+            e.param_value[0]
+        );
     }
 
     /// Φ against central finite differences of the propagation at turning, accelerating states.

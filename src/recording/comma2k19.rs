@@ -146,7 +146,7 @@ pub const ASSUMPTIONS: [&str; 5] = [
 /// the phone's accelerometer shows 0.64/0.28/0.43 m/s² per sample (the car's vibration, not
 /// the sensor's noise), its gyroscope 0.006/0.023/0.003 rad/s, the CAN speed 0.02 m/s. The
 /// accelerometer is given 1.0 m/s²: road bumps reach 1.4–2.4 m/s² for half a second (at 0.5
-/// the NavBus filter's drift over a 20 s GNSS outage is 6.1 m against 5.9 m). The
+/// the NavBus filter's drift over a 20 s GNSS outage is 5.8 m against 5.4 m). The
 /// biases take Table 5.5's σ (DESIGN §6.2). The u-blox reports no accuracy: 0.5 m
 /// horizontally and 1 m vertically are what it shows against the reference once the mean
 /// offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its speed
@@ -154,7 +154,7 @@ pub const ASSUMPTIONS: [&str; 5] = [
 /// The CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
 /// consecutive samples are not independent (correlation 0.92 at one sample, 0.66 at one
 /// second), and at 0.05 m/s the filters took 89 such samples a second for news — the NavBus
-/// filter's drift over a 20 s GNSS outage was 11.3 m against 5.9 m at 0.2. Rates are the
+/// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. Rates are the
 /// nearest that divide 100 Hz (the
 /// IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10 Hz); the filters take each
 /// sample at its own time, and the IMU's densities are 4 % off for it.

@@ -25,7 +25,7 @@ pub struct DriveInput {
 /// Speed at the start of `ground_drive_v1`: the car is already moving, m/s.
 pub const GROUND_DRIVE_V1_START_SPEED_MPS: f64 = 12.0;
 
-/// The frozen ground drive (120 s, ≈ 1.4 km): cruise north at 12 m/s, speed up to 15, a
+/// The frozen ground drive (120 s, ≈ 1.54 km): cruise north at 12 m/s, speed up to 15, a
 /// 90° right turn, east, brake to a 7.5 s stop at a light, away again, a 90° left turn,
 /// north past the "buildings" (the scenario's GNSS outage, 75–95 s), an S-bend, cruise.
 pub fn ground_drive_v1(t_s: f64) -> DriveInput {

@@ -390,13 +390,7 @@ impl OfflineRun {
                 self.last_truth = sample;
             }
         }
-        let mut outbox = std::mem::take(&mut self.outbox);
-        self.sensors.sample(&self.last_truth, &mut outbox);
-        for (topic, msg) in outbox.drain(..) {
-            self.publish(sink, topic, msg, t_k)?;
-        }
-        self.outbox = outbox;
-        self.run_filters(sink, t_k)?;
+        self.sense_and_estimate(sink, t_k)?;
         let reference = reference_at(&self.cfg, t_k);
         let feedback = self.feedback();
         let command = self.controller.step(t_k, &reference, &feedback);
@@ -417,15 +411,20 @@ impl OfflineRun {
             self.last_truth = car.sample();
         }
         self.publish(sink, topics::TRUTH_STATE, self.last_truth.into(), t_k)?;
+        self.sense_and_estimate(sink, t_k)?;
+        self.tick += 1;
+        Ok(())
+    }
+
+    /// Publishes the sensor samples due at t_k from the latest truth, then runs the filters.
+    fn sense_and_estimate<S: Sink>(&mut self, sink: &mut S, t_k: u64) -> Result<(), S::Error> {
         let mut outbox = std::mem::take(&mut self.outbox);
         self.sensors.sample(&self.last_truth, &mut outbox);
         for (topic, msg) in outbox.drain(..) {
             self.publish(sink, topic, msg, t_k)?;
         }
         self.outbox = outbox;
-        self.run_filters(sink, t_k)?;
-        self.tick += 1;
-        Ok(())
+        self.run_filters(sink, t_k)
     }
 
     /// Runs to the end of the scenario.
