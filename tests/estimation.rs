@@ -113,6 +113,58 @@ fn final_error(t: &Tamper<impl FnMut(&str, AnyMessage) -> Option<AnyMessage>>) -
         .sqrt()
 }
 
+/// The first fix, pressure and field a filter starts from may be NaN: neither filter takes
+/// them for its start, and both start from the next good ones with a finite state.
+#[test]
+fn nan_first_samples_do_not_poison_the_start() {
+    for filter in ["ins", "fsvd"] {
+        for poisoned in [topics::GPS, topics::BARO, topics::MAG] {
+            let mut done = false;
+            let t = run_tampered_filter(filter, |topic, m| {
+                if topic != poisoned || done {
+                    return Some(m);
+                }
+                done = true;
+                Some(match m {
+                    AnyMessage::Gps(mut g) => {
+                        g.lat_deg = f64::NAN;
+                        AnyMessage::Gps(g)
+                    }
+                    AnyMessage::Baro(mut b) => {
+                        b.pressure_pa = f64::NAN;
+                        AnyMessage::Baro(b)
+                    }
+                    AnyMessage::Mag(mut g) => {
+                        g.field_b = [f64::NAN; 3];
+                        AnyMessage::Mag(g)
+                    }
+                    other => other,
+                })
+            });
+            let last = t.estimates.last().expect("estimates");
+            assert_eq!(
+                last.status, STATUS_VALID,
+                "{filter}, first {poisoned} NaN: did not start"
+            );
+            assert!(
+                // Slot 0 is the barometer's offset in both filters.
+                t.estimates.iter().filter(|e| e.status == STATUS_VALID).all(|e| e
+                    .p_n_m
+                    .iter()
+                    .chain(&e.q_nb)
+                    .chain(&e.param_value[..1])
+                    .all(|v| v.is_finite())),
+                "{filter}, first {poisoned} NaN: NaN reached the state"
+            );
+            assert!(
+                final_error(&t) < 5.0,
+                "{filter}, first {poisoned} NaN: {} m",
+                final_error(&t)
+            );
+        }
+    }
+}
+
 #[test]
 fn nan_samples_and_far_outliers_are_rejected_with_their_reason_and_do_not_poison_the_state() {
     let clean = run_tampered(|_, m| Some(m));

@@ -224,6 +224,10 @@ impl InsGps {
         };
         let s = &self.ctx.sensors;
         let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
+        // A fix without a position is no start; the next one may be.
+        if !p_gps.iter().all(|c| c.is_finite()) {
+            return;
+        }
         let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
         let init = initial_attitude_with_covariance(&v3(imu.accel_b_mps2), &v3(mag.field_b), s);
         self.x = Some(Nominal {
@@ -457,7 +461,8 @@ impl InsGps {
     }
 
     fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
-        if self.first_mag.is_none() {
+        // The heading's start needs a field; a NaN one is left to the core to refuse.
+        if self.first_mag.is_none() && mag.field_b.iter().all(|v| v.is_finite()) {
             self.first_mag = Some(*mag);
         }
         let Some(x) = self.x.as_ref() else { return };
