@@ -65,16 +65,22 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
     let dir = tempfile::tempdir().expect("tempdir");
     let drive = dir.path().join("drive.mcap");
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/comma2k19-example1");
-    let out = fsvd()
-        .args(["import", "comma2k19"])
-        .arg(&data)
-        .arg("--out")
-        .arg(&drive)
-        .output()
-        .expect("import");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let path = |name: &str| dir.path().join(name).to_string_lossy().to_string();
     let drive = drive.to_string_lossy().to_string();
+    let import = json_of(&[
+        "import",
+        "comma2k19",
+        &data.to_string_lossy(),
+        "--out",
+        &drive,
+        "--json",
+    ]);
+    // The u-blox's latencies, timed against the CAN speed (no reference read): its positions
+    // ≈ 0.11 s, its speed ≈ 0.16 s (against the reference, which lags the CAN and IMU by
+    // 0.035 s: 0.06–0.075 s and 0.135 s).
+    let lag = |which: &str| figure(&import["gnss_latency"][which], &["latency_s"]);
+    assert!((0.08..0.14).contains(&lag("position")), "{import}");
+    assert!((0.14..0.19).contains(&lag("velocity")), "{import}");
 
     // A car's log replays with the car's filters and aiding set by default.
     let scored = path("scored.mcap");
@@ -99,18 +105,24 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
         "--plots",
         &path("plots"),
     ]);
-    assert!(Path::new(&path("plots")).join("track.png").exists());
+    for plot in ["track.png", "horizontal_error.png"] {
+        assert!(Path::new(&path("plots")).join(plot).exists(), "{plot}");
+    }
     let gnss = &eval["gnss"];
     // The floor the fixes set (DESIGN §10: 1.47 m raw, 0.28 m offset removed, 0.95° course).
     assert!((figure(gnss, &["hor_rms_m"]) - 1.47).abs() < 0.02, "{gnss}");
+    let fixes_offset_removed = figure(gnss, &["hor_rms_offset_removed_m"]);
+    assert!((fixes_offset_removed - 0.28).abs() < 0.01, "{gnss}");
+    // The bound: within 1.05 × the fixes' own, offset removed.
+    let navbus = figure(&eval["filters"]["navbus"], &["hor_rms_offset_removed_m"]);
     assert!(
-        (figure(gnss, &["hor_rms_offset_removed_m"]) - 0.28).abs() < 0.01,
-        "{gnss}"
+        navbus <= 1.05 * fixes_offset_removed,
+        "navbus {navbus} m against the fixes' {fixes_offset_removed} m"
     );
     for f in ["navbus", "ins"] {
         let e = &eval["filters"][f];
-        assert!(figure(e, &["hor_rms_m"]) < 1.0, "{f}: {e}");
-        assert!(figure(e, &["hor_rms_offset_removed_m"]) < 0.65, "{f}: {e}");
+        assert!(figure(e, &["hor_rms_m"]) < 0.8, "{f}: {e}");
+        assert!(figure(e, &["hor_rms_offset_removed_m"]) < 0.35, "{f}: {e}");
         // Below the raw u-blox course's 0.95° against the device's yaw (the bound).
         assert!(figure(e, &["heading_rms_deg"]) < 0.95, "{f}: {e}");
         let pitch = figure(e, &["parameters", "mount_pitch_rad", "value"]).to_degrees();
@@ -125,6 +137,8 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
         );
         let latency = figure(e, &["parameters", "gnss_latency_s", "value"]);
         assert!(latency > 0.05 && latency < 0.15, "{f}: latency {latency} s");
+        let latency = figure(e, &["parameters", "gnss_velocity_latency_s", "value"]);
+        assert!(latency > 0.12 && latency < 0.2, "{f}: velocity latency {latency} s");
     }
 
     let outage = path("outage.mcap");

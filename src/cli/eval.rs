@@ -6,7 +6,7 @@ use super::replay::{log_config, recorded_flag};
 use super::summary::{figures_of, one_run, print_filter_lines};
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::eval::ground::{gnss_figures, ground_figures};
+use fsvd::eval::ground::{gnss_error_series, gnss_figures, ground_figures, horizontal_error_series};
 use fsvd::eval::log::{errors_against, scored_on, track_of, Against};
 use fsvd::eval::plots::{write_plots, write_series, write_track, Series};
 use fsvd::eval::stats::{mean, percentile};
@@ -169,6 +169,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
             _ => {}
         }
     }
+    // A car's horizontal error against time, each mean offset removed, for its plot.
+    let mut horizontal_errors: Vec<Series> = Vec::new();
     for (name, fig) in figures.iter_mut() {
         let Some(obj) = fig.as_object_mut() else { continue };
         let p = pairs.get(name.as_str()).map(Vec::as_slice).unwrap_or(&[]);
@@ -209,6 +211,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         obj.insert("innovations".into(), serde_json::Value::Object(sensors));
         if is_car {
             let g = ground_figures(p, window, outage, &track);
+            let errors = horizontal_error_series(p, window, g.mean_offset_ne_m);
+            horizontal_errors.push((name.clone(), errors));
             if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(&g) {
                 obj.extend(m);
             }
@@ -226,11 +230,29 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .unwrap_or_default();
         let subtitle = format!("{file_name}, against {}", against.name());
         plots.extend(write_plots(&evaluation, dir, &subtitle).map_err(anyhow::Error::msg)?);
-        let mut track: Vec<Series> = vec![(against.name().to_string(), reference_track(&reference))];
-        track.extend(tracks.into_iter().map(|(f, p)| (f.to_string(), p)));
+        let mut lines: Vec<Series> = vec![(against.name().to_string(), reference_track(&reference))];
+        lines.extend(tracks.into_iter().map(|(f, p)| (f.to_string(), p)));
         let path = dir.join("track.png");
-        write_track(&path, &format!("Horizontal track — {subtitle}"), &track).map_err(anyhow::Error::msg)?;
+        write_track(&path, &format!("Horizontal track — {subtitle}"), &lines).map_err(anyhow::Error::msg)?;
         plots.push(path);
+        if let Some(g) = &gnss {
+            let mut series = horizontal_errors;
+            series.push((
+                "GNSS fixes".to_string(),
+                gnss_error_series(&fixes, &run_frame(&cfg).0, &track, window, g.mean_offset_ne_m),
+            ));
+            let path = dir.join("horizontal_error.png");
+            write_series(
+                &path,
+                &format!("Horizontal error, each mean offset removed — {subtitle}"),
+                "horizontal error [m]",
+                &series,
+                false,
+                None,
+            )
+            .map_err(anyhow::Error::msg)?;
+            plots.push(path);
+        }
         for (f, sensors) in &innovations {
             let series: Vec<Series> = sensors
                 .iter()

@@ -42,6 +42,7 @@ pub fn run(source: ImportSource) -> Result<()> {
             },
             "duration_s": report.duration_s,
             "assumptions": report.assumptions,
+            "gnss_latency": report.latency.to_json(),
         });
         println!("{summary}");
         return Ok(());
@@ -61,6 +62,9 @@ pub fn run(source: ImportSource) -> Result<()> {
     }
     for a in &report.assumptions {
         eprintln!("  assumed: {a}");
+    }
+    for line in report.latency.lines() {
+        eprintln!("  measured: {line}");
     }
     Ok(())
 }

@@ -115,9 +115,15 @@ pub struct GpsConfig {
     pub velocity_sigma_mps: f64,
     /// [start, end] s of each GNSS outage the emulator simulates ("buildings"): no fixes.
     pub outages_s: Vec<[f64; 2]>,
-    /// Prior σ of the receiver's latency the ground filters estimate (a fix stamped on arrival
-    /// is valid this long before), s; 0 takes fixes as valid on arrival.
+    /// Prior mean of the receiver's position latency the ground filters estimate (a fix
+    /// stamped on arrival reports the position this long before), s.
+    pub latency_s: f64,
+    /// Its prior σ, s; 0 pins it at `latency_s` (0 and 0: fixes valid on arrival).
     pub latency_sigma_s: f64,
+    /// Prior mean of the latency of the fix's speed and course, s.
+    pub velocity_latency_s: f64,
+    /// Its prior σ, s; 0 pins it at `velocity_latency_s`.
+    pub velocity_latency_sigma_s: f64,
 }
 
 impl Default for GpsConfig {
@@ -128,7 +134,10 @@ impl Default for GpsConfig {
             vertical_sigma_m: 4.5,
             velocity_sigma_mps: 0.1,
             outages_s: Vec::new(),
+            latency_s: 0.0,
             latency_sigma_s: 0.0,
+            velocity_latency_s: 0.0,
+            velocity_latency_sigma_s: 0.0,
         }
     }
 }
@@ -198,7 +207,10 @@ impl Validate for SensorsConfig {
         gps.non_negative("horizontal_sigma_m", self.gps.horizontal_sigma_m)?;
         gps.non_negative("vertical_sigma_m", self.gps.vertical_sigma_m)?;
         gps.non_negative("velocity_sigma_mps", self.gps.velocity_sigma_mps)?;
+        gps.in_range("latency_s", self.gps.latency_s, 0.0, 1.0)?;
         gps.in_range("latency_sigma_s", self.gps.latency_sigma_s, 0.0, 1.0)?;
+        gps.in_range("velocity_latency_s", self.gps.velocity_latency_s, 0.0, 1.0)?;
+        gps.in_range("velocity_latency_sigma_s", self.gps.velocity_latency_sigma_s, 0.0, 1.0)?;
         for [start, end] in &self.gps.outages_s {
             gps.non_negative("outages_s", *start)?;
             if end.partial_cmp(start) != Some(std::cmp::Ordering::Greater) {

@@ -191,6 +191,44 @@ pub fn ground_figures(
     }
 }
 
+/// Each estimate's horizontal error in the window against time, `offset` [north, east]
+/// removed (`GroundFigures::mean_offset_ne_m`): (s, m), for the plot beside the fixes'.
+pub fn horizontal_error_series(
+    pairs: &[(Estimate, TruthState)],
+    window: [f64; 2],
+    offset: [f64; 2],
+) -> Vec<(f64, f64)> {
+    pairs
+        .iter()
+        .filter(|(e, _)| in_span(e.t_valid_ns, window[0], window[1]))
+        .map(|(e, t)| {
+            let error = (e.p_n_m[0] - t.p_n_m[0] - offset[0]).hypot(e.p_n_m[1] - t.p_n_m[1] - offset[1]);
+            (e.t_valid_ns as f64 * 1e-9, error)
+        })
+        .filter(|(_, v)| v.is_finite())
+        .collect()
+}
+
+/// The fixes' horizontal error in the window against time, their own mean offset removed.
+pub fn gnss_error_series(
+    fixes: &[Gps],
+    frame: &LocalFrame,
+    track: &Track,
+    window: [f64; 2],
+    offset: [f64; 2],
+) -> Vec<(f64, f64)> {
+    fixes
+        .iter()
+        .filter(|g| in_span(g.t_valid_ns, window[0], window[1]))
+        .filter_map(|g| {
+            let t = track.at(g.t_valid_ns)?;
+            let p = frame.to_ned(&Geodetic::from_degrees(g.lat_deg, g.lon_deg, g.height_m));
+            let error = (p.x - t.p_n_m[0] - offset[0]).hypot(p.y - t.p_n_m[1] - offset[1]);
+            error.is_finite().then_some((g.t_valid_ns as f64 * 1e-9, error))
+        })
+        .collect()
+}
+
 /// The GNSS fixes' own figures against the same track over the window: the floor.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct GnssFigures {

@@ -60,7 +60,7 @@ pub struct CarBlocks {
     pub odometer_scale: Block,
     /// [pitch, yaw] of the device relative to the car.
     pub mount: Block,
-    /// The GNSS receiver's latency (`GnssLatency`).
+    /// The GNSS receiver's latencies, [position, velocity] (`GnssLatency`).
     pub latency: Block,
 }
 
@@ -135,23 +135,51 @@ pub fn gnss_horizontal_velocity(gps: &Gps) -> Option<[f64; 2]> {
     Some([gps.speed_mps * c, gps.speed_mps * s])
 }
 
-/// P0 of the receiver's latency from the configuration's prior σ (`gps.latency_sigma_s`).
-/// On the comma2k19 drive the fixes lag the reference by ≈ 75 ms (their 1.4 m along-track
-/// offset at 17 m/s; shifted by it they sit 0.24 m RMS from the reference). A σ of 0 pins the
-/// latency at 0: its variance is then 1e-12 s², since the covariance must stay positive definite.
-pub fn initial_latency_variance(cfg: &SensorsConfig) -> f64 {
-    cfg.gps.latency_sigma_s.powi(2).max(1e-12)
+/// How long a fix stamped on arrival lags what it reports, s: its position by one time, its
+/// speed and course by another — a receiver's Doppler velocity is filtered apart from its
+/// position. On the comma2k19 drive the two are 0.10 s and 0.16 s against the CAN speed
+/// (`sensors::latency`), the IMU and CAN themselves leading the reference by 0.035 s.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GnssLag {
+    pub position_s: f64,
+    pub velocity_s: f64,
 }
 
-/// The GNSS fix's latency τ as the ground filters carry it: a fix stamped on arrival at t is
-/// the antenna's state at t − τ, so position predicts p − τ v and velocity v − τ a_n.
-/// τ is a random constant, observable because the lag grows with speed (8–20 m/s on the
-/// drive), which a constant lever arm does not.
+impl GnssLag {
+    /// The configuration's prior means (`gps.latency_s`, `gps.velocity_latency_s`).
+    pub fn prior(cfg: &SensorsConfig) -> Self {
+        Self {
+            position_s: cfg.gps.latency_s,
+            velocity_s: cfg.gps.velocity_latency_s,
+        }
+    }
+
+    /// The two latencies after an error-state step on a `GnssLatency::latency` block.
+    pub fn moved(&self, dx: &DVector<f64>, latency: Block) -> Self {
+        Self {
+            position_s: self.position_s + dx[latency.start],
+            velocity_s: self.velocity_s + dx[latency.start + 1],
+        }
+    }
+}
+
+/// P0 of the receiver's two latencies, [position, velocity], from the configuration's prior σ
+/// (`gps.latency_sigma_s`, `gps.velocity_latency_sigma_s`). A σ of 0 pins a latency at its
+/// prior mean: its variance is then 1e-12 s², since the covariance must stay positive definite.
+pub fn initial_latency_variance(cfg: &SensorsConfig) -> [f64; 2] {
+    [cfg.gps.latency_sigma_s, cfg.gps.velocity_latency_sigma_s].map(|s| s.powi(2).max(1e-12))
+}
+
+/// The GNSS fix's latencies as the ground filters carry them: a fix stamped on arrival at t
+/// reports the antenna's position at t − τ_p and its velocity at t − τ_v, so position
+/// predicts p − τ_p v and velocity v − τ_v a_n. Both are random constants, observable because
+/// the lags grow with speed and acceleration (8–20 m/s on the drive), which a constant lever
+/// arm does not.
 #[derive(Debug, Clone, Copy)]
 pub struct GnssLatency {
     pub position: Block,
     pub velocity: Block,
-    /// The one-row latency block, s.
+    /// The two-row latency block [τ_p, τ_v], s.
     pub latency: Block,
 }
 
@@ -161,15 +189,15 @@ impl GnssLatency {
         &self,
         n: usize,
         frame: &LocalFrame,
-        (p_n, v_n, tau_s): (&Vector3<f64>, &Vector3<f64>, f64),
+        (p_n, v_n, tau_p_s): (&Vector3<f64>, &Vector3<f64>, f64),
         gps: &Gps,
         cfg: &SensorsConfig,
     ) -> Measurement {
         let (z, sigma) = gps_position_n(frame, gps, cfg);
-        let predicted = p_n - v_n * tau_s;
+        let predicted = p_n - v_n * tau_p_s;
         let mut h = h_identity(n, self.position);
         for i in 0..3 {
-            h[(i, self.velocity.start + i)] = -tau_s;
+            h[(i, self.velocity.start + i)] = -tau_p_s;
             h[(i, self.latency.start)] = -v_n[i];
         }
         Measurement {
@@ -183,23 +211,23 @@ impl GnssLatency {
         }
     }
 
-    /// GNSS speed and course (or its NED velocity) against v − τ a_n, horizontally; `a_n` the
-    /// filter's acceleration, taken as known (its error times τ is millimetres per second).
+    /// GNSS speed and course (or its NED velocity) against v − τ_v a_n, horizontally; `a_n`
+    /// the filter's acceleration, taken as known (its error times τ_v is millimetres per second).
     pub fn velocity_measurement(
         &self,
         n: usize,
         v_n: &Vector3<f64>,
         a_n: &Vector3<f64>,
-        tau_s: f64,
+        tau_v_s: f64,
         gps: &Gps,
         cfg: &SensorsConfig,
     ) -> Option<Measurement> {
         let z = gnss_horizontal_velocity(gps)?;
         let sigma = super::aiding::gps_velocity_sigma(gps, cfg);
-        let predicted = v_n - a_n * tau_s;
+        let predicted = v_n - a_n * tau_v_s;
         let mut h = h_identity(n, self.velocity).rows(0, 2).into_owned();
         for i in 0..2 {
-            h[(i, self.latency.start)] = -a_n[i];
+            h[(i, self.latency.start + 1)] = -a_n[i];
         }
         Some(Measurement {
             source: SensorRank::Gps as u32,
@@ -214,7 +242,9 @@ impl GnssLatency {
 }
 
 /// How a filter starts on a car that is already moving (DESIGN §6.2: "start from the data,
-/// not from rest"): position from the fix, velocity from its speed and course, roll and
+/// not from rest"): position from the fix moved on by the prior latency (p = fix + τ_p v,
+/// so that the first fixes do not drag the latency towards 0), velocity from its speed and
+/// course, roll and
 /// pitch from the mean specific force since the start, the device's yaw from the course with
 /// the mounting at its prior (so the two start fully anti-correlated), the scale at 1.
 pub struct MovingStart {
@@ -249,12 +279,14 @@ pub const START_DYNAMICS_MPS2: f64 = 1.0;
 pub const START_VERTICAL_VELOCITY_SIGMA_MPS: f64 = 0.3;
 
 /// What the ground aids keep between samples: the specific force gathered before the start,
-/// to level with, and when the car's constraint was last fused.
+/// to level with, when the car's constraint was last fused, and the acceleration since the
+/// last fix.
 #[derive(Debug, Clone, Default)]
 pub struct CarAiding {
     accel_sum: Vector3<f64>,
     accel_count: u32,
     last_constraint_ns: Option<u64>,
+    accel_n_since_fix: (Vector3<f64>, u32),
 }
 
 impl CarAiding {
@@ -299,6 +331,21 @@ impl CarAiding {
             ));
         }
         Ok((aiding != AidingSet::GroundNoOdometer).then(|| odometer_measurement(n, b, x, odo, cfg)))
+    }
+
+    /// A navigation-frame acceleration the INS took from an IMU sample, for `acceleration_since_fix`.
+    pub fn accelerated(&mut self, a_n: Vector3<f64>) {
+        self.accel_n_since_fix.0 += a_n;
+        self.accel_n_since_fix.1 += 1;
+    }
+
+    /// The mean of the accelerations since the last call (a fix's period), `None` without any.
+    /// The velocity latency's H column is −a_n: one IMU sample's road vibration (1 m/s² on the
+    /// comma2k19 drive) in it would bias τ_v towards 0 as noise in a regressor does (the INS
+    /// found 0.11 s against the 0.16 s the CAN speed times); the mean over a fix's ten samples does not.
+    pub fn acceleration_since_fix(&mut self) -> Option<Vector3<f64>> {
+        let (sum, count) = std::mem::take(&mut self.accel_n_since_fix);
+        (count > 0).then(|| sum / count as f64)
     }
 
     /// Whether the constraint is due at `t_ns` (at most every `NONHOLONOMIC_PERIOD_NS`); a
@@ -355,7 +402,7 @@ impl MovingStart {
         Some(Self {
             baro_offset_pa,
             baro_offset_var,
-            p_n: p,
+            p_n: p + Vector3::new(v[0], v[1], 0.0) * cfg.gps.latency_s,
             v_n: Vector3::new(v[0], v[1], 0.0),
             q_nb: q0,
             position_sigma: sigma,
@@ -382,9 +429,16 @@ impl MovingStart {
             p0[(accel_bias.start + i, accel_bias.start + i)] = cfg.imu.accel.initial_bias_sigma.powi(2);
             p0[(gyro_bias.start + i, gyro_bias.start + i)] = cfg.imu.gyro.initial_bias_sigma.powi(2);
         }
-        p0[(b.latency.start, b.latency.start)] = initial_latency_variance(cfg);
+        let latency_var = initial_latency_variance(cfg);
+        for (i, var) in latency_var.iter().enumerate() {
+            p0[(b.latency.start + i, b.latency.start + i)] = *var;
+        }
+        // p = fix + τ_p v: the start's position carries the latency's error times the speed.
         for i in 0..3 {
-            p0[(position.start + i, position.start + i)] = self.position_sigma[i].powi(2);
+            let v_i = self.v_n[i];
+            p0[(position.start + i, position.start + i)] = self.position_sigma[i].powi(2) + v_i * v_i * latency_var[0];
+            p0[(position.start + i, b.latency.start)] = v_i * latency_var[0];
+            p0[(b.latency.start, position.start + i)] = v_i * latency_var[0];
         }
         for i in 0..2 {
             p0[(b.velocity.start + i, b.velocity.start + i)] = self.velocity_sigma.powi(2);
@@ -428,7 +482,7 @@ mod tests {
         attitude: Block::new("theta", 3, 3),
         odometer_scale: Block::new("odometer_scale", 6, 1),
         mount: Block::new("mount", 7, 2),
-        latency: Block::new("gnss_latency", 9, 1),
+        latency: Block::new("gnss_latency", 9, 2),
     };
     const N: usize = 9;
 
@@ -490,6 +544,72 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// H of the GNSS position (p − τ_p v) and velocity (v − τ_v a) against central differences
+    /// of their predictions in p, v and both latencies; each latency moves only its own row.
+    #[test]
+    fn gnss_latency_jacobians_match_finite_differences() {
+        const GNSS: GnssLatency = GnssLatency {
+            position: Block::new("p_n", 0, 3),
+            velocity: Block::new("v_n", 3, 3),
+            latency: Block::new("gnss_latency", 6, 2),
+        };
+        const N: usize = 8;
+        let cfg = SensorsConfig::default();
+        let frame = LocalFrame::new(crate::models::geodesy::Geodetic::from_degrees(37.7, -122.5, 30.0));
+        let gps = Gps {
+            lat_deg: 37.7001,
+            lon_deg: -122.4999,
+            height_m: 31.0,
+            speed_mps: 17.0,
+            course_deg: 20.0,
+            vel_n_mps: [f64::NAN; 3],
+            flags: GPS_FLAG_SPEED_COURSE,
+            ..Default::default()
+        };
+        let a_n = Vector3::new(0.8, -0.3, 0.1);
+        let x0 = DVector::from_column_slice(&[10.0, 9.0, -1.0, 16.0, 5.8, 0.2, 0.1, 0.16]);
+        let predict = |x: &DVector<f64>| {
+            let (p, v) = (Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5]));
+            let mp = GNSS.position_measurement(N, &frame, (&p, &v, x[6]), &gps, &cfg);
+            let mv = GNSS
+                .velocity_measurement(N, &v, &a_n, x[7], &gps, &cfg)
+                .expect("fast enough");
+            (
+                &mp.observation - &mp.innovation,
+                &mv.observation - &mv.innovation,
+                mp.h,
+                mv.h,
+            )
+        };
+        let (_, _, hp, hv) = predict(&x0);
+        let eps = 1e-6;
+        for j in 0..N {
+            let mut d = DVector::zeros(N);
+            d[j] = eps;
+            let (pp, vp, _, _) = predict(&(&x0 + &d));
+            let (pm, vm, _, _) = predict(&(&x0 - &d));
+            let dp = (pp - pm) / (2.0 * eps);
+            let dv = (vp - vm) / (2.0 * eps);
+            for r in 0..3 {
+                assert!(
+                    (dp[r] - hp[(r, j)]).abs() < 1e-6,
+                    "position row {r} column {j}: {} vs {}",
+                    dp[r],
+                    hp[(r, j)]
+                );
+            }
+            for r in 0..2 {
+                assert!(
+                    (dv[r] - hv[(r, j)]).abs() < 1e-6,
+                    "velocity row {r} column {j}: {} vs {}",
+                    dv[r],
+                    hv[(r, j)]
+                );
+            }
+        }
+        assert!(hp[(0, 7)] == 0.0 && hv[(0, 6)] == 0.0, "each latency in its own row");
     }
 
     #[test]

@@ -33,7 +33,7 @@ const _: () = assert!(N == 16);
 // On a car (the ground aiding sets) the odometer's scale and the device's mounting follow.
 const ODO: Block = BARO.then("odometer_scale", 1);
 const MOUNT: Block = ODO.then("mount", 2);
-const LATENCY: Block = MOUNT.then("gnss_latency", 1);
+const LATENCY: Block = MOUNT.then("gnss_latency", 2);
 const N_GROUND: usize = LATENCY.end();
 const CAR: CarBlocks = CarBlocks {
     velocity: V,
@@ -62,7 +62,7 @@ struct Nominal {
     /// Ground sets only.
     odometer_scale: f64,
     mount: [f64; 2],
-    gnss_latency_s: f64,
+    gnss_lag: GnssLag,
 }
 
 impl Nominal {
@@ -123,7 +123,7 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
         baro_offset_pa: x.baro_offset_pa,
         odometer_scale: x.odometer_scale,
         mount: x.mount,
-        gnss_latency_s: x.gnss_latency_s,
+        gnss_lag: x.gnss_lag,
     }
 }
 
@@ -184,7 +184,11 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
             x.mount[0] + dx.get(MOUNT.start).copied().unwrap_or(0.0),
             x.mount[1] + dx.get(MOUNT.start + 1).copied().unwrap_or(0.0),
         ],
-        gnss_latency_s: x.gnss_latency_s + dx.get(LATENCY.start).copied().unwrap_or(0.0),
+        gnss_lag: if dx.len() >= LATENCY.end() {
+            x.gnss_lag.moved(dx, LATENCY)
+        } else {
+            x.gnss_lag
+        },
     }
 }
 
@@ -239,7 +243,7 @@ impl InsGps {
             baro_offset_pa,
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
-            gnss_latency_s: 0.0,
+            gnss_lag: GnssLag::default(),
         });
         let mut p0 = DMatrix::zeros(N, N);
         let blocks = SharedBlocks {
@@ -279,7 +283,7 @@ impl InsGps {
             baro_offset_pa: start.baro_offset_pa,
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
-            gnss_latency_s: 0.0,
+            gnss_lag: GnssLag::prior(s),
         });
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
@@ -412,16 +416,18 @@ impl InsGps {
             let m = GNSS.position_measurement(
                 self.n,
                 &self.ctx.frame,
-                (&x.p, &x.v, x.gnss_latency_s),
+                (&x.p, &x.v, x.gnss_lag.position_s),
                 gps,
                 &self.ctx.sensors,
             );
             self.apply(m, out);
-            let (Some(x), Some(imu)) = (self.x.as_ref(), self.imu) else {
+            let a_n = self.car.acceleration_since_fix();
+            let (Some(x), Some(a_n)) = (self.x.as_ref(), a_n) else {
                 return;
             };
-            let a_n = x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, self.ctx.gravity);
-            if let Some(m) = GNSS.velocity_measurement(self.n, &x.v, &a_n, x.gnss_latency_s, gps, &self.ctx.sensors) {
+            if let Some(m) =
+                GNSS.velocity_measurement(self.n, &x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors)
+            {
                 self.apply(m, out);
             }
             return;
@@ -542,8 +548,13 @@ impl Filter for InsGps {
                 if imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
                     self.reintegrate(imu);
                     self.imu = Some(*imu);
-                    if self.x.is_none() && self.ctx.aiding.is_ground() {
-                        self.car.level_with(&imu.accel_b_mps2);
+                    if self.ctx.aiding.is_ground() {
+                        match self.x.as_ref() {
+                            None => self.car.level_with(&imu.accel_b_mps2),
+                            Some(x) => self.car.accelerated(
+                                x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, self.ctx.gravity),
+                            ),
+                        }
                     }
                     if self.landed {
                         self.landed_aids(imu, out);
@@ -610,7 +621,8 @@ impl Filter for InsGps {
                 (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
                 (param::MOUNT_PITCH, x.mount[0], MOUNT.start),
                 (param::MOUNT_YAW, x.mount[1], MOUNT.start + 1),
-                (param::GNSS_LATENCY, x.gnss_latency_s, LATENCY.start),
+                (param::GNSS_LATENCY, x.gnss_lag.position_s, LATENCY.start),
+                (param::GNSS_VELOCITY_LATENCY, x.gnss_lag.velocity_s, LATENCY.start + 1),
             ];
             for (slot, (id, value, index)) in params.into_iter().enumerate() {
                 e.param_id[slot + 1] = id;
@@ -669,7 +681,7 @@ mod tests {
                 baro_offset_pa: 80.0,
                 odometer_scale: 1.0,
                 mount: [0.0, 0.0],
-                gnss_latency_s: 0.0,
+                gnss_lag: GnssLag::default(),
             };
             let imu = Imu {
                 accel_b_mps2: f,

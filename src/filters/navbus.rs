@@ -41,9 +41,9 @@ const BW: Block = BA.then("gyro_bias", 3);
 const BARO: Block = BW.then("baro_offset", 1);
 const ODO: Block = BARO.then("odometer_scale", 1);
 const MOUNT: Block = ODO.then("mount", 2);
-const LATENCY: Block = MOUNT.then("gnss_latency", 1);
+const LATENCY: Block = MOUNT.then("gnss_latency", 2);
 const N: usize = LATENCY.end();
-const _: () = assert!(N == 26);
+const _: () = assert!(N == 27);
 
 const CAR: CarBlocks = CarBlocks {
     velocity: V,
@@ -76,7 +76,7 @@ struct Nominal {
     baro_offset_pa: f64,
     odometer_scale: f64,
     mount: [f64; 2],
-    gnss_latency_s: f64,
+    gnss_lag: GnssLag,
 }
 
 impl Nominal {
@@ -136,7 +136,7 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
         baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
         odometer_scale: x.odometer_scale + dx[ODO.start],
         mount: [x.mount[0] + dx[MOUNT.start], x.mount[1] + dx[MOUNT.start + 1]],
-        gnss_latency_s: x.gnss_latency_s + dx[LATENCY.start],
+        gnss_lag: x.gnss_lag.moved(dx, LATENCY),
     }
 }
 
@@ -211,7 +211,7 @@ impl NavBus {
             baro_offset_pa: start.baro_offset_pa,
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
-            gnss_latency_s: 0.0,
+            gnss_lag: GnssLag::prior(s),
         });
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
@@ -314,14 +314,14 @@ impl NavBus {
         let m = GNSS.position_measurement(
             N,
             &self.ctx.frame,
-            (&x.p, &x.v, x.gnss_latency_s),
+            (&x.p, &x.v, x.gnss_lag.position_s),
             gps,
             &self.ctx.sensors,
         );
         self.apply(m, out);
         let Some(x) = self.x.as_ref() else { return };
         let a_n = x.q * x.a + Vector3::new(0.0, 0.0, self.ctx.gravity);
-        if let Some(m) = GNSS.velocity_measurement(N, &x.v, &a_n, x.gnss_latency_s, gps, &self.ctx.sensors) {
+        if let Some(m) = GNSS.velocity_measurement(N, &x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
             self.apply(m, out);
         }
     }
@@ -425,6 +425,7 @@ impl Filter for NavBus {
             (param::MOUNT_PITCH, MOUNT.start),
             (param::MOUNT_YAW, MOUNT.start + 1),
             (param::GNSS_LATENCY, LATENCY.start),
+            (param::GNSS_VELOCITY_LATENCY, LATENCY.start + 1),
         ];
         for (slot, (id, _)) in params.iter().enumerate() {
             e.param_id[slot] = *id;
@@ -439,7 +440,8 @@ impl Filter for NavBus {
             x.odometer_scale,
             x.mount[0],
             x.mount[1],
-            x.gnss_latency_s,
+            x.gnss_lag.position_s,
+            x.gnss_lag.velocity_s,
         ];
         for (slot, (_, index)) in params.iter().enumerate() {
             e.param_value[slot] = values[slot];
@@ -483,7 +485,8 @@ mod tests {
         d[ODO.start] = y.odometer_scale - x.odometer_scale;
         d[MOUNT.start] = y.mount[0] - x.mount[0];
         d[MOUNT.start + 1] = y.mount[1] - x.mount[1];
-        d[LATENCY.start] = y.gnss_latency_s - x.gnss_latency_s;
+        d[LATENCY.start] = y.gnss_lag.position_s - x.gnss_lag.position_s;
+        d[LATENCY.start + 1] = y.gnss_lag.velocity_s - x.gnss_lag.velocity_s;
         d
     }
 
@@ -575,7 +578,10 @@ mod tests {
                 baro_offset_pa: 50.0,
                 odometer_scale: 0.99,
                 mount: [-0.066, 0.016],
-                gnss_latency_s: 0.07,
+                gnss_lag: GnssLag {
+                    position_s: 0.07,
+                    velocity_s: 0.15,
+                },
             };
             let phi = transition(&x, dt);
             let base = propagate(&x, 9.81, dt);

@@ -364,8 +364,10 @@ pub mod param {
     pub const DRAG_COEFF: u16 = 8;
     /// Barometer offset, Pa.
     pub const BARO_OFFSET: u16 = 9;
-    /// GNSS latency: how long a fix stamped on arrival lags its validity, s.
+    /// GNSS latency: how long a fix stamped on arrival lags the position it reports, s.
     pub const GNSS_LATENCY: u16 = 10;
+    /// How long the fix's speed and course lag it, s.
+    pub const GNSS_VELOCITY_LATENCY: u16 = 11;
 
     /// The name of a parameter id, for summaries; `None` for `NONE` or an unknown id.
     pub fn name_of(id: u16) -> Option<&'static str> {
@@ -380,6 +382,7 @@ pub mod param {
             DRAG_COEFF => "drag_coeff",
             BARO_OFFSET => "baro_offset_pa",
             GNSS_LATENCY => "gnss_latency_s",
+            GNSS_VELOCITY_LATENCY => "gnss_velocity_latency_s",
             _ => return None,
         })
     }

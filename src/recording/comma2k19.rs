@@ -13,8 +13,9 @@ use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
 use crate::config::{RunConfig, SensorsConfig};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
-use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, LocalFrame};
+use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, Geodetic, LocalFrame};
 use crate::models::rotation::to_wxyz;
+use crate::sensors::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -131,6 +132,87 @@ pub struct ImportReport {
     pub origin_height_m: f64,
     pub duration_s: f64,
     pub assumptions: Vec<&'static str>,
+    /// The receiver's latencies the filters start from.
+    pub latency: LatencyCalibration,
+}
+
+/// Prior σ of a latency the import measured: the fit's own σ, but not below 10 ms — the CAN
+/// speed it is timed against is stamped on arrival too, and its lag is not known better.
+/// On the comma2k19 drive: 15.6 ms for the position, 10 ms (fit 4.2 ms) for the speed.
+pub fn calibrated_prior_sigma(fit: &LatencyFit) -> f64 {
+    fit.sigma_s.max(0.01)
+}
+
+/// Prior σ of a latency the import could not measure (the filters then start it at 0), s.
+pub const UNCALIBRATED_LATENCY_SIGMA_S: f64 = 0.1;
+
+/// The u-blox's two latencies, measured on the drive against its CAN speed
+/// (`sensors::latency`): of its positions (the speed their differences imply) and of its
+/// reported speed. The reference is not read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatencyCalibration {
+    pub position: Result<LatencyFit, LatencyError>,
+    pub velocity: Result<LatencyFit, LatencyError>,
+}
+
+impl LatencyCalibration {
+    fn measure(gnss: &Stream, can: &Stream, frame: &LocalFrame) -> Self {
+        let odometer: Vec<(f64, f64)> = (0..can.t.rows()).map(|i| (can.t.data[i], can.value.data[i])).collect();
+        let rows = 0..gnss.t.rows();
+        let fixes: Vec<(f64, f64, f64)> = rows
+            .clone()
+            .map(|i| {
+                let g = gnss.value.row(i);
+                let p = frame.to_ned(&Geodetic::from_degrees(g[0], g[1], g[4]));
+                (gnss.t.data[i], p.x, p.y)
+            })
+            .collect();
+        let speeds: Vec<(f64, f64)> = rows.map(|i| (gnss.t.data[i], gnss.value.row(i)[2])).collect();
+        Self {
+            position: latency_against(&odometer, &speed_of_positions(&fixes)),
+            velocity: latency_against(&odometer, &speeds),
+        }
+    }
+
+    /// One line per latency, for the import's report.
+    pub fn lines(&self) -> Vec<String> {
+        [("position", &self.position), ("speed and course", &self.velocity)]
+            .into_iter()
+            .map(|(what, fit)| match fit {
+                Ok(f) => format!(
+                    "GNSS {what} lags the CAN speed by {:.0} ms (σ {:.1} ms, {} samples, residual {:.2} m/s, \
+                     scale {:.4}): the filters start from it with σ {:.0} ms",
+                    f.latency_s * 1e3,
+                    f.sigma_s * 1e3,
+                    f.pairs,
+                    f.rms_mps,
+                    f.scale,
+                    calibrated_prior_sigma(f) * 1e3
+                ),
+                Err(e) => format!(
+                    "GNSS {what} latency not measured ({e}): the filters start it at 0 with σ {:.0} ms",
+                    UNCALIBRATED_LATENCY_SIGMA_S * 1e3
+                ),
+            })
+            .collect()
+    }
+
+    /// As JSON: per latency its fit, or the reason it has none.
+    pub fn to_json(&self) -> serde_json::Value {
+        let one = |fit: &Result<LatencyFit, LatencyError>| match fit {
+            Ok(f) => serde_json::json!({
+                "latency_s": f.latency_s,
+                "sigma_s": f.sigma_s,
+                "prior_sigma_s": calibrated_prior_sigma(f),
+                "correlation_factor": f.correlation_factor,
+                "pairs": f.pairs,
+                "rms_mps": f.rms_mps,
+                "scale": f.scale,
+            }),
+            Err(e) => serde_json::json!({ "error": e.to_string(), "prior_sigma_s": UNCALIBRATED_LATENCY_SIGMA_S }),
+        };
+        serde_json::json!({ "position": one(&self.position), "velocity": one(&self.velocity) })
+    }
 }
 
 pub const ASSUMPTIONS: [&str; 5] = [
@@ -150,7 +232,8 @@ pub const ASSUMPTIONS: [&str; 5] = [
 /// biases take Table 5.5's σ (DESIGN §6.2). The u-blox reports no accuracy: 0.5 m
 /// horizontally and 1 m vertically are what it shows against the reference once the mean
 /// offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its speed
-/// (−0.01 ± 0.12 m/s against the reference); its latency is estimated from a 0.1 s prior σ.
+/// (−0.01 ± 0.12 m/s against the reference); its two latencies start from what the import
+/// measured against the CAN speed (`LatencyCalibration`) and are estimated on from there.
 /// The CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
 /// consecutive samples are not independent (correlation 0.92 at one sample, 0.66 at one
 /// second), and at 0.05 m/s the filters took 89 such samples a second for news — the NavBus
@@ -158,7 +241,7 @@ pub const ASSUMPTIONS: [&str; 5] = [
 /// nearest that divide 100 Hz (the
 /// IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10 Hz); the filters take each
 /// sample at its own time, and the IMU's densities are 4 % off for it.
-pub fn drive_sensors() -> SensorsConfig {
+pub fn drive_sensors(latency: &LatencyCalibration) -> SensorsConfig {
     let mut s = SensorsConfig::default();
     s.imu.rate_hz = 100.0;
     s.imu.accel.noise = 1.0;
@@ -169,7 +252,18 @@ pub fn drive_sensors() -> SensorsConfig {
     s.gps.horizontal_sigma_m = 0.5;
     s.gps.vertical_sigma_m = 1.0;
     s.gps.velocity_sigma_mps = 0.15;
-    s.gps.latency_sigma_s = 0.1;
+    for (fit, (mean, sigma)) in [
+        (&latency.position, (&mut s.gps.latency_s, &mut s.gps.latency_sigma_s)),
+        (
+            &latency.velocity,
+            (&mut s.gps.velocity_latency_s, &mut s.gps.velocity_latency_sigma_s),
+        ),
+    ] {
+        (*mean, *sigma) = match fit {
+            Ok(f) => (f.latency_s, calibrated_prior_sigma(f)),
+            Err(_) => (0.0, UNCALIBRATED_LATENCY_SIGMA_S),
+        };
+    }
     s.odometer.rate_hz = 100.0;
     s.odometer.noise_mps = 0.2;
     s
@@ -337,7 +431,8 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
     cfg.scenario.origin.height_m = origin.height_m;
     cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
     cfg.scenario.evaluation_window_s = [0.0, cfg.scenario.duration_s];
-    cfg.sensors = drive_sensors();
+    let latency = LatencyCalibration::measure(&gnss, &speed, &frame);
+    cfg.sensors = drive_sensors(&latency);
     let metadata = RunMetadata {
         seed: 0,
         scenario: cfg.scenario.name.clone(),
@@ -365,5 +460,6 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
         origin_height_m: origin.height_m,
         duration_s: end_ns as f64 * 1e-9,
         assumptions: ASSUMPTIONS.to_vec(),
+        latency,
     })
 }

@@ -7,6 +7,7 @@
 //! nothing about the bus or the clock.
 
 mod emulators;
+pub mod latency;
 pub mod noise;
 
 pub use emulators::*;
