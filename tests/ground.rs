@@ -17,7 +17,7 @@ fn figure(v: &serde_json::Value, path: &[&str]) -> f64 {
 }
 
 #[test]
-fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_and_scale() {
+fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_scale_and_latencies() {
     let dir = tempfile::tempdir().expect("tempdir");
     let log = dir.path().join("drive.mcap");
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/ground-drive-v1.toml");
@@ -54,6 +54,15 @@ fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_and_sc
         assert!((pitch + 3.8).abs() < 0.3, "{f}: pitch {pitch}°");
         assert!((yaw - 0.9).abs() < 0.3, "{f}: yaw {yaw}°");
         assert!((scale - 0.99).abs() < 0.001, "{f}: scale {scale}");
+        // The emulated receiver lags 0.1 s on position, 0.16 s on velocity; the filters start
+        // from 0 ± 0.1 s and must find both, within 3σ of their own and 15 ms.
+        for (name, truth) in [("gnss_latency_s", 0.1), ("gnss_velocity_latency_s", 0.16)] {
+            let (value, sigma) = (figure(p, &[name, "value"]), figure(p, &[name, "sigma"]));
+            assert!(
+                (value - truth).abs() < (3.0 * sigma).min(0.015),
+                "{f}: {name} {value} ± {sigma} s (truth {truth} s)"
+            );
+        }
     }
     // The model-based filter is not the worse of the two on the same aids.
     let hor = |f: &str| figure(&eval["filters"][f], &["hor_rms_m"]);

@@ -262,3 +262,38 @@ fn sensors_sample_on_their_rate_grid() {
     assert_eq!(period_ns(cfg.gps.rate_hz), 250_000_000);
     assert!(is_due(250_000_000, 50_000_000) && !is_due(260_000_000, 50_000_000));
 }
+
+/// A lagging receiver (the ground drive's: 0.1 s on position, 0.16 s on velocity) publishes
+/// at t the truth of t − τ, interpolated between the ticks it observed; with no lag the fix
+/// is the truth's own, as before.
+#[test]
+fn a_lagging_receiver_reports_the_truth_of_its_latency_ago() {
+    let mut cfg = SensorsConfig::default().gps;
+    cfg.horizontal_sigma_m = 0.0;
+    cfg.vertical_sigma_m = 0.0;
+    cfg.velocity_sigma_mps = 0.0;
+    cfg.emulated_latency_s = 0.1;
+    cfg.emulated_velocity_latency_s = 0.165;
+    let frame = LocalFrame::new(Geodetic::from_degrees(49.861, 8.681, 160.0));
+    let mut gps = GpsEmulator::new(&cfg, frame, 5);
+    for k in 0..300 {
+        let now = truth(k);
+        gps.observe(&now);
+        let fix = gps.sample(&now).expect("no outage configured");
+        assert_eq!(fix.t_valid_ns, now.t_valid_ns, "stamped when published");
+        if k < 20 {
+            continue;
+        }
+        let p = frame.to_ned(&Geodetic::from_degrees(fix.lat_deg, fix.lon_deg, fix.height_m));
+        let then = truth(k - 10);
+        for i in 0..3 {
+            assert!((p[i] - then.p_n_m[i]).abs() < 1e-6, "tick {k} axis {i}");
+        }
+        // 16.5 ticks back: halfway between two observed ticks.
+        let (a, b) = (truth(k - 16), truth(k - 17));
+        for i in 0..3 {
+            let halfway = 0.5 * (a.v_n_mps[i] + b.v_n_mps[i]);
+            assert!((fix.vel_n_mps[i] - halfway).abs() < 1e-9, "tick {k} axis {i}");
+        }
+    }
+}

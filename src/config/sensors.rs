@@ -124,6 +124,11 @@ pub struct GpsConfig {
     pub velocity_latency_s: f64,
     /// Its prior σ, s; 0 pins it at `velocity_latency_s`.
     pub velocity_latency_sigma_s: f64,
+    /// What the emulated receiver's fix lags by, s: it publishes at t the position of
+    /// t − this (the simulator's truth for the filters' `latency_s`).
+    pub emulated_latency_s: f64,
+    /// What its velocity lags by, s.
+    pub emulated_velocity_latency_s: f64,
 }
 
 impl Default for GpsConfig {
@@ -138,6 +143,8 @@ impl Default for GpsConfig {
             latency_sigma_s: 0.0,
             velocity_latency_s: 0.0,
             velocity_latency_sigma_s: 0.0,
+            emulated_latency_s: 0.0,
+            emulated_velocity_latency_s: 0.0,
         }
     }
 }
@@ -211,6 +218,13 @@ impl Validate for SensorsConfig {
         gps.in_range("latency_sigma_s", self.gps.latency_sigma_s, 0.0, 1.0)?;
         gps.in_range("velocity_latency_s", self.gps.velocity_latency_s, 0.0, 1.0)?;
         gps.in_range("velocity_latency_sigma_s", self.gps.velocity_latency_sigma_s, 0.0, 1.0)?;
+        gps.in_range("emulated_latency_s", self.gps.emulated_latency_s, 0.0, 1.0)?;
+        gps.in_range(
+            "emulated_velocity_latency_s",
+            self.gps.emulated_velocity_latency_s,
+            0.0,
+            1.0,
+        )?;
         for [start, end] in &self.gps.outages_s {
             gps.non_negative("outages_s", *start)?;
             if end.partial_cmp(start) != Some(std::cmp::Ordering::Greater) {

@@ -6,6 +6,7 @@ use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::dcm_nb;
 use nalgebra::{Quaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
+use std::collections::VecDeque;
 
 /// Sample period of a rate that divides 100 Hz, ns (validated in the configuration).
 pub fn period_ns(rate_hz: f64) -> u64 {
@@ -160,6 +161,9 @@ pub struct GpsEmulator {
     cfg: GpsConfig,
     frame: LocalFrame,
     rng: ChaCha8Rng,
+    /// The truth's recent (t, position, velocity), for a receiver that lags
+    /// (`emulated_latency_s`, `emulated_velocity_latency_s`); empty when it does not.
+    history: VecDeque<(u64, Vector3<f64>, Vector3<f64>)>,
 }
 
 impl GpsEmulator {
@@ -169,11 +173,53 @@ impl GpsEmulator {
             cfg: cfg.clone(),
             frame,
             rng: stream(seed, StreamId::Gps),
+            history: VecDeque::new(),
         }
     }
 
-    /// The fix at the truth's time; `None` inside one of the configuration's outages (the
-    /// noise stream still advances, so an outage leaves the other fixes as they were).
+    /// A truth sample, due or not: what a lagging receiver reports later.
+    pub fn observe(&mut self, truth: &TruthState) {
+        let lag_s = self.cfg.emulated_latency_s.max(self.cfg.emulated_velocity_latency_s);
+        if lag_s <= 0.0 {
+            return;
+        }
+        self.history
+            .push_back((truth.t_valid_ns, vec3(truth.p_n_m), vec3(truth.v_n_mps)));
+        // Keep one sample at or before the oldest time a fix can ask for.
+        let oldest = truth.t_valid_ns.saturating_sub((lag_s * 1e9).ceil() as u64);
+        while self.history.len() > 2 && self.history[1].0 <= oldest {
+            self.history.pop_front();
+        }
+    }
+
+    /// The truth's (position, velocity) `lag_s` before `truth`, linear between the samples
+    /// observed; the oldest one before the history reaches back that far.
+    fn lagged(&self, truth: &TruthState, lag_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let now = (vec3(truth.p_n_m), vec3(truth.v_n_mps));
+        if lag_s <= 0.0 {
+            return now;
+        }
+        let t = truth.t_valid_ns as f64 * 1e-9 - lag_s;
+        let at = |i: usize| {
+            let (ts, p, v) = self.history[i];
+            (ts as f64 * 1e-9, p, v)
+        };
+        let i = self.history.partition_point(|h| (h.0 as f64 * 1e-9) <= t);
+        match i {
+            0 => self.history.front().map_or(now, |h| (h.1, h.2)),
+            i if i == self.history.len() => self.history.back().map_or(now, |h| (h.1, h.2)),
+            i => {
+                let ((ta, pa, va), (tb, pb, vb)) = (at(i - 1), at(i));
+                let w = (t - ta) / (tb - ta);
+                (pa + (pb - pa) * w, va + (vb - va) * w)
+            }
+        }
+    }
+
+    /// The fix published at the truth's time — of the position `emulated_latency_s` and the
+    /// velocity `emulated_velocity_latency_s` before it; `None` inside one of the
+    /// configuration's outages (the noise stream still advances, so an outage leaves the
+    /// other fixes as they were).
     pub fn sample(&mut self, truth: &TruthState) -> Option<Gps> {
         let c = &self.cfg;
         let noise = Vector3::new(
@@ -181,8 +227,10 @@ impl GpsEmulator {
             normal(&mut self.rng) * c.horizontal_sigma_m,
             normal(&mut self.rng) * c.vertical_sigma_m,
         );
-        let geo = self.frame.to_geodetic(&(vec3(truth.p_n_m) + noise));
-        let vel = vec3(truth.v_n_mps) + normal3(&mut self.rng, c.velocity_sigma_mps);
+        let p = self.lagged(truth, c.emulated_latency_s).0;
+        let v = self.lagged(truth, c.emulated_velocity_latency_s).1;
+        let geo = self.frame.to_geodetic(&(p + noise));
+        let vel = v + normal3(&mut self.rng, c.velocity_sigma_mps);
         let t = truth.t_valid_ns as f64 * 1e-9;
         if c.outages_s.iter().any(|[start, end]| t >= *start && t <= *end) {
             return None;

@@ -188,6 +188,9 @@ impl SensorSuite {
         if let Some(mag) = self.mag.as_mut().filter(|s| is_due(t, s.period_ns)) {
             out.push((topics::MAG, mag.sample(truth).into()));
         }
+        if let Some(gps) = self.gps.as_mut() {
+            gps.observe(truth);
+        }
         if let Some(fix) = self
             .gps
             .as_mut()
