@@ -448,8 +448,9 @@ fn the_fsvd_beats_the_ins_on_the_same_sensors() {
         fsvd["vel_err_mean_mps"],
         ins["vel_err_mean_mps"]
     );
+    // The band for the medians (2–4.5), here on 10 runs (200: 2.99 / 3.00 / 3.00).
     for key in ["nees_pos_median", "nees_vel_median", "nees_att_median"] {
-        assert!((1.0..6.0).contains(&fsvd[key]), "fsvd {key} = {}", fsvd[key]);
+        assert!((2.0..4.5).contains(&fsvd[key]), "fsvd {key} = {}", fsvd[key]);
         assert!((1.0..6.0).contains(&ins[key]), "ins {key} = {}", ins[key]);
     }
 }

@@ -101,8 +101,13 @@ impl Barometer {
 }
 
 /// The vehicle starts at the origin of the local frame, whose height is known (ch. 4.4.2);
-/// this is how well: the feet settle by a few millimetres.
-pub const START_HEIGHT_SIGMA_M: f64 = 0.01;
+/// this is how well: the feet settle by their static compression, m g / k = 2.9 mm on the
+/// reference quadrotor (Table 4.1's mass on 5 000 N/m). At 1 cm the barometer offset learnt
+/// on the ground took that 1 cm for doubt it did not have (its σ 0.175 Pa for a true error of
+/// ≈ 0.12 Pa, the noise's mean over 25 s): the FSVD's vertical position normalised error² was
+/// 0.5–0.65 in flight and its position NEES 2.62, inside the 200-run band for 35 % of the
+/// window (97 % now).
+pub const START_HEIGHT_SIGMA_M: f64 = 0.003;
 
 /// The offset the first sample implies with the vehicle at the start height, and its variance.
 pub fn initial_baro_offset(baro: &Baro, origin_height_m: f64, cfg: &SensorsConfig) -> (f64, f64) {

@@ -42,17 +42,19 @@ const _: () = assert!(N == 23);
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
 /// itself injects no process noise but the voltage noise and the bias drift, and the filter
-/// integrates the same model with the same step. They are not small by default: the model
-/// pins the state so well that a floor of 1e-4 rad²/s³ on the rotor speeds (≈ 2 mrad/s of
-/// rotor-speed wander) was the largest source of tilt variance — the tilt's normalised error²
-/// was 0.45 where 1 is consistent — and 1e-10 rad²/s on the attitude still held the attitude
-/// NEES at 2.8 and the velocity's at 2.3 (20 runs). These values are two orders below
-/// anything measurable in the Monte Carlo.
-const FLOOR_P: f64 = 1e-10; // m²/s
-const FLOOR_VB: f64 = 1e-10; // m²/s³
-const FLOOR_ATT: f64 = 1e-12; // rad²/s
-const FLOOR_W: f64 = 1e-12; // rad²/s³
-const FLOOR_WM: f64 = 1e-8; // rad²/s³
+/// integrates the same model with the same step (the *systematic* case: 2.6 mm and 0.2 mm/s
+/// over the window with every noise zeroed). The model pins some directions so well that any
+/// floor one can see dominates them: 1e-4 rad²/s³ on the rotor speeds was once the largest
+/// source of tilt variance (tilt normalised error² 0.45); 1e-10 m²/s³ on v_b and 1e-8 rad²/s³
+/// on the rotors set the body's vertical velocity σ in hover at 2.3e-5 m/s, where its true
+/// error is 1e-6 m/s — that one direction then added nothing to the velocity NEES, which sat
+/// at 2.0 over the last 20 s and inside the 200-run band for 30 % of the window (62 % now).
+/// These floors only keep the covariance from collapsing in exact arithmetic.
+const FLOOR_P: f64 = 1e-14; // m²/s
+const FLOOR_VB: f64 = 1e-14; // m²/s³
+const FLOOR_ATT: f64 = 1e-14; // rad²/s
+const FLOOR_W: f64 = 1e-14; // rad²/s³
+const FLOOR_WM: f64 = 1e-12; // rad²/s³
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
 const ZERO_RATE_SIGMA: f64 = 1e-3;
