@@ -180,7 +180,7 @@ impl LatencyCalibration {
             .into_iter()
             .map(|(what, fit)| match fit {
                 Ok(f) => format!(
-                    "GNSS {what} lags the CAN speed by {:.0} ms (σ {:.1} ms, {} samples, residual {:.2} m/s, \
+                    "GNSS {what}: {:.0} ms behind the CAN speed (σ {:.1} ms, {} samples, residual {:.2} m/s, \
                      scale {:.4}): the filters start from it with σ {:.0} ms",
                     f.latency_s * 1e3,
                     f.sigma_s * 1e3,

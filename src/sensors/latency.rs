@@ -5,7 +5,7 @@
 //! Why it is needed: the ground filters estimate both latencies (`filters::ground::GnssLag`),
 //! but online they separate them from the position only once the car's speed has changed
 //! enough — 12 s into the comma2k19 drive, during which the estimate moves along the track by
-//! the latency times the speed (0.54 m RMS with the mean offset removed, against 0.22 m when
+//! the latency times the speed (0.54 m RMS with the mean offset removed, against 0.21 m when
 //! they start from these values).
 //!
 //! How: the speed a receiver reports, and the speed its positions imply (their central
