@@ -20,7 +20,7 @@ pub struct MonteCarloArgs {
     /// Comma-separated filters (default: every filter the library has).
     #[arg(long, value_delimiter = ',')]
     filters: Option<Vec<String>>,
-    /// systematic | identical | actuator-noise
+    /// systematic | identical | actuator-noise | varied (the truth's C_T0 and k_T drawn per run, 5 % σ)
     #[arg(long, default_value = "identical")]
     case: Case,
     /// thesis | full (quadrotor), ground | ground-no-odometer (car)
@@ -37,12 +37,27 @@ pub struct MonteCarloArgs {
     json: bool,
 }
 
-/// The dissertation's figures (ch. 5.3, Fig. 5.5, 5.8, 5.18; DESIGN §9).
+/// The dissertation's figures with the parameters right (ch. 5.3, Fig. 5.5, 5.8, 5.18; DESIGN §9).
 const DISSERTATION: &[(&str, &str, &str)] = &[
     ("pos_err_mean_m", "≈ 1.4", "< 0.5"),
     ("vel_err_mean_mps", "≈ 0.6", "< 0.1"),
     ("quat_err_mean", "≥ 2× FSVD", "—"),
     ("ba_err_mean_mps2", "≈ 0.04", "a few 1e-3"),
+];
+
+/// With C_T0 and k_T 5 % off and not estimated (ch. 5.3.6, Fig. 5.29–5.31; DESIGN §9).
+const DISSERTATION_VARIED: &[(&str, &str, &str)] = &[
+    ("pos_err_mean_m", "≈ 1.4", "worse than the GPS's (Fig. 5.6, 5.31)"),
+    (
+        "vel_err_mean_mps",
+        "≈ 0.6",
+        "vertical velocity with big error (Fig. 5.30)",
+    ),
+    (
+        "ba_err_mean_mps2",
+        "up to 0.05, consistent",
+        "drifting, not consistent (Fig. 5.29)",
+    ),
 ];
 
 fn markdown(mc: &MonteCarlo) -> String {
@@ -75,7 +90,12 @@ fn markdown(mc: &MonteCarlo) -> String {
         for (_, f) in &figures {
             out.push_str(&format!(" {:.4} |", f[key]));
         }
-        let (ins, fsvd) = DISSERTATION
+        let dissertation = if mc.case == Case::Varied {
+            DISSERTATION_VARIED
+        } else {
+            DISSERTATION
+        };
+        let (ins, fsvd) = dissertation
             .iter()
             .find(|(k, _, _)| k == key)
             .map(|(_, a, b)| (*a, *b))

@@ -6,6 +6,7 @@ use super::stats::{mean, median, nees_band, percentile};
 use super::{StepErrors, TruthEvaluator, METRICS};
 use crate::config::RunConfig;
 use crate::filters::{make_filter, AidingSet};
+use crate::sensors::noise::{normal, stream, StreamId};
 use crate::sim::offline::{filter_context, OfflineRun};
 use crate::sim::TICK_NS;
 use std::collections::BTreeMap;
@@ -19,7 +20,13 @@ pub enum Case {
     Identical,
     /// As identical, with σ_U = 10 mV on every motor, known to the filters.
     ActuatorNoise,
+    /// As identical, but the truth's thrust coefficient C_T0 and torque coefficient k_T are
+    /// drawn per run with `PARAMETER_SIGMA` (ch. 5.3.6); the filters keep the nominal values.
+    Varied,
 }
+
+/// σ of the per-run relative draws of the truth's C_T0 and k_T (ch. 5.3.6: ±5 %).
+pub const PARAMETER_SIGMA: f64 = 0.05;
 
 impl std::str::FromStr for Case {
     type Err = String;
@@ -28,8 +35,9 @@ impl std::str::FromStr for Case {
             "systematic" => Ok(Self::Systematic),
             "identical" => Ok(Self::Identical),
             "actuator-noise" => Ok(Self::ActuatorNoise),
+            "varied" => Ok(Self::Varied),
             other => Err(format!(
-                "unknown case `{other}` (systematic, identical, actuator-noise)"
+                "unknown case `{other}` (systematic, identical, actuator-noise, varied)"
             )),
         }
     }
@@ -41,6 +49,7 @@ impl Case {
             Self::Systematic => "systematic",
             Self::Identical => "identical",
             Self::ActuatorNoise => "actuator-noise",
+            Self::Varied => "varied",
         }
     }
 
@@ -68,6 +77,12 @@ impl Case {
             s.motor_speed.noise_radps = 0.0;
             s.odometer.noise_mps = 0.0;
             truth.scenario.actuator_noise_v = 0.0;
+        }
+        if *self == Self::Varied {
+            // A stream of its own: run i's sensor noise is the same as in the identical case.
+            let mut rng = stream(seed, StreamId::VehicleParameters);
+            truth.vehicle.thrust_ct0 *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
+            truth.vehicle.torque_per_thrust_m *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
         }
         (truth, nominal)
     }
@@ -332,4 +347,35 @@ pub fn run_monte_carlo(
     }
     mc.wall_s = started.elapsed().as_secs_f64();
     Ok(mc)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// *varied* moves only the truth's C_T0 and k_T, by 5 % σ over runs, from a stream of its
+    /// own: the filters' configuration stays nominal and run i's sensors are the identical
+    /// case's.
+    #[test]
+    fn varied_draws_the_truths_propulsion_parameters_and_nothing_else() {
+        let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+        let (mut ct, mut kt) = (Vec::new(), Vec::new());
+        for seed in 1..=400 {
+            let (truth, nominal) = Case::Varied.configure(&base, seed);
+            let (same_truth, _) = Case::Identical.configure(&base, seed);
+            assert_eq!(nominal, same_truth, "the filters keep the nominal model");
+            assert_eq!(truth.sensors, same_truth.sensors);
+            assert_eq!(truth.scenario, same_truth.scenario);
+            ct.push(truth.vehicle.thrust_ct0 / base.vehicle.thrust_ct0 - 1.0);
+            kt.push(truth.vehicle.torque_per_thrust_m / base.vehicle.torque_per_thrust_m - 1.0);
+            let mut rest = truth.vehicle.clone();
+            rest.thrust_ct0 = base.vehicle.thrust_ct0;
+            rest.torque_per_thrust_m = base.vehicle.torque_per_thrust_m;
+            assert_eq!(rest, base.vehicle, "only C_T0 and k_T move");
+        }
+        let sd = |x: &[f64]| (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+        for (name, x) in [("C_T0", &ct), ("k_T", &kt)] {
+            assert!((sd(x) - PARAMETER_SIGMA).abs() < 0.006, "{name}: σ {}", sd(x));
+        }
+    }
 }
