@@ -496,3 +496,39 @@ fn the_fsvd_without_motor_commands_holds_then_says_degraded_then_invalid_and_rec
     assert!(err < 2.0, "{err} m after 0.9 s without commands");
     assert!(final_error(&t) < 1.0, "{} m at the end", final_error(&t));
 }
+
+/// Status per second of a filter's estimates in one offline run of `case`, seed 1.
+fn status_per_second(case: Case, filter: &str) -> Vec<u8> {
+    struct Statuses(Vec<u8>, String);
+    impl Sink for Statuses {
+        type Error = Infallible;
+        fn publish(&mut self, topic: &str, m: AnyMessage) -> Result<(), Infallible> {
+            if let AnyMessage::Estimate(e) = m {
+                if topic == self.1 && e.t_valid_ns % 1_000_000_000 == 0 {
+                    self.0.push(e.status);
+                }
+            }
+            Ok(())
+        }
+    }
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let (truth, nominal) = case.configure(&base, 1);
+    let ctx = filter_context(&nominal, AidingSet::Thesis);
+    let filters = vec![make_filter(filter, &ctx).expect("filter")];
+    let mut run = OfflineRun::with_filters(&truth, filters).expect("run");
+    let mut sink = Statuses(Vec::new(), format!("/estimate/{filter}"));
+    let Ok(()) = run.run(&mut sink);
+    sink.0
+}
+
+/// With the propulsion model 5 % off (*varied*, seed 1) the FSVD's gate refuses every GPS fix
+/// from ≈ 40 s on while its σ stays small: the estimate must say *degraded*, not *valid*. On
+/// the identical case it stays valid through the whole flight.
+#[test]
+fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
+    let varied = status_per_second(Case::Varied, "fsvd");
+    assert_eq!(varied[20], STATUS_VALID, "on the ground");
+    assert!(varied[60..].iter().all(|s| *s == STATUS_DEGRADED), "{varied:?}");
+    let identical = status_per_second(Case::Identical, "fsvd");
+    assert!(identical[1..].iter().all(|s| *s == STATUS_VALID), "{identical:?}");
+}

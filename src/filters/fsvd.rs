@@ -436,12 +436,14 @@ impl Fsvd {
         self.last_command_ns.map_or(0, |t| self.t_ns.saturating_sub(t))
     }
 
-    /// The estimate's status: the filter's own, made *degraded* or *invalid* by a lost input.
+    /// The estimate's status: the filter's own, made *degraded* or *invalid* by a lost input,
+    /// *degraded* while every GNSS fix is refused (`FusionLedger::gnss_refused`).
     fn status(&self) -> u8 {
         match self.command_age_ns() {
             _ if self.status != STATUS_VALID => self.status,
             age if age > COMMAND_LOST_NS => STATUS_INVALID,
             age if age > COMMAND_STALE_NS => STATUS_DEGRADED,
+            _ if self.ledger.gnss_refused(self.t_ns) => STATUS_DEGRADED,
             _ => STATUS_VALID,
         }
     }

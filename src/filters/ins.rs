@@ -580,7 +580,12 @@ impl Filter for InsGps {
     fn estimate(&self) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
-            status: self.status,
+            // Coasting while every GNSS fix is refused (`FusionLedger::gnss_refused`).
+            status: if self.status == STATUS_VALID && self.ledger.gnss_refused(self.t_ns) {
+                STATUS_DEGRADED
+            } else {
+                self.status
+            },
             landed: self.landed as u8,
             ..Default::default()
         };

@@ -11,7 +11,7 @@ pub mod navbus;
 pub mod scheduler;
 
 use crate::config::{SensorsConfig, VehicleConfig};
-use crate::messages::topics::AnyMessage;
+use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation};
 use crate::models::geodesy::LocalFrame;
 
@@ -190,12 +190,21 @@ pub enum Fusion {
     Diverged,
 }
 
-/// The counts, records and divergence verdict every filter keeps for its fusions.
+/// How long every GNSS measurement a filter is given may be refused before its estimate says
+/// *degraded*: it is then coasting on its own prediction and cannot know how far off it is.
+/// Measured on the *varied* case (propulsion 5 % off), seed 1: from 40 s on the FSVD's gate
+/// refuses every fix and barometer sample while its σ says 0.6 m and its error grows to 100 m.
+pub const GNSS_REFUSED_DEGRADED_NS: u64 = 5_000_000_000;
+
+/// The counts, records and divergence verdict every filter keeps for its fusions, and since
+/// when every GNSS measurement has been refused.
 #[derive(Debug, Clone, Default)]
 pub struct FusionLedger {
     pub fused: u32,
     pub rejected: u32,
     divergence_log: LogLimiter,
+    gnss_refused_since_ns: Option<u64>,
+    gnss_refusal_reported: bool,
 }
 
 impl FusionLedger {
@@ -227,6 +236,9 @@ impl FusionLedger {
             Some(_) => self.fused += 1,
             None => self.rejected += 1,
         }
+        if m.source == SensorRank::Gps as u32 {
+            self.gnss_verdict(dx.is_some(), m.t_valid_ns, filter);
+        }
         if let Err(divergence) = ekf.check() {
             if let Some(held_back) = self.divergence_log.allow(t_ns) {
                 tracing::error!(
@@ -239,6 +251,34 @@ impl FusionLedger {
             return Fusion::Diverged;
         }
         dx.map_or(Fusion::Refused, Fusion::Fused)
+    }
+
+    /// Whether every GNSS measurement since `GNSS_REFUSED_DEGRADED_NS` before `t_ns` was
+    /// refused (none fused): the estimate is then *degraded*.
+    pub fn gnss_refused(&self, t_ns: u64) -> bool {
+        self.gnss_refused_since_ns
+            .is_some_and(|since| t_ns >= since + GNSS_REFUSED_DEGRADED_NS)
+    }
+
+    fn gnss_verdict(&mut self, fused: bool, t_ns: u64, filter: &str) {
+        if fused {
+            if self.gnss_refusal_reported {
+                tracing::info!(filter, t_ns, "a GNSS measurement is fused again: no longer coasting");
+            }
+            self.gnss_refused_since_ns = None;
+            self.gnss_refusal_reported = false;
+            return;
+        }
+        let since = *self.gnss_refused_since_ns.get_or_insert(t_ns);
+        if !self.gnss_refusal_reported && t_ns >= since + GNSS_REFUSED_DEGRADED_NS {
+            self.gnss_refusal_reported = true;
+            tracing::warn!(
+                filter,
+                t_ns,
+                "every GNSS measurement refused for {:.1} s: coasting on the prediction, estimate degraded",
+                (t_ns - since) as f64 * 1e-9
+            );
+        }
     }
 
     /// A sample refused before fusion.
