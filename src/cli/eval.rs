@@ -211,8 +211,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
         obj.insert("innovations".into(), serde_json::Value::Object(sensors));
         if is_car {
             let g = ground_figures(p, window, outage, &track);
-            let errors = horizontal_error_series(p, window, g.mean_offset_ne_m);
-            horizontal_errors.push((name.clone(), errors));
+            if args.plots.is_some() {
+                horizontal_errors.push((name.clone(), horizontal_error_series(p, window, g.mean_offset_ne_m)));
+            }
             if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(&g) {
                 obj.extend(m);
             }

@@ -443,8 +443,7 @@ impl Fsvd {
             _ if self.status != STATUS_VALID => self.status,
             age if age > COMMAND_LOST_NS => STATUS_INVALID,
             age if age > COMMAND_STALE_NS => STATUS_DEGRADED,
-            _ if self.ledger.gnss_refused(self.t_ns) => STATUS_DEGRADED,
-            _ => STATUS_VALID,
+            _ => self.ledger.status(STATUS_VALID),
         }
     }
 

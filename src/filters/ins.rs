@@ -580,12 +580,7 @@ impl Filter for InsGps {
     fn estimate(&self) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
-            // Coasting while every GNSS fix is refused (`FusionLedger::gnss_refused`).
-            status: if self.status == STATUS_VALID && self.ledger.gnss_refused(self.t_ns) {
-                STATUS_DEGRADED
-            } else {
-                self.status
-            },
+            status: self.ledger.status(self.status),
             landed: self.landed as u8,
             ..Default::default()
         };

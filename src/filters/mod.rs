@@ -12,7 +12,7 @@ pub mod scheduler;
 
 use crate::config::{SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
-use crate::messages::{Estimate, Innovation};
+use crate::messages::{Estimate, Innovation, STATUS_DEGRADED, STATUS_VALID};
 use crate::models::geodesy::LocalFrame;
 
 /// Which sensors aid both filters of a comparison (DESIGN §8).
@@ -196,15 +196,15 @@ pub enum Fusion {
 /// refuses every fix and barometer sample while its σ says 0.6 m and its error grows to 100 m.
 pub const GNSS_REFUSED_DEGRADED_NS: u64 = 5_000_000_000;
 
-/// The counts, records and divergence verdict every filter keeps for its fusions, and since
-/// when every GNSS measurement has been refused.
+/// The counts, records and divergence verdict every filter keeps for its fusions, and the
+/// span of GNSS measurements refused since the last one fused.
 #[derive(Debug, Clone, Default)]
 pub struct FusionLedger {
     pub fused: u32,
     pub rejected: u32,
     divergence_log: LogLimiter,
-    gnss_refused_since_ns: Option<u64>,
-    gnss_refusal_reported: bool,
+    /// Times of the first and the latest GNSS measurement refused since the last fused one.
+    gnss_refused_ns: Option<(u64, u64)>,
 }
 
 impl FusionLedger {
@@ -253,30 +253,40 @@ impl FusionLedger {
         dx.map_or(Fusion::Refused, Fusion::Fused)
     }
 
-    /// Whether every GNSS measurement since `GNSS_REFUSED_DEGRADED_NS` before `t_ns` was
-    /// refused (none fused): the estimate is then *degraded*.
-    pub fn gnss_refused(&self, t_ns: u64) -> bool {
-        self.gnss_refused_since_ns
-            .is_some_and(|since| t_ns >= since + GNSS_REFUSED_DEGRADED_NS)
+    /// Whether the GNSS measurements refused since the last fused one span
+    /// `GNSS_REFUSED_DEGRADED_NS`: the filter is coasting. (A silent receiver is not refused;
+    /// `InputFreshness` reports it.)
+    pub fn gnss_refused(&self) -> bool {
+        self.gnss_refused_ns
+            .is_some_and(|(first, latest)| latest >= first + GNSS_REFUSED_DEGRADED_NS)
+    }
+
+    /// A filter's own status, made *degraded* while it is coasting (`gnss_refused`).
+    pub fn status(&self, own: u8) -> u8 {
+        if own == STATUS_VALID && self.gnss_refused() {
+            STATUS_DEGRADED
+        } else {
+            own
+        }
     }
 
     fn gnss_verdict(&mut self, fused: bool, t_ns: u64, filter: &str) {
+        let was_refused = self.gnss_refused();
         if fused {
-            if self.gnss_refusal_reported {
+            if was_refused {
                 tracing::info!(filter, t_ns, "a GNSS measurement is fused again: no longer coasting");
             }
-            self.gnss_refused_since_ns = None;
-            self.gnss_refusal_reported = false;
+            self.gnss_refused_ns = None;
             return;
         }
-        let since = *self.gnss_refused_since_ns.get_or_insert(t_ns);
-        if !self.gnss_refusal_reported && t_ns >= since + GNSS_REFUSED_DEGRADED_NS {
-            self.gnss_refusal_reported = true;
+        let first = self.gnss_refused_ns.map_or(t_ns, |(first, _)| first);
+        self.gnss_refused_ns = Some((first, t_ns));
+        if !was_refused && self.gnss_refused() {
             tracing::warn!(
                 filter,
                 t_ns,
                 "every GNSS measurement refused for {:.1} s: coasting on the prediction, estimate degraded",
-                (t_ns - since) as f64 * 1e-9
+                (t_ns - first) as f64 * 1e-9
             );
         }
     }

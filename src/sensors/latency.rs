@@ -23,6 +23,8 @@ const STEP_S: f64 = 0.001;
 /// Half the span of fixes the position-implied speed is differenced over, in fixes: at 10 Hz
 /// ±5 fixes, 1 s, which brings the 0.5 m noise of a fix to ≈ 0.7 m/s (two fixes apart: 2 m/s).
 pub const POSITION_SPAN: usize = 5;
+/// Half the span the odometer's rate is differenced over for the fit's σ, s.
+const RATE_HALF_SPAN_S: f64 = 0.05;
 /// Fewest speed pairs a latency is measured from.
 pub const MIN_PAIRS: usize = 50;
 
@@ -78,18 +80,21 @@ pub fn latency_against(odometer: &[(f64, f64)], speeds: &[(f64, f64)]) -> Result
         .copied()
         .filter(|s| s.0.is_finite() && s.1.is_finite())
         .collect();
-    // Only the speeds the odometer covers at every latency searched: one set for all τ.
+    // Only the speeds the odometer covers at every latency searched, and the rate's span about
+    // it: one set for all τ, and every `odometer_at` below inside the odometer's samples.
+    let h = RATE_HALF_SPAN_S;
     let speeds: Vec<(f64, f64)> = speeds
         .into_iter()
-        .filter(|s| at(&odometer, s.0 - SEARCH_S[0]).is_some() && at(&odometer, s.0 - SEARCH_S[1]).is_some())
+        .filter(|s| at(&odometer, s.0 - SEARCH_S[0] + h).is_some() && at(&odometer, s.0 - SEARCH_S[1] - h).is_some())
         .collect();
+    let odometer_at = |t: f64| at(&odometer, t).unwrap_or(f64::NAN);
     if speeds.len() < MIN_PAIRS {
         return Err(LatencyError::TooFewPairs(speeds.len()));
     }
     let fit = |tau: f64| -> (f64, f64) {
         let (mut gc, mut cc, mut gg) = (0.0, 0.0, 0.0);
         for &(t, g) in &speeds {
-            let c = at(&odometer, t - tau).unwrap_or(0.0);
+            let c = odometer_at(t - tau);
             gc += g * c;
             cc += c * c;
             gg += g * g;
@@ -111,22 +116,14 @@ pub fn latency_against(odometer: &[(f64, f64)], speeds: &[(f64, f64)]) -> Result
         return Err(LatencyError::AtEdge(tau));
     }
     // σ_τ from the residual and the odometer's rate of change at the optimum.
-    let h = 0.05;
     let slope_sq: f64 = speeds
         .iter()
-        .map(|&(t, _)| {
-            let rate =
-                (at(&odometer, t - tau + h).unwrap_or(0.0) - at(&odometer, t - tau - h).unwrap_or(0.0)) / (2.0 * h);
-            (scale * rate).powi(2)
-        })
+        .map(|&(t, _)| (scale * (odometer_at(t - tau + h) - odometer_at(t - tau - h)) / (2.0 * h)).powi(2))
         .sum();
-    if slope_sq <= 0.0 {
+    if slope_sq.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Err(LatencyError::NoDynamics);
     }
-    let residuals: Vec<f64> = speeds
-        .iter()
-        .map(|&(t, g)| g - scale * at(&odometer, t - tau).unwrap_or(0.0))
-        .collect();
+    let residuals: Vec<f64> = speeds.iter().map(|&(t, g)| g - scale * odometer_at(t - tau)).collect();
     let correlation_factor = correlation_factor(&residuals);
     Ok(LatencyFit {
         latency_s: tau,
