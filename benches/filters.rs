@@ -6,7 +6,7 @@
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use fsvd::config::RunConfig;
-use fsvd::filters::fsvd::Fsvd;
+use fsvd::filters::fsvd::{Fsvd, FsvdPe};
 use fsvd::filters::ins::InsGps;
 use fsvd::filters::scheduler::TickScheduler;
 use fsvd::filters::{AidingSet, Filter};
@@ -81,6 +81,7 @@ fn benches(c: &mut Criterion) {
     let Ok(()) = OfflineRun::new(&cfg).run(&mut samples);
 
     bench_tick(c, "fsvd tick (all updates, t = 40 s)", Fsvd::new(&ctx), &samples.0);
+    bench_tick(c, "fsvd-pe tick (all updates, t = 40 s)", FsvdPe::new(&ctx), &samples.0);
     bench_tick(c, "ins tick (all updates, t = 40 s)", InsGps::new(&ctx), &samples.0);
 
     // The FSVD model's Jacobian by dual numbers: 13 rates against a 23-dimensional error (the filter's; the barometer offset does not enter the model).

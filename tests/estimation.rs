@@ -521,9 +521,9 @@ fn status_per_second(case: Case, filter: &str) -> Vec<u8> {
     sink.0
 }
 
-/// With the propulsion model 5 % off (*varied*, seed 1) the FSVD's gate refuses every GPS fix
-/// from ≈ 40 s on while its σ stays small: the estimate must say *degraded*, not *valid*. On
-/// the identical case it stays valid through the whole flight.
+/// With the propulsion model 5 % off (*varied*, seed 1) the FSVD's gate refuses the barometer
+/// from ≈ 40 s on while its height runs away and its σ stays small: the estimate must say
+/// *degraded*, not *valid*. On the identical case it stays valid through the whole flight.
 #[test]
 fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
     let varied = status_per_second(Case::Varied, "fsvd");
@@ -531,4 +531,47 @@ fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
     assert!(varied[60..].iter().all(|s| *s == STATUS_DEGRADED), "{varied:?}");
     let identical = status_per_second(Case::Identical, "fsvd");
     assert!(identical[1..].iter().all(|s| *s == STATUS_VALID), "{identical:?}");
+}
+
+/// ch. 5.3.7 in small: with the truth's C_T0 and k_T 5 % off (*estimated*, 10 runs) the FSVD
+/// that estimates them flies at its identical-case figures and finds both to well under 1 %,
+/// inside its own 2σ, while the FSVD that takes the model as right is lost (the README has
+/// the 200-run figures).
+#[test]
+fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let filters = Case::Estimated.default_filters(false);
+    assert_eq!(filters, ["fsvd-pe", "fsvd", "ins"]);
+    let mc = run_monte_carlo(&base, Case::Estimated, AidingSet::Thesis, &filters, 10, 2, &|| {}).expect("runs");
+    let pe = mc.figures(&mc.filters[0]);
+    let plain = mc.figures(&mc.filters[1]);
+    // 200 runs, identical case, plain FSVD: 0.327 m, 0.0195 m/s; the bounds allow 10 runs' scatter.
+    assert!(pe["pos_err_mean_m"] < 0.45, "fsvd-pe position {}", pe["pos_err_mean_m"]);
+    assert!(
+        pe["vel_err_mean_mps"] < 0.035,
+        "fsvd-pe velocity {}",
+        pe["vel_err_mean_mps"]
+    );
+    assert!(
+        plain["pos_err_mean_m"] > 5.0 * pe["pos_err_mean_m"],
+        "the plain FSVD should be lost: {} m",
+        plain["pos_err_mean_m"]
+    );
+    for key in ["nees_pos_median", "nees_vel_median", "nees_att_median"] {
+        assert!((1.5..5.0).contains(&pe[key]), "fsvd-pe {key} = {}", pe[key]);
+    }
+    assert!(pe["ct0_err_final_pct"] < 0.1, "C_T0 {} %", pe["ct0_err_final_pct"]);
+    assert!(pe["kt_err_final_pct"] < 0.1, "k_T {} %", pe["kt_err_final_pct"]);
+    assert!(
+        pe["params_inside_2sigma_frac"] >= 0.8,
+        "{}",
+        pe["params_inside_2sigma_frac"]
+    );
+    assert!(
+        !plain.contains_key("ct0_err_final_pct"),
+        "the plain FSVD estimates no parameters"
+    );
+    // Its estimate stays valid through the flight (the plain one's says degraded from ≈ 40 s).
+    let status = status_per_second(Case::Estimated, "fsvd-pe");
+    assert!(status[1..].iter().all(|s| *s == STATUS_VALID), "{status:?}");
 }

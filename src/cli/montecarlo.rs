@@ -5,7 +5,7 @@ use clap::Args;
 use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::{run_monte_carlo, Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
-use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FILTER_NAMES};
+use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FILTER_NAMES};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -20,7 +20,8 @@ pub struct MonteCarloArgs {
     /// Comma-separated filters (default: every filter the library has).
     #[arg(long, value_delimiter = ',')]
     filters: Option<Vec<String>>,
-    /// systematic | identical | actuator-noise | varied (the truth's C_T0 and k_T drawn per run, 5 % σ)
+    /// systematic | identical | actuator-noise | varied (the truth's C_T0 and k_T drawn per run, 5 % σ) |
+    /// estimated (as varied, with fsvd-pe beside fsvd and ins)
     #[arg(long, default_value = "identical")]
     case: Case,
     /// thesis | full (quadrotor), ground | ground-no-odometer (car)
@@ -60,6 +61,26 @@ const DISSERTATION_VARIED: &[(&str, &str, &str)] = &[
     ),
 ];
 
+/// With C_T0 and k_T 5 % off and estimated by the FSVD (ch. 5.3.7, Fig. 5.7, 5.10, 5.13, 5.20,
+/// 5.23, 5.33; DESIGN §9). The dissertation's FSVD column is its `fsvd-pe`.
+const DISSERTATION_ESTIMATED: &[(&str, &str, &str)] = &[
+    ("pos_err_mean_m", "≈ 1.4", "as identical, < 0.5 (Fig. 5.7)"),
+    ("vel_err_mean_mps", "≈ 0.6", "as identical, < 0.1 (Fig. 5.10)"),
+    ("quat_err_mean", "as identical", "as identical (Fig. 5.13)"),
+    ("ba_err_mean_mps2", "≈ 0.04", "almost as identical (Fig. 5.20)"),
+    ("bw_err_mean_radps", "as identical", "as identical (Fig. 5.23)"),
+    (
+        "ct0_err_final_pct",
+        "—",
+        "estimated accurately (Fig. 5.33; no figure given)",
+    ),
+    (
+        "kt_err_final_pct",
+        "—",
+        "estimated accurately (Fig. 5.33; no figure given)",
+    ),
+];
+
 fn markdown(mc: &MonteCarlo) -> String {
     let mut out = format!(
         "# Monte Carlo: {} runs, case `{}`, aiding `{}`\n\nWindow {:?} s; wall time {:.1} s. Errors are means over runs and over the window; NEES medians over the window of the run-averaged NEES (3 is ideal; 95 % band for {} runs: [{:.2}, {:.2}]).\n\n",
@@ -82,22 +103,25 @@ fn markdown(mc: &MonteCarlo) -> String {
         out.push_str("---|");
     }
     out.push_str("---|---|\n");
-    let Some((_, first)) = figures.first() else {
-        return out;
-    };
-    for key in first.keys() {
+    // Every figure any filter has, in order; a filter without one (only `fsvd-pe` estimates
+    // the propulsion parameters) shows a dash.
+    let keys: std::collections::BTreeSet<&str> = figures.iter().flat_map(|(_, f)| f.keys().copied()).collect();
+    for key in keys {
         out.push_str(&format!("| `{key}` |"));
         for (_, f) in &figures {
-            out.push_str(&format!(" {:.4} |", f[key]));
+            match f.get(key) {
+                Some(v) => out.push_str(&format!(" {v:.4} |")),
+                None => out.push_str(" — |"),
+            }
         }
-        let dissertation = if mc.case == Case::Varied {
-            DISSERTATION_VARIED
-        } else {
-            DISSERTATION
+        let dissertation = match mc.case {
+            Case::Varied => DISSERTATION_VARIED,
+            Case::Estimated => DISSERTATION_ESTIMATED,
+            _ => DISSERTATION,
         };
         let (ins, fsvd) = dissertation
             .iter()
-            .find(|(k, _, _)| k == key)
+            .find(|(k, _, _)| *k == key)
             .map(|(_, a, b)| (*a, *b))
             .unwrap_or(("", ""));
         out.push_str(&format!(" {ins} | {fsvd} |\n"));
@@ -109,7 +133,7 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
     let base = RunConfig::resolve(&args.scenario)?;
     let car = base.scenario.trajectory.is_car();
-    let filters: Vec<String> = args.filters.unwrap_or_else(|| default_filters(car));
+    let filters: Vec<String> = args.filters.unwrap_or_else(|| args.case.default_filters(car));
     for f in &filters {
         anyhow::ensure!(
             FILTER_NAMES.contains(&f.as_str()),

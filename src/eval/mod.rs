@@ -32,6 +32,13 @@ pub struct StepErrors {
     pub sigma_att_deg: f64,
     pub sigma_ba_mps2: f64,
     pub sigma_bw_radps: f64,
+    /// |C_T0 estimate − truth| over the truth, %, and the filter's own σ of it (NaN for a
+    /// filter that does not estimate it, or a run whose truth is not known).
+    pub ct0_pct: f64,
+    pub sigma_ct0_pct: f64,
+    /// The same for k_T.
+    pub kt_pct: f64,
+    pub sigma_kt_pct: f64,
 }
 
 impl StepErrors {
@@ -53,6 +60,10 @@ impl StepErrors {
             sigma_att_deg: n,
             sigma_ba_mps2: n,
             sigma_bw_radps: n,
+            ct0_pct: n,
+            sigma_ct0_pct: n,
+            kt_pct: n,
+            sigma_kt_pct: n,
         }
     }
 }
@@ -61,7 +72,7 @@ impl StepErrors {
 pub type Metric = (&'static str, fn(&StepErrors) -> f64);
 
 /// Names and accessors of every metric, for CSV columns and aggregation.
-pub const METRICS: [Metric; 14] = [
+pub const METRICS: [Metric; 18] = [
     ("pos_err_m", |e| e.pos_m),
     ("vel_err_mps", |e| e.vel_mps),
     ("att_err_deg", |e| e.att_deg),
@@ -76,6 +87,10 @@ pub const METRICS: [Metric; 14] = [
     ("sigma_att_deg", |e| e.sigma_att_deg),
     ("sigma_ba_mps2", |e| e.sigma_ba_mps2),
     ("sigma_bw_radps", |e| e.sigma_bw_radps),
+    ("ct0_err_pct", |e| e.ct0_pct),
+    ("sigma_ct0_pct", |e| e.sigma_ct0_pct),
+    ("kt_err_pct", |e| e.kt_pct),
+    ("sigma_kt_pct", |e| e.sigma_kt_pct),
 ];
 
 fn sym(u: &[f64; 6]) -> Matrix3<f64> {
@@ -127,6 +142,40 @@ pub fn step_errors(est: &Estimate, truth: &TruthState, imu_error: Option<&TruthI
         sigma_att_deg: p_att.trace().sqrt().to_degrees(),
         sigma_ba_mps2: sum3(est.var_accel_bias),
         sigma_bw_radps: sum3(est.var_gyro_bias),
+        ..StepErrors::unscored()
+    }
+}
+
+/// The truth's value of the parameters a filter may estimate (`Estimate::param_id`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthParameters {
+    pub ct0: f64,
+    pub kt: f64,
+}
+
+/// An estimated parameter's |error| and σ in % of the truth's value; NaN when `est` does not
+/// carry `id`.
+fn parameter_error_pct(est: &Estimate, id: u16, truth: f64) -> (f64, f64) {
+    match est.param_id.iter().position(|&p| p == id) {
+        Some(i) => (
+            100.0 * ((est.param_value[i] - truth) / truth).abs(),
+            100.0 * est.param_var[i].sqrt() / truth.abs(),
+        ),
+        None => (f64::NAN, f64::NAN),
+    }
+}
+
+/// `errors` with the propulsion parameters' errors filled in.
+pub fn with_parameter_errors(errors: StepErrors, est: &Estimate, truth: &TruthParameters) -> StepErrors {
+    use crate::messages::param;
+    let (ct0_pct, sigma_ct0_pct) = parameter_error_pct(est, param::THRUST_COEFF_CT0, truth.ct0);
+    let (kt_pct, sigma_kt_pct) = parameter_error_pct(est, param::TORQUE_COEFF_KT, truth.kt);
+    StepErrors {
+        ct0_pct,
+        sigma_ct0_pct,
+        kt_pct,
+        sigma_kt_pct,
+        ..errors
     }
 }
 
@@ -137,6 +186,8 @@ pub struct TruthEvaluator {
     estimate_topics: Vec<String>,
     truth: Option<TruthState>,
     imu_error: Option<TruthImuError>,
+    /// The truth's propulsion parameters, where the run knows them (simulation).
+    parameters: Option<TruthParameters>,
     pub errors: Vec<Vec<StepErrors>>,
 }
 
@@ -146,8 +197,15 @@ impl TruthEvaluator {
             estimate_topics: filters.iter().map(|f| topics::estimate(f)).collect(),
             truth: None,
             imu_error: None,
+            parameters: None,
             errors: vec![Vec::new(); filters.len()],
         }
+    }
+
+    /// Also scores the estimated propulsion parameters against the truth's.
+    pub fn with_parameters(mut self, truth: TruthParameters) -> Self {
+        self.parameters = Some(truth);
+        self
     }
 
     pub fn observe(&mut self, topic: &str, message: &AnyMessage) {
@@ -158,7 +216,11 @@ impl TruthEvaluator {
                 let filter = self.estimate_topics.iter().position(|t| t == topic);
                 if let (Some(i), Some(t)) = (filter, self.truth.filter(|t| t.t_valid_ns == e.t_valid_ns)) {
                     let imu = self.imu_error.filter(|x| x.t_valid_ns == e.t_valid_ns);
-                    self.errors[i].push(step_errors(e, &t, imu.as_ref()));
+                    let mut errors = step_errors(e, &t, imu.as_ref());
+                    if let Some(truth) = &self.parameters {
+                        errors = with_parameter_errors(errors, e, truth);
+                    }
+                    self.errors[i].push(errors);
                 }
             }
             _ => {}

@@ -3,9 +3,9 @@
 //! but their results are summed in run order, so the figures do not depend on `--jobs`.
 
 use super::stats::{mean, median, nees_band, percentile};
-use super::{StepErrors, TruthEvaluator, METRICS};
+use super::{StepErrors, TruthEvaluator, TruthParameters, METRICS};
 use crate::config::RunConfig;
-use crate::filters::{make_filter, AidingSet};
+use crate::filters::{default_filters, make_filter, AidingSet};
 use crate::sensors::noise::{normal, stream, StreamId};
 use crate::sim::offline::{filter_context, OfflineRun};
 use crate::sim::TICK_NS;
@@ -23,6 +23,9 @@ pub enum Case {
     /// As identical, but the truth's thrust coefficient C_T0 and torque coefficient k_T are
     /// drawn per run with `PARAMETER_SIGMA` (ch. 5.3.6); the filters keep the nominal values.
     Varied,
+    /// As varied, with `fsvd-pe` (the FSVD estimating C_T0 and k_T, ch. 5.3.7) beside the
+    /// others.
+    Estimated,
 }
 
 /// σ of the per-run relative draws of the truth's C_T0 and k_T (ch. 5.3.6: ±5 %).
@@ -36,8 +39,9 @@ impl std::str::FromStr for Case {
             "identical" => Ok(Self::Identical),
             "actuator-noise" => Ok(Self::ActuatorNoise),
             "varied" => Ok(Self::Varied),
+            "estimated" => Ok(Self::Estimated),
             other => Err(format!(
-                "unknown case `{other}` (systematic, identical, actuator-noise, varied)"
+                "unknown case `{other}` (systematic, identical, actuator-noise, varied, estimated)"
             )),
         }
     }
@@ -50,7 +54,22 @@ impl Case {
             Self::Identical => "identical",
             Self::ActuatorNoise => "actuator-noise",
             Self::Varied => "varied",
+            Self::Estimated => "estimated",
         }
+    }
+
+    /// Whether the truth's propulsion parameters are drawn per run.
+    pub fn varies_propulsion(&self) -> bool {
+        matches!(self, Self::Varied | Self::Estimated)
+    }
+
+    /// The filters a case runs by default: `estimated` is the one with `fsvd-pe` beside them.
+    pub fn default_filters(&self, car: bool) -> Vec<String> {
+        let mut filters = default_filters(car);
+        if *self == Self::Estimated && !car {
+            filters.insert(0, "fsvd-pe".to_string());
+        }
+        filters
     }
 
     /// The truth's configuration for run `seed` and the filters' nominal one.
@@ -78,7 +97,7 @@ impl Case {
             s.odometer.noise_mps = 0.0;
             truth.scenario.actuator_noise_v = 0.0;
         }
-        if *self == Self::Varied {
+        if self.varies_propulsion() {
             // A stream of its own: run i's sensor noise is the same as in the identical case.
             let mut rng = stream(seed, StreamId::VehicleParameters);
             truth.vehicle.thrust_ct0 *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
@@ -109,7 +128,10 @@ pub fn run_one(
         .map(|f| make_filter(f, &ctx))
         .collect::<Result<Vec<_>, _>>()?;
     let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
-    let mut sink = TruthEvaluator::new(filters);
+    let mut sink = TruthEvaluator::new(filters).with_parameters(TruthParameters {
+        ct0: truth_cfg.vehicle.thrust_ct0,
+        kt: truth_cfg.vehicle.torque_per_thrust_m,
+    });
     let Ok(()) = run.run(&mut sink);
     Ok(RunResult {
         errors: sink.errors,
@@ -125,6 +147,9 @@ pub struct FilterAggregate {
     counts: Vec<[u32; METRICS.len()]>,
     /// Per run: the window mean of the position error.
     pub run_window_pos_m: Vec<f64>,
+    /// Per run: the errors and σ of the estimated parameters at the window's end
+    /// (`StepErrors::ct0_pct`, `sigma_ct0_pct`, `kt_pct`, `sigma_kt_pct`; NaN if not estimated).
+    pub run_final_parameters: Vec<[f64; 4]>,
     pub tick_cpu_ns: Vec<u64>,
 }
 
@@ -165,6 +190,7 @@ impl MonteCarlo {
                     sums: vec![[0.0; METRICS.len()]; ticks],
                     counts: vec![[0; METRICS.len()]; ticks],
                     run_window_pos_m: Vec::with_capacity(runs),
+                    run_final_parameters: Vec::with_capacity(runs),
                     tick_cpu_ns: Vec::new(),
                 })
                 .collect(),
@@ -182,9 +208,11 @@ impl MonteCarlo {
         self.runs += 1;
         for (f, (errors, cpu)) in result.errors.into_iter().zip(result.tick_cpu_ns).enumerate() {
             let mut window = Vec::new();
+            let mut last = StepErrors::unscored();
             for (k, e) in errors.iter().enumerate().take(self.t_s.len()) {
                 if self.in_window(k) {
                     window.push(e.pos_m);
+                    last = *e;
                 }
                 let agg = &mut self.filters[f];
                 for (m, (_, get)) in METRICS.iter().enumerate() {
@@ -197,6 +225,8 @@ impl MonteCarlo {
             }
             let agg = &mut self.filters[f];
             agg.run_window_pos_m.push(mean(&window));
+            agg.run_final_parameters
+                .push([last.ct0_pct, last.sigma_ct0_pct, last.kt_pct, last.sigma_kt_pct]);
             agg.tick_cpu_ns.extend(cpu);
         }
     }
@@ -226,7 +256,7 @@ impl MonteCarlo {
         let (na, naf) = nees("nees_att");
         let cpu_us: Vec<f64> = f.tick_cpu_ns.iter().map(|&n| n as f64 * 1e-3).collect();
         let run_means: Vec<f64> = f.run_window_pos_m.iter().copied().filter(|v| v.is_finite()).collect();
-        BTreeMap::from([
+        let mut figures = BTreeMap::from([
             ("pos_err_mean_m", window_mean("pos_err_m")),
             ("vel_err_mean_mps", window_mean("vel_err_mps")),
             ("att_err_mean_deg", window_mean("att_err_deg")),
@@ -243,7 +273,28 @@ impl MonteCarlo {
             ("nees_att_frac_in_95", naf),
             ("tick_us_median", median(&cpu_us)),
             ("tick_us_p99", percentile(&cpu_us, 99.0)),
-        ])
+        ]);
+        // A filter that estimates the propulsion parameters: their errors at the window's end,
+        // the mean over runs, and how many runs end inside their own 2σ.
+        let finals: Vec<&[f64; 4]> = f
+            .run_final_parameters
+            .iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .collect();
+        if !finals.is_empty() {
+            let runs = finals.len() as f64;
+            let mean_of = |i: usize| finals.iter().map(|p| p[i]).sum::<f64>() / runs;
+            let inside = |p: &[f64; 4], i: usize| p[i] <= 2.0 * p[i + 1];
+            let frac = |pred: &dyn Fn(&[f64; 4]) -> bool| finals.iter().filter(|p| pred(p)).count() as f64 / runs;
+            figures.insert("ct0_err_final_pct", mean_of(0));
+            figures.insert("kt_err_final_pct", mean_of(2));
+            figures.insert("ct0_sigma_final_pct", mean_of(1));
+            figures.insert("kt_sigma_final_pct", mean_of(3));
+            figures.insert("ct0_inside_2sigma_frac", frac(&|p| inside(p, 0)));
+            figures.insert("kt_inside_2sigma_frac", frac(&|p| inside(p, 2)));
+            figures.insert("params_inside_2sigma_frac", frac(&|p| inside(p, 0) && inside(p, 2)));
+        }
+        figures
     }
 
     /// The one-line JSON object of `fsvd montecarlo --json`.
@@ -355,7 +406,7 @@ mod tests {
 
     /// *varied* moves only the truth's C_T0 and k_T, by 5 % σ over runs, from a stream of its
     /// own: the filters' configuration stays nominal and run i's sensors are the identical
-    /// case's.
+    /// case's; *estimated* flies the same vehicles.
     #[test]
     fn varied_draws_the_truths_propulsion_parameters_and_nothing_else() {
         let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
@@ -363,6 +414,11 @@ mod tests {
         for seed in 1..=400 {
             let (truth, nominal) = Case::Varied.configure(&base, seed);
             let (same_truth, _) = Case::Identical.configure(&base, seed);
+            assert_eq!(
+                Case::Estimated.configure(&base, seed),
+                (truth.clone(), nominal.clone()),
+                "estimated flies the varied case's vehicles"
+            );
             assert_eq!(nominal, same_truth, "the filters keep the nominal model");
             assert_eq!(truth.sensors, same_truth.sensors);
             assert_eq!(truth.scenario, same_truth.scenario);

@@ -93,25 +93,58 @@ const FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
     ),
 ];
 
+/// Figures drawn on a log₁₀ axis: the estimated parameters' errors fall by three decades.
+const LOG_FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
+    (
+        "ct0_error",
+        "Thrust coefficient C_T0 error (cf. Fig. 5.33)",
+        "log10 of |dC_T0| / C_T0 [%]",
+        "ct0_err_pct",
+        Some("sigma_ct0_pct"),
+    ),
+    (
+        "kt_error",
+        "Torque coefficient k_T error (cf. Fig. 5.33)",
+        "log10 of |dk_T| / k_T [%]",
+        "kt_err_pct",
+        Some("sigma_kt_pct"),
+    ),
+];
+
 /// Writes every figure as `<dir>/<stem>.png`; returns the files written.
 pub fn write_plots(mc: &MonteCarlo, dir: &Path, subtitle: &str) -> Result<Vec<std::path::PathBuf>, String> {
     register_font();
     let metric = |name: &str| METRICS.iter().position(|(n, _)| *n == name);
     let mut files = Vec::new();
-    for (stem, title, ylabel, name, sigma) in FIGURES {
+    let linear = FIGURES.iter().map(|f| (f, false));
+    let logarithmic = LOG_FIGURES.iter().map(|f| (f, true));
+    for ((stem, title, ylabel, name, sigma), log) in linear.chain(logarithmic) {
         let Some(m) = metric(name) else { continue };
+        let scale = |curve: Vec<f64>| {
+            if log {
+                curve.into_iter().map(f64::log10).collect()
+            } else {
+                curve
+            }
+        };
         let path = dir.join(format!("{stem}.png"));
+        // A filter without the metric at all (the parameter errors of a filter that does not
+        // estimate them) is left out, and a figure no filter has is not drawn.
         let curves: Vec<(String, Vec<f64>, Option<Vec<f64>>)> = mc
             .filters
             .iter()
             .map(|f| {
                 (
                     f.name.clone(),
-                    f.mean_curve(m),
-                    sigma.and_then(metric).map(|s| f.mean_curve(s)),
+                    scale(f.mean_curve(m)),
+                    sigma.and_then(metric).map(|s| scale(f.mean_curve(s))),
                 )
             })
+            .filter(|(_, curve, _)| curve.iter().any(|v| v.is_finite()))
             .collect();
+        if curves.is_empty() {
+            continue;
+        }
         let nees_band = name
             .starts_with("nees")
             .then(|| super::stats::nees_band(3.0, mc.runs.max(1)));
@@ -145,17 +178,14 @@ fn draw(
     root.fill(&WHITE)?;
     // Scale to what the window shows, so the take-off transient does not flatten the curves.
     let in_window = |k: usize| t[k] >= window[0];
-    let mut y_max: f64 = 0.0;
+    // From zero, or from below the lowest value where there are negative ones (a log axis).
+    let (mut y_min, mut y_max): (f64, f64) = (0.0, 0.0);
     for (_, mean, sigma) in curves {
-        for (k, v) in mean.iter().enumerate() {
-            if in_window(k) && v.is_finite() {
-                y_max = y_max.max(*v);
-            }
-        }
-        if let Some(s) = sigma {
-            for (k, v) in s.iter().enumerate() {
+        for curve in std::iter::once(mean).chain(sigma) {
+            for (k, v) in curve.iter().enumerate() {
                 if in_window(k) && v.is_finite() {
                     y_max = y_max.max(*v);
+                    y_min = y_min.min(*v);
                 }
             }
         }
@@ -163,14 +193,21 @@ fn draw(
     if let Some((_, hi)) = band {
         y_max = y_max.max(hi);
     }
-    let y_max = if y_max > 0.0 { y_max * 1.15 } else { 1.0 };
+    let y_max = if y_max > 0.0 {
+        y_max * 1.15
+    } else if y_min < 0.0 {
+        0.0
+    } else {
+        1.0
+    };
+    let y_min = if y_min < 0.0 { y_min.floor() } else { 0.0 };
     let t_end = t.last().copied().unwrap_or(1.0);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(70)
-        .build_cartesian_2d(0.0..t_end, 0.0..y_max)?;
+        .build_cartesian_2d(0.0..t_end, y_min..y_max)?;
     chart
         .configure_mesh()
         .x_desc("time [s]")
@@ -188,7 +225,7 @@ fn draw(
             .iter()
             .zip(mean)
             .filter(|(_, v)| v.is_finite())
-            .map(|(t, v)| (*t, v.min(y_max)));
+            .map(|(t, v)| (*t, v.clamp(y_min, y_max)));
         chart
             .draw_series(LineSeries::new(points, colour.stroke_width(2)))?
             .label(name.clone())
@@ -198,7 +235,7 @@ fn draw(
                 .iter()
                 .zip(s)
                 .filter(|(_, v)| v.is_finite())
-                .map(|(t, v)| (*t, v.min(y_max)))
+                .map(|(t, v)| (*t, v.clamp(y_min, y_max)))
                 .collect();
             // Dashed: every other 0.5 s segment.
             for seg in points.chunks(50).step_by(2) {

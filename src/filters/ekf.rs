@@ -54,6 +54,10 @@ pub struct Divergence(pub String);
 #[derive(Debug, Clone)]
 pub struct Ekf {
     pub p: DMatrix<f64>,
+    /// States the updates must not correct while set (Schmidt–Kalman *consider* states):
+    /// their gain rows are zeroed, so their doubt still widens every other state's covariance
+    /// but no measurement moves them; the Joseph form keeps P right for that gain.
+    pub consider: Option<Block>,
 }
 
 fn padded(v: &DVector<f64>) -> [f64; 3] {
@@ -66,7 +70,7 @@ fn padded(v: &DVector<f64>) -> [f64; 3] {
 
 impl Ekf {
     pub fn new(p0: DMatrix<f64>) -> Self {
-        Self { p: p0 }
+        Self { p: p0, consider: None }
     }
 
     pub fn dim(&self) -> usize {
@@ -143,7 +147,10 @@ impl Ekf {
             return (record, None);
         }
         // K = P Hᵀ S⁻¹; Joseph form keeps P symmetric positive definite under rounding.
-        let k = chol.solve(&ph_t.transpose()).transpose();
+        let mut k = chol.solve(&ph_t.transpose()).transpose();
+        if let Some(b) = self.consider {
+            k.rows_mut(b.start, b.dim).fill(0.0);
+        }
         let dx = &k * &m.innovation;
         let i_kh = DMatrix::identity(self.dim(), self.dim()) - &k * &m.h;
         self.p = &i_kh * &self.p * i_kh.transpose() + &k * &m.r * k.transpose();

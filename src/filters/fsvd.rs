@@ -26,7 +26,7 @@ use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VE
 use crate::messages::*;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
 use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
-use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector2, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
 const P: Block = Block::new("p_n", 0, 3);
@@ -37,8 +37,29 @@ const BW: Block = BA.then("gyro_bias", 3);
 const W: Block = BW.then("omega_b", 3);
 const WM: Block = W.then("motor_omega", 4);
 const BARO: Block = WM.then("baro_offset", 1);
-const N: usize = BARO.end();
-const _: () = assert!(N == 23);
+/// The plain FSVD's error state: the model's parameters are taken as right.
+pub const PLAIN_N: usize = BARO.end();
+const _: () = assert!(PLAIN_N == 23);
+/// `fsvd-pe` (ch. 5.3.7) appends the relative errors of the model's C_T0 and k_T — the truth
+/// has C_T0·(1 + δ₀), k_T·(1 + δ₁) — as random constants; every other part is the same filter.
+const PROP: Block = BARO.then("propulsion_error", 2);
+pub const PE_N: usize = PROP.end();
+/// P0 σ of `fsvd-pe`'s relative C_T0 and k_T errors: the 5 % the *varied* case draws with
+/// (ch. 5.3.6), as a user who knows the coefficients to a few percent would set it.
+pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
+/// From the command to climb until this long after the prediction leaves the ground, the
+/// propulsion errors are only *considered* (their doubt widens every other state's
+/// covariance; no measurement moves them). The lift-off is where the model is furthest from
+/// the truth — sprung feet it does not know (they kick the vehicle off at 1.4 cm/s while the
+/// thrust is still below the weight), the heading 10–20° off until the magnetometer is fused
+/// in flight, the attitude and the biases converging through large corrections — and a
+/// random constant learns such errors for good: at the full gain C_T0 moved 2 % within
+/// 100 ms of the command to climb and was still 1 % off 1.5 s later, at 17 σ. Measured on
+/// 200 *estimated* runs (velocity error; velocity / attitude NEES medians): considered for
+/// 5 s 0.0243 m/s, 5.5 / 6.3; 8 s 0.0242, 5.3 / 6.0; 15 s 0.0238, 3.1 / 3.4. Learning at 1 %
+/// of the gain meanwhile, or until the attitude σ is below 0.15–0.2° instead of for a fixed
+/// time, or from the accelerometer only, was no better.
+const LIFT_OFF_NS: u64 = 15_000_000_000;
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
 /// itself injects no process noise but the voltage noise and the bias drift, and the filter
@@ -55,6 +76,13 @@ const FLOOR_VB: f64 = 1e-14; // m²/s³
 const FLOOR_ATT: f64 = 1e-14; // rad²/s
 const FLOOR_W: f64 = 1e-14; // rad²/s³
 const FLOOR_WM: f64 = 1e-12; // rad²/s³
+/// `fsvd-pe`'s C_T0 and k_T are constants in the truth, but what the filter learns them from
+/// carries errors it does not model (what the lift-off leaves in the other states): as pure
+/// random constants their σ at 100 s was 0.0031 % / 0.0012 % against errors of 0.0035 % /
+/// 0.0010 % (20 runs; |error| / σ should be 0.8), 80 % of runs inside their own 2σ. This
+/// floor (1e-5 /√s, 0.01 % over the flight with nothing to learn from) gives σ 0.0055 % /
+/// 0.0036 % at errors of 0.0037 % / 0.0021 %, every run inside, velocity error unchanged.
+const FLOOR_PROPULSION: f64 = 1e-10; // 1/s, on the logarithms
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
 const ZERO_RATE_SIGMA: f64 = 1e-3;
@@ -68,7 +96,7 @@ const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
 /// How far above the start height the vehicle still counts as standing on the ground, m.
 const GROUND_MARGIN_M: f64 = 0.05;
 
-type Dual = DualSVec64<N>;
+type Dual<const N: usize> = DualSVec64<N>;
 
 /// How the prediction treats the ground (the filter does not model the contact).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -93,6 +121,11 @@ const ON_GROUND_RATE_DENSITY: f64 = 1.0;
 /// claims 0.2 mm/s — a velocity NEES of 4 000 at every lift-off. The phase lasts ≈ 0.1 s,
 /// so this lets ≈ 1 cm/s of doubt in.
 const ON_GROUND_VELOCITY_DENSITY: f64 = 1e-3;
+/// `fsvd-pe`'s thrust doubt on the ground: the vehicle leaves when the true thrust exceeds
+/// the weight, which with C_T0 known to σ may be earlier than the model says; its climb then
+/// is an acceleration of up to σ·g, let into the vertical velocity as a random walk of this
+/// correlation time.
+const ON_GROUND_THRUST_DOUBT_S: f64 = 1.0;
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
 #[derive(Debug, Clone, Copy)]
@@ -105,14 +138,30 @@ struct State<T: RealField + Copy> {
     w: Vector3<T>,
     wm: Vector4<T>,
     baro_offset_pa: T,
+    /// [δ₀, δ₁]: ln of C_T0 and k_T over the model's; zero in the plain FSVD.
+    prop: Vector2<T>,
 }
 
-fn seg3<T: RealField + Copy>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
+/// The model's parameters with the state's propulsion errors applied: C_T0·e^δ₀, k_T·e^δ₁
+/// (exactly the model's own while they are zero). Logarithms, because the motors' load is
+/// k_T·C_T0·ω² — the product the spinning rotors pin down long before the flight separates
+/// the factors — and in logarithms that constraint is linear, δ₀ + δ₁: with relative errors
+/// (1 + δ) its curvature δ₀δ₁ left C_T0 0.4–1 % off at 40 s with σ 0.02 % when the truth was
+/// 8–11 % off (4 of 20 runs).
+fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vector2<T>) -> QuadrotorParams<T> {
+    QuadrotorParams {
+        ct0: params.ct0 * prop.x.exp(),
+        torque_per_thrust: params.torque_per_thrust * prop.y.exp(),
+        ..*params
+    }
+}
+
+fn seg3<T: RealField + Copy, const N: usize>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
     Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2])
 }
 
 /// x̂ ⊕ δx in the scalar of δx.
-fn retract<T: RealField + Copy + From<f64>>(x: &State<f64>, dx: &SVector<T, N>) -> State<T> {
+fn retract<T: RealField + Copy + From<f64>, const N: usize>(x: &State<f64>, dx: &SVector<T, N>) -> State<T> {
     let c3 = |v: &Vector3<f64>| v.map(T::from);
     let q = Quaternion::new(T::from(x.q.w), T::from(x.q.i), T::from(x.q.j), T::from(x.q.k)) * exp_map(&seg3(dx, ATT));
     State {
@@ -124,6 +173,11 @@ fn retract<T: RealField + Copy + From<f64>>(x: &State<f64>, dx: &SVector<T, N>) 
         w: c3(&x.w) + seg3(dx, W),
         wm: x.wm.map(T::from) + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
         baro_offset_pa: T::from(x.baro_offset_pa) + dx[BARO.start],
+        prop: if N == PE_N {
+            x.prop.map(T::from) + Vector2::new(dx[PROP.start], dx[PROP.start + 1])
+        } else {
+            x.prop.map(T::from)
+        },
     }
 }
 
@@ -145,17 +199,21 @@ fn rates<T: RealField + Copy>(
     u: &Vector4<T>,
     mode: Mode,
 ) -> Rates<T> {
+    let params = &with_propulsion(params, &x.prop);
     let still = Vector3::zeros();
     match mode {
         Mode::Landed | Mode::OnGround => {
             let motors = rotor_output(params, &still, &still, &x.wm, u).motor_accel;
-            let q = if mode == Mode::OnGround {
-                crate::models::rotation::quaternion_rate(&x.q, &x.w)
+            let (p, q) = if mode == Mode::OnGround {
+                (
+                    dcm_nb(&x.q) * x.v_b,
+                    crate::models::rotation::quaternion_rate(&x.q, &x.w),
+                )
             } else {
-                Quaternion::new(T::zero(), T::zero(), T::zero(), T::zero())
+                (still, Quaternion::new(T::zero(), T::zero(), T::zero(), T::zero()))
             };
             Rates {
-                p: still,
+                p,
                 v_b: still,
                 q,
                 w: still,
@@ -185,6 +243,7 @@ fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
         w: x.w + k.w * h,
         wm: x.wm + k.wm * h,
         baro_offset_pa: x.baro_offset_pa,
+        prop: x.prop,
     }
 }
 
@@ -234,14 +293,16 @@ fn specific_force<T: RealField + Copy>(
     if at_rest {
         return dcm_nb(&x.q).transpose() * Vector3::new(T::zero(), T::zero(), -gravity) + x.ba;
     }
+    let params = &with_propulsion(params, &x.prop);
     rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b / params.mass + x.ba
 }
 
+/// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`) or `PE_N` (`FsvdPe`).
 #[derive(Clone)]
-pub struct Fsvd {
+pub struct FsvdFilter<const N: usize> {
     ctx: FilterContext,
     params: QuadrotorParams<f64>,
-    dual_params: QuadrotorParams<Dual>,
+    dual_params: QuadrotorParams<Dual<N>>,
     battery_v: f64,
     t_ns: u64,
     x: Option<State<f64>>,
@@ -260,13 +321,25 @@ pub struct Fsvd {
     ledger: FusionLedger,
     /// `t_valid` of the latest usable motor command.
     last_command_ns: Option<u64>,
+    /// When the prediction last left the ground (`Mode::Flying` after the command cleared).
+    airborne_since_ns: Option<u64>,
 }
 
-impl Fsvd {
+/// The plain FSVD (`fsvd`).
+pub type Fsvd = FsvdFilter<PLAIN_N>;
+/// The FSVD estimating C_T0 and k_T (`fsvd-pe`).
+pub type FsvdPe = FsvdFilter<PE_N>;
+
+impl<const N: usize> FsvdFilter<N> {
+    const ESTIMATES_PROPULSION: bool = {
+        assert!(N == PLAIN_N || N == PE_N, "the FSVD's error state is PLAIN_N or PE_N");
+        N == PE_N
+    };
+
     pub fn new(ctx: &FilterContext) -> Self {
         let params = QuadrotorParams::from_config(&ctx.vehicle);
         Self {
-            dual_params: params.cast::<Dual>(),
+            dual_params: params.cast::<Dual<N>>(),
             params,
             battery_v: ctx.vehicle.battery_v,
             ctx: ctx.clone(),
@@ -284,6 +357,7 @@ impl Fsvd {
             freshness: InputFreshness::default(),
             ledger: FusionLedger::default(),
             last_command_ns: None,
+            airborne_since_ns: None,
         }
     }
 
@@ -296,7 +370,7 @@ impl Fsvd {
             return Mode::Landed;
         }
         let Some(x) = self.x else { return Mode::Flying };
-        let p = &self.params;
+        let p = &with_propulsion(&self.params, &x.prop);
         let thrust: f64 = x.wm.iter().map(|w| p.ct0 * w * w).sum();
         if x.p.z > -GROUND_MARGIN_M && x.v_b.norm() < 0.05 && thrust < p.mass * self.ctx.gravity {
             Mode::OnGround
@@ -330,6 +404,7 @@ impl Fsvd {
             w: Vector3::zeros(),
             wm: Vector4::from(ms.omega_radps),
             baro_offset_pa,
+            prop: Vector2::zeros(),
         });
         self.rest_attitude = Some(init.q_nb);
         let mut p0 = DMatrix::zeros(N, N);
@@ -348,6 +423,11 @@ impl Fsvd {
             p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
         }
         p0[(BARO.start, BARO.start)] = baro_offset_var;
+        if Self::ESTIMATES_PROPULSION {
+            for i in 0..2 {
+                p0[(PROP.start + i, PROP.start + i)] = PROPULSION_PRIOR_SIGMA.powi(2);
+            }
+        }
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
     }
@@ -355,14 +435,14 @@ impl Fsvd {
     /// Φ = exp(F dt) with F from the model by dual numbers, evaluated at `x` (mid-step).
     fn transition(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
         let mode = self.mode();
-        let g = Dual::from(self.ctx.gravity);
-        let u = self.input.map(Dual::from);
+        let g = Dual::<N>::from(self.ctx.gravity);
+        let u = self.input.map(Dual::<N>::from);
         let params = &self.dual_params;
         let (_, jac) = jacobian(
-            |dx: SVector<Dual, N>| {
+            |dx: SVector<Dual<N>, N>| {
                 let s = retract(x, &dx);
                 let r = rates(params, g, &s, &u, mode);
-                let mut out = SVector::<Dual, 13>::zeros();
+                let mut out = SVector::<Dual<N>, 13>::zeros();
                 out.fixed_rows_mut::<3>(0).copy_from(&r.p);
                 out.fixed_rows_mut::<3>(3).copy_from(&r.v_b);
                 out.fixed_rows_mut::<3>(6).copy_from(&r.w);
@@ -412,6 +492,7 @@ impl Fsvd {
             w: x.w.map(DualU::from),
             wm: x.wm.map(DualU::from),
             baro_offset_pa: DualU::from(x.baro_offset_pa),
+            prop: x.prop.map(DualU::from),
         };
         let (_, jac) = jacobian(
             |u: SVector<DualU, 4>| {
@@ -431,13 +512,30 @@ impl Fsvd {
         b
     }
 
+    /// At the command to climb: what standing still cannot tell about the vertical
+    /// accelerometer bias. At rest the accelerometer reads |−C_bnᵀ g + b_a| ≈ g − b_z +
+    /// |b_h|²/2g, and the horizontal bias b_h is indistinguishable from tilt, so the ground
+    /// phase learns b_z short by |b_h|²/2g — 0.025 ± 0.025 m/s² for b_h of σ 0.5 m/s², while
+    /// it claims σ 1 mm/s² — which in flight the thrust's coefficient then absorbs (0.25 % of
+    /// C_T0). Its mean is added back and its variance let in.
+    fn leave_the_ground(&mut self) {
+        let Some(x) = self.x.as_mut() else { return };
+        let g = self.ctx.gravity;
+        let (vx, vy) = (
+            self.ekf.p[(BA.start, BA.start)],
+            self.ekf.p[(BA.start + 1, BA.start + 1)],
+        );
+        x.ba.z += (vx + vy) / (2.0 * g);
+        self.ekf.p[(BA.start + 2, BA.start + 2)] += (vx * vx + vy * vy) / (2.0 * g * g);
+    }
+
     /// How long the filter has been predicting past its latest command, ns (0 before any).
     fn command_age_ns(&self) -> u64 {
         self.last_command_ns.map_or(0, |t| self.t_ns.saturating_sub(t))
     }
 
     /// The estimate's status: the filter's own, made *degraded* or *invalid* by a lost input,
-    /// *degraded* while every GNSS fix is refused (`FusionLedger::gnss_refused`).
+    /// *degraded* while it is coasting (`FusionLedger::coasting`).
     fn status(&self) -> u8 {
         match self.command_age_ns() {
             _ if self.status != STATUS_VALID => self.status,
@@ -472,12 +570,22 @@ impl Fsvd {
         for i in 0..4 {
             q[(WM.start + i, WM.start + i)] += FLOOR_WM * dt;
         }
+        if Self::ESTIMATES_PROPULSION {
+            for i in 0..2 {
+                q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
+            }
+        }
+
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
         if self.mode() == Mode::OnGround {
             for i in 0..3 {
                 q[(W.start + i, W.start + i)] += ON_GROUND_RATE_DENSITY * dt;
                 q[(VB.start + i, VB.start + i)] += ON_GROUND_VELOCITY_DENSITY * dt;
+            }
+            if Self::ESTIMATES_PROPULSION {
+                let thrust_doubt = self.ekf.p[(PROP.start, PROP.start)] * self.ctx.gravity.powi(2);
+                q[(VB.start + 2, VB.start + 2)] += thrust_doubt * ON_GROUND_THRUST_DOUBT_S * dt;
             }
         }
         if let (Some(x), Mode::Flying) = (self.x, self.mode()) {
@@ -491,7 +599,8 @@ impl Fsvd {
     }
 
     fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
-        match self.ledger.fuse(&mut self.ekf, &m, out, "fsvd", self.t_ns) {
+        let name = self.name();
+        match self.ledger.fuse(&mut self.ekf, &m, out, name, self.t_ns) {
             Fusion::Fused(dx) => {
                 if let Some(x) = self.x.as_mut() {
                     let dx = SVector::<f64, N>::from_column_slice(dx.as_slice());
@@ -555,8 +664,8 @@ impl Fsvd {
         let Some(x) = self.x else { return };
         let mode = self.mode();
         let at_rest = mode != Mode::Flying;
-        let g = Dual::from(self.ctx.gravity);
-        let u = self.input.map(Dual::from);
+        let g = Dual::<N>::from(self.ctx.gravity);
+        let u = self.input.map(Dual::<N>::from);
         let params = &self.dual_params;
         let linearise_at = match (mode, self.rest_attitude) {
             (Mode::Landed, Some(q0)) => State {
@@ -566,7 +675,7 @@ impl Fsvd {
             _ => x,
         };
         let (_, h) = jacobian(
-            |dx: SVector<Dual, N>| specific_force(params, g, &retract(&linearise_at, &dx), &u, at_rest),
+            |dx: SVector<Dual<N>, N>| specific_force(params, g, &retract(&linearise_at, &dx), &u, at_rest),
             &SVector::<f64, N>::zeros(),
         );
         let predicted = specific_force(&self.params, self.ctx.gravity, &x, &self.input, at_rest);
@@ -712,9 +821,13 @@ impl Fsvd {
     }
 }
 
-impl Filter for Fsvd {
+impl<const N: usize> Filter for FsvdFilter<N> {
     fn name(&self) -> &'static str {
-        "fsvd"
+        if Self::ESTIMATES_PROPULSION {
+            "fsvd-pe"
+        } else {
+            "fsvd"
+        }
     }
 
     fn predict_to(&mut self, t_ns: u64) {
@@ -731,8 +844,18 @@ impl Filter for Fsvd {
             let q = self.process_noise(&mid, dt);
             self.x = Some(integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, dt));
             self.ekf.propagate(&phi, &q);
+            if mode == Mode::Flying {
+                self.airborne_since_ns.get_or_insert(t_ns);
+            }
+        }
+        if self.landed {
+            self.airborne_since_ns = None;
         }
         self.t_ns = t_ns;
+        if Self::ESTIMATES_PROPULSION {
+            let lifting_off = !self.landed && self.airborne_since_ns.is_none_or(|t0| t_ns < t0 + LIFT_OFF_NS);
+            self.ekf.consider = lifting_off.then_some(PROP);
+        }
     }
 
     fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
@@ -745,7 +868,11 @@ impl Filter for Fsvd {
                 } else {
                     self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
                 }
-                self.landed = c.landed != 0;
+                let landed = c.landed != 0;
+                if self.landed && !landed {
+                    self.leave_the_ground();
+                }
+                self.landed = landed;
             }
             AnyMessage::Imu(imu) => {
                 if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
@@ -822,6 +949,18 @@ impl Filter for Fsvd {
         e.var_motor_omega = self.ekf.diagonal(WM);
         e.param_value[0] = x.baro_offset_pa;
         e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
+        if Self::ESTIMATES_PROPULSION {
+            let published = [
+                (param::THRUST_COEFF_CT0, self.params.ct0),
+                (param::TORQUE_COEFF_KT, self.params.torque_per_thrust),
+            ];
+            for (i, (id, nominal)) in published.into_iter().enumerate() {
+                e.param_id[1 + i] = id;
+                let value = nominal * x.prop[i].exp();
+                e.param_value[1 + i] = value;
+                e.param_var[1 + i] = value.powi(2) * self.ekf.p[(PROP.start + i, PROP.start + i)];
+            }
+        }
         e
     }
 }
@@ -833,7 +972,7 @@ mod tests {
     use crate::models::rotation::log_map;
     use crate::sim::offline::filter_context;
 
-    fn local(y: &State<f64>, x: &State<f64>) -> SVector<f64, N> {
+    fn local<const N: usize>(y: &State<f64>, x: &State<f64>) -> SVector<f64, N> {
         let mut d = SVector::<f64, N>::zeros();
         d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
         d.fixed_rows_mut::<3>(VB.start).copy_from(&(y.v_b - x.v_b));
@@ -846,18 +985,22 @@ mod tests {
         d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
         d.fixed_rows_mut::<4>(WM.start).copy_from(&(y.wm - x.wm));
         d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
+        if N == PE_N {
+            d.fixed_rows_mut::<2>(PROP.start).copy_from(&(y.prop - x.prop));
+        }
         d
     }
 
-    fn filter() -> Fsvd {
+    fn filter<const N: usize>() -> FsvdFilter<N> {
         let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
-        let mut f = Fsvd::new(&filter_context(&cfg, AidingSet::Thesis));
+        let mut f = FsvdFilter::<N>::new(&filter_context(&cfg, AidingSet::Thesis));
         f.landed = false;
         f.input = Vector4::new(7.3, 7.0, 6.9, 7.2);
         f
     }
 
-    fn states() -> Vec<State<f64>> {
+    /// A state at rest and one in manoeuvre; `fsvd-pe`'s with its propulsion errors off zero.
+    fn states<const N: usize>() -> Vec<State<f64>> {
         let q = |r, p, y| *UnitQuaternion::from_euler_angles(r, p, y).quaternion();
         vec![
             State {
@@ -869,6 +1012,7 @@ mod tests {
                 w: Vector3::zeros(),
                 wm: Vector4::repeat(487.0),
                 baro_offset_pa: 0.0,
+                prop: Vector2::zeros(),
             },
             State {
                 p: Vector3::new(10.0, -4.0, -30.0),
@@ -879,6 +1023,11 @@ mod tests {
                 w: Vector3::new(0.3, -0.5, 0.2),
                 wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
                 baro_offset_pa: -120.0,
+                prop: if N == PE_N {
+                    Vector2::new(0.04, -0.03)
+                } else {
+                    Vector2::zeros()
+                },
             },
         ]
     }
@@ -886,9 +1035,14 @@ mod tests {
     /// Φ against central finite differences of the integrated model, at zero attitude error.
     #[test]
     fn transition_matches_finite_differences_of_the_model() {
-        let f = filter();
+        transition_matches_finite_differences::<PLAIN_N>();
+        transition_matches_finite_differences::<PE_N>();
+    }
+
+    fn transition_matches_finite_differences<const N: usize>() {
+        let f = filter::<N>();
         let dt = 0.01;
-        for x in states() {
+        for x in states::<N>() {
             let mid = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, 0.5 * dt);
             let phi = f.transition(&mid, dt);
             let base = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, dt);
@@ -921,12 +1075,17 @@ mod tests {
     /// The accelerometer's H against central finite differences of its model.
     #[test]
     fn accelerometer_jacobian_matches_finite_differences() {
-        let f = filter();
-        let g = Dual::from(f.ctx.gravity);
-        let u = f.input.map(Dual::from);
-        for x in states() {
+        accelerometer_jacobian_matches::<PLAIN_N>();
+        accelerometer_jacobian_matches::<PE_N>();
+    }
+
+    fn accelerometer_jacobian_matches<const N: usize>() {
+        let f = filter::<N>();
+        let g = Dual::<N>::from(f.ctx.gravity);
+        let u = f.input.map(Dual::<N>::from);
+        for x in states::<N>() {
             let (_, h) = jacobian(
-                |dx: SVector<Dual, N>| specific_force(&f.dual_params, g, &retract(&x, &dx), &u, false),
+                |dx: SVector<Dual<N>, N>| specific_force(&f.dual_params, g, &retract(&x, &dx), &u, false),
                 &SVector::<f64, N>::zeros(),
             );
             let eps = 1e-6;
@@ -947,8 +1106,8 @@ mod tests {
 
     #[test]
     fn the_model_holds_still_while_landed_and_predicts_flight_otherwise() {
-        let mut f = filter();
-        let x = states()[0];
+        let mut f = filter::<PLAIN_N>();
+        let x = states::<PLAIN_N>()[0];
         let hover_u = Vector4::repeat(f.params.hover(f.ctx.gravity).1);
         f.input = hover_u;
         let rest = integrate(

@@ -85,7 +85,7 @@ pub trait Filter: Send {
 }
 
 /// Names of the filters the library has.
-pub const FILTER_NAMES: &[&str] = &["fsvd", "ins", "navbus"];
+pub const FILTER_NAMES: &[&str] = &["fsvd", "fsvd-pe", "ins", "navbus"];
 
 /// The filters a run of this vehicle gets by default.
 pub fn default_filters(car: bool) -> Vec<String> {
@@ -97,7 +97,9 @@ pub fn default_filters(car: bool) -> Vec<String> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(name: &str, car: bool) -> Result<(), String> {
     match (name, car) {
-        ("fsvd", true) => Err("`fsvd` predicts from a quadrotor's motor voltages; on a car use `navbus`".into()),
+        ("fsvd" | "fsvd-pe", true) => Err(format!(
+            "`{name}` predicts from a quadrotor's motor voltages; on a car use `navbus`"
+        )),
         ("navbus", false) => Err("`navbus` is the ground vehicle's filter; on the quadrotor use `fsvd`".into()),
         _ => Ok(()),
     }
@@ -126,6 +128,7 @@ pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), String> {
 pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
     match name {
         "fsvd" => Ok(Box::new(fsvd::Fsvd::new(ctx))),
+        "fsvd-pe" => Ok(Box::new(fsvd::FsvdPe::new(ctx))),
         "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
         "navbus" => Ok(Box::new(navbus::NavBus::new(ctx))),
         other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
@@ -190,21 +193,60 @@ pub enum Fusion {
     Diverged,
 }
 
-/// How long every GNSS measurement a filter is given may be refused before its estimate says
-/// *degraded*: it is then coasting on its own prediction and cannot know how far off it is.
-/// Measured on the *varied* case (propulsion 5 % off), seed 1: from 40 s on the FSVD's gate
-/// refuses every fix and barometer sample while its σ says 0.6 m and its error grows to 100 m.
-pub const GNSS_REFUSED_DEGRADED_NS: u64 = 5_000_000_000;
+/// A filter whose gate refuses most of the measurements of a position aid — GNSS, or the
+/// barometer that carries the height in the thesis set — over this long a span is coasting
+/// on its own prediction and cannot know how far off it is: its estimate says *degraded*.
+/// Measured on the *varied* case (propulsion 5 % off, the plain FSVD): on seed 6 the gate
+/// refuses every fix and barometer sample from ≈ 40 s on while σ says 0.6 m; on seed 1 it
+/// fuses the horizontal fixes but refuses the barometer while its height runs away at 1 m/s.
+pub const AID_REFUSED_DEGRADED_NS: u64 = 5_000_000_000;
+/// The refusals must span at least this much of it: one refused fix before an outage is not
+/// coasting (a silent sensor is `InputFreshness`'s to report).
+pub const AID_REFUSED_MIN_SPAN_NS: u64 = 4_000_000_000;
+
+/// The verdicts on one position aid's measurements within `AID_REFUSED_DEGRADED_NS` of its
+/// latest.
+#[derive(Debug, Clone, Default)]
+struct AidVerdicts {
+    /// (t_valid, fused), oldest first.
+    recent: std::collections::VecDeque<(u64, bool)>,
+}
+
+impl AidVerdicts {
+    fn push(&mut self, t_ns: u64, fused: bool) {
+        self.recent.push_back((t_ns, fused));
+        while self
+            .recent
+            .front()
+            .is_some_and(|(t, _)| *t + AID_REFUSED_DEGRADED_NS <= t_ns)
+        {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Most of the window refused, the refusals spanning `AID_REFUSED_MIN_SPAN_NS`.
+    fn coasting(&self) -> bool {
+        let mut refused = self.recent.iter().filter(|(_, fused)| !fused).map(|(t, _)| *t);
+        let Some(first) = refused.next() else {
+            return false;
+        };
+        let (count, last) = refused.fold((1, first), |(n, _), t| (n + 1, t));
+        2 * count > self.recent.len() && last - first >= AID_REFUSED_MIN_SPAN_NS
+    }
+}
+
+/// The position aids `FusionLedger` watches, with their names for the log.
+const WATCHED_AIDS: [(SensorRank, &str); 2] = [(SensorRank::Gps, "GNSS"), (SensorRank::Baro, "barometer")];
 
 /// The counts, records and divergence verdict every filter keeps for its fusions, and the
-/// span of GNSS measurements refused since the last one fused.
+/// recent verdicts on its position aids.
 #[derive(Debug, Clone, Default)]
 pub struct FusionLedger {
     pub fused: u32,
     pub rejected: u32,
     divergence_log: LogLimiter,
-    /// Times of the first and the latest GNSS measurement refused since the last fused one.
-    gnss_refused_ns: Option<(u64, u64)>,
+    /// Per `WATCHED_AIDS` entry.
+    aids: [AidVerdicts; 2],
 }
 
 impl FusionLedger {
@@ -236,8 +278,8 @@ impl FusionLedger {
             Some(_) => self.fused += 1,
             None => self.rejected += 1,
         }
-        if m.source == SensorRank::Gps as u32 {
-            self.gnss_verdict(dx.is_some(), m.t_valid_ns, filter);
+        if let Some(aid) = WATCHED_AIDS.iter().position(|(rank, _)| m.source == *rank as u32) {
+            self.aid_verdict(aid, dx.is_some(), m.t_valid_ns, filter);
         }
         if let Err(divergence) = ekf.check() {
             if let Some(held_back) = self.divergence_log.allow(t_ns) {
@@ -253,41 +295,34 @@ impl FusionLedger {
         dx.map_or(Fusion::Refused, Fusion::Fused)
     }
 
-    /// Whether the GNSS measurements refused since the last fused one span
-    /// `GNSS_REFUSED_DEGRADED_NS`: the filter is coasting. (A silent receiver is not refused;
-    /// `InputFreshness` reports it.)
-    pub fn gnss_refused(&self) -> bool {
-        self.gnss_refused_ns
-            .is_some_and(|(first, latest)| latest >= first + GNSS_REFUSED_DEGRADED_NS)
+    /// Whether the gate refused most of a position aid's measurements of the last
+    /// `AID_REFUSED_DEGRADED_NS`: the filter is coasting.
+    pub fn coasting(&self) -> bool {
+        self.aids.iter().any(AidVerdicts::coasting)
     }
 
-    /// A filter's own status, made *degraded* while it is coasting (`gnss_refused`).
+    /// A filter's own status, made *degraded* while it is coasting.
     pub fn status(&self, own: u8) -> u8 {
-        if own == STATUS_VALID && self.gnss_refused() {
+        if own == STATUS_VALID && self.coasting() {
             STATUS_DEGRADED
         } else {
             own
         }
     }
 
-    fn gnss_verdict(&mut self, fused: bool, t_ns: u64, filter: &str) {
-        let was_refused = self.gnss_refused();
-        if fused {
-            if was_refused {
-                tracing::info!(filter, t_ns, "a GNSS measurement is fused again: no longer coasting");
-            }
-            self.gnss_refused_ns = None;
-            return;
-        }
-        let first = self.gnss_refused_ns.map_or(t_ns, |(first, _)| first);
-        self.gnss_refused_ns = Some((first, t_ns));
-        if !was_refused && self.gnss_refused() {
-            tracing::warn!(
+    fn aid_verdict(&mut self, aid: usize, fused: bool, t_ns: u64, filter: &str) {
+        let was_coasting = self.aids[aid].coasting();
+        self.aids[aid].push(t_ns, fused);
+        let name = WATCHED_AIDS[aid].1;
+        match (was_coasting, self.aids[aid].coasting()) {
+            (false, true) => tracing::warn!(
                 filter,
                 t_ns,
-                "every GNSS measurement refused for {:.1} s: coasting on the prediction, estimate degraded",
-                (t_ns - first) as f64 * 1e-9
-            );
+                "most {name} measurements of the last {:.0} s refused: coasting on the prediction, estimate degraded",
+                AID_REFUSED_DEGRADED_NS as f64 * 1e-9
+            ),
+            (true, false) => tracing::info!(filter, t_ns, "{name} measurements are fused again: no longer coasting"),
+            _ => {}
         }
     }
 
