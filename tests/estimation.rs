@@ -575,3 +575,23 @@ fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
     let status = status_per_second(Case::Estimated, "fsvd-pe");
     assert!(status[1..].iter().all(|s| *s == STATUS_VALID), "{status:?}");
 }
+
+/// The same mechanism with the mass as a third state (*estimated-mass*: the truth's mass 5 %
+/// off too, 6 runs): the FSVD that takes the mass as right puts its error into C_T0 and is
+/// overconfident; the one estimating it finds all three to well under 1 % (200 runs: 0.09 %).
+#[test]
+fn the_fsvd_estimating_its_mass_too_finds_it() {
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let filters = vec!["fsvd-pe-mass".to_string(), "fsvd-pe".to_string()];
+    assert_eq!(Case::EstimatedMass.default_filters(false), ["fsvd-pe-mass", "ins"]);
+    let mc = run_monte_carlo(&base, Case::EstimatedMass, AidingSet::Thesis, &filters, 6, 2, &|| {}).expect("runs");
+    let with_mass = mc.figures(&mc.filters[0]);
+    let without = mc.figures(&mc.filters[1]);
+    for key in ["ct0_err_final_pct", "kt_err_final_pct", "mass_err_final_pct"] {
+        assert!(with_mass[key] < 0.5, "fsvd-pe-mass {key} = {}", with_mass[key]);
+    }
+    assert!(with_mass["pos_err_mean_m"] < 0.45, "{}", with_mass["pos_err_mean_m"]);
+    assert!(with_mass["nees_vel_median"] < 5.0, "{}", with_mass["nees_vel_median"]);
+    assert!(without["ct0_err_final_pct"] > 1.0, "C_T0 absorbs the mass: {}", without["ct0_err_final_pct"]);
+    assert!(without["nees_vel_median"] > 20.0, "{}", without["nees_vel_median"]);
+}

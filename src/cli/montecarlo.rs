@@ -21,7 +21,8 @@ pub struct MonteCarloArgs {
     #[arg(long, value_delimiter = ',')]
     filters: Option<Vec<String>>,
     /// systematic | identical | actuator-noise | varied (the truth's C_T0 and k_T drawn per run, 5 % σ) |
-    /// estimated (as varied, with fsvd-pe beside fsvd and ins)
+    /// estimated (as varied, with fsvd-pe beside fsvd and ins) | estimated-mass (the mass drawn too,
+    /// with fsvd-pe-mass beside fsvd-pe and ins)
     #[arg(long, default_value = "identical")]
     case: Case,
     /// thesis | full (quadrotor), ground | ground-no-odometer (car)
@@ -116,7 +117,7 @@ fn markdown(mc: &MonteCarlo) -> String {
         }
         let dissertation = match mc.case {
             Case::Varied => DISSERTATION_VARIED,
-            Case::Estimated => DISSERTATION_ESTIMATED,
+            Case::Estimated | Case::EstimatedMass => DISSERTATION_ESTIMATED,
             _ => DISSERTATION,
         };
         let (ins, fsvd) = dissertation

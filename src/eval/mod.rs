@@ -39,6 +39,9 @@ pub struct StepErrors {
     /// The same for k_T.
     pub kt_pct: f64,
     pub sigma_kt_pct: f64,
+    /// The same for the mass.
+    pub mass_pct: f64,
+    pub sigma_mass_pct: f64,
 }
 
 impl StepErrors {
@@ -64,6 +67,8 @@ impl StepErrors {
             sigma_ct0_pct: n,
             kt_pct: n,
             sigma_kt_pct: n,
+            mass_pct: n,
+            sigma_mass_pct: n,
         }
     }
 }
@@ -72,7 +77,7 @@ impl StepErrors {
 pub type Metric = (&'static str, fn(&StepErrors) -> f64);
 
 /// Names and accessors of every metric, for CSV columns and aggregation.
-pub const METRICS: [Metric; 18] = [
+pub const METRICS: [Metric; 20] = [
     ("pos_err_m", |e| e.pos_m),
     ("vel_err_mps", |e| e.vel_mps),
     ("att_err_deg", |e| e.att_deg),
@@ -91,6 +96,8 @@ pub const METRICS: [Metric; 18] = [
     ("sigma_ct0_pct", |e| e.sigma_ct0_pct),
     ("kt_err_pct", |e| e.kt_pct),
     ("sigma_kt_pct", |e| e.sigma_kt_pct),
+    ("mass_err_pct", |e| e.mass_pct),
+    ("sigma_mass_pct", |e| e.sigma_mass_pct),
 ];
 
 fn sym(u: &[f64; 6]) -> Matrix3<f64> {
@@ -151,6 +158,7 @@ pub fn step_errors(est: &Estimate, truth: &TruthState, imu_error: Option<&TruthI
 pub struct TruthParameters {
     pub ct0: f64,
     pub kt: f64,
+    pub mass: f64,
 }
 
 /// An estimated parameter's |error| and σ in % of the truth's value; NaN when `est` does not
@@ -165,16 +173,19 @@ fn parameter_error_pct(est: &Estimate, id: u16, truth: f64) -> (f64, f64) {
     }
 }
 
-/// `errors` with the propulsion parameters' errors filled in.
+/// `errors` with the estimated model parameters' errors filled in.
 pub fn with_parameter_errors(errors: StepErrors, est: &Estimate, truth: &TruthParameters) -> StepErrors {
     use crate::messages::param;
     let (ct0_pct, sigma_ct0_pct) = parameter_error_pct(est, param::THRUST_COEFF_CT0, truth.ct0);
     let (kt_pct, sigma_kt_pct) = parameter_error_pct(est, param::TORQUE_COEFF_KT, truth.kt);
+    let (mass_pct, sigma_mass_pct) = parameter_error_pct(est, param::MASS, truth.mass);
     StepErrors {
         ct0_pct,
         sigma_ct0_pct,
         kt_pct,
         sigma_kt_pct,
+        mass_pct,
+        sigma_mass_pct,
         ..errors
     }
 }

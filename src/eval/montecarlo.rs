@@ -26,7 +26,17 @@ pub enum Case {
     /// As varied, with `fsvd-pe` (the FSVD estimating C_T0 and k_T, ch. 5.3.7) beside the
     /// others.
     Estimated,
+    /// As estimated, the truth's mass drawn too, with `fsvd-pe-mass` (estimating it as well).
+    EstimatedMass,
 }
+
+/// The figures of each estimated parameter a summary gives: mean |error| and mean σ at the
+/// window's end (%), and the fraction of runs inside their own 2σ.
+const PARAMETERS: [(&str, &str, &str); 3] = [
+    ("ct0_err_final_pct", "ct0_sigma_final_pct", "ct0_inside_2sigma_frac"),
+    ("kt_err_final_pct", "kt_sigma_final_pct", "kt_inside_2sigma_frac"),
+    ("mass_err_final_pct", "mass_sigma_final_pct", "mass_inside_2sigma_frac"),
+];
 
 /// σ of the per-run relative draws of the truth's C_T0 and k_T (ch. 5.3.6: ±5 %).
 pub const PARAMETER_SIGMA: f64 = 0.05;
@@ -40,8 +50,9 @@ impl std::str::FromStr for Case {
             "actuator-noise" => Ok(Self::ActuatorNoise),
             "varied" => Ok(Self::Varied),
             "estimated" => Ok(Self::Estimated),
+            "estimated-mass" => Ok(Self::EstimatedMass),
             other => Err(format!(
-                "unknown case `{other}` (systematic, identical, actuator-noise, varied, estimated)"
+                "unknown case `{other}` (systematic, identical, actuator-noise, varied, estimated, estimated-mass)"
             )),
         }
     }
@@ -55,19 +66,24 @@ impl Case {
             Self::ActuatorNoise => "actuator-noise",
             Self::Varied => "varied",
             Self::Estimated => "estimated",
+            Self::EstimatedMass => "estimated-mass",
         }
     }
 
     /// Whether the truth's propulsion parameters are drawn per run.
     pub fn varies_propulsion(&self) -> bool {
-        matches!(self, Self::Varied | Self::Estimated)
+        matches!(self, Self::Varied | Self::Estimated | Self::EstimatedMass)
     }
 
     /// The filters a case runs by default: `estimated` is the one with `fsvd-pe` beside them.
     pub fn default_filters(&self, car: bool) -> Vec<String> {
         let mut filters = default_filters(car);
-        if *self == Self::Estimated && !car {
-            filters.insert(0, "fsvd-pe".to_string());
+        if !car {
+            match self {
+                Self::Estimated => filters.insert(0, "fsvd-pe".to_string()),
+                Self::EstimatedMass => filters[0] = "fsvd-pe-mass".to_string(),
+                _ => {}
+            }
         }
         filters
     }
@@ -102,6 +118,10 @@ impl Case {
             let mut rng = stream(seed, StreamId::VehicleParameters);
             truth.vehicle.thrust_ct0 *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
             truth.vehicle.torque_per_thrust_m *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
+            // Drawn after the two, so they are the varied case's.
+            if *self == Self::EstimatedMass {
+                truth.vehicle.mass_kg *= 1.0 + PARAMETER_SIGMA * normal(&mut rng);
+            }
         }
         (truth, nominal)
     }
@@ -131,6 +151,7 @@ pub fn run_one(
     let mut sink = TruthEvaluator::new(filters).with_parameters(TruthParameters {
         ct0: truth_cfg.vehicle.thrust_ct0,
         kt: truth_cfg.vehicle.torque_per_thrust_m,
+        mass: truth_cfg.vehicle.mass_kg,
     });
     let Ok(()) = run.run(&mut sink);
     Ok(RunResult {
@@ -147,9 +168,9 @@ pub struct FilterAggregate {
     counts: Vec<[u32; METRICS.len()]>,
     /// Per run: the window mean of the position error.
     pub run_window_pos_m: Vec<f64>,
-    /// Per run: the errors and σ of the estimated parameters at the window's end
-    /// (`StepErrors::ct0_pct`, `sigma_ct0_pct`, `kt_pct`, `sigma_kt_pct`; NaN if not estimated).
-    pub run_final_parameters: Vec<[f64; 4]>,
+    /// Per run: the error and σ of each estimated parameter at the window's end, in the
+    /// order of `PARAMETERS` (NaN if not estimated).
+    pub run_final_parameters: Vec<[(f64, f64); PARAMETERS.len()]>,
     pub tick_cpu_ns: Vec<u64>,
 }
 
@@ -225,8 +246,11 @@ impl MonteCarlo {
             }
             let agg = &mut self.filters[f];
             agg.run_window_pos_m.push(mean(&window));
-            agg.run_final_parameters
-                .push([last.ct0_pct, last.sigma_ct0_pct, last.kt_pct, last.sigma_kt_pct]);
+            agg.run_final_parameters.push([
+                (last.ct0_pct, last.sigma_ct0_pct),
+                (last.kt_pct, last.sigma_kt_pct),
+                (last.mass_pct, last.sigma_mass_pct),
+            ]);
             agg.tick_cpu_ns.extend(cpu);
         }
     }
@@ -274,25 +298,34 @@ impl MonteCarlo {
             ("tick_us_median", median(&cpu_us)),
             ("tick_us_p99", percentile(&cpu_us, 99.0)),
         ]);
-        // A filter that estimates the propulsion parameters: their errors at the window's end,
-        // the mean over runs, and how many runs end inside their own 2σ.
-        let finals: Vec<&[f64; 4]> = f
-            .run_final_parameters
-            .iter()
-            .filter(|p| p.iter().all(|v| v.is_finite()))
-            .collect();
-        if !finals.is_empty() {
+        // A filter that estimates model parameters: their errors at the window's end, the mean
+        // over runs, and how many runs end inside their own 2σ.
+        let mut all_inside: Option<Vec<bool>> = None;
+        for (p, (err_key, sigma_key, inside_key)) in PARAMETERS.iter().enumerate() {
+            let finals: Vec<(f64, f64)> = f
+                .run_final_parameters
+                .iter()
+                .map(|run| run[p])
+                .filter(|(e, s)| e.is_finite() && s.is_finite())
+                .collect();
+            if finals.is_empty() {
+                continue;
+            }
             let runs = finals.len() as f64;
-            let mean_of = |i: usize| finals.iter().map(|p| p[i]).sum::<f64>() / runs;
-            let inside = |p: &[f64; 4], i: usize| p[i] <= 2.0 * p[i + 1];
-            let frac = |pred: &dyn Fn(&[f64; 4]) -> bool| finals.iter().filter(|p| pred(p)).count() as f64 / runs;
-            figures.insert("ct0_err_final_pct", mean_of(0));
-            figures.insert("kt_err_final_pct", mean_of(2));
-            figures.insert("ct0_sigma_final_pct", mean_of(1));
-            figures.insert("kt_sigma_final_pct", mean_of(3));
-            figures.insert("ct0_inside_2sigma_frac", frac(&|p| inside(p, 0)));
-            figures.insert("kt_inside_2sigma_frac", frac(&|p| inside(p, 2)));
-            figures.insert("params_inside_2sigma_frac", frac(&|p| inside(p, 0) && inside(p, 2)));
+            let inside: Vec<bool> = finals.iter().map(|(e, s)| *e <= 2.0 * s).collect();
+            figures.insert(*err_key, finals.iter().map(|(e, _)| e).sum::<f64>() / runs);
+            figures.insert(*sigma_key, finals.iter().map(|(_, s)| s).sum::<f64>() / runs);
+            figures.insert(*inside_key, inside.iter().filter(|i| **i).count() as f64 / runs);
+            all_inside = Some(match all_inside {
+                None => inside,
+                Some(all) => all.iter().zip(&inside).map(|(a, b)| *a && *b).collect(),
+            });
+        }
+        if let Some(all) = all_inside {
+            figures.insert(
+                "params_inside_2sigma_frac",
+                all.iter().filter(|i| **i).count() as f64 / all.len() as f64,
+            );
         }
         figures
     }

@@ -109,6 +109,13 @@ const LOG_FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
         "kt_err_pct",
         Some("sigma_kt_pct"),
     ),
+    (
+        "mass_error",
+        "Mass error",
+        "log10 of |dm| / m [%]",
+        "mass_err_pct",
+        Some("sigma_mass_pct"),
+    ),
 ];
 
 /// Writes every figure as `<dir>/<stem>.png`; returns the files written.

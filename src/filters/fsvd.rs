@@ -26,7 +26,7 @@ use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VE
 use crate::messages::*;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
 use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
-use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector2, Vector3, Vector4};
+use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
 const P: Block = Block::new("p_n", 0, 3);
@@ -44,8 +44,11 @@ const _: () = assert!(PLAIN_N == 23);
 /// has C_T0·(1 + δ₀), k_T·(1 + δ₁) — as random constants; every other part is the same filter.
 const PROP: Block = BARO.then("propulsion_error", 2);
 pub const PE_N: usize = PROP.end();
-/// P0 σ of `fsvd-pe`'s relative C_T0 and k_T errors: the 5 % the *varied* case draws with
-/// (ch. 5.3.6), as a user who knows the coefficients to a few percent would set it.
+/// `fsvd-pe-mass` appends the vehicle's mass, m·e^δₘ, the same way.
+const MASS: Block = PROP.then("mass_error", 1);
+pub const PE_MASS_N: usize = MASS.end();
+/// P0 σ of `fsvd-pe`'s relative C_T0 and k_T errors (and `fsvd-pe-mass`'s mass): the 5 % the
+/// *varied* case draws with (ch. 5.3.6), as a user who knows them to a few percent would set it.
 pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
 /// From the command to climb until this long after the prediction leaves the ground, the
 /// propulsion errors are only *considered* (their doubt widens every other state's
@@ -63,7 +66,7 @@ const LIFT_OFF_NS: u64 = 15_000_000_000;
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
 /// itself injects no process noise but the voltage noise and the bias drift, and the filter
-/// integrates the same model with the same step (the *systematic* case: 2.6 mm and 0.2 mm/s
+/// integrates the same model with the same step (the *systematic* case: 3.0 mm and 0.24 mm/s
 /// over the window with every noise zeroed). The model pins some directions so well that any
 /// floor one can see dominates them: 1e-4 rad²/s³ on the rotor speeds was once the largest
 /// source of tilt variance (tilt normalised error² 0.45); 1e-10 m²/s³ on v_b and 1e-8 rad²/s³
@@ -138,8 +141,8 @@ struct State<T: RealField + Copy> {
     w: Vector3<T>,
     wm: Vector4<T>,
     baro_offset_pa: T,
-    /// [δ₀, δ₁]: ln of C_T0 and k_T over the model's; zero in the plain FSVD.
-    prop: Vector2<T>,
+    /// [δ₀, δ₁, δₘ]: ln of C_T0, k_T and the mass over the model's; zero where not estimated.
+    prop: Vector3<T>,
 }
 
 /// The model's parameters with the state's propulsion errors applied: C_T0·e^δ₀, k_T·e^δ₁
@@ -148,10 +151,11 @@ struct State<T: RealField + Copy> {
 /// the factors — and in logarithms that constraint is linear, δ₀ + δ₁: with relative errors
 /// (1 + δ) its curvature δ₀δ₁ left C_T0 0.4–1 % off at 40 s with σ 0.02 % when the truth was
 /// 8–11 % off (4 of 20 runs).
-fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vector2<T>) -> QuadrotorParams<T> {
+fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vector3<T>) -> QuadrotorParams<T> {
     QuadrotorParams {
         ct0: params.ct0 * prop.x.exp(),
         torque_per_thrust: params.torque_per_thrust * prop.y.exp(),
+        mass: params.mass * prop.z.exp(),
         ..*params
     }
 }
@@ -173,11 +177,15 @@ fn retract<T: RealField + Copy + From<f64>, const N: usize>(x: &State<f64>, dx: 
         w: c3(&x.w) + seg3(dx, W),
         wm: x.wm.map(T::from) + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
         baro_offset_pa: T::from(x.baro_offset_pa) + dx[BARO.start],
-        prop: if N == PE_N {
-            x.prop.map(T::from) + Vector2::new(dx[PROP.start], dx[PROP.start + 1])
-        } else {
-            x.prop.map(T::from)
-        },
+        // The estimated parameters follow the barometer offset, as many as N has room for.
+        prop: Vector3::from_fn(|i, _| {
+            let p = T::from(x.prop[i]);
+            if PROP.start + i < N {
+                p + dx[PROP.start + i]
+            } else {
+                p
+            }
+        }),
     }
 }
 
@@ -297,7 +305,8 @@ fn specific_force<T: RealField + Copy>(
     rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b / params.mass + x.ba
 }
 
-/// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`) or `PE_N` (`FsvdPe`).
+/// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`), `PE_N` (`FsvdPe`) or `PE_MASS_N`
+/// (`FsvdPeMass`).
 #[derive(Clone)]
 pub struct FsvdFilter<const N: usize> {
     ctx: FilterContext,
@@ -329,12 +338,21 @@ pub struct FsvdFilter<const N: usize> {
 pub type Fsvd = FsvdFilter<PLAIN_N>;
 /// The FSVD estimating C_T0 and k_T (`fsvd-pe`).
 pub type FsvdPe = FsvdFilter<PE_N>;
+/// The FSVD estimating C_T0, k_T and the mass (`fsvd-pe-mass`).
+pub type FsvdPeMass = FsvdFilter<PE_MASS_N>;
 
 impl<const N: usize> FsvdFilter<N> {
-    const ESTIMATES_PROPULSION: bool = {
-        assert!(N == PLAIN_N || N == PE_N, "the FSVD's error state is PLAIN_N or PE_N");
-        N == PE_N
+    /// How many model parameters the state carries after the barometer offset.
+    const PARAMETERS: usize = {
+        assert!(
+            N == PLAIN_N || N == PE_N || N == PE_MASS_N,
+            "the FSVD's error state is PLAIN_N, PE_N or PE_MASS_N"
+        );
+        N - PLAIN_N
     };
+    const ESTIMATES_PROPULSION: bool = Self::PARAMETERS > 0;
+    /// The estimated parameters' block.
+    const PARAMETER_BLOCK: Block = Block::new("model_parameters", PROP.start, Self::PARAMETERS);
 
     pub fn new(ctx: &FilterContext) -> Self {
         let params = QuadrotorParams::from_config(&ctx.vehicle);
@@ -404,7 +422,7 @@ impl<const N: usize> FsvdFilter<N> {
             w: Vector3::zeros(),
             wm: Vector4::from(ms.omega_radps),
             baro_offset_pa,
-            prop: Vector2::zeros(),
+            prop: Vector3::zeros(),
         });
         self.rest_attitude = Some(init.q_nb);
         let mut p0 = DMatrix::zeros(N, N);
@@ -423,10 +441,8 @@ impl<const N: usize> FsvdFilter<N> {
             p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
         }
         p0[(BARO.start, BARO.start)] = baro_offset_var;
-        if Self::ESTIMATES_PROPULSION {
-            for i in 0..2 {
-                p0[(PROP.start + i, PROP.start + i)] = PROPULSION_PRIOR_SIGMA.powi(2);
-            }
+        for i in 0..Self::PARAMETERS {
+            p0[(PROP.start + i, PROP.start + i)] = PROPULSION_PRIOR_SIGMA.powi(2);
         }
         self.ekf = Ekf::new(p0);
         self.status = STATUS_VALID;
@@ -570,10 +586,8 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..4 {
             q[(WM.start + i, WM.start + i)] += FLOOR_WM * dt;
         }
-        if Self::ESTIMATES_PROPULSION {
-            for i in 0..2 {
-                q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
-            }
+        for i in 0..Self::PARAMETERS {
+            q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
 
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
@@ -584,7 +598,15 @@ impl<const N: usize> FsvdFilter<N> {
                 q[(VB.start + i, VB.start + i)] += ON_GROUND_VELOCITY_DENSITY * dt;
             }
             if Self::ESTIMATES_PROPULSION {
-                let thrust_doubt = self.ekf.p[(PROP.start, PROP.start)] * self.ctx.gravity.powi(2);
+                // The doubt of thrust over weight: of δ₀ − δₘ where the mass is estimated too.
+                let p = &self.ekf.p;
+                let (c, m) = (PROP.start, MASS.start);
+                let ratio_var = if Self::PARAMETERS > 2 {
+                    p[(c, c)] + p[(m, m)] - 2.0 * p[(c, m)]
+                } else {
+                    p[(c, c)]
+                };
+                let thrust_doubt = ratio_var * self.ctx.gravity.powi(2);
                 q[(VB.start + 2, VB.start + 2)] += thrust_doubt * ON_GROUND_THRUST_DOUBT_S * dt;
             }
         }
@@ -823,10 +845,10 @@ impl<const N: usize> FsvdFilter<N> {
 
 impl<const N: usize> Filter for FsvdFilter<N> {
     fn name(&self) -> &'static str {
-        if Self::ESTIMATES_PROPULSION {
-            "fsvd-pe"
-        } else {
-            "fsvd"
+        match Self::PARAMETERS {
+            0 => "fsvd",
+            2 => "fsvd-pe",
+            _ => "fsvd-pe-mass",
         }
     }
 
@@ -854,7 +876,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         self.t_ns = t_ns;
         if Self::ESTIMATES_PROPULSION {
             let lifting_off = !self.landed && self.airborne_since_ns.is_none_or(|t0| t_ns < t0 + LIFT_OFF_NS);
-            self.ekf.consider = lifting_off.then_some(PROP);
+            self.ekf.consider = lifting_off.then_some(Self::PARAMETER_BLOCK);
         }
     }
 
@@ -949,17 +971,16 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         e.var_motor_omega = self.ekf.diagonal(WM);
         e.param_value[0] = x.baro_offset_pa;
         e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
-        if Self::ESTIMATES_PROPULSION {
-            let published = [
-                (param::THRUST_COEFF_CT0, self.params.ct0),
-                (param::TORQUE_COEFF_KT, self.params.torque_per_thrust),
-            ];
-            for (i, (id, nominal)) in published.into_iter().enumerate() {
-                e.param_id[1 + i] = id;
-                let value = nominal * x.prop[i].exp();
-                e.param_value[1 + i] = value;
-                e.param_var[1 + i] = value.powi(2) * self.ekf.p[(PROP.start + i, PROP.start + i)];
-            }
+        let published = [
+            (param::THRUST_COEFF_CT0, self.params.ct0),
+            (param::TORQUE_COEFF_KT, self.params.torque_per_thrust),
+            (param::MASS, self.params.mass),
+        ];
+        for (i, (id, nominal)) in published.into_iter().enumerate().take(Self::PARAMETERS) {
+            e.param_id[1 + i] = id;
+            let value = nominal * x.prop[i].exp();
+            e.param_value[1 + i] = value;
+            e.param_var[1 + i] = value.powi(2) * self.ekf.p[(PROP.start + i, PROP.start + i)];
         }
         e
     }
@@ -985,8 +1006,8 @@ mod tests {
         d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
         d.fixed_rows_mut::<4>(WM.start).copy_from(&(y.wm - x.wm));
         d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
-        if N == PE_N {
-            d.fixed_rows_mut::<2>(PROP.start).copy_from(&(y.prop - x.prop));
+        for i in 0..N - PLAIN_N {
+            d[PROP.start + i] = y.prop[i] - x.prop[i];
         }
         d
     }
@@ -1012,7 +1033,7 @@ mod tests {
                 w: Vector3::zeros(),
                 wm: Vector4::repeat(487.0),
                 baro_offset_pa: 0.0,
-                prop: Vector2::zeros(),
+                prop: Vector3::zeros(),
             },
             State {
                 p: Vector3::new(10.0, -4.0, -30.0),
@@ -1023,11 +1044,7 @@ mod tests {
                 w: Vector3::new(0.3, -0.5, 0.2),
                 wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
                 baro_offset_pa: -120.0,
-                prop: if N == PE_N {
-                    Vector2::new(0.04, -0.03)
-                } else {
-                    Vector2::zeros()
-                },
+                prop: Vector3::from_fn(|i, _| if i < N - PLAIN_N { [0.04, -0.03, 0.02][i] } else { 0.0 }),
             },
         ]
     }
@@ -1037,6 +1054,7 @@ mod tests {
     fn transition_matches_finite_differences_of_the_model() {
         transition_matches_finite_differences::<PLAIN_N>();
         transition_matches_finite_differences::<PE_N>();
+        transition_matches_finite_differences::<PE_MASS_N>();
     }
 
     fn transition_matches_finite_differences<const N: usize>() {
@@ -1077,6 +1095,7 @@ mod tests {
     fn accelerometer_jacobian_matches_finite_differences() {
         accelerometer_jacobian_matches::<PLAIN_N>();
         accelerometer_jacobian_matches::<PE_N>();
+        accelerometer_jacobian_matches::<PE_MASS_N>();
     }
 
     fn accelerometer_jacobian_matches<const N: usize>() {

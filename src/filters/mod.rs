@@ -85,7 +85,7 @@ pub trait Filter: Send {
 }
 
 /// Names of the filters the library has.
-pub const FILTER_NAMES: &[&str] = &["fsvd", "fsvd-pe", "ins", "navbus"];
+pub const FILTER_NAMES: &[&str] = &["fsvd", "fsvd-pe", "fsvd-pe-mass", "ins", "navbus"];
 
 /// The filters a run of this vehicle gets by default.
 pub fn default_filters(car: bool) -> Vec<String> {
@@ -97,7 +97,7 @@ pub fn default_filters(car: bool) -> Vec<String> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(name: &str, car: bool) -> Result<(), String> {
     match (name, car) {
-        ("fsvd" | "fsvd-pe", true) => Err(format!(
+        ("fsvd" | "fsvd-pe" | "fsvd-pe-mass", true) => Err(format!(
             "`{name}` predicts from a quadrotor's motor voltages; on a car use `navbus`"
         )),
         ("navbus", false) => Err("`navbus` is the ground vehicle's filter; on the quadrotor use `fsvd`".into()),
@@ -129,6 +129,7 @@ pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, S
     match name {
         "fsvd" => Ok(Box::new(fsvd::Fsvd::new(ctx))),
         "fsvd-pe" => Ok(Box::new(fsvd::FsvdPe::new(ctx))),
+        "fsvd-pe-mass" => Ok(Box::new(fsvd::FsvdPeMass::new(ctx))),
         "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
         "navbus" => Ok(Box::new(navbus::NavBus::new(ctx))),
         other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
