@@ -592,6 +592,10 @@ fn the_fsvd_estimating_its_mass_too_finds_it() {
     }
     assert!(with_mass["pos_err_mean_m"] < 0.45, "{}", with_mass["pos_err_mean_m"]);
     assert!(with_mass["nees_vel_median"] < 5.0, "{}", with_mass["nees_vel_median"]);
-    assert!(without["ct0_err_final_pct"] > 1.0, "C_T0 absorbs the mass: {}", without["ct0_err_final_pct"]);
+    assert!(
+        without["ct0_err_final_pct"] > 1.0,
+        "C_T0 absorbs the mass: {}",
+        without["ct0_err_final_pct"]
+    );
     assert!(without["nees_vel_median"] > 20.0, "{}", without["nees_vel_median"]);
 }
