@@ -174,7 +174,7 @@ fn parameter_error_pct(est: &Estimate, id: u16, truth: f64) -> (f64, f64) {
 }
 
 /// `errors` with the estimated model parameters' errors filled in.
-pub fn with_parameter_errors(errors: StepErrors, est: &Estimate, truth: &TruthParameters) -> StepErrors {
+fn with_parameter_errors(errors: StepErrors, est: &Estimate, truth: &TruthParameters) -> StepErrors {
     use crate::messages::param;
     let (ct0_pct, sigma_ct0_pct) = parameter_error_pct(est, param::THRUST_COEFF_CT0, truth.ct0);
     let (kt_pct, sigma_kt_pct) = parameter_error_pct(est, param::TORQUE_COEFF_KT, truth.kt);

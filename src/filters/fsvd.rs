@@ -40,8 +40,9 @@ const BARO: Block = WM.then("baro_offset", 1);
 /// The plain FSVD's error state: the model's parameters are taken as right.
 pub const PLAIN_N: usize = BARO.end();
 const _: () = assert!(PLAIN_N == 23);
-/// `fsvd-pe` (ch. 5.3.7) appends the relative errors of the model's C_T0 and k_T — the truth
-/// has C_T0·(1 + δ₀), k_T·(1 + δ₁) — as random constants; every other part is the same filter.
+/// `fsvd-pe` (ch. 5.3.7) appends the errors of the model's C_T0 and k_T as random constants —
+/// the filter's values are C_T0·e^δ₀, k_T·e^δ₁ (`with_propulsion`); every other part is the
+/// same filter.
 const PROP: Block = BARO.then("propulsion_error", 2);
 pub const PE_N: usize = PROP.end();
 /// `fsvd-pe-mass` appends the vehicle's mass, m·e^δₘ, the same way.
@@ -59,9 +60,10 @@ pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
 /// random constant learns such errors for good: at the full gain C_T0 moved 2 % within
 /// 100 ms of the command to climb and was still 1 % off 1.5 s later, at 17 σ. Measured on
 /// 200 *estimated* runs (velocity error; velocity / attitude NEES medians): considered for
-/// 5 s 0.0243 m/s, 5.5 / 6.3; 8 s 0.0242, 5.3 / 6.0; 15 s 0.0238, 3.1 / 3.4. Learning at 1 %
-/// of the gain meanwhile, or until the attitude σ is below 0.15–0.2° instead of for a fixed
-/// time, or from the accelerometer only, was no better.
+/// 5 s 0.0243 m/s, 5.5 / 6.3; 8 s 0.0242, 5.3 / 6.0; 15 s 0.0238, 3.1 / 3.4. Before the
+/// ground-bias correction (`leave_the_ground`), learning at 1 % of the gain meanwhile, or until
+/// the attitude σ is below 0.15–0.2° instead of for a fixed time, or from the accelerometer
+/// only, was no better than considering for 15 s (200 runs each).
 const LIFT_OFF_NS: u64 = 15_000_000_000;
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
@@ -96,6 +98,9 @@ const ZERO_RATE_SIGMA: f64 = 1e-3;
 const COMMAND_STALE_NS: u64 = 50_000_000;
 const COMMAND_LOST_NS: u64 = 1_000_000_000;
 const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
+/// How long the command must have said *landed* for `leave_the_ground` to apply at take-off:
+/// the accelerometer's ground fusion needs about a second (100 samples) to pin b_z.
+const GROUND_PHASE_MIN_NS: u64 = 1_000_000_000;
 /// How far above the start height the vehicle still counts as standing on the ground, m.
 const GROUND_MARGIN_M: f64 = 0.05;
 
@@ -149,8 +154,8 @@ struct State<T: RealField + Copy> {
 /// (exactly the model's own while they are zero). Logarithms, because the motors' load is
 /// k_T·C_T0·ω² — the product the spinning rotors pin down long before the flight separates
 /// the factors — and in logarithms that constraint is linear, δ₀ + δ₁: with relative errors
-/// (1 + δ) its curvature δ₀δ₁ left C_T0 0.4–1 % off at 40 s with σ 0.02 % when the truth was
-/// 8–11 % off (4 of 20 runs).
+/// (1 + δ) its curvature δ₀δ₁ left C_T0 0.15–1 % off at 40 s with σ 0.02 % when the truth was
+/// 8–12 % off (4 of 20 runs).
 fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vector3<T>) -> QuadrotorParams<T> {
     QuadrotorParams {
         ct0: params.ct0 * prop.x.exp(),
@@ -323,6 +328,8 @@ pub struct FsvdFilter<const N: usize> {
     first_baro: Option<Baro>,
     first_motor_speed: Option<MotorSpeed>,
     landed: bool,
+    /// When the command last said *landed* after saying otherwise (or the first command).
+    landed_since_ns: Option<u64>,
     /// The attitude the filter initialised with: the linearisation point while landed.
     rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
@@ -370,6 +377,7 @@ impl<const N: usize> FsvdFilter<N> {
             first_baro: None,
             first_motor_speed: None,
             landed: true,
+            landed_since_ns: None,
             rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
@@ -589,9 +597,6 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..Self::PARAMETERS {
             q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
-
-        // Gravity's second-order leak through a large attitude error, as in the INS: in body
-        // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
         if self.mode() == Mode::OnGround {
             for i in 0..3 {
                 q[(W.start + i, W.start + i)] += ON_GROUND_RATE_DENSITY * dt;
@@ -610,6 +615,8 @@ impl<const N: usize> FsvdFilter<N> {
                 q[(VB.start + 2, VB.start + 2)] += thrust_doubt * ON_GROUND_THRUST_DOUBT_S * dt;
             }
         }
+        // Gravity's second-order leak through a large attitude error, as in the INS: in body
+        // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
         if let (Some(x), Mode::Flying) = (self.x, self.mode()) {
             let q_nb = UnitQuaternion::from_quaternion(x.q);
             let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
@@ -891,8 +898,14 @@ impl<const N: usize> Filter for FsvdFilter<N> {
                     self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
                 }
                 let landed = c.landed != 0;
-                if self.landed && !landed {
-                    self.leave_the_ground();
+                if landed {
+                    self.landed_since_ns.get_or_insert(c.t_valid_ns);
+                } else if let Some(since) = self.landed_since_ns.take() {
+                    // Only a ground phase long enough to have learnt b_z leaves that error; a
+                    // landed flag flickering for a tick must not add the correction again.
+                    if c.t_valid_ns >= since + GROUND_PHASE_MIN_NS {
+                        self.leave_the_ground();
+                    }
                 }
                 self.landed = landed;
             }

@@ -206,33 +206,37 @@ pub const AID_REFUSED_DEGRADED_NS: u64 = 5_000_000_000;
 pub const AID_REFUSED_MIN_SPAN_NS: u64 = 4_000_000_000;
 
 /// The verdicts on one position aid's measurements within `AID_REFUSED_DEGRADED_NS` of its
-/// latest.
+/// latest: every measurement's time and the refused ones', so that the verdict is O(1) on the
+/// 100 Hz path.
 #[derive(Debug, Clone, Default)]
 struct AidVerdicts {
-    /// (t_valid, fused), oldest first.
-    recent: std::collections::VecDeque<(u64, bool)>,
+    all_ns: std::collections::VecDeque<u64>,
+    refused_ns: std::collections::VecDeque<u64>,
 }
 
 impl AidVerdicts {
     fn push(&mut self, t_ns: u64, fused: bool) {
-        self.recent.push_back((t_ns, fused));
-        while self
-            .recent
-            .front()
-            .is_some_and(|(t, _)| *t + AID_REFUSED_DEGRADED_NS <= t_ns)
-        {
-            self.recent.pop_front();
+        self.all_ns.push_back(t_ns);
+        if !fused {
+            self.refused_ns.push_back(t_ns);
+        }
+        let expired = |t: &u64| *t + AID_REFUSED_DEGRADED_NS <= t_ns;
+        while self.all_ns.front().is_some_and(expired) {
+            self.all_ns.pop_front();
+        }
+        while self.refused_ns.front().is_some_and(expired) {
+            self.refused_ns.pop_front();
         }
     }
 
     /// Most of the window refused, the refusals spanning `AID_REFUSED_MIN_SPAN_NS`.
     fn coasting(&self) -> bool {
-        let mut refused = self.recent.iter().filter(|(_, fused)| !fused).map(|(t, _)| *t);
-        let Some(first) = refused.next() else {
-            return false;
-        };
-        let (count, last) = refused.fold((1, first), |(n, _), t| (n + 1, t));
-        2 * count > self.recent.len() && last - first >= AID_REFUSED_MIN_SPAN_NS
+        match (self.refused_ns.front(), self.refused_ns.back()) {
+            (Some(first), Some(last)) => {
+                2 * self.refused_ns.len() > self.all_ns.len() && last - first >= AID_REFUSED_MIN_SPAN_NS
+            }
+            _ => false,
+        }
     }
 }
 
@@ -331,5 +335,33 @@ impl FusionLedger {
     pub fn refuse(&mut self, record: Innovation, out: &mut Vec<Innovation>) {
         self.rejected += 1;
         out.push(record);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 4 Hz fixes, `verdict(k)` deciding fix k.
+    fn verdicts(fixes: u64, verdict: impl Fn(u64) -> bool) -> AidVerdicts {
+        let mut v = AidVerdicts::default();
+        for k in 0..fixes {
+            v.push(k * 250_000_000, verdict(k));
+        }
+        v
+    }
+
+    #[test]
+    fn an_aid_is_coasting_only_when_most_of_5_s_of_it_is_refused() {
+        assert!(verdicts(40, |k| k < 20).coasting(), "the last 5 s all refused");
+        assert!(verdicts(40, |k| k < 20 || k % 3 == 0).coasting(), "two thirds refused");
+        assert!(
+            !verdicts(40, |k| k < 20 || k % 2 == 0).coasting(),
+            "half refused is not most"
+        );
+        assert!(!verdicts(40, |k| k % 10 != 0).coasting(), "an occasional refusal");
+        assert!(!verdicts(1, |_| false).coasting(), "one refused fix, then silence");
+        assert!(!verdicts(12, |_| false).coasting(), "refusals spanning under 4 s");
+        assert!(!verdicts(0, |_| true).coasting(), "nothing heard");
     }
 }
