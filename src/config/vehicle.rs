@@ -45,7 +45,7 @@ pub struct VehicleConfig {
 
 /// The truth's compliant ground contact: a spring-damper with regularised Coulomb friction at
 /// each of the four rotor positions (the feet), so the vehicle rests level without sinking or
-/// bouncing. The filters do not model it (DESIGN §6.1).
+/// bouncing. The truth integrates it and the FSVD predicts with it (`models::ground`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GroundConfig {

@@ -193,6 +193,29 @@ impl Ekf {
     }
 }
 
+/// exp(A) by scaling and squaring: a Taylor series of order 8 on A / 2^s with ‖A / 2^s‖₁ ≤ ½
+/// (truncation below 1e-8), squared s times — exact enough for a transition whose poles
+/// times the step are far outside a series' radius.
+pub fn expm(a: &DMatrix<f64>) -> DMatrix<f64> {
+    let norm = (0..a.ncols()).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
+    let squarings = if norm > 0.5 {
+        (norm / 0.5).log2().ceil() as i32
+    } else {
+        0
+    };
+    let b = a / 2f64.powi(squarings);
+    let n = a.nrows();
+    // Horner: I + B (I + B/2 (I + B/3 (… (I + B/8)))).
+    let mut e = DMatrix::identity(n, n);
+    for k in (1..=8).rev() {
+        e = DMatrix::identity(n, n) + &b * e / k as f64;
+    }
+    for _ in 0..squarings {
+        e = &e * &e;
+    }
+    e
+}
+
 /// The record of a sample refused before any fusion (late, not finite, …).
 pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> Innovation {
     Innovation {

@@ -10,20 +10,24 @@
 //! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
 //! by forward-mode dual numbers (num-dual), through a branch-free exponential map.
 //!
-//! While the command says *landed* the model would predict a free fall (the filter does not
-//! model the ground): the prediction then holds the vehicle at rest, the accelerometer is
-//! modelled as at rest (−C_bn g_n + b_a), and the filter takes the same ground aids as the
-//! INS — zero velocity and zero rate — with the same first-estimate linearisation.
+//! The ground is part of that model (`models::ground`, the contact the truth integrates): the
+//! vehicle standing, sliding or tipping on its feet, lifting off and touching down is predicted
+//! by the same equations as flight, and the accelerometer sees the feet's reaction. There is no
+//! landed mode, no held state and no zero-velocity aid: the motor command's *landed* flag only
+//! times `fsvd-pe`'s consider window. On level ground the contact fixes the tilt, so the
+//! accelerometer's horizontal reading at rest is its bias: the tilt–bias ambiguity an INS
+//! keeps after levelling does not arise.
 //!
 //! Process noise is only what the truth injects — the bias drift and σ_U on the voltages,
 //! held per 10 ms tick as the truth holds it (eq. 3.6, B Σ_A Bᵀ) — plus a small floor for
 //! discretisation, stated below as densities.
 
 use super::aiding::*;
-use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
+use super::ekf::{expm, h_identity, refused, Block, Ekf, Measurement};
 use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
-use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
+use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
+use crate::models::ground::GroundContact;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
 use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
 use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
@@ -90,7 +94,8 @@ const FLOOR_WM: f64 = 1e-12; // rad²/s³
 const FLOOR_PROPULSION: f64 = 1e-10; // 1/s, on the logarithms
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
-const ZERO_RATE_SIGMA: f64 = 1e-3;
+/// P0 σ of the body rate at the start, rad/s: the vehicle stands still.
+const INITIAL_RATE_SIGMA: f64 = 1e-3;
 /// Loss of the prediction's input (DESIGN §3): a command is stamped for the next tick, so
 /// one older than five ticks is missing. The filter then holds the last voltages with this
 /// σ (a controller's commands move by about that within a second of hover) and says
@@ -98,42 +103,13 @@ const ZERO_RATE_SIGMA: f64 = 1e-3;
 const COMMAND_STALE_NS: u64 = 50_000_000;
 const COMMAND_LOST_NS: u64 = 1_000_000_000;
 const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
-/// How long the command must have said *landed* for `leave_the_ground` to apply at take-off:
-/// the accelerometer's ground fusion needs about a second (100 samples) to pin b_z.
-const GROUND_PHASE_MIN_NS: u64 = 1_000_000_000;
-/// How far above the start height the vehicle still counts as standing on the ground, m.
-const GROUND_MARGIN_M: f64 = 0.05;
-
 type Dual<const N: usize> = DualSVec64<N>;
 
-/// How the prediction treats the ground (the filter does not model the contact).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Mode {
-    /// The command says landed: the vehicle stands still on its feet; everything but the
-    /// rotors is held and the ground aids apply.
-    Landed,
-    /// The command has cleared but the rotors cannot yet lift the vehicle: position and
-    /// velocity are held, the attitude follows the body rate (a random walk the gyroscope
-    /// pins), since the controller's moments already rock the vehicle on its feet — holding
-    /// the attitude here lost 0.006 rad of real rotation at every take-off.
-    OnGround,
-    Flying,
-}
-
-/// Random-walk density of the body rate while on the ground after the command cleared,
-/// rad²/s³: loose, so the gyroscope alone decides the rate.
-const ON_GROUND_RATE_DENSITY: f64 = 1.0;
-/// Random-walk density of the body velocity in the same phase, m²/s³. The truth stands on
-/// sprung feet: as thrust nears the weight they extend and the vehicle is already rising
-/// (13 mm/s at the instant the model's thrust reaches the weight) while the held velocity
-/// claims 0.2 mm/s — a velocity NEES of 4 000 at every lift-off. The phase lasts ≈ 0.1 s,
-/// so this lets ≈ 1 cm/s of doubt in.
-const ON_GROUND_VELOCITY_DENSITY: f64 = 1e-3;
-/// `fsvd-pe`'s thrust doubt on the ground: the vehicle leaves when the true thrust exceeds
-/// the weight, which with C_T0 known to σ may be earlier than the model says; its climb then
-/// is an acceleration of up to σ·g, let into the vertical velocity as a random walk of this
-/// correlation time.
-const ON_GROUND_THRUST_DOUBT_S: f64 = 1.0;
+/// Random-walk densities of the body rate (rad²/s³) and velocity (m²/s³) while a foot
+/// touches: what linearising the contact misses when feet leave or meet the ground at
+/// different instants. Standing, the stiff contact damps them to micro-radians.
+const CONTACT_RATE_DENSITY: f64 = 1e-5;
+const CONTACT_VELOCITY_DENSITY: f64 = 1e-5;
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
 #[derive(Debug, Clone, Copy)]
@@ -194,6 +170,60 @@ fn retract<T: RealField + Copy + From<f64>, const N: usize>(x: &State<f64>, dx: 
     }
 }
 
+/// What the prediction integrates: the vehicle's parameters, its ground and gravity.
+#[derive(Debug, Clone, Copy)]
+struct Model<T> {
+    params: QuadrotorParams<T>,
+    /// `None` where the vehicle file disables the ground.
+    ground: Option<GroundContact<T>>,
+    gravity: T,
+}
+
+impl Model<f64> {
+    fn cast<T: RealField + Copy + From<f64>>(&self) -> Model<T> {
+        Model {
+            params: self.params.cast(),
+            ground: self.ground.map(|g| g.cast()),
+            gravity: T::from(self.gravity),
+        }
+    }
+}
+
+impl<T: RealField + Copy> Model<T> {
+    /// The feet's reaction on the vehicle in state `x`, and whether any foot touches.
+    fn contact(&self, x: &State<T>) -> (External<T>, bool) {
+        match &self.ground {
+            Some(g) => {
+                let c = g.contact(self.params.arm, &x.p, &x.v_b, &x.q, &x.w);
+                (c.external, c.touching)
+            }
+            None => (External::none(), false),
+        }
+    }
+
+    /// eq. 4.1 with the motors (eq. 4.12) and the ground's reaction.
+    fn rates(&self, x: &State<T>, u: &Vector4<T>) -> Rates<T> {
+        let params = &with_propulsion(&self.params, &x.prop);
+        let (ground, _) = self.contact(x);
+        let d = derivative(params, self.gravity, &x.q, &x.v_b, &x.w, &x.wm, u, &ground);
+        Rates {
+            p: d.p_n,
+            v_b: d.v_b,
+            q: d.q,
+            w: d.omega_b,
+            wm: d.motor_omega,
+        }
+    }
+
+    /// The accelerometer's model: the specific force of the model (eq. 4.1b) — rotors, drag
+    /// and the feet's reaction — plus its bias.
+    fn specific_force(&self, x: &State<T>, u: &Vector4<T>) -> Vector3<T> {
+        let params = &with_propulsion(&self.params, &x.prop);
+        let (ground, _) = self.contact(x);
+        (rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b + ground.force_b) / params.mass + x.ba
+    }
+}
+
 /// What the model says about the vehicle at one instant.
 struct Rates<T: RealField + Copy> {
     p: Vector3<T>,
@@ -201,49 +231,6 @@ struct Rates<T: RealField + Copy> {
     q: Quaternion<T>,
     w: Vector3<T>,
     wm: Vector4<T>,
-}
-
-/// eq. 4.1 with the motors (eq. 4.12) in flight; on the ground position and velocity are held
-/// (and, landed, attitude and rate too) and the motors spin as they would without inflow.
-fn rates<T: RealField + Copy>(
-    params: &QuadrotorParams<T>,
-    gravity: T,
-    x: &State<T>,
-    u: &Vector4<T>,
-    mode: Mode,
-) -> Rates<T> {
-    let params = &with_propulsion(params, &x.prop);
-    let still = Vector3::zeros();
-    match mode {
-        Mode::Landed | Mode::OnGround => {
-            let motors = rotor_output(params, &still, &still, &x.wm, u).motor_accel;
-            let (p, q) = if mode == Mode::OnGround {
-                (
-                    dcm_nb(&x.q) * x.v_b,
-                    crate::models::rotation::quaternion_rate(&x.q, &x.w),
-                )
-            } else {
-                (still, Quaternion::new(T::zero(), T::zero(), T::zero(), T::zero()))
-            };
-            Rates {
-                p,
-                v_b: still,
-                q,
-                w: still,
-                wm: motors,
-            }
-        }
-        Mode::Flying => {
-            let d = derivative(params, gravity, &x.q, &x.v_b, &x.w, &x.wm, u, &External::none());
-            Rates {
-                p: d.p_n,
-                v_b: d.v_b,
-                q: d.q,
-                w: d.omega_b,
-                wm: d.motor_omega,
-            }
-        }
-    }
 }
 
 fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
@@ -261,53 +248,36 @@ fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
 }
 
 /// RK4 over `dt` in sub-steps of the truth's 2 ms, the voltage held (zero-order hold).
-fn integrate(
-    params: &QuadrotorParams<f64>,
-    gravity: f64,
-    x: &State<f64>,
-    u: &Vector4<f64>,
-    mode: Mode,
-    dt: f64,
-) -> State<f64> {
-    let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
-    let h = dt / steps as f64;
-    let mut s = *x;
-    for _ in 0..steps {
-        let k1 = rates(params, gravity, &s, u, mode);
-        let k2 = rates(params, gravity, &axpy(&s, &k1, h / 2.0), u, mode);
-        let k3 = rates(params, gravity, &axpy(&s, &k2, h / 2.0), u, mode);
-        let k4 = rates(params, gravity, &axpy(&s, &k3, h), u, mode);
-        let sum =
-            |a: &dyn Fn(&Rates<f64>) -> SVector<f64, 4>| (a(&k1) + a(&k2) * 2.0 + a(&k3) * 2.0 + a(&k4)) * (h / 6.0);
-        let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
-        let dp = sum(&|k| v3(k.p));
-        let dv = sum(&|k| v3(k.v_b));
-        let dw = sum(&|k| v3(k.w));
-        let dq = sum(&|k| SVector::<f64, 4>::new(k.q.w, k.q.i, k.q.j, k.q.k));
-        let dwm = sum(&|k| k.wm);
-        s.p += dp.xyz();
-        s.v_b += dv.xyz();
-        s.w += dw.xyz();
-        s.q = (s.q + Quaternion::new(dq[0], dq[1], dq[2], dq[3])).normalize();
-        s.wm = (s.wm + dwm).map(|w| w.max(0.0));
-    }
-    s
+fn integrate(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, dt: f64) -> State<f64> {
+    let (steps, h) = substeps(dt);
+    (0..steps).fold(*x, |s, _| rk4_step(model, &s, u, h))
 }
 
-/// The accelerometer's model: the specific force of the model (eq. 4.1b, DESIGN §7) plus
-/// its bias; at rest the ground carries the weight, so it is −C_bn g_n + b_a.
-fn specific_force<T: RealField + Copy>(
-    params: &QuadrotorParams<T>,
-    gravity: T,
-    x: &State<T>,
-    u: &Vector4<T>,
-    at_rest: bool,
-) -> Vector3<T> {
-    if at_rest {
-        return dcm_nb(&x.q).transpose() * Vector3::new(T::zero(), T::zero(), -gravity) + x.ba;
-    }
-    let params = &with_propulsion(params, &x.prop);
-    rotor_output(params, &x.v_b, &x.w, &x.wm, u).force_b / params.mass + x.ba
+/// How many of the truth's 2 ms sub-steps `dt` takes, and their length.
+fn substeps(dt: f64) -> (usize, f64) {
+    let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
+    (steps, dt / steps as f64)
+}
+
+fn rk4_step(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> State<f64> {
+    let mut s = *x;
+    let k1 = model.rates(&s, u);
+    let k2 = model.rates(&axpy(&s, &k1, h / 2.0), u);
+    let k3 = model.rates(&axpy(&s, &k2, h / 2.0), u);
+    let k4 = model.rates(&axpy(&s, &k3, h), u);
+    let sum = |a: &dyn Fn(&Rates<f64>) -> SVector<f64, 4>| (a(&k1) + a(&k2) * 2.0 + a(&k3) * 2.0 + a(&k4)) * (h / 6.0);
+    let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
+    let dp = sum(&|k| v3(k.p));
+    let dv = sum(&|k| v3(k.v_b));
+    let dw = sum(&|k| v3(k.w));
+    let dq = sum(&|k| SVector::<f64, 4>::new(k.q.w, k.q.i, k.q.j, k.q.k));
+    let dwm = sum(&|k| k.wm);
+    s.p += dp.xyz();
+    s.v_b += dv.xyz();
+    s.w += dw.xyz();
+    s.q = (s.q + Quaternion::new(dq[0], dq[1], dq[2], dq[3])).normalize();
+    s.wm = (s.wm + dwm).map(|w| w.max(0.0));
+    s
 }
 
 /// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`), `PE_N` (`FsvdPe`) or `PE_MASS_N`
@@ -315,8 +285,8 @@ fn specific_force<T: RealField + Copy>(
 #[derive(Clone)]
 pub struct FsvdFilter<const N: usize> {
     ctx: FilterContext,
-    params: QuadrotorParams<f64>,
-    dual_params: QuadrotorParams<Dual<N>>,
+    model: Model<f64>,
+    dual_model: Model<Dual<N>>,
     battery_v: f64,
     t_ns: u64,
     x: Option<State<f64>>,
@@ -327,17 +297,14 @@ pub struct FsvdFilter<const N: usize> {
     first_mag: Option<Mag>,
     first_baro: Option<Baro>,
     first_motor_speed: Option<MotorSpeed>,
+    /// The command's *landed* flag: it only times `fsvd-pe`'s consider window.
     landed: bool,
-    /// When the command last said *landed* after saying otherwise (or the first command).
-    landed_since_ns: Option<u64>,
-    /// The attitude the filter initialised with: the linearisation point while landed.
-    rest_attitude: Option<UnitQuaternion<f64>>,
     status: u8,
     freshness: InputFreshness,
     ledger: FusionLedger,
     /// `t_valid` of the latest usable motor command.
     last_command_ns: Option<u64>,
-    /// When the prediction last left the ground (`Mode::Flying` after the command cleared).
+    /// When the prediction last left the ground after the command to climb.
     airborne_since_ns: Option<u64>,
 }
 
@@ -362,10 +329,14 @@ impl<const N: usize> FsvdFilter<N> {
     const PARAMETER_BLOCK: Block = Block::new("model_parameters", PROP.start, Self::PARAMETERS);
 
     pub fn new(ctx: &FilterContext) -> Self {
-        let params = QuadrotorParams::from_config(&ctx.vehicle);
+        let model = Model {
+            params: QuadrotorParams::from_config(&ctx.vehicle),
+            ground: GroundContact::from_config(&ctx.vehicle.ground),
+            gravity: ctx.gravity,
+        };
         Self {
-            dual_params: params.cast::<Dual<N>>(),
-            params,
+            dual_model: model.cast(),
+            model,
             battery_v: ctx.vehicle.battery_v,
             ctx: ctx.clone(),
             t_ns: 0,
@@ -377,8 +348,6 @@ impl<const N: usize> FsvdFilter<N> {
             first_baro: None,
             first_motor_speed: None,
             landed: true,
-            landed_since_ns: None,
-            rest_attitude: None,
             status: STATUS_INITIALISING,
             freshness: InputFreshness::default(),
             ledger: FusionLedger::default(),
@@ -387,22 +356,9 @@ impl<const N: usize> FsvdFilter<N> {
         }
     }
 
-    /// Landed while the command says so; on the ground after it clears until the model's
-    /// thrust can lift the vehicle off the start height (the rotors take ≈ 80 ms to reach the
-    /// thrust the command asks for; predicting a sag meanwhile cost 0.14 m/s at lift-off in
-    /// the noise-free case); flying otherwise.
-    fn mode(&self) -> Mode {
-        if self.landed {
-            return Mode::Landed;
-        }
-        let Some(x) = self.x else { return Mode::Flying };
-        let p = &with_propulsion(&self.params, &x.prop);
-        let thrust: f64 = x.wm.iter().map(|w| p.ct0 * w * w).sum();
-        if x.p.z > -GROUND_MARGIN_M && x.v_b.norm() < 0.05 && thrust < p.mass * self.ctx.gravity {
-            Mode::OnGround
-        } else {
-            Mode::Flying
-        }
+    /// Whether the predicted vehicle stands on any of its feet.
+    fn touching(&self) -> bool {
+        self.x.is_some_and(|x| self.model.contact(&x).1)
     }
 
     /// Initialises at the first GPS fix with the same rules as the INS (DESIGN §8), plus the
@@ -420,19 +376,36 @@ impl<const N: usize> FsvdFilter<N> {
             return;
         }
         let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
-        let init = initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &Vector3::from(mag.field_b), s);
+        let field = Vector3::from(mag.field_b);
+        let wm = Vector4::from(ms.omega_radps);
+        // Standing on level ground the feet set the tilt: the vehicle starts level, sunk in as
+        // far as the weight its idling rotors leave, and the accelerometer's horizontal reading
+        // is its bias. Without a ground the accelerometer levels it, as in the INS.
+        let (init, height) = match self.model.ground {
+            Some(ground) => {
+                let level = Vector3::new(0.0, 0.0, -self.ctx.gravity);
+                let mut init = initial_attitude_with_covariance(&level, &field, s);
+                init.p_att_accel_bias = Matrix3::zeros();
+                let p = &self.model.params;
+                let thrust: f64 = wm.iter().map(|w| p.ct0 * w * w).sum();
+                (init, ground.rest_sink(p.mass * self.ctx.gravity - thrust))
+            }
+            None => (
+                initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &field, s),
+                0.0,
+            ),
+        };
         self.x = Some(State {
-            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
+            p: Vector3::new(p_gps.x, p_gps.y, height),
             v_b: Vector3::zeros(),
             q: *init.q_nb.quaternion(),
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             w: Vector3::zeros(),
-            wm: Vector4::from(ms.omega_radps),
+            wm,
             baro_offset_pa,
             prop: Vector3::zeros(),
         });
-        self.rest_attitude = Some(init.q_nb);
         let mut p0 = DMatrix::zeros(N, N);
         let blocks = SharedBlocks {
             position: P,
@@ -443,7 +416,7 @@ impl<const N: usize> FsvdFilter<N> {
         };
         shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
         for i in 0..3 {
-            p0[(W.start + i, W.start + i)] = ZERO_RATE_SIGMA.powi(2);
+            p0[(W.start + i, W.start + i)] = INITIAL_RATE_SIGMA.powi(2);
         }
         for i in 0..4 {
             p0[(WM.start + i, WM.start + i)] = s.motor_speed.noise_radps.powi(2);
@@ -458,14 +431,11 @@ impl<const N: usize> FsvdFilter<N> {
 
     /// Φ = exp(F dt) with F from the model by dual numbers, evaluated at `x` (mid-step).
     fn transition(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
-        let mode = self.mode();
-        let g = Dual::<N>::from(self.ctx.gravity);
         let u = self.input.map(Dual::<N>::from);
-        let params = &self.dual_params;
+        let model = &self.dual_model;
         let (_, jac) = jacobian(
             |dx: SVector<Dual<N>, N>| {
-                let s = retract(x, &dx);
-                let r = rates(params, g, &s, &u, mode);
+                let r = model.rates(&retract(x, &dx), &u);
                 let mut out = SVector::<Dual<N>, 13>::zeros();
                 out.fixed_rows_mut::<3>(0).copy_from(&r.p);
                 out.fixed_rows_mut::<3>(3).copy_from(&r.v_b);
@@ -481,27 +451,40 @@ impl<const N: usize> FsvdFilter<N> {
                 .copy_from(&jac.fixed_rows::<3>(row));
         }
         f.view_mut((WM.start, 0), (4, N)).copy_from(&jac.fixed_rows::<4>(9));
-        if mode != Mode::Landed {
-            // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
-            f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&-skew(&x.w));
-            f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
-        }
-        // exp(F dt) to fourth order: the rotors' inflow coupling (≈ 73 rad/s² per m/s) times
-        // their own pole (≈ 12.6 /s) leaves a third-order term of 0.3 %, which a second-order
-        // series would drop.
-        let a = f * dt;
-        let a2 = &a * &a;
-        let a3 = &a2 * &a;
-        let a4 = &a3 * &a;
-        DMatrix::identity(N, N) + a + a2 * 0.5 + a3 * (1.0 / 6.0) + a4 * (1.0 / 24.0)
+        // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
+        f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&-skew(&x.w));
+        f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
+        // The feet's springs and dampers are stiff (tilt poles near −700 /s): a series in
+        // F dt alone would not converge, so `expm` scales and squares.
+        expm(&(f * dt))
     }
 
-    /// B = ∂f/∂u (22 × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
+    /// The state `dt` after `x` and the transition Φ over that step. In flight Φ is taken at
+    /// mid-step: a Jacobian frozen at the start misses how the state moves within the step
+    /// (0.4 % on the rotor rows). On its feet the state moves faster than one F can follow
+    /// (contact poles near −700 /s), so there Φ is the product of one per 2 ms sub-step.
+    fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, DMatrix<f64>) {
+        let end = integrate(&self.model, x, &self.input, dt);
+        if !self.model.contact(x).1 && !self.model.contact(&end).1 {
+            let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
+            return (end, self.transition(&mid, dt));
+        }
+        let (steps, h) = substeps(dt);
+        let mut s = *x;
+        let mut phi = DMatrix::identity(N, N);
+        for _ in 0..steps {
+            let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
+            phi = self.transition(&mid, h) * phi;
+            s = rk4_step(&self.model, &s, &self.input, h);
+        }
+        (s, phi)
+    }
+
+    /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
     /// the motor current's reaction torque (eq. 4.18, M_i = Ψ I_i), the yaw rate at once.
-    fn input_jacobian(&self, x: &State<f64>, mode: Mode) -> DMatrix<f64> {
+    fn input_jacobian(&self, x: &State<f64>) -> DMatrix<f64> {
         type DualU = DualSVec64<4>;
-        let params = self.params.cast::<DualU>();
-        let g = DualU::from(self.ctx.gravity);
+        let model = self.model.cast::<DualU>();
         let state = State {
             p: x.p.map(DualU::from),
             v_b: x.v_b.map(DualU::from),
@@ -520,7 +503,7 @@ impl<const N: usize> FsvdFilter<N> {
         };
         let (_, jac) = jacobian(
             |u: SVector<DualU, 4>| {
-                let r = rates(&params, g, &state, &u, mode);
+                let r = model.rates(&state, &u);
                 let mut out = SVector::<DualU, 10>::zeros();
                 out.fixed_rows_mut::<3>(0).copy_from(&r.v_b);
                 out.fixed_rows_mut::<3>(3).copy_from(&r.w);
@@ -534,23 +517,6 @@ impl<const N: usize> FsvdFilter<N> {
         b.view_mut((W.start, 0), (3, 4)).copy_from(&jac.fixed_rows::<3>(3));
         b.view_mut((WM.start, 0), (4, 4)).copy_from(&jac.fixed_rows::<4>(6));
         b
-    }
-
-    /// At the command to climb: what standing still cannot tell about the vertical
-    /// accelerometer bias. At rest the accelerometer reads |−C_bnᵀ g + b_a| ≈ g − b_z +
-    /// |b_h|²/2g, and the horizontal bias b_h is indistinguishable from tilt, so the ground
-    /// phase learns b_z short by |b_h|²/2g — 0.025 ± 0.025 m/s² for b_h of σ 0.5 m/s², while
-    /// it claims σ 1 mm/s² — which in flight the thrust's coefficient then absorbs (0.25 % of
-    /// C_T0). Its mean is added back and its variance let in.
-    fn leave_the_ground(&mut self) {
-        let Some(x) = self.x.as_mut() else { return };
-        let g = self.ctx.gravity;
-        let (vx, vy) = (
-            self.ekf.p[(BA.start, BA.start)],
-            self.ekf.p[(BA.start + 1, BA.start + 1)],
-        );
-        x.ba.z += (vx + vy) / (2.0 * g);
-        self.ekf.p[(BA.start + 2, BA.start + 2)] += (vx * vx + vy * vy) / (2.0 * g * g);
     }
 
     /// How long the filter has been predicting past its latest command, ns (0 before any).
@@ -580,7 +546,7 @@ impl<const N: usize> FsvdFilter<N> {
             self.ctx.actuator_noise_v
         };
         if sigma_u > 0.0 {
-            let b = self.input_jacobian(x, self.mode()) * dt;
+            let b = self.input_jacobian(x) * dt;
             q += &b * b.transpose() * sigma_u.powi(2);
         }
         for i in 0..3 {
@@ -597,27 +563,15 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..Self::PARAMETERS {
             q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
-        if self.mode() == Mode::OnGround {
+        if self.model.contact(x).1 {
             for i in 0..3 {
-                q[(W.start + i, W.start + i)] += ON_GROUND_RATE_DENSITY * dt;
-                q[(VB.start + i, VB.start + i)] += ON_GROUND_VELOCITY_DENSITY * dt;
-            }
-            if Self::ESTIMATES_PROPULSION {
-                // The doubt of thrust over weight: of δ₀ − δₘ where the mass is estimated too.
-                let p = &self.ekf.p;
-                let (c, m) = (PROP.start, MASS.start);
-                let ratio_var = if Self::PARAMETERS > 2 {
-                    p[(c, c)] + p[(m, m)] - 2.0 * p[(c, m)]
-                } else {
-                    p[(c, c)]
-                };
-                let thrust_doubt = ratio_var * self.ctx.gravity.powi(2);
-                q[(VB.start + 2, VB.start + 2)] += thrust_doubt * ON_GROUND_THRUST_DOUBT_S * dt;
+                q[(W.start + i, W.start + i)] += CONTACT_RATE_DENSITY * dt;
+                q[(VB.start + i, VB.start + i)] += CONTACT_VELOCITY_DENSITY * dt;
             }
         }
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
-        if let (Some(x), Mode::Flying) = (self.x, self.mode()) {
+        if let Some(x) = self.x {
             let q_nb = UnitQuaternion::from_quaternion(x.q);
             let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
             for i in 0..3 {
@@ -688,26 +642,15 @@ impl<const N: usize> FsvdFilter<N> {
             DMatrix::identity(3, 3) * gyro_var,
         );
         self.apply(m, out);
-        // Accelerometer: the model's specific force + b_a, H by dual numbers. At rest the
-        // attitude part is taken at the first estimate (see the INS's `transition`).
+        // Accelerometer: the model's specific force + b_a, H by dual numbers.
         let Some(x) = self.x else { return };
-        let mode = self.mode();
-        let at_rest = mode != Mode::Flying;
-        let g = Dual::<N>::from(self.ctx.gravity);
         let u = self.input.map(Dual::<N>::from);
-        let params = &self.dual_params;
-        let linearise_at = match (mode, self.rest_attitude) {
-            (Mode::Landed, Some(q0)) => State {
-                q: *q0.quaternion(),
-                ..x
-            },
-            _ => x,
-        };
+        let model = &self.dual_model;
         let (_, h) = jacobian(
-            |dx: SVector<Dual<N>, N>| specific_force(params, g, &retract(&linearise_at, &dx), &u, at_rest),
+            |dx: SVector<Dual<N>, N>| model.specific_force(&retract(&x, &dx), &u),
             &SVector::<f64, N>::zeros(),
         );
-        let predicted = specific_force(&self.params, self.ctx.gravity, &x, &self.input, at_rest);
+        let predicted = self.model.specific_force(&x, &self.input);
         let h = DMatrix::from_iterator(3, N, h.iter().copied());
         let m = self.measurement(
             SensorRank::Imu as u32,
@@ -718,32 +661,6 @@ impl<const N: usize> FsvdFilter<N> {
             DMatrix::identity(3, 3) * accel_var,
         );
         self.apply(m, out);
-        if self.landed {
-            self.landed_aids(imu.seq, out);
-        }
-    }
-
-    fn landed_aids(&mut self, seq: u64, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x else { return };
-        let zv = self.measurement(
-            AID_ZERO_VELOCITY,
-            seq,
-            &[0.0; 3],
-            x.v_b.as_slice(),
-            h_identity(N, VB),
-            DMatrix::identity(3, 3) * LANDED_VELOCITY_SIGMA.powi(2),
-        );
-        self.apply(zv, out);
-        let Some(x) = self.x else { return };
-        let zr = self.measurement(
-            AID_ZERO_RATE,
-            seq,
-            &[0.0; 3],
-            x.w.as_slice(),
-            h_identity(N, W),
-            DMatrix::identity(3, 3) * ZERO_RATE_SIGMA.powi(2),
-        );
-        self.apply(zr, out);
     }
 
     fn fuse_motor_speed(&mut self, ms: &MotorSpeed, out: &mut Vec<Innovation>) {
@@ -821,10 +738,6 @@ impl<const N: usize> FsvdFilter<N> {
             self.first_mag = Some(*mag);
         }
         let Some(x) = self.x else { return };
-        if self.landed {
-            // As in the INS: standing still the samples repeat the initial geometry.
-            return;
-        }
         let q = UnitQuaternion::from_quaternion(x.q);
         let m = match self.ctx.aiding {
             AidingSet::Thesis => {
@@ -865,15 +778,12 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         }
         let dt = (t_ns - self.t_ns) as f64 * 1e-9;
         if let Some(x) = self.x {
-            // F at mid-step: a Jacobian frozen at the start misses how the state moves within
-            // the step (measured: 0.4 % on the rotor rows against the integrated model).
-            let mode = self.mode();
-            let mid = integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, 0.5 * dt);
-            let phi = self.transition(&mid, dt);
+            let mid = integrate(&self.model, &x, &self.input, 0.5 * dt);
             let q = self.process_noise(&mid, dt);
-            self.x = Some(integrate(&self.params, self.ctx.gravity, &x, &self.input, mode, dt));
+            let (next, phi) = self.propagation(&x, dt);
+            self.x = Some(next);
             self.ekf.propagate(&phi, &q);
-            if mode == Mode::Flying {
+            if !self.touching() {
                 self.airborne_since_ns.get_or_insert(t_ns);
             }
         }
@@ -897,17 +807,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
                 } else {
                     self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
                 }
-                let landed = c.landed != 0;
-                if landed {
-                    self.landed_since_ns.get_or_insert(c.t_valid_ns);
-                } else if let Some(since) = self.landed_since_ns.take() {
-                    // Only a ground phase long enough to have learnt b_z leaves that error; a
-                    // landed flag flickering for a tick must not add the correction again.
-                    if c.t_valid_ns >= since + GROUND_PHASE_MIN_NS {
-                        self.leave_the_ground();
-                    }
-                }
-                self.landed = landed;
+                self.landed = c.landed != 0;
             }
             AnyMessage::Imu(imu) => {
                 if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
@@ -938,7 +838,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
             status: self.status(),
-            landed: self.landed as u8,
+            landed: self.touching() as u8,
             fresh_inputs: self.freshness.mask(self.t_ns),
             fused_count: self.ledger.fused,
             rejected_count: self.ledger.rejected,
@@ -985,9 +885,9 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         e.param_value[0] = x.baro_offset_pa;
         e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
         let published = [
-            (param::THRUST_COEFF_CT0, self.params.ct0),
-            (param::TORQUE_COEFF_KT, self.params.torque_per_thrust),
-            (param::MASS, self.params.mass),
+            (param::THRUST_COEFF_CT0, self.model.params.ct0),
+            (param::TORQUE_COEFF_KT, self.model.params.torque_per_thrust),
+            (param::MASS, self.model.params.mass),
         ];
         for (i, (id, nominal)) in published.into_iter().enumerate().take(Self::PARAMETERS) {
             e.param_id[1 + i] = id;
@@ -1028,23 +928,34 @@ mod tests {
     fn filter<const N: usize>() -> FsvdFilter<N> {
         let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
         let mut f = FsvdFilter::<N>::new(&filter_context(&cfg, AidingSet::Thesis));
-        f.landed = false;
         f.input = Vector4::new(7.3, 7.0, 6.9, 7.2);
         f
     }
 
-    /// A state at rest and one in manoeuvre; `fsvd-pe`'s with its propulsion errors off zero.
+    /// A state just above the ground, one standing tilted and sliding on its feet, and one in
+    /// manoeuvre; `fsvd-pe`'s with its propulsion errors off zero.
     fn states<const N: usize>() -> Vec<State<f64>> {
         let q = |r, p, y| *UnitQuaternion::from_euler_angles(r, p, y).quaternion();
         vec![
             State {
-                p: Vector3::zeros(),
+                p: Vector3::new(0.0, 0.0, -0.01),
                 v_b: Vector3::zeros(),
                 q: Quaternion::identity(),
                 ba: Vector3::zeros(),
                 bw: Vector3::zeros(),
                 w: Vector3::zeros(),
                 wm: Vector4::repeat(487.0),
+                baro_offset_pa: 0.0,
+                prop: Vector3::zeros(),
+            },
+            State {
+                p: Vector3::new(1.0, 2.0, 0.002),
+                v_b: Vector3::new(0.01, -0.02, 0.003),
+                q: q(0.004, -0.003, 0.7),
+                ba: Vector3::new(0.3, -0.2, 0.1),
+                bw: Vector3::zeros(),
+                w: Vector3::new(0.01, 0.02, -0.01),
+                wm: Vector4::repeat(350.0),
                 baro_offset_pa: 0.0,
                 prop: Vector3::zeros(),
             },
@@ -1074,28 +985,23 @@ mod tests {
         let f = filter::<N>();
         let dt = 0.01;
         for x in states::<N>() {
-            let mid = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, 0.5 * dt);
-            let phi = f.transition(&mid, dt);
-            let base = integrate(&f.params, f.ctx.gravity, &x, &f.input, Mode::Flying, dt);
+            // On its feet the state moves fastest within a step, and its sub-step product
+            // is least exact.
+            let tolerance = if f.model.contact(&x).1 { 1e-2 } else { 1e-3 };
+            let (base, phi) = f.propagation(&x, dt);
             let eps = 1e-6;
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = local(
-                    &integrate(&f.params, f.ctx.gravity, &retract(&x, &d), &f.input, Mode::Flying, dt),
-                    &base,
-                );
-                let minus = local(
-                    &integrate(&f.params, f.ctx.gravity, &retract(&x, &-d), &f.input, Mode::Flying, dt),
-                    &base,
-                );
+                let plus = local(&integrate(&f.model, &retract(&x, &d), &f.input, dt), &base);
+                let minus = local(&integrate(&f.model, &retract(&x, &-d), &f.input, dt), &base);
                 let column = (plus - minus) / (2.0 * eps);
                 let scale = phi.column(j).norm().max(1.0);
                 let err = (column - SVector::<f64, N>::from_column_slice(phi.column(j).as_slice())).norm();
-                // Fourth-order Φ at mid-step: what remains is the state moving within the step,
-                // ≤ 3e-4 here; a dropped term or a sign error is ≥ 1e-2.
+                // Φ at mid-step: what remains is the state moving within the step, ≤ 3e-4 in
+                // flight; a dropped term or a sign error is ≥ 1e-2 of the column.
                 assert!(
-                    err < 1e-3 * scale,
+                    err < tolerance * scale,
                     "column {j} off by {err:e}: fd {column:?} phi {:?}",
                     phi.column(j).as_slice()
                 );
@@ -1113,19 +1019,18 @@ mod tests {
 
     fn accelerometer_jacobian_matches<const N: usize>() {
         let f = filter::<N>();
-        let g = Dual::<N>::from(f.ctx.gravity);
         let u = f.input.map(Dual::<N>::from);
         for x in states::<N>() {
             let (_, h) = jacobian(
-                |dx: SVector<Dual<N>, N>| specific_force(&f.dual_params, g, &retract(&x, &dx), &u, false),
+                |dx: SVector<Dual<N>, N>| f.dual_model.specific_force(&retract(&x, &dx), &u),
                 &SVector::<f64, N>::zeros(),
             );
             let eps = 1e-6;
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let fd = (specific_force(&f.params, f.ctx.gravity, &retract(&x, &d), &f.input, false)
-                    - specific_force(&f.params, f.ctx.gravity, &retract(&x, &-d), &f.input, false))
+                let fd = (f.model.specific_force(&retract(&x, &d), &f.input)
+                    - f.model.specific_force(&retract(&x, &-d), &f.input))
                     / (2.0 * eps);
                 assert!(
                     (fd - h.column(j)).norm() < 1e-6 * (1.0 + fd.norm()),
@@ -1137,33 +1042,34 @@ mod tests {
     }
 
     #[test]
-    fn the_model_holds_still_while_landed_and_predicts_flight_otherwise() {
-        let mut f = filter::<PLAIN_N>();
+    fn the_model_stands_on_its_feet_at_idle_and_hovers_at_hover_voltage() {
+        let f = filter::<PLAIN_N>();
         let x = states::<PLAIN_N>()[0];
-        let hover_u = Vector4::repeat(f.params.hover(f.ctx.gravity).1);
-        f.input = hover_u;
-        let rest = integrate(
-            &f.params,
-            f.ctx.gravity,
-            &State {
-                wm: Vector4::repeat(300.0),
-                ..x
-            },
-            &hover_u,
-            Mode::Landed,
-            0.5,
-        );
-        assert_eq!(rest.p, Vector3::zeros());
-        assert!(rest.wm[0] > 400.0, "motors did not spin up at rest");
+        let p = &f.model.params;
+        let idle_u = Vector4::repeat(3.0);
+        let idle = p.steady_state_speed(3.0, 0.0);
+        let ground = f.model.ground.expect("the vehicle file has a ground");
+        let sink = ground.rest_sink(p.mass * f.ctx.gravity - 4.0 * p.ct0 * idle * idle);
+        let standing = State {
+            p: Vector3::new(0.0, 0.0, sink),
+            wm: Vector4::repeat(idle),
+            ..x
+        };
+        let rest = integrate(&f.model, &standing, &idle_u, 2.0);
+        assert!((rest.p - standing.p).norm() < 1e-6, "moved on the ground: {}", rest.p);
+        assert!(rest.v_b.norm() < 1e-6 && rest.w.norm() < 1e-6);
+        // At rest the accelerometer sees the feet carry what the rotors leave of the weight.
+        let f_b = f.model.specific_force(&rest, &idle_u);
+        assert!((f_b.z + f.ctx.gravity).abs() < 1e-3, "{f_b}");
+        let (hover_speed, hover_u) = p.hover(f.ctx.gravity);
         let hover = integrate(
-            &f.params,
-            f.ctx.gravity,
+            &f.model,
             &State {
-                wm: Vector4::repeat(f.params.hover(f.ctx.gravity).0),
+                p: Vector3::new(0.0, 0.0, -10.0),
+                wm: Vector4::repeat(hover_speed),
                 ..x
             },
-            &hover_u,
-            Mode::Flying,
+            &Vector4::repeat(hover_u),
             1.0,
         );
         assert!(hover.v_b.norm() < 1e-6, "hover drifted: {}", hover.v_b);

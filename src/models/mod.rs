@@ -4,5 +4,6 @@
 pub mod atmosphere;
 pub mod geodesy;
 pub mod gravity;
+pub mod ground;
 pub mod quadrotor;
 pub mod rotation;

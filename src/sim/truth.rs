@@ -3,9 +3,10 @@
 //! integrated with classical RK4 at 500 Hz.
 
 use super::{SUBSTEPS, SUBSTEP_NS};
-use crate::config::{GroundConfig, VehicleConfig};
+use crate::config::VehicleConfig;
 use crate::messages::TruthState;
-use crate::models::quadrotor::{derivative, rotor_position, Derivative, External, QuadrotorParams};
+use crate::models::ground::GroundContact;
+use crate::models::quadrotor::{derivative, Derivative, External, QuadrotorParams};
 use crate::models::rotation::dcm_nb;
 use crate::sensors::noise::{normal, stream, StreamId};
 use nalgebra::{Quaternion, SVector, Vector3, Vector4};
@@ -48,40 +49,10 @@ impl BodyState {
     }
 }
 
-/// Ground reaction at the four feet (the rotor positions): per foot a spring-damper normal
-/// force that can only push, and tangential damping capped by Coulomb friction. Ground plane
-/// z = 0 (NED, down positive, so penetration is z > 0).
-pub fn ground_contact(ground: &GroundConfig, arm: f64, s: &BodyState) -> (External<f64>, bool) {
-    let mut ext = External::none();
-    if !ground.enabled {
-        return (ext, false);
-    }
-    let c_nb = dcm_nb(&s.q_nb);
-    let mut touching = false;
-    for i in 0..4 {
-        let r = rotor_position(arm, i);
-        let foot_n = s.p_n + c_nb * r;
-        if foot_n.z <= 0.0 {
-            continue;
-        }
-        touching = true;
-        let foot_vel_n = c_nb * (s.v_b + s.omega_b.cross(&r));
-        let normal_force = (ground.stiffness_npm * foot_n.z + ground.damping_nspm * foot_vel_n.z).max(0.0);
-        let mut tangential = -foot_vel_n.xy() * ground.friction_damping_nspm;
-        let limit = ground.friction_coeff * normal_force;
-        if tangential.norm() > limit {
-            tangential *= limit / tangential.norm();
-        }
-        let force_b = c_nb.transpose() * Vector3::new(tangential.x, tangential.y, -normal_force);
-        ext.force_b += force_b;
-        ext.moment_b += r.cross(&force_b);
-    }
-    (ext, touching)
-}
-
 pub struct TruthSimulator {
     pub params: QuadrotorParams<f64>,
-    ground: GroundConfig,
+    /// `None` where the vehicle file disables the ground.
+    ground: Option<GroundContact<f64>>,
     gravity: f64,
     battery_v: f64,
     actuator_noise_v: f64,
@@ -104,11 +75,8 @@ impl TruthSimulator {
         let params = QuadrotorParams::from_config(vehicle);
         let idle = params.steady_state_speed(idle_voltage_v, 0.0);
         let idle_thrust = 4.0 * params.ct0 * idle * idle;
-        let sink = if vehicle.ground.enabled {
-            ((params.mass * gravity - idle_thrust) / (4.0 * vehicle.ground.stiffness_npm)).max(0.0)
-        } else {
-            0.0
-        };
+        let sink = GroundContact::from_config(&vehicle.ground)
+            .map_or(0.0, |g| g.rest_sink(params.mass * gravity - idle_thrust));
         let state = BodyState {
             p_n: Vector3::new(0.0, 0.0, sink),
             v_b: Vector3::zeros(),
@@ -128,7 +96,7 @@ impl TruthSimulator {
     ) -> Self {
         Self {
             params: QuadrotorParams::from_config(vehicle),
-            ground: vehicle.ground.clone(),
+            ground: GroundContact::from_config(&vehicle.ground),
             gravity,
             battery_v: vehicle.battery_v,
             actuator_noise_v,
@@ -149,7 +117,13 @@ impl TruthSimulator {
 
     fn eval(&self, x: &StateVector, voltage: &Vector4<f64>) -> (Derivative<f64>, bool) {
         let s = BodyState::unpack(x);
-        let (ext, touching) = ground_contact(&self.ground, self.params.arm, &s);
+        let (ext, touching) = match &self.ground {
+            Some(g) => {
+                let c = g.contact(self.params.arm, &s.p_n, &s.v_b, &s.q_nb, &s.omega_b);
+                (c.external, c.touching)
+            }
+            None => (External::none(), false),
+        };
         // Speeds are ≥ 0 (DESIGN §6.1): a windmilling rotor would otherwise spin backwards.
         let motor = s.motor_omega.map(|w| w.max(0.0));
         (
