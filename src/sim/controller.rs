@@ -6,6 +6,13 @@
 //!
 //! At tick k it computes from the state valid at t_k and stamps its command t_{k+1}: the
 //! command applies as a zero-order hold over [t_{k+1}, t_{k+2}) (DESIGN §3).
+//!
+//! Take-off and landing as autopilots fly them on an estimate: until the vehicle has climbed
+//! clear of the ground it climbs level, with no horizontal position feedback and no integrator
+//! running, so an estimate's error cannot drag it across the ground; when the demand says
+//! *be on the ground* while it still flies, it descends at a fixed speed over the demanded
+//! point until its land detector (low collective, no motion, for a while) says it has landed,
+//! and only then idles the motors and sets *landed*.
 
 use super::trajectory::Reference;
 use super::TICK_NS;
@@ -62,7 +69,21 @@ pub struct FlightController {
     gravity: f64,
     integral: Vector3<f64>,
     landed: bool,
+    /// Where the current take-off left the ground (down, m), until the vehicle is clear of it.
+    takeoff_from_down_m: Option<f64>,
+    /// Since when the land detector has seen a landed vehicle, ns.
+    touchdown_since_ns: Option<u64>,
 }
+
+/// Height above the take-off point at which the vehicle counts as clear of the ground, m.
+const CLEARANCE_M: f64 = 0.3;
+/// Descent speed of a landing once the demand has reached the ground, m/s.
+const LANDING_SPEED_MPS: f64 = 0.4;
+/// The land detector: collective below this fraction of the weight and speed below
+/// `LANDED_SPEED_MPS`, for `LANDED_FOR_NS`.
+const LANDED_COLLECTIVE: f64 = 0.92;
+const LANDED_SPEED_MPS: f64 = 0.15;
+const LANDED_FOR_NS: u64 = 500_000_000;
 
 impl FlightController {
     pub fn new(cfg: &ControllerConfig, vehicle: &VehicleConfig, gravity: f64) -> Self {
@@ -73,6 +94,8 @@ impl FlightController {
             gravity,
             integral: Vector3::zeros(),
             landed: true,
+            takeoff_from_down_m: None,
+            touchdown_since_ns: None,
         }
     }
 
@@ -97,24 +120,47 @@ impl FlightController {
     /// The command computed at tick `t_k_ns`, valid from `t_k_ns + 10 ms`.
     pub fn step(&mut self, t_k_ns: u64, reference: &Reference, fb: &Feedback) -> MotorCommand {
         let t_valid = t_k_ns + TICK_NS;
-        if reference.on_ground_phase {
-            self.landed = true;
+        if self.landed && reference.on_ground_phase {
             self.integral = Vector3::zeros();
             return self.command(t_valid, [self.cfg.idle_voltage_v; 4]);
         }
         let p = &self.params;
         let gains = &self.cfg.position;
         let dt = TICK_NS as f64 * 1e-9;
-
-        // Position loop → acceleration demand (NED).
-        let e_p = reference.p_n - fb.p_n;
-        let e_v = reference.v_n - fb.v_n;
-        if !self.landed {
-            self.integral += e_p * dt;
-        }
         let kp = Vector3::new(gains.kp_xy, gains.kp_xy, gains.kp_z);
         let kd = Vector3::new(gains.kd_xy, gains.kd_xy, gains.kd_z);
         let ki = Vector3::new(gains.ki_xy, gains.ki_xy, gains.ki_z);
+
+        // Position loop → acceleration demand (NED).
+        let mut e_p = reference.p_n - fb.p_n;
+        let mut e_v = reference.v_n - fb.v_n;
+        let mut a_ref = reference.a_n;
+        let landing = reference.on_ground_phase;
+        if landing {
+            // The demand is on the ground but the vehicle is not: sink at the landing speed.
+            e_p.z = 0.0;
+            e_v.z = LANDING_SPEED_MPS - fb.v_n.z;
+            a_ref = Vector3::zeros();
+        }
+        if self.landed {
+            self.takeoff_from_down_m = Some(fb.p_n.z);
+        }
+        let clear = self
+            .takeoff_from_down_m
+            .is_none_or(|down| fb.p_n.z < down - CLEARANCE_M);
+        if clear {
+            self.takeoff_from_down_m = None;
+            self.integral += e_p * dt;
+        } else {
+            // Still on or near the ground: climb level, whatever the estimate says of the
+            // horizontal position.
+            e_p.x = 0.0;
+            e_p.y = 0.0;
+            e_v.x = 0.0;
+            e_v.y = 0.0;
+            a_ref.x = 0.0;
+            a_ref.y = 0.0;
+        }
         let limit = gains.integral_limit_mps2;
         let integral_term = ki.component_mul(&self.integral).map(|a| a.clamp(-limit, limit));
         // Anti-windup: keep the stored integral at the clamp.
@@ -123,7 +169,7 @@ impl FlightController {
                 self.integral[i] = integral_term[i] / ki[i];
             }
         }
-        let a_cmd = reference.a_n + kp.component_mul(&e_p) + kd.component_mul(&e_v) + integral_term;
+        let a_cmd = a_ref + kp.component_mul(&e_p) + kd.component_mul(&e_v) + integral_term;
 
         // Thrust vector: m (a − g) minus the drag the air applies at the current velocity.
         let c_nb = fb.q_nb.to_rotation_matrix().into_inner();
@@ -175,8 +221,20 @@ impl FlightController {
         // Collective thrust along the actual body axis.
         let thrust_axis = c_nb * Vector3::new(0.0, 0.0, -1.0);
         let total = f_des.dot(&thrust_axis).max(0.0);
-        if self.landed && total >= p.mass * self.gravity {
+        let weight = p.mass * self.gravity;
+        if self.landed && total >= weight {
             self.landed = false;
+        }
+        if landing && total < LANDED_COLLECTIVE * weight && fb.v_n.norm() < LANDED_SPEED_MPS {
+            let since = *self.touchdown_since_ns.get_or_insert(t_k_ns);
+            if t_k_ns >= since + LANDED_FOR_NS {
+                self.landed = true;
+                self.touchdown_since_ns = None;
+                self.integral = Vector3::zeros();
+                return self.command(t_valid, [self.cfg.idle_voltage_v; 4]);
+            }
+        } else {
+            self.touchdown_since_ns = None;
         }
 
         // Inverse mixer (eq. 4.18 with M_i ≈ k_T F_i in steady state).
