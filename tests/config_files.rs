@@ -40,6 +40,22 @@ fn built_in_defaults_are_the_files_under_config() {
 }
 
 #[test]
+fn built_in_takeoff_landing_is_its_file() {
+    let from_files = RunConfig::load(Path::new("config/scenarios/takeoff-landing-v1.toml")).expect("config files load");
+    let builtin = RunConfig::builtin("takeoff-landing-v1").expect("built-in");
+    assert_eq!(from_files, builtin);
+    assert_eq!(builtin.scenario.trajectory, TrajectoryKind::TakeoffLandingV1);
+    assert_eq!(builtin.scenario.duration_s, 130.0);
+    assert_eq!(builtin.scenario.evaluation_window_s, [10.0, 130.0]);
+    // The same vehicle, sensors and controller as the reproduction.
+    let reference = RunConfig::builtin("reference-flight-v1").expect("built-in");
+    assert_eq!(
+        (&builtin.vehicle, &builtin.sensors, &builtin.controller),
+        (&reference.vehicle, &reference.sensors, &reference.controller)
+    );
+}
+
+#[test]
 fn valid_fixtures_load() {
     for path in fixtures("valid-") {
         let cfg = RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

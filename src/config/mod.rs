@@ -184,12 +184,16 @@ impl Validate for RunConfig {
 }
 
 /// Built-in scenarios, compiled from `config/`.
-pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1"];
+pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1", "takeoff-landing-v1"];
 
 const BUILTIN_FILES: &[(&str, &str)] = &[
     (
         "config/scenarios/reference-flight-v1.toml",
         include_str!("../../config/scenarios/reference-flight-v1.toml"),
+    ),
+    (
+        "config/scenarios/takeoff-landing-v1.toml",
+        include_str!("../../config/scenarios/takeoff-landing-v1.toml"),
     ),
     (
         "config/vehicles/quadrotor.toml",

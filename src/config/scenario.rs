@@ -13,6 +13,10 @@ pub enum TrajectoryKind {
     /// outage among "buildings" (`sim::car::ground_drive_v1`).
     #[serde(rename = "ground-drive-v1")]
     GroundDriveV1,
+    /// Frozen: two take-offs to 10 m, a 20 m square box, two touch-downs
+    /// (`sim::trajectory::takeoff_landing_v1`).
+    #[serde(rename = "takeoff-landing-v1")]
+    TakeoffLandingV1,
 }
 
 impl TrajectoryKind {

@@ -5,7 +5,7 @@
 
 use super::car::{ground_drive_v1, CarDrive, GROUND_DRIVE_V1_START_SPEED_MPS};
 use super::controller::{Feedback, FlightController};
-use super::trajectory::reference_flight_v1;
+use super::trajectory::{reference_flight_v1, takeoff_landing_v1};
 use super::truth::TruthSimulator;
 use super::TICK_NS;
 use crate::config::{RunConfig, SensorsConfig, TrajectoryKind};
@@ -248,6 +248,7 @@ pub fn initial_truth(cfg: &RunConfig, gravity: f64) -> TruthSimulator {
 pub fn reference_at(cfg: &RunConfig, t_k: u64) -> super::trajectory::Reference {
     match cfg.scenario.trajectory {
         TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
+        TrajectoryKind::TakeoffLandingV1 => takeoff_landing_v1(t_k as f64 * 1e-9),
         // A car has no flight controller: the quadrotor's reference stays on the ground.
         TrajectoryKind::GroundDriveV1 => reference_flight_v1(0.0),
     }
@@ -303,7 +304,7 @@ impl OfflineRun {
                 mount_rad,
                 gravity,
             )),
-            TrajectoryKind::ReferenceFlightV1 => None,
+            TrajectoryKind::ReferenceFlightV1 | TrajectoryKind::TakeoffLandingV1 => None,
         };
         let last_truth = car.as_ref().map_or_else(|| truth.sample(), CarDrive::sample);
         let sensors = match car {
