@@ -142,6 +142,7 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
         git_revision: "abc".into(),
         contract_version: CONTRACT_VERSION,
         command_line: "fsvd test".into(),
+        feedback: Some("ins".into()),
     };
     let mut writer = McapLogWriter::create(&path, &metadata).expect("create");
     let mut written = Vec::new();
@@ -167,4 +168,5 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
     assert_eq!(meta["seed"], "42");
     assert_eq!(meta["contract_version"], CONTRACT_VERSION.to_string());
     assert_eq!(meta["clock_mode"], "offline");
+    assert_eq!(meta["feedback"], "ins");
 }

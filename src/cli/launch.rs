@@ -3,12 +3,13 @@
 //! the end, then summarised from the recording.
 
 use super::nodes::{ClockMode, Inputs, RunArgs};
-use super::summary::{print_filter_lines, window_figures};
+use super::summary::{print_filter_lines, print_tracking_line, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
 use fsvd::eval::log::{errors_against, scored_against, Against, Traffic};
+use fsvd::eval::tracking::tracking_of_log;
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::Clock;
@@ -68,6 +69,9 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
     }
     if run.external_controller {
         a.push("--external-controller".to_string());
+    }
+    if let Some(source) = run.feedback {
+        a.extend(["--feedback".to_string(), source.name().to_string()]);
     }
     if run.lock_memory {
         a.push("--lock-memory".to_string());
@@ -129,8 +133,10 @@ fn stop_all(processes: &mut [Process]) {
     }
 }
 
-pub fn run(args: LaunchArgs) -> Result<()> {
+pub fn run(mut args: LaunchArgs) -> Result<()> {
+    // Refuses `--feedback` with `--external-controller` before any child starts.
     let cfg = args.run.config()?;
+    args.run.add_feedback_filter();
     anyhow::ensure!(
         !cfg.scenario.trajectory.is_car(),
         "{}: the car drive runs offline (fsvd sim) and its log replays through the bus (fsvd replay); the bus truth simulator flies the quadrotor",
@@ -198,8 +204,13 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         },
     )?;
     let wall_s = started.elapsed().as_secs_f64();
+    let flown_on = if args.run.external_controller {
+        "by the controller outside the run".to_string()
+    } else {
+        format!("on {}", cfg.controller.feedback)
+    };
     let header = format!(
-        "fsvd launch: {} seed {} — {:.0} s {}",
+        "fsvd launch: {} seed {} — {:.0} s {}, flown {flown_on}",
         cfg.scenario.name,
         cfg.scenario.seed,
         cfg.scenario.duration_s,
@@ -358,7 +369,11 @@ pub fn summarise(s: &Summary) -> Result<()> {
     // A replayed drive has a reference and no truth: its figures are against the reference.
     let has_truth = messages.iter().any(|m| m.topic == fsvd::messages::topics::TRUTH_STATE);
     let against = if has_truth { Against::Truth } else { Against::Reference };
-    let result = errors_against(&messages, s.filters, &scored_against(&messages, against), against);
+    let mut result = errors_against(&messages, s.filters, &scored_against(&messages, against), against);
+    if against == Against::Truth {
+        result.tracking = tracking_of_log(s.cfg, &messages);
+    }
+    let tracking = result.tracking;
     let figures = window_figures(s.cfg, s.aiding, s.filters, result);
     let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     let gaps: u64 = traffic.sequence_gaps.values().sum();
@@ -404,6 +419,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "messages": traffic.counts,
             "sequence_gaps": gaps,
             "health": health,
+            "tracking": tracking.map(|t| t.to_json()),
             "filters": figures,
         });
         println!("{summary}");
@@ -420,6 +436,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
         s.out.display()
     );
     print_filter_lines(s.cfg, &figures, against);
+    print_tracking_line(s.cfg, tracking.as_ref());
     if s.clock == ClockMode::Scaled {
         if let Some(h) = health.get(fsvd::runtime::REPLAYER) {
             eprintln!(

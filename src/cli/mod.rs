@@ -1,6 +1,7 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
 mod eval;
+mod feedback;
 mod import;
 mod inspect;
 mod launch;

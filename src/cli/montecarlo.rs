@@ -1,5 +1,6 @@
 //! `fsvd montecarlo`: N seeded flights, every filter against truth, summary, CSV and plots.
 
+use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::config::RunConfig;
@@ -28,6 +29,10 @@ pub struct MonteCarloArgs {
     /// thesis | full (quadrotor), ground | ground-no-odometer (car)
     #[arg(long, default_value = "thesis")]
     aiding: AidingSet,
+    /// What the flight controller flies on, over the controller file's `feedback`; the named
+    /// filter joins the filters when missing.
+    #[arg(long, value_enum)]
+    feedback: Option<FeedbackSource>,
     /// Built-in scenario name or scenario file.
     #[arg(long, default_value = "reference-flight-v1")]
     scenario: String,
@@ -94,6 +99,7 @@ fn markdown(mc: &MonteCarlo) -> String {
         fsvd::eval::stats::nees_band(3.0, mc.runs.max(1)).0,
         fsvd::eval::stats::nees_band(3.0, mc.runs.max(1)).1
     );
+    out.push_str(&flight_lines(mc));
     let figures: Vec<_> = mc.filters.iter().map(|f| (f.name.clone(), mc.figures(f))).collect();
     out.push_str("| figure |");
     for (name, _) in &figures {
@@ -130,11 +136,36 @@ fn markdown(mc: &MonteCarlo) -> String {
     out
 }
 
+/// What the controller flew on, the crashed runs and the truth's tracking of the demand (a
+/// quadrotor's runs only: a car follows no demand).
+fn flight_lines(mc: &MonteCarlo) -> String {
+    let Some(feedback) = &mc.feedback else {
+        return String::new();
+    };
+    let crashed = mc.crashed_seeds();
+    let seeds = if crashed.is_empty() {
+        String::new()
+    } else {
+        let list: Vec<String> = crashed.iter().map(u64::to_string).collect();
+        format!(" (seeds {})", list.join(", "))
+    };
+    let (mean, max) = mc.tracking_means();
+    format!(
+        "Flown on `{feedback}`. Crashed runs: {} of {}{seeds}. The truth's distance to the demanded position over the window, mean over runs of each run's mean / largest: {mean:.3} m / {max:.3} m.\n\n",
+        crashed.len(),
+        mc.runs,
+    )
+}
+
 pub fn run(args: MonteCarloArgs) -> Result<()> {
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
-    let base = RunConfig::resolve(&args.scenario)?;
+    let mut base = RunConfig::resolve(&args.scenario)?;
     let car = base.scenario.trajectory.is_car();
-    let filters: Vec<String> = args.filters.unwrap_or_else(|| args.case.default_filters(car));
+    let mut filters: Vec<String> = args.filters.unwrap_or_else(|| args.case.default_filters(car));
+    if let Some(source) = args.feedback {
+        set_feedback(&mut base, source)?;
+        add_feedback_filter(Some(source), &mut filters);
+    }
     for f in &filters {
         anyhow::ensure!(
             FILTER_NAMES.contains(&f.as_str()),
@@ -168,6 +199,8 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
         .with_context(|| format!("cannot write {}/summary.md", out.display()))?;
     std::fs::write(out.join("mean_curves.csv"), mc.to_csv())
         .with_context(|| format!("cannot write {}/mean_curves.csv", out.display()))?;
+    std::fs::write(out.join("runs.csv"), mc.to_runs_csv())
+        .with_context(|| format!("cannot write {}/runs.csv", out.display()))?;
     let json = mc.to_json();
     std::fs::write(out.join("summary.json"), json.to_string())
         .with_context(|| format!("cannot write {}/summary.json", out.display()))?;
@@ -178,7 +211,7 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     } else {
         println!("{summary}");
         eprintln!(
-            "wrote {}/summary.md, mean_curves.csv, summary.json and {} plots",
+            "wrote {}/summary.md, mean_curves.csv, runs.csv, summary.json and {} plots",
             out.display(),
             plots.len()
         );

@@ -151,6 +151,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         lock_memory: false,
         timer_slack_ns: None,
         external_controller: false,
+        feedback: None,
         ack_timeout: args.ack_timeout,
     };
     run.ack_timeout()?;

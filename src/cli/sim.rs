@@ -1,6 +1,7 @@
 //! `fsvd sim`: the scenario offline, recorded to one MCAP file.
 
-use super::summary::{print_filter_lines, window_figures};
+use super::feedback::{add_feedback_filter, recorded_feedback, set_feedback, FeedbackSource};
+use super::summary::{print_filter_lines, print_tracking_line, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::eval::montecarlo::RunResult;
@@ -30,6 +31,10 @@ pub struct SimArgs {
     /// Comma-separated filters to run beside the simulation (e.g. `ins`).
     #[arg(long, value_delimiter = ',')]
     filters: Vec<String>,
+    /// What the flight controller flies on, over the controller file's `feedback`; the named
+    /// filter joins `--filters` when missing.
+    #[arg(long, value_enum)]
+    feedback: Option<FeedbackSource>,
     /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
     #[arg(long, default_value = "thesis")]
     aiding: AidingSet,
@@ -54,8 +59,12 @@ impl Sink for McapSink {
     }
 }
 
-pub fn run(args: SimArgs) -> Result<()> {
-    let cfg = super::nodes::resolve_config(&args.scenario, args.seed, args.duration)?;
+pub fn run(mut args: SimArgs) -> Result<()> {
+    let mut cfg = super::nodes::resolve_config(&args.scenario, args.seed, args.duration)?;
+    if let Some(source) = args.feedback {
+        set_feedback(&mut cfg, source)?;
+        add_feedback_filter(Some(source), &mut args.filters);
+    }
     let car = cfg.scenario.trajectory.is_car();
     if !args.filters.is_empty() {
         check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
@@ -74,11 +83,12 @@ pub fn run(args: SimArgs) -> Result<()> {
         git_revision: GIT_REVISION.to_string(),
         contract_version: CONTRACT_VERSION,
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
+        feedback: recorded_feedback(&cfg, true),
     };
     let started = Instant::now();
     let mut sink = McapSink {
         writer: McapLogWriter::create(&args.out, &metadata)?,
-        evaluator: TruthEvaluator::new(&args.filters),
+        evaluator: TruthEvaluator::new(&args.filters).with_tracking(&cfg),
     };
     let ctx = filter_context(&cfg, args.aiding);
     let filters = args
@@ -92,9 +102,11 @@ pub fn run(args: SimArgs) -> Result<()> {
     let messages = sink.writer.messages_written();
     let path = sink.writer.finish()?;
     let wall_s = started.elapsed().as_secs_f64();
+    let tracking = sink.evaluator.tracking();
     let result = RunResult {
         errors: std::mem::take(&mut sink.evaluator.errors),
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
+        tracking,
     };
     let figures = window_figures(&cfg, args.aiding, &args.filters, result);
     if args.json {
@@ -106,12 +118,19 @@ pub fn run(args: SimArgs) -> Result<()> {
             "wall_s": wall_s,
             "out": path.display().to_string(),
             "window_s": cfg.scenario.evaluation_window_s,
+            "feedback": metadata.feedback,
+            "tracking": tracking.map(|t| t.to_json()),
             "filters": figures,
         });
         println!("{summary}");
     } else {
+        let flown_on = metadata
+            .feedback
+            .as_ref()
+            .map(|f| format!(", flown on {f}"))
+            .unwrap_or_default();
         eprintln!(
-            "fsvd sim: {} seed {} — {:.0} s simulated in {:.2} s wall, {} messages → {}",
+            "fsvd sim: {} seed {} — {:.0} s simulated in {:.2} s wall{flown_on}, {} messages → {}",
             cfg.scenario.name,
             cfg.scenario.seed,
             cfg.scenario.duration_s,
@@ -120,6 +139,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             path.display()
         );
         print_filter_lines(&cfg, &figures, fsvd::eval::log::Against::Truth);
+        print_tracking_line(&cfg, tracking.as_ref());
     }
     Ok(())
 }

@@ -5,6 +5,7 @@
 use fsvd::config::RunConfig;
 use fsvd::eval::log::Against;
 use fsvd::eval::montecarlo::{Case, MonteCarlo, RunResult};
+use fsvd::eval::tracking::Tracking;
 use fsvd::filters::AidingSet;
 
 pub type Figures = serde_json::Map<String, serde_json::Value>;
@@ -59,5 +60,12 @@ pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures, against: Against) 
             v("nees_vel_median"),
             v("nees_att_median"),
         );
+    }
+}
+
+/// The truth against the demand, on stderr, for a run that has one.
+pub fn print_tracking_line(cfg: &RunConfig, tracking: Option<&Tracking>) {
+    if let Some(t) = tracking {
+        eprintln!("  {}", t.describe(cfg));
     }
 }

@@ -162,5 +162,6 @@ pub fn errors_against(
         errors,
         // The estimators' tick times stay in their processes and their health topics.
         tick_cpu_ns: vec![Vec::new(); filters.len()],
+        tracking: None,
     }
 }

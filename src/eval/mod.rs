@@ -6,6 +6,7 @@ pub mod log;
 pub mod montecarlo;
 pub mod plots;
 pub mod stats;
+pub mod tracking;
 
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::{Estimate, TruthImuError, TruthState};
@@ -199,6 +200,8 @@ pub struct TruthEvaluator {
     imu_error: Option<TruthImuError>,
     /// The truth's propulsion parameters, where the run knows them (simulation).
     parameters: Option<TruthParameters>,
+    /// The truth against the demand, where the run has one.
+    tracking: Option<tracking::TrackingMonitor>,
     pub errors: Vec<Vec<StepErrors>>,
 }
 
@@ -209,8 +212,20 @@ impl TruthEvaluator {
             truth: None,
             imu_error: None,
             parameters: None,
+            tracking: None,
             errors: vec![Vec::new(); filters.len()],
         }
+    }
+
+    /// Also scores the truth against the demand of `cfg`'s scenario (none for a car).
+    pub fn with_tracking(mut self, cfg: &crate::config::RunConfig) -> Self {
+        self.tracking = tracking::TrackingMonitor::new(cfg);
+        self
+    }
+
+    /// The tracking figures so far, if scored.
+    pub fn tracking(&self) -> Option<tracking::Tracking> {
+        self.tracking.as_ref().map(|m| m.result())
     }
 
     /// Also scores the estimated propulsion parameters against the truth's.
@@ -221,7 +236,12 @@ impl TruthEvaluator {
 
     pub fn observe(&mut self, topic: &str, message: &AnyMessage) {
         match message {
-            AnyMessage::TruthState(t) => self.truth = Some(*t),
+            AnyMessage::TruthState(t) => {
+                self.truth = Some(*t);
+                if let Some(monitor) = self.tracking.as_mut() {
+                    monitor.observe(t);
+                }
+            }
             AnyMessage::TruthImuError(e) => self.imu_error = Some(*e),
             AnyMessage::Estimate(e) => {
                 let filter = self.estimate_topics.iter().position(|t| t == topic);

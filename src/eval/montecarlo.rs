@@ -3,6 +3,7 @@
 //! but their results are summed in run order, so the figures do not depend on `--jobs`.
 
 use super::stats::{mean, median, nees_band, percentile};
+use super::tracking::Tracking;
 use super::{StepErrors, TruthEvaluator, TruthParameters, METRICS};
 use crate::config::RunConfig;
 use crate::filters::{default_filters, make_filter, AidingSet};
@@ -127,10 +128,12 @@ impl Case {
     }
 }
 
-/// One run's per-tick errors and per-tick filter CPU times, per filter.
+/// One run's per-tick errors and per-tick filter CPU times, per filter, and how the truth
+/// followed the demand (none for a car, or where the truth is not known).
 pub struct RunResult {
     pub errors: Vec<Vec<StepErrors>>,
     pub tick_cpu_ns: Vec<Vec<u64>>,
+    pub tracking: Option<Tracking>,
 }
 
 /// Runs one seeded flight with the filters beside it.
@@ -148,13 +151,16 @@ pub fn run_one(
         .map(|f| make_filter(f, &ctx))
         .collect::<Result<Vec<_>, _>>()?;
     let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
-    let mut sink = TruthEvaluator::new(filters).with_parameters(TruthParameters {
-        ct0: truth_cfg.vehicle.thrust_ct0,
-        kt: truth_cfg.vehicle.torque_per_thrust_m,
-        mass: truth_cfg.vehicle.mass_kg,
-    });
+    let mut sink = TruthEvaluator::new(filters)
+        .with_parameters(TruthParameters {
+            ct0: truth_cfg.vehicle.thrust_ct0,
+            kt: truth_cfg.vehicle.torque_per_thrust_m,
+            mass: truth_cfg.vehicle.mass_kg,
+        })
+        .with_tracking(&truth_cfg);
     let Ok(()) = run.run(&mut sink);
     Ok(RunResult {
+        tracking: sink.tracking(),
         errors: sink.errors,
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
     })
@@ -188,10 +194,15 @@ impl FilterAggregate {
 pub struct MonteCarlo {
     pub case: Case,
     pub aiding: AidingSet,
+    /// What the flight controller flew on (`controller.feedback`); `None` for a car, which has
+    /// no flight controller.
+    pub feedback: Option<String>,
     pub runs: usize,
     pub window_s: [f64; 2],
     pub t_s: Vec<f64>,
     pub filters: Vec<FilterAggregate>,
+    /// Per run, in the order added: the truth against the demand (`None` for a car).
+    pub run_tracking: Vec<Option<Tracking>>,
     pub wall_s: f64,
 }
 
@@ -201,6 +212,7 @@ impl MonteCarlo {
         Self {
             case,
             aiding,
+            feedback: (!base.scenario.trajectory.is_car()).then(|| base.controller.feedback.clone()),
             runs: 0,
             window_s: base.scenario.evaluation_window_s,
             t_s: (0..ticks).map(|k| (k as u64 * TICK_NS) as f64 * 1e-9).collect(),
@@ -215,6 +227,7 @@ impl MonteCarlo {
                     tick_cpu_ns: Vec::new(),
                 })
                 .collect(),
+            run_tracking: Vec::with_capacity(runs),
             wall_s: 0.0,
         }
     }
@@ -227,6 +240,7 @@ impl MonteCarlo {
     /// Adds one run; runs must be added in seed order for bit-reproducible sums.
     pub fn add(&mut self, result: RunResult) {
         self.runs += 1;
+        self.run_tracking.push(result.tracking);
         for (f, (errors, cpu)) in result.errors.into_iter().zip(result.tick_cpu_ns).enumerate() {
             let mut window = Vec::new();
             let mut last = StepErrors::unscored();
@@ -330,22 +344,80 @@ impl MonteCarlo {
         figures
     }
 
-    /// The one-line JSON object of `fsvd montecarlo --json`.
+    /// Runs that crashed, by seed (run i is seed i), in seed order.
+    pub fn crashed_seeds(&self) -> Vec<u64> {
+        (1..)
+            .zip(&self.run_tracking)
+            .filter(|(_, t)| t.is_some_and(|t| t.crashed()))
+            .map(|(seed, _)| seed)
+            .collect()
+    }
+
+    /// Mean over runs of the truth's window-mean and window-largest distance to the demand, m;
+    /// NaN when no run has a demand.
+    pub fn tracking_means(&self) -> (f64, f64) {
+        let tracked: Vec<&Tracking> = self.run_tracking.iter().flatten().collect();
+        let of = |f: fn(&Tracking) -> f64| mean(&tracked.iter().map(|t| f(t)).collect::<Vec<_>>());
+        (of(|t| t.err_mean_m), of(|t| t.err_max_m))
+    }
+
+    /// Whether any run had a demand to follow (a quadrotor), so the tracking figures mean something.
+    pub fn tracked(&self) -> bool {
+        self.run_tracking.iter().any(Option::is_some)
+    }
+
+    /// The one-line JSON object of `fsvd montecarlo --json`: the tracking figures are null
+    /// where no run had a demand (a car).
     pub fn to_json(&self) -> serde_json::Value {
         let filters: serde_json::Map<String, serde_json::Value> = self
             .filters
             .iter()
             .map(|f| (f.name.clone(), serde_json::json!(self.figures(f))))
             .collect();
+        let (track_mean, track_max) = self.tracking_means();
+        let tracked = self.tracked();
         serde_json::json!({
             "case": self.case.name(),
             "aiding": self.aiding.name(),
+            "feedback": self.feedback,
             "runs": self.runs,
             "window_s": self.window_s,
             "wall_s": self.wall_s,
             "nees_band_95": nees_band(3.0, self.runs.max(1)),
+            "crashed_runs": tracked.then(|| self.crashed_seeds().len()),
+            "crashed_seeds": tracked.then(|| self.crashed_seeds()),
+            "track_err_mean_m": tracked.then_some(track_mean),
+            "track_err_max_m": tracked.then_some(track_max),
             "filters": filters,
         })
+    }
+
+    /// One row per run (run i is seed i): whether and how it crashed, the truth's tracking
+    /// figures, and each filter's window mean of the position error.
+    pub fn to_runs_csv(&self) -> String {
+        let mut out = String::from("seed,crashed,crash_t_s,crash_kind,track_err_mean_m,track_err_max_m");
+        for f in &self.filters {
+            out.push_str(&format!(",{}.pos_err_mean_m", f.name));
+        }
+        out.push('\n');
+        for (run, tracking) in self.run_tracking.iter().enumerate() {
+            let crash = tracking.and_then(|t| t.crash);
+            let cell = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+            out.push_str(&format!(
+                "{},{},{},{},{},{}",
+                run + 1,
+                tracking.map_or(String::new(), |t| t.crashed().to_string()),
+                cell(crash.map(|c| c.t_s)),
+                crash.map_or("", |c| c.kind.name()),
+                cell(tracking.map(|t| t.err_mean_m)),
+                cell(tracking.map(|t| t.err_max_m)),
+            ));
+            for f in &self.filters {
+                out.push_str(&format!(",{}", cell(f.run_window_pos_m.get(run).copied())));
+            }
+            out.push('\n');
+        }
+        out
     }
 
     /// Per-tick mean curves: one row per tick, columns per filter and metric.

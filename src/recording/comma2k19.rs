@@ -441,6 +441,7 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
         git_revision: GIT_REVISION.to_string(),
         contract_version: CONTRACT_VERSION,
         command_line: format!("fsvd import comma2k19 {} --out {}", dir.display(), out.display()),
+        feedback: None,
     };
     let mut writer = McapLogWriter::create(out, &metadata)?;
     let mut seq: BTreeMap<&'static str, u64> = BTreeMap::new();

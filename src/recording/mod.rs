@@ -25,6 +25,9 @@ pub struct RunMetadata {
     pub git_revision: String,
     pub contract_version: u32,
     pub command_line: String,
+    /// What the run's own flight controller flew on (`truth` or a filter); `None` for a run
+    /// without one (a car, a replay, an imported drive, a controller outside the run).
+    pub feedback: Option<String>,
 }
 
 impl RunMetadata {
@@ -40,6 +43,7 @@ impl RunMetadata {
             ("fsvd_version", env!("CARGO_PKG_VERSION").to_string()),
         ]
         .into_iter()
+        .chain(self.feedback.clone().map(|f| ("feedback", f)))
         .map(|(k, v)| (k.to_string(), v))
         .collect()
     }

@@ -9,6 +9,7 @@ pub mod replay;
 pub mod sensor;
 pub mod truth;
 
+use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fsvd::bus::{Bus, BusLimits, BusPublisher, BusSubscriber};
@@ -96,6 +97,10 @@ pub struct RunArgs {
     /// `fsvd control` is started or waited for. Wall clock only.
     #[arg(long)]
     pub external_controller: bool,
+    /// What the run's flight controller flies on, over the controller file's `feedback`; the
+    /// named filter joins `--filters` when missing. Not with `--external-controller`.
+    #[arg(long, value_enum)]
+    pub feedback: Option<FeedbackSource>,
     /// What produces the inputs: the simulation, or a replayer.
     #[arg(long, value_enum, default_value = "sim")]
     pub inputs: Inputs,
@@ -118,8 +123,23 @@ pub struct NodeArgs {
 }
 
 impl RunArgs {
+    /// The scenario with the command line's overrides, `--feedback` included.
     pub fn config(&self) -> Result<RunConfig> {
-        resolve_config(&self.scenario, self.seed, self.duration)
+        let mut cfg = resolve_config(&self.scenario, self.seed, self.duration)?;
+        if let Some(source) = self.feedback {
+            anyhow::ensure!(
+                !self.external_controller,
+                "--feedback {} sets what the run's own flight controller flies on: with --external-controller the controller outside the run decides",
+                source.name()
+            );
+            set_feedback(&mut cfg, source)?;
+        }
+        Ok(cfg)
+    }
+
+    /// The filters of the run, with the one the controller flies on added when missing.
+    pub fn add_feedback_filter(&mut self) {
+        add_feedback_filter(self.feedback, &mut self.filters);
     }
 
     pub fn ack_timeout(&self) -> Result<Duration> {

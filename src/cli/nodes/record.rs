@@ -62,6 +62,10 @@ pub fn run(args: RecordArgs) -> Result<()> {
         git_revision: GIT_REVISION.to_string(),
         contract_version: CONTRACT_VERSION,
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
+        feedback: crate::cli::feedback::recorded_feedback(
+            &cfg,
+            args.node.run.inputs == super::Inputs::Sim && !args.node.run.external_controller,
+        ),
     };
     let mut writer = McapLogWriter::create(&args.out, &metadata)?;
     node.clock.ready()?;
