@@ -407,7 +407,7 @@ impl MonteCarlo {
                 "{},{},{},{},{},{}",
                 run + 1,
                 tracking.map_or(String::new(), |t| t.crashed().to_string()),
-                cell(crash.map(|c| c.t_s)),
+                crash.map_or(String::new(), |c| format!("{:.3}", c.t_s)),
                 crash.map_or("", |c| c.kind.name()),
                 cell(tracking.map(|t| t.err_mean_m)),
                 cell(tracking.map(|t| t.err_max_m)),
