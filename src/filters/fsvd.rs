@@ -28,7 +28,7 @@ use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshne
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::ground::GroundContact;
-use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
+use crate::models::quadrotor::{derivative, rotor_output, rotor_position, External, QuadrotorParams};
 use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
 use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
@@ -110,6 +110,14 @@ type Dual<const N: usize> = DualSVec64<N>;
 /// different instants. Standing, the stiff contact damps them to micro-radians.
 const CONTACT_RATE_DENSITY: f64 = 1e-5;
 const CONTACT_VELOCITY_DENSITY: f64 = 1e-5;
+/// The same densities while the vehicle takes off or touches down: feet near the ground
+/// (within `TRANSITION_HEIGHT_M` plus 3σ of the height) with the rotors carrying at least
+/// half the weight. The height is known to centimetres, so the truth's feet meet the ground
+/// earlier or later than the model's, and the gyroscope and accelerometer see the impact the
+/// model has not predicted yet (or any more).
+const TRANSITION_RATE_DENSITY: f64 = 1e-3;
+const TRANSITION_VELOCITY_DENSITY: f64 = 1e-3;
+const TRANSITION_HEIGHT_M: f64 = 0.02;
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
 #[derive(Debug, Clone, Copy)]
@@ -356,6 +364,20 @@ impl<const N: usize> FsvdFilter<N> {
         }
     }
 
+    /// Feet near the ground with the rotors carrying at least half the weight.
+    fn taking_off_or_touching_down(&self, x: &State<f64>) -> bool {
+        if self.model.ground.is_none() {
+            return false;
+        }
+        let p = &with_propulsion(&self.model.params, &x.prop);
+        let thrust: f64 = x.wm.iter().map(|w| p.ct0 * w * w).sum();
+        let lowest_foot = (0..4)
+            .map(|i| (x.p + dcm_nb(&x.q) * rotor_position(p.arm, i)).z)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let sigma_down = self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
+        thrust > 0.5 * p.mass * self.ctx.gravity && lowest_foot > -(TRANSITION_HEIGHT_M + 3.0 * sigma_down)
+    }
+
     /// Whether the predicted vehicle stands on any of its feet.
     fn touching(&self) -> bool {
         self.x.is_some_and(|x| self.model.contact(&x).1)
@@ -563,11 +585,16 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..Self::PARAMETERS {
             q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
-        if self.model.contact(x).1 {
-            for i in 0..3 {
-                q[(W.start + i, W.start + i)] += CONTACT_RATE_DENSITY * dt;
-                q[(VB.start + i, VB.start + i)] += CONTACT_VELOCITY_DENSITY * dt;
-            }
+        let (rate_density, velocity_density) = if self.taking_off_or_touching_down(x) {
+            (TRANSITION_RATE_DENSITY, TRANSITION_VELOCITY_DENSITY)
+        } else if self.model.contact(x).1 {
+            (CONTACT_RATE_DENSITY, CONTACT_VELOCITY_DENSITY)
+        } else {
+            (0.0, 0.0)
+        };
+        for i in 0..3 {
+            q[(W.start + i, W.start + i)] += rate_density * dt;
+            q[(VB.start + i, VB.start + i)] += velocity_density * dt;
         }
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
