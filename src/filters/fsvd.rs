@@ -57,17 +57,9 @@ pub const PE_MASS_N: usize = MASS.end();
 pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
 /// From the command to climb until this long after the prediction leaves the ground, the
 /// propulsion errors are only *considered* (their doubt widens every other state's
-/// covariance; no measurement moves them). The lift-off is where the model is furthest from
-/// the truth — sprung feet it does not know (they kick the vehicle off at 1.4 cm/s while the
-/// thrust is still below the weight), the heading 10–20° off until the magnetometer is fused
-/// in flight, the attitude and the biases converging through large corrections — and a
-/// random constant learns such errors for good: at the full gain C_T0 moved 2 % within
-/// 100 ms of the command to climb and was still 1 % off 1.5 s later, at 17 σ. Measured on
-/// 200 *estimated* runs (velocity error; velocity / attitude NEES medians): considered for
-/// 5 s 0.0243 m/s, 5.5 / 6.3; 8 s 0.0242, 5.3 / 6.0; 15 s 0.0238, 3.1 / 3.4. Before the
-/// ground-bias correction (`leave_the_ground`), learning at 1 % of the gain meanwhile, or until
-/// the attitude σ is below 0.15–0.2° instead of for a fixed time, or from the accelerometer
-/// only, was no better than considering for 15 s (200 runs each).
+/// covariance; no measurement moves them): the lift-off is where the model is furthest from
+/// the truth, and a random constant would learn its errors for good (measured over 200 runs
+/// in the commit that chose 15 s).
 const LIFT_OFF_NS: u64 = 15_000_000_000;
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
