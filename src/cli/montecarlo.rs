@@ -204,7 +204,17 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     let json = mc.to_json();
     std::fs::write(out.join("summary.json"), json.to_string())
         .with_context(|| format!("cannot write {}/summary.json", out.display()))?;
-    let subtitle = format!("{} runs, {} case, {} aiding", mc.runs, mc.case.name(), mc.aiding.name());
+    let flown_on = mc
+        .feedback
+        .as_ref()
+        .map(|f| format!(", flown on {f}"))
+        .unwrap_or_default();
+    let subtitle = format!(
+        "{} runs, {} case, {} aiding{flown_on}",
+        mc.runs,
+        mc.case.name(),
+        mc.aiding.name()
+    );
     let plots = write_plots(&mc, &out, &subtitle).map_err(anyhow::Error::msg)?;
     if args.json {
         println!("{json}");
