@@ -69,14 +69,18 @@ pub struct FlightController {
     gravity: f64,
     integral: Vector3<f64>,
     landed: bool,
-    /// Where the current take-off left the ground (down, m), until the vehicle is clear of it.
-    takeoff_from_down_m: Option<f64>,
+    /// Where and when (down m, ns) the current take-off left the ground, until the vehicle is
+    /// clear of it.
+    takeoff_from: Option<(f64, u64)>,
     /// Since when the land detector has seen a landed vehicle, ns.
     touchdown_since_ns: Option<u64>,
 }
 
-/// Height above the take-off point at which the vehicle counts as clear of the ground, m.
+/// Height above the take-off point at which the vehicle counts as clear of the ground, m, or
+/// the time after the command to climb, ns: a slow climb must not fly long without horizontal
+/// feedback, where an estimate's tilt error would carry it away.
 const CLEARANCE_M: f64 = 0.3;
+const CLEARANCE_NS: u64 = 2_500_000_000;
 /// Descent speed of a landing once the demand has reached the ground, m/s.
 const LANDING_SPEED_MPS: f64 = 0.4;
 /// The land detector: collective below this fraction of the weight and speed below
@@ -94,7 +98,7 @@ impl FlightController {
             gravity,
             integral: Vector3::zeros(),
             landed: true,
-            takeoff_from_down_m: None,
+            takeoff_from: None,
             touchdown_since_ns: None,
         }
     }
@@ -143,13 +147,13 @@ impl FlightController {
             a_ref = Vector3::zeros();
         }
         if self.landed {
-            self.takeoff_from_down_m = Some(fb.p_n.z);
+            self.takeoff_from = Some((fb.p_n.z, t_k_ns));
         }
         let clear = self
-            .takeoff_from_down_m
-            .is_none_or(|down| fb.p_n.z < down - CLEARANCE_M);
+            .takeoff_from
+            .is_none_or(|(down, t0)| fb.p_n.z < down - CLEARANCE_M || t_k_ns >= t0 + CLEARANCE_NS);
         if clear {
-            self.takeoff_from_down_m = None;
+            self.takeoff_from = None;
             self.integral += e_p * dt;
         } else {
             // Still on or near the ground: climb level, whatever the estimate says of the
