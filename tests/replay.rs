@@ -292,9 +292,9 @@ fn damaged_logs_give_errors_or_partial_reads_never_panics() {
         let outcome = std::panic::catch_unwind(|| {
             let log = McapLog::open(&path).expect("open");
             let _ = log.run_metadata();
-            let (_, damage) = log.messages_until_damage();
+            let contents = log.read();
             let _ = ReplayPlan::from_log(&log, None);
-            damage.is_some()
+            !contents.complete()
         });
         match outcome {
             Ok(true) => damaged += 1,

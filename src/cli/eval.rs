@@ -67,14 +67,19 @@ type InnovationPoint = (f64, f64, bool);
 
 pub fn run(args: EvalArgs) -> Result<()> {
     let log = McapLog::open(&args.file)?;
-    let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
-    let (messages, damage) = log.messages_until_damage();
-    if let Some(e) = &damage {
+    let contents = log.read();
+    for w in contents.warnings().iter().chain(&contents.time_reversal_warnings()) {
+        eprintln!("fsvd eval: warning: {w}");
+    }
+    if let Some(e) = &contents.damage {
         eprintln!(
             "fsvd eval: warning: {e}; evaluating the {} messages before it",
-            messages.len()
+            contents.messages.len()
         );
     }
+    let complete = contents.complete();
+    let metadata = contents.run_metadata().cloned().unwrap_or_default();
+    let messages = contents.messages;
     let has = |topic: &str| messages.iter().any(|m| m.topic == topic);
     let against = match args.against {
         Some(a) => a,
@@ -292,7 +297,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "file": args.file.display().to_string(),
             "against": against.name().to_string(),
             "window_s": window,
-            "complete": damage.is_none(),
+            "complete": complete,
             "plots": plots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             "filters": figures,
             "gnss": gnss,

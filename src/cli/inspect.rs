@@ -52,11 +52,14 @@ struct HealthSummary {
 
 pub fn run(args: InspectArgs) -> Result<()> {
     let log = McapLog::open(&args.file)?;
-    let metadata = log.run_metadata().ok().flatten();
     let contents = log.read();
-    let (messages, damage) = (contents.messages, contents.damage);
+    let metadata = contents.run_metadata();
+    let (messages, damage) = (&contents.messages, &contents.damage);
     let summary_count = log.summary_message_count();
-    let traffic = Traffic::of(&messages);
+    for w in contents.warnings().iter().chain(&contents.time_reversal_warnings()) {
+        eprintln!("fsvd inspect: warning: {w}");
+    }
+    let traffic = Traffic::of(messages);
     let first = messages.iter().map(|m| m.log_time_ns).min().unwrap_or(0);
     let last = messages.iter().map(|m| m.log_time_ns).max().unwrap_or(0);
 
@@ -66,7 +69,7 @@ pub fn run(args: InspectArgs) -> Result<()> {
     // filter → source → verdict → count
     let mut rejected: BTreeMap<String, BTreeMap<String, BTreeMap<&'static str, u64>>> = BTreeMap::new();
     let mut fused: BTreeMap<String, u64> = BTreeMap::new();
-    for m in &messages {
+    for m in messages {
         match &m.message {
             AnyMessage::Health(h) => {
                 let process = m.topic.trim_start_matches("/health/").to_string();
@@ -102,7 +105,7 @@ pub fn run(args: InspectArgs) -> Result<()> {
             _ => {}
         }
     }
-    let damage_line = damage.map(|e| {
+    let damage_line = damage.as_ref().map(|e| {
         format!(
             "{e}; {} messages before it are readable (to log time {:.2} s)",
             messages.len(),
@@ -160,12 +163,23 @@ pub fn run(args: InspectArgs) -> Result<()> {
             )
         })
         .collect();
-    let meta = |k: &str| metadata.as_ref().and_then(|m| m.get(k)).cloned();
+    let meta = |k: &str| metadata.and_then(|m| m.get(k)).cloned();
     let summary = json!({
         "file": args.file.display().to_string(),
         "bytes": log.len_bytes(),
-        "complete": damage_line.is_none(),
+        "complete": contents.complete(),
         "damage": damage_line,
+        "skipped": contents.skipped.iter().map(|(t, k)| (t.clone(), json!({
+            "count": k.count,
+            "reason": k.reason,
+            "first_log_time_s": k.first_log_time_ns as f64 * 1e-9,
+        }))).collect::<serde_json::Map<_, _>>(),
+        "lost_chunks": contents.lost_chunks.len(),
+        "time_reversals": contents.time_reversals().into_iter().map(|(t, r)| (t.to_string(), json!({
+            "count": r.count,
+            "first_t_valid_s": r.first_t_valid_ns as f64 * 1e-9,
+        }))).collect::<serde_json::Map<_, _>>(),
+        "metadata_records": contents.metadata.keys().collect::<Vec<_>>(),
         "messages": messages.len(),
         "start_s": first as f64 * 1e-9,
         "end_s": last as f64 * 1e-9,

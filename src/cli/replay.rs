@@ -98,9 +98,9 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         "{}: no motor command, sensor or truth message to replay",
         args.file.display()
     );
-    let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
+    let metadata = &plan.metadata;
     // The replay lasts as long as the log has input.
-    let mut cfg = log_config(&metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    let mut cfg = log_config(metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
     // The outage goes into the configuration every process and the recording read, so that
     // `fsvd eval` scores the drift inside it.
     if let Some(o) = args.gnss_outage {

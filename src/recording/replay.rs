@@ -72,14 +72,19 @@ pub struct ReplayPlan {
     pub counts: [u64; REPLAYED_TOPICS.len()],
     /// One line per thing the replay left out or could not trust, saying what and where.
     pub warnings: Vec<String>,
+    /// The run's metadata record of the log (empty when it has none).
+    pub metadata: BTreeMap<String, String>,
 }
 
 impl ReplayPlan {
-    /// Reads `log` and plans its replay. A damaged file is replayed up to the damage (with a
-    /// warning); a log of another contract version is refused.
+    /// Reads `log` and plans its replay. A message or a channel that cannot be decoded is
+    /// left out with a warning per topic, a chunk that cannot be read is skipped, a damaged
+    /// file is replayed up to the damage (with a warning); a log of another contract version
+    /// is refused.
     pub fn from_log(log: &McapLog, outage: Option<Outage>) -> Result<Self, ReadError> {
-        let metadata = log.run_metadata().ok().flatten();
-        if let Some(version) = metadata.as_ref().and_then(|m| m.get("contract_version")) {
+        let contents = log.read();
+        let metadata = contents.run_metadata().cloned().unwrap_or_default();
+        if let Some(version) = metadata.get("contract_version") {
             if version.parse::<u32>().ok() != Some(CONTRACT_VERSION) {
                 return Err(ReadError::Contract {
                     path: log.path().to_path_buf(),
@@ -87,22 +92,24 @@ impl ReplayPlan {
                 });
             }
         }
-        let contents = log.read();
-        let (messages, damage) = (contents.messages, contents.damage);
-        let mut plan = Self::from_messages(&messages, outage);
+        let mut plan = Self::from_messages(&contents.messages, outage);
+        plan.metadata = metadata;
+        let mut warnings = contents.warnings();
         for (topic, (schema, n)) in &contents.foreign {
-            plan.warnings.push(format!(
+            warnings.push(format!(
                 "topic {topic} carries `{schema}` ({n} messages), a schema outside the contract: not replayed"
             ));
         }
-        if let Some(e) = damage {
+        warnings.append(&mut plan.warnings);
+        if let Some(e) = &contents.damage {
             // Everything before the damage is whole: replay it, and say where it ends.
-            plan.warnings.push(format!(
+            warnings.push(format!(
                 "{e}; replaying the {} messages before it (to t = {:.2} s)",
-                messages.len(),
+                contents.messages.len(),
                 plan.last_tick_ns as f64 * 1e-9
             ));
         }
+        plan.warnings = warnings;
         Ok(plan)
     }
 
@@ -197,6 +204,7 @@ impl ReplayPlan {
             recorded_filters: logged_filters(messages),
             counts,
             warnings,
+            metadata: BTreeMap::new(),
         }
     }
 

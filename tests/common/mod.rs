@@ -70,3 +70,70 @@ pub fn assert_same_filter_outputs(a: &Path, b: &Path, at_least: usize) {
         differing.first()
     );
 }
+
+/// Copies the log at `src` to `dst` as an outside program would, with the `mcap` crate alone:
+/// its metadata records, then every message in file order. `encoding` gives each topic's
+/// message encoding (`cdr` keeps it), `edit` may change a message's bytes: the ways a log
+/// gets damaged one message or one channel at a time.
+pub fn rewrite_log(
+    src: &Path,
+    dst: &Path,
+    encoding: &dyn Fn(&str) -> String,
+    edit: &mut dyn FnMut(&str, &mut Vec<u8>),
+) {
+    let source = std::fs::read(src).expect("read source log");
+    let file = std::io::BufWriter::new(std::fs::File::create(dst).expect("create"));
+    let mut writer = mcap::WriteOptions::new().profile("ros2").create(file).expect("writer");
+    let summary = mcap::Summary::read(&source)
+        .expect("summary")
+        .expect("a finished source log");
+    for index in &summary.metadata_indexes {
+        let record = mcap::read::metadata(&source, index).expect("metadata");
+        writer.write_metadata(&record).expect("write metadata");
+    }
+    let mut channels = std::collections::HashMap::new();
+    for item in mcap::MessageStream::new(&source).expect("stream") {
+        let m = item.expect("message");
+        let topic = m.channel.topic.clone();
+        let id = match channels.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let schema = m.channel.schema.as_ref().expect("schema");
+                let schema_id = writer
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .expect("schema");
+                let id = writer
+                    .add_channel(schema_id, &topic, &encoding(&topic), &Default::default())
+                    .expect("channel");
+                channels.insert(topic.clone(), id);
+                id
+            }
+        };
+        let mut data = m.data.to_vec();
+        edit(&topic, &mut data);
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        writer.write_to_known_channel(&header, &data).expect("write");
+    }
+    writer.finish().expect("finish");
+}
+
+/// A message's `t_valid_ns` from its CDR bytes (a 4-byte encapsulation header, then the
+/// contract's first field).
+pub fn t_valid_of(cdr: &[u8]) -> u64 {
+    u64::from_le_bytes(cdr[4..12].try_into().expect("t_valid"))
+}
+
+/// Runs fsvd; returns whether it succeeded, its stdout and its stderr.
+pub fn run_fsvd(args: &[&str]) -> (bool, String, String) {
+    let output = fsvd().args(args).output().expect("run fsvd");
+    (
+        output.status.success(),
+        String::from_utf8_lossy(&output.stdout).to_string(),
+        String::from_utf8_lossy(&output.stderr).to_string(),
+    )
+}
