@@ -127,3 +127,90 @@ fn independent_reader_decodes_a_full_flight_at_every_rate() {
         assert!(keys.contains(key), "metadata lacks {key}: {keys}");
     }
 }
+
+/// Runs fsvd with `args` and expects it to fail in one line containing every one of `says`.
+fn refused(args: &[&str], says: &[&str]) -> String {
+    let out = fsvd(args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{args:?} was accepted: {stderr}");
+    assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: not one line: {stderr}");
+    for s in says {
+        assert!(stderr.contains(s), "{args:?}: `{}` lacks `{s}`", stderr.trim());
+    }
+    stderr
+}
+
+fn succeeds(args: &[&str]) {
+    let out = fsvd(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn outputs_never_replace_an_input_and_replace_an_existing_file_only_with_force() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = |name: &str| dir.path().join(name).to_str().expect("utf-8").to_string();
+    let log = path("x.mcap");
+    succeeds(&["sim", "--duration", "2", "--filters", "ins", "--out", &log]);
+    let before = std::fs::read(&log).expect("read");
+
+    // A replay into its own input: refused, --force or not, and the log is untouched.
+    refused(
+        &["replay", &log, "--out", &log],
+        &["the output", "is the input", "x.mcap"],
+    );
+    refused(&["replay", &log, "--out", &log, "--force"], &["is the input"]);
+    let link = path("link.mcap");
+    std::os::unix::fs::symlink(&log, &link).expect("symlink");
+    refused(
+        &["replay", &log, "--out", &link, "--force"],
+        &["link.mcap", "is the input"],
+    );
+    let same = format!("{}/./x.mcap", dir.path().display());
+    refused(&["replay", &same, "--out", &log, "--force"], &["is the input"]);
+    assert_eq!(std::fs::read(&log).expect("read"), before, "the input changed");
+
+    // An existing file: refused without --force, before any work (a launch starts no child).
+    refused(
+        &["sim", "--duration", "2", "--out", &log],
+        &["x.mcap exists", "--force"],
+    );
+    let notes = path("notes.txt");
+    std::fs::write(&notes, "field notes\n").expect("write");
+    refused(&["sim", "--duration", "1", "--out", &notes], &["notes.txt exists"]);
+    let launch = refused(&["launch", "--duration", "1", "--out", &notes], &["notes.txt exists"]);
+    assert!(!launch.contains(" pid "), "{launch}");
+    refused(&["replay", &log, "--out", &notes], &["notes.txt exists"]);
+    assert_eq!(std::fs::read_to_string(&notes).expect("read"), "field notes\n");
+    succeeds(&["sim", "--duration", "1", "--out", &notes, "--force"]);
+    assert_ne!(std::fs::read(&notes).expect("read"), b"field notes\n");
+    // The scenario file a run reads is one of its inputs.
+    let scenario = path("scenario.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"mine\"\nduration_s = 1.0\nevaluation_window_s = [0.0, 1.0]\n",
+    )
+    .expect("write");
+    refused(
+        &["sim", "--scenario", &scenario, "--out", &scenario, "--force"],
+        &["is the input"],
+    );
+
+    // Folders: an evaluation's plots and a Monte Carlo's results are not overwritten either.
+    let plots = path("plots");
+    succeeds(&["eval", &log, "--plots", &plots]);
+    refused(
+        &["eval", &log, "--plots", &plots],
+        &["plots", "already holds", ".png", "--force"],
+    );
+    succeeds(&["eval", &log, "--plots", &plots, "--force"]);
+    let mc = path("mc");
+    let monte_carlo = ["montecarlo", "--runs", "1", "--filters", "ins", "--out", &mc];
+    succeeds(&monte_carlo);
+    refused(&monte_carlo, &["mc", "already holds", "--force"]);
+    succeeds(&[&monte_carlo[..], &["--force"]].concat());
+}

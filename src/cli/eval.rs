@@ -34,6 +34,9 @@ pub struct EvalArgs {
     /// Print exactly one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Overwrite the plots of an earlier evaluation in the `--plots` folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Per-axis position and velocity errors inside the filter's own ±1σ and ±2σ, over the
@@ -66,6 +69,10 @@ fn sigma_fractions(pairs: &[(Estimate, TruthState)], window: [f64; 2]) -> (f64, 
 type InnovationPoint = (f64, f64, bool);
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    if let Some(dir) = &args.plots {
+        let plot = |name: &str| name.ends_with(".png");
+        super::checks::output_folder(dir, &plot, std::slice::from_ref(&args.file), args.force)?;
+    }
     let log = McapLog::open(&args.file)?;
     let contents = log.read();
     for w in contents.warnings().iter().chain(&contents.time_reversal_warnings()) {

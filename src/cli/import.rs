@@ -22,10 +22,14 @@ pub struct ImportArgs {
     /// Print the report as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Overwrite an existing output file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(source: ImportSource) -> Result<()> {
     let ImportSource::Comma2k19(args) = source;
+    super::checks::output_file(&args.out, &super::checks::files_under(&args.dir), args.force)?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }

@@ -33,6 +33,9 @@ pub struct LaunchArgs {
     /// Print the summary as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     json: bool,
+    /// Overwrite an existing output file.
+    #[arg(long)]
+    force: bool,
 }
 
 pub struct Process {
@@ -155,6 +158,11 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| run_dir.join(format!("{run_name}.mcap")));
+    super::checks::output_file(
+        &out,
+        &super::checks::scenario_inputs(&args.run.scenario, &cfg),
+        args.force,
+    )?;
     let log_dir = out
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

@@ -1,5 +1,6 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
+mod checks;
 mod eval;
 mod import;
 mod inspect;

@@ -37,6 +37,9 @@ pub struct MonteCarloArgs {
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Overwrite the results of an earlier run in the output folder.
+    #[arg(long)]
+    force: bool,
 }
 
 /// The dissertation's figures with the parameters right (ch. 5.3, Fig. 5.5, 5.8, 5.18; DESIGN §9).
@@ -150,6 +153,14 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from(format!("logs/montecarlo-{}-{}", args.case.name(), args.aiding.name())));
+    let result =
+        |name: &str| name.ends_with(".png") || ["summary.md", "summary.json", "mean_curves.csv"].contains(&name);
+    super::checks::output_folder(
+        &out,
+        &result,
+        &super::checks::scenario_inputs(&args.scenario, &base),
+        args.force,
+    )?;
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create output folder {}", out.display()))?;
 
     let bar = ProgressBar::new(args.runs as u64);

@@ -45,6 +45,9 @@ pub struct ReplayArgs {
     /// Print the summary as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Overwrite an existing output file (never the log replayed).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
@@ -162,6 +165,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("logs").join(&run_name).join(format!("{run_name}.mcap")));
+    super::checks::output_file(&out, std::slice::from_ref(&args.file), args.force)?;
     let log_dir = out
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

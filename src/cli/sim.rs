@@ -36,6 +36,9 @@ pub struct SimArgs {
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Overwrite an existing output file.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Records every message and evaluates the filters against truth on the way.
@@ -63,6 +66,11 @@ pub fn run(args: SimArgs) -> Result<()> {
     for f in &args.filters {
         check_vehicle(f, car).map_err(anyhow::Error::msg)?;
     }
+    super::checks::output_file(
+        &args.out,
+        &super::checks::scenario_inputs(&args.scenario, &cfg),
+        args.force,
+    )?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     }
