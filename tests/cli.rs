@@ -44,7 +44,7 @@ fn unknown_scenario_missing_or_invalid_config_and_unwritable_output_are_one_line
             "--out",
             out,
         ]),
-        "`mass_kg`: must be > 0",
+        "`mass_kg`: must lie in (0.01, 1000]",
     );
     // A regular file where a folder should be: no user, root included, can create under it.
     let blocker = dir.path().join("a-file");
@@ -56,7 +56,7 @@ fn unknown_scenario_missing_or_invalid_config_and_unwritable_output_are_one_line
     );
     assert_one_line_error(
         &fsvd(&["sim", "--duration=-3", "--out", out]),
-        "--duration must be a positive number",
+        "--duration: `duration_s`: must lie in [0.01, 86400] (got -3)",
     );
 }
 
@@ -213,4 +213,58 @@ fn outputs_never_replace_an_input_and_replace_an_existing_file_only_with_force()
     succeeds(&monte_carlo);
     refused(&monte_carlo, &["mc", "already holds", "--force"]);
     succeeds(&[&monte_carlo[..], &["--force"]].concat());
+}
+
+#[test]
+fn flags_and_values_are_held_to_their_fields_ranges_before_anything_starts() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("x.mcap");
+    let out = out.to_str().expect("utf-8");
+    // A flag gets its configuration field's range: no 3.7 GB log of a 1e30 s flight.
+    refused(
+        &["sim", "--duration", "1e30", "--out", out],
+        &["--duration", "`duration_s`", "[0.01, 86400]", "1e30"],
+    );
+    assert!(!std::path::Path::new(out).exists());
+    // A physically implausible value is refused with its key and range, not run to NaN.
+    refused(
+        &[
+            "sim",
+            "--scenario",
+            "tests/fixtures/config/invalid-huge-mass.toml",
+            "--out",
+            out,
+        ],
+        &["`mass_kg`", "(0.01, 1000]", "1e300"],
+    );
+    refused(
+        &["montecarlo", "--runs", "1", "--jobs", "0"],
+        &["--jobs must be at least 1"],
+    );
+    refused(&["sim", "--filters", "ins,ins", "--out", out], &["`ins` twice"]);
+    refused(&["montecarlo", "--runs", "1", "--filters", "ins,ins"], &["`ins` twice"]);
+    let golden = "tests/data/golden-stepped-4s.mcap";
+    refused(
+        &["replay", golden, "--filters", "ins,ins", "--out", out],
+        &["`ins` twice"],
+    );
+    // The launcher checks every flag before it starts a child: none is named with a pid.
+    for (flags, says) in [
+        (vec!["--clock", "wall", "--grace-ms=-1"], "--grace-ms -1"),
+        (vec!["--filters", "ins,ins"], "`ins` twice"),
+        (
+            vec!["--external-controller"],
+            "--external-controller needs --clock wall",
+        ),
+        (vec!["--duration", "1e30"], "[0.01, 86400]"),
+        (vec!["--ack-timeout", "1e30"], "--ack-timeout must lie in (0, 86400]"),
+        (
+            vec!["--clock", "wall", "--rt-priority", "0"],
+            "--rt-priority must lie in [1, 99]",
+        ),
+    ] {
+        let args = [&["launch", "--out", out][..], &flags].concat();
+        let stderr = refused(&args, &[says]);
+        assert!(!stderr.contains(" pid "), "{flags:?} started a child: {stderr}");
+    }
 }

@@ -1,6 +1,6 @@
 //! Checks a command makes before it starts any work, each refusal one line: outputs that
 //! would replace an existing file (refused unless `--force`) or one of the command's own
-//! inputs (refused always).
+//! inputs (refused always), and lists of filters that name one twice.
 
 use anyhow::Result;
 use fsvd::config::RunConfig;
@@ -104,4 +104,16 @@ pub fn files_under(dir: &Path) -> Vec<PathBuf> {
         }
     }
     files
+}
+
+/// A list of filters naming each at most once: two of one name would publish on one topic.
+pub fn distinct_filters(filters: &[String]) -> Result<()> {
+    for (i, f) in filters.iter().enumerate() {
+        anyhow::ensure!(
+            !filters[..i].contains(f),
+            "--filters names `{f}` twice ({}): each filter runs once",
+            filters.join(",")
+        );
+    }
+    Ok(())
 }

@@ -61,7 +61,11 @@ fn sigma_fractions(pairs: &[(Estimate, TruthState)], window: [f64; 2]) -> (f64, 
             }
         }
     }
-    let n = n.max(1) as f64;
+    if n == 0 {
+        // No finite error with a finite σ: no fraction to give (a NaN estimate is not inside).
+        return (f64::NAN, f64::NAN);
+    }
+    let n = n as f64;
     (one as f64 / n, two as f64 / n)
 }
 

@@ -151,7 +151,7 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
         fsvd::filters::check_vehicle(f, false).map_err(anyhow::Error::msg)?;
     }
-    args.run.ack_timeout()?;
+    args.run.validate()?;
     let run_name = unique_run_name(&args.run, &cfg.scenario.name, cfg.scenario.seed);
     let run_dir = PathBuf::from("logs").join(&run_name);
     let out = args

@@ -147,6 +147,8 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
         check_vehicle(f, car).map_err(anyhow::Error::msg)?;
     }
     check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
+    super::checks::distinct_filters(&filters)?;
+    anyhow::ensure!(args.jobs != Some(0), "--jobs must be at least 1");
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));

@@ -86,11 +86,6 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         args.clock != ClockMode::Wall,
         "--clock wall is not a replay's clock: use stepped (deterministic) or scaled --speed X"
     );
-    anyhow::ensure!(
-        args.speed.is_finite() && args.speed > 0.0,
-        "--speed must be a positive number (got {})",
-        args.speed
-    );
     let log = McapLog::open(&args.file)?;
     let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
     for w in &plan.warnings {
@@ -156,7 +151,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         external_controller: false,
         ack_timeout: args.ack_timeout,
     };
-    run.ack_timeout()?;
+    run.validate()?;
     let run_name = format!(
         "replay-{}",
         unique_run_name(&run, &cfg.scenario.name, cfg.scenario.seed)

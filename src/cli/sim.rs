@@ -66,6 +66,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     for f in &args.filters {
         check_vehicle(f, car).map_err(anyhow::Error::msg)?;
     }
+    super::checks::distinct_filters(&args.filters)?;
     super::checks::output_file(
         &args.out,
         &super::checks::scenario_inputs(&args.scenario, &cfg),

@@ -100,8 +100,9 @@ impl Validate for ControllerConfig {
         if self.feedback.trim().is_empty() {
             return Err(v.fail("feedback", "must be `truth` or a filter name"));
         }
-        v.non_negative("idle_voltage_v", self.idle_voltage_v)?;
+        v.in_range("idle_voltage_v", self.idle_voltage_v, 0.0, 1000.0)?;
         v.in_range("max_tilt_deg", self.max_tilt_deg, 1.0, 80.0)?;
+        // Gains above 1000 /s (or /s²) ask for bandwidths far beyond the 100 Hz loop.
         let p = v.section("position");
         for (key, value) in [
             ("kp_xy", self.position.kp_xy),
@@ -109,18 +110,18 @@ impl Validate for ControllerConfig {
             ("kp_z", self.position.kp_z),
             ("kd_z", self.position.kd_z),
         ] {
-            p.positive(key, value)?;
+            p.above_up_to(key, value, 0.0, 1000.0)?;
         }
-        p.non_negative("ki_xy", self.position.ki_xy)?;
-        p.non_negative("ki_z", self.position.ki_z)?;
-        p.non_negative("integral_limit_mps2", self.position.integral_limit_mps2)?;
+        p.in_range("ki_xy", self.position.ki_xy, 0.0, 1000.0)?;
+        p.in_range("ki_z", self.position.ki_z, 0.0, 1000.0)?;
+        p.in_range("integral_limit_mps2", self.position.integral_limit_mps2, 0.0, 1000.0)?;
         let a = v.section("attitude");
-        a.positive("kp_roll_pitch", self.attitude.kp_roll_pitch)?;
-        a.positive("kp_yaw", self.attitude.kp_yaw)?;
+        a.above_up_to("kp_roll_pitch", self.attitude.kp_roll_pitch, 0.0, 1000.0)?;
+        a.above_up_to("kp_yaw", self.attitude.kp_yaw, 0.0, 1000.0)?;
         let r = v.section("rate");
-        r.positive("kp_roll_pitch", self.rate.kp_roll_pitch)?;
-        r.positive("kp_yaw", self.rate.kp_yaw)?;
-        v.non_negative("motor_speed_gain_per_s", self.motor_speed_gain_per_s)?;
+        r.above_up_to("kp_roll_pitch", self.rate.kp_roll_pitch, 0.0, 1000.0)?;
+        r.above_up_to("kp_yaw", self.rate.kp_yaw, 0.0, 1000.0)?;
+        v.in_range("motor_speed_gain_per_s", self.motor_speed_gain_per_s, 0.0, 1000.0)?;
         Ok(())
     }
 }

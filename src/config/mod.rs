@@ -39,6 +39,16 @@ pub enum ConfigError {
     UnknownScenario(String),
 }
 
+/// A number as a message shows it: in exponent form where plain digits would run long (Rust
+/// writes 1e300 as 301 digits).
+pub fn number(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e6).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
 /// Collects the first invalid value of a section, with its dotted key.
 pub struct Validator<'a> {
     file: &'a str,
@@ -83,7 +93,7 @@ impl<'a> Validator<'a> {
         if value.is_finite() {
             Ok(value)
         } else {
-            Err(self.fail(key, format!("must be a finite number (got {value})")))
+            Err(self.fail(key, format!("must be a finite number (got {})", number(value))))
         }
     }
 
@@ -92,7 +102,7 @@ impl<'a> Validator<'a> {
         if value > 0.0 {
             Ok(value)
         } else {
-            Err(self.fail(key, format!("must be > 0 (got {value})")))
+            Err(self.fail(key, format!("must be > 0 (got {})", number(value))))
         }
     }
 
@@ -101,7 +111,7 @@ impl<'a> Validator<'a> {
         if value >= 0.0 {
             Ok(value)
         } else {
-            Err(self.fail(key, format!("must be ≥ 0 (got {value})")))
+            Err(self.fail(key, format!("must be ≥ 0 (got {})", number(value))))
         }
     }
 
@@ -110,7 +120,24 @@ impl<'a> Validator<'a> {
         if (lo..=hi).contains(&value) {
             Ok(value)
         } else {
-            Err(self.fail(key, format!("must lie in [{lo}, {hi}] (got {value})")))
+            Err(self.fail(
+                key,
+                format!("must lie in [{}, {}] (got {})", number(lo), number(hi), number(value)),
+            ))
+        }
+    }
+
+    /// A value above `lo` and at most `hi`: a quantity that must be positive (or above a
+    /// floor) and has a largest plausible size.
+    pub fn above_up_to(&self, key: &str, value: f64, lo: f64, hi: f64) -> Result<f64, ConfigError> {
+        self.finite(key, value)?;
+        if value > lo && value <= hi {
+            Ok(value)
+        } else {
+            Err(self.fail(
+                key,
+                format!("must lie in ({}, {}] (got {})", number(lo), number(hi), number(value)),
+            ))
         }
     }
 
@@ -122,7 +149,10 @@ impl<'a> Validator<'a> {
         if (ticks - ticks.round()).abs() > 1e-9 || ticks.round() < 1.0 {
             return Err(self.fail(
                 key,
-                format!("must divide 100 Hz (100, 50, 25, 20, 10, 5, 4, …; got {rate_hz})"),
+                format!(
+                    "must divide 100 Hz (100, 50, 25, 20, 10, 5, 4, …; got {})",
+                    number(rate_hz)
+                ),
             ));
         }
         Ok(rate_hz)

@@ -185,35 +185,38 @@ impl Default for OdometerConfig {
 }
 
 impl InertialAxisConfig {
-    fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
-        v.non_negative("noise", self.noise)?;
-        v.non_negative("initial_bias_sigma", self.initial_bias_sigma)?;
-        v.positive("drift_tau_s", self.drift_tau_s)?;
-        v.non_negative("drift_density", self.drift_density)?;
+    /// `largest`: the largest σ a working sensor of this kind has, in its unit.
+    fn validate(&self, v: &Validator, largest: f64) -> Result<(), ConfigError> {
+        v.in_range("noise", self.noise, 0.0, largest)?;
+        v.in_range("initial_bias_sigma", self.initial_bias_sigma, 0.0, largest)?;
+        v.above_up_to("drift_tau_s", self.drift_tau_s, 0.0, 1.0e6)?;
+        v.in_range("drift_density", self.drift_density, 0.0, largest)?;
         Ok(())
     }
 }
 
 impl Validate for SensorsConfig {
+    /// Noise figures are σ, at most what a sensor that still measures anything has (an
+    /// accelerometer's 100 m/s², a gyroscope's 10 rad/s, a GNSS receiver's 10 km).
     fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
         let imu = v.section("imu");
         imu.tick_rate("rate_hz", self.imu.rate_hz)?;
-        self.imu.accel.validate(&imu.section("accel"))?;
-        self.imu.gyro.validate(&imu.section("gyro"))?;
+        self.imu.accel.validate(&imu.section("accel"), 100.0)?;
+        self.imu.gyro.validate(&imu.section("gyro"), 10.0)?;
         let baro = v.section("baro");
         baro.tick_rate("rate_hz", self.baro.rate_hz)?;
-        baro.non_negative("noise_pa", self.baro.noise_pa)?;
-        baro.non_negative("offset_sigma_pa", self.baro.offset_sigma_pa)?;
+        baro.in_range("noise_pa", self.baro.noise_pa, 0.0, 1.0e4)?;
+        baro.in_range("offset_sigma_pa", self.baro.offset_sigma_pa, 0.0, 1.0e4)?;
         let mag = v.section("mag");
         mag.tick_rate("rate_hz", self.mag.rate_hz)?;
-        mag.non_negative("noise", self.mag.noise)?;
+        mag.in_range("noise", self.mag.noise, 0.0, 10.0)?;
         mag.in_range("declination_deg", self.mag.declination_deg, -180.0, 180.0)?;
         mag.in_range("inclination_deg", self.mag.inclination_deg, -90.0, 90.0)?;
         let gps = v.section("gps");
         gps.tick_rate("rate_hz", self.gps.rate_hz)?;
-        gps.non_negative("horizontal_sigma_m", self.gps.horizontal_sigma_m)?;
-        gps.non_negative("vertical_sigma_m", self.gps.vertical_sigma_m)?;
-        gps.non_negative("velocity_sigma_mps", self.gps.velocity_sigma_mps)?;
+        gps.in_range("horizontal_sigma_m", self.gps.horizontal_sigma_m, 0.0, 1.0e4)?;
+        gps.in_range("vertical_sigma_m", self.gps.vertical_sigma_m, 0.0, 1.0e4)?;
+        gps.in_range("velocity_sigma_mps", self.gps.velocity_sigma_mps, 0.0, 100.0)?;
         gps.in_range("latency_s", self.gps.latency_s, 0.0, 1.0)?;
         gps.in_range("latency_sigma_s", self.gps.latency_sigma_s, 0.0, 1.0)?;
         gps.in_range("velocity_latency_s", self.gps.velocity_latency_s, 0.0, 1.0)?;
@@ -233,11 +236,12 @@ impl Validate for SensorsConfig {
         }
         let ms = v.section("motor_speed");
         ms.tick_rate("rate_hz", self.motor_speed.rate_hz)?;
-        ms.non_negative("noise_radps", self.motor_speed.noise_radps)?;
+        ms.in_range("noise_radps", self.motor_speed.noise_radps, 0.0, 1.0e4)?;
         let odo = v.section("odometer");
         odo.tick_rate("rate_hz", self.odometer.rate_hz)?;
-        odo.non_negative("noise_mps", self.odometer.noise_mps)?;
-        odo.positive("scale", self.odometer.scale)?;
+        odo.in_range("noise_mps", self.odometer.noise_mps, 0.0, 100.0)?;
+        // A wheel that reads half or twice the speed is broken, not miscalibrated.
+        odo.in_range("scale", self.odometer.scale, 0.5, 2.0)?;
         Ok(())
     }
 }

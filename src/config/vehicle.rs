@@ -104,29 +104,32 @@ impl Default for GroundConfig {
 }
 
 impl Validate for VehicleConfig {
+    /// Every parameter within what an electric multicopter can have, from a 10 g micro drone
+    /// to a 1 t carrier, so that a slip of the exponent (a mass of 1e300 kg, whose every
+    /// estimate is NaN) is refused here with its key rather than run.
     fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
-        v.positive("armature_resistance_ohm", self.armature_resistance_ohm)?;
-        v.positive("motor_inertia_kgm2", self.motor_inertia_kgm2)?;
-        v.positive("motor_flux_vs", self.motor_flux_vs)?;
-        v.positive("torque_per_thrust_m", self.torque_per_thrust_m)?;
-        v.non_negative("bearing_friction_nms", self.bearing_friction_nms)?;
-        v.non_negative("rot_drag_xy", self.rot_drag_xy)?;
-        v.non_negative("rot_drag_z", self.rot_drag_z)?;
-        v.positive("mass_kg", self.mass_kg)?;
-        v.positive("arm_m", self.arm_m)?;
-        v.positive("inertia_xy_kgm2", self.inertia_xy_kgm2)?;
-        v.positive("inertia_z_kgm2", self.inertia_z_kgm2)?;
-        v.positive("thrust_ct0", self.thrust_ct0)?;
-        v.finite("thrust_ct1", self.thrust_ct1)?;
-        v.non_negative("thrust_ct2", self.thrust_ct2)?;
-        v.non_negative("drag_xy", self.drag_xy)?;
-        v.non_negative("drag_z", self.drag_z)?;
-        v.positive("battery_v", self.battery_v)?;
+        v.above_up_to("armature_resistance_ohm", self.armature_resistance_ohm, 0.0, 100.0)?;
+        v.above_up_to("motor_inertia_kgm2", self.motor_inertia_kgm2, 0.0, 1.0)?;
+        v.above_up_to("motor_flux_vs", self.motor_flux_vs, 0.0, 10.0)?;
+        v.above_up_to("torque_per_thrust_m", self.torque_per_thrust_m, 0.0, 1.0)?;
+        v.in_range("bearing_friction_nms", self.bearing_friction_nms, 0.0, 1.0)?;
+        v.in_range("rot_drag_xy", self.rot_drag_xy, 0.0, 1000.0)?;
+        v.in_range("rot_drag_z", self.rot_drag_z, 0.0, 1000.0)?;
+        v.above_up_to("mass_kg", self.mass_kg, 0.01, 1000.0)?;
+        v.above_up_to("arm_m", self.arm_m, 0.0, 10.0)?;
+        v.above_up_to("inertia_xy_kgm2", self.inertia_xy_kgm2, 0.0, 1.0e4)?;
+        v.above_up_to("inertia_z_kgm2", self.inertia_z_kgm2, 0.0, 1.0e4)?;
+        v.above_up_to("thrust_ct0", self.thrust_ct0, 0.0, 1.0)?;
+        v.in_range("thrust_ct1", self.thrust_ct1, -1.0, 1.0)?;
+        v.in_range("thrust_ct2", self.thrust_ct2, 0.0, 10.0)?;
+        v.in_range("drag_xy", self.drag_xy, 0.0, 1000.0)?;
+        v.in_range("drag_z", self.drag_z, 0.0, 1000.0)?;
+        v.above_up_to("battery_v", self.battery_v, 0.0, 1000.0)?;
         let g = v.section("ground");
-        g.positive("stiffness_npm", self.ground.stiffness_npm)?;
-        g.non_negative("damping_nspm", self.ground.damping_nspm)?;
-        g.non_negative("friction_coeff", self.ground.friction_coeff)?;
-        g.non_negative("friction_damping_nspm", self.ground.friction_damping_nspm)?;
+        g.above_up_to("stiffness_npm", self.ground.stiffness_npm, 0.0, 1.0e7)?;
+        g.in_range("damping_nspm", self.ground.damping_nspm, 0.0, 1.0e5)?;
+        g.in_range("friction_coeff", self.ground.friction_coeff, 0.0, 10.0)?;
+        g.in_range("friction_damping_nspm", self.ground.friction_damping_nspm, 0.0, 1.0e5)?;
         // The stiffest contact modes must stay inside RK4's stability region at 2 ms.
         let dt = 0.002;
         let yaw = 4.0 * self.ground.friction_damping_nspm * self.arm_m.powi(2) / self.inertia_z_kgm2 * dt;

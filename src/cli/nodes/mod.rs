@@ -12,7 +12,7 @@ pub mod truth;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fsvd::bus::{Bus, BusLimits, BusPublisher, BusSubscriber};
-use fsvd::config::RunConfig;
+use fsvd::config::{number, RunConfig, Validate, Validator};
 use fsvd::filters::AidingSet;
 use fsvd::messages::topics;
 use fsvd::messages::{Clock, Health, CLOCK_MODE_SCALED, CLOCK_MODE_STEPPED, CONTRACT_VERSION};
@@ -124,13 +124,52 @@ impl RunArgs {
 
     pub fn ack_timeout(&self) -> Result<Duration> {
         anyhow::ensure!(
-            self.ack_timeout.is_finite() && self.ack_timeout > 0.0,
-            "--ack-timeout must be a positive number of seconds (got {})",
-            self.ack_timeout
+            self.ack_timeout.is_finite() && self.ack_timeout > 0.0 && self.ack_timeout <= MAX_ACK_TIMEOUT_S,
+            "--ack-timeout must lie in (0, {MAX_ACK_TIMEOUT_S}] s (got {})",
+            number(self.ack_timeout)
         );
         Ok(Duration::from_secs_f64(self.ack_timeout))
     }
+
+    /// Every flag of the run, checked once in the launcher before any child starts (and again
+    /// in each child, which may be started by hand).
+    pub fn validate(&self) -> Result<()> {
+        super::checks::distinct_filters(&self.filters)?;
+        anyhow::ensure!(
+            !self.external_controller || self.clock == ClockMode::Wall,
+            "--external-controller needs --clock wall: an outside controller does not take part in the stepped clock's acks"
+        );
+        anyhow::ensure!(
+            self.clock != ClockMode::Wall || self.inputs == Inputs::Sim,
+            "--clock wall is a live run's clock: replay on stepped or scaled"
+        );
+        anyhow::ensure!(
+            self.speed.is_finite() && self.speed > 0.0 && self.speed <= MAX_SPEED,
+            "--speed must lie in (0, {MAX_SPEED}] (got {})",
+            number(self.speed)
+        );
+        anyhow::ensure!(
+            self.grace_ms >= 0.0 && self.budget_ms > self.grace_ms && self.budget_ms < 10.0,
+            "--grace-ms {} and --budget-ms {} must satisfy 0 ≤ grace < budget < 10 ms (one tick)",
+            number(self.grace_ms),
+            number(self.budget_ms)
+        );
+        if let Some(p) = self.rt_priority {
+            anyhow::ensure!(
+                (1..=99).contains(&p),
+                "--rt-priority must lie in [1, 99] (SCHED_FIFO's range; got {p})"
+            );
+        }
+        self.ack_timeout()?;
+        Ok(())
+    }
 }
+
+/// Longest `--ack-timeout`: a participant silent for a day is dead.
+const MAX_ACK_TIMEOUT_S: f64 = 86_400.0;
+
+/// Fastest scaled replay asked for: a tick every 10 µs of wall time.
+const MAX_SPEED: f64 = 1000.0;
 
 /// The scenario with the command line's overrides.
 pub fn resolve_config(scenario: &str, seed: Option<u64>, duration: Option<f64>) -> Result<RunConfig> {
@@ -139,11 +178,9 @@ pub fn resolve_config(scenario: &str, seed: Option<u64>, duration: Option<f64>) 
         cfg.scenario.seed = seed;
     }
     if let Some(duration) = duration {
-        anyhow::ensure!(
-            duration.is_finite() && duration > 0.0,
-            "--duration must be a positive number of seconds (got {duration})"
-        );
         cfg.scenario.set_duration(duration);
+        // The flag is held to the range of the field it sets, as a file's duration_s is.
+        cfg.scenario.validate(&Validator::new("--duration"))?;
     }
     Ok(cfg)
 }
@@ -186,25 +223,7 @@ impl Node {
             args.run.clock != ClockMode::Scaled || args.run.inputs == Inputs::Replay,
             "--clock scaled needs a replayer to drive /clock (fsvd replay --clock scaled)"
         );
-        anyhow::ensure!(
-            !args.run.external_controller || args.run.clock == ClockMode::Wall,
-            "--external-controller needs --clock wall: an outside controller does not take part in the stepped clock's acks"
-        );
-        anyhow::ensure!(
-            args.run.clock != ClockMode::Wall || args.run.inputs == Inputs::Sim,
-            "--clock wall is a live run's clock: replay on stepped or scaled"
-        );
-        anyhow::ensure!(
-            args.run.speed.is_finite() && args.run.speed > 0.0,
-            "--speed must be a positive number (got {})",
-            args.run.speed
-        );
-        anyhow::ensure!(
-            args.run.grace_ms >= 0.0 && args.run.budget_ms > args.run.grace_ms && args.run.budget_ms < 10.0,
-            "--grace-ms {} and --budget-ms {} must satisfy 0 ≤ grace < budget < 10 ms (one tick)",
-            args.run.grace_ms,
-            args.run.budget_ms
-        );
+        args.run.validate()?;
         if args.run.clock == ClockMode::Wall {
             let options = RealtimeOptions {
                 // The recorder's zstd chunks would take the CPU from the loops for milliseconds
