@@ -34,6 +34,9 @@ pub struct EvalArgs {
     /// Print exactly one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Overwrite the plots of an earlier evaluation in the `--plots` folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Per-axis position and velocity errors inside the filter's own ±1σ and ±2σ, over the
@@ -58,7 +61,11 @@ fn sigma_fractions(pairs: &[(Estimate, TruthState)], window: [f64; 2]) -> (f64, 
             }
         }
     }
-    let n = n.max(1) as f64;
+    if n == 0 {
+        // No finite error with a finite σ: no fraction to give (a NaN estimate is not inside).
+        return (f64::NAN, f64::NAN);
+    }
+    let n = n as f64;
     (one as f64 / n, two as f64 / n)
 }
 
@@ -66,15 +73,24 @@ fn sigma_fractions(pairs: &[(Estimate, TruthState)], window: [f64; 2]) -> (f64, 
 type InnovationPoint = (f64, f64, bool);
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    if let Some(dir) = &args.plots {
+        let plot = |name: &str| name.ends_with(".png");
+        super::checks::output_folder(dir, &plot, std::slice::from_ref(&args.file), args.force)?;
+    }
     let log = McapLog::open(&args.file)?;
-    let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
-    let (messages, damage) = log.messages_until_damage();
-    if let Some(e) = &damage {
+    let contents = log.read();
+    for w in contents.warnings().iter().chain(&contents.time_reversal_warnings()) {
+        eprintln!("fsvd eval: warning: {w}");
+    }
+    if let Some(e) = &contents.damage {
         eprintln!(
             "fsvd eval: warning: {e}; evaluating the {} messages before it",
-            messages.len()
+            contents.messages.len()
         );
     }
+    let complete = contents.complete();
+    let metadata = contents.run_metadata().cloned().unwrap_or_default();
+    let messages = contents.messages;
     let has = |topic: &str| messages.iter().any(|m| m.topic == topic);
     let against = match args.against {
         Some(a) => a,
@@ -292,7 +308,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "file": args.file.display().to_string(),
             "against": against.name().to_string(),
             "window_s": window,
-            "complete": damage.is_none(),
+            "complete": complete,
             "plots": plots.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
             "filters": figures,
             "gnss": gnss,

@@ -34,6 +34,9 @@ pub struct LaunchArgs {
     /// Print the summary as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     json: bool,
+    /// Overwrite an existing output file.
+    #[arg(long)]
+    force: bool,
 }
 
 pub struct Process {
@@ -154,13 +157,18 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
         fsvd::filters::check_vehicle(f, false).map_err(anyhow::Error::msg)?;
     }
-    args.run.ack_timeout()?;
+    args.run.validate()?;
     let run_name = unique_run_name(&args.run, &cfg.scenario.name, cfg.scenario.seed);
     let run_dir = PathBuf::from("logs").join(&run_name);
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| run_dir.join(format!("{run_name}.mcap")));
+    super::checks::output_file(
+        &out,
+        &super::checks::scenario_inputs(&args.run.scenario, &cfg),
+        args.force,
+    )?;
     let log_dir = out
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

@@ -45,6 +45,9 @@ pub struct ReplayArgs {
     /// Print the summary as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Overwrite an existing output file (never the log replayed).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
@@ -83,11 +86,6 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         args.clock != ClockMode::Wall,
         "--clock wall is not a replay's clock: use stepped (deterministic) or scaled --speed X"
     );
-    anyhow::ensure!(
-        args.speed.is_finite() && args.speed > 0.0,
-        "--speed must be a positive number (got {})",
-        args.speed
-    );
     let log = McapLog::open(&args.file)?;
     let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
     for w in &plan.warnings {
@@ -98,9 +96,9 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         "{}: no motor command, sensor or truth message to replay",
         args.file.display()
     );
-    let metadata = log.run_metadata().ok().flatten().unwrap_or_default();
+    let metadata = &plan.metadata;
     // The replay lasts as long as the log has input.
-    let mut cfg = log_config(&metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    let mut cfg = log_config(metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
     // The outage goes into the configuration every process and the recording read, so that
     // `fsvd eval` scores the drift inside it.
     if let Some(o) = args.gnss_outage {
@@ -154,7 +152,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         feedback: None,
         ack_timeout: args.ack_timeout,
     };
-    run.ack_timeout()?;
+    run.validate()?;
     let run_name = format!(
         "replay-{}",
         unique_run_name(&run, &cfg.scenario.name, cfg.scenario.seed)
@@ -163,6 +161,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("logs").join(&run_name).join(format!("{run_name}.mcap")));
+    super::checks::output_file(&out, std::slice::from_ref(&args.file), args.force)?;
     let log_dir = out
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
