@@ -128,11 +128,45 @@ fn independent_reader_decodes_a_full_flight_at_every_rate() {
     }
 }
 
-/// Runs fsvd with `args` and expects it to fail in one line containing every one of `says`.
+/// Runs fsvd with `args`, killing it after `limit`: a command that should have been refused
+/// must not run on (`--duration 1e30` wrote 3.7 GB in 120 s). Its status (`None` when killed)
+/// and stderr.
+fn fsvd_within(args: &[&str], limit: std::time::Duration) -> (Option<std::process::ExitStatus>, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fsvd"))
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run fsvd");
+    let mut pipe = child.stderr.take().expect("stderr");
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut pipe, &mut text);
+        text
+    });
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            break Some(status);
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    (status, reader.join().expect("stderr reader"))
+}
+
+/// Runs fsvd with `args` and expects it to fail at once in one line containing every one of
+/// `says`.
 fn refused(args: &[&str], says: &[&str]) -> String {
-    let out = fsvd(args);
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(!out.status.success(), "{args:?} was accepted: {stderr}");
+    let (status, stderr) = fsvd_within(args, std::time::Duration::from_secs(20));
+    let Some(status) = status else {
+        panic!("{args:?} still ran after 20 s: {stderr}");
+    };
+    assert!(!status.success(), "{args:?} was accepted: {stderr}");
     assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
     assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: not one line: {stderr}");
     for s in says {
@@ -267,4 +301,145 @@ fn flags_and_values_are_held_to_their_fields_ranges_before_anything_starts() {
         let stderr = refused(&args, &[says]);
         assert!(!stderr.contains(" pid "), "{flags:?} started a child: {stderr}");
     }
+}
+
+#[test]
+fn inspect_exits_2_when_nothing_in_the_file_is_readable() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut x: u64 = 7;
+    let random: Vec<u8> = (0..4096)
+        .map(|_| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 56) as u8
+        })
+        .collect();
+    for (name, bytes) in [
+        ("random.bin", random),
+        ("empty.mcap", Vec::new()),
+        ("text.mcap", b"notes\n".to_vec()),
+    ] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).expect("write");
+        for json in [false, true] {
+            let mut args = vec!["inspect", path.to_str().expect("utf-8")];
+            if json {
+                args.push("--json");
+            }
+            let out = fsvd(&args);
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{name}: {stderr}");
+            assert!(out.stdout.is_empty(), "{name}: printed a report");
+            assert_eq!(stderr.trim().lines().count(), 1, "{name}: {stderr}");
+            assert!(stderr.contains("nothing in it is readable"), "{name}: {stderr}");
+        }
+    }
+    assert!(fsvd(&["inspect", "tests/data/golden-stepped-4s.mcap"]).status.success());
+}
+
+#[test]
+fn a_closed_stdout_ends_a_command_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().expect("temp dir");
+    let golden = "tests/data/golden-stepped-4s.mcap";
+    let sim_out = dir.path().join("sim.mcap");
+    let launch_out = dir.path().join("launch.mcap");
+    let prefix = format!("fsvd-test-closed-stdout-{}", std::process::id());
+    let commands: Vec<Vec<&str>> = vec![
+        vec!["inspect", golden],
+        vec!["inspect", golden, "--json"],
+        vec!["eval", golden, "--json"],
+        vec![
+            "sim",
+            "--duration",
+            "1",
+            "--json",
+            "--out",
+            sim_out.to_str().expect("utf-8"),
+        ],
+        vec![
+            "launch",
+            "--duration",
+            "1",
+            "--json",
+            "--prefix",
+            &prefix,
+            "--out",
+            launch_out.to_str().expect("utf-8"),
+        ],
+    ];
+    for args in commands {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fsvd"))
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        // The reader goes before the command writes its first line (`| head -0`).
+        drop(child.stdout.take());
+        let out = child.wait_with_output().expect("wait");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        let quiet = out.status.code() == Some(0) || out.status.signal() == Some(libc::SIGPIPE);
+        assert!(quiet, "{args:?} ended with {}: {stderr}", out.status);
+    }
+}
+
+/// A tmpfs of `kib` KiB mounted on a fresh folder, unmounted when dropped; `None` where this
+/// user may not mount.
+struct SmallDisk {
+    dir: tempfile::TempDir,
+}
+
+impl SmallDisk {
+    fn mount(kib: u32) -> Option<Self> {
+        let dir = tempfile::tempdir().ok()?;
+        let mounted = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir.path())
+            .output()
+            .is_ok_and(|o| o.status.success());
+        mounted.then_some(Self { dir })
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.dir.path()).status();
+    }
+}
+
+#[test]
+fn a_full_disk_is_reported_with_the_os_error() {
+    // A device that is always full: the offline writer says so.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let full = dir.path().join("full.mcap");
+    std::os::unix::fs::symlink("/dev/full", &full).expect("symlink");
+    refused(
+        &["sim", "--duration", "3", "--out", full.to_str().expect("utf-8")],
+        &["No space left on device"],
+    );
+    // A disk that fills during a launch: the recorder's first failed write is what it reports,
+    // not the writer's refusal of every write after it.
+    let Some(disk) = SmallDisk::mount(400) else {
+        eprintln!("no tmpfs for this user: the disk filling during a launch is not exercised");
+        return;
+    };
+    let out = disk.dir.path().join("run.mcap");
+    let prefix = format!("fsvd-test-full-disk-{}", std::process::id());
+    let o = fsvd(&[
+        "launch",
+        "--duration",
+        "20",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("fsvd record: error:") && stderr.contains("No space left on device"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("attempted another write"), "{stderr}");
 }

@@ -118,3 +118,24 @@ fn a_recorded_run_config_loads_as_a_scenario_file_and_is_validated() {
     let e = RunConfig::load(&path).expect_err("negative inertia").to_string();
     assert!(e.contains("vehicle.motor_inertia_kgm2"), "{e}");
 }
+
+#[test]
+fn a_long_offending_key_or_value_is_cut_in_the_message() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("huge.toml");
+    for (text, names) in [
+        (
+            format!("name = \"huge\"\n{} = 1.0\n", "k".repeat(10_000_000)),
+            "unknown field",
+        ),
+        (
+            format!("name = \"huge\"\nduration_s = \"{}\"\n", "v".repeat(1_000_000)),
+            "`duration_s`",
+        ),
+    ] {
+        std::fs::write(&path, text).expect("write");
+        let e = RunConfig::load(&path).expect_err("accepted").to_string();
+        assert!(e.contains(names) && e.contains('…'), "{}", &e[..e.len().min(300)]);
+        assert!(e.len() < 600, "{} characters: {}…", e.len(), &e[..300]);
+    }
+}

@@ -293,3 +293,45 @@ fn a_chunk_that_cannot_be_read_is_skipped_and_the_reading_goes_on() {
     let (_, _, stderr) = run_fsvd(&["inspect", &path_str(&damaged)]);
     assert_eq!(warnings_about(&stderr, "chunk").len(), 1, "{stderr}");
 }
+
+#[test]
+fn every_reader_warns_once_per_topic_when_time_runs_backwards() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let intact = dir.path().join("flight.mcap");
+    json_of(&[
+        "sim",
+        "--duration",
+        "5",
+        "--filters",
+        "ins",
+        "--json",
+        "--out",
+        &path_str(&intact),
+    ]);
+    let reversed = dir.path().join("reversed.mcap");
+    // Two IMU samples stamped a second early.
+    rewrite_log(&intact, &reversed, &|_| "cdr".to_string(), &mut |topic, data| {
+        let t = t_valid_of(data);
+        if topic == "/sensor/imu" && (t == 2_000_000_000 || t == 3_000_000_000) {
+            data[4..12].copy_from_slice(&(t - 1_000_000_000).to_le_bytes());
+        }
+    });
+    let log = path_str(&reversed);
+    for args in [vec!["inspect", log.as_str()], vec!["eval", log.as_str(), "--json"]] {
+        let (ok, _, stderr) = run_fsvd(&args);
+        assert!(ok, "{args:?}: {stderr}");
+        let lines = warnings_about(&stderr, "backwards");
+        assert_eq!(lines.len(), 1, "{args:?}: {stderr}");
+        assert!(
+            lines[0].contains("/sensor/imu") && lines[0].contains("2 times"),
+            "{}",
+            lines[0]
+        );
+    }
+    let inspect = json_of(&["inspect", &log, "--json"]);
+    assert_eq!(inspect["time_reversals"]["/sensor/imu"]["count"], 2, "{inspect}");
+    let replayed = dir.path().join("replayed.mcap");
+    let (ok, _, stderr) = run_fsvd(&["replay", &log, "--out", &path_str(&replayed)]);
+    assert!(ok, "{stderr}");
+    assert_eq!(warnings_about(&stderr, "backwards").len(), 1, "{stderr}");
+}

@@ -53,6 +53,16 @@ struct HealthSummary {
 pub fn run(args: InspectArgs) -> Result<()> {
     let log = McapLog::open(&args.file)?;
     let contents = log.read();
+    if contents.nothing_readable() {
+        anyhow::bail!(
+            "{}: nothing in it is readable ({})",
+            args.file.display(),
+            contents.damage.as_ref().map_or_else(
+                || "an MCAP file without messages or metadata".to_string(),
+                |e| e.to_string()
+            )
+        );
+    }
     let metadata = contents.run_metadata();
     let (messages, damage) = (&contents.messages, &contents.damage);
     let summary_count = log.summary_message_count();

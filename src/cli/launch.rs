@@ -414,8 +414,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "health": health,
             "filters": figures,
         });
-        println!("{summary}");
-        return Ok(());
+        return super::print_line(&summary.to_string());
     }
     let total: u64 = traffic.counts.values().sum();
     eprintln!(

@@ -80,6 +80,12 @@ pub fn main() -> i32 {
         None => None,
     };
     init_logging(file, node.is_some().then_some(name.as_str()));
+    if matches!(
+        cli.command,
+        Command::Sim(_) | Command::Montecarlo(_) | Command::Inspect(_) | Command::Eval(_) | Command::Import(_)
+    ) {
+        end_quietly_when_stdout_closes();
+    }
     if node.is_some() {
         fsvd::runtime::install_stop_handlers();
     }
@@ -122,6 +128,27 @@ pub fn main() -> i32 {
     }
 }
 
+/// A command that only prints ends at its first write into a pipe whose reader has gone
+/// (`| head -1`), by SIGPIPE's default action — quietly, status 141 in a shell — where Rust's
+/// ignored SIGPIPE made `println!` panic. Commands that supervise processes keep it ignored
+/// and write their summary with `print_line`, so they never die half-way through a run.
+fn end_quietly_when_stdout_closes() {
+    // SAFETY: resets one signal's disposition to the default before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+/// One line on stdout; nobody left to read it (a closed pipe) is no error.
+pub fn print_line(line: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{line}").and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        result => Ok(result?),
+    }
+}
+
 fn is_requested_stop(e: &anyhow::Error) -> bool {
     matches!(
         e.downcast_ref::<fsvd::runtime::stepped::SteppedError>(),
@@ -129,13 +156,10 @@ fn is_requested_stop(e: &anyhow::Error) -> bool {
     )
 }
 
-/// The error and its causes on one line.
+/// The error and its causes on one line, any quoted input in it cut short.
 fn one_line(e: &anyhow::Error) -> String {
-    e.chain()
-        .map(|c| c.to_string())
-        .collect::<Vec<_>>()
-        .join(": ")
-        .replace('\n', " ")
+    let line = e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ");
+    fsvd::config::clip_quoted(&line.replace('\n', " "), fsvd::config::QUOTE_CHARS)
 }
 
 /// Logging through `tracing` only: stderr (warnings and errors for a process of a run, whose

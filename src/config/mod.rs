@@ -165,26 +165,124 @@ pub trait Validate {
 }
 
 /// Parses and validates one TOML section file. `label` names it in errors.
-pub fn parse_toml<T: DeserializeOwned + Validate>(label: &str, text: &str) -> Result<T, ConfigError> {
-    let value: T = toml::from_str(text).map_err(|e| {
-        let (line, column) = e
-            .span()
-            .map(|span| {
-                let before = &text[..span.start.min(text.len())];
-                let line = before.matches('\n').count() + 1;
-                let column = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
-                (line, column)
-            })
-            .unwrap_or((1, 1));
-        ConfigError::Syntax {
-            file: label.to_string(),
-            line,
-            column,
-            reason: e.message().replace('\n', " "),
-        }
-    })?;
+pub fn parse_toml<T: DeserializeOwned + Serialize + Validate>(label: &str, text: &str) -> Result<T, ConfigError> {
+    let value: T = toml::from_str(text).map_err(|e| syntax_error(label, text, &e))?;
+    arrays_kept_whole(label, text, &value)?;
     value.validate(&Validator::new(label))?;
     Ok(value)
+}
+
+/// Longest piece of a file's own text a message quotes: a 10 MB key is not echoed whole.
+pub const QUOTE_CHARS: usize = 80;
+
+/// `text` cut to `max_chars` characters, an ellipsis marking the cut.
+pub fn clip(text: &str, max_chars: usize) -> String {
+    match text.char_indices().nth(max_chars) {
+        Some((end, _)) => format!("{}…", &text[..end]),
+        None => text.to_string(),
+    }
+}
+
+/// `message` with every part quoted in backticks or double quotes (the offending input, as
+/// TOML and this project quote it) cut to `max_chars`.
+pub fn clip_quoted(message: &str, max_chars: usize) -> String {
+    let mut out = String::with_capacity(message.len().min(4 * max_chars));
+    let mut rest = message;
+    while let Some(open) = rest.find(['`', '"']) {
+        let quote = &rest[open..open + 1];
+        let Some(len) = rest[open + 1..].find(quote) else { break };
+        out.push_str(&rest[..=open]);
+        out.push_str(&clip(&rest[open + 1..open + 1 + len], max_chars));
+        out.push_str(quote);
+        rest = &rest[open + 1 + len + 1..];
+    }
+    out.push_str(rest);
+    out
+}
+
+/// A parse error as one line: where, the key whose value it is about (TOML names only the
+/// line), what.
+fn syntax_error(label: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+    let span = e.span();
+    let (line, column) = span
+        .as_ref()
+        .map(|span| {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let column = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+            (line, column)
+        })
+        .unwrap_or((1, 1));
+    let mut reason = clip_quoted(&e.message().replace('\n', " "), QUOTE_CHARS);
+    if let Some(key) = span.and_then(|span| key_at(text, span.start)) {
+        reason = format!("`{}`: {reason}", clip(&key, QUOTE_CHARS));
+    }
+    ConfigError::Syntax {
+        file: label.to_string(),
+        line,
+        column,
+        reason,
+    }
+}
+
+/// The dotted key whose value covers byte `pos` of `text`.
+fn key_at(text: &str, pos: usize) -> Option<String> {
+    fn walk(table: &toml::de::DeTable, pos: usize, path: &mut Vec<String>) -> bool {
+        for (key, value) in table.iter() {
+            path.push(key.get_ref().to_string());
+            let found = match value.get_ref() {
+                // A table's own span may be its header alone: look inside every one.
+                toml::de::DeValue::Table(inner) => walk(inner, pos, path),
+                _ => value.span().contains(&pos),
+            };
+            if found {
+                return true;
+            }
+            path.pop();
+        }
+        false
+    }
+    let document = toml::de::DeTable::parse(text).ok()?;
+    let mut path = Vec::new();
+    walk(document.get_ref(), pos, &mut path).then(|| path.join("."))
+}
+
+/// Refuses an array the parsed value holds fewer (or more) elements of than the file gave:
+/// serde fills a fixed-size array such as `evaluation_window_s` from the first elements and
+/// drops the rest without a word.
+fn arrays_kept_whole(label: &str, text: &str, value: &impl Serialize) -> Result<(), ConfigError> {
+    let (Ok(given), Ok(toml::Value::Table(kept))) = (toml::from_str::<toml::Table>(text), toml::Value::try_from(value))
+    else {
+        return Ok(());
+    };
+    fn tables(label: &str, prefix: &str, given: &toml::Table, kept: &toml::Table) -> Result<(), ConfigError> {
+        for (k, g) in given {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            if let Some(kv) = kept.get(k) {
+                values(label, &key, g, kv)?;
+            }
+        }
+        Ok(())
+    }
+    fn values(label: &str, key: &str, given: &toml::Value, kept: &toml::Value) -> Result<(), ConfigError> {
+        match (given, kept) {
+            (toml::Value::Table(g), toml::Value::Table(k)) => tables(label, key, g, k),
+            (toml::Value::Array(g), toml::Value::Array(k)) if g.len() != k.len() => Err(ConfigError::Invalid {
+                file: label.to_string(),
+                key: clip(key, QUOTE_CHARS),
+                reason: format!("has {} elements where it takes {}", g.len(), k.len()),
+            }),
+            (toml::Value::Array(g), toml::Value::Array(k)) => {
+                g.iter().zip(k).try_for_each(|(g, k)| values(label, key, g, k))
+            }
+            _ => Ok(()),
+        }
+    }
+    tables(label, "", &given, &kept)
 }
 
 pub fn read_file(path: &Path) -> Result<String, ConfigError> {
@@ -284,7 +382,7 @@ impl RunConfig {
         }
         let scenario: ScenarioConfig = parse_toml(&label, &text)?;
         let base = path.parent().unwrap_or(Path::new("."));
-        fn section<T: DeserializeOwned + Validate + Default>(
+        fn section<T: DeserializeOwned + Serialize + Validate + Default>(
             base: &Path,
             rel: &Option<PathBuf>,
         ) -> Result<T, ConfigError> {

@@ -1,4 +1,5 @@
 use super::RUN_METADATA;
+use crate::config::{clip, clip_quoted, QUOTE_CHARS};
 use crate::messages::topics::AnyMessage;
 use crate::messages::CONTRACT_VERSION;
 use mcap::records::Record;
@@ -97,11 +98,12 @@ impl LogContents {
             .iter()
             .map(|(topic, s)| {
                 format!(
-                    "topic {topic}: {} cannot be decoded and {} left out (the first at log time {:.3} s: {})",
+                    "topic {}: {} cannot be decoded and {} left out (the first at log time {:.3} s: {})",
+                    clip(topic, QUOTE_CHARS),
                     plural(s.count, "message"),
                     if s.count == 1 { "is" } else { "are" },
                     s.first_log_time_ns as f64 * 1e-9,
-                    s.reason
+                    clip_quoted(&s.reason, QUOTE_CHARS)
                 )
             })
             .collect();
@@ -149,7 +151,8 @@ impl LogContents {
             .into_iter()
             .map(|(topic, r)| {
                 format!(
-                    "topic {topic}: time runs backwards {} (first at t_valid = {:.3} s)",
+                    "topic {}: time runs backwards {} (first at t_valid = {:.3} s)",
+                    clip(topic, QUOTE_CHARS),
                     plural(r.count, "time"),
                     r.first_t_valid_ns as f64 * 1e-9
                 )

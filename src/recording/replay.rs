@@ -4,6 +4,7 @@
 //! replayer process walks the plan and publishes it.
 
 use super::{logged_filters, LoggedMessage, McapLog, ReadError};
+use crate::config::{clip, QUOTE_CHARS};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::CONTRACT_VERSION;
 use crate::sim::TICK_NS;
@@ -97,7 +98,9 @@ impl ReplayPlan {
         let mut warnings = contents.warnings();
         for (topic, (schema, n)) in &contents.foreign {
             warnings.push(format!(
-                "topic {topic} carries `{schema}` ({n} messages), a schema outside the contract: not replayed"
+                "topic {} carries `{}` ({n} messages), a schema outside the contract: not replayed",
+                clip(topic, QUOTE_CHARS),
+                clip(schema, QUOTE_CHARS)
             ));
         }
         warnings.append(&mut plan.warnings);
@@ -166,12 +169,14 @@ impl ReplayPlan {
         }
         for (topic, n) in unknown {
             warnings.push(format!(
-                "topic {topic} ({n} messages) is not one the replay knows: not replayed"
+                "topic {} ({n} messages) is not one the replay knows: not replayed",
+                clip(topic, QUOTE_CHARS)
             ));
         }
         for (topic, (n, schema)) in mistyped {
             warnings.push(format!(
-                "topic {topic} carries {schema} ({n} messages), not its contract type: not replayed"
+                "topic {} carries {schema} ({n} messages), not its contract type: not replayed",
+                clip(topic, QUOTE_CHARS)
             ));
         }
         for (index, (n, first)) in backwards {

@@ -4,7 +4,7 @@
 //! process, this one included, leaves the file readable to its last chunk.
 
 use super::{ticks, ClockMode, Node, NodeArgs};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::AnySubscriber;
 use fsvd::config::RunConfig;
@@ -52,7 +52,8 @@ pub fn run(args: RecordArgs) -> Result<()> {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(name))?);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the recording's folder {}", dir.display()))?;
     }
     let metadata = RunMetadata {
         seed: cfg.scenario.seed,
@@ -70,10 +71,20 @@ pub fn run(args: RecordArgs) -> Result<()> {
         _ => record_following_clock(&mut node, &cfg, &mut inputs, &mut writer),
     };
     // Close the file whatever ended the run: a stop or an abort still leaves a whole file.
+    // After a failed write the writer refuses every call; the write's own error (the OS's
+    // `No space left on device`) is the one to report, not the refusal.
     let messages = writer.messages_written();
-    let path = writer.finish()?;
-    tracing::info!(messages, path = %path.display(), "recording closed");
-    result
+    match (result, writer.finish()) {
+        (Err(e), Err(closing)) => {
+            tracing::info!("the recording is left without its summary section: {closing}");
+            Err(e)
+        }
+        (result, Ok(path)) => {
+            tracing::info!(messages, path = %path.display(), "recording closed");
+            result
+        }
+        (Ok(()), Err(closing)) => Err(closing.into()),
+    }
 }
 
 type Inputs = Vec<Box<dyn AnySubscriber>>;
