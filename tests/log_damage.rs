@@ -107,9 +107,10 @@ fn a_channel_in_another_encoding_is_skipped_and_reported_and_the_rest_replays() 
     assert!(summary["messages"].get("/sensor/mag").is_none(), "{summary}");
 }
 
-/// Copies a log through the recorder's own writer and never finishes it: what a recorder
-/// killed with SIGKILL leaves behind — the chunks it had flushed, no summary section.
-fn write_unfinished(src: &Path, dst: &Path) {
+/// Copies a log through the recorder's own writer up to log time `stop_ns` and never finishes
+/// it: what a recorder killed with SIGKILL then leaves behind — the chunks it had flushed, no
+/// summary section.
+fn write_unfinished(src: &Path, dst: &Path, stop_ns: u64) {
     let source = std::fs::read(src).expect("read");
     let log = McapLog::open(src).expect("open");
     let meta = log.run_metadata().expect("metadata").expect("has metadata");
@@ -126,6 +127,9 @@ fn write_unfinished(src: &Path, dst: &Path) {
     let mut writer = McapLogWriter::create(dst, &metadata).expect("create");
     for item in mcap::MessageStream::new(&source).expect("stream") {
         let m = item.expect("message");
+        if m.log_time > stop_ns {
+            break;
+        }
         let schema = m.channel.schema.as_ref().expect("schema");
         let message = AnyMessage::decode(&schema.name, &m.data).expect("decode");
         writer.write(&m.channel.topic, &message, m.log_time).expect("write");
@@ -140,10 +144,9 @@ fn figure(summary: &serde_json::Value, filter: &str, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("no {filter}.{key} in {summary}"))
 }
 
-#[test]
-fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuration() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let intact = dir.path().join("car.mcap");
+/// The simulated drive's first `duration` seconds, both car filters beside it, by `fsvd sim`.
+fn car_log(dir: &Path, duration: &str) -> std::path::PathBuf {
+    let log = dir.join(format!("car-{duration}s.mcap"));
     json_of(&[
         "sim",
         "--scenario",
@@ -153,16 +156,25 @@ fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuratio
         "--aiding",
         "ground",
         "--duration",
-        "15",
+        duration,
         "--json",
         "--out",
-        &path_str(&intact),
+        &path_str(&log),
     ]);
+    log
+}
+
+#[test]
+fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuration() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let intact = car_log(dir.path(), "15");
     let bytes = std::fs::read(&intact).expect("read");
     let cut = dir.path().join("car-cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() - 1]).expect("write");
     let unfinished = dir.path().join("car-unfinished.mcap");
-    write_unfinished(&intact, &unfinished);
+    write_unfinished(&intact, &unfinished, u64::MAX);
+    let killed = dir.path().join("car-killed.mcap");
+    write_unfinished(&intact, &killed, 12_500_000_000);
 
     let replay = |log: &Path, name: &str| {
         let out = dir.path().join(format!("{name}-replay.mcap"));
@@ -173,13 +185,25 @@ fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuratio
         assert_eq!(summary["scenario"], "ground-drive-v1", "{name}: {summary}");
         summary
     };
-    let reference = replay(&intact, "intact");
-    for (name, log) in [("cut by one byte", &cut), ("never finished", &unfinished)] {
+    let whole = replay(&intact, "intact");
+    for (name, log) in [
+        ("cut by one byte", &cut),
+        ("never finished", &unfinished),
+        ("killed at 12.5 s", &killed),
+    ] {
         let summary = replay(log, name);
+        // Against the intact drive of the span the damaged log still holds (its window too).
+        let span = summary["duration_s"].as_f64().expect("duration");
+        let reference = if (span - 15.0).abs() < 0.1 {
+            whole.clone()
+        } else {
+            let shorter = car_log(dir.path(), &format!("{span}"));
+            replay(&shorter, &format!("intact {span} s"))
+        };
         for filter in ["navbus", "ins"] {
             for key in ["pos_err_mean_m", "vel_err_mean_mps"] {
                 let (got, want) = (figure(&summary, filter, key), figure(&reference, filter, key));
-                eprintln!("{name}: {filter} {key} {got:.4} (intact {want:.4})");
+                eprintln!("{name} ({span} s): {filter} {key} {got:.4} (intact {want:.4})");
                 assert!(
                     (got - want).abs() <= 0.05 * want,
                     "{name}: {filter} {key} {got} against the intact log's {want}"
@@ -187,11 +211,21 @@ fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuratio
             }
         }
     }
-    // The unfinished file lost its last, unflushed second, and says so.
-    let inspect = json_of(&["inspect", &path_str(&unfinished), "--json"]);
-    assert_eq!(inspect["complete"], false, "{inspect}");
-    assert!(inspect["summary_section"].is_null(), "{inspect}");
-    assert_eq!(inspect["metadata"]["scenario"], "ground-drive-v1", "{inspect}");
+    // The unfinished files lost what their writer had not flushed, and say so.
+    let intact_count = json_of(&["inspect", &path_str(&intact), "--json"])["messages"].as_u64();
+    for log in [&unfinished, &killed] {
+        let inspect = json_of(&["inspect", &path_str(log), "--json"]);
+        eprintln!(
+            "{}: {} of {intact_count:?} messages, to {} s of log",
+            log.display(),
+            inspect["messages"],
+            inspect["end_s"]
+        );
+        assert!(inspect["messages"].as_u64() < intact_count, "{inspect}");
+        assert_eq!(inspect["complete"], false, "{inspect}");
+        assert!(inspect["summary_section"].is_null(), "{inspect}");
+        assert_eq!(inspect["metadata"]["scenario"], "ground-drive-v1", "{inspect}");
+    }
 }
 
 #[test]
