@@ -7,7 +7,7 @@ use clap::Args;
 use fsvd::eval::log::Traffic;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::{Health, STATUS_DEGRADED, STATUS_INVALID, STATUS_VALID, VERDICT_FUSED};
-use fsvd::recording::McapLog;
+use fsvd::recording::{McapLog, ReadError};
 use serde_json::json;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -54,14 +54,12 @@ pub fn run(args: InspectArgs) -> Result<()> {
     let log = McapLog::open(&args.file)?;
     let contents = log.read();
     if contents.nothing_readable() {
-        anyhow::bail!(
-            "{}: nothing in it is readable ({})",
-            args.file.display(),
-            contents.damage.as_ref().map_or_else(
-                || "an MCAP file without messages or metadata".to_string(),
-                |e| e.to_string()
-            )
-        );
+        let why = match &contents.damage {
+            Some(ReadError::Damaged { source, .. }) => source.to_string(),
+            Some(other) => other.to_string(),
+            None => "an MCAP file without messages or metadata".to_string(),
+        };
+        anyhow::bail!("{}: nothing in it is readable ({why})", args.file.display());
     }
     let metadata = contents.run_metadata();
     let (messages, damage) = (&contents.messages, &contents.damage);
