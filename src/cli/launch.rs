@@ -430,8 +430,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "tracking": tracking.map(|t| t.to_json()),
             "filters": figures,
         });
-        println!("{summary}");
-        return Ok(());
+        return super::print_line(&summary.to_string());
     }
     let total: u64 = traffic.counts.values().sum();
     eprintln!(
