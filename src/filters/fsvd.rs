@@ -477,11 +477,12 @@ impl<const N: usize> FsvdFilter<N> {
     /// mid-step: a Jacobian frozen at the start misses how the state moves within the step
     /// (0.4 % on the rotor rows). On its feet the state moves faster than one F can follow
     /// (contact poles near −700 /s), so there Φ is the product of one per 2 ms sub-step.
-    fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, DMatrix<f64>) {
+    /// Also returns the mid-step state, where the process noise is evaluated.
+    fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, DMatrix<f64>, State<f64>) {
         let end = integrate(&self.model, x, &self.input, dt);
+        let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
         if !self.model.contact(x).1 && !self.model.contact(&end).1 {
-            let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
-            return (end, self.transition(&mid, dt));
+            return (end, self.transition(&mid, dt), mid);
         }
         let (steps, h) = substeps(dt);
         let mut s = *x;
@@ -491,7 +492,7 @@ impl<const N: usize> FsvdFilter<N> {
             phi = self.transition(&mid, h) * phi;
             s = rk4_step(&self.model, &s, &self.input, h);
         }
-        (s, phi)
+        (s, phi, mid)
     }
 
     /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
@@ -797,9 +798,8 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         }
         let dt = (t_ns - self.t_ns) as f64 * 1e-9;
         if let Some(x) = self.x {
-            let mid = integrate(&self.model, &x, &self.input, 0.5 * dt);
+            let (next, phi, mid) = self.propagation(&x, dt);
             let q = self.process_noise(&mid, dt);
-            let (next, phi) = self.propagation(&x, dt);
             self.x = Some(next);
             self.ekf.propagate(&phi, &q);
             if !self.touching() {
@@ -1007,7 +1007,7 @@ mod tests {
             // On its feet the state moves fastest within a step, and its sub-step product
             // is least exact.
             let tolerance = if f.model.contact(&x).1 { 1e-2 } else { 1e-3 };
-            let (base, phi) = f.propagation(&x, dt);
+            let (base, phi, _) = f.propagation(&x, dt);
             let eps = 1e-6;
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
