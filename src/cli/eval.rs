@@ -136,7 +136,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         &cfg,
         aiding,
         &filters,
-        errors_against(&messages, &filters, &reference, against),
+        errors_against(&cfg, &messages, &filters, &reference, against),
     );
     let mut figures = figures_of(&evaluation);
     let window = cfg.scenario.evaluation_window_s;

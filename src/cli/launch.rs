@@ -377,7 +377,13 @@ pub fn summarise(s: &Summary) -> Result<()> {
     // A replayed drive has a reference and no truth: its figures are against the reference.
     let has_truth = messages.iter().any(|m| m.topic == fsvd::messages::topics::TRUTH_STATE);
     let against = if has_truth { Against::Truth } else { Against::Reference };
-    let mut result = errors_against(&messages, s.filters, &scored_against(&messages, against), against);
+    let mut result = errors_against(
+        s.cfg,
+        &messages,
+        s.filters,
+        &scored_against(&messages, against),
+        against,
+    );
     if against == Against::Truth {
         result.tracking = tracking_of_log(s.cfg, &messages);
     }

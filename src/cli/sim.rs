@@ -114,6 +114,7 @@ pub fn run(mut args: SimArgs) -> Result<()> {
     let tracking = sink.evaluator.tracking();
     let result = RunResult {
         errors: std::mem::take(&mut sink.evaluator.errors),
+        standing: std::mem::take(&mut sink.evaluator.standing),
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
         tracking,
     };

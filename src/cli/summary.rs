@@ -50,8 +50,18 @@ pub fn print_filter_lines(cfg: &RunConfig, figures: &Figures, against: Against) 
             .and_then(|t| t.as_f64())
             .map(|t| format!("; {t:.0} µs per tick"))
             .unwrap_or_default();
+        let standing = f
+            .get("standing_vel_err_max_mps")
+            .and_then(|s| s.as_f64())
+            .map(|s| {
+                format!(
+                    "; standing after touch-down: velocity error ≤ {s:.3} m/s, {} ticks not valid",
+                    v("standing_not_valid_ticks")
+                )
+            })
+            .unwrap_or_default();
         eprintln!(
-            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against {} ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}",
+            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against {} ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}{standing}",
             v("pos_err_mean_m"),
             v("vel_err_mean_mps"),
             v("att_err_mean_deg"),

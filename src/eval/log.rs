@@ -4,7 +4,8 @@
 
 use super::ground::Track;
 use super::montecarlo::RunResult;
-use super::{step_errors, StepErrors};
+use super::{step_errors, Standing, StepErrors, TouchdownDetector};
+use crate::config::RunConfig;
 use crate::messages::topics::AnyMessage;
 use crate::messages::{TruthImuError, TruthState};
 use crate::recording::LoggedMessage;
@@ -126,8 +127,10 @@ pub fn scored_on(track: &Track, against: Against) -> HashMap<u64, TruthState> {
 }
 
 /// Every estimate of `filters` against `truth` (as `scored_against` gives it) at the same
-/// time; an estimate with no such record is not scored.
+/// time; an estimate with no such record is not scored. Scored against the truth, each
+/// filter's standing after the touch-downs of `cfg`'s scenario too.
 pub fn errors_against(
+    cfg: &RunConfig,
     messages: &[LoggedMessage],
     filters: &[String],
     truth: &HashMap<u64, TruthState>,
@@ -144,7 +147,12 @@ pub fn errors_against(
     // Indexed by tick, as Monte Carlo aggregates them: a tick without a scored estimate
     // (no estimate, or nothing to score it against) stays NaN and counts nowhere.
     let mut errors: Vec<Vec<StepErrors>> = vec![Vec::new(); filters.len()];
+    let mut standing = vec![Standing::default(); filters.len()];
+    let mut touchdowns = TouchdownDetector::new(cfg).filter(|_| against == Against::Truth);
     for m in messages {
+        if let (AnyMessage::TruthState(t), Some(touchdowns)) = (&m.message, touchdowns.as_mut()) {
+            touchdowns.observe(t);
+        }
         let AnyMessage::Estimate(e) = m.message else { continue };
         let filter = m.topic.strip_prefix("/estimate/");
         let Some(i) = filters.iter().position(|f| Some(f.as_str()) == filter) else {
@@ -156,10 +164,14 @@ pub fn errors_against(
                 errors[i].resize(k + 1, StepErrors::unscored());
             }
             errors[i][k] = step_errors(&e, t, imu_error.get(&e.t_valid_ns));
+            if touchdowns.as_ref().is_some_and(|d| d.standing(e.t_valid_ns)) {
+                standing[i].score(&errors[i][k], e.status);
+            }
         }
     }
     RunResult {
         errors,
+        standing,
         // The estimators' tick times stay in their processes and their health topics.
         tick_cpu_ns: vec![Vec::new(); filters.len()],
         tracking: None,

@@ -191,6 +191,87 @@ fn with_parameter_errors(errors: StepErrors, est: &Estimate, truth: &TruthParame
     }
 }
 
+/// Seconds a landing must have been away before the next counts as a touch-down (a hop on
+/// the feet is part of the touch-down it follows).
+pub const TOUCHDOWN_AWAY_S: f64 = 1.0;
+/// The span after each touch-down, s, over which a filter must stand still with the truth:
+/// the first second is the landing's own transient.
+pub const STANDING_SPAN_S: [f64; 2] = [1.0, 10.0];
+
+/// How a filter stood after the truth's touch-downs: over `STANDING_SPAN_S` after each,
+/// while the truth stays on the ground.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Standing {
+    /// Ticks scored, and how many of them the filter did not say *valid*.
+    pub ticks: usize,
+    pub not_valid_ticks: usize,
+    /// The largest velocity error, m/s (NaN while nothing was scored).
+    pub vel_err_max_mps: f64,
+}
+
+impl Default for Standing {
+    fn default() -> Self {
+        Self {
+            ticks: 0,
+            not_valid_ticks: 0,
+            vel_err_max_mps: f64::NAN,
+        }
+    }
+}
+
+impl Standing {
+    fn score(&mut self, errors: &StepErrors, status: u8) {
+        self.ticks += 1;
+        self.not_valid_ticks += usize::from(status != crate::messages::STATUS_VALID);
+        self.vel_err_max_mps = self.vel_err_max_mps.max(errors.vel_mps);
+    }
+}
+
+/// The touch-downs of a scenario that lands: the instant a landing is complete, with the
+/// demand on the ground and the truth on its feet (whichever comes last: a vehicle that
+/// meets the ground early has not landed while its demand still descends).
+struct TouchdownDetector {
+    cfg: crate::config::RunConfig,
+    away_since_ns: Option<u64>,
+    last_touchdown_ns: Option<u64>,
+    landed: bool,
+}
+
+impl TouchdownDetector {
+    /// `None` for a car, which does not land.
+    fn new(cfg: &crate::config::RunConfig) -> Option<Self> {
+        (!cfg.scenario.trajectory.is_car()).then(|| Self {
+            cfg: cfg.clone(),
+            away_since_ns: None,
+            last_touchdown_ns: None,
+            landed: false,
+        })
+    }
+
+    fn observe(&mut self, truth: &TruthState) {
+        let demand_down = crate::sim::offline::reference_at(&self.cfg, truth.t_valid_ns).on_ground_phase;
+        self.landed = truth.on_ground != 0 && demand_down;
+        if self.landed {
+            if let Some(since) = self.away_since_ns.take() {
+                if truth.t_valid_ns.saturating_sub(since) as f64 * 1e-9 >= TOUCHDOWN_AWAY_S {
+                    self.last_touchdown_ns = Some(truth.t_valid_ns);
+                }
+            }
+        } else if self.away_since_ns.is_none() {
+            self.away_since_ns = Some(truth.t_valid_ns);
+        }
+    }
+
+    /// Whether `t_ns` lies in the standing span of the last touch-down, landed.
+    fn standing(&self, t_ns: u64) -> bool {
+        self.landed
+            && self.last_touchdown_ns.is_some_and(|td| {
+                let after_s = t_ns.saturating_sub(td) as f64 * 1e-9;
+                t_ns >= td && after_s >= STANDING_SPAN_S[0] && after_s <= STANDING_SPAN_S[1]
+            })
+    }
+}
+
 /// Evaluates each filter's estimates against the truth valid at the same tick, as a run
 /// publishes them (truth and the IMU's true errors come before the tick's estimates).
 pub struct TruthEvaluator {
@@ -202,7 +283,10 @@ pub struct TruthEvaluator {
     parameters: Option<TruthParameters>,
     /// The truth against the demand, where the run has one.
     tracking: Option<tracking::TrackingMonitor>,
+    touchdowns: Option<TouchdownDetector>,
     pub errors: Vec<Vec<StepErrors>>,
+    /// Per filter, in the order of `errors`: how it stood after the truth's touch-downs.
+    pub standing: Vec<Standing>,
 }
 
 impl TruthEvaluator {
@@ -213,13 +297,17 @@ impl TruthEvaluator {
             imu_error: None,
             parameters: None,
             tracking: None,
+            touchdowns: None,
             errors: vec![Vec::new(); filters.len()],
+            standing: vec![Standing::default(); filters.len()],
         }
     }
 
-    /// Also scores the truth against the demand of `cfg`'s scenario (none for a car).
+    /// Also scores the truth against the demand of `cfg`'s scenario, and the filters after
+    /// its touch-downs (neither for a car).
     pub fn with_tracking(mut self, cfg: &crate::config::RunConfig) -> Self {
         self.tracking = tracking::TrackingMonitor::new(cfg);
+        self.touchdowns = TouchdownDetector::new(cfg);
         self
     }
 
@@ -238,6 +326,9 @@ impl TruthEvaluator {
         match message {
             AnyMessage::TruthState(t) => {
                 self.truth = Some(*t);
+                if let Some(touchdowns) = self.touchdowns.as_mut() {
+                    touchdowns.observe(t);
+                }
                 if let Some(monitor) = self.tracking.as_mut() {
                     monitor.observe(t);
                 }
@@ -250,6 +341,9 @@ impl TruthEvaluator {
                     let mut errors = step_errors(e, &t, imu.as_ref());
                     if let Some(truth) = &self.parameters {
                         errors = with_parameter_errors(errors, e, truth);
+                    }
+                    if self.touchdowns.as_ref().is_some_and(|d| d.standing(e.t_valid_ns)) {
+                        self.standing[i].score(&errors, e.status);
                     }
                     self.errors[i].push(errors);
                 }

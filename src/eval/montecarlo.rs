@@ -4,7 +4,7 @@
 
 use super::stats::{mean, median, nees_band, percentile};
 use super::tracking::Tracking;
-use super::{StepErrors, TruthEvaluator, TruthParameters, METRICS};
+use super::{Standing, StepErrors, TruthEvaluator, TruthParameters, METRICS};
 use crate::config::RunConfig;
 use crate::filters::{default_filters, make_filter, AidingSet};
 use crate::sensors::noise::{normal, stream, StreamId};
@@ -132,6 +132,8 @@ impl Case {
 /// followed the demand (none for a car, or where the truth is not known).
 pub struct RunResult {
     pub errors: Vec<Vec<StepErrors>>,
+    /// Per filter: how it stood after the truth's touch-downs.
+    pub standing: Vec<Standing>,
     pub tick_cpu_ns: Vec<Vec<u64>>,
     pub tracking: Option<Tracking>,
 }
@@ -161,6 +163,7 @@ pub fn run_one(
     let Ok(()) = run.run(&mut sink);
     Ok(RunResult {
         tracking: sink.tracking(),
+        standing: sink.standing,
         errors: sink.errors,
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
     })
@@ -177,6 +180,8 @@ pub struct FilterAggregate {
     /// Per run: the error and σ of each estimated parameter at the window's end, in the
     /// order of `PARAMETERS` (NaN if not estimated).
     pub run_final_parameters: Vec<[(f64, f64); PARAMETERS.len()]>,
+    /// Per run: how the filter stood after the truth's touch-downs.
+    pub run_standing: Vec<Standing>,
     pub tick_cpu_ns: Vec<u64>,
 }
 
@@ -224,6 +229,7 @@ impl MonteCarlo {
                     counts: vec![[0; METRICS.len()]; ticks],
                     run_window_pos_m: Vec::with_capacity(runs),
                     run_final_parameters: Vec::with_capacity(runs),
+                    run_standing: Vec::with_capacity(runs),
                     tick_cpu_ns: Vec::new(),
                 })
                 .collect(),
@@ -241,7 +247,13 @@ impl MonteCarlo {
     pub fn add(&mut self, result: RunResult) {
         self.runs += 1;
         self.run_tracking.push(result.tracking);
-        for (f, (errors, cpu)) in result.errors.into_iter().zip(result.tick_cpu_ns).enumerate() {
+        for (f, ((errors, cpu), standing)) in result
+            .errors
+            .into_iter()
+            .zip(result.tick_cpu_ns)
+            .zip(result.standing)
+            .enumerate()
+        {
             let mut window = Vec::new();
             let mut last = StepErrors::unscored();
             for (k, e) in errors.iter().enumerate().take(self.t_s.len()) {
@@ -265,6 +277,7 @@ impl MonteCarlo {
                 (last.kt_pct, last.sigma_kt_pct),
                 (last.mass_pct, last.sigma_mass_pct),
             ]);
+            agg.run_standing.push(standing);
             agg.tick_cpu_ns.extend(cpu);
         }
     }
@@ -335,6 +348,17 @@ impl MonteCarlo {
                 Some(all) => all.iter().zip(&inside).map(|(a, b)| *a && *b).collect(),
             });
         }
+        // A scenario that lands: the largest velocity error standing after a touch-down, over
+        // every run, and the ticks there not *valid*.
+        let standing: Vec<&Standing> = f.run_standing.iter().filter(|s| s.ticks > 0).collect();
+        if !standing.is_empty() {
+            let largest = standing.iter().map(|s| s.vel_err_max_mps).fold(f64::NAN, f64::max);
+            figures.insert("standing_vel_err_max_mps", largest);
+            figures.insert(
+                "standing_not_valid_ticks",
+                standing.iter().map(|s| s.not_valid_ticks).sum::<usize>() as f64,
+            );
+        }
         if let Some(all) = all_inside {
             figures.insert(
                 "params_inside_2sigma_frac",
@@ -397,7 +421,7 @@ impl MonteCarlo {
     pub fn to_runs_csv(&self) -> String {
         let mut out = String::from("seed,crashed,crash_t_s,crash_kind,track_err_mean_m,track_err_max_m");
         for f in &self.filters {
-            out.push_str(&format!(",{}.pos_err_mean_m", f.name));
+            out.push_str(&format!(",{0}.pos_err_mean_m,{0}.standing_vel_err_max_mps", f.name));
         }
         out.push('\n');
         for (run, tracking) in self.run_tracking.iter().enumerate() {
@@ -413,7 +437,12 @@ impl MonteCarlo {
                 cell(tracking.map(|t| t.err_max_m)),
             ));
             for f in &self.filters {
-                out.push_str(&format!(",{}", cell(f.run_window_pos_m.get(run).copied())));
+                let standing = f.run_standing.get(run).filter(|s| s.ticks > 0);
+                out.push_str(&format!(
+                    ",{},{}",
+                    cell(f.run_window_pos_m.get(run).copied()),
+                    cell(standing.map(|s| s.vel_err_max_mps))
+                ));
             }
             out.push('\n');
         }

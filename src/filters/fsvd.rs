@@ -102,13 +102,18 @@ type Dual<const N: usize> = DualSVec64<N>;
 /// different instants. Standing, the stiff contact damps them to micro-radians.
 const CONTACT_RATE_DENSITY: f64 = 1e-5;
 const CONTACT_VELOCITY_DENSITY: f64 = 1e-5;
-/// The same densities while the vehicle takes off or touches down: feet near the ground
-/// (within `TRANSITION_HEIGHT_M` plus 3σ of the height) with the rotors carrying at least
-/// half the weight. The height is known to centimetres, so the truth's feet meet the ground
-/// earlier or later than the model's, and the gyroscope and accelerometer see the impact the
-/// model has not predicted yet (or any more).
-const TRANSITION_RATE_DENSITY: f64 = 1e-3;
+/// The same densities while the vehicle touches down (`update_touching_down`): its height is
+/// known to centimetres, so the truth's feet meet the ground before or after the model's, and
+/// the gyroscope and accelerometer see an impact the model has not predicted yet. The rate's
+/// is the larger: at 1e-3 the gyroscope was refused for 0.3 s while the truth rocked on one
+/// foot, and the attitude left it by 1.5°. A take-off needs neither: it leaves the ground the
+/// model stands on, where the heights agree.
+const TRANSITION_RATE_DENSITY: f64 = 1e-2;
 const TRANSITION_VELOCITY_DENSITY: f64 = 1e-3;
+/// A touch-down begins with the vehicle sinking faster than this into the band of
+/// `TRANSITION_HEIGHT_M` plus 3σ of its height above the ground, rotors carrying at least
+/// half the weight.
+const TOUCHDOWN_SINK_MPS: f64 = 0.05;
 const TRANSITION_HEIGHT_M: f64 = 0.02;
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
@@ -306,6 +311,8 @@ pub struct FsvdFilter<const N: usize> {
     last_command_ns: Option<u64>,
     /// When the prediction last left the ground after the command to climb.
     airborne_since_ns: Option<u64>,
+    /// Whether the vehicle is touching down (`update_touching_down`).
+    touching_down: bool,
 }
 
 /// The plain FSVD (`fsvd`).
@@ -353,11 +360,12 @@ impl<const N: usize> FsvdFilter<N> {
             ledger: FusionLedger::default(),
             last_command_ns: None,
             airborne_since_ns: None,
+            touching_down: false,
         }
     }
 
     /// Feet near the ground with the rotors carrying at least half the weight.
-    fn taking_off_or_touching_down(&self, x: &State<f64>) -> bool {
+    fn near_the_ground_carried(&self, x: &State<f64>) -> bool {
         if self.model.ground.is_none() {
             return false;
         }
@@ -368,6 +376,15 @@ impl<const N: usize> FsvdFilter<N> {
             .fold(f64::NEG_INFINITY, f64::max);
         let sigma_down = self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
         thrust > 0.5 * p.mass * self.ctx.gravity && lowest_foot > -(TRANSITION_HEIGHT_M + 3.0 * sigma_down)
+    }
+
+    /// A touch-down begins when the vehicle sinks into the band near the ground and lasts,
+    /// through any bounce, until it rests on its feet or climbs out of the band. A take-off
+    /// is none: it starts from the ground the model stands on, where the heights agree.
+    fn update_touching_down(&mut self) {
+        let Some(x) = self.x else { return };
+        let sink_mps = (dcm_nb(&x.q) * x.v_b).z;
+        self.touching_down = self.near_the_ground_carried(&x) && (self.touching_down || sink_mps > TOUCHDOWN_SINK_MPS);
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
@@ -578,7 +595,7 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..Self::PARAMETERS {
             q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
-        let (rate_density, velocity_density) = if self.taking_off_or_touching_down(x) {
+        let (rate_density, velocity_density) = if self.touching_down {
             (TRANSITION_RATE_DENSITY, TRANSITION_VELOCITY_DENSITY)
         } else if self.model.contact(x).1 {
             (CONTACT_RATE_DENSITY, CONTACT_VELOCITY_DENSITY)
@@ -802,6 +819,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
             let q = self.process_noise(&mid, dt);
             self.x = Some(next);
             self.ekf.propagate(&phi, &q);
+            self.update_touching_down();
             if !self.touching() {
                 self.airborne_since_ns.get_or_insert(t_ns);
             }
