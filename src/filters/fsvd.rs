@@ -146,6 +146,11 @@ fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vect
     }
 }
 
+/// The rotors' thrust without inflow (C_T0 ω² summed): what standing or hovering rotors carry.
+fn static_thrust(p: &QuadrotorParams<f64>, wm: &Vector4<f64>) -> f64 {
+    wm.iter().map(|w| p.ct0 * w * w).sum()
+}
+
 fn seg3<T: RealField + Copy, const N: usize>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
     Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2])
 }
@@ -370,7 +375,7 @@ impl<const N: usize> FsvdFilter<N> {
             return false;
         }
         let p = &with_propulsion(&self.model.params, &x.prop);
-        let thrust: f64 = x.wm.iter().map(|w| p.ct0 * w * w).sum();
+        let thrust = static_thrust(p, &x.wm);
         let lowest_foot = (0..4)
             .map(|i| (x.p + dcm_nb(&x.q) * rotor_position(p.arm, i)).z)
             .fold(f64::NEG_INFINITY, f64::max);
@@ -418,8 +423,10 @@ impl<const N: usize> FsvdFilter<N> {
                 let mut init = initial_attitude_with_covariance(&level, &field, s);
                 init.p_att_accel_bias = Matrix3::zeros();
                 let p = &self.model.params;
-                let thrust: f64 = wm.iter().map(|w| p.ct0 * w * w).sum();
-                (init, ground.rest_sink(p.mass * self.ctx.gravity - thrust))
+                (
+                    init,
+                    ground.rest_sink(p.mass * self.ctx.gravity - static_thrust(p, &wm)),
+                )
             }
             None => (
                 initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &field, s),
@@ -1086,7 +1093,7 @@ mod tests {
         let idle_u = Vector4::repeat(3.0);
         let idle = p.steady_state_speed(3.0, 0.0);
         let ground = f.model.ground.expect("the vehicle file has a ground");
-        let sink = ground.rest_sink(p.mass * f.ctx.gravity - 4.0 * p.ct0 * idle * idle);
+        let sink = ground.rest_sink(p.mass * f.ctx.gravity - static_thrust(p, &Vector4::repeat(idle)));
         let standing = State {
             p: Vector3::new(0.0, 0.0, sink),
             wm: Vector4::repeat(idle),
