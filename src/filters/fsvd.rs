@@ -110,8 +110,8 @@ const CONTACT_VELOCITY_DENSITY: f64 = 1e-5;
 /// model stands on, where the heights agree.
 const TRANSITION_RATE_DENSITY: f64 = 1e-2;
 const TRANSITION_VELOCITY_DENSITY: f64 = 1e-3;
-/// A touch-down begins with the vehicle sinking faster than this into the band of
-/// `TRANSITION_HEIGHT_M` plus 3σ of its height above the ground, rotors carrying at least
+/// A touch-down begins with a foot coming down faster than this inside the band of
+/// `TRANSITION_HEIGHT_M` plus 3σ of the height above the ground, rotors carrying at least
 /// half the weight.
 const TOUCHDOWN_SINK_MPS: f64 = 0.05;
 const TRANSITION_HEIGHT_M: f64 = 0.02;
@@ -383,13 +383,21 @@ impl<const N: usize> FsvdFilter<N> {
         thrust > 0.5 * p.mass * self.ctx.gravity && lowest_foot > -(TRANSITION_HEIGHT_M + 3.0 * sigma_down)
     }
 
-    /// A touch-down begins when the vehicle sinks into the band near the ground and lasts,
-    /// through any bounce, until it rests on its feet or climbs out of the band. A take-off
-    /// is none: it starts from the ground the model stands on, where the heights agree.
+    /// A touch-down begins when a foot moves down into the band near the ground (the vehicle
+    /// sinking, or tipping towards it) and lasts, through any bounce, until the vehicle rests
+    /// on its feet or climbs out of the band. A level take-off is none: it leaves the ground
+    /// the model stands on, where the heights agree.
     fn update_touching_down(&mut self) {
         let Some(x) = self.x else { return };
-        let sink_mps = (dcm_nb(&x.q) * x.v_b).z;
-        self.touching_down = self.near_the_ground_carried(&x) && (self.touching_down || sink_mps > TOUCHDOWN_SINK_MPS);
+        let p = &with_propulsion(&self.model.params, &x.prop);
+        let c_nb = dcm_nb(&x.q);
+        let band = TRANSITION_HEIGHT_M + 3.0 * self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
+        let a_foot_comes_down = (0..4).any(|i| {
+            let r = rotor_position(p.arm, i);
+            let (height, sink) = ((x.p + c_nb * r).z, (c_nb * (x.v_b + x.w.cross(&r))).z);
+            height > -band && sink > TOUCHDOWN_SINK_MPS
+        });
+        self.touching_down = self.near_the_ground_carried(&x) && (self.touching_down || a_foot_comes_down);
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
