@@ -9,10 +9,12 @@ use fsvd::config::RunConfig;
 use fsvd::filters::fsvd::{Fsvd, FsvdPe};
 use fsvd::filters::ins::InsGps;
 use fsvd::filters::scheduler::TickScheduler;
-use fsvd::filters::{AidingSet, Filter};
+use fsvd::filters::{filter_context, AidingSet, Filter};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::models::quadrotor::{derivative, External, QuadrotorParams};
-use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use fsvd::runtime::clock::TICK_NS;
+use fsvd::runtime::estimator::Sink;
+use fsvd::sim::offline::OfflineRun;
 use nalgebra::{Quaternion, SVector, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 use std::convert::Infallible;
@@ -30,8 +32,6 @@ impl Sink for Samples {
         Ok(())
     }
 }
-
-const TICK_NS: u64 = 10_000_000;
 
 /// A filter and its scheduler brought to `t_ns` on the recorded samples.
 fn prepared<F: Filter + Clone>(mut filter: F, samples: &[AnyMessage], t_ns: u64) -> (F, TickScheduler) {

@@ -1,17 +1,21 @@
 //! fsvd — Full State Vehicle Dynamics navigation (A. Sendobry, TU Darmstadt, 2013) beside a
 //! conventional INS/GPS, as one library under thin process shells.
 //!
-//! The folders show the architecture:
+//! The folders show the architecture (docs/design.md describes it):
 //! - `messages` — the versioned message contract (bus and log types, topics);
 //! - `config` — TOML configuration with defaults and validation;
-//! - `models` — vehicle physics, gravity, geodesy, atmosphere, rotations;
-//! - `sensors` — sensor emulators and their stochastic models;
-//! - `sim` — trajectory, truth simulator, flight controller, the offline run;
-//! - `recording` — MCAP writing and reading;
-//! - `bus` and `runtime` — iceoryx2 services, the stepped clock, health and stops, which
-//!   the process shells in `src/cli` wire to the library.
+//! - `models` — vehicle physics, gravity, geodesy and the run's frame, magnetic field, atmosphere, rotations;
+//! - `sensors` — sensor emulators, their stochastic models and a vehicle's sensor suite;
+//! - `scenario` — the demanded trajectories and the reference a run follows at each tick;
+//! - `filters` — the EKF core, the tick scheduler, the measurement models, FSVD, NavBus, INS/GPS;
+//! - `sim` — truth simulator, flight controller, simulated car, the offline run, Monte Carlo runs;
+//! - `eval` — errors and NEES against truth, statistics over runs, a log's evaluation, plots;
+//! - `recording` — MCAP writing and reading, the replay plan, the comma2k19 import;
+//! - `bus` — the contract's topics as iceoryx2 services;
+//! - `runtime` — the tick, the estimator's core, the roster, the stepped and wall clocks, stops.
 //!
-//! None of them knows about the bus or the clock: processes wire them up.
+//! Only `bus` and `runtime` know about the bus or the clock; the process shells in `src/cli`
+//! wire them to the rest.
 
 pub mod bus;
 pub mod config;
@@ -21,5 +25,6 @@ pub mod messages;
 pub mod models;
 pub mod recording;
 pub mod runtime;
+pub mod scenario;
 pub mod sensors;
 pub mod sim;

@@ -4,10 +4,11 @@
 
 use fsvd::config::RunConfig;
 use fsvd::eval::tracking::TrackingMonitor;
-use fsvd::filters::{make_filter, AidingSet};
+use fsvd::filters::{filter_context, make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::{Estimate, TruthState, STATUS_VALID};
-use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use fsvd::runtime::estimator::Sink;
+use fsvd::sim::offline::OfflineRun;
 use nalgebra::Vector3;
 
 /// The truth's tracking, and every FSVD estimate with the truth valid at its time.

@@ -1,13 +1,15 @@
 //! The estimation core: gating, bad input, divergence, canonical order, determinism.
 
 use fsvd::config::RunConfig;
-use fsvd::eval::montecarlo::{run_monte_carlo, Case};
+use fsvd::eval::montecarlo::Case;
 use fsvd::filters::ekf::{h_identity, Block, Ekf, Measurement};
 use fsvd::filters::scheduler::TickScheduler;
-use fsvd::filters::{make_filter, AidingSet, Filter};
+use fsvd::filters::{filter_context, make_filter, AidingSet, Filter};
 use fsvd::messages::topics::{self, AnyMessage, SensorRank};
 use fsvd::messages::*;
-use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use fsvd::runtime::estimator::Sink;
+use fsvd::sim::campaign::run_monte_carlo;
+use fsvd::sim::offline::OfflineRun;
 use nalgebra::{DMatrix, DVector};
 use std::convert::Infallible;
 

@@ -3,8 +3,9 @@
 use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::{MotorCommand, TruthState};
-use fsvd::sim::offline::{OfflineRun, Sink};
-use fsvd::sim::trajectory::reference_flight_v1;
+use fsvd::runtime::estimator::Sink;
+use fsvd::scenario::trajectory::reference_flight_v1;
+use fsvd::sim::offline::OfflineRun;
 use std::convert::Infallible;
 
 #[derive(Default)]

@@ -4,6 +4,7 @@ use fsvd::config::SensorsConfig;
 use fsvd::messages::TruthState;
 use fsvd::models::atmosphere::isa_pressure;
 use fsvd::models::geodesy::{Geodetic, LocalFrame};
+use fsvd::models::magnetic::magnetic_field_n;
 use fsvd::sensors::noise::{stream, GaussMarkov3, StreamId};
 use fsvd::sensors::*;
 

@@ -151,7 +151,7 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
     );
     let wall = args.run.clock == ClockMode::Wall;
     // An unknown filter is refused here, in one line, rather than by a child mid-start.
-    let ctx = fsvd::sim::offline::filter_context(&cfg, args.run.aiding);
+    let ctx = fsvd::filters::filter_context(&cfg, args.run.aiding);
     fsvd::filters::check_aiding(args.run.aiding, false).map_err(anyhow::Error::msg)?;
     for f in &args.run.filters {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;

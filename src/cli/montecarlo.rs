@@ -4,9 +4,10 @@ use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::config::RunConfig;
-use fsvd::eval::montecarlo::{run_monte_carlo, Case, MonteCarlo};
+use fsvd::eval::montecarlo::{Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
 use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FILTER_NAMES};
+use fsvd::sim::campaign::run_monte_carlo;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 

@@ -127,7 +127,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .and_then(|a| a.parse().ok())
             .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
     };
-    let ctx = fsvd::sim::offline::filter_context(&cfg, aiding);
+    let ctx = fsvd::filters::filter_context(&cfg, aiding);
     fsvd::filters::check_aiding(aiding, is_car).map_err(anyhow::Error::msg)?;
     for f in &filters {
         fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
@@ -143,8 +143,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         clock: args.clock,
         speed: args.speed,
         inputs: Inputs::Replay,
-        grace_ms: fsvd::sim::DEFAULT_GRACE_MS,
-        budget_ms: fsvd::sim::DEFAULT_BUDGET_MS,
+        grace_ms: fsvd::runtime::clock::DEFAULT_GRACE_MS,
+        budget_ms: fsvd::runtime::clock::DEFAULT_BUDGET_MS,
         rt_priority: None,
         lock_memory: false,
         timer_slack_ns: None,

@@ -6,11 +6,13 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::TruthEvaluator;
+use fsvd::filters::filter_context;
 use fsvd::filters::{check_aiding, check_vehicle, make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
 use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
-use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use fsvd::runtime::estimator::Sink;
+use fsvd::sim::offline::OfflineRun;
 use std::path::PathBuf;
 use std::time::Instant;
 

@@ -14,7 +14,7 @@ pub enum TrajectoryKind {
     #[serde(rename = "ground-drive-v1")]
     GroundDriveV1,
     /// Frozen: two take-offs to 10 m, a 20 m square box, two touch-downs
-    /// (`sim::trajectory::takeoff_landing_v1`).
+    /// (`scenario::trajectory::takeoff_landing_v1`).
     #[serde(rename = "takeoff-landing-v1")]
     TakeoffLandingV1,
 }

@@ -7,7 +7,7 @@
 use crate::messages::{Estimate, Gps, TruthState};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::rotation::{from_wxyz, to_wxyz};
-use crate::sim::TICK_NS;
+use crate::runtime::clock::TICK_NS;
 use std::collections::HashMap;
 
 /// Reference solutions further apart than this are not interpolated between, ns.

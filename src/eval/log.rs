@@ -9,7 +9,7 @@ use crate::config::RunConfig;
 use crate::messages::topics::AnyMessage;
 use crate::messages::{TruthImuError, TruthState};
 use crate::recording::LoggedMessage;
-use crate::sim::TICK_NS;
+use crate::runtime::clock::TICK_NS;
 use std::collections::{BTreeMap, HashMap};
 
 /// Per-topic traffic of a log.

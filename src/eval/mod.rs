@@ -11,7 +11,7 @@ pub mod tracking;
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::{Estimate, TruthImuError, TruthState};
 use crate::models::rotation::{from_wxyz, log_map};
-use crate::sim::offline::Sink;
+use crate::runtime::estimator::Sink;
 use nalgebra::{Matrix3, Vector3, Vector4};
 
 /// One filter's errors at one time step.
@@ -249,7 +249,7 @@ impl TouchdownDetector {
     }
 
     fn observe(&mut self, truth: &TruthState) {
-        let demand_down = crate::sim::offline::reference_at(&self.cfg, truth.t_valid_ns).on_ground_phase;
+        let demand_down = crate::scenario::reference_at(&self.cfg, truth.t_valid_ns).on_ground_phase;
         self.landed = truth.on_ground != 0 && demand_down;
         if self.landed {
             if let Some(since) = self.away_since_ns.take() {
@@ -267,7 +267,7 @@ impl TouchdownDetector {
         self.landed
             && self.last_touchdown_ns.is_some_and(|td| {
                 let after_s = t_ns.saturating_sub(td) as f64 * 1e-9;
-                t_ns >= td && after_s >= STANDING_SPAN_S[0] && after_s <= STANDING_SPAN_S[1]
+                t_ns >= td && (STANDING_SPAN_S[0]..=STANDING_SPAN_S[1]).contains(&after_s)
             })
     }
 }

@@ -4,12 +4,11 @@
 
 use super::stats::{mean, median, nees_band, percentile};
 use super::tracking::Tracking;
-use super::{Standing, StepErrors, TruthEvaluator, TruthParameters, METRICS};
+use super::{Standing, StepErrors, METRICS};
 use crate::config::RunConfig;
-use crate::filters::{default_filters, make_filter, AidingSet};
+use crate::filters::{default_filters, AidingSet};
+use crate::runtime::clock::TICK_NS;
 use crate::sensors::noise::{normal, stream, StreamId};
-use crate::sim::offline::{filter_context, OfflineRun};
-use crate::sim::TICK_NS;
 use std::collections::BTreeMap;
 
 /// Which randomness the truth has (the filters always keep their nominal R, Q and P0).
@@ -136,37 +135,6 @@ pub struct RunResult {
     pub standing: Vec<Standing>,
     pub tick_cpu_ns: Vec<Vec<u64>>,
     pub tracking: Option<Tracking>,
-}
-
-/// Runs one seeded flight with the filters beside it.
-pub fn run_one(
-    base: &RunConfig,
-    case: Case,
-    aiding: AidingSet,
-    filters: &[String],
-    seed: u64,
-) -> Result<RunResult, String> {
-    let (truth_cfg, nominal) = case.configure(base, seed);
-    let ctx = filter_context(&nominal, aiding);
-    let built = filters
-        .iter()
-        .map(|f| make_filter(f, &ctx))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
-    let mut sink = TruthEvaluator::new(filters)
-        .with_parameters(TruthParameters {
-            ct0: truth_cfg.vehicle.thrust_ct0,
-            kt: truth_cfg.vehicle.torque_per_thrust_m,
-            mass: truth_cfg.vehicle.mass_kg,
-        })
-        .with_tracking(&truth_cfg);
-    let Ok(()) = run.run(&mut sink);
-    Ok(RunResult {
-        tracking: sink.tracking(),
-        standing: sink.standing,
-        errors: sink.errors,
-        tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
-    })
 }
 
 /// Sums over runs, per filter and tick.
@@ -474,64 +442,6 @@ impl MonteCarlo {
         }
         out
     }
-}
-
-/// Runs `runs` flights (seeds 1..=runs) on `jobs` threads; `progress` is called once per
-/// finished run. Results are added in seed order.
-pub fn run_monte_carlo(
-    base: &RunConfig,
-    case: Case,
-    aiding: AidingSet,
-    filters: &[String],
-    runs: usize,
-    jobs: usize,
-    progress: &(dyn Fn() + Sync),
-) -> Result<MonteCarlo, String> {
-    let started = std::time::Instant::now();
-    let mut mc = MonteCarlo::new(base, case, aiding, filters, runs);
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RunResult, String>)>();
-    let mut failure = None;
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.max(1).min(runs.max(1)) {
-            let tx = tx.clone();
-            let next = &next;
-            scope.spawn(move || loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if i >= runs {
-                    break;
-                }
-                let result = run_one(base, case, aiding, filters, i as u64 + 1);
-                if tx.send((i, result)).is_err() {
-                    break;
-                }
-            });
-        }
-        drop(tx);
-        let mut pending: BTreeMap<usize, RunResult> = BTreeMap::new();
-        let mut next_to_add = 0;
-        for (i, result) in rx {
-            progress();
-            match result {
-                Ok(r) => {
-                    pending.insert(i, r);
-                }
-                Err(e) => {
-                    failure.get_or_insert(format!("run {}: {e}", i + 1));
-                    next.store(runs, std::sync::atomic::Ordering::Relaxed);
-                }
-            }
-            while let Some(r) = pending.remove(&next_to_add) {
-                mc.add(r);
-                next_to_add += 1;
-            }
-        }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    mc.wall_s = started.elapsed().as_secs_f64();
-    Ok(mc)
 }
 
 #[cfg(test)]

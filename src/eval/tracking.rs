@@ -8,8 +8,8 @@ use crate::config::RunConfig;
 use crate::messages::topics::AnyMessage;
 use crate::messages::TruthState;
 use crate::recording::LoggedMessage;
-use crate::sim::offline::reference_at;
-use crate::sim::TICK_NS;
+use crate::runtime::clock::TICK_NS;
+use crate::scenario::reference_at;
 use nalgebra::Vector3;
 
 /// Demanded height above which touching the ground is a crash, m.
@@ -173,7 +173,7 @@ pub fn tracking_of_log(cfg: &RunConfig, messages: &[LoggedMessage]) -> Option<Tr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::trajectory::takeoff_landing_v1;
+    use crate::scenario::trajectory::takeoff_landing_v1;
 
     /// A truth sample at the demand of `takeoff-landing-v1` at `t_s`, level, on the ground in
     /// its ground phases, moved by `offset`.

@@ -7,8 +7,8 @@ use crate::config::SensorsConfig;
 use crate::messages::{topics::SensorRank, Baro, Gps, Mag};
 use crate::models::atmosphere::{isa_pressure, isa_pressure_gradient};
 use crate::models::geodesy::{Geodetic, LocalFrame};
+use crate::models::magnetic::magnetic_field_n;
 use crate::models::rotation::dcm_nb;
-use crate::sensors::magnetic_field_n;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {

@@ -940,8 +940,8 @@ impl<const N: usize> Filter for FsvdFilter<N> {
 mod tests {
     use super::*;
     use crate::config::RunConfig;
+    use crate::filters::filter_context;
     use crate::models::rotation::log_map;
-    use crate::sim::offline::filter_context;
 
     fn local<const N: usize>(y: &State<f64>, x: &State<f64>) -> SVector<f64, N> {
         let mut d = SVector::<f64, N>::zeros();

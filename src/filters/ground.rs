@@ -138,7 +138,7 @@ pub fn gnss_horizontal_velocity(gps: &Gps) -> Option<[f64; 2]> {
 /// How long a fix stamped on arrival lags what it reports, s: its position by one time, its
 /// speed and course by another — a receiver's Doppler velocity is filtered apart from its
 /// position. On the comma2k19 drive the two are 0.11 s and 0.16 s against the CAN speed
-/// (`sensors::latency`), the IMU and CAN themselves leading the reference by 0.035 s.
+/// (`recording::latency`), the IMU and CAN themselves leading the reference by 0.035 s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct GnssLag {
     pub position_s: f64,

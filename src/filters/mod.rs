@@ -10,10 +10,10 @@ pub mod ins;
 pub mod navbus;
 pub mod scheduler;
 
-use crate::config::{SensorsConfig, VehicleConfig};
+use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation, STATUS_DEGRADED, STATUS_VALID};
-use crate::models::geodesy::LocalFrame;
+use crate::models::geodesy::{run_frame, LocalFrame};
 
 /// Which sensors aid both filters of a comparison (DESIGN §8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -71,6 +71,19 @@ pub struct FilterContext {
     /// σ_U of the voltage the FSVD assumes, V.
     pub actuator_noise_v: f64,
     pub aiding: AidingSet,
+}
+
+/// The filters' view of a run: the nominal models of its configuration.
+pub fn filter_context(cfg: &RunConfig, aiding: AidingSet) -> FilterContext {
+    let (frame, gravity) = run_frame(cfg);
+    FilterContext {
+        frame,
+        gravity,
+        sensors: cfg.sensors.clone(),
+        vehicle: cfg.vehicle.clone(),
+        actuator_noise_v: cfg.scenario.actuator_noise_v,
+        aiding,
+    }
 }
 
 /// A navigation filter driven sample by sample in canonical order by the `TickScheduler`.

@@ -495,7 +495,7 @@ mod tests {
     #[test]
     fn bad_samples_before_the_start_are_not_taken_for_it() {
         let cfg = crate::config::RunConfig::builtin("reference-flight-v1").expect("built-in");
-        let ctx = crate::sim::offline::filter_context(&cfg, crate::filters::AidingSet::Ground);
+        let ctx = crate::filters::filter_context(&cfg, crate::filters::AidingSet::Ground);
         let mut f = NavBus::new(&ctx);
         let mut out = Vec::new();
         let imu = Imu {

@@ -2,6 +2,8 @@
 //! One function everywhere (DESIGN §6.2): the dissertation's spherical approximation
 //! (eq. 4.31–4.32) is off by ≈ 3 m per km of northing at 37° latitude.
 
+use super::gravity::normal_gravity;
+use crate::config::RunConfig;
 use nalgebra::{Matrix3, Vector3};
 
 pub const WGS84_A: f64 = 6_378_137.0;
@@ -92,6 +94,13 @@ impl LocalFrame {
     pub fn to_geodetic(&self, p_n: &Vector3<f64>) -> Geodetic {
         ecef_to_geodetic(&(self.origin_ecef + self.r_ne.transpose() * p_n))
     }
+}
+
+/// The local frame at the scenario's origin and the normal gravity there.
+pub fn run_frame(cfg: &RunConfig) -> (LocalFrame, f64) {
+    let o = &cfg.scenario.origin;
+    let origin = Geodetic::from_degrees(o.lat_deg, o.lon_deg, o.height_m);
+    (LocalFrame::new(origin), normal_gravity(origin.lat_rad, origin.height_m))
 }
 
 #[cfg(test)]

@@ -9,13 +9,13 @@
 //! time `t` (DESIGN §10), the UTC column is not used; no lever arm is applied (the reference
 //! is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this drive).
 
+use super::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
 use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
 use crate::config::{RunConfig, SensorsConfig};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
 use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, Geodetic, LocalFrame};
 use crate::models::rotation::to_wxyz;
-use crate::sensors::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -147,7 +147,7 @@ pub fn calibrated_prior_sigma(fit: &LatencyFit) -> f64 {
 pub const UNCALIBRATED_LATENCY_SIGMA_S: f64 = 0.1;
 
 /// The u-blox's two latencies, measured on the drive against its CAN speed
-/// (`sensors::latency`): of its positions (the speed their differences imply) and of its
+/// (`recording::latency`): of its positions (the speed their differences imply) and of its
 /// reported speed. The reference is not read.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LatencyCalibration {

@@ -4,6 +4,7 @@
 //! every second of log time, and a metadata record describing the run.
 
 pub mod comma2k19;
+pub mod latency;
 mod reader;
 pub mod replay;
 mod writer;

@@ -7,7 +7,7 @@ use super::{logged_filters, LoggedMessage, McapLog, ReadError};
 use crate::config::{clip, QUOTE_CHARS};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::CONTRACT_VERSION;
-use crate::sim::TICK_NS;
+use crate::runtime::clock::TICK_NS;
 use std::collections::BTreeMap;
 
 /// Topics a replay republishes, in the order the recording's own producers publish them
@@ -37,7 +37,7 @@ fn is_output(topic: &str) -> bool {
 
 /// What was published within the live estimator's grace after a tick was there when that
 /// tick was estimated.
-const LIVE_GRACE_NS: u64 = (crate::sim::DEFAULT_GRACE_MS * 1e6) as u64;
+const LIVE_GRACE_NS: u64 = (crate::runtime::clock::DEFAULT_GRACE_MS * 1e6) as u64;
 
 /// GNSS samples withheld from a replay: valid in [start, end], seconds from the log's start.
 #[derive(Debug, Clone, Copy, PartialEq)]

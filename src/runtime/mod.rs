@@ -1,8 +1,11 @@
-//! The run-time around the library: who takes part in a run, the stepped clock's protocol
-//! (DESIGN §3), health publication and clean stops on SIGINT/SIGTERM. Processes are thin
-//! shells over this and the library; nothing here knows a filter or a model.
+//! The run-time around the library: the tick, the estimator's core every run drives, who takes
+//! part in a run, the stepped clock's protocol (docs/design.md, "Clocks"), health publication
+//! and clean stops on SIGINT/SIGTERM. Processes are thin shells over this and the library;
+//! nothing here knows a model, and a filter only through its trait and tick scheduler.
 
+pub mod clock;
 pub mod deadline;
+pub mod estimator;
 pub mod realtime;
 pub mod stepped;
 

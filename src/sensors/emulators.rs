@@ -3,6 +3,7 @@ use crate::config::{BaroConfig, GpsConfig, ImuConfig, MagConfig, MotorSpeedConfi
 use crate::messages::*;
 use crate::models::atmosphere::isa_pressure;
 use crate::models::geodesy::LocalFrame;
+use crate::models::magnetic::magnetic_field_n;
 use crate::models::rotation::dcm_nb;
 use nalgebra::{Quaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
@@ -116,14 +117,6 @@ impl BaroEmulator {
         };
         (baro, error)
     }
-}
-
-/// The Earth's field as a unit vector in NED from declination (east of north) and inclination
-/// (below the horizon). Near Darmstadt ≈ [0.422, 0.022, 0.906] (DESIGN §7).
-pub fn magnetic_field_n(declination_deg: f64, inclination_deg: f64) -> Vector3<f64> {
-    let (sd, cd) = declination_deg.to_radians().sin_cos();
-    let (si, ci) = inclination_deg.to_radians().sin_cos();
-    Vector3::new(ci * cd, ci * sd, si)
 }
 
 /// Normalised field in the body frame with white noise (eq. 4.33–4.34, 4.42).

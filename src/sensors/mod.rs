@@ -7,7 +7,8 @@
 //! nothing about the bus or the clock.
 
 mod emulators;
-pub mod latency;
 pub mod noise;
+mod suite;
 
 pub use emulators::*;
+pub use suite::SensorSuite;

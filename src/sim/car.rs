@@ -9,10 +9,10 @@
 //! down); the device sees f_b = C_cbᵀ f_c and ω_b = C_cbᵀ ω_c (no lever arm: the IMU is at the
 //! car's reference point, which is also its GNSS antenna's).
 
-use super::TICK_NS;
 use crate::filters::ground::car_from_device;
 use crate::messages::TruthState;
 use crate::models::rotation::to_wxyz;
+use crate::runtime::clock::TICK_NS;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 /// What the driver does at time t: longitudinal acceleration (m/s²) and yaw rate (rad/s).

@@ -14,12 +14,12 @@
 //! point until its land detector (low collective, no motion, for a while) says it has landed,
 //! and only then idles the motors and sets *landed*.
 
-use super::trajectory::Reference;
-use super::TICK_NS;
 use crate::config::{ControllerConfig, VehicleConfig};
 use crate::messages::{Estimate, MotorCommand, TruthState, COMMAND_MODE_VOLTAGE};
 use crate::models::quadrotor::{rotor_position, QuadrotorParams};
 use crate::models::rotation::{from_wxyz, log_map};
+use crate::runtime::clock::TICK_NS;
+use crate::scenario::trajectory::Reference;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
 
 /// The state the controller closes its loops on (from truth or from an estimate).

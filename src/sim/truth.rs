@@ -3,7 +3,7 @@
 //! integrated with classical RK4 at 500 Hz.
 
 use super::{SUBSTEPS, SUBSTEP_NS};
-use crate::config::VehicleConfig;
+use crate::config::{RunConfig, VehicleConfig};
 use crate::messages::TruthState;
 use crate::models::ground::GroundContact;
 use crate::models::quadrotor::{derivative, Derivative, External, QuadrotorParams};
@@ -11,6 +11,17 @@ use crate::models::rotation::dcm_nb;
 use crate::sensors::noise::{normal, stream, StreamId};
 use nalgebra::{Quaternion, SVector, Vector3, Vector4};
 use rand_chacha::ChaCha8Rng;
+
+/// The simulator a run starts with: on the ground at the origin, motors at idle.
+pub fn initial_truth(cfg: &RunConfig, gravity: f64) -> TruthSimulator {
+    TruthSimulator::on_ground(
+        &cfg.vehicle,
+        gravity,
+        cfg.controller.idle_voltage_v,
+        cfg.scenario.actuator_noise_v,
+        cfg.scenario.seed,
+    )
+}
 
 /// Packed truth state [p_n(3), v_b(3), q(4: w x y z), ω_b(3), ω_M(4)].
 pub type StateVector = SVector<f64, 17>;

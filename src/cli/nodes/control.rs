@@ -4,9 +4,10 @@ use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{self, MOTOR_COMMAND, TRUTH_STATE};
 use fsvd::messages::{Clock, Estimate, MotorCommand, TruthState, STATUS_INITIALISING};
+use fsvd::models::geodesy::run_frame;
+use fsvd::runtime::clock::TICK_NS;
+use fsvd::scenario::reference_at;
 use fsvd::sim::controller::{Feedback, FlightController};
-use fsvd::sim::offline::{reference_at, run_frame};
-use fsvd::sim::TICK_NS;
 
 pub fn run(args: NodeArgs) -> Result<()> {
     let cfg = args.run.config()?;

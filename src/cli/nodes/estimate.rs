@@ -5,15 +5,16 @@ use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber};
+use fsvd::filters::filter_context;
 use fsvd::filters::make_filter;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::*;
+use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::deadline::{MissCause, TickTiming};
+use fsvd::runtime::estimator::{thread_cpu_ns, Estimator};
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::stop_requested;
-use fsvd::sim::offline::{filter_context, thread_cpu_ns, Estimator};
-use fsvd::sim::TICK_NS;
 
 #[derive(Args, Debug, Clone)]
 pub struct EstimateArgs {

@@ -79,10 +79,10 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// Wall clock: how long after each tick the estimator wakes, ms (its samples arrive by then).
-    #[arg(long, default_value_t = fsvd::sim::DEFAULT_GRACE_MS)]
+    #[arg(long, default_value_t = fsvd::runtime::clock::DEFAULT_GRACE_MS)]
     pub grace_ms: f64,
     /// Wall clock: how long after its tick an estimate is due, ms.
-    #[arg(long, default_value_t = fsvd::sim::DEFAULT_BUDGET_MS)]
+    #[arg(long, default_value_t = fsvd::runtime::clock::DEFAULT_BUDGET_MS)]
     pub budget_ms: f64,
     /// Wall clock: SCHED_FIFO priority (1–99) for every process's loop; refused → a warning.
     #[arg(long)]
@@ -283,7 +283,7 @@ impl Node {
             late_samples: 0,
             epoch_ns: None,
             time_started: false,
-            last_tick_ns: cfg.scenario.ticks() * fsvd::sim::TICK_NS,
+            last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
             name: name.to_string(),
         })
     }
@@ -451,7 +451,7 @@ impl Drop for Node {
 pub fn clock_sample(t_k: u64, mode: ClockMode, speed: f64) -> Clock {
     Clock {
         t_valid_ns: t_k,
-        tick: t_k / fsvd::sim::TICK_NS,
+        tick: t_k / fsvd::runtime::clock::TICK_NS,
         speed: if mode == ClockMode::Scaled { speed } else { 1.0 },
         mode: if mode == ClockMode::Scaled {
             CLOCK_MODE_SCALED
@@ -464,7 +464,7 @@ pub fn clock_sample(t_k: u64, mode: ClockMode, speed: f64) -> Clock {
 
 /// The run's ticks: t_0 = 0 … t_N = duration.
 pub fn ticks(cfg: &RunConfig) -> impl Iterator<Item = u64> {
-    (0..=cfg.scenario.ticks()).map(|k| k * fsvd::sim::TICK_NS)
+    (0..=cfg.scenario.ticks()).map(|k| k * fsvd::runtime::clock::TICK_NS)
 }
 
 pub fn log_file(args: &NodeArgs, name: &str) -> Result<Option<std::fs::File>> {

@@ -10,10 +10,10 @@ use fsvd::messages::topics::CLOCK;
 use fsvd::messages::*;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
 use fsvd::recording::McapLog;
+use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::REPLAYER;
-use fsvd::sim::TICK_NS;
 use std::path::PathBuf;
 
 #[derive(Args, Debug, Clone)]

@@ -5,9 +5,10 @@ use anyhow::Result;
 use clap::Args;
 use fsvd::messages::topics::{self, AnyMessage, TRUTH_STATE};
 use fsvd::messages::*;
+use fsvd::models::geodesy::run_frame;
+use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::QUADROTOR_SENSORS;
-use fsvd::sim::offline::{run_frame, SensorSuite};
-use fsvd::sim::TICK_NS;
+use fsvd::sensors::SensorSuite;
 use std::collections::BTreeMap;
 
 #[derive(Args, Debug, Clone)]

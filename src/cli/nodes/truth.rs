@@ -4,10 +4,11 @@ use super::{clock_sample, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{CLOCK, MOTOR_COMMAND, TRUTH_STATE};
 use fsvd::messages::{Clock, MotorCommand, TruthState};
+use fsvd::models::geodesy::run_frame;
+use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
-use fsvd::sim::offline::{initial_truth, run_frame};
-use fsvd::sim::TICK_NS;
+use fsvd::sim::truth::initial_truth;
 use std::collections::BTreeMap;
 
 pub fn run(args: NodeArgs) -> Result<()> {
