@@ -1,4 +1,4 @@
-//! Speed of the filters (DESIGN: "speed is measured in benchmarks"): one 10 ms tick of each
+//! Speed of the filters, measured here rather than asserted in tests: one 10 ms tick of each
 //! filter with all its updates, the FSVD's prediction step and its dual-number model Jacobian,
 //! and a whole 100 s offline run with both filters. The README states the figures.
 //!

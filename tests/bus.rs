@@ -1,6 +1,6 @@
 //! The bus layer over iceoryx2 shared memory: typed contract messages, sequence stamping,
 //! loss detection, blocking receive, and isolation between runs by prefix. Every test uses
-//! its own prefix: services that share a name interfere silently (DESIGN §12).
+//! its own prefix: services that share a name interfere silently (docs/design.md, "Pitfalls").
 
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::messages::{Baro, Imu};

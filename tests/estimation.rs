@@ -410,8 +410,8 @@ fn the_controller_can_fly_on_the_ins_estimate() {
     );
 }
 
-/// DESIGN §9's cheapest proof that model, integrator and filter agree: with every random
-/// source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
+/// The cheapest proof that model, integrator and filter agree (docs/design.md, "Evaluation"):
+/// with every random source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
 #[test]
 fn noise_free_flights_are_followed_to_millimetres() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");

@@ -1,4 +1,4 @@
-//! The flight controller flies reference-flight-v1 on truth feedback (DESIGN §6.1).
+//! The flight controller flies reference-flight-v1 on truth feedback (docs/design.md, "Models").
 
 use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};

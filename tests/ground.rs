@@ -118,7 +118,7 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
         assert!(Path::new(&path("plots")).join(plot).exists(), "{plot}");
     }
     let gnss = &eval["gnss"];
-    // The floor the fixes set (DESIGN §10: 1.47 m raw, 0.28 m offset removed, 0.95° course).
+    // The floor the fixes set (1.47 m raw, 0.28 m offset removed, 0.95° course).
     assert!((figure(gnss, &["hor_rms_m"]) - 1.47).abs() < 0.02, "{gnss}");
     let fixes_offset_removed = figure(gnss, &["hor_rms_offset_removed_m"]);
     assert!((fixes_offset_removed - 0.28).abs() < 0.01, "{gnss}");

@@ -89,7 +89,7 @@ fn the_drive_imports_on_one_time_base_in_ned_at_the_first_reference_fix() {
     );
 
     // u-blox fixes against the reference: NOTES.md measured N −1.4 m, E −0.45 m, up +1.1 m;
-    // DESIGN §10 a horizontal RMS of 1.47 m raw and 0.28 m with the mean offset removed.
+    // a horizontal RMS of 1.47 m raw and 0.28 m with the mean offset removed.
     let offsets: Vec<Vector3<f64>> = fixes
         .iter()
         .filter_map(|g| {

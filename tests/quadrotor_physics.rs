@@ -1,4 +1,5 @@
-//! Physical facts about the truth model that a wrong sign or unit would break (DESIGN §6.1).
+//! Physical facts about the truth model that a wrong sign or unit would break (docs/design.md,
+//! "Models").
 
 use fsvd::config::VehicleConfig;
 use fsvd::models::gravity::normal_gravity;

@@ -1,4 +1,5 @@
-//! Statistical checks of the sensor emulators against their configured models (DESIGN §7).
+//! Statistical checks of the sensor emulators against their configured models (docs/design.md,
+//! "Sensors").
 
 use fsvd::config::SensorsConfig;
 use fsvd::messages::TruthState;
@@ -87,7 +88,7 @@ fn gauss_markov_drift_has_its_stationary_sigma_and_correlation_time() {
     let expected = GaussMarkov3::stationary_sigma(tau, density);
     assert!(
         (expected - 7.07e-3).abs() < 1e-4,
-        "stationary σ {expected} (DESIGN §7: ≈ 7.1 mm/s²)"
+        "stationary σ {expected} (expected ≈ 7.1 mm/s²)"
     );
     let mut rng = stream(3, StreamId::Accelerometer);
     let mut gm = GaussMarkov3::new(tau, density, 1.0);

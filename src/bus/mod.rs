@@ -1,4 +1,5 @@
-//! The bus: the contract's topics as iceoryx2 shared-memory services (DESIGN §2, §12).
+//! The bus: the contract's topics as iceoryx2 shared-memory services (docs/design.md,
+//! "Processes", "Pitfalls").
 //!
 //! - Every topic is a publish-subscribe service named `<prefix><topic>` (`run-7/sensor/imu`), so
 //!   two runs or two tests with different prefixes never see each other's samples — services

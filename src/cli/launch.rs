@@ -201,8 +201,8 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
         &RunProgress {
             who: "fsvd launch",
             filters: &args.run.filters,
-            // DESIGN §3: in wall mode sensors and the controller may die; in stepped mode any
-            // missing ack aborts anyway.
+            // docs/design.md, "Clocks": in wall mode sensors and the controller may die; in
+            // stepped mode any missing ack aborts anyway.
             survivable: &|name: &str| wall && (name.starts_with("sensor-") || name == "control"),
             ticks: cfg.scenario.ticks(),
             label: format!("{} {}", cfg.scenario.name, args.run.clock.name()),

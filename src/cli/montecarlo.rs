@@ -48,7 +48,8 @@ pub struct MonteCarloArgs {
     force: bool,
 }
 
-/// The dissertation's figures with the parameters right (ch. 5.3, Fig. 5.5, 5.8, 5.18; DESIGN §9).
+/// The dissertation's figures with the parameters right (ch. 5.3, Fig. 5.5, 5.8, 5.18;
+/// docs/design.md, "Evaluation").
 const DISSERTATION: &[(&str, &str, &str)] = &[
     ("pos_err_mean_m", "≈ 1.4", "< 0.5"),
     ("vel_err_mean_mps", "≈ 0.6", "< 0.1"),
@@ -56,7 +57,8 @@ const DISSERTATION: &[(&str, &str, &str)] = &[
     ("ba_err_mean_mps2", "≈ 0.04", "a few 1e-3"),
 ];
 
-/// With C_T0 and k_T 5 % off and not estimated (ch. 5.3.6, Fig. 5.29–5.31; DESIGN §9).
+/// With C_T0 and k_T 5 % off and not estimated (ch. 5.3.6, Fig. 5.29–5.31; docs/design.md,
+/// "Evaluation").
 const DISSERTATION_VARIED: &[(&str, &str, &str)] = &[
     ("pos_err_mean_m", "≈ 1.4", "worse than the GPS's (Fig. 5.6, 5.31)"),
     (
@@ -72,7 +74,7 @@ const DISSERTATION_VARIED: &[(&str, &str, &str)] = &[
 ];
 
 /// With C_T0 and k_T 5 % off and estimated by the FSVD (ch. 5.3.7, Fig. 5.7, 5.10, 5.13, 5.20,
-/// 5.23, 5.33; DESIGN §9). The dissertation's FSVD column is its `fsvd-pe`.
+/// 5.23, 5.33; docs/design.md, "Evaluation"). The dissertation's FSVD column is its `fsvd-pe`.
 const DISSERTATION_ESTIMATED: &[(&str, &str, &str)] = &[
     ("pos_err_mean_m", "≈ 1.4", "as identical, < 0.5 (Fig. 5.7)"),
     ("vel_err_mean_mps", "≈ 0.6", "as identical, < 0.1 (Fig. 5.10)"),

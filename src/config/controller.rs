@@ -1,4 +1,4 @@
-//! Gains of the cascaded flight controller (DESIGN §6.1; the dissertation gives none).
+//! Gains of the cascaded flight controller (docs/design.md, "Models"; the dissertation gives none).
 
 use super::{ConfigError, Validate, Validator};
 use serde::{Deserialize, Serialize};

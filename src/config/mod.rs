@@ -142,7 +142,7 @@ impl<'a> Validator<'a> {
     }
 
     /// A sensor or loop rate whose period is a whole number of 10 ms ticks, so that every
-    /// sample is valid exactly at a tick of the 100 Hz grid (DESIGN §3).
+    /// sample is valid exactly at a tick of the 100 Hz grid (docs/design.md, "Clocks").
     pub fn tick_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
         self.positive(key, rate_hz)?;
         let ticks = 100.0 / rate_hz;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum TrajectoryKind {
-    /// DESIGN §6.1, frozen: on the ground 0–25 s, climb to 50 m, northward slalom, hover.
+    /// Frozen: on the ground 0–25 s, climb to 50 m, northward slalom, hover.
     #[serde(rename = "reference-flight-v1")]
     ReferenceFlightV1,
     /// The ground-vehicle issue, frozen: a kinematic car, 120 s, turns, a stop, a GNSS

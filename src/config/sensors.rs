@@ -1,4 +1,5 @@
-//! Sensor models' parameters (dissertation Tables 5.2–5.3 as DESIGN §7 reads them).
+//! Sensor models' parameters (dissertation Tables 5.2–5.3; how they are read: docs/design.md,
+//! "Sensors").
 
 use super::{ConfigError, Validate, Validator};
 use serde::{Deserialize, Serialize};

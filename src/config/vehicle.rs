@@ -1,4 +1,4 @@
-//! The quadrotor's physical parameters (dissertation Table 4.1, DESIGN §6.1).
+//! The quadrotor's physical parameters (dissertation Table 4.1, docs/design.md, "Models").
 
 use super::{ConfigError, Validate, Validator};
 use serde::{Deserialize, Serialize};

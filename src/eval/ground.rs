@@ -1,8 +1,8 @@
-//! A car's figures (DESIGN §10, the ground-vehicle issue): horizontal error raw and with the
-//! drive's mean offset removed (the reference sits ≈ 1.45 m from the GNSS antenna on the
-//! comma2k19 drive — a lever arm or receiver bias no filter can see), heading against the
-//! reference's device yaw, the drift during a GNSS outage, and the same figures for the GNSS
-//! fixes themselves, which are the floor a filter has to hold.
+//! A car's figures (docs/design.md, "Ground vehicle", the ground-vehicle issue): horizontal
+//! error raw and with the drive's mean offset removed (the reference sits ≈ 1.45 m from the
+//! GNSS antenna on the comma2k19 drive — a lever arm or receiver bias no filter can see),
+//! heading against the reference's device yaw, the drift during a GNSS outage, and the same
+//! figures for the GNSS fixes themselves, which are the floor a filter has to hold.
 
 use crate::messages::{Estimate, Gps, TruthState};
 use crate::models::geodesy::{Geodetic, LocalFrame};

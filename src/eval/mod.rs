@@ -1,5 +1,6 @@
-//! Evaluation (DESIGN §9): errors against truth per time step in the n frame, NEES per 3-D
-//! block, statistics over runs and over the window. Monte Carlo and `fsvd eval` share it.
+//! Evaluation (docs/design.md, "Evaluation"): errors against truth per time step in the n
+//! frame, NEES per 3-D block, statistics over runs and over the window. Monte Carlo and `fsvd
+//! eval` share it.
 
 pub mod ground;
 pub mod log;

@@ -1,6 +1,7 @@
-//! Monte Carlo (DESIGN §9, ch. 5.3): N seeded flights of the scenario, every filter evaluated
-//! against truth at every tick, errors and NEES averaged over runs. Runs execute in parallel,
-//! but their results are summed in run order, so the figures do not depend on `--jobs`.
+//! Monte Carlo (docs/design.md, "Evaluation", ch. 5.3): N seeded flights of the scenario, every
+//! filter evaluated against truth at every tick, errors and NEES averaged over runs. Runs
+//! execute in parallel, but their results are summed in run order, so the figures do not depend
+//! on `--jobs`.
 
 use super::stats::{mean, median, nees_band, percentile};
 use super::tracking::Tracking;

@@ -94,7 +94,7 @@ mod tests {
 
     #[test]
     fn nees_band_for_200_runs_matches_design() {
-        // DESIGN §9: for N = 200 and 3 dof, about [2.67, 3.35].
+        // For N = 200 and 3 dof, about [2.67, 3.35].
         let (lo, hi) = nees_band(3.0, 200);
         assert!((lo - 2.67).abs() < 0.01 && (hi - 3.35).abs() < 0.01, "[{lo}, {hi}]");
         // χ²₃ at 95 %: 7.815.

@@ -56,13 +56,10 @@ pub fn gps_position_measurement(
     }
 }
 
-/// The barometer against its weather offset, which both filters carry as a state (DESIGN §7:
-/// "estimated as a state — the same way in both filters"). The offset is constant, so every
-/// sample in flight shares its error; calibrating it on the ground and then fusing each sample
-/// as independent (the dissertation's ch. 4.4.2) let the vertical covariance shrink below
-/// that shared error — vertical normalised error² 1.85 where 1 is consistent. As a state, the
-/// ground phase calibrates it against the known start height just the same (the position is
-/// held there), and the filter knows what it does not know in flight.
+/// The barometer against its weather offset, which both filters carry as a state, the same way
+/// in both: every sample in flight shares the offset's error, so fusing them as independent
+/// after a calibration on the ground makes the filter overconfident (docs/tuning.md,
+/// "Barometer offset").
 ///
 /// z = p (Pa), h = ISA(h₀ − down) + offset, in Pa: the ISA gradient changes by 0.6 % over
 /// 50 m, so a height-domain offset would carry a 5 cm model error at the top of the flight.
@@ -102,11 +99,8 @@ impl Barometer {
 
 /// The vehicle starts at the origin of the local frame, whose height is known (ch. 4.4.2);
 /// this is how well: the feet settle by their static compression, m g / k = 2.9 mm on the
-/// reference quadrotor (Table 4.1's mass on 5 000 N/m). At 1 cm the barometer offset learnt
-/// on the ground took that 1 cm for doubt it did not have (its σ 0.175 Pa for a true error of
-/// ≈ 0.12 Pa, the noise's mean over 25 s): the FSVD's vertical position normalised error² was
-/// 0.5–0.65 in flight and its position NEES 2.62, inside the 200-run band for 35 % of the
-/// window (97 % now).
+/// reference quadrotor (Table 4.1's mass on 5 000 N/m). A looser σ makes the barometer offset
+/// learnt on the ground look less certain than it is (docs/tuning.md, "Start height").
 pub const START_HEIGHT_SIGMA_M: f64 = 0.003;
 
 /// The offset the first sample implies with the vehicle at the start height, and its variance.
@@ -156,14 +150,12 @@ fn wrap(a: f64) -> f64 {
 /// error moves vertical field into the horizontal plane), and that error is not white: it is
 /// the levelling error, tied to the accelerometer bias. H therefore carries the heading's full
 /// sensitivity to δθ, tilt included, found by central differences of the heading function;
-/// with H on yaw alone the filter takes the tilt leak for noise, averages it away and becomes
-/// overconfident (run-averaged attitude NEES ≈ 58 measured with that choice).
+/// with H on yaw alone the filter takes the tilt leak for noise and becomes overconfident.
 ///
-/// Its second-order terms are not small after levelling — the tilt leak (≈ 2.1×) times
-/// products of a ≈ 5° tilt and a ≈ 10° heading error add ≈ 0.03 rad, as much as the
-/// magnetometer's noise — so R carries them, sized from the attitude covariance `p_att_n`
-/// (NED axes); they vanish once the attitude is known. `None` while the tilt is too uncertain
-/// for a heading (`heading_fusable`).
+/// Its second-order terms are as large as the magnetometer's noise after levelling, so R
+/// carries them, sized from the attitude covariance `p_att_n` (NED axes); they vanish once the
+/// attitude is known (docs/tuning.md, "Magnetometer heading"). `None` while the tilt is too
+/// uncertain for a heading (`heading_fusable`).
 pub fn mag_heading_measurement(
     n: usize,
     att: Block,
@@ -211,11 +203,9 @@ pub fn mag_heading_measurement(
 
 /// Tilt standard deviation above which the magnetometer heading is not fused, rad.
 ///
-/// Through the field's dip a tilt error θ_t leaks tan(I)·θ_t into the tilt-compensated heading
-/// and its second-order part is nearly constant while the geometry is (a straight climb): R
-/// cannot carry it, since 20 Hz averaging still manufactures confidence — measured on the INS
-/// at take-off: attitude NEES 3.0 → 5.5 within 2 s with a 5° tilt σ. Below 1.5° the term is
-/// under a quarter of the magnetometer's own noise.
+/// Through the field's dip a tilt error leaks into the tilt-compensated heading, nearly
+/// constant while the geometry is, which no R can carry; below 1.5° it is under a quarter of
+/// the magnetometer's own noise (docs/tuning.md, "Magnetometer heading").
 pub const MAG_HEADING_MAX_TILT_SIGMA: f64 = 0.026;
 
 /// Whether the attitude covariance (NED axes) allows a magnetometer heading fusion.
@@ -276,10 +266,10 @@ pub struct SharedBlocks {
 /// Standard deviation of the zero velocity a landed vehicle starts with, m/s.
 pub const LANDED_VELOCITY_SIGMA: f64 = 0.01;
 
-/// P0 of the blocks both filters share (DESIGN §8): horizontal position from the fix's σ,
-/// height from one barometer sample (5.8 Pa at ≈ 11 Pa/m) plus 0.1 m, velocity zero while
-/// landed, attitude and its correlation with the accelerometer bias from the levelling map,
-/// the biases from the sensors' initial-bias σ.
+/// P0 of the blocks both filters share (docs/design.md, "Filters"): horizontal position from
+/// the fix's σ, height from one barometer sample (5.8 Pa at ≈ 11 Pa/m) plus 0.1 m, velocity
+/// zero while landed, attitude and its correlation with the accelerometer bias from the
+/// levelling map, the biases from the sensors' initial-bias σ.
 pub fn shared_initial_covariance(
     p0: &mut DMatrix<f64>,
     b: &SharedBlocks,
@@ -311,7 +301,7 @@ pub fn initial_attitude(accel_b: &Vector3<f64>, mag_b: &Vector3<f64>, cfg: &Sens
     UnitQuaternion::from_euler_angles(roll, pitch, yaw)
 }
 
-/// The initial attitude and its first-order error statistics (DESIGN §8 initialisation).
+/// The initial attitude and its first-order error statistics (docs/design.md, "Filters").
 pub struct InitialAttitude {
     pub q_nb: UnitQuaternion<f64>,
     /// Covariance of δθ₀ = Log(q̂₀⁻¹ q).
@@ -366,14 +356,11 @@ const LINEARISATION_TAU_S: f64 = 1.0;
 
 /// Velocity process-noise density (m²/s³) for what the first-order error model drops: with a
 /// tilt error θ_t and a heading error θ_h, gravity leaks g·θ_t·θ_h + ½ g θ_t² into the
-/// velocity error — ≈ 0.1 m/s² just after take-off, when levelling leaves θ_t ≈ 5° (the
-/// accelerometer bias) and θ_h ≈ 10° (that tilt seen through the field's 65° dip), as large
-/// as the first-order signal. Sized from the filter's own attitude covariance and modelled as
-/// a Gauss-Markov error of correlation time τ (density σ² · 2τ). It scales with the fourth
-/// power of the attitude σ: ≈ 5× the accelerometer's own density (3.4e-5 m²/s³) at the INS's
-/// steady 1.6°, 0.8× at 1°, 1e-4× at the FSVD's 0.1° — so it shapes the INS's covariance
-/// throughout, as tuned by measurement (see `LINEARISATION_TAU_S`), and the FSVD's only at
-/// take-off.
+/// velocity error, as large as the first-order signal just after take-off. Sized from the
+/// filter's own attitude covariance and modelled as a Gauss-Markov error of correlation time τ
+/// (density σ² · 2τ); it scales with the fourth power of the attitude σ, so it shapes the
+/// INS's covariance throughout and the FSVD's only at take-off (docs/tuning.md,
+/// "Linearisation noise").
 pub fn linearisation_noise(p_att: &DMatrix<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
     let c = q_nb.to_rotation_matrix().into_inner();
     let p3 = p_att.fixed_view::<3, 3>(0, 0).into_owned();

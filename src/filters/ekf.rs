@@ -1,6 +1,6 @@
-//! The EKF core both filters share (DESIGN §8): named state blocks, covariance propagation,
-//! gated sequential measurement updates in Joseph form, and divergence detection. It knows
-//! nothing about vehicles, the bus or the clock: a filter hands it Φ, Q and each
+//! The EKF core both filters share (docs/design.md, "Filters"): named state blocks, covariance
+//! propagation, gated sequential measurement updates in Joseph form, and divergence detection.
+//! It knows nothing about vehicles, the bus or the clock: a filter hands it Φ, Q and each
 //! measurement's innovation, H and R, and applies the returned error-state correction to its
 //! own nominal state.
 

@@ -1,4 +1,4 @@
-//! The Full State Vehicle Dynamics filter for the quadrotor (ch. 3, eq. 3.1–3.8; DESIGN §8):
+//! The Full State Vehicle Dynamics filter for the quadrotor (ch. 3, eq. 3.1–3.8):
 //! the prediction is driven only by the four motor voltages through the vehicle model — the
 //! same generic equations the truth integrates (`models::quadrotor`) — and every sensor, the
 //! IMU too, is a measurement: the accelerometer sees the model's specific force plus its bias,
@@ -58,37 +58,28 @@ pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
 /// From the command to climb until this long after the prediction leaves the ground, the
 /// propulsion errors are only *considered* (their doubt widens every other state's
 /// covariance; no measurement moves them): the lift-off is where the model is furthest from
-/// the truth, and a random constant would learn its errors for good (measured over 200 runs
-/// in the commit that chose 15 s).
+/// the truth, and a random constant would learn its errors for good (docs/tuning.md).
 const LIFT_OFF_NS: u64 = 15_000_000_000;
 
 /// Process-noise floors (densities) for what discretisation and rounding leave; the truth
 /// itself injects no process noise but the voltage noise and the bias drift, and the filter
-/// integrates the same model with the same step (the *systematic* case: 3.0 mm and 0.24 mm/s
-/// over the window with every noise zeroed). The model pins some directions so well that any
-/// floor one can see dominates them: 1e-4 rad²/s³ on the rotor speeds was once the largest
-/// source of tilt variance (tilt normalised error² 0.45); 1e-10 m²/s³ on v_b and 1e-8 rad²/s³
-/// on the rotors set the body's vertical velocity σ in hover at 2.3e-5 m/s, where its true
-/// error is 1e-6 m/s — that one direction then added nothing to the velocity NEES, which sat
-/// at 2.0 over the last 20 s and inside the 200-run band for 30 % of the window (62 % now).
-/// These floors only keep the covariance from collapsing in exact arithmetic.
+/// integrates the same model with the same step. The model pins some directions so well that
+/// any floor one can see dominates them: these only keep the covariance from collapsing in
+/// exact arithmetic (docs/tuning.md, "FSVD floors").
 const FLOOR_P: f64 = 1e-14; // m²/s
 const FLOOR_VB: f64 = 1e-14; // m²/s³
 const FLOOR_ATT: f64 = 1e-14; // rad²/s
 const FLOOR_W: f64 = 1e-14; // rad²/s³
 const FLOOR_WM: f64 = 1e-12; // rad²/s³
 /// `fsvd-pe`'s C_T0 and k_T are constants in the truth, but what the filter learns them from
-/// carries errors it does not model (what the lift-off leaves in the other states): as pure
-/// random constants their σ at 100 s was 0.0031 % / 0.0012 % against errors of 0.0035 % /
-/// 0.0010 % (20 runs; |error| / σ should be 0.8), 80 % of runs inside their own 2σ. This
-/// floor (1e-5 /√s, 0.01 % over the flight with nothing to learn from) gives σ 0.0055 % /
-/// 0.0036 % at errors of 0.0037 % / 0.0021 %, every run inside, velocity error unchanged.
+/// carries errors it does not model (what the lift-off leaves in the other states), and as
+/// pure random constants they became overconfident (docs/tuning.md, "FSVD floors").
 const FLOOR_PROPULSION: f64 = 1e-10; // 1/s, on the logarithms
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
 /// P0 σ of the body rate at the start, rad/s: the vehicle stands still.
 const INITIAL_RATE_SIGMA: f64 = 1e-3;
-/// Loss of the prediction's input (DESIGN §3): a command is stamped for the next tick, so
+/// Loss of the prediction's input (CONTRACT.md): a command is stamped for the next tick, so
 /// one older than five ticks is missing. The filter then holds the last voltages with this
 /// σ (a controller's commands move by about that within a second of hover) and says
 /// *degraded*; after a second without one it says *invalid*.
@@ -392,7 +383,7 @@ impl<const N: usize> FsvdFilter<N> {
         self.x.is_some_and(|x| self.model.contact(&x).1)
     }
 
-    /// Initialises at the first GPS fix with the same rules as the INS (DESIGN §8), plus the
+    /// Initialises at the first GPS fix with the same rules as the INS (docs/design.md), plus the
     /// rotor speeds from the first motor-speed sample.
     fn initialise(&mut self, gps: &Gps) {
         let (Some(imu), Some(mag), Some(baro), Some(ms)) =

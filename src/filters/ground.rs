@@ -1,7 +1,7 @@
-//! The ground aiding set (DESIGN §10) both filters share on a car: the start from a moving
-//! vehicle, GNSS speed and course as a horizontal velocity, the odometer's speed along the
-//! car's axis with a scale state, the car's non-holonomic constraint, and the device's
-//! mounting in the car as two estimated angles.
+//! The ground aiding set (docs/design.md, "Ground vehicle") both filters share on a car: the
+//! start from a moving vehicle, GNSS speed and course as a horizontal velocity, the odometer's
+//! speed along the car's axis with a scale state, the car's non-holonomic constraint, and the
+//! device's mounting in the car as two estimated angles.
 //!
 //! Frames: b is the device (the IMU, forward-right-down), c the car (x forward along the
 //! wheels, y right, z down). The device's attitude relative to the car is a pitch θ_m and a
@@ -241,12 +241,12 @@ impl GnssLatency {
     }
 }
 
-/// How a filter starts on a car that is already moving (DESIGN §6.2: "start from the data,
-/// not from rest"): position from the fix moved on by the prior latency (p = fix + τ_p v,
-/// so that the first fixes do not drag the latency towards 0), velocity from its speed and
-/// course, roll and
-/// pitch from the mean specific force since the start, the device's yaw from the course with
-/// the mounting at its prior (so the two start fully anti-correlated), the scale at 1.
+/// How a filter starts on a car that is already moving ("start from the data, not from
+/// rest", docs/design.md, "Ground vehicle"): position from the fix moved on by the prior
+/// latency (p = fix + τ_p v, so that the first fixes do not drag the latency towards 0),
+/// velocity from its speed and course, roll and pitch from the mean specific force since the
+/// start, the device's yaw from the course with the mounting at its prior (so the two start
+/// fully anti-correlated), the scale at 1.
 pub struct MovingStart {
     pub p_n: Vector3<f64>,
     pub v_n: Vector3<f64>,

@@ -1,8 +1,9 @@
-//! The INS/GPS baseline (ch. 2.1–2.2, DESIGN §8): strapdown mechanisation with the IMU as
-//! input, an error-state EKF over [δp_n, δv_n, δθ, δb_a, δb_ω] (15), and the aiding of the
-//! chosen set, and the barometer's weather offset (Pa) as a 16th state shared in form with the FSVD. Done right where the dissertation is not: the mechanisation is
-//! v̇_n = C_nb (f̃ − b_a) + g_n with gravity pointing down (+z in NED), and the attitude error
-//! is body-side, q = q̂ ⊗ Exp(δθ).
+//! The INS/GPS baseline (ch. 2.1–2.2, docs/design.md, "Filters"): strapdown mechanisation with
+//! the IMU as input, an error-state EKF over [δp_n, δv_n, δθ, δb_a, δb_ω] (15), and the aiding
+//! of the chosen set, and the barometer's weather offset (Pa) as a 16th state shared in form
+//! with the FSVD. Done right where the dissertation is not: the mechanisation is v̇_n = C_nb
+//! (f̃ − b_a) + g_n with gravity pointing down (+z in NED), and the attitude error is
+//! body-side, q = q̂ ⊗ Exp(δθ).
 //!
 //! Process noise is specified as densities and discretised with each step's dt, so a
 //! different IMU rate needs no retuning: white accelerometer/gyro noise of σ per sample at the
@@ -217,11 +218,11 @@ impl InsGps {
     }
 
     /// Initialises at the first GPS fix once an IMU, a magnetometer and a barometer sample
-    /// are in (DESIGN §8): position from the fix and the known start height, the barometer's
-    /// offset from its first sample there, attitude from
-    /// levelling and magnetometer heading, velocity zero while landed, biases zero with P0
-    /// from the sensors' initial-bias σ — the levelling error is that bias seen through g, so
-    /// tilt and horizontal accelerometer bias start correlated.
+    /// are in (docs/design.md, "Filters"): position from the fix and the known start height,
+    /// the barometer's offset from its first sample there, attitude from levelling and
+    /// magnetometer heading, velocity zero while landed, biases zero with P0 from the sensors'
+    /// initial-bias σ — the levelling error is that bias seen through g, so tilt and horizontal
+    /// accelerometer bias start correlated.
     fn initialise(&mut self, gps: &Gps) {
         let (Some(imu), Some(mag), Some(baro)) = (self.imu, self.first_mag, self.first_baro) else {
             return;

@@ -15,7 +15,7 @@ use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation, STATUS_DEGRADED, STATUS_VALID};
 use crate::models::geodesy::{run_frame, LocalFrame};
 
-/// Which sensors aid both filters of a comparison (DESIGN §8).
+/// Which sensors aid both filters of a comparison (docs/design.md, "Filters").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AidingSet {
@@ -23,8 +23,9 @@ pub enum AidingSet {
     Thesis,
     /// Adds GPS height and velocity and the 3-D magnetometer vector.
     Full,
-    /// A car (DESIGN §10): GNSS position (3-D) and speed/course, barometer where there is
-    /// one, odometer with a scale state, the non-holonomic constraint; no magnetometer.
+    /// A car (docs/design.md, "Ground vehicle"): GNSS position (3-D) and speed/course,
+    /// barometer where there is one, odometer with a scale state, the non-holonomic constraint;
+    /// no magnetometer.
     Ground,
     /// `Ground` without the odometer (and its scale).
     GroundNoOdometer,

@@ -1,6 +1,7 @@
 //! The FSVD for a ground vehicle whose inputs are unknown, "NavBus" (ch. 4.3, eq. 4.19–4.20,
-//! DESIGN §6.2). The vehicle model is a random walk of the body's specific force and rate, so
-//! that every IMU sample is a measurement (fused one by one), as in the quadrotor's FSVD:
+//! docs/design.md, "Ground vehicle"). The vehicle model is a random walk of the body's specific
+//! force and rate, so that every IMU sample is a measurement (fused one by one), as in the
+//! quadrotor's FSVD:
 //!
 //!   ṗ_n = v_n,  v̇_n = C_nb a_b + g_n,  q̇ = ½ q ⊗ [0, ω_b],  ȧ_b = ω̇_b = 0 (random walks),
 //!   ḃ_a = ḃ_ω = 0 (Gauss-Markov drift as the sensors model it),
@@ -8,7 +9,8 @@
 //! with the accelerometer measuring a_b + b_a and the gyroscope ω_b + b_ω, and the ground
 //! aids of `ground` (GNSS position, speed/course, odometer, non-holonomic constraint).
 //!
-//! What is changed from the dissertation for real data (DESIGN §6.2), on purpose:
+//! What is changed from the dissertation for real data (docs/design.md, "Ground vehicle"), on
+//! purpose:
 //! - position is local NED metres about the run's origin, not latitude/longitude in radians
 //!   (P entries near 1e-14 rad² are numerically poor), converted with the one exact WGS84
 //!   function every part uses (`LocalFrame`);

@@ -1,7 +1,7 @@
-//! The tick scheduler (DESIGN §3): samples are fused in the canonical order (t_valid, sensor
-//! rank, seq), never in order of arrival; the filter predicts to each sample's time, fuses it,
-//! and at the end predicts to the tick. The offline run, the bus estimator and replay all
-//! drive their filters through this one piece, so they give the same bits.
+//! The tick scheduler (docs/design.md, "Clocks"): samples are fused in the canonical order
+//! (t_valid, sensor rank, seq), never in order of arrival; the filter predicts to each sample's
+//! time, fuses it, and at the end predicts to the tick. The offline run, the bus estimator and
+//! replay all drive their filters through this one piece, so they give the same bits.
 
 use super::ekf::refused;
 use super::Filter;

@@ -3,7 +3,8 @@
 //! CDR aligns every primitive to its own size, counted from the first byte after the 4-byte
 //! encapsulation header. The contract orders fields largest first, so the CDR body equals the
 //! `repr(C)` layout without its trailing padding — but the codec below does the alignment
-//! itself, so a field order that breaks that rule still encodes correctly (DESIGN §12).
+//! itself, so a field order that breaks that rule still encodes correctly (docs/design.md,
+//! "Pitfalls").
 
 use thiserror::Error;
 

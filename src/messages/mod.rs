@@ -1,6 +1,6 @@
 //! The message contract: every type that crosses the bus or lands in an MCAP file.
 //!
-//! This module is a public contract (DESIGN §4). A flight controller in C, C++ or Python
+//! This module is a public contract (CONTRACT.md). A flight controller in C, C++ or Python
 //! mirrors these structs byte for byte, so:
 //! - every type is `#[repr(C)]`, fixed size, and carries an explicit iceoryx2 type name that
 //!   includes the contract version (`fsvd/v1/Imu`): a peer built against another version is
@@ -13,7 +13,7 @@
 //! - every message starts with `t_valid_ns` (when its content is true), `t_pub_ns` (when it
 //!   was published) and `seq` (per publisher, from 0, gap = loss).
 //!
-//! `tests/contract_layout.rs` pins every size and offset against `docs/contract_layout.txt`.
+//! `tests/contract.rs` pins every size and offset against `tests/golden/contract_layout.txt`.
 
 pub mod cdr;
 pub mod topics;
@@ -231,12 +231,13 @@ contract_message! {
 
 /// `MotorCommand::mode`: `voltage_v` is what the motors are to get.
 pub const COMMAND_MODE_VOLTAGE: u8 = 0;
-/// `MotorCommand::mode`: `pwm` with `battery_v` is the command (ESC model, DESIGN §6.1).
+/// `MotorCommand::mode`: `pwm` with `battery_v` is the command (ESC model, docs/design.md,
+/// "Models").
 pub const COMMAND_MODE_PWM: u8 = 1;
 
 contract_message! {
     /// The flight controller's motor command. `t_valid_ns` is the start of the tick it
-    /// applies to: a zero-order hold over [t_valid, t_valid + 10 ms) (DESIGN §3).
+    /// applies to: a zero-order hold over [t_valid, t_valid + 10 ms) (docs/design.md, "Clocks").
     type_name = "fsvd/v1/MotorCommand", schema = "fsvd_msgs/MotorCommand";
     pub struct MotorCommand {
         pub t_valid_ns: u64,

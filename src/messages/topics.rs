@@ -15,7 +15,7 @@ pub const GPS: &str = "/sensor/gps";
 pub const MOTOR_SPEED: &str = "/sensor/motor_speed";
 pub const ODOMETER: &str = "/sensor/odometer";
 pub const CLOCK: &str = "/clock";
-/// Stepped-clock watermarks of every participant (DESIGN §3).
+/// Stepped-clock watermarks of every participant (docs/design.md, "Clocks").
 pub const ACK: &str = "/ack";
 
 pub fn estimate(filter: &str) -> String {
@@ -28,7 +28,7 @@ pub fn health(process: &str) -> String {
     format!("/health/{process}")
 }
 
-/// Canonical fusion order among samples with the same `t_valid_ns` (DESIGN §3).
+/// Canonical fusion order among samples with the same `t_valid_ns` (docs/design.md, "Clocks").
 /// The discriminant is also the bit in `Estimate::fresh_inputs` and `Innovation::source`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[repr(u32)]

@@ -30,7 +30,7 @@ mod tests {
             let numeric = (isa_pressure(h + 0.5) - isa_pressure(h - 0.5)) / 1.0;
             assert!((isa_pressure_gradient(h) - numeric).abs() < 1e-6, "{h}");
         }
-        // Near the ground 5.8 Pa ≙ about 0.49 m (DESIGN §7).
+        // Near the ground 5.8 Pa ≙ about 0.49 m (docs/design.md, "Sensors").
         let metres = 5.8 / -isa_pressure_gradient(160.0);
         assert!((metres - 0.49).abs() < 0.02, "{metres}");
     }

@@ -1,5 +1,5 @@
 //! Exact WGS84 conversions between geodetic coordinates, ECEF and a local NED frame.
-//! One function everywhere (DESIGN §6.2): the dissertation's spherical approximation
+//! One function everywhere (docs/design.md, "Models"): the dissertation's spherical approximation
 //! (eq. 4.31–4.32) is off by ≈ 3 m per km of northing at 37° latitude.
 
 use super::gravity::normal_gravity;

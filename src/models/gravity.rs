@@ -1,6 +1,7 @@
 //! WGS84 normal gravity (eq. 4.22–4.23). The one gravity function of the project: the truth
-//! and every filter evaluate it at the scenario origin (DESIGN §6: never mix it with Table
-//! 4.1's 9.8065 m/s² — the difference is as large as the accelerometer-bias accuracy claimed).
+//! and every filter evaluate it at the scenario origin (docs/design.md, "Models": never mix it
+//! with Table 4.1's 9.8065 m/s² — the difference is as large as the accelerometer-bias accuracy
+//! claimed).
 
 use super::geodesy::{WGS84_A, WGS84_E2};
 
@@ -31,7 +32,8 @@ mod tests {
         // Free-air gradient ≈ −3.086e-6 s⁻² per metre.
         let grad = (normal_gravity(0.87, 100.0) - normal_gravity(0.87, 0.0)) / 100.0;
         assert!((grad + 3.086e-6).abs() < 0.02e-6, "gradient {grad}");
-        // At Darmstadt, Lichtwiese (DESIGN §6): ≈ 9.810 m/s², well off Table 4.1's 9.8065.
+        // At Darmstadt, Lichtwiese (docs/design.md, "Models"): ≈ 9.810 m/s², well off Table
+        // 4.1's 9.8065.
         let g = normal_gravity(49.861f64.to_radians(), 160.0);
         assert!((g - 9.8099).abs() < 2e-4, "g = {g}");
     }

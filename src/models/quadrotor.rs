@@ -176,7 +176,7 @@ pub struct Derivative<T> {
     pub omega_b: Vector3<T>,
     pub motor_omega: Vector4<T>,
     /// Specific force (all non-gravitational forces over mass), body frame: what an ideal
-    /// accelerometer measures. Equal to v̇_b + ω × v_b − C_bn g_n (DESIGN §7).
+    /// accelerometer measures. Equal to v̇_b + ω × v_b − C_bn g_n (docs/design.md, "Sensors").
     pub specific_force_b: Vector3<T>,
 }
 

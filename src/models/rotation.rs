@@ -1,10 +1,11 @@
-//! Attitude conventions (DESIGN §6, §8): Hamilton quaternions, scalar first, `q_nb` rotates
-//! body (FRD) vectors into the local NED frame; attitude errors live on the body side,
-//! δθ = Log(q̂⁻¹ ⊗ q).
+//! Attitude conventions (docs/design.md, "Models", "Filters"): Hamilton quaternions, scalar
+//! first, `q_nb` rotates body (FRD) vectors into the local NED frame; attitude errors live on
+//! the body side, δθ = Log(q̂⁻¹ ⊗ q).
 
 use nalgebra::{Matrix3, Quaternion, RealField, UnitQuaternion, Vector3};
 
-/// `[w, x, y, z]` of a unit quaternion, with w ≥ 0 (the sign convention for ‖δq‖, DESIGN §8).
+/// `[w, x, y, z]` of a unit quaternion, with w ≥ 0 (the sign convention for ‖δq‖,
+/// docs/design.md, "Filters").
 pub fn to_wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
     let c = q.quaternion().coords; // nalgebra stores [x, y, z, w]
     let s = if c[3] < 0.0 { -1.0 } else { 1.0 };
@@ -41,7 +42,7 @@ pub fn quaternion_rate<T: RealField + Copy>(q: &Quaternion<T>, omega_b: &Vector3
 }
 
 /// Exp map of a rotation vector to a unit quaternion, without nalgebra's small-angle branch:
-/// DESIGN §12 reports that differentiating through `from_scaled_axis` at 0 gives zero. The
+/// differentiating through `from_scaled_axis` at 0 gives zero. The
 /// series below is exact to f64 precision for ‖θ‖ < 1e-4 and smooth through 0.
 pub fn exp_map<T: RealField + Copy>(theta: &Vector3<T>) -> Quaternion<T> {
     let half = T::one() / (T::one() + T::one());

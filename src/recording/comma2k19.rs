@@ -1,13 +1,15 @@
-//! Import of a comma2k19 drive (DESIGN §10; `tests/data/comma2k19-example1/NOTES.md`) into the
-//! project's topics: IMU, u-blox GNSS, CAN speed, magnetometer and the reference pose, on one
-//! time base whose 0 is the first reference fix, in the local NED frame at that fix.
+//! Import of a comma2k19 drive (docs/design.md, "Ground vehicle";
+//! `tests/data/comma2k19-example1/NOTES.md`) into the project's topics: IMU, u-blox GNSS, CAN
+//! speed, magnetometer and the reference pose, on one time base whose 0 is the first reference
+//! fix, in the local NED frame at that fix.
 //!
 //! Assumptions, each stated in the import's report: the IMU, the camera and the reference's
 //! body are one frame, forward-right-down (the device; its mounting in the car is left to the
 //! filters); the accelerometer's and the gyroscope's samples share their times; the u-blox
 //! altitude is taken as ellipsoidal height; GNSS fixes are stamped with the data set's arrival
-//! time `t` (DESIGN §10), the UTC column is not used; no lever arm is applied (the reference
-//! is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this drive).
+//! time `t` (docs/design.md, "Ground vehicle"), the UTC column is not used; no lever arm is
+//! applied (the reference is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this
+//! drive).
 
 use super::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
 use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
@@ -229,18 +231,18 @@ pub const ASSUMPTIONS: [&str; 5] = [
 /// the sensor's noise), its gyroscope 0.006/0.023/0.003 rad/s, the CAN speed 0.02 m/s. The
 /// accelerometer is given 1.0 m/s²: road bumps reach 1.4–2.4 m/s² for half a second (at 0.5
 /// the NavBus filter's drift over a 20 s GNSS outage is 5.8 m against 5.4 m). The
-/// biases take Table 5.5's σ (DESIGN §6.2). The u-blox reports no accuracy: 0.5 m
-/// horizontally and 1 m vertically are what it shows against the reference once the mean
-/// offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its speed
-/// (−0.01 ± 0.12 m/s against the reference); its two latencies start from what the import
-/// measured against the CAN speed (`LatencyCalibration`) and are estimated on from there.
-/// The CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
+/// biases take Table 5.5's σ (docs/design.md, "Ground vehicle"). The u-blox reports no
+/// accuracy: 0.5 m horizontally and 1 m vertically are what it shows against the reference once
+/// the mean offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its
+/// speed (−0.01 ± 0.12 m/s against the reference); its two latencies start from what the import
+/// measured against the CAN speed (`LatencyCalibration`) and are estimated on from there. The
+/// CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
 /// consecutive samples are not independent (correlation 0.92 at one sample, 0.66 at one
 /// second), and at 0.05 m/s the filters took 89 such samples a second for news — the NavBus
 /// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. Rates are the
-/// nearest that divide 100 Hz (the
-/// IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10 Hz); the filters take each
-/// sample at its own time, and the IMU's densities are 4 % off for it.
+/// nearest that divide 100 Hz (the IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10
+/// Hz); the filters take each sample at its own time, and the IMU's densities are 4 % off for
+/// it.
 pub fn drive_sensors(latency: &LatencyCalibration) -> SensorsConfig {
     let mut s = SensorsConfig::default();
     s.imu.rate_hz = 100.0;

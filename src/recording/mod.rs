@@ -1,6 +1,6 @@
-//! Recording and reading MCAP logs (DESIGN §5): one channel per topic, CDR messages with
-//! `ros2msg` schemas (lossless, NaN included, and decoded by Foxglove and the PyPI
-//! `mcap-ros2-support` reader without this project's code), zstd chunks flushed at least
+//! Recording and reading MCAP logs (docs/design.md, "Recording"): one channel per topic, CDR
+//! messages with `ros2msg` schemas (lossless, NaN included, and decoded by Foxglove and the
+//! PyPI `mcap-ros2-support` reader without this project's code), zstd chunks flushed at least
 //! every second of log time, and a metadata record describing the run.
 
 pub mod comma2k19;

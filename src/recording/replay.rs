@@ -1,4 +1,4 @@
-//! What a replay publishes, tick by tick, from a recorded log (DESIGN §1 use 2): the inputs
+//! What a replay publishes, tick by tick, from a recorded log (docs/design.md, "Uses"): the inputs
 //! of the estimators (motor commands, sensors) and what evaluates them (truth, the truth's
 //! sensor errors, a reference), never the recorded estimates. Knows nothing of the bus: the
 //! replayer process walks the plan and publishes it.

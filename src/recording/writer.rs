@@ -38,7 +38,7 @@ impl McapLogWriter {
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             // One compression thread: the recorder must not take cores from the simulator
-            // and the filters (DESIGN §12).
+            // and the filters (docs/design.md, "Pitfalls").
             .compression_threads(1)
             .chunk_size(Some(1 << 20))
             .profile("ros2")
@@ -98,7 +98,7 @@ impl McapLogWriter {
     }
 
     /// Records `msg` on `topic`. `log_time_ns` is when the recorder received it; the MCAP
-    /// publish time is the message's own `t_pub_ns` (DESIGN §5).
+    /// publish time is the message's own `t_pub_ns` (docs/design.md, "Recording").
     pub fn write(&mut self, topic: &str, msg: &AnyMessage, log_time_ns: u64) -> Result<(), RecordError> {
         let channel_id = self.channel(topic, msg)?;
         let sequence = self.channel_seq.entry(channel_id).or_insert(0);

@@ -1,7 +1,8 @@
-//! Deadline monitoring of a periodic loop (DESIGN §3): per tick the wake-up lateness, the
-//! compute time (thread CPU and wall), the age of the output at publication, met or missed and
-//! why; overruns and the ticks they skipped. Memory is bounded: lateness and compute times go
-//! into 1 µs histograms, so a daemon that runs for days reports exact run percentiles.
+//! Deadline monitoring of a periodic loop (docs/design.md, "Clocks"): per tick the wake-up
+//! lateness, the compute time (thread CPU and wall), the age of the output at publication, met
+//! or missed and why; overruns and the ticks they skipped. Memory is bounded: lateness and
+//! compute times go into 1 µs histograms, so a daemon that runs for days reports exact run
+//! percentiles.
 
 /// A histogram of durations in 1 µs bins up to `BINS` µs, and everything above in one bin
 /// (whose values are kept by their maximum).

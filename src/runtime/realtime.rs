@@ -1,7 +1,8 @@
-//! The operating system's part of a wall-clock loop (DESIGN §3, §12): CLOCK_MONOTONIC,
-//! sleeping on absolute deadlines with `clock_nanosleep(TIMER_ABSTIME)` (the WaitSet's interval
-//! wakes up to a millisecond late), and the optional real-time scheduling, memory locking and
-//! timer slack, each falling back with a warning where the system does not permit it.
+//! The operating system's part of a wall-clock loop (docs/design.md, "Clocks", "Pitfalls"):
+//! CLOCK_MONOTONIC, sleeping on absolute deadlines with `clock_nanosleep(TIMER_ABSTIME)` (the
+//! WaitSet's interval wakes up to a millisecond late), and the optional real-time scheduling,
+//! memory locking and timer slack, each falling back with a warning where the system does not
+//! permit it.
 
 use super::stop_requested;
 

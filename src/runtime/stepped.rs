@@ -1,8 +1,8 @@
-//! The stepped clock (DESIGN §3): lockstep ticks of 10 ms, each participant publishing an
-//! ack — a watermark "done with everything valid up to t_k" — on `/ack`, and waiting for the
-//! watermarks of the producers it depends on before it handles t_k. The coordinator (the
-//! truth simulator) starts tick k+1 only when every participant has acked t_k, so no sample
-//! is in flight when it does and nothing can be lost.
+//! The stepped clock (docs/design.md, "Clocks"): lockstep ticks of 10 ms, each participant
+//! publishing an ack — a watermark "done with everything valid up to t_k" — on `/ack`, and
+//! waiting for the watermarks of the producers it depends on before it handles t_k. The
+//! coordinator (the truth simulator) starts tick k+1 only when every participant has acked t_k,
+//! so no sample is in flight when it does and nothing can be lost.
 //!
 //! Before time starts every participant announces that its ports exist (`ACK_READY`); a
 //! sample published before a subscriber exists would not reach it.

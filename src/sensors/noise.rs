@@ -40,7 +40,7 @@ pub fn normal3(rng: &mut ChaCha8Rng, sigma: f64) -> Vector3<f64> {
 }
 
 /// First-order Gauss-Markov process μ̇ = −μ/τ + w, w white of density σ_w, discretised
-/// exactly so that its statistics do not depend on the sample rate (DESIGN §7):
+/// exactly so that its statistics do not depend on the sample rate (docs/design.md, "Sensors"):
 /// μ_{k+1} = e^{−Δt/τ} μ_k + σ_w √(τ/2 · (1 − e^{−2Δt/τ})) n_k.
 #[derive(Debug, Clone)]
 pub struct GaussMarkov3 {

@@ -1,8 +1,8 @@
-//! The simulated ground vehicle (the ground-vehicle issue, DESIGN §6.2): a kinematic car on a
-//! flat road, driven by a speed and yaw-rate profile with turns, a stop and a stretch "among
-//! buildings" where the scenario takes the GNSS away. The device (IMU) sits in the car with a
-//! mounting pitch and yaw, as on the comma2k19 drive, so the filters' mounting states are
-//! validated against a known truth.
+//! The simulated ground vehicle (the ground-vehicle issue, docs/design.md, "Models"): a
+//! kinematic car on a flat road, driven by a speed and yaw-rate profile with turns, a stop and
+//! a stretch "among buildings" where the scenario takes the GNSS away. The device (IMU) sits in
+//! the car with a mounting pitch and yaw, as on the comma2k19 drive, so the filters' mounting
+//! states are validated against a known truth.
 //!
 //! Kinematics in the car frame c (x forward, y right, z down): v_n = s·[cos ψ, sin ψ, 0],
 //! ω_c = [0, 0, r], and the specific force the IMU feels is f_c = [ṡ, s·r, −g] (NED gravity

@@ -5,7 +5,7 @@
 //! shortens the ≈ 80 ms motor lag.
 //!
 //! At tick k it computes from the state valid at t_k and stamps its command t_{k+1}: the
-//! command applies as a zero-order hold over [t_{k+1}, t_{k+2}) (DESIGN §3).
+//! command applies as a zero-order hold over [t_{k+1}, t_{k+2}) (docs/design.md, "Clocks").
 //!
 //! Take-off and landing as autopilots fly them on an estimate: until the vehicle has climbed
 //! clear of the ground it climbs level, with no horizontal position feedback and no integrator

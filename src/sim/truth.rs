@@ -135,7 +135,8 @@ impl TruthSimulator {
             }
             None => (External::none(), false),
         };
-        // Speeds are ≥ 0 (DESIGN §6.1): a windmilling rotor would otherwise spin backwards.
+        // Speeds are ≥ 0 (docs/design.md, "Models"): a windmilling rotor would otherwise spin
+        // backwards.
         let motor = s.motor_omega.map(|w| w.max(0.0));
         (
             derivative(

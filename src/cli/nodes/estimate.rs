@@ -20,7 +20,7 @@ use fsvd::runtime::stop_requested;
 pub struct EstimateArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// The filter to run (fsvd | ins).
+    /// The filter to run (fsvd, fsvd-pe, fsvd-pe-mass, ins, navbus).
     #[arg(long)]
     pub filter: String,
 }
@@ -177,9 +177,10 @@ impl FreshnessWatch {
 /// Warnings about missed deadlines get through at most once a second, with a count of the rest.
 const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
 
-/// The wall-clock loop (DESIGN §3): ticks on absolute deadlines epoch + t_k + grace, where the
-/// epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of `/clock` or a sensor
-/// sample less its t_valid. Started by itself, with nobody's `/clock`, it follows the sensors.
+/// The wall-clock loop (docs/design.md, "Clocks"): ticks on absolute deadlines epoch + t_k +
+/// grace, where the epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of
+/// `/clock` or a sensor sample less its t_valid. Started by itself, with nobody's `/clock`, it
+/// follows the sensors.
 fn run_wall(
     node: &mut Node,
     cfg: &fsvd::config::RunConfig,

@@ -1,6 +1,6 @@
-//! The processes of a bus run (DESIGN §2), one subcommand each: thin shells that wire bus
-//! endpoints and the stepped clock to the same library pieces the offline run steps, in the
-//! same order, so that both give the same bits.
+//! The processes of a bus run (docs/design.md, "Processes"), one subcommand each: thin shells
+//! that wire bus endpoints and the stepped clock to the same library pieces the offline run
+//! steps, in the same order, so that both give the same bits.
 
 pub mod control;
 pub mod estimate;

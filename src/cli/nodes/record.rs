@@ -1,7 +1,8 @@
-//! `fsvd record --out FILE.mcap`: every topic of the run into one MCAP file (DESIGN §5). In
-//! stepped mode it is a participant: it drains everything valid up to t_k before it acks, so
-//! nothing is lost; zstd chunks are closed at least every second of run time, so a kill of any
-//! process, this one included, leaves the file readable to its last chunk.
+//! `fsvd record --out FILE.mcap`: every topic of the run into one MCAP file (docs/design.md,
+//! "Recording"). In stepped mode it is a participant: it drains everything valid up to t_k
+//! before it acks, so nothing is lost; zstd chunks are closed at least every second of run
+//! time, so a kill of any process, this one included, leaves the file readable to its last
+//! chunk.
 
 use super::{ticks, ClockMode, Node, NodeArgs};
 use anyhow::{Context, Result};
