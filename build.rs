@@ -1,4 +1,4 @@
-//! Records the git revision in the binary for the MCAP metadata (DESIGN §5).
+//! Records the git revision in the binary for the MCAP metadata (docs/design.md, "Recording").
 use std::process::Command;
 
 fn main() {

@@ -185,6 +185,7 @@ fn succeeds(args: &[&str]) {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: runs a Monte Carlo")]
 fn outputs_never_replace_an_input_and_replace_an_existing_file_only_with_force() {
     let dir = tempfile::tempdir().expect("temp dir");
     let path = |name: &str| dir.path().join(name).to_str().expect("utf-8").to_string();
@@ -337,6 +338,7 @@ fn inspect_exits_2_when_nothing_in_the_file_is_readable() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_closed_stdout_ends_a_command_quietly() {
     use std::os::unix::process::ExitStatusExt;
     let dir = tempfile::tempdir().expect("temp dir");
@@ -409,6 +411,7 @@ impl Drop for SmallDisk {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_full_disk_is_reported_with_the_os_error() {
     // A device that is always full: the offline writer says so.
     let dir = tempfile::tempdir().expect("temp dir");

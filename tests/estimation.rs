@@ -366,6 +366,7 @@ fn the_scheduler_fuses_in_canonical_order_whatever_the_arrival_order() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn monte_carlo_figures_do_not_depend_on_the_number_of_jobs() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["ins".to_string()];
@@ -413,6 +414,7 @@ fn the_controller_can_fly_on_the_ins_estimate() {
 /// The cheapest proof that model, integrator and filter agree (docs/design.md, "Evaluation"):
 /// with every random source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn noise_free_flights_are_followed_to_millimetres() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["fsvd".to_string(), "ins".to_string()];
@@ -432,6 +434,7 @@ fn noise_free_flights_are_followed_to_millimetres() {
 /// The dissertation's claim in small: on the same sensors the FSVD beats the INS/GPS by more
 /// than 2× in position and 4× in velocity (10 runs; the README has the 200-run figures).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_beats_the_ins_on_the_same_sensors() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["fsvd".to_string(), "ins".to_string()];
@@ -540,6 +543,7 @@ fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
 /// inside its own 2σ, while the FSVD that takes the model as right is lost (the README has
 /// the 200-run figures).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = Case::Estimated.default_filters(false);
@@ -582,6 +586,7 @@ fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
 /// off too, 6 runs): the FSVD that takes the mass as right puts its error into C_T0 and is
 /// overconfident; the one estimating it finds all three to well under 1 % (200 runs: 0.09 %).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 #[ignore = "regressed with the ground in the FSVD's model: C_T0 12.5 % off at 100 s over 6 runs (was 0.09 %); README, known problems"]
 fn the_fsvd_estimating_its_mass_too_finds_it() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");

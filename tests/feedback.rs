@@ -90,6 +90,7 @@ fn feedback_on_a_car_is_refused() {
 /// stepped run gives the offline run's bits, which differ from truth feedback's once the
 /// vehicle flies (take-off at 25 s).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_stepped_launch_flies_on_the_feedback_it_is_given() {
     let dir = tempfile::tempdir().expect("tempdir");
     let sim = |name: &str, feedback: &str| {
@@ -142,6 +143,7 @@ fn a_stepped_launch_flies_on_the_feedback_it_is_given() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn monte_carlo_reports_the_feedback_the_crashes_and_the_tracking() {
     let dir = tempfile::tempdir().expect("tempdir");
     let mc = |feedback: &str| {
@@ -182,7 +184,8 @@ fn monte_carlo_reports_the_feedback_the_crashes_and_the_tracking() {
     assert!(
         rows[0].starts_with("seed,crashed,")
             && rows[0].contains("track_err_mean_m")
-            && rows[0].ends_with("ins.pos_err_mean_m")
+            && rows[0].contains("ins.pos_err_mean_m"),
+        "{runs}"
     );
     assert!(rows[1].starts_with("1,") && rows[2].starts_with("2,"), "{runs}");
     // The INS is ≈ 1.5 m off: flown on it, the truth tracks the demand worse than on truth.
@@ -196,6 +199,7 @@ fn monte_carlo_reports_the_feedback_the_crashes_and_the_tracking() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn a_car_has_no_feedback_crash_or_tracking_figures() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("car");

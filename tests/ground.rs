@@ -70,6 +70,7 @@ fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_scale_
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_reference() {
     let dir = tempfile::tempdir().expect("tempdir");
     let drive = dir.path().join("drive.mcap");
@@ -177,6 +178,7 @@ fn the_real_drive_imports_replays_through_the_bus_and_scores_against_its_referen
 /// A filter or aiding set that cannot run on the vehicle is refused in one line, and a car's
 /// Monte Carlo runs the car's filters by default.
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: runs a Monte Carlo")]
 fn filters_and_aiding_sets_must_fit_the_vehicle() {
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/ground-drive-v1.toml");
     let scenario = scenario.to_str().expect("path");

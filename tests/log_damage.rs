@@ -33,6 +33,7 @@ fn warnings_about<'a>(stderr: &'a str, what: &str) -> Vec<&'a str> {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn one_malformed_message_is_skipped_and_reported_and_the_log_replays_to_its_end() {
     let dir = tempfile::tempdir().expect("tempdir");
     let intact = short_flight(dir.path());
@@ -81,6 +82,7 @@ fn one_malformed_message_is_skipped_and_reported_and_the_log_replays_to_its_end(
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_channel_in_another_encoding_is_skipped_and_reported_and_the_rest_replays() {
     let dir = tempfile::tempdir().expect("tempdir");
     let intact = short_flight(dir.path());
@@ -166,6 +168,7 @@ fn car_log(dir: &Path, duration: &str) -> std::path::PathBuf {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuration() {
     let dir = tempfile::tempdir().expect("tempdir");
     let intact = car_log(dir.path(), "15");
@@ -230,6 +233,7 @@ fn a_car_log_cut_by_one_byte_or_never_finished_replays_with_its_own_configuratio
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_launch_log_whose_recorder_was_killed_replays_with_its_own_configuration() {
     let dir = tempfile::tempdir().expect("tempdir");
     let log = dir.path().join("killed.mcap");
@@ -330,6 +334,7 @@ fn a_chunk_that_cannot_be_read_is_skipped_and_the_reading_goes_on() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn every_reader_warns_once_per_topic_when_time_runs_backwards() {
     let dir = tempfile::tempdir().expect("tempdir");
     let intact = dir.path().join("flight.mcap");

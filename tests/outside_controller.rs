@@ -20,6 +20,7 @@ fn outside_controller() -> PathBuf {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn an_outside_flight_controller_drives_the_run_and_the_estimator_through_the_contract() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("outside.mcap");

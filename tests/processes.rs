@@ -36,6 +36,7 @@ fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
     let dir = tempfile::tempdir().expect("tempdir");
     let offline = dir.path().join("sim.mcap");
@@ -70,6 +71,7 @@ fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn two_launches_at_once_on_different_prefixes_do_not_cross_talk() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (d1, d2) = (dir.path().to_path_buf(), dir.path().to_path_buf());
@@ -138,6 +140,7 @@ fn wait_with_timeout(child: &mut std::process::Child, limit: Duration) -> std::p
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_recorder_killed_mid_run_leaves_a_file_an_independent_reader_reads_to_its_last_chunk() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut child, pids, out) = launch_background(dir.path(), "killed", &["--seed", "2"]);
@@ -174,6 +177,7 @@ fn a_recorder_killed_mid_run_leaves_a_file_an_independent_reader_reads_to_its_la
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("stalled.mcap");
@@ -227,6 +231,7 @@ fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn sigterm_to_the_launcher_stops_every_process_cleanly_and_closes_the_recording() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut child, pids, out) = launch_background(dir.path(), "sigterm", &["--seed", "6"]);

@@ -76,6 +76,7 @@ fn finish(mut child: Child, mut stderr: BufReader<std::process::ChildStderr>) ->
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn a_killed_sensor_is_flagged_by_the_estimators_and_the_run_goes_on() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("killed.mcap");
@@ -139,6 +140,7 @@ fn a_killed_sensor_is_flagged_by_the_estimators_and_the_run_goes_on() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn stalled_motor_commands_make_the_fsvd_degraded_then_invalid_then_valid_again() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("stalled.mcap");

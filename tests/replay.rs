@@ -26,6 +26,7 @@ fn replay_json(log: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_stepped_replay_gives_the_launch_logs_estimates_bit_for_bit_and_eval_inspect_agree() {
     let dir = tempfile::tempdir().expect("tempdir");
     let recorded = dir.path().join("launch/launch.mcap");
@@ -73,6 +74,7 @@ fn a_stepped_replay_gives_the_launch_logs_estimates_bit_for_bit_and_eval_inspect
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn the_golden_log_replays_to_its_recorded_estimates() {
     let dir = tempfile::tempdir().expect("tempdir");
     let replayed = dir.path().join("golden-replay.mcap");
@@ -87,6 +89,7 @@ fn count(log: &Path, topic: &str, keep: impl Fn(&AnyMessage) -> bool) -> usize {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
     let dir = tempfile::tempdir().expect("tempdir");
     let replayed = dir.path().join("outage.mcap");
@@ -195,6 +198,7 @@ fn write_outside_log(path: &Path, contract_version: Option<&str>) {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_log_written_outside_fsvd_replays_and_evaluates() {
     let dir = tempfile::tempdir().expect("tempdir");
     let outside = dir.path().join("outside.mcap");
@@ -233,6 +237,7 @@ fn a_log_of_another_contract_version_is_refused_in_one_line() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_truncated_log_is_inspected_to_its_damage_and_replayed_up_to_it() {
     let dir = tempfile::tempdir().expect("tempdir");
     let data = std::fs::read(golden()).expect("read");
@@ -312,6 +317,7 @@ fn damaged_logs_give_errors_or_partial_reads_never_panics() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn a_scaled_replay_keeps_the_recorded_timing_and_gives_the_same_estimates() {
     let dir = tempfile::tempdir().expect("tempdir");
     let replayed = dir.path().join("scaled.mcap");
