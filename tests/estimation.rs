@@ -1,13 +1,15 @@
 //! The estimation core: gating, bad input, divergence, canonical order, determinism.
 
 use fsvd::config::RunConfig;
-use fsvd::eval::montecarlo::{run_monte_carlo, Case};
+use fsvd::eval::montecarlo::Case;
 use fsvd::filters::ekf::{h_identity, Block, Ekf, Measurement};
 use fsvd::filters::scheduler::TickScheduler;
-use fsvd::filters::{make_filter, AidingSet, Filter};
+use fsvd::filters::{filter_context, make_filter, AidingSet, Filter};
 use fsvd::messages::topics::{self, AnyMessage, SensorRank};
 use fsvd::messages::*;
-use fsvd::sim::offline::{filter_context, OfflineRun, Sink};
+use fsvd::runtime::estimator::Sink;
+use fsvd::sim::campaign::run_monte_carlo;
+use fsvd::sim::offline::OfflineRun;
 use nalgebra::{DMatrix, DVector};
 use std::convert::Infallible;
 
@@ -364,6 +366,7 @@ fn the_scheduler_fuses_in_canonical_order_whatever_the_arrival_order() {
 }
 
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn monte_carlo_figures_do_not_depend_on_the_number_of_jobs() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["ins".to_string()];
@@ -408,9 +411,10 @@ fn the_controller_can_fly_on_the_ins_estimate() {
     );
 }
 
-/// DESIGN §9's cheapest proof that model, integrator and filter agree: with every random
-/// source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
+/// The cheapest proof that model, integrator and filter agree (docs/design.md, "Evaluation"):
+/// with every random source zeroed the filters follow truth (FSVD < 1 cm, < 1 cm/s; INS/GPS < 5 cm, < 5 cm/s).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn noise_free_flights_are_followed_to_millimetres() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["fsvd".to_string(), "ins".to_string()];
@@ -430,6 +434,7 @@ fn noise_free_flights_are_followed_to_millimetres() {
 /// The dissertation's claim in small: on the same sensors the FSVD beats the INS/GPS by more
 /// than 2× in position and 4× in velocity (10 runs; the README has the 200-run figures).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_beats_the_ins_on_the_same_sensors() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["fsvd".to_string(), "ins".to_string()];
@@ -538,6 +543,7 @@ fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
 /// inside its own 2σ, while the FSVD that takes the model as right is lost (the README has
 /// the 200-run figures).
 #[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = Case::Estimated.default_filters(false);

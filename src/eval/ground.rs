@@ -1,13 +1,13 @@
-//! A car's figures (DESIGN §10, the ground-vehicle issue): horizontal error raw and with the
-//! drive's mean offset removed (the reference sits ≈ 1.45 m from the GNSS antenna on the
-//! comma2k19 drive — a lever arm or receiver bias no filter can see), heading against the
-//! reference's device yaw, the drift during a GNSS outage, and the same figures for the GNSS
-//! fixes themselves, which are the floor a filter has to hold.
+//! A car's figures (docs/design.md, "Ground vehicle", the ground-vehicle issue): horizontal
+//! error raw and with the drive's mean offset removed (the reference sits ≈ 1.45 m from the
+//! GNSS antenna on the comma2k19 drive — a lever arm or receiver bias no filter can see),
+//! heading against the reference's device yaw, the drift during a GNSS outage, and the same
+//! figures for the GNSS fixes themselves, which are the floor a filter has to hold.
 
 use crate::messages::{Estimate, Gps, TruthState};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::rotation::{from_wxyz, to_wxyz};
-use crate::sim::TICK_NS;
+use crate::runtime::clock::TICK_NS;
 use std::collections::HashMap;
 
 /// Reference solutions further apart than this are not interpolated between, ns.

@@ -10,12 +10,12 @@ pub mod ins;
 pub mod navbus;
 pub mod scheduler;
 
-use crate::config::{SensorsConfig, VehicleConfig};
+use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation, STATUS_DEGRADED, STATUS_VALID};
-use crate::models::geodesy::LocalFrame;
+use crate::models::geodesy::{run_frame, LocalFrame};
 
-/// Which sensors aid both filters of a comparison (DESIGN §8).
+/// Which sensors aid both filters of a comparison (docs/design.md, "Filters").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AidingSet {
@@ -23,8 +23,9 @@ pub enum AidingSet {
     Thesis,
     /// Adds GPS height and velocity and the 3-D magnetometer vector.
     Full,
-    /// A car (DESIGN §10): GNSS position (3-D) and speed/course, barometer where there is
-    /// one, odometer with a scale state, the non-holonomic constraint; no magnetometer.
+    /// A car (docs/design.md, "Ground vehicle"): GNSS position (3-D) and speed/course,
+    /// barometer where there is one, odometer with a scale state, the non-holonomic constraint;
+    /// no magnetometer.
     Ground,
     /// `Ground` without the odometer (and its scale).
     GroundNoOdometer,
@@ -71,6 +72,19 @@ pub struct FilterContext {
     /// σ_U of the voltage the FSVD assumes, V.
     pub actuator_noise_v: f64,
     pub aiding: AidingSet,
+}
+
+/// The filters' view of a run: the nominal models of its configuration.
+pub fn filter_context(cfg: &RunConfig, aiding: AidingSet) -> FilterContext {
+    let (frame, gravity) = run_frame(cfg);
+    FilterContext {
+        frame,
+        gravity,
+        sensors: cfg.sensors.clone(),
+        vehicle: cfg.vehicle.clone(),
+        actuator_noise_v: cfg.scenario.actuator_noise_v,
+        aiding,
+    }
 }
 
 /// A navigation filter driven sample by sample in canonical order by the `TickScheduler`.

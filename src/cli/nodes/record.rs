@@ -1,7 +1,8 @@
-//! `fsvd record --out FILE.mcap`: every topic of the run into one MCAP file (DESIGN §5). In
-//! stepped mode it is a participant: it drains everything valid up to t_k before it acks, so
-//! nothing is lost; zstd chunks are closed at least every second of run time, so a kill of any
-//! process, this one included, leaves the file readable to its last chunk.
+//! `fsvd record --out FILE.mcap`: every topic of the run into one MCAP file (docs/design.md,
+//! "Recording"). In stepped mode it is a participant: it drains everything valid up to t_k
+//! before it acks, so nothing is lost; zstd chunks are closed at least every second of run
+//! time, so a kill of any process, this one included, leaves the file readable to its last
+//! chunk.
 
 use super::{ticks, ClockMode, Node, NodeArgs};
 use anyhow::{Context, Result};
@@ -124,7 +125,7 @@ fn record_following_clock(
     inputs: &mut Inputs,
     writer: &mut McapLogWriter,
 ) -> Result<()> {
-    let last_tick = cfg.scenario.ticks() * fsvd::sim::TICK_NS;
+    let last_tick = cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS;
     let mut lost_before = vec![0; inputs.len()];
     let mut received = Vec::new();
     let mut round: Vec<(usize, AnyMessage)> = Vec::new();
