@@ -1,6 +1,9 @@
 //! The `fsvd` binary as a user meets it: bad input gives one line and a non-zero exit, never a
 //! panic; a good run writes a log that an independent reader decodes.
 
+mod common;
+
+use common::assert_one_line_error;
 use std::process::{Command, Output};
 
 fn fsvd(args: &[&str]) -> Output {
@@ -8,19 +11,6 @@ fn fsvd(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("run fsvd")
-}
-
-fn assert_one_line_error(out: &Output, expect: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "succeeded: {stderr}");
-    assert!(!stderr.contains("panicked"), "panicked: {stderr}");
-    let lines: Vec<&str> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "not one line: {stderr}");
-    assert!(
-        lines[0].starts_with("fsvd: error: ") && lines[0].contains(expect),
-        "`{}` lacks `{expect}`",
-        lines[0]
-    );
 }
 
 #[test]

@@ -4,23 +4,10 @@
 
 mod common;
 
-use common::{assert_same_filter_outputs, filter_outputs, fsvd, json_of, unique};
+use common::{assert_one_line_error, assert_same_filter_outputs, filter_outputs, fsvd, json_of, unique};
 use fsvd::config::RunConfig;
 use fsvd::recording::McapLog;
 use std::path::Path;
-use std::process::Output;
-
-fn assert_one_line_error(out: &Output, expect: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "succeeded: {stderr}");
-    let lines: Vec<&str> = stderr.lines().collect();
-    assert_eq!(lines.len(), 1, "not one line: {stderr}");
-    assert!(
-        lines[0].starts_with("fsvd: error: ") && lines[0].contains(expect),
-        "`{}` lacks `{expect}`",
-        lines[0]
-    );
-}
 
 fn path_str(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")

@@ -5,10 +5,25 @@
 use fsvd::recording::McapLog;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Output};
 
 pub fn fsvd() -> Command {
     Command::new(env!("CARGO_BIN_EXE_fsvd"))
+}
+
+/// Asserts that `out` failed with exactly one line on stderr, `fsvd: error: …` containing
+/// `expect`, and no panic.
+pub fn assert_one_line_error(out: &Output, expect: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "succeeded: {stderr}");
+    assert!(!stderr.contains("panicked"), "panicked: {stderr}");
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "not one line: {stderr}");
+    assert!(
+        lines[0].starts_with("fsvd: error: ") && lines[0].contains(expect),
+        "`{}` lacks `{expect}`",
+        lines[0]
+    );
 }
 
 /// A service prefix no other test (or run) shares: tests that share one interfere silently.
