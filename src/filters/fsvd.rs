@@ -360,35 +360,30 @@ impl<const N: usize> FsvdFilter<N> {
         }
     }
 
-    /// Feet near the ground with the rotors carrying at least half the weight.
-    fn near_the_ground_carried(&self, x: &State<f64>) -> bool {
-        if self.model.ground.is_none() {
-            return false;
-        }
-        let p = &with_propulsion(&self.model.params, &x.prop);
-        let thrust = static_thrust(p, &x.wm);
-        let lowest_foot = (0..4)
-            .map(|i| (x.p + dcm_nb(&x.q) * rotor_position(p.arm, i)).z)
-            .fold(f64::NEG_INFINITY, f64::max);
-        let sigma_down = self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
-        thrust > 0.5 * p.mass * self.ctx.gravity && lowest_foot > -(TRANSITION_HEIGHT_M + 3.0 * sigma_down)
-    }
-
     /// A touch-down begins when a foot moves down into the band near the ground (the vehicle
-    /// sinking, or tipping towards it) and lasts, through any bounce, until the vehicle rests
-    /// on its feet or climbs out of the band. A level take-off is none: it leaves the ground
-    /// the model stands on, where the heights agree.
+    /// sinking, or tipping towards it) with the rotors carrying at least half the weight, and
+    /// lasts, through any bounce, until the vehicle rests on its feet or climbs out of the
+    /// band. A level take-off is none: it leaves the ground the model stands on, where the
+    /// heights agree.
     fn update_touching_down(&mut self) {
         let Some(x) = self.x else { return };
+        if self.model.ground.is_none() {
+            self.touching_down = false;
+            return;
+        }
         let p = &with_propulsion(&self.model.params, &x.prop);
+        let carried = static_thrust(p, &x.wm) > 0.5 * p.mass * self.ctx.gravity;
         let c_nb = dcm_nb(&x.q);
         let band = TRANSITION_HEIGHT_M + 3.0 * self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
-        let a_foot_comes_down = (0..4).any(|i| {
+        let (mut in_band, mut a_foot_comes_down) = (false, false);
+        for i in 0..4 {
             let r = rotor_position(p.arm, i);
-            let (height, sink) = ((x.p + c_nb * r).z, (c_nb * (x.v_b + x.w.cross(&r))).z);
-            height > -band && sink > TOUCHDOWN_SINK_MPS
-        });
-        self.touching_down = self.near_the_ground_carried(&x) && (self.touching_down || a_foot_comes_down);
+            if (x.p + c_nb * r).z > -band {
+                in_band = true;
+                a_foot_comes_down |= (c_nb * (x.v_b + x.w.cross(&r))).z > TOUCHDOWN_SINK_MPS;
+            }
+        }
+        self.touching_down = carried && in_band && (self.touching_down || a_foot_comes_down);
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
