@@ -26,7 +26,13 @@ fn layout_matches_the_pinned_contract() {
 
 #[test]
 fn no_type_has_interior_padding_and_names_carry_the_version() {
-    for (type_name, _, size, fields) in all_layouts() {
+    for TypeLayout {
+        type_name,
+        size,
+        fields,
+        ..
+    } in all_layouts()
+    {
         assert!(
             type_name.starts_with(&format!("fsvd/v{CONTRACT_VERSION}/")),
             "{type_name}"
@@ -41,6 +47,134 @@ fn no_type_has_interior_padding_and_names_carry_the_version() {
         assert_eq!(&fields[1].name, &"t_pub_ns");
         assert_eq!(&fields[2].name, &"seq");
     }
+}
+
+/// A layout listing: per type its name, size and alignment, per field its name, offset and
+/// size — what the golden file says, and what each generated binding reports of itself.
+#[derive(Debug, PartialEq)]
+struct Listing(Vec<(String, usize, Vec<(String, usize, usize)>)>);
+
+fn golden_listing() -> Listing {
+    let text = std::fs::read_to_string(GOLDEN).expect("golden layout file");
+    let mut types = Vec::new();
+    for line in text.lines().filter(|l| !l.is_empty() && !l.starts_with('#')) {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if line.starts_with(' ') {
+            let (offset, size, name) = (words[0], words[1], words[3]);
+            let fields: &mut Vec<_> = &mut types
+                .last_mut()
+                .map(|t: &mut (String, usize, Vec<_>)| &mut t.2)
+                .expect("a type first");
+            fields.push((
+                name.to_string(),
+                offset.parse().expect("offset"),
+                size.parse().expect("size"),
+            ));
+        } else {
+            let size = words.last().expect("size").parse().expect("size");
+            types.push((words[0].to_string(), size, Vec::new()));
+        }
+    }
+    Listing(types)
+}
+
+/// Parses `type NAME SIZE ALIGN` / `field NAME OFFSET SIZE` lines; checks every alignment is
+/// the Rust type's (iceoryx2 compares it too).
+fn reported_listing(out: &std::process::Output, what: &str) -> Listing {
+    assert!(out.status.success(), "{what}: {}", String::from_utf8_lossy(&out.stderr));
+    let rust_align: std::collections::HashMap<_, _> =
+        all_layouts().into_iter().map(|t| (t.type_name, t.align)).collect();
+    let mut types = Vec::new();
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let number = |i: usize| -> usize { words[i].parse().expect("a number") };
+        match words[0] {
+            "type" => {
+                assert_eq!(
+                    Some(&number(3)),
+                    rust_align.get(words[1]),
+                    "{what}: alignment of {}",
+                    words[1]
+                );
+                types.push((words[1].to_string(), number(2), Vec::new()));
+            }
+            "field" => types
+                .last_mut()
+                .expect("a type first")
+                .2
+                .push((words[1].to_string(), number(2), number(3))),
+            other => panic!("{what}: unexpected line `{other}`"),
+        }
+    }
+    Listing(types)
+}
+
+/// The bindings a peer builds on (`fsvd contract`) hold every size, alignment and offset of
+/// the pinned contract: the Python module as ctypes lays it out, the C header as `cc` does.
+#[test]
+fn generated_python_and_c_bindings_match_the_pinned_layout() {
+    use fsvd::bus::bindings::{c_header, python_module};
+    let golden = golden_listing();
+    assert_eq!(golden.0.len(), all_layouts().len());
+    let dir = tempfile::tempdir().expect("temp dir");
+    std::fs::write(dir.path().join("fsvd_contract.py"), python_module()).expect("write module");
+    std::fs::write(dir.path().join("fsvd_contract.h"), c_header()).expect("write header");
+
+    let python = std::process::Command::new("python3")
+        .current_dir(dir.path())
+        .args(["-B", "-c"])
+        .arg(
+            "import ctypes, fsvd_contract as c\n\
+             for t in c.MESSAGE_TYPES:\n\
+             \x20   print('type', t.type_name(), ctypes.sizeof(t), ctypes.alignment(t))\n\
+             \x20   for name, _ in t._fields_:\n\
+             \x20       f = getattr(t, name)\n\
+             \x20       print('field', name, f.offset, f.size)\n",
+        )
+        .output()
+        .expect("run python3");
+    assert_eq!(
+        reported_listing(&python, "python"),
+        golden,
+        "the Python module's layout"
+    );
+
+    let mut program =
+        String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"fsvd_contract.h\"\nint main(void) {\n");
+    for (type_name, _, fields) in &golden.0 {
+        let name = type_name.rsplit('/').next().expect("a name");
+        let c = format!("fsvd_{name}");
+        program.push_str(&format!(
+            "    printf(\"type %s %zu %zu\\n\", FSVD_{}_TYPE_NAME, sizeof({c}), _Alignof({c}));\n",
+            name.to_uppercase()
+        ));
+        for (field, _, _) in fields {
+            program.push_str(&format!(
+                "    printf(\"field {field} %zu %zu\\n\", offsetof({c}, {field}), sizeof((({c} *)0)->{field}));\n"
+            ));
+        }
+    }
+    program.push_str("    return 0;\n}\n");
+    std::fs::write(dir.path().join("layout.c"), program).expect("write program");
+    let cc = std::process::Command::new("cc")
+        .current_dir(dir.path())
+        .args([
+            "-std=c11",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            "-o",
+            "layout",
+            "layout.c",
+        ])
+        .output()
+        .expect("run cc");
+    assert!(cc.status.success(), "cc: {}", String::from_utf8_lossy(&cc.stderr));
+    let c = std::process::Command::new(dir.path().join("layout"))
+        .output()
+        .expect("run the C program");
+    assert_eq!(reported_listing(&c, "C"), golden, "the C header's layout");
 }
 
 /// One message of every type, built from random bytes: NaN payloads, infinities, subnormals

@@ -12,6 +12,8 @@
 //!   counts what it lost from gaps in the per-publisher sequence numbers.
 //! - `ipc::Service` ports are `!Send`: a bus and its ports live on one thread.
 
+pub mod bindings;
+
 use crate::messages::topics::AnyMessage;
 use crate::messages::Message;
 use core::fmt::Debug;
@@ -32,6 +34,10 @@ pub enum BusError {
     #[error("bus: `{service}`: {reason}")]
     Port { service: String, reason: String },
 }
+
+/// Safe overflow on every publish-subscribe service: a slow subscriber loses its oldest
+/// samples and never blocks a publisher. A peer that opens with the other setting is refused.
+pub const SAFE_OVERFLOW: bool = true;
 
 /// Limits every service is opened with.
 #[derive(Debug, Clone, Copy)]
@@ -154,7 +160,7 @@ impl Bus {
             .max_subscribers(self.limits.max_subscribers)
             .max_nodes(self.limits.max_nodes)
             .subscriber_max_buffer_size(self.limits.subscriber_buffer)
-            .enable_safe_overflow(true)
+            .enable_safe_overflow(SAFE_OVERFLOW)
             .open_or_create()
             .map_err(|e| BusError::Service {
                 service: service.clone(),

@@ -1,6 +1,7 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
 mod checks;
+mod contract;
 mod eval;
 mod feedback;
 mod import;
@@ -42,6 +43,8 @@ enum Command {
     Import(import::ImportSource),
     /// Every estimate in a log against its truth or reference: figures, JSON, plots.
     Eval(eval::EvalArgs),
+    /// The bus contract as a Python module or a C header, for a peer in another language.
+    Contract(contract::ContractArgs),
     /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
     Truth(nodes::NodeArgs),
     /// Process: one sensor emulator.
@@ -83,7 +86,12 @@ pub fn main() -> i32 {
     init_logging(file, node.is_some().then_some(name.as_str()));
     if matches!(
         cli.command,
-        Command::Sim(_) | Command::Montecarlo(_) | Command::Inspect(_) | Command::Eval(_) | Command::Import(_)
+        Command::Sim(_)
+            | Command::Montecarlo(_)
+            | Command::Inspect(_)
+            | Command::Eval(_)
+            | Command::Import(_)
+            | Command::Contract(_)
     ) {
         end_quietly_when_stdout_closes();
     }
@@ -104,6 +112,7 @@ pub fn main() -> i32 {
         Command::Eval(args) => eval::run(args),
         Command::Import(source) => import::run(source),
         Command::Play(args) => nodes::replay::run(args),
+        Command::Contract(args) => contract::run(args),
     };
     match result {
         Ok(()) => 0,

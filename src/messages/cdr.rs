@@ -91,20 +91,58 @@ impl<'a> CdrReader<'a> {
     }
 }
 
+/// The primitive a contract field is made of: what the schemas and the generated bindings
+/// (`messages::bindings`) name it by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scalar {
+    U8,
+    U16,
+    U32,
+    U64,
+    I32,
+    I64,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    /// Its name in a `ros2msg` schema.
+    pub fn ros2_name(self) -> &'static str {
+        match self {
+            Scalar::U8 => "uint8",
+            Scalar::U16 => "uint16",
+            Scalar::U32 => "uint32",
+            Scalar::U64 => "uint64",
+            Scalar::I32 => "int32",
+            Scalar::I64 => "int64",
+            Scalar::F32 => "float32",
+            Scalar::F64 => "float64",
+        }
+    }
+}
+
 /// A field type that the contract allows: fixed-size primitives and fixed arrays of them.
 pub trait CdrField: Sized + Copy {
+    /// The primitive, alone or as the array's element.
+    const SCALAR: Scalar;
+    /// The array's length; `None` for a primitive.
+    const LEN: Option<usize>;
     /// The field's type in a `ros2msg` schema (`float64`, `uint8[16]`, …).
-    fn ros2_type() -> String;
+    fn ros2_type() -> String {
+        match Self::LEN {
+            None => Self::SCALAR.ros2_name().to_string(),
+            Some(n) => format!("{}[{n}]", Self::SCALAR.ros2_name()),
+        }
+    }
     fn write(&self, w: &mut CdrWriter);
     fn read(r: &mut CdrReader) -> Result<Self, CdrError>;
 }
 
 macro_rules! primitive {
-    ($t:ty, $name:literal) => {
+    ($t:ty, $scalar:ident) => {
         impl CdrField for $t {
-            fn ros2_type() -> String {
-                $name.to_string()
-            }
+            const SCALAR: Scalar = Scalar::$scalar;
+            const LEN: Option<usize> = None;
             fn write(&self, w: &mut CdrWriter) {
                 w.put(&self.to_le_bytes());
             }
@@ -115,19 +153,22 @@ macro_rules! primitive {
     };
 }
 
-primitive!(u8, "uint8");
-primitive!(u16, "uint16");
-primitive!(u32, "uint32");
-primitive!(u64, "uint64");
-primitive!(i32, "int32");
-primitive!(i64, "int64");
-primitive!(f32, "float32");
-primitive!(f64, "float64");
+primitive!(u8, U8);
+primitive!(u16, U16);
+primitive!(u32, U32);
+primitive!(u64, U64);
+primitive!(i32, I32);
+primitive!(i64, I64);
+primitive!(f32, F32);
+primitive!(f64, F64);
 
 impl<T: CdrField, const N: usize> CdrField for [T; N] {
-    fn ros2_type() -> String {
-        format!("{}[{}]", T::ros2_type(), N)
-    }
+    const SCALAR: Scalar = T::SCALAR;
+    // Arrays of arrays would need a layout the schemas and bindings do not describe.
+    const LEN: Option<usize> = {
+        assert!(T::LEN.is_none(), "the contract has no nested arrays");
+        Some(N)
+    };
     fn write(&self, w: &mut CdrWriter) {
         for item in self {
             item.write(w);

@@ -13,24 +13,72 @@
 //! - every message starts with `t_valid_ns` (when its content is true), `t_pub_ns` (when it
 //!   was published) and `seq` (per publisher, from 0, gap = loss).
 //!
-//! `tests/contract.rs` pins every size and offset against `tests/golden/contract_layout.txt`.
+//! `tests/contract.rs` pins every size and offset against `tests/golden/contract_layout.txt`;
+//! the Python and C bindings (`fsvd contract`, `bus::bindings`) are generated from the same
+//! field lists and constant tables as these types, and the same test holds them to that file.
+
+/// One named number of the contract, for the generated bindings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Constant {
+    pub name: &'static str,
+    pub value: u64,
+    pub doc: &'static str,
+}
+
+/// The constants that belong together (one field's codes), for the generated bindings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConstantGroup {
+    pub title: &'static str,
+    /// Put before each name in the bindings where the Rust name is scoped by a module
+    /// (`param::MASS` is `PARAM_MASS`).
+    pub prefix: &'static str,
+    pub items: &'static [Constant],
+}
+
+/// Defines constants and, in `$group`, the table of them that the bindings are made from, so
+/// that a code cannot be added to the Rust side and missed by the Python or C side.
+macro_rules! contract_constants {
+    (
+        $group:ident, $title:literal, prefix = $prefix:literal;
+        $( $(#[doc = $doc:literal])* pub const $name:ident : $ty:ty = $value:expr; )+
+    ) => {
+        $( $(#[doc = $doc])* pub const $name: $ty = $value; )+
+
+        #[doc = concat!("`", $title, "`: the table of these constants, for the generated bindings.")]
+        pub const $group: $crate::messages::ConstantGroup = $crate::messages::ConstantGroup {
+            title: $title,
+            prefix: $prefix,
+            items: &[ $( $crate::messages::Constant {
+                name: stringify!($name),
+                value: $name as u64,
+                doc: concat!($($doc, "\n",)*),
+            }, )+ ],
+        };
+    };
+}
 
 pub mod cdr;
 pub mod topics;
 
-use cdr::{CdrError, CdrField, CdrReader, CdrWriter};
+use cdr::{CdrError, CdrField, CdrReader, CdrWriter, Scalar};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this contract. Bumped on any change of a type's layout or meaning.
 pub const CONTRACT_VERSION: u32 = 1;
 
-/// One field's place in a struct, for the layout document and its pinning test.
+/// One field's place in a struct, for the layout document, its pinning test and the bindings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FieldLayout {
     pub name: &'static str,
     pub ros2_type: String,
     pub offset: usize,
     pub size: usize,
+    /// The primitive, alone or as the array's element.
+    pub scalar: Scalar,
+    /// The array's length; `None` for a primitive.
+    pub len: Option<usize>,
+    /// The field's doc comment, one line per `///` line.
+    pub doc: &'static str,
 }
 
 /// What every contract type offers beyond its fields.
@@ -39,6 +87,8 @@ pub trait Message: Copy + Sized + 'static {
     const TYPE_NAME: &'static str;
     /// `ros2msg` schema name in MCAP files.
     const SCHEMA_NAME: &'static str;
+    /// The type's doc comment, for the bindings.
+    const DOC: &'static str;
     fn t_valid_ns(&self) -> u64;
     fn t_pub_ns(&self) -> u64;
     fn seq(&self) -> u64;
@@ -69,6 +119,7 @@ macro_rules! contract_message {
         impl Message for $name {
             const TYPE_NAME: &'static str = $type_name;
             const SCHEMA_NAME: &'static str = $schema;
+            const DOC: &'static str = concat!($($doc, "\n",)*);
             fn t_valid_ns(&self) -> u64 { self.t_valid_ns }
             fn t_pub_ns(&self) -> u64 { self.t_pub_ns }
             fn seq(&self) -> u64 { self.seq }
@@ -92,6 +143,9 @@ macro_rules! contract_message {
                     ros2_type: <$ty as CdrField>::ros2_type(),
                     offset: core::mem::offset_of!($name, $field),
                     size: core::mem::size_of::<$ty>(),
+                    scalar: <$ty as CdrField>::SCALAR,
+                    len: <$ty as CdrField>::LEN,
+                    doc: concat!($($fdoc, "\n",)*),
                 },)+]
             }
             fn encode_cdr(&self, out: &mut Vec<u8>) {
@@ -143,10 +197,13 @@ contract_message! {
     }
 }
 
-/// `Mag::unit`: the field is normalised to length 1.
-pub const MAG_UNIT_NORMALISED: u8 = 0;
-/// `Mag::unit`: the field is in microtesla.
-pub const MAG_UNIT_MICROTESLA: u8 = 1;
+contract_constants! {
+    MAG_UNITS, "Mag.unit", prefix = "";
+    /// `Mag::unit`: the field is normalised to length 1.
+    pub const MAG_UNIT_NORMALISED: u8 = 0;
+    /// `Mag::unit`: the field is in microtesla.
+    pub const MAG_UNIT_MICROTESLA: u8 = 1;
+}
 
 contract_message! {
     /// Magnetic field in the body frame (FRD).
@@ -162,12 +219,26 @@ contract_message! {
     }
 }
 
-/// `Gps::flags` bit: `vel_n_mps` holds a measured NED velocity.
-pub const GPS_FLAG_VELOCITY: u8 = 1;
-/// `Gps::flags` bit: `speed_mps` and `course_deg` hold ground speed and course over ground.
-pub const GPS_FLAG_SPEED_COURSE: u8 = 2;
-/// `Gps::flags` bit: `height_m` is valid.
-pub const GPS_FLAG_HEIGHT: u8 = 4;
+contract_constants! {
+    GPS_FLAGS, "Gps.flags (bits)", prefix = "";
+    /// `Gps::flags` bit: `vel_n_mps` holds a measured NED velocity.
+    pub const GPS_FLAG_VELOCITY: u8 = 1;
+    /// `Gps::flags` bit: `speed_mps` and `course_deg` hold ground speed and course over ground.
+    pub const GPS_FLAG_SPEED_COURSE: u8 = 2;
+    /// `Gps::flags` bit: `height_m` is valid.
+    pub const GPS_FLAG_HEIGHT: u8 = 4;
+}
+
+contract_constants! {
+    GPS_FIX_TYPES, "Gps.fix_type", prefix = "";
+    /// `Gps::fix_type`: no fix. The filters do not read `fix_type`: a fix without a position
+    /// has NaN in `lat_deg`/`lon_deg`, which they refuse.
+    pub const GPS_FIX_NONE: u8 = 0;
+    /// `Gps::fix_type`: a two-dimensional fix.
+    pub const GPS_FIX_2D: u8 = 2;
+    /// `Gps::fix_type`: a three-dimensional fix.
+    pub const GPS_FIX_3D: u8 = 3;
+}
 
 contract_message! {
     /// A GNSS fix: WGS84 geodetic position, NED velocity, their standard deviations.
@@ -194,7 +265,7 @@ contract_message! {
         pub std_vertical_m: f64,
         /// One-sigma velocity error per axis, m/s; NaN if unknown.
         pub std_velocity_mps: f64,
-        /// 0 no fix, 2 two-dimensional, 3 three-dimensional.
+        /// `GPS_FIX_*`: 0 no fix, 2 two-dimensional, 3 three-dimensional.
         pub fix_type: u8,
         /// `GPS_FLAG_*` bits.
         pub flags: u8,
@@ -229,11 +300,14 @@ contract_message! {
     }
 }
 
-/// `MotorCommand::mode`: `voltage_v` is what the motors are to get.
-pub const COMMAND_MODE_VOLTAGE: u8 = 0;
-/// `MotorCommand::mode`: `pwm` with `battery_v` is the command (ESC model, docs/design.md,
-/// "Models").
-pub const COMMAND_MODE_PWM: u8 = 1;
+contract_constants! {
+    COMMAND_MODES, "MotorCommand.mode", prefix = "";
+    /// `MotorCommand::mode`: `voltage_v` is what the motors are to get.
+    pub const COMMAND_MODE_VOLTAGE: u8 = 0;
+    /// `MotorCommand::mode`: `pwm` with `battery_v` is the command (ESC model, docs/design.md,
+    /// "Models").
+    pub const COMMAND_MODE_PWM: u8 = 1;
+}
 
 contract_message! {
     /// The flight controller's motor command. `t_valid_ns` is the start of the tick it
@@ -311,9 +385,12 @@ contract_message! {
     }
 }
 
-/// `ReferenceState::frame`: position is local NED about the log's origin, attitude is of the
-/// reference's own body frame (FRD) into NED.
-pub const REFERENCE_FRAME_LOCAL_NED: u32 = 0;
+contract_constants! {
+    REFERENCE_FRAMES, "ReferenceState.frame", prefix = "";
+    /// `ReferenceState::frame`: position is local NED about the log's origin, attitude is of the
+    /// reference's own body frame (FRD) into NED.
+    pub const REFERENCE_FRAME_LOCAL_NED: u32 = 0;
+}
 
 contract_message! {
     /// A recorded drive's outside reference solution (e.g. a fused reference pose).
@@ -332,43 +409,53 @@ contract_message! {
     }
 }
 
-/// Number of named-parameter slots in an estimate.
-pub const MAX_PARAMETERS: usize = 8;
+contract_constants! {
+    SIZES, "array sizes", prefix = "";
+    /// Number of named-parameter slots in an estimate.
+    pub const MAX_PARAMETERS: usize = 8;
+}
 
-/// Estimate status: usable.
-pub const STATUS_VALID: u8 = 0;
-/// Estimate status: usable with care (an input is missing; covariance inflated).
-pub const STATUS_DEGRADED: u8 = 1;
-/// Estimate status: not to be used.
-pub const STATUS_INVALID: u8 = 2;
-/// Estimate status: the filter has not initialised yet.
-pub const STATUS_INITIALISING: u8 = 3;
+contract_constants! {
+    STATUSES, "Estimate.status, Health.status", prefix = "";
+    /// Estimate status: usable.
+    pub const STATUS_VALID: u8 = 0;
+    /// Estimate status: usable with care (an input is missing; covariance inflated).
+    pub const STATUS_DEGRADED: u8 = 1;
+    /// Estimate status: not to be used.
+    pub const STATUS_INVALID: u8 = 2;
+    /// Estimate status: the filter has not initialised yet.
+    pub const STATUS_INITIALISING: u8 = 3;
+}
 
 /// Parameter ids for `Estimate::param_id` (0 = empty slot).
 pub mod param {
-    pub const NONE: u16 = 0;
-    /// Thrust coefficient C_T0, N s².
-    pub const THRUST_COEFF_CT0: u16 = 1;
-    /// Motor load-torque coefficient k_T, m.
-    pub const TORQUE_COEFF_KT: u16 = 2;
-    /// Odometer scale factor, 1.
-    pub const ODOMETER_SCALE: u16 = 3;
-    /// Mounting roll of the IMU against the vehicle, rad.
-    pub const MOUNT_ROLL: u16 = 4;
-    /// Mounting pitch, rad.
-    pub const MOUNT_PITCH: u16 = 5;
-    /// Mounting yaw, rad.
-    pub const MOUNT_YAW: u16 = 6;
-    /// Vehicle mass, kg.
-    pub const MASS: u16 = 7;
-    /// Drag coefficient C_w, N s²/m².
-    pub const DRAG_COEFF: u16 = 8;
-    /// Barometer offset, Pa.
-    pub const BARO_OFFSET: u16 = 9;
-    /// GNSS latency: how long a fix stamped on arrival lags the position it reports, s.
-    pub const GNSS_LATENCY: u16 = 10;
-    /// How long the fix's speed and course lag it, s.
-    pub const GNSS_VELOCITY_LATENCY: u16 = 11;
+    contract_constants! {
+        PARAM_IDS, "Estimate.param_id", prefix = "PARAM_";
+        /// An empty slot.
+        pub const NONE: u16 = 0;
+        /// Thrust coefficient C_T0, N s².
+        pub const THRUST_COEFF_CT0: u16 = 1;
+        /// Motor load-torque coefficient k_T, m.
+        pub const TORQUE_COEFF_KT: u16 = 2;
+        /// Odometer scale factor, 1.
+        pub const ODOMETER_SCALE: u16 = 3;
+        /// Mounting roll of the IMU against the vehicle, rad.
+        pub const MOUNT_ROLL: u16 = 4;
+        /// Mounting pitch, rad.
+        pub const MOUNT_PITCH: u16 = 5;
+        /// Mounting yaw, rad.
+        pub const MOUNT_YAW: u16 = 6;
+        /// Vehicle mass, kg.
+        pub const MASS: u16 = 7;
+        /// Drag coefficient C_w, N s²/m².
+        pub const DRAG_COEFF: u16 = 8;
+        /// Barometer offset, Pa.
+        pub const BARO_OFFSET: u16 = 9;
+        /// GNSS latency: how long a fix stamped on arrival lags the position it reports, s.
+        pub const GNSS_LATENCY: u16 = 10;
+        /// How long the fix's speed and course lag it, s.
+        pub const GNSS_VELOCITY_LATENCY: u16 = 11;
+    }
 
     /// The name of a parameter id, for summaries; `None` for `NONE` or an unknown id.
     pub fn name_of(id: u16) -> Option<&'static str> {
@@ -433,18 +520,21 @@ contract_message! {
     }
 }
 
-/// `Innovation::verdict`: fused.
-pub const VERDICT_FUSED: u8 = 0;
-/// Rejected: the χ² test ratio exceeded the gate.
-pub const VERDICT_REJECTED_GATE: u8 = 1;
-/// Rejected: the measurement held a NaN or infinity.
-pub const VERDICT_REJECTED_NOT_FINITE: u8 = 2;
-/// Rejected: older than what the filter had already fused.
-pub const VERDICT_REJECTED_LATE: u8 = 3;
-/// Rejected: the innovation covariance was not positive definite.
-pub const VERDICT_REJECTED_BAD_VARIANCE: u8 = 4;
-/// Not fused: the filter was not initialised.
-pub const VERDICT_NOT_INITIALISED: u8 = 5;
+contract_constants! {
+    VERDICTS, "Innovation.verdict", prefix = "";
+    /// `Innovation::verdict`: fused.
+    pub const VERDICT_FUSED: u8 = 0;
+    /// Rejected: the χ² test ratio exceeded the gate.
+    pub const VERDICT_REJECTED_GATE: u8 = 1;
+    /// Rejected: the measurement held a NaN or infinity.
+    pub const VERDICT_REJECTED_NOT_FINITE: u8 = 2;
+    /// Rejected: older than what the filter had already fused.
+    pub const VERDICT_REJECTED_LATE: u8 = 3;
+    /// Rejected: the innovation covariance was not positive definite.
+    pub const VERDICT_REJECTED_BAD_VARIANCE: u8 = 4;
+    /// Not fused: the filter was not initialised.
+    pub const VERDICT_NOT_INITIALISED: u8 = 5;
+}
 
 contract_message! {
     /// One fusion of one measurement, as PX4's `estimator_aid_src_*`.
@@ -503,12 +593,15 @@ contract_message! {
     }
 }
 
-/// `Clock::mode`: CLOCK_MONOTONIC.
-pub const CLOCK_MODE_WALL: u8 = 0;
-/// `Clock::mode`: lockstep.
-pub const CLOCK_MODE_STEPPED: u8 = 1;
-/// `Clock::mode`: the replayer's clock at `speed ×` real time.
-pub const CLOCK_MODE_SCALED: u8 = 2;
+contract_constants! {
+    CLOCK_MODES, "Clock.mode", prefix = "";
+    /// `Clock::mode`: CLOCK_MONOTONIC.
+    pub const CLOCK_MODE_WALL: u8 = 0;
+    /// `Clock::mode`: lockstep.
+    pub const CLOCK_MODE_STEPPED: u8 = 1;
+    /// `Clock::mode`: the replayer's clock at `speed ×` real time.
+    pub const CLOCK_MODE_SCALED: u8 = 2;
+}
 
 contract_message! {
     /// Tick k of the run's clock: every sample valid in (t_{k−1}, t_k] has been published.
@@ -539,10 +632,29 @@ contract_message! {
     }
 }
 
-/// Every contract type with its schema, for documents and tests that walk them all.
-pub fn all_layouts() -> Vec<(&'static str, &'static str, usize, Vec<FieldLayout>)> {
-    fn entry<M: Message>() -> (&'static str, &'static str, usize, Vec<FieldLayout>) {
-        (M::TYPE_NAME, M::SCHEMA_NAME, core::mem::size_of::<M>(), M::layout())
+/// One contract type's layout and description, for documents, bindings and tests.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TypeLayout {
+    pub type_name: &'static str,
+    pub schema: &'static str,
+    pub size: usize,
+    /// Its alignment: iceoryx2 compares it across processes, as it does the size.
+    pub align: usize,
+    pub doc: &'static str,
+    pub fields: Vec<FieldLayout>,
+}
+
+/// Every contract type, for documents, bindings and tests that walk them all.
+pub fn all_layouts() -> Vec<TypeLayout> {
+    fn entry<M: Message>() -> TypeLayout {
+        TypeLayout {
+            type_name: M::TYPE_NAME,
+            schema: M::SCHEMA_NAME,
+            size: core::mem::size_of::<M>(),
+            align: core::mem::align_of::<M>(),
+            doc: M::DOC,
+            fields: M::layout(),
+        }
     }
     vec![
         entry::<Imu>(),
@@ -567,9 +679,9 @@ pub fn all_layouts() -> Vec<(&'static str, &'static str, usize, Vec<FieldLayout>
 /// A human-readable dump of every type's layout: the pinned contract document.
 pub fn layout_document() -> String {
     let mut doc = format!("# fsvd message contract v{CONTRACT_VERSION}: sizes and offsets in bytes\n");
-    for (type_name, schema, size, fields) in all_layouts() {
-        doc.push_str(&format!("\n{type_name} ({schema}) size {size}\n"));
-        for f in fields {
+    for t in all_layouts() {
+        doc.push_str(&format!("\n{} ({}) size {}\n", t.type_name, t.schema, t.size));
+        for f in t.fields {
             doc.push_str(&format!(
                 "  {:>4} {:>3} {:<12} {}\n",
                 f.offset, f.size, f.ros2_type, f.name

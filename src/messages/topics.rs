@@ -68,12 +68,15 @@ pub fn source_name(source: u32) -> &'static str {
     }
 }
 
-/// `Innovation::source` of the zero-velocity pseudo-measurement while landed.
-pub const AID_ZERO_VELOCITY: u32 = 100;
-/// `Innovation::source` of the zero-rate pseudo-measurement while landed.
-pub const AID_ZERO_RATE: u32 = 101;
-/// `Innovation::source` of a car's non-holonomic constraint (no sideways or vertical motion).
-pub const AID_NONHOLONOMIC: u32 = 102;
+contract_constants! {
+    AIDS, "Innovation.source (pseudo-measurements)", prefix = "";
+    /// `Innovation::source` of the zero-velocity pseudo-measurement while landed.
+    pub const AID_ZERO_VELOCITY: u32 = 100;
+    /// `Innovation::source` of the zero-rate pseudo-measurement while landed.
+    pub const AID_ZERO_RATE: u32 = 101;
+    /// `Innovation::source` of a car's non-holonomic constraint (no sideways or vertical motion).
+    pub const AID_NONHOLONOMIC: u32 = 102;
+}
 
 /// Any contract message, tagged by type. Filters, schedulers and recorders pass these.
 // Variants differ in size (an Estimate is ~10 Imus), but they are fixed-size Copy structs:

@@ -400,7 +400,7 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
                 std_horizontal_m: f64::NAN,
                 std_vertical_m: f64::NAN,
                 std_velocity_mps: f64::NAN,
-                fix_type: 3,
+                fix_type: GPS_FIX_3D,
                 flags: GPS_FLAG_SPEED_COURSE | GPS_FLAG_HEIGHT,
                 ..Default::default()
             })

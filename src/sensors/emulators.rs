@@ -239,7 +239,7 @@ impl GpsEmulator {
             std_horizontal_m: c.horizontal_sigma_m,
             std_vertical_m: c.vertical_sigma_m,
             std_velocity_mps: c.velocity_sigma_mps,
-            fix_type: 3,
+            fix_type: GPS_FIX_3D,
             flags: GPS_FLAG_VELOCITY | GPS_FLAG_SPEED_COURSE | GPS_FLAG_HEIGHT,
             num_satellites: 9,
             ..Default::default()
