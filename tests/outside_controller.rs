@@ -85,3 +85,42 @@ fn an_outside_flight_controller_drives_the_run_and_the_estimator_through_the_con
     assert_ne!(last.fresh_inputs & (1 << SensorRank::MotorCommand as u32), 0);
     assert!(last.t_valid_ns >= 4_900_000_000);
 }
+
+/// `fsvd estimate` started alone, with nothing on the bus, says within a second what it waits
+/// for and ends cleanly at `--duration`, counted from its start (CONTRACT.md, "Running the
+/// estimator alone").
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
+fn an_estimator_started_alone_says_what_it_waits_for_and_ends_at_its_duration() {
+    use std::io::BufRead;
+    let prefix = unique("alone");
+    let started = std::time::Instant::now();
+    let mut child = fsvd()
+        .args(["estimate", "--filter", "ins", "--clock", "wall", "--duration", "3"])
+        .args(["--prefix", &prefix])
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start fsvd estimate");
+    let stderr = child.stderr.take().expect("stderr");
+    let lines = std::thread::spawn(move || {
+        std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+            .map(|l| (started.elapsed(), l))
+            .collect::<Vec<_>>()
+    });
+    let status = child.wait().expect("wait");
+    let ended = started.elapsed();
+    let lines = lines.join().expect("stderr reader");
+    assert!(status.success(), "{status}: {lines:?}");
+    let (said_at, first) = lines.first().expect("a line on stderr");
+    assert!(said_at.as_secs_f64() < 1.0, "first said after {said_at:?}: {first}");
+    assert!(
+        first.contains("waiting") && first.contains(&format!("{prefix}/sensor/imu")) && first.contains("/clock"),
+        "{first}"
+    );
+    assert!(
+        (3.0..4.0).contains(&ended.as_secs_f64()),
+        "ended after {ended:?}: {lines:?}"
+    );
+}

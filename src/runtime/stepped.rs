@@ -209,6 +209,18 @@ impl Stepped {
         )
     }
 
+    /// Whether any other participant has announced itself yet: a process started by the
+    /// launcher hears the others connecting, one started alone hears nobody.
+    pub fn heard_from_others(&mut self) -> Result<bool, SteppedError> {
+        self.absorb()?;
+        let me = self.me as usize;
+        Ok(self
+            .progress
+            .iter()
+            .enumerate()
+            .any(|(i, p)| i != me && *p != Progress::Unheard))
+    }
+
     /// Every participant but this one.
     pub fn others(&self) -> Vec<usize> {
         (0..self.roster.len()).filter(|&i| i != self.me as usize).collect()

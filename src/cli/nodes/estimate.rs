@@ -26,6 +26,7 @@ pub struct EstimateArgs {
 }
 
 pub fn run(args: EstimateArgs) -> Result<()> {
+    let started = std::time::Instant::now();
     let cfg = args.node.run.config()?;
     let ctx = filter_context(&cfg, args.node.run.aiding);
     let filter = make_filter(&args.filter, &ctx).map_err(anyhow::Error::msg)?;
@@ -67,7 +68,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     };
     io.lost_before = vec![0; io.inputs.len()];
     if node.mode == ClockMode::Wall {
-        return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name);
+        return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name, started);
     }
     let last_tick = cfg.scenario.ticks() * TICK_NS;
     let mut t_k = 0;
@@ -174,13 +175,17 @@ impl FreshnessWatch {
     }
 }
 
+/// How long the wall-clock estimator waits for its first input before it says what it waits
+/// for: well within a second, and past the moment a launched run's inputs usually begin.
+const WAITING_NOTICE_AFTER: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// Warnings about missed deadlines get through at most once a second, with a count of the rest.
 const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
 
 /// The wall-clock loop (docs/design.md, "Clocks"): ticks on absolute deadlines epoch + t_k +
 /// grace, where the epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of
 /// `/clock` or a sensor sample less its t_valid. Started by itself, with nobody's `/clock`, it
-/// follows the sensors.
+/// follows the sensors; fed nothing, it ends at `--duration` after `started`.
 fn run_wall(
     node: &mut Node,
     cfg: &fsvd::config::RunConfig,
@@ -188,20 +193,51 @@ fn run_wall(
     estimator: &mut Estimator,
     io: &mut Io,
     name: &str,
+    started: std::time::Instant,
 ) -> Result<()> {
     let grace = (run.grace_ms * 1e6) as u64;
     let budget = (run.budget_ms * 1e6) as u64;
     let last_tick = cfg.scenario.ticks() * TICK_NS;
-    // Time starts with the first sample: until then, announce and wait.
-    let started = std::time::Instant::now();
+    // Time starts with the first sample: until then, announce and wait. Until a sample sets
+    // the run's epoch, the run's time counts from this process's start, so an estimator fed
+    // nothing ends at `--duration` like any other (CONTRACT.md, "Running the estimator alone").
+    let mut told = false;
     while node.epoch_ns.is_none() {
         io.observe_clock(node)?;
         io.offer_inputs(node, estimator)?;
-        anyhow::ensure!(
-            started.elapsed() < node.clock.connect_timeout(),
-            "{name}: no /clock and no sensor sample within {:.0} s",
-            node.clock.connect_timeout().as_secs_f64()
-        );
+        if node.epoch_ns.is_some() {
+            break;
+        }
+        let waited = started.elapsed();
+        if !told && waited >= WAITING_NOTICE_AFTER {
+            told = true;
+            let mut awaited = vec![node.bus.service_name(topics::CLOCK)];
+            awaited.extend(
+                io.inputs
+                    .iter()
+                    .map(|i| i.topic())
+                    .filter(|t| *t != topics::MOTOR_COMMAND)
+                    .map(|t| node.bus.service_name(t)),
+            );
+            let what = format!(
+                "waiting for the run's time to start: a sample on any of {} (motor commands alone do not start it); ends at --duration {:.1} s from its start if none comes",
+                awaited.join(", "),
+                last_tick as f64 * 1e-9
+            );
+            // Under the launcher the others are still connecting: that is no news for stderr.
+            if node.clock.heard_from_others()? {
+                tracing::info!("{name}: {what}");
+            } else {
+                tracing::warn!("{name}: {what}");
+            }
+        }
+        if waited.as_nanos() >= u128::from(last_tick) {
+            tracing::warn!(
+                "{name}: nothing to estimate from within --duration {:.1} s: ending without an estimate",
+                last_tick as f64 * 1e-9
+            );
+            return Ok(());
+        }
         if stop_requested() {
             return Err(SteppedError::Stopped.into());
         }
