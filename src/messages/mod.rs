@@ -192,7 +192,8 @@ contract_message! {
         pub seq: u64,
         /// Static pressure, Pa.
         pub pressure_pa: f64,
-        /// Sensor temperature, K; NaN when the sensor gives none.
+        /// Sensor temperature, K; NaN when the sensor gives none (the emulator gives none). No
+        /// filter reads it.
         pub temperature_k: f64,
     }
 }
@@ -214,7 +215,9 @@ contract_message! {
         pub seq: u64,
         /// Field, body FRD; normalised or µT as `unit` says.
         pub field_b: [f64; 3],
-        /// `MAG_UNIT_NORMALISED` (0) or `MAG_UNIT_MICROTESLA` (1).
+        /// `MAG_UNIT_NORMALISED` (0) or `MAG_UNIT_MICROTESLA` (1). The filters do not read it:
+        /// the heading aid uses the direction only, the vector aid (full aiding) compares the
+        /// field with a unit-length model, so send it normalised.
         pub unit: u8,
     }
 }
@@ -281,7 +284,7 @@ contract_message! {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
         pub seq: u64,
-        /// Rotor speeds of motors 1–4 (front, right, back, left), rad/s.
+        /// Rotor speeds of motors 0–3 (front, right, rear, left: the "+" layout), rad/s.
         pub omega_radps: [f64; 4],
     }
 }
@@ -317,18 +320,20 @@ contract_message! {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
         pub seq: u64,
-        /// Voltages for motors 1–4 (front, right, back, left), V.
+        /// Voltages for motors 0–3 (front, right, rear, left: the "+" layout), V, held over
+        /// [t_valid, t_valid + 10 ms); clamped to [0, the vehicle file's battery_v].
         pub voltage_v: [f64; 4],
-        /// PWM duty 0–255 per motor (mode `COMMAND_MODE_PWM`); NaN otherwise.
+        /// PWM duty 0–255 per motor (mode `COMMAND_MODE_PWM`, reserved); NaN otherwise.
         pub pwm: [f64; 4],
-        /// Battery voltage, V; NaN if unknown.
+        /// Battery voltage, V; NaN if unknown. Not read today (the clamp is the vehicle file's).
         pub battery_v: f64,
-        /// 1 while the vehicle stands on the ground: the commanded thrust has not yet reached
-        /// the weight. Both filters then apply their ground aids.
+        /// The controller's own "on the ground, motors idle" state, 1 from the start until
+        /// it commands the climb and again after its land detector saw a touch-down. The INS
+        /// applies zero-velocity and zero-rate aids while it is 1.
         pub landed: u8,
-        /// 1 when the motors are armed.
+        /// 1 when the motors are armed (recorded, not read).
         pub armed: u8,
-        /// `COMMAND_MODE_VOLTAGE` or `COMMAND_MODE_PWM`.
+        /// `COMMAND_MODE_VOLTAGE` (the only one flown) or `COMMAND_MODE_PWM`.
         pub mode: u8,
     }
 }
@@ -507,15 +512,17 @@ contract_message! {
         pub param_var: [f64; 8],
         /// Measurements fused since the filter started.
         pub fused_count: u32,
-        /// Measurements rejected since the filter started.
+        /// Measurements refused by the filter since it started (late samples not included:
+        /// they never reach it).
         pub rejected_count: u32,
-        /// Bit per sensor rank (`topics::SensorRank`): set while that input is fresh.
+        /// Bit (1 << `SOURCE_*`) per input whose latest sample is at most 0.5 s older than
+        /// this estimate.
         pub fresh_inputs: u32,
-        /// `param::*` id per slot, 0 = empty.
+        /// `PARAM_*` id per slot, 0 = empty.
         pub param_id: [u16; 8],
-        /// `STATUS_*`.
+        /// `STATUS_*` (CONTRACT.md, "Status").
         pub status: u8,
-        /// 1 while the filter applies ground aids.
+        /// FSVD: 1 while its model vehicle stands on a foot; INS: the last command's `landed`.
         pub landed: u8,
     }
 }
@@ -588,7 +595,7 @@ contract_message! {
         pub sequence_gaps: u64,
         pub pid: u32,
         pub contract_version: u32,
-        /// `STATUS_*` of the process's output (estimators), else 0.
+        /// Reserved for the `STATUS_*` of the process's output: 0 today from every process.
         pub status: u8,
     }
 }
