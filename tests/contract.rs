@@ -49,33 +49,45 @@ fn no_type_has_interior_padding_and_names_carry_the_version() {
     }
 }
 
-/// A layout listing: per type its name, size and alignment, per field its name, offset and
-/// size — what the golden file says, and what each generated binding reports of itself.
+/// A field's name, offset and size.
+type Field = (String, usize, usize);
+
+/// A type's name, size and fields.
 #[derive(Debug, PartialEq)]
-struct Listing(Vec<(String, usize, Vec<(String, usize, usize)>)>);
+struct Listed {
+    name: String,
+    size: usize,
+    fields: Vec<Field>,
+}
+
+/// A layout listing: what the golden file says, and what each generated binding reports of
+/// itself.
+#[derive(Debug, PartialEq)]
+struct Listing(Vec<Listed>);
+
+impl Listing {
+    fn push_field(&mut self, field: Field) {
+        self.0.last_mut().expect("a type first").fields.push(field);
+    }
+}
 
 fn golden_listing() -> Listing {
     let text = std::fs::read_to_string(GOLDEN).expect("golden layout file");
-    let mut types = Vec::new();
+    let mut listing = Listing(Vec::new());
     for line in text.lines().filter(|l| !l.is_empty() && !l.starts_with('#')) {
         let words: Vec<&str> = line.split_whitespace().collect();
         if line.starts_with(' ') {
-            let (offset, size, name) = (words[0], words[1], words[3]);
-            let fields: &mut Vec<_> = &mut types
-                .last_mut()
-                .map(|t: &mut (String, usize, Vec<_>)| &mut t.2)
-                .expect("a type first");
-            fields.push((
-                name.to_string(),
-                offset.parse().expect("offset"),
-                size.parse().expect("size"),
-            ));
+            let number = |i: usize| -> usize { words[i].parse().expect("a number") };
+            listing.push_field((words[3].to_string(), number(0), number(1)));
         } else {
-            let size = words.last().expect("size").parse().expect("size");
-            types.push((words[0].to_string(), size, Vec::new()));
+            listing.0.push(Listed {
+                name: words[0].to_string(),
+                size: words.last().expect("size").parse().expect("size"),
+                fields: Vec::new(),
+            });
         }
     }
-    Listing(types)
+    listing
 }
 
 /// Parses `type NAME SIZE ALIGN` / `field NAME OFFSET SIZE` lines; checks every alignment is
@@ -84,7 +96,7 @@ fn reported_listing(out: &std::process::Output, what: &str) -> Listing {
     assert!(out.status.success(), "{what}: {}", String::from_utf8_lossy(&out.stderr));
     let rust_align: std::collections::HashMap<_, _> =
         all_layouts().into_iter().map(|t| (t.type_name, t.align)).collect();
-    let mut types = Vec::new();
+    let mut listing = Listing(Vec::new());
     for line in String::from_utf8_lossy(&out.stdout).lines() {
         let words: Vec<&str> = line.split_whitespace().collect();
         let number = |i: usize| -> usize { words[i].parse().expect("a number") };
@@ -96,17 +108,17 @@ fn reported_listing(out: &std::process::Output, what: &str) -> Listing {
                     "{what}: alignment of {}",
                     words[1]
                 );
-                types.push((words[1].to_string(), number(2), Vec::new()));
+                listing.0.push(Listed {
+                    name: words[1].to_string(),
+                    size: number(2),
+                    fields: Vec::new(),
+                });
             }
-            "field" => types
-                .last_mut()
-                .expect("a type first")
-                .2
-                .push((words[1].to_string(), number(2), number(3))),
+            "field" => listing.push_field((words[1].to_string(), number(2), number(3))),
             other => panic!("{what}: unexpected line `{other}`"),
         }
     }
-    Listing(types)
+    listing
 }
 
 /// The bindings a peer builds on (`fsvd contract`) hold every size, alignment and offset of
@@ -141,7 +153,12 @@ fn generated_python_and_c_bindings_match_the_pinned_layout() {
 
     let mut program =
         String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"fsvd_contract.h\"\nint main(void) {\n");
-    for (type_name, _, fields) in &golden.0 {
+    for Listed {
+        name: type_name,
+        fields,
+        ..
+    } in &golden.0
+    {
         let name = type_name.rsplit('/').next().expect("a name");
         let c = format!("fsvd_{name}");
         program.push_str(&format!(
