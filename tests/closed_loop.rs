@@ -1,8 +1,10 @@
 //! The vehicle flown on the FSVD's own estimate, offline: a seed that came down within seconds
-//! of take-off before the ground was in the FSVD's model now flies the reference, and after a
+//! of take-off before the ground was in the FSVD's model now flies the reference, a vehicle
+//! whose thrust the model underrates by 2σ lifts off and flies on `fsvd-pe`, and after a
 //! touch-down the estimate stands still with the truth.
 
 use fsvd::config::RunConfig;
+use fsvd::eval::montecarlo::Case;
 use fsvd::eval::tracking::TrackingMonitor;
 use fsvd::filters::{filter_context, make_filter, AidingSet};
 use fsvd::messages::topics::AnyMessage;
@@ -11,8 +13,10 @@ use fsvd::runtime::estimator::Sink;
 use fsvd::sim::offline::OfflineRun;
 use nalgebra::Vector3;
 
-/// The truth's tracking, and every FSVD estimate with the truth valid at its time.
+/// The truth's tracking, and every estimate of the flying filter with the truth valid at its
+/// time.
 struct Recorder {
+    topic: String,
     tracking: TrackingMonitor,
     truth: Option<TruthState>,
     pairs: Vec<(Estimate, TruthState)>,
@@ -26,7 +30,7 @@ impl Sink for Recorder {
                 self.tracking.observe(&t);
                 self.truth = Some(t);
             }
-            AnyMessage::Estimate(e) if topic == "/estimate/fsvd" => {
+            AnyMessage::Estimate(e) if topic == self.topic => {
                 if let Some(t) = self.truth.filter(|t| t.t_valid_ns == e.t_valid_ns) {
                     self.pairs.push((e, t));
                 }
@@ -38,13 +42,19 @@ impl Sink for Recorder {
 }
 
 fn fly_on_the_fsvd(scenario: &str, seed: u64) -> Recorder {
-    let mut cfg = RunConfig::builtin(scenario).expect("built-in scenario");
-    cfg.scenario.seed = seed;
-    cfg.controller.feedback = "fsvd".to_string();
-    let ctx = filter_context(&cfg, AidingSet::Thesis);
-    let filter = make_filter("fsvd", &ctx).expect("fsvd");
-    let mut run = OfflineRun::with_filters(&cfg, vec![filter]).expect("run");
+    fly_on(scenario, seed, Case::Identical, "fsvd")
+}
+
+/// One offline run of `case` flown on `filter`'s estimate.
+fn fly_on(scenario: &str, seed: u64, case: Case, filter: &str) -> Recorder {
+    let mut base = RunConfig::builtin(scenario).expect("built-in scenario");
+    base.controller.feedback = filter.to_string();
+    let (cfg, nominal) = case.configure(&base, seed);
+    let ctx = filter_context(&nominal, AidingSet::Thesis);
+    let built = make_filter(filter, &ctx).expect("a filter");
+    let mut run = OfflineRun::with_filters(&cfg, vec![built]).expect("run");
     let mut recorder = Recorder {
+        topic: format!("/estimate/{filter}"),
         tracking: TrackingMonitor::new(&cfg).expect("a quadrotor follows a demand"),
         truth: None,
         pairs: Vec::new(),
@@ -76,6 +86,23 @@ fn a_seed_that_came_down_on_its_own_estimate_now_flies_the_reference() {
         .collect();
     let mean = window.iter().sum::<f64>() / window.len() as f64;
     assert!(mean < 0.6, "FSVD window mean {mean} m");
+}
+
+#[test]
+fn a_vehicle_stronger_than_its_model_lifts_off_and_flies_on_fsvd_pe() {
+    // Seed 55 of the estimated case: the truth left the ground at 93 % of the model's weight
+    // while the model stood with the gyroscope refused, and tipped to 30° in 1.5 s.
+    let r = fly_on("reference-flight-v1", 55, Case::Estimated, "fsvd-pe");
+    let tracking = r.tracking.result();
+    assert!(!tracking.crashed(), "crashed: {:?}", tracking.crash);
+    let errors: Vec<f64> = r
+        .pairs
+        .iter()
+        .filter(|(e, _)| e.t_valid_ns >= 25_000_000_000)
+        .map(|(e, t)| position_error(e, t))
+        .collect();
+    let worst = errors.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 2.0, "fsvd-pe position error up to {worst} m from 25 s");
 }
 
 #[test]

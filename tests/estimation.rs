@@ -586,7 +586,7 @@ fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
 /// off too, 6 runs): the FSVD that takes the mass as right puts its error into C_T0 and is
 /// overconfident; the one estimating it finds all three to well under 1 % (200 runs: 0.09 %).
 #[test]
-#[ignore = "regressed with the ground in the FSVD's model: C_T0 12.5 % off at 100 s over 6 runs (was 0.09 %); README, known problems"]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_estimating_its_mass_too_finds_it() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = vec!["fsvd-pe-mass".to_string(), "fsvd-pe".to_string()];

@@ -106,6 +106,14 @@ const TRANSITION_VELOCITY_DENSITY: f64 = 1e-3;
 /// half the weight.
 const TOUCHDOWN_SINK_MPS: f64 = 0.05;
 const TRANSITION_HEIGHT_M: f64 = 0.02;
+/// Gyroscope samples refused in a row, while lifting off, that contradict the standing model
+/// (`contact_evidence`): 30 ms, the first refusals of a truth already tipping.
+const CONTRADICTED_GYRO_SAMPLES: u32 = 3;
+/// What the contact had pinned, doubted again when it is contradicted: rates to 0.3 rad/s,
+/// attitude to 1.8°, velocity to 0.3 m/s — the scale of a vehicle tipping off one foot.
+const RELEASED_RATE_VAR: f64 = 0.1; // (rad/s)²
+const RELEASED_ATTITUDE_VAR: f64 = 1e-3; // rad²
+const RELEASED_VELOCITY_VAR: f64 = 0.1; // (m/s)²
 
 /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
 #[derive(Debug, Clone, Copy)]
@@ -309,6 +317,13 @@ pub struct FsvdFilter<const N: usize> {
     airborne_since_ns: Option<u64>,
     /// Whether the vehicle is touching down (`update_touching_down`).
     touching_down: bool,
+    /// Whether the model stands while its rotors may carry the weight (`update_touching_down`).
+    lifting_off: bool,
+    /// The vehicle file's ground, kept while the prediction flies without it
+    /// (`contact_evidence`).
+    ground: Option<GroundContact<f64>>,
+    /// Gyroscope samples refused in a row while lifting off.
+    gyro_refusals_lifting_off: u32,
 }
 
 /// The plain FSVD (`fsvd`).
@@ -357,6 +372,9 @@ impl<const N: usize> FsvdFilter<N> {
             last_command_ns: None,
             airborne_since_ns: None,
             touching_down: false,
+            lifting_off: false,
+            ground: model.ground,
+            gyro_refusals_lifting_off: 0,
         }
     }
 
@@ -367,6 +385,8 @@ impl<const N: usize> FsvdFilter<N> {
     /// heights agree.
     fn update_touching_down(&mut self) {
         let Some(x) = self.x else { return };
+        // Without a ground (none in the vehicle file, or let go of on evidence) nothing touches
+        // down, and a released lift-off stays one.
         if self.model.ground.is_none() {
             self.touching_down = false;
             return;
@@ -384,6 +404,73 @@ impl<const N: usize> FsvdFilter<N> {
             }
         }
         self.touching_down = carried && in_band && (self.touching_down || a_foot_comes_down);
+        self.lifting_off = self.model.contact(&x).1 && self.may_carry_weight(&x);
+    }
+
+    /// Whether the rotors may carry the weight: their thrust within 3σ of the propulsion's
+    /// doubt (C_T0 and, where estimated, the mass) of it. Only a filter that doubts its
+    /// propulsion has such a band; the plain FSVD lifts off where its model does.
+    fn may_carry_weight(&self, x: &State<f64>) -> bool {
+        if !Self::ESTIMATES_PROPULSION {
+            return false;
+        }
+        let p = &with_propulsion(&self.model.params, &x.prop);
+        let thrust_to_weight = static_thrust(p, &x.wm) / (p.mass * self.ctx.gravity);
+        let b = PROP.start;
+        let mut var = self.ekf.p[(b, b)];
+        if Self::PARAMETERS > 2 {
+            let m = MASS.start;
+            var += self.ekf.p[(m, m)] - 2.0 * self.ekf.p[(b, m)];
+        }
+        thrust_to_weight > 1.0 - 3.0 * var.max(0.0).sqrt()
+    }
+
+    /// The gyroscope's verdict on the standing model: refused `CONTRADICTED_GYRO_SAMPLES`
+    /// times in a row while lifting off, the truth has left the ground the model stands on
+    /// (its thrust was short), so the prediction lets go of the ground and the states the
+    /// contact pinned are doubted again (docs/tuning.md, "Lift-off on evidence").
+    fn contact_evidence(&mut self, gyro_refused: bool) {
+        if self.model.ground.is_none() {
+            return;
+        }
+        self.gyro_refusals_lifting_off = if gyro_refused && self.lifting_off && self.touching() {
+            self.gyro_refusals_lifting_off + 1
+        } else {
+            0
+        };
+        if self.gyro_refusals_lifting_off >= CONTRADICTED_GYRO_SAMPLES {
+            self.set_ground(None);
+            for i in 0..3 {
+                self.ekf.p[(W.start + i, W.start + i)] += RELEASED_RATE_VAR;
+                self.ekf.p[(ATT.start + i, ATT.start + i)] += RELEASED_ATTITUDE_VAR;
+                self.ekf.p[(VB.start + i, VB.start + i)] += RELEASED_VELOCITY_VAR;
+            }
+        }
+    }
+
+    /// The ground comes back once the model's vehicle is above it, or the controller says it
+    /// is down, or the rotors no longer may carry the weight.
+    fn restore_ground(&mut self) {
+        let Some(x) = self.x else { return };
+        if !self.ground_released() {
+            return;
+        }
+        let full = Model {
+            ground: self.ground,
+            ..self.model
+        };
+        if !full.contact(&x).1 || self.landed || !self.may_carry_weight(&x) {
+            self.set_ground(self.ground);
+        }
+    }
+
+    fn ground_released(&self) -> bool {
+        self.model.ground.is_none() && self.ground.is_some()
+    }
+
+    fn set_ground(&mut self, ground: Option<GroundContact<f64>>) {
+        self.model.ground = ground;
+        self.dual_model.ground = ground.map(|g| g.cast());
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
@@ -596,7 +683,7 @@ impl<const N: usize> FsvdFilter<N> {
         for i in 0..Self::PARAMETERS {
             q[(PROP.start + i, PROP.start + i)] += FLOOR_PROPULSION * dt;
         }
-        let (rate_density, velocity_density) = if self.touching_down {
+        let (rate_density, velocity_density) = if self.touching_down || self.lifting_off {
             (TRANSITION_RATE_DENSITY, TRANSITION_VELOCITY_DENSITY)
         } else if self.model.contact(x).1 {
             (CONTACT_RATE_DENSITY, CONTACT_VELOCITY_DENSITY)
@@ -680,6 +767,8 @@ impl<const N: usize> FsvdFilter<N> {
             DMatrix::identity(3, 3) * gyro_var,
         );
         self.apply(m, out);
+        let refused = out.last().is_some_and(|i| i.verdict == VERDICT_REJECTED_GATE);
+        self.contact_evidence(refused);
         // Accelerometer: the model's specific force + b_a, H by dual numbers.
         let Some(x) = self.x else { return };
         let u = self.input.map(Dual::<N>::from);
@@ -821,6 +910,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
             self.x = Some(next);
             self.ekf.propagate(&phi, &q);
             self.update_touching_down();
+            self.restore_ground();
             if !self.touching() {
                 self.airborne_since_ns.get_or_insert(t_ns);
             }
@@ -830,8 +920,12 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         }
         self.t_ns = t_ns;
         if Self::ESTIMATES_PROPULSION {
-            let lifting_off = !self.landed && self.airborne_since_ns.is_none_or(|t0| t_ns < t0 + LIFT_OFF_NS);
-            self.ekf.consider = lifting_off.then_some(Self::PARAMETER_BLOCK);
+            // Let go of the ground on evidence, the thrust model is short: the accelerometer
+            // may say by how much.
+            let considering = !self.ground_released()
+                && !self.landed
+                && self.airborne_since_ns.is_none_or(|t0| t_ns < t0 + LIFT_OFF_NS);
+            self.ekf.consider = considering.then_some(Self::PARAMETER_BLOCK);
         }
     }
 
