@@ -15,22 +15,94 @@
 use crate::messages::topics::AnyMessage;
 use crate::messages::Message;
 use core::fmt::Debug;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::node::NodeCreationFailure;
+use iceoryx2::port::listener::{Listener, ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError, NotifierNotifyError};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+use iceoryx2::port::{ReceiveError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::service_name::ServiceNameError;
 use std::time::Duration;
 use thiserror::Error;
 
+/// What failed on the bus and where; iceoryx2's own error is the source.
 #[derive(Debug, Error)]
 pub enum BusError {
-    #[error("bus: cannot create the iceoryx2 node: {0}")]
-    Node(String),
-    #[error("bus: service `{service}`: {reason}")]
-    Service { service: String, reason: String },
-    #[error("bus: `{service}`: {reason}")]
-    Port { service: String, reason: String },
+    #[error("bus: run prefix `{0}` must be letters, digits, `-` or `_`")]
+    Prefix(String),
+    #[error("bus: cannot create the iceoryx2 node")]
+    Node(#[source] NodeCreationFailure),
+    #[error("bus: service `{service}`: not a service name")]
+    ServiceName {
+        service: String,
+        #[source]
+        source: ServiceNameError,
+    },
+    #[error("bus: service `{service}`")]
+    PublishSubscribe {
+        service: String,
+        #[source]
+        source: PublishSubscribeOpenOrCreateError,
+    },
+    #[error("bus: service `{service}`: event")]
+    Event {
+        service: String,
+        #[source]
+        source: EventOpenOrCreateError,
+    },
+    #[error("bus: `{service}`: publisher")]
+    Publisher {
+        service: String,
+        #[source]
+        source: PublisherCreateError,
+    },
+    #[error("bus: `{service}`: notifier")]
+    Notifier {
+        service: String,
+        #[source]
+        source: NotifierCreateError,
+    },
+    #[error("bus: `{service}`: subscriber")]
+    Subscriber {
+        service: String,
+        #[source]
+        source: SubscriberCreateError,
+    },
+    #[error("bus: `{service}`: listener")]
+    Listener {
+        service: String,
+        #[source]
+        source: ListenerCreateError,
+    },
+    #[error("bus: `{service}`: send")]
+    Send {
+        service: String,
+        #[source]
+        source: SendError,
+    },
+    #[error("bus: `{service}`: notify")]
+    Notify {
+        service: String,
+        #[source]
+        source: NotifierNotifyError,
+    },
+    #[error("bus: `{service}`: receive")]
+    Receive {
+        service: String,
+        #[source]
+        source: ReceiveError,
+    },
+    #[error("bus: `{service}`: wait")]
+    Wait {
+        service: String,
+        #[source]
+        source: ListenerWaitError,
+    },
+    #[error("bus: `{service}`: a {schema} is not this topic's type")]
+    WrongType { service: String, schema: &'static str },
 }
 
 /// Limits every service is opened with.
@@ -77,9 +149,7 @@ impl Bus {
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
         {
-            return Err(BusError::Node(format!(
-                "run prefix `{prefix}` must be letters, digits, `-` or `_`"
-            )));
+            return Err(BusError::Prefix(prefix.to_string()));
         }
         // The configuration is built here, not searched for on disk: every process of a run
         // must agree on it, and the service limits that matter are set per service below.
@@ -87,7 +157,7 @@ impl Bus {
         let node = NodeBuilder::new()
             .config(&config)
             .create::<ipc::Service>()
-            .map_err(|e| BusError::Node(format!("{e:?}")))?;
+            .map_err(BusError::Node)?;
         Ok(Self {
             node,
             prefix: prefix.to_string(),
@@ -102,9 +172,9 @@ impl Bus {
 
     fn name(&self, topic: &str) -> Result<(String, ServiceName), BusError> {
         let service = self.service_name(topic);
-        let name = ServiceName::new(&service).map_err(|e| BusError::Service {
+        let name = ServiceName::new(&service).map_err(|source| BusError::ServiceName {
             service: service.clone(),
-            reason: format!("{e:?}"),
+            source,
         })?;
         Ok((service, name))
     }
@@ -128,9 +198,9 @@ impl Bus {
             .max_listeners(self.limits.max_listeners)
             .max_nodes(self.limits.max_nodes)
             .open_or_create()
-            .map_err(|e| BusError::Service {
+            .map_err(|source| BusError::Event {
                 service: service.clone(),
-                reason: format!("event: {e:?}"),
+                source,
             })?;
         Ok((service, event))
     }
@@ -156,28 +226,27 @@ impl Bus {
             .subscriber_max_buffer_size(self.limits.subscriber_buffer)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| BusError::Service {
+            .map_err(|source| BusError::PublishSubscribe {
                 service: service.clone(),
-                reason: format!("{e:?}"),
+                source,
             })?;
         Ok((service, factory))
     }
 
     pub fn publisher<M: Message + Debug + ZeroCopySend>(&self, topic: &str) -> Result<BusPublisher<M>, BusError> {
         let (service, factory) = self.pubsub::<M>(topic)?;
-        let port_err = |e: String| BusError::Port {
-            service: service.clone(),
-            reason: e,
-        };
         let publisher = factory
             .publisher_builder()
             .create()
-            .map_err(|e| port_err(format!("publisher: {e:?}")))?;
+            .map_err(|source| BusError::Publisher {
+                service: service.clone(),
+                source,
+            })?;
         let (_, event) = self.event(topic)?;
-        let notifier = event
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err(format!("notifier: {e:?}")))?;
+        let notifier = event.notifier_builder().create().map_err(|source| BusError::Notifier {
+            service: service.clone(),
+            source,
+        })?;
         Ok(BusPublisher {
             service,
             publisher,
@@ -188,20 +257,19 @@ impl Bus {
 
     pub fn subscriber<M: Message + Debug + ZeroCopySend>(&self, topic: &str) -> Result<BusSubscriber<M>, BusError> {
         let (service, factory) = self.pubsub::<M>(topic)?;
-        let port_err = |e: String| BusError::Port {
-            service: service.clone(),
-            reason: e,
-        };
         let subscriber = factory
             .subscriber_builder()
             .buffer_size(self.limits.subscriber_buffer)
             .create()
-            .map_err(|e| port_err(format!("subscriber: {e:?}")))?;
+            .map_err(|source| BusError::Subscriber {
+                service: service.clone(),
+                source,
+            })?;
         let (_, event) = self.event(topic)?;
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(format!("listener: {e:?}")))?;
+        let listener = event.listener_builder().create().map_err(|source| BusError::Listener {
+            service: service.clone(),
+            source,
+        })?;
         Ok(BusSubscriber {
             service,
             subscriber,
@@ -223,14 +291,14 @@ pub struct BusPublisher<M: Message + Debug + ZeroCopySend> {
 impl<M: Message + Debug + ZeroCopySend> BusPublisher<M> {
     pub fn send(&mut self, mut msg: M, t_pub_ns: u64) -> Result<(), BusError> {
         msg.set_publication(t_pub_ns, self.seq);
-        self.publisher.send_copy(msg).map_err(|e| BusError::Port {
+        self.publisher.send_copy(msg).map_err(|source| BusError::Send {
             service: self.service.clone(),
-            reason: format!("send: {e:?}"),
+            source,
         })?;
         self.seq += 1;
-        self.notifier.notify().map_err(|e| BusError::Port {
+        self.notifier.notify().map_err(|source| BusError::Notify {
             service: self.service.clone(),
-            reason: format!("notify: {e:?}"),
+            source,
         })?;
         Ok(())
     }
@@ -249,9 +317,9 @@ pub struct BusSubscriber<M: Message + Debug + ZeroCopySend> {
 impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
     /// The next buffered sample, if any.
     pub fn try_receive(&mut self) -> Result<Option<M>, BusError> {
-        let Some(sample) = self.subscriber.receive().map_err(|e| BusError::Port {
+        let Some(sample) = self.subscriber.receive().map_err(|source| BusError::Receive {
             service: self.service.clone(),
-            reason: format!("receive: {e:?}"),
+            source,
         })?
         else {
             return Ok(None);
@@ -273,10 +341,10 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
     pub fn wait(&mut self, timeout: Duration) -> Result<u64, BusError> {
         match self.listener.timed_wait(|_| {}, timeout) {
             Ok(n) => Ok(n),
-            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
-            Err(e) => Err(BusError::Port {
+            Err(ListenerWaitError::InterruptSignal) => Ok(0),
+            Err(source) => Err(BusError::Wait {
                 service: self.service.clone(),
-                reason: format!("wait: {e:?}"),
+                source,
             }),
         }
     }
@@ -353,9 +421,9 @@ where
 
     fn send(&mut self, msg: AnyMessage, t_pub_ns: u64) -> Result<(), BusError> {
         let schema = msg.schema_name();
-        let typed = M::try_from(msg).map_err(|_| BusError::Port {
+        let typed = M::try_from(msg).map_err(|_| BusError::WrongType {
             service: self.publisher.service.clone(),
-            reason: format!("a {schema} is not this topic's type"),
+            schema,
         })?;
         self.publisher.send(typed, t_pub_ns)
     }

@@ -29,6 +29,8 @@ pub enum SteppedError {
     Stopped,
     #[error("stepped clock: {0} acks lost to a full buffer (a loss is an error in stepped mode)")]
     Lost(u64),
+    #[error("stepped clock: `{participant}` is not a participant of this run ({roster})")]
+    NotParticipant { participant: String, roster: String },
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -62,13 +64,14 @@ const ANNOUNCE_EVERY: Duration = Duration::from_millis(200);
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
 
 impl Stepped {
-    pub fn new(bus: &Bus, roster: &Roster, me: &str, timeout: Duration) -> Result<Self, String> {
-        let index = roster
-            .index(me)
-            .ok_or_else(|| format!("`{me}` is not a participant of this run ({})", roster.names.join(", ")))?;
+    pub fn new(bus: &Bus, roster: &Roster, me: &str, timeout: Duration) -> Result<Self, SteppedError> {
+        let index = roster.index(me).ok_or_else(|| SteppedError::NotParticipant {
+            participant: me.to_string(),
+            roster: roster.names.join(", "),
+        })?;
         Ok(Self {
-            acks_out: bus.publisher::<Ack>(ACK).map_err(|e| e.to_string())?,
-            acks_in: bus.subscriber::<Ack>(ACK).map_err(|e| e.to_string())?,
+            acks_out: bus.publisher::<Ack>(ACK)?,
+            acks_in: bus.subscriber::<Ack>(ACK)?,
             progress: vec![Progress::Unheard; roster.len()],
             roster: roster.clone(),
             me: index as u32,

@@ -268,7 +268,7 @@ impl Node {
             Inputs::Sim => Roster::quadrotor(&args.run.filters, args.run.external_controller),
             Inputs::Replay => Roster::replay(&args.run.filters),
         };
-        let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?).map_err(anyhow::Error::msg)?;
+        let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?)?;
         let health = bus.publisher::<Health>(&topics::health(name))?;
         Ok(Self {
             bus,
