@@ -4,7 +4,7 @@
 
 use fsvd::config::RunConfig;
 use fsvd::eval::tracking::TrackingMonitor;
-use fsvd::filters::{filter_context, make_filter, AidingSet};
+use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::{Estimate, TruthState, STATUS_VALID};
 use fsvd::runtime::estimator::Sink;
@@ -42,7 +42,7 @@ fn fly_on_the_fsvd(scenario: &str, seed: u64) -> Recorder {
     cfg.scenario.seed = seed;
     cfg.controller.feedback = "fsvd".to_string();
     let ctx = filter_context(&cfg, AidingSet::Thesis);
-    let filter = make_filter("fsvd", &ctx).expect("fsvd");
+    let filter = make_filter(FilterKind::Fsvd, &ctx);
     let mut run = OfflineRun::with_filters(&cfg, vec![filter]).expect("run");
     let mut recorder = Recorder {
         tracking: TrackingMonitor::new(&cfg).expect("a quadrotor follows a demand"),

@@ -4,7 +4,7 @@ use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::Case;
 use fsvd::filters::ekf::{h_identity, Block, Ekf, Measurement};
 use fsvd::filters::scheduler::TickScheduler;
-use fsvd::filters::{filter_context, make_filter, AidingSet, Filter};
+use fsvd::filters::{filter_context, make_filter, AidingSet, Filter, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage, SensorRank};
 use fsvd::messages::*;
 use fsvd::runtime::estimator::Sink;
@@ -87,22 +87,22 @@ impl<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>> Sink for Tamper<F> {
 }
 
 fn run_tampered<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(tamper: F) -> Tamper<F> {
-    run_tampered_filter("ins", tamper)
+    run_tampered_filter(FilterKind::Ins, tamper)
 }
 
 /// As `run_tampered`, with `filter` seeing the tampered samples.
-fn run_tampered_filter<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(filter: &str, tamper: F) -> Tamper<F> {
+fn run_tampered_filter<F: FnMut(&str, AnyMessage) -> Option<AnyMessage>>(filter: FilterKind, tamper: F) -> Tamper<F> {
     let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let ctx = filter_context(&cfg, AidingSet::Thesis);
     let mut sink = Tamper {
-        filter: make_filter(filter, &ctx).expect("filter"),
+        filter: make_filter(filter, &ctx),
         scheduler: TickScheduler::default(),
         tamper,
         records: Vec::new(),
         estimates: Vec::new(),
         truth: Vec::new(),
     };
-    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter("ins", &ctx).expect("ins")]).expect("run");
+    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter(FilterKind::Ins, &ctx)]).expect("run");
     let Ok(()) = run.run(&mut sink);
     sink
 }
@@ -119,7 +119,7 @@ fn final_error(t: &Tamper<impl FnMut(&str, AnyMessage) -> Option<AnyMessage>>) -
 /// them for its start, and both start from the next good ones with a finite state.
 #[test]
 fn nan_first_samples_do_not_poison_the_start() {
-    for filter in ["ins", "fsvd"] {
+    for filter in [FilterKind::Ins, FilterKind::Fsvd] {
         for poisoned in [topics::GPS, topics::BARO, topics::MAG] {
             let mut done = false;
             let t = run_tampered_filter(filter, |topic, m| {
@@ -369,7 +369,7 @@ fn the_scheduler_fuses_in_canonical_order_whatever_the_arrival_order() {
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn monte_carlo_figures_do_not_depend_on_the_number_of_jobs() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
-    let filters = vec!["ins".to_string()];
+    let filters = vec![FilterKind::Ins];
     let figures = |jobs| {
         let mc = run_monte_carlo(&base, Case::Identical, AidingSet::Thesis, &filters, 3, jobs, &|| {}).expect("runs");
         let mut f = mc.figures(&mc.filters[0]);
@@ -396,7 +396,7 @@ fn the_controller_can_fly_on_the_ins_estimate() {
         }
     }
     let mut sink = Last(None);
-    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter("ins", &ctx).expect("ins")]).expect("run");
+    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter(FilterKind::Ins, &ctx)]).expect("run");
     let Ok(()) = run.run(&mut sink);
     let end = sink.0.expect("truth").p_n_m;
     // Flying on the estimate, the truth ends within the INS's few-metre error of the goal.
@@ -417,7 +417,7 @@ fn the_controller_can_fly_on_the_ins_estimate() {
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn noise_free_flights_are_followed_to_millimetres() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
-    let filters = vec!["fsvd".to_string(), "ins".to_string()];
+    let filters = vec![FilterKind::Fsvd, FilterKind::Ins];
     let mc = run_monte_carlo(&base, Case::Systematic, AidingSet::Thesis, &filters, 1, 2, &|| {}).expect("runs");
     let fsvd = mc.figures(&mc.filters[0]);
     let ins = mc.figures(&mc.filters[1]);
@@ -437,7 +437,7 @@ fn noise_free_flights_are_followed_to_millimetres() {
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: Monte Carlo")]
 fn the_fsvd_beats_the_ins_on_the_same_sensors() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
-    let filters = vec!["fsvd".to_string(), "ins".to_string()];
+    let filters = vec![FilterKind::Fsvd, FilterKind::Ins];
     let mc = run_monte_carlo(&base, Case::Identical, AidingSet::Thesis, &filters, 10, 2, &|| {}).expect("runs");
     let fsvd = mc.figures(&mc.filters[0]);
     let ins = mc.figures(&mc.filters[1]);
@@ -464,7 +464,7 @@ fn the_fsvd_beats_the_ins_on_the_same_sensors() {
 fn the_fsvd_without_motor_commands_holds_then_says_degraded_then_invalid_and_recovers() {
     // Commands stop at 40 s (in flight) and come back at 45 s.
     let silent = 40_000_000_000..45_000_000_000u64;
-    let t = run_tampered_filter("fsvd", |_, m| match m {
+    let t = run_tampered_filter(FilterKind::Fsvd, |_, m| match m {
         AnyMessage::MotorCommand(c) if silent.contains(&c.t_valid_ns) => None,
         other => Some(other),
     });
@@ -503,7 +503,7 @@ fn the_fsvd_without_motor_commands_holds_then_says_degraded_then_invalid_and_rec
 }
 
 /// Status per second of a filter's estimates in one offline run of `case`, seed 1.
-fn status_per_second(case: Case, filter: &str) -> Vec<u8> {
+fn status_per_second(case: Case, filter: FilterKind) -> Vec<u8> {
     struct Statuses(Vec<u8>, String);
     impl Sink for Statuses {
         type Error = Infallible;
@@ -519,7 +519,7 @@ fn status_per_second(case: Case, filter: &str) -> Vec<u8> {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let (truth, nominal) = case.configure(&base, 1);
     let ctx = filter_context(&nominal, AidingSet::Thesis);
-    let filters = vec![make_filter(filter, &ctx).expect("filter")];
+    let filters = vec![make_filter(filter, &ctx)];
     let mut run = OfflineRun::with_filters(&truth, filters).expect("run");
     let mut sink = Statuses(Vec::new(), format!("/estimate/{filter}"));
     let Ok(()) = run.run(&mut sink);
@@ -531,10 +531,10 @@ fn status_per_second(case: Case, filter: &str) -> Vec<u8> {
 /// *degraded*, not *valid*. On the identical case it stays valid through the whole flight.
 #[test]
 fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
-    let varied = status_per_second(Case::Varied, "fsvd");
+    let varied = status_per_second(Case::Varied, FilterKind::Fsvd);
     assert_eq!(varied[20], STATUS_VALID, "on the ground");
     assert!(varied[60..].iter().all(|s| *s == STATUS_DEGRADED), "{varied:?}");
-    let identical = status_per_second(Case::Identical, "fsvd");
+    let identical = status_per_second(Case::Identical, FilterKind::Fsvd);
     assert!(identical[1..].iter().all(|s| *s == STATUS_VALID), "{identical:?}");
 }
 
@@ -547,7 +547,7 @@ fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
 fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
     let filters = Case::Estimated.default_filters(false);
-    assert_eq!(filters, ["fsvd-pe", "fsvd", "ins"]);
+    assert_eq!(filters, [FilterKind::FsvdPe, FilterKind::Fsvd, FilterKind::Ins]);
     let mc = run_monte_carlo(&base, Case::Estimated, AidingSet::Thesis, &filters, 10, 2, &|| {}).expect("runs");
     let pe = mc.figures(&mc.filters[0]);
     let plain = mc.figures(&mc.filters[1]);
@@ -578,7 +578,7 @@ fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
         "the plain FSVD estimates no parameters"
     );
     // Its estimate stays valid through the flight (the plain one's says degraded from ≈ 40 s).
-    let status = status_per_second(Case::Estimated, "fsvd-pe");
+    let status = status_per_second(Case::Estimated, FilterKind::FsvdPe);
     assert!(status[1..].iter().all(|s| *s == STATUS_VALID), "{status:?}");
 }
 
@@ -589,8 +589,11 @@ fn the_fsvd_estimating_its_propulsion_recovers_its_identical_case_figures() {
 #[ignore = "regressed with the ground in the FSVD's model: C_T0 12.5 % off at 100 s over 6 runs (was 0.09 %); README, known problems"]
 fn the_fsvd_estimating_its_mass_too_finds_it() {
     let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
-    let filters = vec!["fsvd-pe-mass".to_string(), "fsvd-pe".to_string()];
-    assert_eq!(Case::EstimatedMass.default_filters(false), ["fsvd-pe-mass", "ins"]);
+    let filters = vec![FilterKind::FsvdPeMass, FilterKind::FsvdPe];
+    assert_eq!(
+        Case::EstimatedMass.default_filters(false),
+        [FilterKind::FsvdPeMass, FilterKind::Ins]
+    );
     let mc = run_monte_carlo(&base, Case::EstimatedMass, AidingSet::Thesis, &filters, 6, 2, &|| {}).expect("runs");
     let with_mass = mc.figures(&mc.filters[0]);
     let without = mc.figures(&mc.filters[1]);

@@ -4,6 +4,7 @@
 
 use anyhow::Result;
 use fsvd::config::RunConfig;
+use fsvd::filters::FilterKind;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
@@ -107,12 +108,12 @@ pub fn files_under(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// A list of filters naming each at most once: two of one name would publish on one topic.
-pub fn distinct_filters(filters: &[String]) -> Result<()> {
+pub fn distinct_filters(filters: &[FilterKind]) -> Result<()> {
     for (i, f) in filters.iter().enumerate() {
         anyhow::ensure!(
             !filters[..i].contains(f),
             "--filters names `{f}` twice ({}): each filter runs once",
-            filters.join(",")
+            FilterKind::names(filters).join(",")
         );
     }
     Ok(())

@@ -4,6 +4,7 @@
 use anyhow::Result;
 use clap::ValueEnum;
 use fsvd::config::RunConfig;
+use fsvd::filters::FilterKind;
 
 /// The state the flight controller closes its loops on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -33,8 +34,14 @@ impl FeedbackSource {
     }
 
     /// The filter the controller flies on, which must run; none for truth.
-    pub fn filter(&self) -> Option<&'static str> {
-        (*self != Self::Truth).then(|| self.name())
+    pub fn filter(&self) -> Option<FilterKind> {
+        match self {
+            Self::Truth => None,
+            Self::Fsvd => Some(FilterKind::Fsvd),
+            Self::FsvdPe => Some(FilterKind::FsvdPe),
+            Self::FsvdPeMass => Some(FilterKind::FsvdPeMass),
+            Self::Ins => Some(FilterKind::Ins),
+        }
     }
 }
 
@@ -51,10 +58,10 @@ pub fn set_feedback(cfg: &mut RunConfig, source: FeedbackSource) -> Result<()> {
 }
 
 /// `filters` with the one the controller flies on appended, when it is missing.
-pub fn add_feedback_filter(source: Option<FeedbackSource>, filters: &mut Vec<String>) {
+pub fn add_feedback_filter(source: Option<FeedbackSource>, filters: &mut Vec<FilterKind>) {
     if let Some(filter) = source.and_then(|s| s.filter()) {
-        if !filters.iter().any(|f| f == filter) {
-            filters.push(filter.to_string());
+        if !filters.contains(&filter) {
+            filters.push(filter);
         }
     }
 }

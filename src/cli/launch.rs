@@ -10,7 +10,7 @@ use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
 use fsvd::eval::log::{errors_against, scored_against, Against, Traffic};
 use fsvd::eval::tracking::tracking_of_log;
-use fsvd::filters::AidingSet;
+use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::Clock;
 use fsvd::recording::McapLog;
@@ -84,7 +84,7 @@ pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
     }
     a.extend([
         "--filters".to_string(),
-        run.filters.join(","),
+        FilterKind::names(&run.filters).join(","),
         "--aiding".to_string(),
         run.aiding.name().to_string(),
         "--clock".to_string(),
@@ -150,12 +150,11 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
         "--clock scaled is a replay's clock (fsvd replay --clock scaled --speed X); a simulated run is stepped or wall"
     );
     let wall = args.run.clock == ClockMode::Wall;
-    // An unknown filter is refused here, in one line, rather than by a child mid-start.
-    let ctx = fsvd::filters::filter_context(&cfg, args.run.aiding);
-    fsvd::filters::check_aiding(args.run.aiding, false).map_err(anyhow::Error::msg)?;
+    // A filter or aiding set the quadrotor cannot fly with is refused here, in one line,
+    // rather than by a child mid-start.
+    check_aiding(args.run.aiding, false)?;
     for f in &args.run.filters {
-        fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
-        fsvd::filters::check_vehicle(f, false).map_err(anyhow::Error::msg)?;
+        check_vehicle(*f, false)?;
     }
     args.run.validate()?;
     let run_name = unique_run_name(&args.run, &cfg.scenario.name, cfg.scenario.seed);
@@ -242,7 +241,7 @@ pub struct RunProgress<'a> {
     /// The command, as it names itself in its messages (`fsvd launch`).
     pub who: &'static str,
     /// Filters whose live error against the truth the progress line shows.
-    pub filters: &'a [String],
+    pub filters: &'a [FilterKind],
     /// Processes whose death the run survives (reported, not fatal).
     pub survivable: &'a dyn Fn(&str) -> bool,
     pub ticks: u64,
@@ -362,7 +361,7 @@ pub struct Summary<'a> {
     pub json: bool,
     pub cfg: &'a RunConfig,
     pub aiding: AidingSet,
-    pub filters: &'a [String],
+    pub filters: &'a [FilterKind],
     pub out: &'a Path,
     pub processes: &'a [Process],
     pub wall_s: f64,
@@ -377,18 +376,13 @@ pub fn summarise(s: &Summary) -> Result<()> {
     // A replayed drive has a reference and no truth: its figures are against the reference.
     let has_truth = messages.iter().any(|m| m.topic == fsvd::messages::topics::TRUTH_STATE);
     let against = if has_truth { Against::Truth } else { Against::Reference };
-    let mut result = errors_against(
-        s.cfg,
-        &messages,
-        s.filters,
-        &scored_against(&messages, against),
-        against,
-    );
+    let filters = FilterKind::names(s.filters);
+    let mut result = errors_against(s.cfg, &messages, &filters, &scored_against(&messages, against), against);
     if against == Against::Truth {
         result.tracking = tracking_of_log(s.cfg, &messages);
     }
     let tracking = result.tracking;
-    let figures = window_figures(s.cfg, s.aiding, s.filters, result);
+    let figures = window_figures(s.cfg, s.aiding, &filters, result);
     let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     let gaps: u64 = traffic.sequence_gaps.values().sum();
     // Per process, from its health reports: final losses and, on the scaled clock, the
@@ -478,12 +472,12 @@ struct LiveFigures {
 }
 
 impl LiveFigures {
-    fn new(bus: &Bus, filters: &[String], processes: &[String]) -> Result<Self> {
+    fn new(bus: &Bus, filters: &[FilterKind], processes: &[String]) -> Result<Self> {
         Ok(Self {
             truth_in: bus.subscriber(topics::TRUTH_STATE)?,
             estimates_in: filters
                 .iter()
-                .map(|f| Ok((f.clone(), bus.subscriber(&topics::estimate(f))?)))
+                .map(|f| Ok((f.name().to_string(), bus.subscriber(&topics::estimate(f.name()))?)))
                 .collect::<Result<_>>()?,
             health_in: processes
                 .iter()

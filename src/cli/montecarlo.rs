@@ -6,7 +6,7 @@ use clap::Args;
 use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::{Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
-use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FILTER_NAMES};
+use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
 use fsvd::sim::campaign::run_monte_carlo;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -19,16 +19,14 @@ pub struct MonteCarloArgs {
     /// Parallel jobs (default: all cores).
     #[arg(long)]
     jobs: Option<usize>,
-    /// Comma-separated filters (default: every filter the library has).
-    #[arg(long, value_delimiter = ',')]
-    filters: Option<Vec<String>>,
-    /// systematic | identical | actuator-noise | varied (the truth's C_T0 and k_T drawn per run, 5 % σ) |
-    /// estimated (as varied, with fsvd-pe beside fsvd and ins) | estimated-mass (the mass drawn too,
-    /// with fsvd-pe-mass beside fsvd-pe and ins)
-    #[arg(long, default_value = "identical")]
+    /// Comma-separated filters (default: the case's, for the vehicle).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    filters: Option<Vec<FilterKind>>,
+    /// Which randomness the truth has (varied and estimated: C_T0 and k_T drawn per run, 5 % σ).
+    #[arg(long, value_enum, default_value_t = Case::Identical)]
     case: Case,
-    /// thesis | full (quadrotor), ground | ground-no-odometer (car)
-    #[arg(long, default_value = "thesis")]
+    /// Aiding set of the filters: thesis or full on the quadrotor, ground or ground-no-odometer on a car.
+    #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     aiding: AidingSet,
     /// What the flight controller flies on, over the controller file's `feedback`; the named
     /// filter joins the filters when missing.
@@ -167,20 +165,15 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
     let mut base = RunConfig::resolve(&args.scenario)?;
     let car = base.scenario.trajectory.is_car();
-    let mut filters: Vec<String> = args.filters.unwrap_or_else(|| args.case.default_filters(car));
+    let mut filters = args.filters.unwrap_or_else(|| args.case.default_filters(car));
     if let Some(source) = args.feedback {
         set_feedback(&mut base, source)?;
         add_feedback_filter(Some(source), &mut filters);
     }
     for f in &filters {
-        anyhow::ensure!(
-            FILTER_NAMES.contains(&f.as_str()),
-            "unknown filter `{f}` (known: {})",
-            FILTER_NAMES.join(", ")
-        );
-        check_vehicle(f, car).map_err(anyhow::Error::msg)?;
+        check_vehicle(*f, car)?;
     }
-    check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
+    check_aiding(args.aiding, car)?;
     super::checks::distinct_filters(&filters)?;
     anyhow::ensure!(args.jobs != Some(0), "--jobs must be at least 1");
     let jobs = args
@@ -206,8 +199,7 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     bar.set_prefix(format!("montecarlo {} {}", args.case.name(), args.aiding.name()));
-    let mc = run_monte_carlo(&base, args.case, args.aiding, &filters, args.runs, jobs, &|| bar.inc(1))
-        .map_err(anyhow::Error::msg)?;
+    let mc = run_monte_carlo(&base, args.case, args.aiding, &filters, args.runs, jobs, &|| bar.inc(1))?;
     bar.finish_and_clear();
 
     let summary = markdown(&mc);

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
-use fsvd::filters::AidingSet;
+use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FilterKind};
 use fsvd::messages::topics;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
 use fsvd::recording::McapLog;
@@ -28,10 +28,10 @@ pub struct ReplayArgs {
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// Filters to run (default: those the log holds estimates of).
-    #[arg(long, value_delimiter = ',')]
-    pub filters: Option<Vec<String>>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub filters: Option<Vec<FilterKind>>,
     /// Aiding set (default: the recorded run's, else thesis).
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub aiding: Option<AidingSet>,
     /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
     #[arg(long)]
@@ -115,9 +115,12 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let is_car = count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0;
     let filters = match args.filters.clone() {
         Some(f) => f,
-        None if !plan.recorded_filters.is_empty() => plan.recorded_filters.clone(),
-        None if is_car => vec!["navbus".to_string(), "ins".to_string()],
-        None => vec!["fsvd".to_string(), "ins".to_string()],
+        None if !plan.recorded_filters.is_empty() => plan
+            .recorded_filters
+            .iter()
+            .map(|f| f.parse())
+            .collect::<Result<Vec<FilterKind>, _>>()?,
+        None => default_filters(is_car),
     };
     let aiding = match args.aiding {
         Some(a) => a,
@@ -127,11 +130,9 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .and_then(|a| a.parse().ok())
             .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
     };
-    let ctx = fsvd::filters::filter_context(&cfg, aiding);
-    fsvd::filters::check_aiding(aiding, is_car).map_err(anyhow::Error::msg)?;
+    check_aiding(aiding, is_car)?;
     for f in &filters {
-        fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
-        fsvd::filters::check_vehicle(f, is_car).map_err(anyhow::Error::msg)?;
+        check_vehicle(*f, is_car)?;
     }
 
     let mut run = RunArgs {

@@ -7,7 +7,7 @@ use clap::Args;
 use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::TruthEvaluator;
 use fsvd::filters::filter_context;
-use fsvd::filters::{check_aiding, check_vehicle, make_filter, AidingSet};
+use fsvd::filters::{check_aiding, check_vehicle, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
 use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
@@ -31,14 +31,14 @@ pub struct SimArgs {
     #[arg(long, default_value = "logs/sim.mcap")]
     out: PathBuf,
     /// Comma-separated filters to run beside the simulation (e.g. `ins`).
-    #[arg(long, value_delimiter = ',')]
-    filters: Vec<String>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    filters: Vec<FilterKind>,
     /// What the flight controller flies on, over the controller file's `feedback`; the named
     /// filter joins `--filters` when missing.
     #[arg(long, value_enum)]
     feedback: Option<FeedbackSource>,
-    /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
-    #[arg(long, default_value = "thesis")]
+    /// Aiding set of the filters: thesis or full on the quadrotor, ground or ground-no-odometer on a car.
+    #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     aiding: AidingSet,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
@@ -72,10 +72,10 @@ pub fn run(mut args: SimArgs) -> Result<()> {
     }
     let car = cfg.scenario.trajectory.is_car();
     if !args.filters.is_empty() {
-        check_aiding(args.aiding, car).map_err(anyhow::Error::msg)?;
+        check_aiding(args.aiding, car)?;
     }
     for f in &args.filters {
-        check_vehicle(f, car).map_err(anyhow::Error::msg)?;
+        check_vehicle(*f, car)?;
     }
     super::checks::distinct_filters(&args.filters)?;
     super::checks::output_file(
@@ -96,19 +96,15 @@ pub fn run(mut args: SimArgs) -> Result<()> {
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
         feedback: recorded_feedback(&cfg, true),
     };
+    let names = FilterKind::names(&args.filters);
     let started = Instant::now();
     let mut sink = McapSink {
         writer: McapLogWriter::create(&args.out, &metadata)?,
-        evaluator: TruthEvaluator::new(&args.filters).with_tracking(&cfg),
+        evaluator: TruthEvaluator::new(&names).with_tracking(&cfg),
     };
     let ctx = filter_context(&cfg, args.aiding);
-    let filters = args
-        .filters
-        .iter()
-        .map(|f| make_filter(f, &ctx))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(anyhow::Error::msg)?;
-    let mut run = OfflineRun::with_filters(&cfg, filters).map_err(anyhow::Error::msg)?;
+    let filters = args.filters.iter().map(|f| make_filter(*f, &ctx)).collect();
+    let mut run = OfflineRun::with_filters(&cfg, filters)?;
     run.run(&mut sink)?;
     let messages = sink.writer.messages_written();
     let path = sink.writer.finish()?;
@@ -120,7 +116,7 @@ pub fn run(mut args: SimArgs) -> Result<()> {
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
         tracking,
     };
-    let figures = window_figures(&cfg, args.aiding, &args.filters, result);
+    let figures = window_figures(&cfg, args.aiding, &names, result);
     if args.json {
         let summary = serde_json::json!({
             "scenario": cfg.scenario.name,

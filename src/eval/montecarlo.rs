@@ -7,13 +7,13 @@ use super::stats::{mean, median, nees_band, percentile};
 use super::tracking::Tracking;
 use super::{Standing, StepErrors, METRICS};
 use crate::config::RunConfig;
-use crate::filters::{default_filters, AidingSet};
+use crate::filters::{default_filters, AidingSet, FilterKind};
 use crate::runtime::clock::TICK_NS;
 use crate::sensors::noise::{normal, stream, StreamId};
 use std::collections::BTreeMap;
 
 /// Which randomness the truth has (the filters always keep their nominal R, Q and P0).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Case {
     /// Every random source zeroed (ch. 5.3.1): model, integrator and filter must agree.
     Systematic,
@@ -42,23 +42,6 @@ const PARAMETERS: [(&str, &str, &str); 3] = [
 /// σ of the per-run relative draws of the truth's C_T0 and k_T (ch. 5.3.6: ±5 %).
 pub const PARAMETER_SIGMA: f64 = 0.05;
 
-impl std::str::FromStr for Case {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "systematic" => Ok(Self::Systematic),
-            "identical" => Ok(Self::Identical),
-            "actuator-noise" => Ok(Self::ActuatorNoise),
-            "varied" => Ok(Self::Varied),
-            "estimated" => Ok(Self::Estimated),
-            "estimated-mass" => Ok(Self::EstimatedMass),
-            other => Err(format!(
-                "unknown case `{other}` (systematic, identical, actuator-noise, varied, estimated, estimated-mass)"
-            )),
-        }
-    }
-}
-
 impl Case {
     pub fn name(&self) -> &'static str {
         match self {
@@ -77,12 +60,12 @@ impl Case {
     }
 
     /// The filters a case runs by default: `estimated` is the one with `fsvd-pe` beside them.
-    pub fn default_filters(&self, car: bool) -> Vec<String> {
+    pub fn default_filters(&self, car: bool) -> Vec<FilterKind> {
         let mut filters = default_filters(car);
         if !car {
             match self {
-                Self::Estimated => filters.insert(0, "fsvd-pe".to_string()),
-                Self::EstimatedMass => filters[0] = "fsvd-pe-mass".to_string(),
+                Self::Estimated => filters.insert(0, FilterKind::FsvdPe),
+                Self::EstimatedMass => filters[0] = FilterKind::FsvdPeMass,
                 _ => {}
             }
         }
@@ -448,6 +431,15 @@ impl MonteCarlo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `name` is the flag value a case is given by.
+    #[test]
+    fn case_names_are_their_flag_values() {
+        use clap::ValueEnum;
+        for case in Case::value_variants() {
+            assert_eq!(case.to_possible_value().expect("a flag value").get_name(), case.name());
+        }
+    }
 
     /// *varied* moves only the truth's C_T0 and k_T, by 5 % σ over runs, from a stream of its
     /// own: the filters' configuration stays nominal and run i's sensors are the identical

@@ -15,8 +15,25 @@ use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation, STATUS_DEGRADED, STATUS_VALID};
 use crate::models::geodesy::{run_frame, LocalFrame};
 
+/// Why a filter or an aiding set is refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FilterError {
+    #[error("unknown filter `{0}` (known: {known})", known = FilterKind::names(<FilterKind as clap::ValueEnum>::value_variants()).join(", "))]
+    Unknown(String),
+    #[error("`{0}` predicts from a quadrotor's motor voltages; on a car use `navbus`")]
+    NeedsMotors(FilterKind),
+    #[error("`{0}` is the ground vehicle's filter; on the quadrotor use `fsvd`")]
+    CarOnly(FilterKind),
+    #[error("a car is aided by `ground` or `ground-no-odometer`, not `{0}`")]
+    NotACarsAiding(AidingSet),
+    #[error("`{0}` is a car's aiding set; the quadrotor's are `thesis` and `full`")]
+    NotAQuadrotorsAiding(AidingSet),
+    #[error("unknown aiding set `{0}` (thesis, full, ground, ground-no-odometer)")]
+    UnknownAiding(String),
+}
+
 /// Which sensors aid both filters of a comparison (docs/design.md, "Filters").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum AidingSet {
     /// GPS horizontal position, barometric height, magnetometer heading (+ IMU, motor speed).
@@ -32,17 +49,15 @@ pub enum AidingSet {
 }
 
 impl std::str::FromStr for AidingSet {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "thesis" => Ok(Self::Thesis),
-            "full" => Ok(Self::Full),
-            "ground" => Ok(Self::Ground),
-            "ground-no-odometer" => Ok(Self::GroundNoOdometer),
-            other => Err(format!(
-                "unknown aiding set `{other}` (thesis, full, ground, ground-no-odometer)"
-            )),
-        }
+    type Err = FilterError;
+    fn from_str(s: &str) -> Result<Self, FilterError> {
+        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| FilterError::UnknownAiding(s.to_string()))
+    }
+}
+
+impl std::fmt::Display for AidingSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -59,6 +74,53 @@ impl AidingSet {
     /// A car's set: the filters start moving and fuse the ground aids.
     pub fn is_ground(&self) -> bool {
         matches!(self, Self::Ground | Self::GroundNoOdometer)
+    }
+}
+
+/// The filters the library has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
+pub enum FilterKind {
+    /// The FSVD: predicted from the motor voltages through the quadrotor's model.
+    Fsvd,
+    /// The FSVD estimating C_T0 and k_T.
+    FsvdPe,
+    /// The FSVD estimating C_T0, k_T and the mass.
+    FsvdPeMass,
+    /// The INS/GPS baseline.
+    Ins,
+    /// The ground vehicle's model-based filter.
+    Navbus,
+}
+
+impl FilterKind {
+    /// The filter's name: its topics' last part and its flag value.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Fsvd => "fsvd",
+            Self::FsvdPe => "fsvd-pe",
+            Self::FsvdPeMass => "fsvd-pe-mass",
+            Self::Ins => "ins",
+            Self::Navbus => "navbus",
+        }
+    }
+
+    /// The names of `filters`, in order, as evaluation (which also scores filters it does not
+    /// know, from a log) takes them.
+    pub fn names(filters: &[Self]) -> Vec<String> {
+        filters.iter().map(|f| f.name().to_string()).collect()
+    }
+}
+
+impl std::str::FromStr for FilterKind {
+    type Err = FilterError;
+    fn from_str(s: &str) -> Result<Self, FilterError> {
+        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| FilterError::Unknown(s.to_string()))
+    }
+}
+
+impl std::fmt::Display for FilterKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -98,55 +160,43 @@ pub trait Filter: Send {
     fn estimate(&self) -> Estimate;
 }
 
-/// Names of the filters the library has.
-pub const FILTER_NAMES: &[&str] = &["fsvd", "fsvd-pe", "fsvd-pe-mass", "ins", "navbus"];
-
 /// The filters a run of this vehicle gets by default.
-pub fn default_filters(car: bool) -> Vec<String> {
-    let names = if car { ["navbus", "ins"] } else { ["fsvd", "ins"] };
-    names.iter().map(|s| s.to_string()).collect()
+pub fn default_filters(car: bool) -> Vec<FilterKind> {
+    if car {
+        vec![FilterKind::Navbus, FilterKind::Ins]
+    } else {
+        vec![FilterKind::Fsvd, FilterKind::Ins]
+    }
 }
 
 /// Refuses a filter that cannot run on the vehicle: the quadrotor's FSVD predicts from motor
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
-pub fn check_vehicle(name: &str, car: bool) -> Result<(), String> {
-    match (name, car) {
-        ("fsvd" | "fsvd-pe" | "fsvd-pe-mass", true) => Err(format!(
-            "`{name}` predicts from a quadrotor's motor voltages; on a car use `navbus`"
-        )),
-        ("navbus", false) => Err("`navbus` is the ground vehicle's filter; on the quadrotor use `fsvd`".into()),
+pub fn check_vehicle(filter: FilterKind, car: bool) -> Result<(), FilterError> {
+    match (filter, car) {
+        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass, true) => Err(FilterError::NeedsMotors(filter)),
+        (FilterKind::Navbus, false) => Err(FilterError::CarOnly(filter)),
         _ => Ok(()),
     }
 }
 
 /// Refuses an aiding set that does not fit the vehicle: a car's are the ground sets, and the
 /// quadrotor's are not.
-pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), String> {
-    if aiding.is_ground() == car {
-        return Ok(());
+pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), FilterError> {
+    match (aiding.is_ground(), car) {
+        (false, true) => Err(FilterError::NotACarsAiding(aiding)),
+        (true, false) => Err(FilterError::NotAQuadrotorsAiding(aiding)),
+        _ => Ok(()),
     }
-    Err(if car {
-        format!(
-            "a car is aided by `ground` or `ground-no-odometer`, not `{}`",
-            aiding.name()
-        )
-    } else {
-        format!(
-            "`{}` is a car's aiding set; the quadrotor's are `thesis` and `full`",
-            aiding.name()
-        )
-    })
 }
 
-/// Builds a filter by name.
-pub fn make_filter(name: &str, ctx: &FilterContext) -> Result<Box<dyn Filter>, String> {
-    match name {
-        "fsvd" => Ok(Box::new(fsvd::Fsvd::new(ctx))),
-        "fsvd-pe" => Ok(Box::new(fsvd::FsvdPe::new(ctx))),
-        "fsvd-pe-mass" => Ok(Box::new(fsvd::FsvdPeMass::new(ctx))),
-        "ins" => Ok(Box::new(ins::InsGps::new(ctx))),
-        "navbus" => Ok(Box::new(navbus::NavBus::new(ctx))),
-        other => Err(format!("unknown filter `{other}` (known: {})", FILTER_NAMES.join(", "))),
+/// Builds a filter.
+pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
+    match filter {
+        FilterKind::Fsvd => Box::new(fsvd::Fsvd::new(ctx)),
+        FilterKind::FsvdPe => Box::new(fsvd::FsvdPe::new(ctx)),
+        FilterKind::FsvdPeMass => Box::new(fsvd::FsvdPeMass::new(ctx)),
+        FilterKind::Ins => Box::new(ins::InsGps::new(ctx)),
+        FilterKind::Navbus => Box::new(navbus::NavBus::new(ctx)),
     }
 }
 
@@ -363,6 +413,24 @@ mod tests {
             v.push(k * 250_000_000, verdict(k));
         }
         v
+    }
+
+    /// A name read back (a flag, a log's metadata) is the value it was written from.
+    #[test]
+    fn filter_and_aiding_names_are_their_flag_values() {
+        use clap::ValueEnum;
+        for f in FilterKind::value_variants() {
+            assert_eq!(f.to_possible_value().expect("a flag value").get_name(), f.name());
+            assert_eq!(f.name().parse::<FilterKind>(), Ok(*f));
+        }
+        for a in AidingSet::value_variants() {
+            assert_eq!(a.to_possible_value().expect("a flag value").get_name(), a.name());
+            assert_eq!(a.name().parse::<AidingSet>(), Ok(*a));
+        }
+        assert_eq!(
+            "kalman".parse::<FilterKind>().map_err(|e| e.to_string()),
+            Err("unknown filter `kalman` (known: fsvd, fsvd-pe, fsvd-pe-mass, ins, navbus)".to_string())
+        );
     }
 
     #[test]

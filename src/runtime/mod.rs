@@ -9,6 +9,7 @@ pub mod estimator;
 pub mod realtime;
 pub mod stepped;
 
+use crate::filters::FilterKind;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The participants of a run, in a fixed order every process derives from the same filter
@@ -24,7 +25,7 @@ pub const QUADROTOR_SENSORS: [&str; 5] = ["imu", "motor_speed", "baro", "mag", "
 impl Roster {
     /// The simulated quadrotor's run; `external_controller`: the motor commands come from a
     /// flight controller outside the run (CONTRACT.md), so `control` is not a participant.
-    pub fn quadrotor(filters: &[String], external_controller: bool) -> Self {
+    pub fn quadrotor(filters: &[FilterKind], external_controller: bool) -> Self {
         let mut names = vec!["truth".to_string()];
         names.extend(QUADROTOR_SENSORS.iter().map(|s| format!("sensor-{s}")));
         if !external_controller {
@@ -37,7 +38,7 @@ impl Roster {
 
     /// A replay: one replayer publishes every recorded input, the estimators and the
     /// recorder run as in a live run.
-    pub fn replay(filters: &[String]) -> Self {
+    pub fn replay(filters: &[FilterKind]) -> Self {
         let mut names = vec![REPLAYER.to_string()];
         names.extend(filters.iter().map(|f| format!("estimate-{f}")));
         names.push("record".to_string());

@@ -3,29 +3,37 @@
 //! execute in parallel, but their results are added in run order, so the figures do not
 //! depend on `--jobs`.
 
-use super::offline::OfflineRun;
+use super::offline::{OfflineError, OfflineRun};
 use crate::config::RunConfig;
 use crate::eval::montecarlo::{Case, MonteCarlo, RunResult};
 use crate::eval::{TruthEvaluator, TruthParameters};
-use crate::filters::{filter_context, make_filter, AidingSet};
+use crate::filters::{filter_context, make_filter, AidingSet, FilterKind};
 use std::collections::BTreeMap;
+
+/// Why a campaign stopped.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CampaignError {
+    #[error("run {run}")]
+    Run {
+        run: usize,
+        #[source]
+        source: OfflineError,
+    },
+}
 
 /// Runs one seeded flight with the filters beside it.
 pub fn run_one(
     base: &RunConfig,
     case: Case,
     aiding: AidingSet,
-    filters: &[String],
+    filters: &[FilterKind],
     seed: u64,
-) -> Result<RunResult, String> {
+) -> Result<RunResult, OfflineError> {
     let (truth_cfg, nominal) = case.configure(base, seed);
     let ctx = filter_context(&nominal, aiding);
-    let built = filters
-        .iter()
-        .map(|f| make_filter(f, &ctx))
-        .collect::<Result<Vec<_>, _>>()?;
+    let built = filters.iter().map(|f| make_filter(*f, &ctx)).collect();
     let mut run = OfflineRun::with_filters(&truth_cfg, built)?;
-    let mut sink = TruthEvaluator::new(filters)
+    let mut sink = TruthEvaluator::new(&FilterKind::names(filters))
         .with_parameters(TruthParameters {
             ct0: truth_cfg.vehicle.thrust_ct0,
             kt: truth_cfg.vehicle.torque_per_thrust_m,
@@ -47,15 +55,15 @@ pub fn run_monte_carlo(
     base: &RunConfig,
     case: Case,
     aiding: AidingSet,
-    filters: &[String],
+    filters: &[FilterKind],
     runs: usize,
     jobs: usize,
     progress: &(dyn Fn() + Sync),
-) -> Result<MonteCarlo, String> {
+) -> Result<MonteCarlo, CampaignError> {
     let started = std::time::Instant::now();
-    let mut mc = MonteCarlo::new(base, case, aiding, filters, runs);
+    let mut mc = MonteCarlo::new(base, case, aiding, &FilterKind::names(filters), runs);
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RunResult, String>)>();
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RunResult, OfflineError>)>();
     let mut failure = None;
     std::thread::scope(|scope| {
         for _ in 0..jobs.max(1).min(runs.max(1)) {
@@ -81,8 +89,8 @@ pub fn run_monte_carlo(
                 Ok(r) => {
                     pending.insert(i, r);
                 }
-                Err(e) => {
-                    failure.get_or_insert(format!("run {}: {e}", i + 1));
+                Err(source) => {
+                    failure.get_or_insert(CampaignError::Run { run: i + 1, source });
                     next.store(runs, std::sync::atomic::Ordering::Relaxed);
                 }
             }

@@ -18,6 +18,13 @@ use crate::scenario::reference_at;
 use crate::sensors::SensorSuite;
 use std::collections::VecDeque;
 
+/// Why an offline run cannot be set up.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum OfflineError {
+    #[error("controller feedback `{0}` is not among the running filters (add it to --filters, or use `truth`)")]
+    FeedbackNotRunning(String),
+}
+
 /// A scenario being run offline.
 pub struct OfflineRun {
     cfg: RunConfig,
@@ -49,15 +56,18 @@ impl OfflineRun {
 
     /// The scenario with filters beside it. The controller takes its feedback from the filter
     /// `cfg.controller.feedback` names, or from truth.
-    pub fn with_filters(cfg: &RunConfig, filters: Vec<Box<dyn Filter>>) -> Result<Self, String> {
+    pub fn with_filters(cfg: &RunConfig, filters: Vec<Box<dyn Filter>>) -> Result<Self, OfflineError> {
         let mut run = Self::build(cfg);
         run.estimators = filters.into_iter().map(Estimator::new).collect();
         let wanted = cfg.controller.feedback.as_str();
         run.feedback = match wanted {
             "truth" => None,
-            name => Some(run.estimators.iter().position(|e| e.filter.name() == name).ok_or_else(|| {
-                format!("controller feedback `{name}` is not among the running filters (add it to --filters, or use `truth`)")
-            })?),
+            name => Some(
+                run.estimators
+                    .iter()
+                    .position(|e| e.filter.name() == name)
+                    .ok_or_else(|| OfflineError::FeedbackNotRunning(name.to_string()))?,
+            ),
         };
         Ok(run)
     }

@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Args;
 use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber};
 use fsvd::filters::filter_context;
-use fsvd::filters::make_filter;
+use fsvd::filters::{make_filter, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::*;
 use fsvd::runtime::clock::TICK_NS;
@@ -20,15 +20,15 @@ use fsvd::runtime::stop_requested;
 pub struct EstimateArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// The filter to run (fsvd, fsvd-pe, fsvd-pe-mass, ins, navbus).
-    #[arg(long)]
-    pub filter: String,
+    /// The filter to run.
+    #[arg(long, value_enum)]
+    pub filter: FilterKind,
 }
 
 pub fn run(args: EstimateArgs) -> Result<()> {
     let cfg = args.node.run.config()?;
     let ctx = filter_context(&cfg, args.node.run.aiding);
-    let filter = make_filter(&args.filter, &ctx).map_err(anyhow::Error::msg)?;
+    let filter = make_filter(args.filter, &ctx);
     let mut estimator = Estimator::new(filter);
     estimator.keep_tick_cpu = false;
     let name = format!("estimate-{}", args.filter);
@@ -51,8 +51,10 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         node.bus.any_subscriber::<Odometer>(topics::ODOMETER)?,
         node.bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
     ];
-    let estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(&args.filter))?;
-    let innovation_out = node.bus.publisher::<Innovation>(&topics::innovation(&args.filter))?;
+    let estimate_out = node.bus.publisher::<Estimate>(&topics::estimate(args.filter.name()))?;
+    let innovation_out = node
+        .bus
+        .publisher::<Innovation>(&topics::innovation(args.filter.name()))?;
     // Subscribed before the announcement, so the first tick reaches it.
     let clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     node.clock.ready()?;

@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fsvd::bus::{Bus, BusLimits, BusPublisher, BusSubscriber};
 use fsvd::config::{number, RunConfig, Validate, Validator};
-use fsvd::filters::AidingSet;
+use fsvd::filters::{AidingSet, FilterKind};
 use fsvd::messages::topics;
 use fsvd::messages::{Clock, Health, CLOCK_MODE_SCALED, CLOCK_MODE_STEPPED, CONTRACT_VERSION};
 use fsvd::runtime::deadline::DeadlineMonitor;
@@ -67,10 +67,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub duration: Option<f64>,
     /// Comma-separated filters of the run.
-    #[arg(long, value_delimiter = ',', default_value = "fsvd,ins")]
-    pub filters: Vec<String>,
-    /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
-    #[arg(long, default_value = "thesis")]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [FilterKind::Fsvd, FilterKind::Ins])]
+    pub filters: Vec<FilterKind>,
+    /// Aiding set of the filters: thesis or full on the quadrotor, ground or ground-no-odometer on a car.
+    #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     pub aiding: AidingSet,
     /// Clock mode.
     #[arg(long, value_enum, default_value = "stepped")]

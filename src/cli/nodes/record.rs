@@ -46,8 +46,8 @@ pub fn run(args: RecordArgs) -> Result<()> {
         bus.any_subscriber::<Clock>(topics::CLOCK)?,
     ];
     for f in &args.node.run.filters {
-        inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f))?);
-        inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f))?);
+        inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f.name()))?);
+        inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f.name()))?);
     }
     for name in &node.clock.roster().names.clone() {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(name))?);
