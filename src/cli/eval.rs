@@ -26,7 +26,7 @@ pub struct EvalArgs {
     pub file: PathBuf,
     /// What the estimates are scored against (default: truth when the log has it, else the
     /// reference).
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub against: Option<Against>,
     /// Folder for the PNG plots.
     #[arg(long)]
@@ -246,11 +246,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .map(|f| f.to_string_lossy().to_string())
             .unwrap_or_default();
         let subtitle = format!("{file_name}, against {}", against.name());
-        plots.extend(write_plots(&evaluation, dir, &subtitle).map_err(anyhow::Error::msg)?);
+        plots.extend(write_plots(&evaluation, dir, &subtitle)?);
         let mut lines: Vec<Series> = vec![(against.name().to_string(), reference_track(&reference))];
         lines.extend(tracks.into_iter().map(|(f, p)| (f.to_string(), p)));
         let path = dir.join("track.png");
-        write_track(&path, &format!("Horizontal track — {subtitle}"), &lines).map_err(anyhow::Error::msg)?;
+        write_track(&path, &format!("Horizontal track — {subtitle}"), &lines)?;
         plots.push(path);
         if let Some(g) = &gnss {
             let mut series = horizontal_errors;
@@ -266,8 +266,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 &series,
                 false,
                 None,
-            )
-            .map_err(anyhow::Error::msg)?;
+            )?;
             plots.push(path);
         }
         for (f, sensors) in &innovations {
@@ -283,8 +282,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 &series,
                 true,
                 Some(1.0),
-            )
-            .map_err(anyhow::Error::msg)?;
+            )?;
             plots.push(path);
         }
         let series: Vec<Series> = lateness.into_iter().map(|(p, v)| (p.to_string(), v)).collect();
@@ -297,8 +295,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 &series,
                 false,
                 None,
-            )
-            .map_err(anyhow::Error::msg)?;
+            )?;
             plots.push(path);
         }
     }

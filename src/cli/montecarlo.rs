@@ -223,7 +223,7 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
         mc.case.name(),
         mc.aiding.name()
     );
-    let plots = write_plots(&mc, &out, &subtitle).map_err(anyhow::Error::msg)?;
+    let plots = write_plots(&mc, &out, &subtitle)?;
     if args.json {
         println!("{json}");
     } else {

@@ -62,7 +62,7 @@ impl Traffic {
 }
 
 /// What estimates are scored against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Against {
     /// The simulator's truth (`/truth/state`), with the IMU's true errors for bias errors.
     Truth,
@@ -75,17 +75,6 @@ impl Against {
         match self {
             Self::Truth => "truth",
             Self::Reference => "reference",
-        }
-    }
-}
-
-impl std::str::FromStr for Against {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "truth" => Ok(Self::Truth),
-            "reference" => Ok(Self::Reference),
-            other => Err(format!("unknown `{other}` (truth, reference)")),
         }
     }
 }
@@ -175,5 +164,19 @@ pub fn errors_against(
         // The estimators' tick times stay in their processes and their health topics.
         tick_cpu_ns: vec![Vec::new(); filters.len()],
         tracking: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::ValueEnum;
+
+    /// `name` is the flag value it is given by.
+    #[test]
+    fn against_names_are_their_flag_values() {
+        for a in Against::value_variants() {
+            assert_eq!(a.to_possible_value().expect("a flag value").get_name(), a.name());
+        }
     }
 }

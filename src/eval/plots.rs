@@ -5,7 +5,28 @@
 use super::montecarlo::MonteCarlo;
 use super::METRICS;
 use plotters::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// What drawing or writing a plot fails with; plotters' error is the source.
+type DrawError = Box<dyn std::error::Error + Send + Sync>;
+
+/// A plot that could not be drawn or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("plot {}", path.display())]
+    Draw {
+        path: PathBuf,
+        #[source]
+        source: DrawError,
+    },
+}
+
+fn failed(path: &Path) -> impl FnOnce(DrawError) -> PlotError + '_ {
+    move |source| PlotError::Draw {
+        path: path.to_path_buf(),
+        source,
+    }
+}
 
 const COLOURS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
@@ -119,7 +140,7 @@ const LOG_FIGURES: &[(&str, &str, &str, &str, Option<&str>)] = &[
 ];
 
 /// Writes every figure as `<dir>/<stem>.png`; returns the files written.
-pub fn write_plots(mc: &MonteCarlo, dir: &Path, subtitle: &str) -> Result<Vec<std::path::PathBuf>, String> {
+pub fn write_plots(mc: &MonteCarlo, dir: &Path, subtitle: &str) -> Result<Vec<PathBuf>, PlotError> {
     register_font();
     let metric = |name: &str| METRICS.iter().position(|(n, _)| *n == name);
     let mut files = Vec::new();
@@ -164,7 +185,7 @@ pub fn write_plots(mc: &MonteCarlo, dir: &Path, subtitle: &str) -> Result<Vec<st
             nees_band,
             mc.window_s,
         )
-        .map_err(|e| format!("plot {}: {e}", path.display()))?;
+        .map_err(failed(&path))?;
         files.push(path);
     }
     Ok(files)
@@ -180,7 +201,7 @@ fn draw(
     curves: &[Curve],
     band: Option<(f64, f64)>,
     window: [f64; 2],
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<(), DrawError> {
     let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
     root.fill(&WHITE)?;
     // Scale to what the window shows, so the take-off transient does not flatten the curves.
@@ -271,10 +292,9 @@ pub type Series = (String, Vec<(f64, f64)>);
 
 /// The horizontal track: east on x, north on y, one line per series (truth or reference
 /// first, drawn black).
-pub fn write_track(path: &Path, title: &str, tracks: &[Series]) -> Result<(), String> {
+pub fn write_track(path: &Path, title: &str, tracks: &[Series]) -> Result<(), PlotError> {
     register_font();
-    draw_xy(path, title, "east [m]", "north [m]", tracks, Style::Track)
-        .map_err(|e| format!("plot {}: {e}", path.display()))
+    draw_xy(path, title, "east [m]", "north [m]", tracks, Style::Track).map_err(failed(path))
 }
 
 /// Values against time, as points (`scatter`) or lines, with an optional horizontal limit.
@@ -285,14 +305,14 @@ pub fn write_series(
     series: &[Series],
     scatter: bool,
     limit: Option<f64>,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     register_font();
     let style = if scatter {
         Style::Points(limit)
     } else {
         Style::Lines(limit)
     };
-    draw_xy(path, title, "time [s]", ylabel, series, style).map_err(|e| format!("plot {}: {e}", path.display()))
+    draw_xy(path, title, "time [s]", ylabel, series, style).map_err(failed(path))
 }
 
 /// How `draw_xy` draws: a track in metres (lines, one scale on both axes, so that a turn looks
@@ -314,7 +334,7 @@ fn draw_xy(
     ylabel: &str,
     series: &[Series],
     style: Style,
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<(), DrawError> {
     let (scatter, limit) = match style {
         Style::Track => (false, None),
         Style::Points(limit) => (true, limit),

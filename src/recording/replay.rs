@@ -46,15 +46,20 @@ pub struct Outage {
     pub end_s: f64,
 }
 
+/// Text that is not an outage window.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum OutageError {
+    #[error("`{0}` is not START:END in seconds with 0 ≤ START < END (e.g. 20:40)")]
+    NotAWindow(String),
+}
+
 impl std::str::FromStr for Outage {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = OutageError;
+    fn from_str(s: &str) -> Result<Self, OutageError> {
         let parse = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite() && *v >= 0.0);
         match s.split_once(':').map(|(a, b)| (parse(a), parse(b))) {
             Some((Some(start_s), Some(end_s))) if start_s < end_s => Ok(Self { start_s, end_s }),
-            _ => Err(format!(
-                "`{s}` is not START:END in seconds with 0 ≤ START < END (e.g. 20:40)"
-            )),
+            _ => Err(OutageError::NotAWindow(s.to_string())),
         }
     }
 }
