@@ -62,7 +62,8 @@ impl Traffic {
 }
 
 /// What estimates are scored against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Against {
     /// The simulator's truth (`/truth/state`), with the IMU's true errors for bias errors.
     Truth,
@@ -177,6 +178,7 @@ mod tests {
     fn against_names_are_their_flag_values() {
         for a in Against::value_variants() {
             assert_eq!(a.to_possible_value().expect("a flag value").get_name(), a.name());
+            assert_eq!(serde_json::json!(a), a.name());
         }
     }
 }

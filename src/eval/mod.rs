@@ -6,6 +6,7 @@ pub mod ground;
 pub mod log;
 pub mod montecarlo;
 pub mod plots;
+pub mod report;
 pub mod stats;
 pub mod tracking;
 
