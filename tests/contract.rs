@@ -1,8 +1,9 @@
 //! The message contract: pinned layout, and bit-exact round trips through CDR and MCAP.
 
+use fsvd::filters::{AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::*;
-use fsvd::recording::{McapLog, McapLogWriter, RunMetadata};
+use fsvd::recording::{McapLog, McapLogWriter, RunMetadata, RunSetup};
 use rand::{Rng, SeedableRng};
 
 const GOLDEN: &str = "tests/golden/contract_layout.txt";
@@ -143,6 +144,11 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
         contract_version: CONTRACT_VERSION,
         command_line: "fsvd test".into(),
         feedback: Some("ins".into()),
+        setup: RunSetup {
+            aiding: Some(AidingSet::Full),
+            filters: vec![FilterKind::Fsvd, FilterKind::Ins],
+            gnss_outages: Vec::new(),
+        },
     };
     let mut writer = McapLogWriter::create(&path, &metadata).expect("create");
     let mut written = Vec::new();
@@ -169,4 +175,5 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
     assert_eq!(meta["contract_version"], CONTRACT_VERSION.to_string());
     assert_eq!(meta["clock_mode"], "offline");
     assert_eq!(meta["feedback"], "ins");
+    assert_eq!(RunSetup::from_record(&meta), Ok(metadata.setup));
 }

@@ -7,7 +7,7 @@ mod common;
 
 use common::{fsvd, json_of, rewrite_log, run_fsvd, t_valid_of, unique};
 use fsvd::messages::topics::AnyMessage;
-use fsvd::recording::{McapLog, McapLogWriter, RunMetadata};
+use fsvd::recording::{McapLog, McapLogWriter, RunMetadata, RunSetup};
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::Stdio;
@@ -126,6 +126,7 @@ fn write_unfinished(src: &Path, dst: &Path, stop_ns: u64) {
         contract_version: field("contract_version").parse().expect("version"),
         command_line: field("command_line"),
         feedback: meta.get("feedback").cloned(),
+        setup: RunSetup::from_record(&meta).expect("run setup"),
     };
     let mut writer = McapLogWriter::create(dst, &metadata).expect("create");
     for item in mcap::MessageStream::new(&source).expect("stream") {

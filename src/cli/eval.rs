@@ -2,17 +2,15 @@
 //! same evaluation as Monte Carlo and the launch summary (`eval::report`), with the plots a
 //! navigation engineer looks at first. The figures are the library's; this only prints them.
 
-use super::replay::{log_config, recorded_flag};
+use super::replay::log_config;
 use super::summary::print_filter_lines;
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::eval::log::Against;
 use fsvd::eval::report::{LogFigures, Scoring};
 use fsvd::filters::AidingSet;
-use fsvd::recording::replay::Outage;
-use fsvd::recording::McapLog;
+use fsvd::recording::{McapLog, RunSetup};
 use serde::Serialize;
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -62,13 +60,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let metadata = contents.run_metadata().cloned().unwrap_or_default();
     let messages = &contents.messages;
     let scoring = Scoring::of(&args.file, messages, args.against)?;
+    let setup = RunSetup::from_record(&metadata).with_context(|| args.file.display().to_string())?;
     let cfg = log_config(&metadata, &args.file, scoring.end_ns, "fsvd eval")?;
-    let aiding = metadata
-        .get("command_line")
-        .and_then(|c| recorded_flag(c, "--aiding"))
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(AidingSet::Thesis);
-    let outage = gnss_outage(&metadata, &cfg);
+    // The aiding set only names the evaluated run; no figure depends on it.
+    let aiding = setup.aiding.unwrap_or(AidingSet::Thesis);
+    // A log from before the outage field: the configuration it recorded has the same outages.
+    let outage = match setup.gnss_outages.first() {
+        Some(o) => Some([o.start_s, o.end_s]),
+        None => cfg.sensors.gps.outages_s.first().copied(),
+    };
     let report = scoring.evaluate(&cfg, messages, aiding, outage, contents.complete());
     let figures = &report.figures;
     let against = figures.against;
@@ -139,14 +139,4 @@ pub fn run(args: EvalArgs) -> Result<()> {
         eprintln!("  plot {}", p.display());
     }
     Ok(())
-}
-
-/// The GNSS outage the log was made with: a replay's `--gnss-outage`, or the scenario's.
-fn gnss_outage(metadata: &BTreeMap<String, String>, cfg: &fsvd::config::RunConfig) -> Option<[f64; 2]> {
-    metadata
-        .get("command_line")
-        .and_then(|c| recorded_flag(c, "--gnss-outage"))
-        .and_then(|o| o.parse::<Outage>().ok())
-        .map(|o| [o.start_s, o.end_s])
-        .or_else(|| cfg.sensors.gps.outages_s.first().copied())
 }

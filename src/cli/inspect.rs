@@ -200,6 +200,10 @@ pub fn run(args: InspectArgs) -> Result<()> {
             "contract_version": meta("contract_version"),
             "fsvd_version": meta("fsvd_version"),
             "command_line": meta("command_line"),
+            "aiding": meta("aiding"),
+            "filters": meta("filters"),
+            "feedback": meta("feedback"),
+            "gnss_outages_s": meta("gnss_outages_s"),
             "config_bytes": meta("config").map(|c| c.len()),
         },
         // A finished file's summary section counts every message it holds, foreign ones too.

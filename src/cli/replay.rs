@@ -11,8 +11,7 @@ use fsvd::config::RunConfig;
 use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FilterKind};
 use fsvd::messages::topics;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
-use fsvd::recording::McapLog;
-use std::collections::BTreeMap;
+use fsvd::recording::{McapLog, MetadataRecord, RunSetup};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -52,7 +51,7 @@ pub struct ReplayArgs {
 
 /// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
 /// with a warning), lasting until `end_ns`, its evaluation window cut to fit.
-pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
+pub fn log_config(metadata: &MetadataRecord, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
     let mut cfg = match metadata.get("config") {
         Some(text) => RunConfig::from_recorded(&format!("{} (recorded configuration)", file.display()), text)?,
         None => {
@@ -65,20 +64,6 @@ pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64,
     };
     cfg.scenario.set_duration((end_ns as f64 * 1e-9).max(0.01));
     Ok(cfg)
-}
-
-/// The value of `--flag VALUE` in a recorded command line.
-pub fn recorded_flag<'a>(command_line: &'a str, flag: &str) -> Option<&'a str> {
-    let mut words = command_line.split_whitespace();
-    while let Some(w) = words.next() {
-        if w == flag {
-            return words.next();
-        }
-        if let Some(v) = w.strip_prefix(flag).and_then(|r| r.strip_prefix('=')) {
-            return Some(v);
-        }
-    }
-    None
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
@@ -113,8 +98,12 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .map_or(0, |i| plan.counts[i])
     };
     let is_car = count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0;
+    let setup = RunSetup::from_record(metadata).with_context(|| args.file.display().to_string())?;
     let filters = match args.filters.clone() {
         Some(f) => f,
+        None if !setup.filters.is_empty() => setup.filters,
+        // A log from before the `filters` field, or from outside fsvd: the filters it holds
+        // estimates of.
         None if !plan.recorded_filters.is_empty() => plan
             .recorded_filters
             .iter()
@@ -122,14 +111,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .collect::<Result<Vec<FilterKind>, _>>()?,
         None => default_filters(is_car),
     };
-    let aiding = match args.aiding {
-        Some(a) => a,
-        None => metadata
-            .get("command_line")
-            .and_then(|c| recorded_flag(c, "--aiding"))
-            .and_then(|a| a.parse().ok())
-            .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
-    };
+    let aiding = args
+        .aiding
+        .or(setup.aiding)
+        .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis });
     check_aiding(aiding, is_car)?;
     for f in &filters {
         check_vehicle(*f, is_car)?;

@@ -10,7 +10,7 @@ use fsvd::filters::filter_context;
 use fsvd::filters::{check_aiding, check_vehicle, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::CONTRACT_VERSION;
-use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
+use fsvd::recording::{McapLogWriter, RecordError, RunMetadata, RunSetup, GIT_REVISION};
 use fsvd::runtime::estimator::Sink;
 use fsvd::sim::offline::OfflineRun;
 use std::path::PathBuf;
@@ -95,6 +95,7 @@ pub fn run(mut args: SimArgs) -> Result<()> {
         contract_version: CONTRACT_VERSION,
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
         feedback: recorded_feedback(&cfg, true),
+        setup: RunSetup::of_run(&cfg, args.aiding, &args.filters),
     };
     let names = FilterKind::names(&args.filters);
     let started = Instant::now();

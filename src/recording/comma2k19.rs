@@ -12,7 +12,7 @@
 //! drive).
 
 use super::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
-use super::{McapLogWriter, RecordError, RunMetadata, GIT_REVISION};
+use super::{McapLogWriter, RecordError, RunMetadata, RunSetup, GIT_REVISION};
 use crate::config::{RunConfig, SensorsConfig};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
@@ -444,6 +444,8 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
         contract_version: CONTRACT_VERSION,
         command_line: format!("fsvd import comma2k19 {} --out {}", dir.display(), out.display()),
         feedback: None,
+        // A recorded drive: no filter has run on it yet.
+        setup: RunSetup::default(),
     };
     let mut writer = McapLogWriter::create(out, &metadata)?;
     let mut seq: BTreeMap<&'static str, u64> = BTreeMap::new();

@@ -1,4 +1,4 @@
-use super::RUN_METADATA;
+use super::{MetadataRecord, RUN_METADATA};
 use crate::config::{clip, clip_quoted, QUOTE_CHARS};
 use crate::messages::topics::AnyMessage;
 use crate::messages::CONTRACT_VERSION;
@@ -71,12 +71,12 @@ pub struct LogContents {
     /// Topic → messages of the contract's schemas that could not be decoded.
     pub skipped: BTreeMap<String, Skipped>,
     /// Every metadata record of the data section, by name (the first of a name).
-    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    pub metadata: BTreeMap<String, MetadataRecord>,
 }
 
 impl LogContents {
     /// The run's metadata record, when the file has one.
-    pub fn run_metadata(&self) -> Option<&BTreeMap<String, String>> {
+    pub fn run_metadata(&self) -> Option<&MetadataRecord> {
         self.metadata.get(RUN_METADATA)
     }
 
@@ -456,7 +456,7 @@ impl McapLog {
     /// The run's metadata record, found in the data section (where the writer puts it before
     /// any message, so a file without its summary section has it too). Chunks are passed
     /// over undecompressed; an error only when damage ends the scan before the record.
-    pub fn run_metadata(&self) -> Result<Option<BTreeMap<String, String>>, ReadError> {
+    pub fn run_metadata(&self) -> Result<Option<MetadataRecord>, ReadError> {
         let damaged = |source| ReadError::Damaged {
             path: self.path.clone(),
             index: 0,

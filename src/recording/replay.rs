@@ -3,7 +3,7 @@
 //! sensor errors, a reference), never the recorded estimates. Knows nothing of the bus: the
 //! replayer process walks the plan and publishes it.
 
-use super::{logged_filters, LoggedMessage, McapLog, ReadError};
+use super::{logged_filters, LoggedMessage, McapLog, MetadataRecord, ReadError};
 use crate::config::{clip, QUOTE_CHARS};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::CONTRACT_VERSION;
@@ -46,6 +46,13 @@ pub struct Outage {
     pub end_s: f64,
 }
 
+/// The text `FromStr` reads back: `START:END`, each the shortest text of its value.
+impl std::fmt::Display for Outage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.start_s, self.end_s)
+    }
+}
+
 /// Text that is not an outage window.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum OutageError {
@@ -79,7 +86,7 @@ pub struct ReplayPlan {
     /// One line per thing the replay left out or could not trust, saying what and where.
     pub warnings: Vec<String>,
     /// The run's metadata record of the log (empty when it has none).
-    pub metadata: BTreeMap<String, String>,
+    pub metadata: MetadataRecord,
 }
 
 impl ReplayPlan {
@@ -214,7 +221,7 @@ impl ReplayPlan {
             recorded_filters: logged_filters(messages),
             counts,
             warnings,
-            metadata: BTreeMap::new(),
+            metadata: MetadataRecord::new(),
         }
     }
 

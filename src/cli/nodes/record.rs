@@ -12,7 +12,7 @@ use fsvd::config::RunConfig;
 use fsvd::messages::topics;
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::*;
-use fsvd::recording::{McapLogWriter, RunMetadata, GIT_REVISION};
+use fsvd::recording::{McapLogWriter, RunMetadata, RunSetup, GIT_REVISION};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::stop_requested;
 use std::path::PathBuf;
@@ -68,6 +68,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
             &cfg,
             args.node.run.inputs == super::Inputs::Sim && !args.node.run.external_controller,
         ),
+        setup: RunSetup::of_run(&cfg, args.node.run.aiding, &args.node.run.filters),
     };
     let mut writer = McapLogWriter::create(&args.out, &metadata)?;
     node.clock.ready()?;
