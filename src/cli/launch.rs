@@ -2,7 +2,7 @@
 //! emulators, the controller, one estimator per filter and the recorder — supervised until
 //! the end, then summarised from the recording.
 
-use super::nodes::{ClockMode, Inputs, RunArgs};
+use super::nodes::{flag_value, ClockMode, NodeArgs, RunArgs};
 use super::summary::{print_filter_lines, print_tracking_line, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -14,7 +14,7 @@ use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::Clock;
 use fsvd::recording::McapLog;
-use fsvd::runtime::{install_stop_handlers, stop_requested, Roster};
+use fsvd::runtime::{install_stop_handlers, stop_requested, Participant, Roster};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -40,6 +40,7 @@ pub struct LaunchArgs {
 }
 
 pub struct Process {
+    participant: Participant,
     name: String,
     child: Child,
     status: Option<ExitStatus>,
@@ -58,57 +59,17 @@ pub fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
     )
 }
 
-/// The arguments every process of the run gets.
-pub fn common_args(run: &RunArgs, prefix: &str, log_dir: &Path) -> Vec<String> {
-    let mut a = vec!["--scenario".to_string(), run.scenario.clone()];
-    if let Some(seed) = run.seed {
-        a.extend(["--seed".to_string(), seed.to_string()]);
+/// The subcommand that runs participant `p`, with what names its part of the run.
+fn subcommand(p: Participant) -> Vec<String> {
+    let with = |command: &str, flag: &str, value: String| vec![command.to_string(), flag.to_string(), value];
+    match p {
+        Participant::Truth => vec!["truth".to_string()],
+        Participant::Sensor(kind) => with("sensor", "--kind", flag_value(&kind)),
+        Participant::Control => vec!["control".to_string()],
+        Participant::Estimator(filter) => with("estimate", "--filter", flag_value(&filter)),
+        Participant::Record => vec!["record".to_string()],
+        Participant::Replayer => vec!["play".to_string()],
     }
-    if let Some(d) = run.duration {
-        a.extend(["--duration".to_string(), d.to_string()]);
-    }
-    if let Some(p) = run.rt_priority {
-        a.extend(["--rt-priority".to_string(), p.to_string()]);
-    }
-    if run.external_controller {
-        a.push("--external-controller".to_string());
-    }
-    if let Some(source) = run.feedback {
-        a.extend(["--feedback".to_string(), source.name().to_string()]);
-    }
-    if run.lock_memory {
-        a.push("--lock-memory".to_string());
-    }
-    if let Some(slack) = run.timer_slack_ns {
-        a.extend(["--timer-slack-ns".to_string(), slack.to_string()]);
-    }
-    a.extend([
-        "--filters".to_string(),
-        FilterKind::names(&run.filters).join(","),
-        "--aiding".to_string(),
-        run.aiding.name().to_string(),
-        "--clock".to_string(),
-        run.clock.name().to_string(),
-        "--speed".to_string(),
-        run.speed.to_string(),
-        "--inputs".to_string(),
-        match run.inputs {
-            Inputs::Sim => "sim",
-            Inputs::Replay => "replay",
-        }
-        .to_string(),
-        "--ack-timeout".to_string(),
-        run.ack_timeout.to_string(),
-        "--grace-ms".to_string(),
-        run.grace_ms.to_string(),
-        "--budget-ms".to_string(),
-        run.budget_ms.to_string(),
-        "--prefix".to_string(),
-        prefix.to_string(),
-        "--log-dir".to_string(),
-        log_dir.display().to_string(),
-    ]);
-    a
 }
 
 fn signal(child: &Child, sig: libc::c_int) {
@@ -182,18 +143,18 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
     let observer = Bus::new(&prefix, BusLimits::default())?;
 
     let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
-    let common = common_args(&args.run, &prefix, &log_dir);
+    let common = NodeArgs {
+        run: args.run.clone(),
+        prefix,
+        log_dir: Some(log_dir.clone()),
+    };
     let started = Instant::now();
     let processes = run_roster(
         &roster,
-        |name, cmd| {
-            match name {
-                "truth" => cmd.arg("truth"),
-                "control" => cmd.arg("control"),
-                "record" => cmd.args(["record", "--out"]).arg(&out),
-                n if n.starts_with("sensor-") => cmd.args(["sensor", "--kind", &n["sensor-".len()..]]),
-                n => cmd.args(["estimate", "--filter", &n["estimate-".len()..]]),
-            };
+        |p, cmd| {
+            if p == Participant::Record {
+                cmd.arg("--out").arg(&out);
+            }
         },
         &common,
         &observer,
@@ -202,7 +163,7 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
             filters: &args.run.filters,
             // docs/design.md, "Clocks": in wall mode sensors and the controller may die; in
             // stepped mode any missing ack aborts anyway.
-            survivable: &|name: &str| wall && (name.starts_with("sensor-") || name == "control"),
+            survivable: &|p: Participant| wall && matches!(p, Participant::Sensor(_) | Participant::Control),
             ticks: cfg.scenario.ticks(),
             label: format!("{} {}", cfg.scenario.name, args.run.clock.name()),
             hidden: args.json,
@@ -243,7 +204,7 @@ pub struct RunProgress<'a> {
     /// Filters whose live error against the truth the progress line shows.
     pub filters: &'a [FilterKind],
     /// Processes whose death the run survives (reported, not fatal).
-    pub survivable: &'a dyn Fn(&str) -> bool,
+    pub survivable: &'a dyn Fn(Participant) -> bool,
     pub ticks: u64,
     pub label: String,
     pub hidden: bool,
@@ -251,25 +212,29 @@ pub struct RunProgress<'a> {
     pub log_dir: &'a Path,
 }
 
-/// Starts one process per participant of `roster` (`command` adds each one's subcommand),
-/// supervises them with a progress bar from the run's `/clock` until all have exited, and
-/// stops them all when one fails or a stop is requested.
+/// Starts one process per participant of `roster`, each with its subcommand, what `extra`
+/// adds for it and the run's `common` flags; supervises them with a progress bar from the
+/// run's `/clock` until all have exited, and stops them all when one fails or a stop is
+/// requested.
 pub fn run_roster(
     roster: &Roster,
-    command: impl Fn(&str, &mut Command),
-    common: &[String],
+    extra: impl Fn(Participant, &mut Command),
+    common: &NodeArgs,
     observer: &Bus,
     progress: &RunProgress,
 ) -> Result<Vec<Process>> {
     let mut clock_in = observer.subscriber::<Clock>(topics::CLOCK)?;
-    let mut live = LiveFigures::new(observer, progress.filters, &roster.names)?;
+    let mut live = LiveFigures::new(observer, progress.filters, roster)?;
     let exe = std::env::current_exe().context("cannot find the fsvd executable")?;
     install_stop_handlers();
+    let common = common.to_args();
     let mut processes = Vec::new();
-    for name in &roster.names {
+    for &participant in &roster.participants {
+        let name = participant.name();
         let mut cmd = Command::new(&exe);
-        command(name, &mut cmd);
-        cmd.args(common).stdin(Stdio::null()).stdout(Stdio::null());
+        cmd.args(subcommand(participant));
+        extra(participant, &mut cmd);
+        cmd.args(&common).stdin(Stdio::null()).stdout(Stdio::null());
         let child = match cmd.spawn() {
             Ok(child) => child,
             Err(e) => {
@@ -280,7 +245,8 @@ pub fn run_roster(
         };
         eprintln!("{}: {name} pid {}", progress.who, child.id());
         processes.push(Process {
-            name: name.clone(),
+            participant,
+            name,
             child,
             status: None,
         });
@@ -308,7 +274,7 @@ pub fn run_roster(
                 if status.success() {
                     continue;
                 }
-                if (progress.survivable)(&p.name) {
+                if (progress.survivable)(p.participant) {
                     // Live, a sensor or the controller may die: the estimators flag it and go on.
                     bar.suspend(|| {
                         eprintln!(
@@ -472,17 +438,18 @@ struct LiveFigures {
 }
 
 impl LiveFigures {
-    fn new(bus: &Bus, filters: &[FilterKind], processes: &[String]) -> Result<Self> {
+    fn new(bus: &Bus, filters: &[FilterKind], roster: &Roster) -> Result<Self> {
         Ok(Self {
             truth_in: bus.subscriber(topics::TRUTH_STATE)?,
             estimates_in: filters
                 .iter()
                 .map(|f| Ok((f.name().to_string(), bus.subscriber(&topics::estimate(f.name()))?)))
                 .collect::<Result<_>>()?,
-            health_in: processes
+            health_in: roster
+                .participants
                 .iter()
-                .filter(|p| p.starts_with("estimate-"))
-                .map(|p| Ok(bus.subscriber(&topics::health(p))?))
+                .filter(|p| matches!(p, Participant::Estimator(_)))
+                .map(|p| Ok(bus.subscriber(&topics::health(&p.name()))?))
                 .collect::<Result<_>>()?,
             truth: Default::default(),
             errors: BTreeMap::new(),

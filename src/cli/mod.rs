@@ -13,6 +13,7 @@ mod sim;
 mod summary;
 
 use clap::{Parser, Subcommand};
+use fsvd::runtime::Participant;
 
 #[derive(Parser)]
 #[command(
@@ -59,15 +60,16 @@ enum Command {
 pub fn main() -> i32 {
     let cli = Cli::parse();
     // A process of a run logs to stderr and to its file in the run's log folder.
-    let node: Option<(&nodes::NodeArgs, String)> = match &cli.command {
-        Command::Truth(a) => Some((a, "truth".to_string())),
-        Command::Control(a) => Some((a, "control".to_string())),
-        Command::Record(a) => Some((&a.node, "record".to_string())),
-        Command::Play(a) => Some((&a.node, fsvd::runtime::REPLAYER.to_string())),
-        Command::Sensor(a) => Some((&a.node, format!("sensor-{}", a.kind))),
-        Command::Estimate(a) => Some((&a.node, format!("estimate-{}", a.filter))),
+    let node: Option<(&nodes::NodeArgs, Participant)> = match &cli.command {
+        Command::Truth(a) => Some((a, Participant::Truth)),
+        Command::Control(a) => Some((a, Participant::Control)),
+        Command::Record(a) => Some((&a.node, Participant::Record)),
+        Command::Play(a) => Some((&a.node, Participant::Replayer)),
+        Command::Sensor(a) => Some((&a.node, Participant::Sensor(a.kind))),
+        Command::Estimate(a) => Some((&a.node, Participant::Estimator(a.filter))),
         _ => None,
     };
+    let node = node.map(|(args, p)| (args, p.name()));
     let name = node
         .as_ref()
         .map(|(_, n)| n.clone())

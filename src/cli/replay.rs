@@ -2,8 +2,8 @@
 //! of truth, sensors and controller — with the named estimator daemons and a recorder writing
 //! a new log; then the same summary as `fsvd launch`, from the new log.
 
-use super::launch::{common_args, run_roster, summarise, unique_run_name, RunProgress, Summary};
-use super::nodes::{ClockMode, Inputs, RunArgs};
+use super::launch::{run_roster, summarise, unique_run_name, RunProgress, Summary};
+use super::nodes::{ClockMode, Inputs, NodeArgs, RunArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
@@ -12,6 +12,7 @@ use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, Fil
 use fsvd::messages::topics;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
 use fsvd::recording::{McapLog, MetadataRecord, RunSetup};
+use fsvd::runtime::Participant;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -21,7 +22,7 @@ pub struct ReplayArgs {
     pub file: PathBuf,
     /// Clock of the replay: stepped (deterministic, as fast as the machine allows) or scaled
     /// (the recorded timing at `--speed` times real time).
-    #[arg(long, value_enum, default_value = "stepped")]
+    #[arg(long, value_enum, default_value_t = ClockMode::Stepped)]
     pub clock: ClockMode,
     /// Speed of the scaled clock: run seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
@@ -160,33 +161,33 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     run.scenario = config_path.display().to_string();
     let prefix = format!("fsvd-{}", run_name.replace('.', "_"));
     let observer = Bus::new(&prefix, BusLimits::default())?;
-    let common = common_args(&run, &prefix, &log_dir);
     let roster = fsvd::runtime::Roster::replay(&filters);
+    let common = NodeArgs {
+        run: run.clone(),
+        prefix,
+        log_dir: Some(log_dir.clone()),
+    };
     let started = Instant::now();
     let processes = run_roster(
         &roster,
-        |name, cmd| {
-            match name {
-                fsvd::runtime::REPLAYER => {
-                    cmd.args(["play", "--log"]).arg(&args.file);
-                    if let Some(o) = args.gnss_outage {
-                        cmd.arg(format!("--gnss-outage={}:{}", o.start_s, o.end_s));
-                    }
+        |p, cmd| match p {
+            Participant::Replayer => {
+                cmd.arg("--log").arg(&args.file);
+                if let Some(o) = args.gnss_outage {
+                    cmd.arg(format!("--gnss-outage={o}"));
                 }
-                "record" => {
-                    cmd.args(["record", "--out"]).arg(&out);
-                }
-                n => {
-                    cmd.args(["estimate", "--filter", &n["estimate-".len()..]]);
-                }
-            };
+            }
+            Participant::Record => {
+                cmd.arg("--out").arg(&out);
+            }
+            _ => {}
         },
         &common,
         &observer,
         &RunProgress {
             who: "fsvd replay",
             filters: &filters,
-            survivable: &|_: &str| false,
+            survivable: &|_| false,
             ticks: cfg.scenario.ticks(),
             label: format!("replay of {} ({})", args.file.display(), args.clock.name()),
             hidden: args.json,

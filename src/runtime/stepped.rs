@@ -67,7 +67,7 @@ impl Stepped {
     pub fn new(bus: &Bus, roster: &Roster, me: &str, timeout: Duration) -> Result<Self, SteppedError> {
         let index = roster.index(me).ok_or_else(|| SteppedError::NotParticipant {
             participant: me.to_string(),
-            roster: roster.names.join(", "),
+            roster: roster.names().join(", "),
         })?;
         Ok(Self {
             acks_out: bus.publisher::<Ack>(ACK)?,
@@ -168,7 +168,7 @@ impl Stepped {
             let elapsed = started.elapsed();
             if elapsed >= timeout {
                 return Err(SteppedError::Timeout {
-                    participant: self.roster.names[missing].clone(),
+                    participant: self.roster.participants[missing].name(),
                     what: what.to_string(),
                     timeout_s: timeout.as_secs_f64(),
                 });

@@ -11,4 +11,4 @@ pub mod noise;
 mod suite;
 
 pub use emulators::*;
-pub use suite::SensorSuite;
+pub use suite::{SensorKind, SensorSuite};

@@ -7,6 +7,37 @@ use crate::messages::TruthState;
 use crate::models::geodesy::LocalFrame;
 use nalgebra::Matrix3;
 
+/// One of the quadrotor's sensors, each an emulator process of its own on the bus; in
+/// canonical rank order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SensorKind {
+    Imu,
+    #[value(name = "motor_speed")]
+    MotorSpeed,
+    Baro,
+    Mag,
+    Gps,
+}
+
+impl SensorKind {
+    /// The sensor's name: its emulator's `sensor-<name>` and its flag value.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Imu => "imu",
+            Self::MotorSpeed => "motor_speed",
+            Self::Baro => "baro",
+            Self::Mag => "mag",
+            Self::Gps => "gps",
+        }
+    }
+}
+
+impl std::fmt::Display for SensorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The quadrotor's sensors, each at its own rate — all of them offline, or one per
 /// emulator process (each draws from its own stream, so the samples are the same either way).
 pub struct SensorSuite {
@@ -42,8 +73,8 @@ impl SensorSuite {
         }
     }
 
-    /// Only the sensor `name` (imu, motor_speed, baro, mag, gps); `None` for another name.
-    pub fn only(name: &str, cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Option<Self> {
+    /// Only the sensor `kind`.
+    pub fn only(kind: SensorKind, cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Self {
         let mut all = Self::new(cfg, frame, seed);
         let mut one = Self {
             imu: None,
@@ -53,15 +84,14 @@ impl SensorSuite {
             motor_speed: None,
             odometer: None,
         };
-        match name {
-            "imu" => one.imu = all.imu.take(),
-            "baro" => one.baro = all.baro.take(),
-            "mag" => one.mag = all.mag.take(),
-            "gps" => one.gps = all.gps.take(),
-            "motor_speed" => one.motor_speed = all.motor_speed.take(),
-            _ => return None,
+        match kind {
+            SensorKind::Imu => one.imu = all.imu.take(),
+            SensorKind::Baro => one.baro = all.baro.take(),
+            SensorKind::Mag => one.mag = all.mag.take(),
+            SensorKind::Gps => one.gps = all.gps.take(),
+            SensorKind::MotorSpeed => one.motor_speed = all.motor_speed.take(),
         }
-        Some(one)
+        one
     }
 
     /// Samples every sensor due at the truth sample's time, in canonical rank order.

@@ -6,6 +6,7 @@ use fsvd::messages::topics::{self, MOTOR_COMMAND, TRUTH_STATE};
 use fsvd::messages::{Clock, Estimate, MotorCommand, TruthState, STATUS_INITIALISING};
 use fsvd::models::geodesy::run_frame;
 use fsvd::runtime::clock::TICK_NS;
+use fsvd::runtime::Participant;
 use fsvd::scenario::reference_at;
 use fsvd::sim::controller::{Feedback, FlightController};
 
@@ -16,7 +17,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     let mut node = Node::connect(&args, &cfg, "control")?;
     let feedback = cfg.controller.feedback.clone();
     let roster = node.clock.roster().clone();
-    let truth_index = roster.index("truth").unwrap_or(0);
+    let truth_index = roster.position(Participant::Truth).unwrap_or(0);
     let mut deps = vec![truth_index];
     let mut estimate_in = None;
     if feedback != "truth" {

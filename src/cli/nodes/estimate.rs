@@ -14,7 +14,7 @@ use fsvd::runtime::deadline::{MissCause, TickTiming};
 use fsvd::runtime::estimator::{thread_cpu_ns, Estimator};
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
-use fsvd::runtime::stop_requested;
+use fsvd::runtime::{stop_requested, Participant};
 
 #[derive(Args, Debug, Clone)]
 pub struct EstimateArgs {
@@ -31,7 +31,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let filter = make_filter(args.filter, &ctx);
     let mut estimator = Estimator::new(filter);
     estimator.keep_tick_cpu = false;
-    let name = format!("estimate-{}", args.filter);
+    let name = Participant::Estimator(args.filter).name();
     let mut node = Node::connect(&args.node, &cfg, &name)?;
     let roster = node.clock.roster().clone();
     let sensors = roster.sensor_producers();

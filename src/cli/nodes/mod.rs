@@ -55,7 +55,7 @@ pub enum Inputs {
 }
 
 /// What every process of a run is told, identically.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, PartialEq)]
 pub struct RunArgs {
     /// Built-in scenario name or path to a scenario TOML file.
     #[arg(long, default_value = "reference-flight-v1")]
@@ -73,7 +73,7 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     pub aiding: AidingSet,
     /// Clock mode.
-    #[arg(long, value_enum, default_value = "stepped")]
+    #[arg(long, value_enum, default_value_t = ClockMode::Stepped)]
     pub clock: ClockMode,
     /// Speed of the scaled clock: run seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
@@ -102,7 +102,7 @@ pub struct RunArgs {
     #[arg(long, value_enum)]
     pub feedback: Option<FeedbackSource>,
     /// What produces the inputs: the simulation, or a replayer.
-    #[arg(long, value_enum, default_value = "sim")]
+    #[arg(long, value_enum, default_value_t = Inputs::Sim)]
     pub inputs: Inputs,
     /// Seconds a participant may take to ack a tick before the run aborts.
     #[arg(long, default_value_t = 5.0)]
@@ -110,7 +110,7 @@ pub struct RunArgs {
 }
 
 /// Where a process of a run connects and logs.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, PartialEq)]
 pub struct NodeArgs {
     #[command(flatten)]
     pub run: RunArgs,
@@ -120,6 +120,62 @@ pub struct NodeArgs {
     /// Folder for this process's log file.
     #[arg(long)]
     pub log_dir: Option<PathBuf>,
+}
+
+/// The text clap parses back into `value`.
+pub fn flag_value<T: ValueEnum>(value: &T) -> String {
+    value
+        .to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .expect("only a variant marked `#[value(skip)]` has no flag value, and none is")
+}
+
+impl NodeArgs {
+    /// The flags a launcher gives each process of its run: every field, in the text its
+    /// parser reads back into the same value (a test holds them to that).
+    pub fn to_args(&self) -> Vec<String> {
+        let r = &self.run;
+        let mut a: Vec<String> = Vec::new();
+        let mut flag = |name: &str, value: String| a.extend([name.to_string(), value]);
+        flag("--scenario", r.scenario.clone());
+        if let Some(seed) = r.seed {
+            flag("--seed", seed.to_string());
+        }
+        if let Some(d) = r.duration {
+            flag("--duration", d.to_string());
+        }
+        flag(
+            "--filters",
+            r.filters.iter().map(flag_value).collect::<Vec<_>>().join(","),
+        );
+        flag("--aiding", flag_value(&r.aiding));
+        flag("--clock", flag_value(&r.clock));
+        flag("--speed", r.speed.to_string());
+        flag("--grace-ms", r.grace_ms.to_string());
+        flag("--budget-ms", r.budget_ms.to_string());
+        if let Some(p) = r.rt_priority {
+            flag("--rt-priority", p.to_string());
+        }
+        if let Some(slack) = r.timer_slack_ns {
+            flag("--timer-slack-ns", slack.to_string());
+        }
+        if let Some(source) = r.feedback {
+            flag("--feedback", flag_value(&source));
+        }
+        flag("--inputs", flag_value(&r.inputs));
+        flag("--ack-timeout", r.ack_timeout.to_string());
+        flag("--prefix", self.prefix.clone());
+        if let Some(dir) = &self.log_dir {
+            flag("--log-dir", dir.display().to_string());
+        }
+        if r.lock_memory {
+            a.push("--lock-memory".to_string());
+        }
+        if r.external_controller {
+            a.push("--external-controller".to_string());
+        }
+        a
+    }
 }
 
 impl RunArgs {
@@ -473,4 +529,65 @@ pub fn log_file(args: &NodeArgs, name: &str) -> Result<Option<std::fs::File>> {
     let path = dir.join(format!("{name}.log"));
     let file = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
     Ok(Some(file))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Child {
+        #[command(flatten)]
+        node: NodeArgs,
+    }
+
+    fn parsed(args: &NodeArgs) -> NodeArgs {
+        Child::parse_from(std::iter::once("fsvd".to_string()).chain(args.to_args())).node
+    }
+
+    /// What a launcher tells its children is what they parse: every field, defaults or not.
+    #[test]
+    fn a_childs_flags_parse_back_into_the_launchers_values() {
+        let defaults = Child::parse_from(["fsvd", "--prefix", "run-1"]).node;
+        assert_eq!(parsed(&defaults), defaults);
+        let mut every = defaults.clone();
+        every.log_dir = Some(PathBuf::from("logs/a run"));
+        let r = &mut every.run;
+        r.scenario = "config/scenarios/my flight.toml".to_string();
+        r.seed = Some(7);
+        r.duration = Some(0.1 + 0.2);
+        r.filters = vec![FilterKind::FsvdPeMass, FilterKind::Navbus, FilterKind::Ins];
+        r.aiding = AidingSet::GroundNoOdometer;
+        r.clock = ClockMode::Wall;
+        r.speed = 1.0 / 3.0;
+        r.grace_ms = 0.7;
+        r.budget_ms = 2.5;
+        r.rt_priority = Some(80);
+        r.lock_memory = true;
+        r.timer_slack_ns = Some(1000);
+        r.external_controller = true;
+        r.feedback = Some(FeedbackSource::FsvdPe);
+        r.inputs = Inputs::Replay;
+        r.ack_timeout = 1e-3;
+        assert_eq!(parsed(&every), every);
+    }
+
+    /// The names runs, logs and summaries show are the flag values.
+    #[test]
+    fn clock_inputs_and_feedback_names_are_their_flag_values() {
+        for c in ClockMode::value_variants() {
+            assert_eq!(flag_value(c), c.name());
+        }
+        for f in FeedbackSource::value_variants() {
+            assert_eq!(flag_value(f), f.name());
+            assert_eq!(
+                f.filter().map(|f| f.name()),
+                (*f != FeedbackSource::Truth).then(|| f.name())
+            );
+        }
+        for s in <fsvd::sensors::SensorKind as ValueEnum>::value_variants() {
+            assert_eq!(flag_value(s), s.name());
+        }
+    }
 }

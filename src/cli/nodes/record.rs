@@ -49,8 +49,8 @@ pub fn run(args: RecordArgs) -> Result<()> {
         inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f.name()))?);
         inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f.name()))?);
     }
-    for name in &node.clock.roster().names.clone() {
-        inputs.push(bus.any_subscriber::<Health>(&topics::health(name))?);
+    for name in node.clock.roster().names() {
+        inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)

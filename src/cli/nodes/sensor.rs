@@ -7,17 +7,17 @@ use fsvd::messages::topics::{self, AnyMessage, TRUTH_STATE};
 use fsvd::messages::*;
 use fsvd::models::geodesy::run_frame;
 use fsvd::runtime::clock::TICK_NS;
-use fsvd::runtime::QUADROTOR_SENSORS;
-use fsvd::sensors::SensorSuite;
+use fsvd::runtime::Participant;
+use fsvd::sensors::{SensorKind, SensorSuite};
 use std::collections::BTreeMap;
 
 #[derive(Args, Debug, Clone)]
 pub struct SensorArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// imu | motor_speed | baro | mag | gps.
-    #[arg(long)]
-    pub kind: String,
+    /// The sensor to emulate.
+    #[arg(long, value_enum)]
+    pub kind: SensorKind,
 }
 
 /// Publishes one topic's samples at a publication time.
@@ -47,30 +47,29 @@ where
 
 pub fn run(args: SensorArgs) -> Result<()> {
     let cfg = args.node.run.config()?;
-    let kind = args.kind.as_str();
+    let kind = args.kind;
     let (frame, _) = run_frame(&cfg);
-    let mut suite = SensorSuite::only(kind, &cfg.sensors, frame, cfg.scenario.seed)
-        .ok_or_else(|| anyhow::anyhow!("unknown sensor `{kind}` (one of {})", QUADROTOR_SENSORS.join(", ")))?;
-    let name = format!("sensor-{kind}");
+    let mut suite = SensorSuite::only(kind, &cfg.sensors, frame, cfg.scenario.seed);
+    let name = Participant::Sensor(kind).name();
     let mut node = Node::connect(&args.node, &cfg, &name)?;
     let mut outputs = Outputs {
         bus_topics: match kind {
-            "imu" => vec![
+            SensorKind::Imu => vec![
                 output::<Imu>(&node, topics::IMU)?,
                 output::<TruthImuError>(&node, topics::TRUTH_IMU_ERROR)?,
             ],
-            "baro" => vec![
+            SensorKind::Baro => vec![
                 output::<Baro>(&node, topics::BARO)?,
                 output::<TruthBaroError>(&node, topics::TRUTH_BARO_ERROR)?,
             ],
-            "mag" => vec![output::<Mag>(&node, topics::MAG)?],
-            "gps" => vec![output::<Gps>(&node, topics::GPS)?],
-            _ => vec![output::<MotorSpeed>(&node, topics::MOTOR_SPEED)?],
+            SensorKind::Mag => vec![output::<Mag>(&node, topics::MAG)?],
+            SensorKind::Gps => vec![output::<Gps>(&node, topics::GPS)?],
+            SensorKind::MotorSpeed => vec![output::<MotorSpeed>(&node, topics::MOTOR_SPEED)?],
         },
     };
     let mut truth_in = node.bus.subscriber::<TruthState>(TRUTH_STATE)?;
     let mut clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
-    let truth_index = node.clock.roster().index("truth").unwrap_or(0);
+    let truth_index = node.clock.roster().position(Participant::Truth).unwrap_or(0);
     node.clock.ready()?;
     let mut truth_by_time: BTreeMap<u64, TruthState> = BTreeMap::new();
     let mut samples = Vec::new();
