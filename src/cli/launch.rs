@@ -59,7 +59,7 @@ pub fn unique_run_name(args: &RunArgs, scenario: &str, seed: u64) -> String {
     )
 }
 
-/// The subcommand that runs participant `p`, with what names its part of the run.
+/// The subcommand that runs participant `p`, with the flag naming its sensor or filter.
 fn subcommand(p: Participant) -> Vec<String> {
     let with = |command: &str, flag: &str, value: String| vec![command.to_string(), flag.to_string(), value];
     match p {

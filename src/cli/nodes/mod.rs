@@ -132,47 +132,62 @@ pub fn flag_value<T: ValueEnum>(value: &T) -> String {
 
 impl NodeArgs {
     /// The flags a launcher gives each process of its run: every field, in the text its
-    /// parser reads back into the same value (a test holds them to that).
+    /// parser reads back into the same value (a test holds them to that; a new field does not
+    /// compile until it is written here).
     pub fn to_args(&self) -> Vec<String> {
-        let r = &self.run;
+        let RunArgs {
+            scenario,
+            seed,
+            duration,
+            filters,
+            aiding,
+            clock,
+            speed,
+            grace_ms,
+            budget_ms,
+            rt_priority,
+            lock_memory,
+            timer_slack_ns,
+            external_controller,
+            feedback,
+            inputs,
+            ack_timeout,
+        } = &self.run;
         let mut a: Vec<String> = Vec::new();
-        let mut flag = |name: &str, value: String| a.extend([name.to_string(), value]);
-        flag("--scenario", r.scenario.clone());
-        if let Some(seed) = r.seed {
-            flag("--seed", seed.to_string());
-        }
-        if let Some(d) = r.duration {
-            flag("--duration", d.to_string());
-        }
-        flag(
-            "--filters",
-            r.filters.iter().map(flag_value).collect::<Vec<_>>().join(","),
-        );
-        flag("--aiding", flag_value(&r.aiding));
-        flag("--clock", flag_value(&r.clock));
-        flag("--speed", r.speed.to_string());
-        flag("--grace-ms", r.grace_ms.to_string());
-        flag("--budget-ms", r.budget_ms.to_string());
-        if let Some(p) = r.rt_priority {
-            flag("--rt-priority", p.to_string());
-        }
-        if let Some(slack) = r.timer_slack_ns {
-            flag("--timer-slack-ns", slack.to_string());
-        }
-        if let Some(source) = r.feedback {
-            flag("--feedback", flag_value(&source));
-        }
-        flag("--inputs", flag_value(&r.inputs));
-        flag("--ack-timeout", r.ack_timeout.to_string());
-        flag("--prefix", self.prefix.clone());
-        if let Some(dir) = &self.log_dir {
-            flag("--log-dir", dir.display().to_string());
-        }
-        if r.lock_memory {
-            a.push("--lock-memory".to_string());
-        }
-        if r.external_controller {
-            a.push("--external-controller".to_string());
+        let mut flag = |name: &str, value: Option<String>| {
+            if let Some(v) = value {
+                a.extend([name.to_string(), v]);
+            }
+        };
+        flag("--scenario", Some(scenario.clone()));
+        flag("--seed", seed.map(|s| s.to_string()));
+        flag("--duration", duration.map(|d| d.to_string()));
+        let filters: Vec<String> = filters.iter().map(flag_value).collect();
+        flag("--filters", Some(filters.join(",")));
+        flag("--aiding", Some(flag_value(aiding)));
+        flag("--clock", Some(flag_value(clock)));
+        flag("--speed", Some(speed.to_string()));
+        flag("--grace-ms", Some(grace_ms.to_string()));
+        flag("--budget-ms", Some(budget_ms.to_string()));
+        flag("--rt-priority", rt_priority.map(|p| p.to_string()));
+        flag("--timer-slack-ns", timer_slack_ns.map(|n| n.to_string()));
+        flag("--feedback", feedback.as_ref().map(flag_value));
+        flag("--inputs", Some(flag_value(inputs)));
+        flag("--ack-timeout", Some(ack_timeout.to_string()));
+        let NodeArgs {
+            run: _,
+            prefix,
+            log_dir,
+        } = self;
+        flag("--prefix", Some(prefix.clone()));
+        flag("--log-dir", log_dir.as_ref().map(|d| d.display().to_string()));
+        for (set, name) in [
+            (lock_memory, "--lock-memory"),
+            (external_controller, "--external-controller"),
+        ] {
+            if *set {
+                a.push(name.to_string());
+            }
         }
         a
     }
