@@ -6,7 +6,7 @@
 use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::Case;
 use fsvd::eval::tracking::TrackingMonitor;
-use fsvd::filters::{filter_context, make_filter, AidingSet};
+use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::{Estimate, TruthState, STATUS_VALID};
 use fsvd::runtime::estimator::Sink;
@@ -42,19 +42,18 @@ impl Sink for Recorder {
 }
 
 fn fly_on_the_fsvd(scenario: &str, seed: u64) -> Recorder {
-    fly_on(scenario, seed, Case::Identical, "fsvd")
+    fly_on(scenario, seed, Case::Identical, FilterKind::Fsvd)
 }
 
 /// One offline run of `case` flown on `filter`'s estimate.
-fn fly_on(scenario: &str, seed: u64, case: Case, filter: &str) -> Recorder {
+fn fly_on(scenario: &str, seed: u64, case: Case, filter: FilterKind) -> Recorder {
     let mut base = RunConfig::builtin(scenario).expect("built-in scenario");
-    base.controller.feedback = filter.to_string();
+    base.controller.feedback = filter.name().to_string();
     let (cfg, nominal) = case.configure(&base, seed);
     let ctx = filter_context(&nominal, AidingSet::Thesis);
-    let built = make_filter(filter, &ctx).expect("a filter");
-    let mut run = OfflineRun::with_filters(&cfg, vec![built]).expect("run");
+    let mut run = OfflineRun::with_filters(&cfg, vec![make_filter(filter, &ctx)]).expect("run");
     let mut recorder = Recorder {
-        topic: format!("/estimate/{filter}"),
+        topic: format!("/estimate/{}", filter.name()),
         tracking: TrackingMonitor::new(&cfg).expect("a quadrotor follows a demand"),
         truth: None,
         pairs: Vec::new(),
@@ -92,7 +91,7 @@ fn a_seed_that_came_down_on_its_own_estimate_now_flies_the_reference() {
 fn a_vehicle_stronger_than_its_model_lifts_off_and_flies_on_fsvd_pe() {
     // Seed 55 of the estimated case: the truth left the ground at 93 % of the model's weight
     // while the model stood with the gyroscope refused, and tipped to 30° in 1.5 s.
-    let r = fly_on("reference-flight-v1", 55, Case::Estimated, "fsvd-pe");
+    let r = fly_on("reference-flight-v1", 55, Case::Estimated, FilterKind::FsvdPe);
     let tracking = r.tracking.result();
     assert!(!tracking.crashed(), "crashed: {:?}", tracking.crash);
     let errors: Vec<f64> = r

@@ -2,17 +2,17 @@
 //! of truth, sensors and controller — with the named estimator daemons and a recorder writing
 //! a new log; then the same summary as `fsvd launch`, from the new log.
 
-use super::launch::{common_args, run_roster, summarise, unique_run_name, RunProgress, Summary};
-use super::nodes::{ClockMode, Inputs, RunArgs};
+use super::launch::{run_roster, summarise, unique_run_name, RunProgress, Summary};
+use super::nodes::{ClockMode, Inputs, NodeArgs, RunArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
-use fsvd::filters::AidingSet;
+use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FilterKind};
 use fsvd::messages::topics;
 use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
-use fsvd::recording::McapLog;
-use std::collections::BTreeMap;
+use fsvd::recording::{McapLog, MetadataRecord, RunSetup};
+use fsvd::runtime::Participant;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -22,16 +22,16 @@ pub struct ReplayArgs {
     pub file: PathBuf,
     /// Clock of the replay: stepped (deterministic, as fast as the machine allows) or scaled
     /// (the recorded timing at `--speed` times real time).
-    #[arg(long, value_enum, default_value = "stepped")]
+    #[arg(long, value_enum, default_value_t = ClockMode::Stepped)]
     pub clock: ClockMode,
     /// Speed of the scaled clock: run seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// Filters to run (default: those the log holds estimates of).
-    #[arg(long, value_delimiter = ',')]
-    pub filters: Option<Vec<String>>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub filters: Option<Vec<FilterKind>>,
     /// Aiding set (default: the recorded run's, else thesis).
-    #[arg(long)]
+    #[arg(long, value_enum)]
     pub aiding: Option<AidingSet>,
     /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
     #[arg(long)]
@@ -52,7 +52,7 @@ pub struct ReplayArgs {
 
 /// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
 /// with a warning), lasting until `end_ns`, its evaluation window cut to fit.
-pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
+pub fn log_config(metadata: &MetadataRecord, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
     let mut cfg = match metadata.get("config") {
         Some(text) => RunConfig::from_recorded(&format!("{} (recorded configuration)", file.display()), text)?,
         None => {
@@ -65,20 +65,6 @@ pub fn log_config(metadata: &BTreeMap<String, String>, file: &Path, end_ns: u64,
     };
     cfg.scenario.set_duration((end_ns as f64 * 1e-9).max(0.01));
     Ok(cfg)
-}
-
-/// The value of `--flag VALUE` in a recorded command line.
-pub fn recorded_flag<'a>(command_line: &'a str, flag: &str) -> Option<&'a str> {
-    let mut words = command_line.split_whitespace();
-    while let Some(w) = words.next() {
-        if w == flag {
-            return words.next();
-        }
-        if let Some(v) = w.strip_prefix(flag).and_then(|r| r.strip_prefix('=')) {
-            return Some(v);
-        }
-    }
-    None
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
@@ -113,25 +99,26 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .map_or(0, |i| plan.counts[i])
     };
     let is_car = count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0;
+    let setup = RunSetup::from_record(metadata).with_context(|| args.file.display().to_string())?;
     let filters = match args.filters.clone() {
         Some(f) => f,
-        None if !plan.recorded_filters.is_empty() => plan.recorded_filters.clone(),
-        None if is_car => vec!["navbus".to_string(), "ins".to_string()],
-        None => vec!["fsvd".to_string(), "ins".to_string()],
+        None if !setup.filters.is_empty() => setup.filters,
+        // A log from before the `filters` field, or from outside fsvd: the filters it holds
+        // estimates of.
+        None if !plan.recorded_filters.is_empty() => plan
+            .recorded_filters
+            .iter()
+            .map(|f| f.parse())
+            .collect::<Result<Vec<FilterKind>, _>>()?,
+        None => default_filters(is_car),
     };
-    let aiding = match args.aiding {
-        Some(a) => a,
-        None => metadata
-            .get("command_line")
-            .and_then(|c| recorded_flag(c, "--aiding"))
-            .and_then(|a| a.parse().ok())
-            .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis }),
-    };
-    let ctx = fsvd::filters::filter_context(&cfg, aiding);
-    fsvd::filters::check_aiding(aiding, is_car).map_err(anyhow::Error::msg)?;
+    let aiding = args
+        .aiding
+        .or(setup.aiding)
+        .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis });
+    check_aiding(aiding, is_car)?;
     for f in &filters {
-        fsvd::filters::make_filter(f, &ctx).map_err(anyhow::Error::msg)?;
-        fsvd::filters::check_vehicle(f, is_car).map_err(anyhow::Error::msg)?;
+        check_vehicle(*f, is_car)?;
     }
 
     let mut run = RunArgs {
@@ -174,33 +161,33 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     run.scenario = config_path.display().to_string();
     let prefix = format!("fsvd-{}", run_name.replace('.', "_"));
     let observer = Bus::new(&prefix, BusLimits::default())?;
-    let common = common_args(&run, &prefix, &log_dir);
     let roster = fsvd::runtime::Roster::replay(&filters);
+    let common = NodeArgs {
+        run: run.clone(),
+        prefix,
+        log_dir: Some(log_dir.clone()),
+    };
     let started = Instant::now();
     let processes = run_roster(
         &roster,
-        |name, cmd| {
-            match name {
-                fsvd::runtime::REPLAYER => {
-                    cmd.args(["play", "--log"]).arg(&args.file);
-                    if let Some(o) = args.gnss_outage {
-                        cmd.arg(format!("--gnss-outage={}:{}", o.start_s, o.end_s));
-                    }
+        |p, cmd| match p {
+            Participant::Replayer => {
+                cmd.arg("--log").arg(&args.file);
+                if let Some(o) = args.gnss_outage {
+                    cmd.arg(format!("--gnss-outage={o}"));
                 }
-                "record" => {
-                    cmd.args(["record", "--out"]).arg(&out);
-                }
-                n => {
-                    cmd.args(["estimate", "--filter", &n["estimate-".len()..]]);
-                }
-            };
+            }
+            Participant::Record => {
+                cmd.arg("--out").arg(&out);
+            }
+            _ => {}
         },
         &common,
         &observer,
         &RunProgress {
             who: "fsvd replay",
             filters: &filters,
-            survivable: &|_: &str| false,
+            survivable: &|_| false,
             ticks: cfg.scenario.ticks(),
             label: format!("replay of {} ({})", args.file.display(), args.clock.name()),
             hidden: args.json,

@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use fsvd::bus::{Bus, BusLimits, BusPublisher, BusSubscriber};
 use fsvd::config::{number, RunConfig, Validate, Validator};
-use fsvd::filters::AidingSet;
+use fsvd::filters::{AidingSet, FilterKind};
 use fsvd::messages::topics;
 use fsvd::messages::{Clock, Health, CLOCK_MODE_SCALED, CLOCK_MODE_STEPPED, CONTRACT_VERSION};
 use fsvd::runtime::deadline::DeadlineMonitor;
@@ -55,7 +55,7 @@ pub enum Inputs {
 }
 
 /// What every process of a run is told, identically.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, PartialEq)]
 pub struct RunArgs {
     /// Built-in scenario name or path to a scenario TOML file.
     #[arg(long, default_value = "reference-flight-v1")]
@@ -67,13 +67,13 @@ pub struct RunArgs {
     #[arg(long)]
     pub duration: Option<f64>,
     /// Comma-separated filters of the run.
-    #[arg(long, value_delimiter = ',', default_value = "fsvd,ins")]
-    pub filters: Vec<String>,
-    /// Aiding set of the filters: thesis | full (quadrotor), ground | ground-no-odometer (car).
-    #[arg(long, default_value = "thesis")]
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [FilterKind::Fsvd, FilterKind::Ins])]
+    pub filters: Vec<FilterKind>,
+    /// Aiding set of the filters: thesis or full on the quadrotor, ground or ground-no-odometer on a car.
+    #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     pub aiding: AidingSet,
     /// Clock mode.
-    #[arg(long, value_enum, default_value = "stepped")]
+    #[arg(long, value_enum, default_value_t = ClockMode::Stepped)]
     pub clock: ClockMode,
     /// Speed of the scaled clock: run seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
@@ -102,7 +102,7 @@ pub struct RunArgs {
     #[arg(long, value_enum)]
     pub feedback: Option<FeedbackSource>,
     /// What produces the inputs: the simulation, or a replayer.
-    #[arg(long, value_enum, default_value = "sim")]
+    #[arg(long, value_enum, default_value_t = Inputs::Sim)]
     pub inputs: Inputs,
     /// Seconds a participant may take to ack a tick before the run aborts.
     #[arg(long, default_value_t = 5.0)]
@@ -110,7 +110,7 @@ pub struct RunArgs {
 }
 
 /// Where a process of a run connects and logs.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, PartialEq)]
 pub struct NodeArgs {
     #[command(flatten)]
     pub run: RunArgs,
@@ -120,6 +120,77 @@ pub struct NodeArgs {
     /// Folder for this process's log file.
     #[arg(long)]
     pub log_dir: Option<PathBuf>,
+}
+
+/// The text clap parses back into `value`.
+pub fn flag_value<T: ValueEnum>(value: &T) -> String {
+    value
+        .to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .expect("only a variant marked `#[value(skip)]` has no flag value, and none is")
+}
+
+impl NodeArgs {
+    /// The flags a launcher gives each process of its run: every field, in the text its
+    /// parser reads back into the same value (a test holds them to that; a new field does not
+    /// compile until it is written here).
+    pub fn to_args(&self) -> Vec<String> {
+        let RunArgs {
+            scenario,
+            seed,
+            duration,
+            filters,
+            aiding,
+            clock,
+            speed,
+            grace_ms,
+            budget_ms,
+            rt_priority,
+            lock_memory,
+            timer_slack_ns,
+            external_controller,
+            feedback,
+            inputs,
+            ack_timeout,
+        } = &self.run;
+        let mut a: Vec<String> = Vec::new();
+        let mut flag = |name: &str, value: Option<String>| {
+            if let Some(v) = value {
+                a.extend([name.to_string(), v]);
+            }
+        };
+        flag("--scenario", Some(scenario.clone()));
+        flag("--seed", seed.map(|s| s.to_string()));
+        flag("--duration", duration.map(|d| d.to_string()));
+        let filters: Vec<String> = filters.iter().map(flag_value).collect();
+        flag("--filters", Some(filters.join(",")));
+        flag("--aiding", Some(flag_value(aiding)));
+        flag("--clock", Some(flag_value(clock)));
+        flag("--speed", Some(speed.to_string()));
+        flag("--grace-ms", Some(grace_ms.to_string()));
+        flag("--budget-ms", Some(budget_ms.to_string()));
+        flag("--rt-priority", rt_priority.map(|p| p.to_string()));
+        flag("--timer-slack-ns", timer_slack_ns.map(|n| n.to_string()));
+        flag("--feedback", feedback.as_ref().map(flag_value));
+        flag("--inputs", Some(flag_value(inputs)));
+        flag("--ack-timeout", Some(ack_timeout.to_string()));
+        let NodeArgs {
+            run: _,
+            prefix,
+            log_dir,
+        } = self;
+        flag("--prefix", Some(prefix.clone()));
+        flag("--log-dir", log_dir.as_ref().map(|d| d.display().to_string()));
+        for (set, name) in [
+            (lock_memory, "--lock-memory"),
+            (external_controller, "--external-controller"),
+        ] {
+            if *set {
+                a.push(name.to_string());
+            }
+        }
+        a
+    }
 }
 
 impl RunArgs {
@@ -268,7 +339,7 @@ impl Node {
             Inputs::Sim => Roster::quadrotor(&args.run.filters, args.run.external_controller),
             Inputs::Replay => Roster::replay(&args.run.filters),
         };
-        let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?).map_err(anyhow::Error::msg)?;
+        let clock = Stepped::new(&bus, &roster, name, args.run.ack_timeout()?)?;
         let health = bus.publisher::<Health>(&topics::health(name))?;
         Ok(Self {
             bus,
@@ -473,4 +544,65 @@ pub fn log_file(args: &NodeArgs, name: &str) -> Result<Option<std::fs::File>> {
     let path = dir.join(format!("{name}.log"));
     let file = std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
     Ok(Some(file))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Child {
+        #[command(flatten)]
+        node: NodeArgs,
+    }
+
+    fn parsed(args: &NodeArgs) -> NodeArgs {
+        Child::parse_from(std::iter::once("fsvd".to_string()).chain(args.to_args())).node
+    }
+
+    /// What a launcher tells its children is what they parse: every field, defaults or not.
+    #[test]
+    fn a_childs_flags_parse_back_into_the_launchers_values() {
+        let defaults = Child::parse_from(["fsvd", "--prefix", "run-1"]).node;
+        assert_eq!(parsed(&defaults), defaults);
+        let mut every = defaults.clone();
+        every.log_dir = Some(PathBuf::from("logs/a run"));
+        let r = &mut every.run;
+        r.scenario = "config/scenarios/my flight.toml".to_string();
+        r.seed = Some(7);
+        r.duration = Some(0.1 + 0.2);
+        r.filters = vec![FilterKind::FsvdPeMass, FilterKind::Navbus, FilterKind::Ins];
+        r.aiding = AidingSet::GroundNoOdometer;
+        r.clock = ClockMode::Wall;
+        r.speed = 1.0 / 3.0;
+        r.grace_ms = 0.7;
+        r.budget_ms = 2.5;
+        r.rt_priority = Some(80);
+        r.lock_memory = true;
+        r.timer_slack_ns = Some(1000);
+        r.external_controller = true;
+        r.feedback = Some(FeedbackSource::FsvdPe);
+        r.inputs = Inputs::Replay;
+        r.ack_timeout = 1e-3;
+        assert_eq!(parsed(&every), every);
+    }
+
+    /// The names runs, logs and summaries show are the flag values.
+    #[test]
+    fn clock_inputs_and_feedback_names_are_their_flag_values() {
+        for c in ClockMode::value_variants() {
+            assert_eq!(flag_value(c), c.name());
+        }
+        for f in FeedbackSource::value_variants() {
+            assert_eq!(flag_value(f), f.name());
+            assert_eq!(
+                f.filter().map(|f| f.name()),
+                (*f != FeedbackSource::Truth).then(|| f.name())
+            );
+        }
+        for s in <fsvd::sensors::SensorKind as ValueEnum>::value_variants() {
+            assert_eq!(flag_value(s), s.name());
+        }
+    }
 }

@@ -12,7 +12,7 @@ use fsvd::config::RunConfig;
 use fsvd::messages::topics;
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::*;
-use fsvd::recording::{McapLogWriter, RunMetadata, GIT_REVISION};
+use fsvd::recording::{McapLogWriter, RunMetadata, RunSetup, GIT_REVISION};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::stop_requested;
 use std::path::PathBuf;
@@ -46,11 +46,11 @@ pub fn run(args: RecordArgs) -> Result<()> {
         bus.any_subscriber::<Clock>(topics::CLOCK)?,
     ];
     for f in &args.node.run.filters {
-        inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f))?);
-        inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f))?);
+        inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f.name()))?);
+        inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f.name()))?);
     }
-    for name in &node.clock.roster().names.clone() {
-        inputs.push(bus.any_subscriber::<Health>(&topics::health(name))?);
+    for name in node.clock.roster().names() {
+        inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
     }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
@@ -68,6 +68,7 @@ pub fn run(args: RecordArgs) -> Result<()> {
             &cfg,
             args.node.run.inputs == super::Inputs::Sim && !args.node.run.external_controller,
         ),
+        setup: RunSetup::of_run(&cfg, args.node.run.aiding, &args.node.run.filters),
     };
     let mut writer = McapLogWriter::create(&args.out, &metadata)?;
     node.clock.ready()?;
