@@ -88,15 +88,24 @@ fn an_outside_flight_controller_drives_the_run_and_the_estimator_through_the_con
 
 /// `fsvd estimate` started alone, with nothing on the bus, says within a second what it waits
 /// for and ends cleanly at `--duration`, counted from its start (CONTRACT.md, "Running the
-/// estimator alone").
+/// estimator alone"), on either clock.
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn an_estimator_started_alone_says_what_it_waits_for_and_ends_at_its_duration() {
+    alone_on("wall", |first, prefix| {
+        first.contains("waiting") && first.contains(&format!("{prefix}/sensor/imu")) && first.contains("/clock")
+    });
+    alone_on("stepped", |first, _| {
+        first.contains("waiting on the stepped clock for sensor-imu") && first.contains("--clock wall")
+    });
+}
+
+fn alone_on(clock: &str, says: impl Fn(&str, &str) -> bool) {
     use std::io::BufRead;
     let prefix = unique("alone");
     let started = std::time::Instant::now();
     let mut child = fsvd()
-        .args(["estimate", "--filter", "ins", "--clock", "wall", "--duration", "3"])
+        .args(["estimate", "--filter", "ins", "--clock", clock, "--duration", "3"])
         .args(["--prefix", &prefix])
         .stderr(Stdio::piped())
         .spawn()
@@ -115,12 +124,9 @@ fn an_estimator_started_alone_says_what_it_waits_for_and_ends_at_its_duration() 
     assert!(status.success(), "{status}: {lines:?}");
     let (said_at, first) = lines.first().expect("a line on stderr");
     assert!(said_at.as_secs_f64() < 1.0, "first said after {said_at:?}: {first}");
-    assert!(
-        first.contains("waiting") && first.contains(&format!("{prefix}/sensor/imu")) && first.contains("/clock"),
-        "{first}"
-    );
+    assert!(says(first, &prefix), "{clock}: {first}");
     assert!(
         (3.0..4.0).contains(&ended.as_secs_f64()),
-        "ended after {ended:?}: {lines:?}"
+        "{clock}: ended after {ended:?}: {lines:?}"
     );
 }

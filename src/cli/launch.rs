@@ -234,7 +234,10 @@ pub fn run_roster(
         let mut cmd = Command::new(&exe);
         cmd.args(subcommand(participant));
         extra(participant, &mut cmd);
-        cmd.args(&common).stdin(Stdio::null()).stdout(Stdio::null());
+        cmd.args(&common)
+            .env(super::LAUNCHED_ENV, "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
         let child = match cmd.spawn() {
             Ok(child) => child,
             Err(e) => {

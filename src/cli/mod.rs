@@ -1,5 +1,9 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
+/// Set by `fsvd launch` on its children: they wait out the connection phase, where a process
+/// started by hand that hears nobody ends at `--duration`.
+const LAUNCHED_ENV: &str = "FSVD_LAUNCHED";
+
 mod checks;
 mod contract;
 mod eval;

@@ -27,6 +27,8 @@ pub enum SteppedError {
     },
     #[error("stepped clock: stop requested (SIGINT/SIGTERM)")]
     Stopped,
+    #[error("stepped clock: nobody else joined within {limit_s:.1} s")]
+    Alone { limit_s: f64 },
     #[error("stepped clock: {0} acks lost to a full buffer (a loss is an error in stepped mode)")]
     Lost(u64),
     #[error("stepped clock: `{participant}` is not a participant of this run ({roster})")]
@@ -53,12 +55,17 @@ pub struct Stepped {
     /// This participant's limit per wait, and its limit while the others connect.
     timeout: Duration,
     connect_timeout: Duration,
+    /// How long to wait when nobody else joins at all (`end_alone_after`).
+    alone_limit: Option<Duration>,
     announced: bool,
     last_announcement: Instant,
 }
 
 /// Pace of the repeated announcement while time has not started.
 const ANNOUNCE_EVERY: Duration = Duration::from_millis(200);
+
+/// How long a participant that hears nobody waits before it says what it waits for.
+const ALONE_NOTICE_AFTER: Duration = Duration::from_millis(500);
 
 /// How long a participant waits for the others to connect before time starts.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
@@ -82,6 +89,7 @@ impl Stepped {
             // two-core machine, so the connection phase has its own, longer limit.
             timeout: if index == 0 { timeout } else { timeout * 2 },
             connect_timeout: timeout.max(CONNECT_TIMEOUT) * if index == 0 { 1 } else { 2 },
+            alone_limit: None,
             announced: false,
             last_announcement: Instant::now(),
         })
@@ -114,6 +122,12 @@ impl Stepped {
             self.last_announcement = Instant::now();
         }
         Ok(())
+    }
+
+    /// Gives up with `SteppedError::Alone` once `limit` has passed in the connection phase
+    /// without a word from any other participant: a process started by itself.
+    pub fn end_alone_after(&mut self, limit: Duration) {
+        self.alone_limit = Some(limit);
     }
 
     /// This participant's limit while the others connect.
@@ -157,15 +171,36 @@ impl Stepped {
         done: impl Fn(Progress) -> bool,
     ) -> Result<(), SteppedError> {
         let started = Instant::now();
+        let mut told = false;
         loop {
             self.absorb()?;
             let Some(&missing) = who.iter().find(|&&i| !done(self.progress[i])) else {
                 return Ok(());
             };
+            // Started alone, a participant would otherwise wait out the connection limit
+            // without a word (CONTRACT.md, "Running the estimator alone").
+            if connecting && !told && started.elapsed() >= ALONE_NOTICE_AFTER && !self.heard_any_other() {
+                told = true;
+                let names: Vec<String> = who.iter().map(|&i| self.roster.participants[i].name()).collect();
+                tracing::warn!(
+                    "{}: waiting on the stepped clock for {} (nobody else has joined: a stepped participant runs under `fsvd launch`; alone, use --clock wall); giving up after {:.1} s",
+                    self.roster.participants[self.me as usize].name(),
+                    names.join(", "),
+                    self.alone_limit.unwrap_or(timeout).min(timeout).as_secs_f64()
+                );
+            }
             if stop_requested() {
                 return Err(SteppedError::Stopped);
             }
             let elapsed = started.elapsed();
+            if let Some(limit) = self
+                .alone_limit
+                .filter(|&l| connecting && elapsed >= l && !self.heard_any_other())
+            {
+                return Err(SteppedError::Alone {
+                    limit_s: limit.as_secs_f64(),
+                });
+            }
             if elapsed >= timeout {
                 return Err(SteppedError::Timeout {
                     participant: self.roster.participants[missing].name(),
@@ -216,12 +251,15 @@ impl Stepped {
     /// launcher hears the others connecting, one started alone hears nobody.
     pub fn heard_from_others(&mut self) -> Result<bool, SteppedError> {
         self.absorb()?;
+        Ok(self.heard_any_other())
+    }
+
+    fn heard_any_other(&self) -> bool {
         let me = self.me as usize;
-        Ok(self
-            .progress
+        self.progress
             .iter()
             .enumerate()
-            .any(|(i, p)| i != me && *p != Progress::Unheard))
+            .any(|(i, p)| i != me && *p != Progress::Unheard)
     }
 
     /// Every participant but this one.

@@ -73,13 +73,27 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name, started);
     }
     let last_tick = cfg.scenario.ticks() * TICK_NS;
+    // Started by itself, it ends at `--duration` from its start like the live one.
+    if std::env::var_os(crate::cli::LAUNCHED_ENV).is_none() {
+        node.clock
+            .end_alone_after(std::time::Duration::from_nanos(last_tick).saturating_sub(started.elapsed()));
+    }
     let mut t_k = 0;
     loop {
         match node.mode {
             // The sensors' samples for t_k, and the command the controller stamped for t_k a
             // tick ago (a replayer's watermark covers both).
             ClockMode::Stepped => {
-                node.clock.wait_done(&sensors, t_k)?;
+                match node.clock.wait_done(&sensors, t_k) {
+                    Err(SteppedError::Alone { .. }) => {
+                        tracing::warn!(
+                            "{name}: nobody joined the stepped run within --duration {:.1} s: ending without an estimate",
+                            last_tick as f64 * 1e-9
+                        );
+                        return Ok(());
+                    }
+                    waited => waited?,
+                }
                 if let (true, Some(control)) = (t_k > 0, control) {
                     node.clock.wait_done(&[control], t_k - TICK_NS)?;
                 }
