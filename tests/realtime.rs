@@ -24,6 +24,19 @@ fn start_wall_launch(
     std::collections::HashMap<String, i32>,
     BufReader<std::process::ChildStderr>,
 ) {
+    start_wall_launch_on(out, &unique(name), duration)
+}
+
+/// As `start_wall_launch`, on a given prefix (for a peer of the test's own to join).
+fn start_wall_launch_on(
+    out: &Path,
+    prefix: &str,
+    duration: &str,
+) -> (
+    Child,
+    std::collections::HashMap<String, i32>,
+    BufReader<std::process::ChildStderr>,
+) {
     let mut child = fsvd()
         .args([
             "launch",
@@ -33,7 +46,7 @@ fn start_wall_launch(
             duration,
             "--json",
             "--prefix",
-            &unique(name),
+            prefix,
             "--out",
         ])
         .arg(out)
@@ -178,4 +191,63 @@ fn stalled_motor_commands_make_the_fsvd_degraded_then_invalid_then_valid_again()
         changes.windows(4).any(|w| w == expected),
         "status changes {changes:?}, expected valid → degraded → invalid → valid"
     );
+}
+
+/// A peer's IMU sample stamped 10⁹ s into the run is refused and counted, and moves nothing:
+/// it made both live estimators skip 242 989 ticks and publish 561 of 2 000 estimates, with
+/// the run's epoch recovered as the least arrival − t_valid over every sample.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
+fn a_sample_from_the_future_is_refused_and_the_estimators_carry_on() {
+    use fsvd::bus::{Bus, BusLimits};
+    use fsvd::messages::Imu;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("future.mcap");
+    let prefix = unique("future");
+    let (child, _pids, stderr) = start_wall_launch_on(&out, &prefix, "6");
+    std::thread::sleep(Duration::from_secs(2));
+    let bus = Bus::new(&prefix, BusLimits::default()).expect("the run's bus");
+    let mut hostile = bus.publisher::<Imu>(topics::IMU).expect("a second IMU publisher");
+    let future = Imu {
+        t_valid_ns: 1_000_000_000_000_000_000,
+        accel_b_mps2: [0.0, 0.0, -9.81],
+        ..Default::default()
+    };
+    hostile.send(future, 0).expect("send");
+    // Before the fix the run never ended: a hung launch fails the test, not the suite.
+    let launcher = child.id() as i32;
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let watchdog = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let start = Instant::now();
+            while !done.load(std::sync::atomic::Ordering::SeqCst) {
+                if start.elapsed() > Duration::from_secs(60) {
+                    signal(launcher, libc::SIGTERM);
+                    return true;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            false
+        })
+    };
+    let (ok, _stdout, stderr) = finish(child, stderr);
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    assert!(!watchdog.join().expect("watchdog"), "the launch did not end: {stderr}");
+    assert!(ok, "{stderr}");
+    let log = McapLog::open(&out).expect("log");
+    let messages = log.messages().expect("read");
+    for filter in ["fsvd", "ins"] {
+        let estimates = messages.iter().filter(|m| m.topic == topics::estimate(filter)).count();
+        assert!(estimates >= 594, "{filter}: {estimates} of 600 estimates");
+        let refused = messages
+            .iter()
+            .filter(|m| m.topic == topics::health(&format!("estimate-{filter}")))
+            .filter_map(|m| match m.message {
+                AnyMessage::Health(h) => Some(h.rejected_samples),
+                _ => None,
+            })
+            .max();
+        assert_eq!(refused, Some(1), "{filter}: the future sample counted");
+    }
 }

@@ -109,6 +109,14 @@ pub struct RunArgs {
     pub ack_timeout: f64,
 }
 
+/// How far ahead of the run's time a sample may be stamped on the wall clock: a sensor's
+/// sample is never valid after it arrives, so this only allows for clock differences between
+/// machines; anything beyond is refused and counted in `/health` `rejected_samples`.
+pub const FUTURE_HORIZON_NS: u64 = 500_000_000;
+/// The span, from the first sample, over which the wall-clock epoch takes the least delayed
+/// arrival; after it the epoch is fixed.
+const EPOCH_SETTLE_NS: u64 = 200_000_000;
+
 /// Where a process of a run connects and logs.
 #[derive(Args, Debug, Clone, PartialEq)]
 pub struct NodeArgs {
@@ -298,6 +306,10 @@ pub struct Node {
     /// Wall clock: CLOCK_MONOTONIC at the run's t = 0, as the earliest `/clock` sample says
     /// (it is published at epoch + t_k; the earliest arrival is the least delayed).
     pub epoch_ns: Option<u64>,
+    /// When the first sample set the epoch: it settles over `EPOCH_SETTLE_NS`, then is fixed.
+    epoch_first_ns: Option<u64>,
+    /// Samples stamped beyond `FUTURE_HORIZON_NS` ahead of the run's time, refused.
+    pub future_samples: u64,
     time_started: bool,
     last_tick_ns: u64,
     /// The process's name in the run, for its messages.
@@ -353,6 +365,8 @@ impl Node {
             input_timeouts: 0,
             late_samples: 0,
             epoch_ns: None,
+            epoch_first_ns: None,
+            future_samples: 0,
             time_started: false,
             last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
             name: name.to_string(),
@@ -448,12 +462,33 @@ impl Node {
     }
 
     /// A sample valid at `t_valid_ns` arrived now: on the wall clock, the run's epoch is at
-    /// most now − t_valid.
-    pub fn observe_epoch(&mut self, t_valid_ns: u64) {
-        if self.mode == ClockMode::Wall {
-            let candidate = monotonic_ns().saturating_sub(t_valid_ns);
-            self.epoch_ns = Some(self.epoch_ns.map_or(candidate, |e| e.min(candidate)));
+    /// most now − t_valid. The epoch settles over the samples of its first `EPOCH_SETTLE_NS`
+    /// and is fixed after, so no later sample can move it; a sample stamped more than
+    /// `FUTURE_HORIZON_NS` ahead of the run's time (or before the machine's boot) is
+    /// implausible: counted and refused (`false`).
+    pub fn observe_epoch(&mut self, t_valid_ns: u64) -> bool {
+        if self.mode != ClockMode::Wall {
+            return true;
         }
+        let now = monotonic_ns();
+        let plausible = match self.epoch_ns {
+            None => t_valid_ns <= now,
+            Some(e) => t_valid_ns <= now.saturating_sub(e).saturating_add(FUTURE_HORIZON_NS),
+        };
+        if !plausible {
+            self.future_samples += 1;
+            return false;
+        }
+        let candidate = now - t_valid_ns.min(now);
+        match (self.epoch_ns, self.epoch_first_ns) {
+            (None, _) => {
+                self.epoch_ns = Some(candidate);
+                self.epoch_first_ns = Some(now);
+            }
+            (Some(e), Some(first)) if now < first + EPOCH_SETTLE_NS => self.epoch_ns = Some(e.min(candidate)),
+            _ => {}
+        }
+        true
     }
 
     /// The run's time now on the wall clock (CLOCK_MONOTONIC − epoch), or `t_k` otherwise.
@@ -482,6 +517,7 @@ impl Node {
             compute_max_ns: d.compute_cpu.max_ns(),
             input_timeouts: self.input_timeouts,
             late_samples: self.late_samples,
+            rejected_samples: self.future_samples,
             // Stepped mode ends the run at the first gap (`losses`); the others count them.
             sequence_gaps: self.drops,
             drops: self.drops,
