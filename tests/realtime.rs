@@ -251,3 +251,33 @@ fn a_sample_from_the_future_is_refused_and_the_estimators_carry_on() {
         assert_eq!(refused, Some(1), "{filter}: the future sample counted");
     }
 }
+
+/// The launcher killed outright (SIGKILL, no chance to stop its children): every child ends
+/// within seconds, the recording closed and readable. They ran on unsupervised before.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
+fn the_children_end_when_the_launcher_is_killed() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("orphans.mcap");
+    let (mut child, pids, _stderr) = start_wall_launch(&out, "orphans", "60");
+    std::thread::sleep(Duration::from_secs(3));
+    signal(child.id() as i32, libc::SIGKILL);
+    child.wait().expect("the launcher");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    // SAFETY: kill(pid, 0) only asks whether the process exists.
+    let alive = || pids.values().filter(|&&pid| unsafe { libc::kill(pid, 0) } == 0).count();
+    while alive() > 0 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let left: Vec<&String> = pids
+        .iter()
+        .filter(|(_, &pid)| unsafe { libc::kill(pid, 0) } == 0)
+        .map(|(name, _)| name)
+        .collect();
+    for pid in pids.values() {
+        signal(*pid, libc::SIGKILL);
+    }
+    assert!(left.is_empty(), "still running 10 s after the launcher died: {left:?}");
+    let log = McapLog::open(&out).expect("the recording, closed");
+    assert!(log.messages().expect("read").len() > 1_000);
+}

@@ -235,7 +235,7 @@ pub fn run_roster(
         cmd.args(subcommand(participant));
         extra(participant, &mut cmd);
         cmd.args(&common)
-            .env(super::LAUNCHED_ENV, "1")
+            .env(super::LAUNCHED_ENV, std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null());
         let child = match cmd.spawn() {

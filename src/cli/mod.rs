@@ -1,8 +1,25 @@
 //! Command-line shells. Errors end here: one line on stderr, a non-zero exit, never a panic.
 
-/// Set by `fsvd launch` on its children: they wait out the connection phase, where a process
-/// started by hand that hears nobody ends at `--duration`.
+/// Set by `fsvd launch` on its children, to its pid: they wait out the connection phase, where
+/// a process started by hand that hears nobody ends at `--duration`, and they end with it.
 const LAUNCHED_ENV: &str = "FSVD_LAUNCHED";
+
+/// A child of `fsvd launch` ends with it: the kernel sends it SIGTERM when the launcher dies,
+/// even by SIGKILL, and the stop handlers turn that into a clean end (the recorder closes
+/// its log).
+fn end_with_the_launcher() {
+    let Some(launcher) = std::env::var(LAUNCHED_ENV).ok().and_then(|v| v.parse::<i32>().ok()) else {
+        return;
+    };
+    // SAFETY: prctl(PR_SET_PDEATHSIG), getppid and raise concern this process only.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+        // The launcher died before the call: nothing will signal, so stop now.
+        if libc::getppid() != launcher {
+            libc::raise(libc::SIGTERM);
+        }
+    }
+}
 
 mod checks;
 mod contract;
@@ -103,6 +120,7 @@ pub fn main() -> i32 {
     }
     if node.is_some() {
         fsvd::runtime::install_stop_handlers();
+        end_with_the_launcher();
     }
     let result = match cli.command {
         Command::Sim(args) => sim::run(args),
