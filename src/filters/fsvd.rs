@@ -404,7 +404,8 @@ impl<const N: usize> FsvdFilter<N> {
             }
         }
         self.touching_down = carried && in_band && (self.touching_down || a_foot_comes_down);
-        self.lifting_off = self.model.contact(&x).1 && self.may_carry_weight(&x);
+        // The band first: it is a constant `false` for the plain FSVD, the contact is not.
+        self.lifting_off = self.may_carry_weight(&x) && self.model.contact(&x).1;
     }
 
     /// Whether the rotors may carry the weight: their thrust within 3σ of the propulsion's
