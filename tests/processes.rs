@@ -101,11 +101,20 @@ fn two_launches_at_once_on_different_prefixes_do_not_cross_talk() {
 
 /// Starts a launch in the background and returns it with the pid of every process it names.
 fn launch_background(dir: &Path, name: &str, extra: &[&str]) -> (std::process::Child, BTreeMap<String, u32>, PathBuf) {
+    launch_background_on(dir, name, &unique(name), extra)
+}
+
+fn launch_background_on(
+    dir: &Path,
+    name: &str,
+    prefix: &str,
+    extra: &[&str],
+) -> (std::process::Child, BTreeMap<String, u32>, PathBuf) {
     let out = dir.join(format!("{name}.mcap"));
     let mut child = fsvd()
         .arg("launch")
         .args(extra)
-        .args(["--prefix", &unique(name), "--out"])
+        .args(["--prefix", prefix, "--out"])
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -126,6 +135,63 @@ fn launch_background(dir: &Path, name: &str, extra: &[&str]) -> (std::process::C
     // Keep draining so the launcher never blocks on a full pipe.
     std::thread::spawn(move || lines.map_while(Result::ok).for_each(drop));
     (child, pids, out)
+}
+
+/// A second launch on a prefix in use is refused before any of its participants joins a
+/// service, and so is an estimator started by hand there: the first run's recording holds its
+/// own run only (a second launch's recorder used to join it and log the first run's samples).
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
+fn a_prefix_in_use_is_refused_before_anything_joins_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let prefix = unique("claimed");
+    let (mut first, pids, out) =
+        launch_background_on(dir.path(), "first", &prefix, &["--clock", "stepped", "--seed", "1"]);
+    let holder = format!("prefix `{prefix}` is in use by pid {}", first.id());
+    let second_out = dir.path().join("second.mcap");
+    let second = fsvd()
+        .args([
+            "launch",
+            "--clock",
+            "stepped",
+            "--seed",
+            "2",
+            "--duration",
+            "5",
+            "--prefix",
+            &prefix,
+            "--out",
+        ])
+        .arg(&second_out)
+        .output()
+        .expect("second launch");
+    common::assert_one_line_error(&second, &holder);
+    assert!(!second_out.exists(), "the refused launch wrote a recording");
+    let by_hand = fsvd()
+        .args([
+            "estimate", "--filter", "fsvd", "--clock", "stepped", "--prefix", &prefix,
+        ])
+        .output()
+        .expect("estimator by hand");
+    let stderr = String::from_utf8_lossy(&by_hand.stderr);
+    assert!(!by_hand.status.success() && stderr.contains(&holder), "{stderr}");
+
+    assert!(wait_with_timeout(&mut first, Duration::from_secs(120)).success());
+    let log = McapLog::open(&out).expect("open");
+    let meta = log.run_metadata().expect("metadata").expect("has run metadata");
+    let config = fsvd::config::RunConfig::from_recorded("recorded", &meta["config"]).expect("configuration");
+    assert_eq!(config.scenario.seed, 1);
+    let ours: BTreeSet<u32> = pids.values().copied().collect();
+    for m in log.messages().expect("read") {
+        if let AnyMessage::Health(h) = m.message {
+            assert!(
+                ours.contains(&h.pid),
+                "{}: pid {} is not the first run's",
+                m.topic,
+                h.pid
+            );
+        }
+    }
 }
 
 fn wait_with_timeout(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {

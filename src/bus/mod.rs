@@ -13,6 +13,7 @@
 //! - `ipc::Service` ports are `!Send`: a bus and its ports live on one thread.
 
 pub mod bindings;
+pub mod claim;
 
 use crate::messages::topics::AnyMessage;
 use crate::messages::Message;

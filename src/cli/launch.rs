@@ -139,8 +139,10 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("fsvd-{}", run_name.replace('.', "_")));
-    // Validate the prefix here, in one line, rather than in ten children.
+    // Validate the prefix here, in one line, rather than in ten children, and claim it before
+    // any of them joins a service.
     let observer = Bus::new(&prefix, BusLimits::default())?;
+    let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
 
     let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
     let common = NodeArgs {

@@ -161,6 +161,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     run.scenario = config_path.display().to_string();
     let prefix = format!("fsvd-{}", run_name.replace('.', "_"));
     let observer = Bus::new(&prefix, BusLimits::default())?;
+    let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
     let roster = fsvd::runtime::Roster::replay(&filters);
     let common = NodeArgs {
         run: run.clone(),

@@ -12,6 +12,7 @@ pub mod truth;
 use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
+use fsvd::bus::claim::PrefixClaim;
 use fsvd::bus::{Bus, BusLimits, BusPublisher, BusSubscriber};
 use fsvd::config::{number, RunConfig, Validate, Validator};
 use fsvd::filters::{AidingSet, FilterKind};
@@ -314,6 +315,7 @@ pub struct Node {
     last_tick_ns: u64,
     /// The process's name in the run, for its messages.
     name: String,
+    _claim: Option<PrefixClaim>,
 }
 
 /// Health goes out once per second of run time.
@@ -347,6 +349,12 @@ impl Node {
             }
         }
         let bus = Bus::new(&args.prefix, BusLimits::default())?;
+        // The launcher holds its run's prefix for its children; started by hand, a process
+        // holds its own name on it.
+        let claim = match std::env::var_os(crate::cli::LAUNCHED_ENV) {
+            Some(_) => None,
+            None => Some(PrefixClaim::participant(&args.prefix, name)?),
+        };
         let roster = match args.run.inputs {
             Inputs::Sim => Roster::quadrotor(&args.run.filters, args.run.external_controller),
             Inputs::Replay => Roster::replay(&args.run.filters),
@@ -370,6 +378,7 @@ impl Node {
             time_started: false,
             last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
             name: name.to_string(),
+            _claim: claim,
         })
     }
 
