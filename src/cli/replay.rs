@@ -90,16 +90,16 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     if let Some(o) = args.gnss_outage {
         cfg.sensors.gps.outages_s = vec![[o.start_s, o.end_s]];
     }
-    // A car's log — odometer samples, no motor commands (an imported drive) — defaults to
-    // the car's filter and aiding set.
+    // A car's log — one that says so (an imported drive), or odometer samples and no motor
+    // commands — defaults to the car's filter and aiding set (LOGS.md, "The vehicle").
     let count = |topic: &str| {
         REPLAYED_TOPICS
             .iter()
             .position(|(t, _)| *t == topic)
             .map_or(0, |i| plan.counts[i])
     };
-    let is_car = count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0;
     let setup = RunSetup::from_record(metadata).with_context(|| args.file.display().to_string())?;
+    let is_car = setup.car || (count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0);
     let filters = match args.filters.clone() {
         Some(f) => f,
         None if !setup.filters.is_empty() => setup.filters,

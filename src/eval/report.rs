@@ -131,8 +131,9 @@ impl Scoring {
             errors_against(cfg, messages, &self.filters, &reference, against),
         );
         let window = cfg.scenario.evaluation_window_s;
-        // A car's log (odometer samples) gets the ground figures and the GNSS fixes' own.
-        let is_car = messages.iter().any(|m| m.topic == topics::ODOMETER);
+        // A car's log (odometer samples, or a car's aiding set: a drive without a wheel-speed
+        // sensor) gets the ground figures and the GNSS fixes' own.
+        let is_car = aiding.is_ground() || messages.iter().any(|m| m.topic == topics::ODOMETER);
         let frame = run_frame(cfg).0;
         let fixes: Vec<Gps> = messages
             .iter()

@@ -11,9 +11,9 @@
 //! applied (the reference is the camera's, the fixes the antenna's: ≈ 1.45 m apart on this
 //! drive).
 
-use super::latency::{latency_against, speed_of_positions, LatencyError, LatencyFit};
-use super::{McapLogWriter, RecordError, RunMetadata, RunSetup, GIT_REVISION};
-use crate::config::{RunConfig, SensorsConfig};
+use super::drive::{
+    car_sensors, write_drive, DriveMessages, DriveSource, ImportReport, LatencyCalibration, WriteDriveError,
+};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
 use crate::models::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, Geodetic, LocalFrame};
@@ -30,7 +30,7 @@ pub enum ImportError {
     #[error("{0}")]
     Mismatch(String),
     #[error(transparent)]
-    Record(#[from] RecordError),
+    Write(#[from] WriteDriveError),
 }
 
 /// A NumPy `.npy` array of little-endian float64 (the data set's only kind).
@@ -122,101 +122,6 @@ pub fn read_npy(path: &Path) -> Result<Npy, ImportError> {
     Ok(Npy { shape, data })
 }
 
-/// What an import wrote and assumed.
-#[derive(Debug, Clone)]
-pub struct ImportReport {
-    pub out: PathBuf,
-    pub counts: BTreeMap<&'static str, u64>,
-    /// Samples before the first reference fix (time 0), left out, per stream.
-    pub dropped_before_start: BTreeMap<&'static str, u64>,
-    pub origin_lat_deg: f64,
-    pub origin_lon_deg: f64,
-    pub origin_height_m: f64,
-    pub duration_s: f64,
-    pub assumptions: Vec<&'static str>,
-    /// The receiver's latencies the filters start from.
-    pub latency: LatencyCalibration,
-}
-
-/// Prior σ of a latency the import measured: the fit's own σ, but not below 10 ms — the CAN
-/// speed it is timed against is stamped on arrival too, and its lag is not known better.
-/// On the comma2k19 drive: 15.6 ms for the position, 10 ms (fit 4.2 ms) for the speed.
-pub fn calibrated_prior_sigma(fit: &LatencyFit) -> f64 {
-    fit.sigma_s.max(0.01)
-}
-
-/// Prior σ of a latency the import could not measure (the filters then start it at 0), s.
-pub const UNCALIBRATED_LATENCY_SIGMA_S: f64 = 0.1;
-
-/// The u-blox's two latencies, measured on the drive against its CAN speed
-/// (`recording::latency`): of its positions (the speed their differences imply) and of its
-/// reported speed. The reference is not read.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LatencyCalibration {
-    pub position: Result<LatencyFit, LatencyError>,
-    pub velocity: Result<LatencyFit, LatencyError>,
-}
-
-impl LatencyCalibration {
-    fn measure(gnss: &Stream, can: &Stream, frame: &LocalFrame) -> Self {
-        let odometer: Vec<(f64, f64)> = (0..can.t.rows()).map(|i| (can.t.data[i], can.value.data[i])).collect();
-        let rows = 0..gnss.t.rows();
-        let fixes: Vec<(f64, f64, f64)> = rows
-            .clone()
-            .map(|i| {
-                let g = gnss.value.row(i);
-                let p = frame.to_ned(&Geodetic::from_degrees(g[0], g[1], g[4]));
-                (gnss.t.data[i], p.x, p.y)
-            })
-            .collect();
-        let speeds: Vec<(f64, f64)> = rows.map(|i| (gnss.t.data[i], gnss.value.row(i)[2])).collect();
-        Self {
-            position: latency_against(&odometer, &speed_of_positions(&fixes)),
-            velocity: latency_against(&odometer, &speeds),
-        }
-    }
-
-    /// One line per latency, for the import's report.
-    pub fn lines(&self) -> Vec<String> {
-        [("position", &self.position), ("speed and course", &self.velocity)]
-            .into_iter()
-            .map(|(what, fit)| match fit {
-                Ok(f) => format!(
-                    "GNSS {what}: {:.0} ms behind the CAN speed (σ {:.1} ms, {} samples, residual {:.2} m/s, \
-                     scale {:.4}): the filters start from it with σ {:.0} ms",
-                    f.latency_s * 1e3,
-                    f.sigma_s * 1e3,
-                    f.pairs,
-                    f.rms_mps,
-                    f.scale,
-                    calibrated_prior_sigma(f) * 1e3
-                ),
-                Err(e) => format!(
-                    "GNSS {what} latency not measured ({e}): the filters start it at 0 with σ {:.0} ms",
-                    UNCALIBRATED_LATENCY_SIGMA_S * 1e3
-                ),
-            })
-            .collect()
-    }
-
-    /// As JSON: per latency its fit, or the reason it has none.
-    pub fn to_json(&self) -> serde_json::Value {
-        let one = |fit: &Result<LatencyFit, LatencyError>| match fit {
-            Ok(f) => serde_json::json!({
-                "latency_s": f.latency_s,
-                "sigma_s": f.sigma_s,
-                "prior_sigma_s": calibrated_prior_sigma(f),
-                "correlation_factor": f.correlation_factor,
-                "pairs": f.pairs,
-                "rms_mps": f.rms_mps,
-                "scale": f.scale,
-            }),
-            Err(e) => serde_json::json!({ "error": e.to_string(), "prior_sigma_s": UNCALIBRATED_LATENCY_SIGMA_S }),
-        };
-        serde_json::json!({ "position": one(&self.position), "velocity": one(&self.velocity) })
-    }
-}
-
 pub const ASSUMPTIONS: [&str; 5] = [
     "IMU, camera and reference body are one forward-right-down frame (the device); its mounting in the car is not removed",
     "accelerometer and gyroscope samples share their times",
@@ -224,52 +129,6 @@ pub const ASSUMPTIONS: [&str; 5] = [
     "GNSS fixes are stamped with their arrival time t; the UTC column is not used",
     "no lever arm applied: the reference is the camera's position, the fixes the antenna's",
 ];
-
-/// The drive's sensors as the filters should take them, measured on the drive itself (half
-/// the standard deviation of successive differences, which removes the slow motion):
-/// the phone's accelerometer shows 0.64/0.28/0.43 m/s² per sample (the car's vibration, not
-/// the sensor's noise), its gyroscope 0.006/0.023/0.003 rad/s, the CAN speed 0.02 m/s. The
-/// accelerometer is given 1.0 m/s²: road bumps reach 1.4–2.4 m/s² for half a second (at 0.5
-/// the NavBus filter's drift over a 20 s GNSS outage is 5.8 m against 5.4 m). The
-/// biases take Table 5.5's σ (docs/design.md, "Ground vehicle"). The u-blox reports no
-/// accuracy: 0.5 m horizontally and 1 m vertically are what it shows against the reference once
-/// the mean offset is removed (0.28 m RMS) with room for its time correlation, 0.15 m/s its
-/// speed (−0.01 ± 0.12 m/s against the reference); its two latencies start from what the import
-/// measured against the CAN speed (`LatencyCalibration`) and are estimated on from there. The
-/// CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
-/// consecutive samples are not independent (correlation 0.92 at one sample, 0.66 at one
-/// second), and at 0.05 m/s the filters took 89 such samples a second for news — the NavBus
-/// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. Rates are the
-/// nearest that divide 100 Hz (the IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10
-/// Hz); the filters take each sample at its own time, and the IMU's densities are 4 % off for
-/// it.
-pub fn drive_sensors(latency: &LatencyCalibration) -> SensorsConfig {
-    let mut s = SensorsConfig::default();
-    s.imu.rate_hz = 100.0;
-    s.imu.accel.noise = 1.0;
-    s.imu.accel.initial_bias_sigma = 1.0;
-    s.imu.gyro.noise = 0.015;
-    s.imu.gyro.initial_bias_sigma = 0.02;
-    s.gps.rate_hz = 10.0;
-    s.gps.horizontal_sigma_m = 0.5;
-    s.gps.vertical_sigma_m = 1.0;
-    s.gps.velocity_sigma_mps = 0.15;
-    for (fit, (mean, sigma)) in [
-        (&latency.position, (&mut s.gps.latency_s, &mut s.gps.latency_sigma_s)),
-        (
-            &latency.velocity,
-            (&mut s.gps.velocity_latency_s, &mut s.gps.velocity_latency_sigma_s),
-        ),
-    ] {
-        (*mean, *sigma) = match fit {
-            Ok(f) => (f.latency_s, calibrated_prior_sigma(f)),
-            Err(_) => (0.0, UNCALIBRATED_LATENCY_SIGMA_S),
-        };
-    }
-    s.odometer.rate_hz = 100.0;
-    s.odometer.noise_mps = 0.2;
-    s
-}
 
 /// A stream of the data set: `t` and `value` with `cols` columns, on one row count.
 struct Stream {
@@ -338,12 +197,8 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
     let r_ne: Matrix3<f64> = ecef_to_ned_rotation(origin.lat_rad, origin.lon_rad);
     let to_ns = |t: f64| -> Option<u64> { (t >= t0 && t.is_finite()).then(|| ((t - t0) * 1e9).round() as u64) };
 
-    let mut messages: Vec<(u64, &'static str, AnyMessage)> = Vec::new();
-    let mut dropped: BTreeMap<&'static str, u64> = BTreeMap::new();
-    let mut push = |topic: &'static str, t: f64, make: &dyn Fn(u64) -> AnyMessage| match to_ns(t) {
-        Some(ns) => messages.push((ns, topic, make(ns))),
-        None => *dropped.entry(topic).or_default() += 1,
-    };
+    let mut drive = DriveMessages::default();
+    let mut push = |topic: &'static str, t: f64, make: &dyn Fn(u64) -> AnyMessage| drive.push(topic, to_ns(t), make);
     for i in 0..n_ref {
         let p = frame.to_ned(&ecef_to_geodetic(&Vector3::from(v3(positions.row(i)))));
         let v = r_ne * Vector3::from(v3(velocities.row(i)));
@@ -423,48 +278,47 @@ pub fn import(dir: &Path, out: &Path) -> Result<ImportReport, ImportError> {
             })
         });
     }
-    // One time base: in time order, and per topic numbered from 0, published when valid.
-    messages.sort_by_key(|m| m.0);
-    let end_ns = messages.last().map(|m| m.0).unwrap_or(0);
-    let mut cfg = RunConfig::builtin("reference-flight-v1").map_err(|e| ImportError::Mismatch(e.to_string()))?;
-    cfg.scenario.name = "comma2k19-example1".to_string();
-    cfg.scenario.origin.lat_deg = origin.lat_rad.to_degrees();
-    cfg.scenario.origin.lon_deg = origin.lon_rad.to_degrees();
-    cfg.scenario.origin.height_m = origin.height_m;
-    cfg.scenario.duration_s = (end_ns as f64 * 1e-9).max(0.01);
-    cfg.scenario.evaluation_window_s = [0.0, cfg.scenario.duration_s];
-    let latency = LatencyCalibration::measure(&gnss, &speed, &frame);
-    cfg.sensors = drive_sensors(&latency);
-    let metadata = RunMetadata {
-        seed: 0,
-        scenario: cfg.scenario.name.clone(),
-        config_toml: cfg.to_toml(),
-        clock_mode: "recorded".to_string(),
-        git_revision: GIT_REVISION.to_string(),
-        contract_version: CONTRACT_VERSION,
+    let odometer: Vec<(f64, f64)> = (0..speed.t.rows())
+        .map(|i| (speed.t.data[i], speed.value.data[i]))
+        .collect();
+    let rows = 0..gnss.t.rows();
+    let fixes: Vec<(f64, f64, f64)> = rows
+        .clone()
+        .map(|i| {
+            let g = gnss.value.row(i);
+            let p = frame.to_ned(&Geodetic::from_degrees(g[0], g[1], g[4]));
+            (gnss.t.data[i], p.x, p.y)
+        })
+        .collect();
+    let speeds: Vec<(f64, f64)> = rows.map(|i| (gnss.t.data[i], gnss.value.row(i)[2])).collect();
+    let latency = LatencyCalibration::measure(&odometer, &fixes, &speeds);
+    let source = DriveSource {
+        name: "comma2k19-example1",
         command_line: format!("fsvd import comma2k19 {} --out {}", dir.display(), out.display()),
-        feedback: None,
-        // A recorded drive: no filter has run on it yet.
-        setup: RunSetup::default(),
+        origin,
+        sensors: car_sensors(&latency),
     };
-    let mut writer = McapLogWriter::create(out, &metadata)?;
-    let mut seq: BTreeMap<&'static str, u64> = BTreeMap::new();
-    for (ns, topic, mut msg) in messages {
-        let s = seq.entry(topic).or_default();
-        msg.set_publication(ns, *s);
-        *s += 1;
-        writer.write(topic, &msg, ns)?;
-    }
-    let path = writer.finish()?;
+    let written = write_drive(out, source, drive)?;
     Ok(ImportReport {
-        out: path,
-        counts: seq,
-        dropped_before_start: dropped,
-        origin_lat_deg: origin.lat_rad.to_degrees(),
-        origin_lon_deg: origin.lon_rad.to_degrees(),
-        origin_height_m: origin.height_m,
-        duration_s: end_ns as f64 * 1e-9,
-        assumptions: ASSUMPTIONS.to_vec(),
+        written,
+        time_zero: "the first reference fix".to_string(),
+        origin,
+        sources: [
+            (topics::IMU, "processed_log/IMU/accelerometer, gyro"),
+            (topics::MAG, "processed_log/IMU/magnetometer"),
+            (topics::GPS, "processed_log/GNSS/live_gnss_ublox"),
+            (topics::ODOMETER, "processed_log/CAN/speed, wheel_speed"),
+            (topics::REFERENCE_STATE, "global_pose"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect(),
+        assumptions: ASSUMPTIONS.iter().map(|a| a.to_string()).collect(),
+        missing: vec![
+            "GNSS velocity vector and accuracy: the u-blox log has speed and course only, the sensor priors give the σ"
+                .to_string(),
+        ],
+        unused: BTreeMap::new(),
         latency,
     })
 }

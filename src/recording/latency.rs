@@ -54,6 +54,10 @@ pub enum LatencyError {
     AtEdge(f64),
     #[error("the speed does not change enough to time it against the odometer")]
     NoDynamics,
+    #[error("no wheel-speed (odometer) topic to time it against")]
+    NoOdometer,
+    #[error("the drive has no GNSS speed")]
+    NoGnssSpeed,
 }
 
 /// Linear interpolation of samples (t ascending) at `t`; `None` outside them.

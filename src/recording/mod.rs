@@ -4,9 +4,11 @@
 //! every second of log time, and a metadata record describing the run.
 
 pub mod comma2k19;
+pub mod drive;
 pub mod latency;
 mod reader;
 pub mod replay;
+pub mod rosbag2;
 mod writer;
 
 pub use reader::*;
@@ -71,6 +73,10 @@ pub struct RunSetup {
     /// The windows the GNSS fixes were withheld in (the scenario's, or a replay's
     /// `--gnss-outage`); empty for none, or a log from before the field.
     pub gnss_outages: Vec<Outage>,
+    /// The log is a car's, whatever its topics: recorded as `vehicle = car` by an import and
+    /// by a run on a ground aiding set, so that a drive without odometer samples replays as a
+    /// car's (LOGS.md, "The vehicle").
+    pub car: bool,
 }
 
 /// A field of the run's metadata record that does not read back.
@@ -82,6 +88,8 @@ pub enum MetadataError {
     Filters(#[source] FilterError),
     #[error("run metadata `gnss_outages_s`")]
     Outages(#[source] OutageError),
+    #[error("run metadata `vehicle`: `{0}` is not a vehicle fsvd knows (`car`; leave it out for the quadrotor)")]
+    Vehicle(String),
 }
 
 impl RunSetup {
@@ -94,6 +102,7 @@ impl RunSetup {
             ("aiding", self.aiding.map(|a| a.name().to_string())),
             ("filters", list(FilterKind::names(&self.filters))),
             ("gnss_outages_s", list(outages)),
+            ("vehicle", self.car.then(|| "car".to_string())),
         ]
         .into_iter()
         .filter_map(|(k, v)| Some((k, v?)))
@@ -112,6 +121,7 @@ impl RunSetup {
                 .iter()
                 .map(|&[start_s, end_s]| Outage { start_s, end_s })
                 .collect(),
+            car: !filters.is_empty() && aiding.is_ground(),
         }
     }
 
@@ -142,6 +152,11 @@ impl RunSetup {
                 .map(str::parse)
                 .collect::<Result<_, _>>()
                 .map_err(MetadataError::Outages)?,
+            car: match record.get("vehicle").map(String::as_str) {
+                None => false,
+                Some("car") => true,
+                Some(other) => return Err(MetadataError::Vehicle(other.to_string())),
+            },
         })
     }
 }
@@ -186,9 +201,11 @@ mod tests {
                     end_s: 1.0 / 3.0,
                 },
             ],
+            car: true,
         };
         let fields: MetadataRecord = setup.fields().map(|(k, v)| (k.to_string(), v)).collect();
         assert_eq!(fields["filters"], "navbus,ins");
+        assert_eq!(fields["vehicle"], "car");
         assert_eq!(RunSetup::from_record(&fields), Ok(setup));
         assert_eq!(RunSetup::default().fields().count(), 0, "nothing to record");
         assert_eq!(RunSetup::from_record(&MetadataRecord::new()), Ok(RunSetup::default()));

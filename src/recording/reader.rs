@@ -42,6 +42,17 @@ pub struct Skipped {
     pub first_log_time_ns: u64,
 }
 
+/// A message of a schema outside the contract, undecoded (what `fsvd import rosbag2` reads).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForeignMessage {
+    pub topic: String,
+    /// The channel's schema name (`sensor_msgs/msg/Imu`) and message encoding (`cdr`).
+    pub schema: String,
+    pub encoding: String,
+    pub log_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
 /// A chunk whose records could not be read (bad compression or checksum): none of its
 /// messages is trusted, and the reading goes on with the next chunk.
 #[derive(Debug, Clone, PartialEq)]
@@ -68,6 +79,8 @@ pub struct LogContents {
     pub lost_chunks: Vec<LostChunk>,
     /// Topic → (schema, messages) of schemas outside the contract.
     pub foreign: BTreeMap<String, (String, u64)>,
+    /// Those messages themselves, in file order, when asked for (`McapLog::read_foreign`).
+    pub foreign_messages: Vec<ForeignMessage>,
     /// Topic → messages of the contract's schemas that could not be decoded.
     pub skipped: BTreeMap<String, Skipped>,
     /// Every metadata record of the data section, by name (the first of a name).
@@ -175,7 +188,11 @@ enum ChannelKind {
     /// A contract schema with the contract's definition: decoded.
     Contract { schema: String },
     /// Another program's schema, or a contract name with another definition: counted.
-    Foreign { label: String },
+    Foreign {
+        label: String,
+        schema: String,
+        encoding: String,
+    },
     /// A channel of the contract that cannot be decoded (another encoding, a schema that was
     /// never defined): its messages are skipped and counted.
     Undecodable { reason: String },
@@ -240,6 +257,8 @@ struct Accumulator<'a> {
     channels: HashMap<u16, (String, ChannelKind)>,
     /// Message records seen, decoded or not.
     seen: usize,
+    /// Whether messages of foreign schemas are kept (`foreign_messages`).
+    keep_foreign: bool,
 }
 
 impl Accumulator<'_> {
@@ -264,6 +283,8 @@ impl Accumulator<'_> {
         } else if !contract {
             ChannelKind::Foreign {
                 label: name.to_string(),
+                schema: name.to_string(),
+                encoding: c.message_encoding.clone(),
             }
         } else if c.message_encoding != "cdr" {
             ChannelKind::Undecodable {
@@ -280,6 +301,8 @@ impl Accumulator<'_> {
             // know) cannot be decoded by the contract's layout: another program's type.
             ChannelKind::Foreign {
                 label: format!("{name} (a definition other than contract v{CONTRACT_VERSION}'s)"),
+                schema: name.to_string(),
+                encoding: c.message_encoding.clone(),
             }
         };
         self.channels.insert(c.id, (c.topic, kind));
@@ -305,12 +328,25 @@ impl Accumulator<'_> {
             return;
         };
         match kind {
-            ChannelKind::Foreign { label } => {
+            ChannelKind::Foreign {
+                label,
+                schema,
+                encoding,
+            } => {
                 self.contents
                     .foreign
                     .entry(topic.clone())
                     .or_insert((label.clone(), 0))
                     .1 += 1;
+                if self.keep_foreign {
+                    self.contents.foreign_messages.push(ForeignMessage {
+                        topic: topic.clone(),
+                        schema: schema.clone(),
+                        encoding: encoding.clone(),
+                        log_time_ns: header.log_time,
+                        data: data.to_vec(),
+                    });
+                }
             }
             ChannelKind::Undecodable { reason } => {
                 let (topic, reason) = (topic.clone(), reason.clone());
@@ -409,12 +445,23 @@ impl McapLog {
     /// chunks that could not be read (skipped), the topics of schemas outside the contract,
     /// and the damage that ended the reading before the file's end.
     pub fn read(&self) -> LogContents {
+        self.read_with(false)
+    }
+
+    /// As `read`, with the messages of schemas outside the contract kept undecoded: a foreign
+    /// log (a ROS 2 bag) read with the same tolerance of damage as the project's own.
+    pub fn read_foreign(&self) -> LogContents {
+        self.read_with(true)
+    }
+
+    fn read_with(&self, keep_foreign: bool) -> LogContents {
         let mut acc = Accumulator {
             path: &self.path,
             contents: LogContents::default(),
             schemas: HashMap::new(),
             channels: HashMap::new(),
             seen: 0,
+            keep_foreign,
         };
         let mut past_data_end = false;
         // Chunks whole: each is decompressed on its own, so one that fails is skipped.
