@@ -292,13 +292,19 @@ pub fn read_file(path: &Path) -> Result<String, ConfigError> {
     })
 }
 
-/// Everything one run needs, after validation.
+/// Everything one run needs, after validation. Read whole from a log's metadata record, where
+/// a section left out takes its built-in defaults: a log written outside fsvd (LOGS.md) gives
+/// the scenario's origin and its sensors, not the quadrotor's vehicle and controller.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
+    #[serde(default)]
     pub scenario: ScenarioConfig,
+    #[serde(default)]
     pub vehicle: VehicleConfig,
+    #[serde(default)]
     pub sensors: SensorsConfig,
+    #[serde(default)]
     pub controller: ControllerConfig,
 }
 

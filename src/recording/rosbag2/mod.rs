@@ -202,7 +202,9 @@ impl TopicMap {
         };
         let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read: {e}")))?;
         let file: MapFile = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             let at = line.map(|l| format!("line {l}: ")).unwrap_or_default();
             fail(format!("{at}{}", e.message().replace('\n', " ")))
         })?;
@@ -912,27 +914,31 @@ fn resolve(
     let mut notes = Vec::new();
     // A topic the map gives to one key is no other key's default.
     let taken: Vec<&str> = map.topics.values().map(String::as_str).collect();
-    for key in Key::ALL {
-        let expected = || {
-            let t: Vec<String> = key.types().iter().map(|t| format!("`{t}`")).collect();
-            t.join(" or ")
-        };
-        if let Some(topic) = map.topics.get(&key) {
-            let found = types.get(topic.as_str()).ok_or_else(|| Rosbag2Error::NoSuchTopic {
+    let expected = |key: Key| {
+        let t: Vec<String> = key.types().iter().map(|t| format!("`{t}`")).collect();
+        t.join(" or ")
+    };
+    // The map's topics first, each checked, so that a topic mapped to a key it does not fit
+    // is refused as such rather than taken from the key that would have defaulted to it.
+    for (&key, topic) in &map.topics {
+        let found = types.get(topic.as_str()).ok_or_else(|| Rosbag2Error::NoSuchTopic {
+            bag: bag.to_path_buf(),
+            key: key.name(),
+            topic: topic.clone(),
+        })?;
+        if !key.types().contains(&found.as_str()) {
+            return Err(Rosbag2Error::WrongType {
                 bag: bag.to_path_buf(),
                 key: key.name(),
                 topic: topic.clone(),
-            })?;
-            if !key.types().contains(&found.as_str()) {
-                return Err(Rosbag2Error::WrongType {
-                    bag: bag.to_path_buf(),
-                    key: key.name(),
-                    topic: topic.clone(),
-                    found: found.clone(),
-                    expected: expected(),
-                });
-            }
-            mapping.insert(key, topic.clone());
+                found: found.clone(),
+                expected: expected(key),
+            });
+        }
+        mapping.insert(key, topic.clone());
+    }
+    for key in Key::ALL {
+        if mapping.contains_key(&key) {
             continue;
         }
         // A type another key takes too (TwistStamped, Odometry) is never guessed.
@@ -951,7 +957,7 @@ fn resolve(
                     return Err(Rosbag2Error::Required {
                         bag: bag.to_path_buf(),
                         key: key.name(),
-                        why: format!("the bag has no {} topic", expected()),
+                        why: format!("the bag has no {} topic", expected(key)),
                     });
                 }
                 // The GNSS velocity, wheel speed and reference get a line of their own below.
@@ -960,7 +966,11 @@ fn resolve(
                     Key::Pressure => "the ground filters use a barometer where there is one",
                     _ => continue,
                 };
-                notes.push(format!("{}: no {} topic in the bag ({use_of})", key.name(), expected()));
+                notes.push(format!(
+                    "{}: no {} topic in the bag ({use_of})",
+                    key.name(),
+                    expected(key)
+                ));
             }
             _ => {
                 let all: Vec<&str> = candidates.iter().chain(&ambiguous).copied().collect();
