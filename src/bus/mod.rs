@@ -283,6 +283,8 @@ impl Bus {
             listener,
             next_seq: Default::default(),
             lost: 0,
+            repeated: 0,
+            keep_repeats: false,
         })
     }
 }
@@ -319,26 +321,46 @@ pub struct BusSubscriber<M: Message + Debug + ZeroCopySend> {
     next_seq: std::collections::HashMap<iceoryx2::identifiers::UniquePublisherId, u64>,
     /// Samples skipped by the publisher's sequence since this subscriber started.
     pub lost: u64,
+    /// Samples whose sequence number a publisher had already passed: a duplicate, or one
+    /// out of order. Dropped unless `keep_repeats`.
+    pub repeated: u64,
+    /// The recorder keeps them: its log is what was on the bus.
+    pub keep_repeats: bool,
 }
 
 impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
-    /// The next buffered sample, if any.
+    /// The next buffered sample, if any; a repeated one is counted and skipped (unless
+    /// `keep_repeats`), so a filter never fuses one sample twice.
     pub fn try_receive(&mut self) -> Result<Option<M>, BusError> {
-        let Some(sample) = self.subscriber.receive().map_err(|source| BusError::Receive {
-            service: self.service.clone(),
-            source,
-        })?
-        else {
-            return Ok(None);
-        };
-        let msg = *sample.payload();
-        let seq = msg.seq();
-        // Sequence numbers are per publisher, and a topic like `/ack` has many.
-        let publisher = sample.header().publisher_id();
-        if let Some(expected) = self.next_seq.insert(publisher, seq + 1) {
-            self.lost += seq.saturating_sub(expected);
+        loop {
+            let Some(sample) = self.subscriber.receive().map_err(|source| BusError::Receive {
+                service: self.service.clone(),
+                source,
+            })?
+            else {
+                return Ok(None);
+            };
+            let msg = *sample.payload();
+            let seq = msg.seq();
+            // Sequence numbers are per publisher, and a topic like `/ack` has many.
+            let publisher = sample.header().publisher_id();
+            match self.next_seq.get(&publisher).copied() {
+                Some(expected) if seq < expected => {
+                    self.repeated += 1;
+                    if !self.keep_repeats {
+                        continue;
+                    }
+                }
+                Some(expected) => {
+                    self.lost += seq - expected;
+                    self.next_seq.insert(publisher, seq + 1);
+                }
+                None => {
+                    self.next_seq.insert(publisher, seq.saturating_add(1));
+                }
+            }
+            return Ok(Some(msg));
         }
-        Ok(Some(msg))
     }
 
     /// Blocks until a publisher notifies or `timeout` passes, without polling; returns the
@@ -363,6 +385,10 @@ pub trait AnySubscriber {
     /// Appends every buffered sample.
     fn drain(&mut self, out: &mut Vec<AnyMessage>) -> Result<(), BusError>;
     fn lost(&self) -> u64;
+    /// Samples a publisher repeated or sent out of order (`BusSubscriber::repeated`).
+    fn repeated(&self) -> u64;
+    /// Passes repeated samples on instead of dropping them.
+    fn keep_repeats(&mut self);
 }
 
 struct Tagged<M: Message + Debug + ZeroCopySend> {
@@ -387,6 +413,14 @@ where
 
     fn lost(&self) -> u64 {
         self.subscriber.lost
+    }
+
+    fn repeated(&self) -> u64 {
+        self.subscriber.repeated
+    }
+
+    fn keep_repeats(&mut self) {
+        self.subscriber.keep_repeats = true;
     }
 }
 
@@ -446,5 +480,45 @@ impl Bus {
             topic: topic.to_string(),
             publisher: self.publisher::<M>(topic)?,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Imu;
+
+    /// A publisher that repeats a sequence number (a duplicate, or a sample out of order):
+    /// the subscriber counts it and passes it on only when asked to keep repeats.
+    #[test]
+    fn a_repeated_sequence_number_is_counted_and_dropped() {
+        let bus = Bus::new(
+            &format!("fsvd-unit-repeats-{}", std::process::id()),
+            BusLimits::default(),
+        )
+        .expect("bus");
+        let mut publisher = bus.publisher::<Imu>("/sensor/imu").expect("publisher");
+        let mut dropping = bus.subscriber::<Imu>("/sensor/imu").expect("subscriber");
+        let mut keeping = bus.subscriber::<Imu>("/sensor/imu").expect("subscriber");
+        keeping.keep_repeats = true;
+        for seq in [0, 1, 2, 1, 3] {
+            publisher.seq = seq;
+            let sample = Imu {
+                t_valid_ns: seq * 10_000_000,
+                ..Default::default()
+            };
+            publisher.send(sample, 0).expect("send");
+        }
+        let seqs = |s: &mut BusSubscriber<Imu>| {
+            let mut got = Vec::new();
+            while let Some(m) = s.try_receive().expect("receive") {
+                got.push(m.seq);
+            }
+            got
+        };
+        assert_eq!(seqs(&mut dropping), [0, 1, 2, 3]);
+        assert_eq!((dropping.repeated, dropping.lost), (1, 0));
+        assert_eq!(seqs(&mut keeping), [0, 1, 2, 1, 3]);
+        assert_eq!((keeping.repeated, keeping.lost), (1, 0));
     }
 }

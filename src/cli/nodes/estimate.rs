@@ -65,10 +65,12 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         innovation_out,
         clock_in,
         lost_before: Vec::new(),
+        repeated_before: Vec::new(),
         fresh: FreshnessWatch::default(),
         received: Vec::new(),
     };
     io.lost_before = vec![0; io.inputs.len()];
+    io.repeated_before = vec![0; io.inputs.len()];
     if node.mode == ClockMode::Wall {
         return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name, started);
     }
@@ -103,6 +105,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         }
         io.offer_inputs(&mut node, &mut estimator)?;
         io.tick(&mut estimator, t_k, t_k)?;
+        node.filter_refusals = estimator.last_estimate.map_or(0, |e| u64::from(e.rejected_count));
         node.tick_done(t_k)?;
         if t_k >= last_tick {
             return Ok(());
@@ -118,6 +121,7 @@ struct Io {
     innovation_out: BusPublisher<Innovation>,
     clock_in: BusSubscriber<Clock>,
     lost_before: Vec<u64>,
+    repeated_before: Vec<u64>,
     fresh: FreshnessWatch,
     /// Reused every tick: no allocation on the 100 Hz path.
     received: Vec<AnyMessage>,
@@ -127,9 +131,15 @@ impl Io {
     /// Everything buffered on the inputs, to the filter's scheduler. On the wall clock the
     /// sensor samples refine the run's epoch (commands do not: they are stamped a tick ahead).
     fn offer_inputs(&mut self, node: &mut Node, estimator: &mut Estimator) -> Result<()> {
-        for (input, before) in self.inputs.iter_mut().zip(self.lost_before.iter_mut()) {
+        for ((input, before), seen) in self
+            .inputs
+            .iter_mut()
+            .zip(self.lost_before.iter_mut())
+            .zip(self.repeated_before.iter_mut())
+        {
             input.drain(&mut self.received)?;
             node.losses(input.topic(), input.lost(), before)?;
+            node.repeats(input.topic(), input.repeated(), seen);
         }
         for m in self.received.drain(..) {
             if !matches!(m, AnyMessage::MotorCommand(_)) && !node.observe_epoch(m.t_valid_ns()) {
@@ -312,6 +322,7 @@ fn run_wall(
             node.input_timeouts += io.fresh.update(name, &e);
         }
         node.late_samples = estimator.late_samples();
+        node.filter_refusals = estimator.last_estimate.map_or(0, |e| u64::from(e.rejected_count));
         node.tick_done(t_k)?;
         if t_k >= last_tick {
             break;

@@ -311,6 +311,10 @@ pub struct Node {
     epoch_first_ns: Option<u64>,
     /// Samples stamped beyond `FUTURE_HORIZON_NS` ahead of the run's time, refused.
     pub future_samples: u64,
+    /// Samples a publisher repeated or sent out of order, dropped before the filter.
+    pub repeated_samples: u64,
+    /// The filter's own refusals (gate, not finite, bad variance: `Estimate.rejected_count`).
+    pub filter_refusals: u64,
     time_started: bool,
     last_tick_ns: u64,
     /// The process's name in the run, for its messages.
@@ -375,6 +379,8 @@ impl Node {
             epoch_ns: None,
             epoch_first_ns: None,
             future_samples: 0,
+            repeated_samples: 0,
+            filter_refusals: 0,
             time_started: false,
             last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
             name: name.to_string(),
@@ -404,6 +410,25 @@ impl Node {
             *lost_before = lost_now;
         }
         Ok(())
+    }
+
+    /// A subscriber's repeated samples (a duplicate or out-of-order sequence number from a
+    /// publisher): counted, and warned of at every power of two.
+    pub fn repeats(&mut self, topic: &str, repeated_now: u64, seen: &mut u64) {
+        if repeated_now <= *seen {
+            return;
+        }
+        for _ in *seen..repeated_now {
+            self.repeated_samples += 1;
+            if self.repeated_samples.is_power_of_two() {
+                tracing::warn!(
+                    "{}: {topic}: a sample whose sequence number its publisher had already passed (a duplicate or out of order): dropped ({} so far)",
+                    self.name,
+                    self.repeated_samples
+                );
+            }
+        }
+        *seen = repeated_now;
     }
 
     /// The next tick this process handles after `t_k` was due: on the stepped clock `t_k`
@@ -526,7 +551,7 @@ impl Node {
             compute_max_ns: d.compute_cpu.max_ns(),
             input_timeouts: self.input_timeouts,
             late_samples: self.late_samples,
-            rejected_samples: self.future_samples,
+            rejected_samples: self.future_samples + self.repeated_samples + self.filter_refusals,
             // Stepped mode ends the run at the first gap (`losses`); the others count them.
             sequence_gaps: self.drops,
             drops: self.drops,

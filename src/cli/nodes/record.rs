@@ -52,6 +52,10 @@ pub fn run(args: RecordArgs) -> Result<()> {
     for name in node.clock.roster().names() {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
     }
+    // The log is what was on the bus, a peer's repeated samples too.
+    for input in &mut inputs {
+        input.keep_repeats();
+    }
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create the recording's folder {}", dir.display()))?;
