@@ -276,6 +276,10 @@ fn flags_and_values_are_held_to_their_fields_ranges_before_anything_starts() {
     // The launcher checks every flag before it starts a child: none is named with a pid.
     for (flags, says) in [
         (vec!["--clock", "wall", "--grace-ms=-1"], "--grace-ms -1"),
+        (
+            vec!["--clock", "wall", "--future-horizon-ms", "0"],
+            "--future-horizon-ms 0: must be a positive",
+        ),
         (vec!["--filters", "ins,ins"], "`ins` twice"),
         (
             vec!["--external-controller"],

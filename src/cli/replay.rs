@@ -132,6 +132,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         inputs: Inputs::Replay,
         grace_ms: fsvd::runtime::clock::DEFAULT_GRACE_MS,
         budget_ms: fsvd::runtime::clock::DEFAULT_BUDGET_MS,
+        future_horizon_ms: super::nodes::DEFAULT_FUTURE_HORIZON_MS,
         rt_priority: None,
         lock_memory: false,
         timer_slack_ns: None,

@@ -1,7 +1,7 @@
 //! `fsvd estimate --filter NAME`: the estimator daemon — any filter of the library, fed by the
 //! sensors and the motor commands, fusing in canonical order through the shared scheduler.
 
-use super::{ClockMode, Node, NodeArgs, FUTURE_HORIZON_NS};
+use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
 use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber};
@@ -147,7 +147,7 @@ impl Io {
                     tracing::warn!(
                         "a sample stamped t = {:.3} s, beyond {:.1} s ahead of the run's time: refused ({} so far)",
                         m.t_valid_ns() as f64 * 1e-9,
-                        FUTURE_HORIZON_NS as f64 * 1e-9,
+                        node.future_horizon_ns as f64 * 1e-9,
                         node.future_samples
                     );
                 }

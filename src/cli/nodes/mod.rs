@@ -85,6 +85,10 @@ pub struct RunArgs {
     /// Wall clock: how long after its tick an estimate is due, ms.
     #[arg(long, default_value_t = fsvd::runtime::clock::DEFAULT_BUDGET_MS)]
     pub budget_ms: f64,
+    /// Wall clock: how far ahead of the run's time a sample may be stamped, ms; beyond it a
+    /// sample is refused (and counted), never fused and never moving the clock.
+    #[arg(long, default_value_t = DEFAULT_FUTURE_HORIZON_MS)]
+    pub future_horizon_ms: f64,
     /// Wall clock: SCHED_FIFO priority (1–99) for every process's loop; refused → a warning.
     #[arg(long)]
     pub rt_priority: Option<i32>,
@@ -110,10 +114,10 @@ pub struct RunArgs {
     pub ack_timeout: f64,
 }
 
-/// How far ahead of the run's time a sample may be stamped on the wall clock: a sensor's
-/// sample is never valid after it arrives, so this only allows for clock differences between
-/// machines; anything beyond is refused and counted in `/health` `rejected_samples`.
-pub const FUTURE_HORIZON_NS: u64 = 500_000_000;
+/// How far ahead of the run's time a sample may be stamped on the wall clock by default: a
+/// sensor's sample is never valid after it arrives, so this only allows for clock differences
+/// between machines; anything beyond is refused and counted in `/health` `rejected_samples`.
+pub const DEFAULT_FUTURE_HORIZON_MS: f64 = 500.0;
 /// The span, from the first sample, over which the wall-clock epoch takes the least delayed
 /// arrival; after it the epoch is fixed.
 const EPOCH_SETTLE_NS: u64 = 200_000_000;
@@ -154,6 +158,7 @@ impl NodeArgs {
             speed,
             grace_ms,
             budget_ms,
+            future_horizon_ms,
             rt_priority,
             lock_memory,
             timer_slack_ns,
@@ -178,6 +183,7 @@ impl NodeArgs {
         flag("--speed", Some(speed.to_string()));
         flag("--grace-ms", Some(grace_ms.to_string()));
         flag("--budget-ms", Some(budget_ms.to_string()));
+        flag("--future-horizon-ms", Some(future_horizon_ms.to_string()));
         flag("--rt-priority", rt_priority.map(|p| p.to_string()));
         flag("--timer-slack-ns", timer_slack_ns.map(|n| n.to_string()));
         flag("--feedback", feedback.as_ref().map(flag_value));
@@ -254,6 +260,11 @@ impl RunArgs {
             number(self.grace_ms),
             number(self.budget_ms)
         );
+        anyhow::ensure!(
+            self.future_horizon_ms.is_finite() && self.future_horizon_ms > 0.0,
+            "--future-horizon-ms {}: must be a positive number of milliseconds",
+            number(self.future_horizon_ms)
+        );
         if let Some(p) = self.rt_priority {
             anyhow::ensure!(
                 (1..=99).contains(&p),
@@ -309,8 +320,10 @@ pub struct Node {
     pub epoch_ns: Option<u64>,
     /// When the first sample set the epoch: it settles over `EPOCH_SETTLE_NS`, then is fixed.
     epoch_first_ns: Option<u64>,
-    /// Samples stamped beyond `FUTURE_HORIZON_NS` ahead of the run's time, refused.
+    /// Samples stamped beyond `future_horizon_ns` ahead of the run's time, refused.
     pub future_samples: u64,
+    /// `--future-horizon-ms`.
+    pub future_horizon_ns: u64,
     /// Samples a publisher repeated or sent out of order, dropped before the filter.
     pub repeated_samples: u64,
     /// The filter's own refusals (gate, not finite, bad variance: `Estimate.rejected_count`).
@@ -379,6 +392,7 @@ impl Node {
             epoch_ns: None,
             epoch_first_ns: None,
             future_samples: 0,
+            future_horizon_ns: (args.run.future_horizon_ms * 1e6) as u64,
             repeated_samples: 0,
             filter_refusals: 0,
             time_started: false,
@@ -498,7 +512,7 @@ impl Node {
     /// A sample valid at `t_valid_ns` arrived now: on the wall clock, the run's epoch is at
     /// most now − t_valid. The epoch settles over the samples of its first `EPOCH_SETTLE_NS`
     /// and is fixed after, so no later sample can move it; a sample stamped more than
-    /// `FUTURE_HORIZON_NS` ahead of the run's time (or before the machine's boot) is
+    /// `--future-horizon-ms` ahead of the run's time (or before the machine's boot) is
     /// implausible: counted and refused (`false`).
     pub fn observe_epoch(&mut self, t_valid_ns: u64) -> bool {
         if self.mode != ClockMode::Wall {
@@ -507,7 +521,7 @@ impl Node {
         let now = monotonic_ns();
         let plausible = match self.epoch_ns {
             None => t_valid_ns <= now,
-            Some(e) => t_valid_ns <= now.saturating_sub(e).saturating_add(FUTURE_HORIZON_NS),
+            Some(e) => t_valid_ns <= now.saturating_sub(e).saturating_add(self.future_horizon_ns),
         };
         if !plausible {
             self.future_samples += 1;
