@@ -248,7 +248,17 @@ fn a_sample_from_the_future_is_refused_and_the_estimators_carry_on() {
                 _ => None,
             })
             .max();
-        assert_eq!(refused, Some(1), "{filter}: the future sample counted");
+        // Beside the filter's own refusals, which the estimates count.
+        let by_the_filter = messages
+            .iter()
+            .filter(|m| m.topic == topics::estimate(filter))
+            .filter_map(|m| match m.message {
+                AnyMessage::Estimate(e) => Some(u64::from(e.rejected_count)),
+                _ => None,
+            })
+            .max()
+            .unwrap_or(0);
+        assert_eq!(refused, Some(1 + by_the_filter), "{filter}: the future sample counted");
     }
 }
 

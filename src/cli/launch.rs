@@ -368,21 +368,27 @@ pub fn summarise(s: &Summary) -> Result<()> {
         }
     }
     let mut health = serde_json::Map::new();
+    let machine_late = (s.clock == ClockMode::Wall).then(|| machine_late_wakes(&messages));
     for (process, r) in &reports {
         let Some(last) = r.last() else { continue };
         let us = |f: fn(&fsvd::messages::Health) -> u64| r.iter().map(|h| f(h) as f64 * 1e-3).collect::<Vec<_>>();
         let worst = |v: Vec<f64>| v.into_iter().fold(0.0, f64::max);
-        health.insert(
-            process.clone(),
-            serde_json::json!({
-                "ticks": last.ticks,
-                "drops": last.drops,
-                "skipped_ticks": last.skipped_ticks,
-                "wake_late_p50_us": fsvd::eval::stats::median(&us(|h| h.wake_late_p50_ns)),
-                "wake_late_p99_us": worst(us(|h| h.wake_late_p99_ns)),
-                "wake_late_max_us": worst(us(|h| h.wake_late_max_ns)),
-            }),
-        );
+        let mut entry = serde_json::json!({
+            "ticks": last.ticks,
+            "drops": last.drops,
+            "skipped_ticks": last.skipped_ticks,
+            "wake_late_p50_us": fsvd::eval::stats::median(&us(|h| h.wake_late_p50_ns)),
+            "wake_late_p99_us": worst(us(|h| h.wake_late_p99_ns)),
+            "wake_late_max_us": worst(us(|h| h.wake_late_max_ns)),
+        });
+        if let (Some(machine), true) = (machine_late, process.starts_with("estimate-")) {
+            entry["deadline_missed"] = last.deadline_missed.into();
+            entry["missed_late_wake"] = last.missed_late_wake.into();
+            entry["missed_long_compute"] = last.missed_long_compute.into();
+            entry["ticks_without_a_late_input"] = last.missed_late_input.into();
+            entry["machine_late_wakes"] = machine.into();
+        }
+        health.insert(process.clone(), entry);
     }
     if s.json {
         let summary = serde_json::json!({
@@ -429,6 +435,22 @@ pub fn summarise(s: &Summary) -> Result<()> {
         eprintln!("  {topic:<24} {n:>7}");
     }
     Ok(())
+}
+
+/// Ticks at which the truth simulator itself woke more than 1 ms late, from its recorded
+/// publications (it stamps the state valid at t_k with its run time as it wakes for t_k, on
+/// the epoch it set): what the machine did to every process of the run, against which an
+/// estimator's late wake-ups are judged.
+fn machine_late_wakes(messages: &[fsvd::recording::LoggedMessage]) -> u64 {
+    const LATE_NS: u64 = 1_000_000;
+    messages
+        .iter()
+        .filter(|m| m.topic == fsvd::messages::topics::TRUTH_STATE)
+        .filter(|m| {
+            let (valid, published) = (m.message.t_valid_ns(), m.message.t_pub_ns());
+            valid.is_multiple_of(fsvd::runtime::clock::TICK_NS) && published > valid + LATE_NS
+        })
+        .count() as u64
 }
 
 /// What the progress line shows while a run goes: each filter's position error against the

@@ -77,6 +77,12 @@ pub enum MissCause {
 pub struct TickTiming {
     pub planned_wake_ns: u64,
     pub woke_ns: u64,
+    /// When the tick began to compute: its inputs were in, or the grace deadline came.
+    pub started_ns: u64,
+    /// The grace deadline: the latest a tick starts, whatever is missing.
+    pub latest_start_ns: u64,
+    /// It started at the grace deadline without an input due at t_k.
+    pub inputs_late: bool,
     pub published_ns: u64,
     pub due_ns: u64,
     /// The tick's t_k on CLOCK_MONOTONIC: the output's age is `published_ns − valid_ns`.
@@ -90,6 +96,9 @@ pub struct DeadlineMonitor {
     pub missed: u64,
     pub missed_late_wake: u64,
     pub missed_long_compute: u64,
+    /// Ticks that started at the grace deadline without an input due at them (not a miss:
+    /// the late sample is counted where it is refused).
+    pub late_inputs: u64,
     /// Ticks an overrun skipped (policy: skip to the current tick, never run a backlog).
     pub skipped_ticks: u64,
     /// Overruns: times the loop found its next wake-up already past.
@@ -105,17 +114,19 @@ impl DeadlineMonitor {
     pub fn record(&mut self, t: &TickTiming) -> Option<MissCause> {
         self.ticks += 1;
         let wake_late = t.woke_ns.saturating_sub(t.planned_wake_ns);
-        let wall = t.published_ns.saturating_sub(t.woke_ns);
+        let wall = t.published_ns.saturating_sub(t.started_ns);
         self.wake_late.add(wake_late);
         self.compute_wall.add(wall);
         self.compute_cpu.add(t.cpu_ns);
         self.age.add(t.published_ns.saturating_sub(t.valid_ns));
+        self.late_inputs += u64::from(t.inputs_late);
         if t.published_ns <= t.due_ns {
             return None;
         }
         self.missed += 1;
-        // Late wake-up if waking on time would have met the deadline with this compute time.
-        let cause = if t.planned_wake_ns + wall <= t.due_ns {
+        // Late wake-up if starting by the grace deadline would have met the deadline with this
+        // compute time: the loop did not get the CPU in time.
+        let cause = if t.latest_start_ns + wall <= t.due_ns {
             self.missed_late_wake += 1;
             MissCause::LateWake
         } else {
@@ -162,8 +173,11 @@ mod tests {
     fn a_miss_is_blamed_on_the_wake_up_or_the_compute() {
         let mut m = DeadlineMonitor::default();
         let base = TickTiming {
-            planned_wake_ns: 1_000_000,
-            woke_ns: 1_100_000,
+            planned_wake_ns: 0,
+            woke_ns: 100_000,
+            started_ns: 300_000,
+            latest_start_ns: 1_000_000,
+            inputs_late: false,
             published_ns: 1_200_000,
             due_ns: 2_000_000,
             valid_ns: 0,
@@ -172,6 +186,7 @@ mod tests {
         assert_eq!(m.record(&base), None);
         let late_wake = TickTiming {
             woke_ns: 2_500_000,
+            started_ns: 2_500_000,
             published_ns: 2_600_000,
             ..base
         };
@@ -181,9 +196,23 @@ mod tests {
             ..base
         };
         assert_eq!(m.record(&long), Some(MissCause::LongCompute));
+        // Its inputs late, it started at the grace deadline and still made it.
+        let waited = TickTiming {
+            started_ns: 1_000_000,
+            inputs_late: true,
+            published_ns: 1_500_000,
+            ..base
+        };
+        assert_eq!(m.record(&waited), None);
         assert_eq!(
-            (m.ticks, m.missed, m.missed_late_wake, m.missed_long_compute),
-            (3, 2, 1, 1)
+            (
+                m.ticks,
+                m.missed,
+                m.missed_late_wake,
+                m.missed_long_compute,
+                m.late_inputs
+            ),
+            (4, 2, 1, 1, 1)
         );
     }
 

@@ -5,6 +5,7 @@
 
 pub mod clock;
 pub mod deadline;
+pub mod due;
 pub mod estimator;
 pub mod realtime;
 pub mod stepped;

@@ -11,6 +11,7 @@ use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::*;
 use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::deadline::{MissCause, TickTiming};
+use fsvd::runtime::due::DueInputs;
 use fsvd::runtime::estimator::{thread_cpu_ns, Estimator};
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
@@ -68,6 +69,8 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         repeated_before: Vec::new(),
         fresh: FreshnessWatch::default(),
         received: Vec::new(),
+        arrivals: Vec::new(),
+        due: DueInputs::new(input_periods(&cfg)),
     };
     io.lost_before = vec![0; io.inputs.len()];
     io.repeated_before = vec![0; io.inputs.len()];
@@ -104,7 +107,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
             _ => t_k = node.next_clock(&mut io.clock_in)?.t_valid_ns,
         }
         io.offer_inputs(&mut node, &mut estimator)?;
-        io.tick(&mut estimator, t_k, t_k)?;
+        io.tick(&mut estimator, t_k, || t_k)?;
         node.filter_refusals = estimator.last_estimate.map_or(0, |e| u64::from(e.rejected_count));
         node.tick_done(t_k)?;
         if t_k >= last_tick {
@@ -125,23 +128,30 @@ struct Io {
     fresh: FreshnessWatch,
     /// Reused every tick: no allocation on the 100 Hz path.
     received: Vec<AnyMessage>,
+    /// The input each of `received` came from.
+    arrivals: Vec<usize>,
+    /// Which inputs a wall-clock tick waits for.
+    due: DueInputs,
 }
 
 impl Io {
     /// Everything buffered on the inputs, to the filter's scheduler. On the wall clock the
     /// sensor samples refine the run's epoch (commands do not: they are stamped a tick ahead).
     fn offer_inputs(&mut self, node: &mut Node, estimator: &mut Estimator) -> Result<()> {
-        for ((input, before), seen) in self
+        for (i, ((input, before), seen)) in self
             .inputs
             .iter_mut()
             .zip(self.lost_before.iter_mut())
             .zip(self.repeated_before.iter_mut())
+            .enumerate()
         {
+            let from = self.received.len();
             input.drain(&mut self.received)?;
             node.losses(input.topic(), input.lost(), before)?;
             node.repeats(input.topic(), input.repeated(), seen);
+            self.arrivals.extend((from..self.received.len()).map(|_| i));
         }
-        for m in self.received.drain(..) {
+        for (m, i) in self.received.drain(..).zip(self.arrivals.drain(..)) {
             if !matches!(m, AnyMessage::MotorCommand(_)) && !node.observe_epoch(m.t_valid_ns()) {
                 if node.future_samples.is_power_of_two() {
                     tracing::warn!(
@@ -153,6 +163,7 @@ impl Io {
                 }
                 continue;
             }
+            self.due.arrived(i, m.t_valid_ns());
             estimator.offer(m);
         }
         Ok(())
@@ -166,13 +177,14 @@ impl Io {
         Ok(())
     }
 
-    /// Fuses up to t_k and publishes the innovation records and the estimate, stamped `t_pub`.
-    fn tick(&mut self, estimator: &mut Estimator, t_k: u64, t_pub: u64) -> Result<()> {
+    /// Fuses up to t_k and publishes the innovation records and the estimate, each stamped
+    /// with `t_pub()` as it goes out.
+    fn tick(&mut self, estimator: &mut Estimator, t_k: u64, t_pub: impl Fn() -> u64) -> Result<()> {
         let (estimate_out, innovation_out) = (&mut self.estimate_out, &mut self.innovation_out);
         estimator.tick(t_k, |_, msg| -> Result<()> {
             match msg {
-                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub)?,
-                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub)?,
+                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub())?,
+                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub())?,
                 _ => {}
             }
             Ok(())
@@ -212,6 +224,26 @@ impl FreshnessWatch {
 /// How long the wall-clock estimator waits for its first input before it says what it waits
 /// for: well within a second, and past the moment a launched run's inputs usually begin.
 const WAITING_NOTICE_AFTER: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// How often a tick waiting for its inputs looks again: a sample is in well within this of
+/// its publication, and ten looks a millisecond cost the loop a few microseconds.
+const INPUT_POLL_NS: u64 = 100_000;
+
+/// The configured period of each of the estimator's inputs, in `inputs` order; motor commands
+/// have none (stamped a tick ahead, they are in before their tick).
+fn input_periods(cfg: &fsvd::config::RunConfig) -> [Option<u64>; 7] {
+    let s = &cfg.sensors;
+    let period = |hz: f64| Some(fsvd::sensors::period_ns(hz));
+    [
+        period(s.imu.rate_hz),
+        period(s.motor_speed.rate_hz),
+        period(s.baro.rate_hz),
+        period(s.mag.rate_hz),
+        period(s.gps.rate_hz),
+        period(s.odometer.rate_hz),
+        None,
+    ]
+}
 
 /// Warnings about missed deadlines get through at most once a second, with a count of the rest.
 const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
@@ -280,22 +312,38 @@ fn run_wall(
     }
     let epoch = |node: &Node| node.epoch_ns.unwrap_or(0);
     // The first tick whose wake-up is still ahead.
-    let mut k = (monotonic_ns().saturating_sub(epoch(node) + grace)).div_ceil(TICK_NS);
+    let mut k = (monotonic_ns().saturating_sub(epoch(node))).div_ceil(TICK_NS);
     let mut last_miss_log: Option<u64> = None;
     let mut misses_unlogged = 0u64;
     loop {
         let t_k = k * TICK_NS;
-        let planned_wake = epoch(node) + t_k + grace;
+        // No sample for t_k is out before t_k: wake then, and tick as soon as every input due
+        // at t_k is in, or at the grace deadline with what there is.
+        let planned_wake = epoch(node) + t_k;
+        let latest_start = planned_wake + grace;
         let woke = sleep_until_ns(planned_wake).ok_or(SteppedError::Stopped)?;
+        let inputs_late = loop {
+            io.observe_clock(node)?;
+            io.offer_inputs(node, estimator)?;
+            if io.due.complete(t_k) {
+                break false;
+            }
+            let now = monotonic_ns();
+            if now >= latest_start {
+                break true;
+            }
+            sleep_until_ns((now + INPUT_POLL_NS).min(latest_start)).ok_or(SteppedError::Stopped)?;
+        };
+        let started = monotonic_ns();
         let cpu_start = thread_cpu_ns();
-        io.observe_clock(node)?;
-        io.offer_inputs(node, estimator)?;
-        let t_pub = node.run_time_ns(t_k);
-        io.tick(estimator, t_k, t_pub)?;
+        io.tick(estimator, t_k, || node.run_time_ns(t_k))?;
         let published = monotonic_ns();
         let timing = TickTiming {
             planned_wake_ns: planned_wake,
             woke_ns: woke,
+            started_ns: started,
+            latest_start_ns: latest_start,
+            inputs_late,
             published_ns: published,
             due_ns: epoch(node) + t_k + budget,
             valid_ns: epoch(node) + t_k,
@@ -304,7 +352,7 @@ fn run_wall(
         if let Some(cause) = node.deadlines.record(&timing) {
             let why = match cause {
                 MissCause::LateWake => format!("woke {:.2} ms late", (woke - planned_wake.min(woke)) as f64 * 1e-6),
-                MissCause::LongCompute => format!("computed for {:.2} ms", (published - woke) as f64 * 1e-6),
+                MissCause::LongCompute => format!("computed for {:.2} ms", (published - started) as f64 * 1e-6),
             };
             if last_miss_log.is_none_or(|t| published >= t + MISS_LOG_EVERY_NS) {
                 tracing::warn!(
@@ -328,7 +376,7 @@ fn run_wall(
             break;
         }
         let e = epoch(node);
-        k = node.deadlines.next_tick(k, monotonic_ns(), |k| e + k * TICK_NS + grace);
+        k = node.deadlines.next_tick(k, monotonic_ns(), |k| e + k * TICK_NS);
     }
     let d = &node.deadlines;
     tracing::info!(

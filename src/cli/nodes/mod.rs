@@ -556,6 +556,7 @@ impl Node {
             deadline_missed: d.missed,
             missed_late_wake: d.missed_late_wake,
             missed_long_compute: d.missed_long_compute,
+            missed_late_input: d.late_inputs,
             overruns: d.overruns,
             skipped_ticks: d.skipped_ticks,
             wake_late_p50_ns: d.wake_late.percentile_ns(50.0),
