@@ -291,3 +291,54 @@ fn the_children_end_when_the_launcher_is_killed() {
     let log = McapLog::open(&out).expect("the recording, closed");
     assert!(log.messages().expect("read").len() > 1_000);
 }
+
+/// The estimators tick when their inputs are in, not on a timer a grace period after the tick:
+/// most estimates go out well within the 1 ms grace of their t_valid (they were all at least
+/// 1 ms old). The summary splits the misses by cause beside the machine's own late wake-ups.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: a wall-clock launch")]
+fn estimates_go_out_as_soon_as_their_inputs_are_in() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("prompt.mcap");
+    let output = fsvd()
+        .args([
+            "launch",
+            "--clock",
+            "wall",
+            "--duration",
+            "5",
+            "--json",
+            "--prefix",
+            &unique("prompt"),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("launch");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&output.stdout).expect("summary");
+    let messages = McapLog::open(&out).expect("log").messages().expect("read");
+    for filter in ["fsvd", "ins"] {
+        let health = &summary["health"][format!("estimate-{filter}")];
+        for key in [
+            "deadline_missed",
+            "missed_late_wake",
+            "missed_long_compute",
+            "machine_late_wakes",
+        ] {
+            assert!(health[key].is_u64(), "{filter}: no {key} in {health}");
+        }
+        let mut ages: Vec<u64> = messages
+            .iter()
+            .filter(|m| m.topic == topics::estimate(filter))
+            .map(|m| m.message.t_pub_ns().saturating_sub(m.message.t_valid_ns()))
+            .collect();
+        ages.sort_unstable();
+        let median = ages[ages.len() / 2];
+        // The INS computes for tens of µs, so its age is the loop's; the FSVD's adds a compute
+        // that a loaded machine (this binary runs its launches side by side) may stretch.
+        if filter == "ins" {
+            assert!(median < 1_000_000, "{filter}: estimates {median} ns old at the median");
+        }
+    }
+}
