@@ -1,26 +1,57 @@
-//! Speed of the filters, measured here rather than asserted in tests: one 10 ms tick of each
-//! filter with all its updates, the FSVD's prediction step and its dual-number model Jacobian,
-//! and a whole 100 s offline run with both filters. The README states the figures.
+//! Speed of the filters as a navigation engineer reads it: every tick of whole flights (the
+//! reference flight for the quadrotor's filters, the car's drive for the ground filters), its
+//! median and p99 in thread CPU time, the cost of each sensor's fusion, and the heap
+//! allocations per tick. The README states the figures.
 //!
-//!     cargo bench --bench filters
+//!     cargo bench --bench filters [-- FILTER…]
+//!
+//! Only the public filter interface is used, so the same file measures an older tree too.
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use fsvd::config::RunConfig;
-use fsvd::filters::fsvd::{Fsvd, FsvdPe};
-use fsvd::filters::ins::InsGps;
 use fsvd::filters::scheduler::TickScheduler;
-use fsvd::filters::{filter_context, AidingSet, Filter};
-use fsvd::messages::topics::AnyMessage;
-use fsvd::models::quadrotor::{derivative, External, QuadrotorParams};
+use fsvd::filters::{filter_context, make_filter, AidingSet, Filter, FilterKind};
+use fsvd::messages::topics::{AnyMessage, SensorRank};
+use fsvd::messages::{Estimate, Innovation};
 use fsvd::runtime::clock::TICK_NS;
-use fsvd::runtime::estimator::Sink;
+use fsvd::runtime::estimator::{thread_cpu_ns, Sink};
 use fsvd::sim::offline::OfflineRun;
-use nalgebra::{Quaternion, SVector, Vector3, Vector4};
-use num_dual::{jacobian, DualSVec64};
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::convert::Infallible;
 use std::hint::black_box;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
-/// Every sensor sample and command of one seeded flight, in publication order.
+/// The system allocator, counting allocations (the bench is one thread).
+struct Counting;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: every call is passed on to the system allocator unchanged.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Whole flights per filter: the tick figures are over all their ticks.
+const FLIGHTS: usize = 3;
+
+/// Every sensor sample and command of one seeded run, in publication order.
 struct Samples(Vec<AnyMessage>);
 
 impl Sink for Samples {
@@ -33,103 +64,164 @@ impl Sink for Samples {
     }
 }
 
-/// A filter and its scheduler brought to `t_ns` on the recorded samples.
-fn prepared<F: Filter + Clone>(mut filter: F, samples: &[AnyMessage], t_ns: u64) -> (F, TickScheduler) {
+/// A filter whose fusions are timed per sensor (wall clock: a CPU-time read per sample would
+/// cost as much as a scalar fusion).
+struct Timed {
+    inner: Box<dyn Filter>,
+    fuse_ns: [Vec<u64>; 7],
+    predict_ns: Vec<u64>,
+}
+
+impl Filter for Timed {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn predict_to(&mut self, t_ns: u64) {
+        let start = Instant::now();
+        self.inner.predict_to(t_ns);
+        self.predict_ns.push(start.elapsed().as_nanos() as u64);
+    }
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        let start = Instant::now();
+        self.inner.fuse(sample, out);
+        let ns = start.elapsed().as_nanos() as u64;
+        if let Some(rank) = sample.sensor_rank() {
+            self.fuse_ns[rank as usize].push(ns);
+        }
+    }
+    fn estimate(&self) -> Estimate {
+        self.inner.estimate()
+    }
+}
+
+/// Drives `filter` through a whole run of `samples` as the estimator does, calling `each`
+/// around every tick.
+fn fly(filter: &mut dyn Filter, samples: &[AnyMessage], mut each: impl FnMut(&mut dyn FnMut())) {
     let mut scheduler = TickScheduler::default();
-    let mut out = Vec::new();
+    let mut out = Vec::with_capacity(64);
+    let end = samples.last().map_or(0, |m| m.t_valid_ns());
     let mut next = 0;
     let mut t = 0;
-    while t <= t_ns {
+    while t <= end {
         while next < samples.len() && samples[next].t_valid_ns() <= t {
             let _ = scheduler.push(samples[next]);
             next += 1;
         }
-        scheduler.tick(&mut filter, t, &mut out);
+        each(&mut || {
+            black_box(scheduler.tick(filter, t, &mut out));
+        });
         out.clear();
         t += TICK_NS;
     }
-    (filter, scheduler)
 }
 
-/// One tick: the tick at 40 s has every sensor due, GPS and magnetometer included.
-fn bench_tick<F: Filter + Clone>(c: &mut Criterion, name: &str, filter: F, samples: &[AnyMessage]) {
-    let t_ns = 40 * 1_000_000_000 - TICK_NS;
-    let (filter, scheduler) = prepared(filter, samples, t_ns);
-    let tick: Vec<AnyMessage> = samples
-        .iter()
-        .copied()
-        .filter(|m| m.t_valid_ns() > t_ns && m.t_valid_ns() <= t_ns + TICK_NS)
-        .collect();
-    c.bench_function(name, |b| {
-        b.iter_batched(
-            || (filter.clone(), scheduler.clone(), Vec::with_capacity(64)),
-            |(mut f, mut s, mut out)| {
-                for m in &tick {
-                    let _ = s.push(*m);
-                }
-                black_box(s.tick(&mut f, t_ns + TICK_NS, &mut out))
-            },
-            BatchSize::SmallInput,
-        )
-    });
+fn percentile(sorted: &[u64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize] as f64
 }
 
-fn benches(c: &mut Criterion) {
-    let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
-    let ctx = filter_context(&cfg, AidingSet::Thesis);
-    let mut samples = Samples(Vec::new());
-    let Ok(()) = OfflineRun::new(&cfg).run(&mut samples);
-
-    bench_tick(c, "fsvd tick (all updates, t = 40 s)", Fsvd::new(&ctx), &samples.0);
-    bench_tick(c, "fsvd-pe tick (all updates, t = 40 s)", FsvdPe::new(&ctx), &samples.0);
-    bench_tick(c, "ins tick (all updates, t = 40 s)", InsGps::new(&ctx), &samples.0);
-
-    // The FSVD model's Jacobian by dual numbers: 13 rates against a 23-dimensional error (the filter's; the barometer offset does not enter the model).
-    type D = DualSVec64<23>;
-    let params = QuadrotorParams::from_config(&cfg.vehicle).cast::<D>();
-    let g = D::from(9.81);
-    let u = Vector4::new(7.3, 7.0, 6.9, 7.2).map(D::from);
-    c.bench_function("quadrotor model Jacobian (num-dual, 13 x 23)", |b| {
-        b.iter(|| {
-            jacobian(
-                |dx: SVector<D, 23>| {
-                    let v = Vector3::new(dx[3], dx[4], dx[5]) + Vector3::new(2.0, -1.0, 0.5).map(D::from);
-                    let w = Vector3::new(dx[15], dx[16], dx[17]) + Vector3::new(0.2, -0.1, 0.3).map(D::from);
-                    let wm = Vector4::new(dx[18], dx[19], dx[20], dx[21]) + Vector4::repeat(D::from(487.0));
-                    let q = Quaternion::new(D::from(1.0), dx[6] * 0.5, dx[7] * 0.5, dx[8] * 0.5);
-                    let d = derivative(&params, g, &q, &v, &w, &wm, &u, &External::none());
-                    let mut out = SVector::<D, 13>::zeros();
-                    out.fixed_rows_mut::<3>(0).copy_from(&d.p_n);
-                    out.fixed_rows_mut::<3>(3).copy_from(&d.v_b);
-                    out.fixed_rows_mut::<3>(6).copy_from(&d.omega_b);
-                    out.fixed_rows_mut::<4>(9).copy_from(&d.motor_omega);
-                    out
-                },
-                black_box(&SVector::<f64, 23>::zeros()),
-            )
-        })
-    });
-
-    let mut group = c.benchmark_group("whole run");
-    group.sample_size(10);
-    group.bench_function("100 s reference flight, fsvd + ins", |b| {
-        b.iter(|| {
-            let filters: Vec<Box<dyn Filter>> = vec![Box::new(Fsvd::new(&ctx)), Box::new(InsGps::new(&ctx))];
-            let mut run = OfflineRun::with_filters(&cfg, filters).expect("run");
-            let mut sink = Samples(Vec::with_capacity(60_000));
-            let Ok(()) = run.run(&mut sink);
-            black_box(sink.0.len())
-        })
-    });
-    group.bench_function("100 s reference flight, no filters", |b| {
-        b.iter(|| {
-            let mut sink = Samples(Vec::with_capacity(60_000));
-            let Ok(()) = OfflineRun::new(&cfg).run(&mut sink);
-            black_box(sink.0.len())
-        })
-    });
-    group.finish();
+fn us(ns: f64) -> String {
+    format!("{:8.2}", ns * 1e-3)
 }
 
-criterion_group!(filter_benches, benches);
-criterion_main!(filter_benches);
+fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMessage]) {
+    let ctx = filter_context(cfg, aiding);
+    let mut ticks = Vec::new();
+    let mut allocations = Vec::new();
+    for _ in 0..FLIGHTS {
+        let mut filter = make_filter(kind, &ctx);
+        fly(filter.as_mut(), samples, |tick| {
+            let a0 = ALLOCATIONS.load(Ordering::Relaxed);
+            let t0 = thread_cpu_ns();
+            tick();
+            ticks.push(thread_cpu_ns().saturating_sub(t0));
+            allocations.push(ALLOCATIONS.load(Ordering::Relaxed) - a0);
+        });
+    }
+    ticks.sort_unstable();
+    let per_flight = allocations.len() / FLIGHTS;
+    // After the first 10 s: the start-up sizes every buffer once.
+    let steady: Vec<u64> = allocations[..per_flight].iter().skip(1_000).copied().collect();
+    allocations.sort_unstable();
+    let mean = allocations.iter().sum::<u64>() as f64 / allocations.len() as f64;
+    let (median, p99) = (percentile(&ticks, 0.5), percentile(&ticks, 0.99));
+    println!(
+        "{:<14} {:<7} tick median {} µs  p99 {} µs  ({:.1}× median, {} ticks)  allocations/tick: median {} mean {:.2} max after 10 s {}",
+        kind.name(),
+        aiding.name(),
+        us(median),
+        us(p99),
+        p99 / median,
+        ticks.len(),
+        percentile(&allocations, 0.5),
+        mean,
+        steady.iter().max().copied().unwrap_or(0),
+    );
+    let mut timed = Timed {
+        inner: make_filter(kind, &ctx),
+        fuse_ns: Default::default(),
+        predict_ns: Vec::new(),
+    };
+    fly(&mut timed, samples, |tick| tick());
+    let mut line = format!(
+        "{:<22} per call, median µs: predict {}",
+        "",
+        us(median_of(&mut timed.predict_ns))
+    );
+    for (rank, name) in [
+        (SensorRank::MotorCommand, "command"),
+        (SensorRank::Imu, "imu"),
+        (SensorRank::MotorSpeed, "motor speed"),
+        (SensorRank::Baro, "baro"),
+        (SensorRank::Mag, "mag"),
+        (SensorRank::Gps, "gnss"),
+        (SensorRank::Odometer, "odometer"),
+    ] {
+        let times = &mut timed.fuse_ns[rank as usize];
+        if !times.is_empty() {
+            line += &format!("  {name} {}", us(median_of(times)).trim());
+        }
+    }
+    println!("{line}");
+}
+
+fn median_of(v: &mut [u64]) -> f64 {
+    v.sort_unstable();
+    percentile(v, 0.5)
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; any other argument names a filter to measure alone.
+    let only: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let wanted = |k: FilterKind| only.is_empty() || only.iter().any(|o| o == k.name());
+    let run = |cfg: &RunConfig| {
+        let mut samples = Samples(Vec::new());
+        let Ok(()) = OfflineRun::new(cfg).run(&mut samples);
+        samples.0
+    };
+    let flight = RunConfig::builtin("reference-flight-v1").expect("built-in scenario");
+    let samples = run(&flight);
+    for kind in [
+        FilterKind::Ins,
+        FilterKind::Fsvd,
+        FilterKind::FsvdPe,
+        FilterKind::FsvdPeMass,
+    ] {
+        if wanted(kind) {
+            bench(kind, &flight, AidingSet::Thesis, &samples);
+        }
+    }
+    let drive = RunConfig::resolve(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/config/scenarios/ground-drive-v1.toml"
+    ))
+    .expect("the car's scenario");
+    let samples = run(&drive);
+    for kind in [FilterKind::Navbus, FilterKind::Ins] {
+        if wanted(kind) {
+            bench(kind, &drive, AidingSet::Ground, &samples);
+        }
+    }
+}

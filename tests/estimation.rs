@@ -2,7 +2,7 @@
 
 use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::Case;
-use fsvd::filters::ekf::{h_identity, Block, Ekf, Measurement};
+use fsvd::filters::ekf::{Block, Ekf, Measurement};
 use fsvd::filters::scheduler::TickScheduler;
 use fsvd::filters::{filter_context, make_filter, AidingSet, Filter, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage, SensorRank};
@@ -10,43 +10,34 @@ use fsvd::messages::*;
 use fsvd::runtime::estimator::Sink;
 use fsvd::sim::campaign::run_monte_carlo;
 use fsvd::sim::offline::OfflineRun;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::SMatrix;
 use std::convert::Infallible;
 
-fn measurement(z: f64, r: f64) -> Measurement {
-    let block = Block::new("x", 0, 1);
-    Measurement {
-        source: 1,
-        sample_seq: 0,
-        t_valid_ns: 0,
-        observation: DVector::from_element(1, z),
-        innovation: DVector::from_element(1, z),
-        h: h_identity(2, block),
-        r: DMatrix::from_element(1, 1, r),
-    }
+fn measurement(z: f64, r: f64) -> Measurement<2> {
+    Measurement::new(1, 0, 0, &[z], &[0.0], r).observes(Block::new("x", 0, 1))
 }
 
 #[test]
 fn the_gate_rejects_outliers_and_bad_input_without_touching_the_covariance() {
-    let mut ekf = Ekf::new(DMatrix::identity(2, 2));
-    let before = ekf.p.clone();
+    let mut ekf = Ekf::new(SMatrix::<f64, 2, 2>::identity());
+    let before = *ekf.p();
     let (record, dx) = ekf.update(&measurement(100.0, 1.0));
     assert_eq!(record.verdict, VERDICT_REJECTED_GATE);
-    assert!(record.test_ratio > 1.0 && dx.is_none() && ekf.p == before);
+    assert!(record.test_ratio > 1.0 && dx.is_none() && *ekf.p() == before);
     let (record, dx) = ekf.update(&measurement(f64::NAN, 1.0));
     assert_eq!(record.verdict, VERDICT_REJECTED_NOT_FINITE);
-    assert!(dx.is_none() && ekf.p == before);
+    assert!(dx.is_none() && *ekf.p() == before);
     let (record, _) = ekf.update(&measurement(0.1, -5.0));
     assert_eq!(record.verdict, VERDICT_REJECTED_BAD_VARIANCE);
     // A good one is fused; the covariance shrinks and stays symmetric positive definite.
     let (record, dx) = ekf.update(&measurement(0.5, 1.0));
     assert_eq!(record.verdict, VERDICT_FUSED);
     assert!((dx.expect("fused")[0] - 0.25).abs() < 1e-12);
-    assert!((ekf.p[(0, 0)] - 0.5).abs() < 1e-12 && ekf.p == ekf.p.transpose());
+    assert!((ekf.p()[(0, 0)] - 0.5).abs() < 1e-12 && *ekf.p() == ekf.p().transpose());
     assert!(ekf.check().is_ok());
-    ekf.p[(1, 1)] = f64::NAN;
+    ekf.p_mut()[(1, 1)] = f64::NAN;
     assert!(ekf.check().is_err(), "NaN covariance not reported");
-    ekf.p[(1, 1)] = -1.0;
+    ekf.p_mut()[(1, 1)] = -1.0;
     assert!(ekf.check().is_err(), "negative variance not reported");
 }
 

@@ -2,14 +2,14 @@
 //! GPS to local NED, barometer calibration and height, accelerometer levelling, and the
 //! magnetometer as heading (eq. 4.35–4.38) or as a vector.
 
-use super::ekf::{Block, Measurement};
+use super::ekf::{Block, Ekf, Measurement};
 use crate::config::SensorsConfig;
 use crate::messages::{topics::SensorRank, Baro, Gps, Mag};
 use crate::models::atmosphere::{isa_pressure, isa_pressure_gradient};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::magnetic::magnetic_field_n;
 use crate::models::rotation::dcm_nb;
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
@@ -35,25 +35,28 @@ pub fn gps_velocity_sigma(gps: &Gps, cfg: &SensorsConfig) -> f64 {
 
 /// The GPS position fix as a measurement of the position block: north and east (thesis), or
 /// all three axes (full aiding).
-pub fn gps_position_measurement(
-    n: usize,
+pub fn gps_position_measurement<const N: usize>(
     p_block: Block,
     estimate_p_n: &Vector3<f64>,
     frame: &LocalFrame,
     gps: &Gps,
     cfg: &SensorsConfig,
     dims: usize,
-) -> Measurement {
+) -> Measurement<N> {
     let (p, sigma) = gps_position_n(frame, gps, cfg);
-    Measurement {
-        source: SensorRank::Gps as u32,
-        sample_seq: gps.seq,
-        t_valid_ns: gps.t_valid_ns,
-        observation: DVector::from_column_slice(&p.as_slice()[..dims]),
-        innovation: DVector::from_column_slice(&(p - estimate_p_n).as_slice()[..dims]),
-        h: super::ekf::h_identity(n, p_block).rows(0, dims).into_owned(),
-        r: DMatrix::from_diagonal(&DVector::from_iterator(dims, sigma.iter().take(dims).map(|s| s * s))),
+    let mut m = Measurement::new(
+        SensorRank::Gps as u32,
+        gps.seq,
+        gps.t_valid_ns,
+        &p.as_slice()[..dims],
+        &estimate_p_n.as_slice()[..dims],
+        0.0,
+    )
+    .observes(p_block);
+    for (r, s) in m.r.iter_mut().zip(sigma.iter()).take(dims) {
+        *r = s * s;
     }
+    m
 }
 
 /// The barometer against its weather offset, which both filters carry as a state, the same way
@@ -72,28 +75,26 @@ pub struct Barometer {
 }
 
 impl Barometer {
-    pub fn measurement(
+    pub fn measurement<const N: usize>(
         &self,
-        n: usize,
         estimate_down_m: f64,
         estimate_offset_pa: f64,
         baro: &Baro,
         cfg: &SensorsConfig,
-    ) -> Measurement {
+    ) -> Measurement<N> {
         let height = self.origin_height_m - estimate_down_m;
         let predicted = isa_pressure(height) + estimate_offset_pa;
-        let mut h = DMatrix::zeros(1, n);
-        h[(0, self.position.start + 2)] = -isa_pressure_gradient(height);
-        h[(0, self.offset.start)] = 1.0;
-        Measurement {
-            source: SensorRank::Baro as u32,
-            sample_seq: baro.seq,
-            t_valid_ns: baro.t_valid_ns,
-            observation: DVector::from_element(1, baro.pressure_pa),
-            innovation: DVector::from_element(1, baro.pressure_pa - predicted),
-            h,
-            r: DMatrix::from_element(1, 1, cfg.baro.noise_pa.powi(2)),
-        }
+        let mut m = Measurement::new(
+            SensorRank::Baro as u32,
+            baro.seq,
+            baro.t_valid_ns,
+            &[baro.pressure_pa],
+            &[predicted],
+            cfg.baro.noise_pa.powi(2),
+        );
+        m.h[(0, self.position.start + 2)] = -isa_pressure_gradient(height);
+        m.h[(0, self.offset.start)] = 1.0;
+        m
     }
 }
 
@@ -156,14 +157,13 @@ fn wrap(a: f64) -> f64 {
 /// carries them, sized from the attitude covariance `p_att_n` (NED axes); they vanish once the
 /// attitude is known (docs/tuning.md, "Magnetometer heading"). `None` while the tilt is too
 /// uncertain for a heading (`heading_fusable`).
-pub fn mag_heading_measurement(
-    n: usize,
+pub fn mag_heading_measurement<const N: usize>(
     att: Block,
     q_nb: &UnitQuaternion<f64>,
     p_att_n: &Matrix3<f64>,
     mag: &Mag,
     cfg: &SensorsConfig,
-) -> Option<Measurement> {
+) -> Option<Measurement<N>> {
     if !heading_fusable(p_att_n) {
         return None;
     }
@@ -179,26 +179,25 @@ pub fn mag_heading_measurement(
         let q = UnitQuaternion::from_quaternion(q_nb.quaternion() * crate::models::rotation::exp_map(dtheta));
         heading_in(q_nb, &(q.inverse() * field))
     };
-    let eps = 1e-6;
-    let mut h = DMatrix::zeros(1, n);
-    for j in 0..3 {
-        let mut d = Vector3::zeros();
-        d[j] = eps;
-        h[(0, att.start + j)] = wrap(synthetic(&d) - synthetic(&-d)) / (2.0 * eps);
-    }
     let sigma = cfg.mag.noise / field.xy().norm();
     let leak = field.z / field.xy().norm();
     let tilt = 0.5 * (p_att_n[(0, 0)] + p_att_n[(1, 1)]);
     let second_order = leak * leak * (tilt * p_att_n[(2, 2)] + 0.5 * tilt * tilt);
-    Some(Measurement {
-        source: SensorRank::Mag as u32,
-        sample_seq: mag.seq,
-        t_valid_ns: mag.t_valid_ns,
-        observation: DVector::from_element(1, measured),
-        innovation: DVector::from_element(1, wrap(measured - predicted)),
-        h,
-        r: DMatrix::from_element(1, 1, sigma * sigma + second_order),
-    })
+    let mut m = Measurement::with_innovation(
+        SensorRank::Mag as u32,
+        mag.seq,
+        mag.t_valid_ns,
+        &[measured],
+        &[wrap(measured - predicted)],
+        sigma * sigma + second_order,
+    );
+    let eps = 1e-6;
+    for j in 0..3 {
+        let mut d = Vector3::zeros();
+        d[j] = eps;
+        m.h[(0, att.start + j)] = wrap(synthetic(&d) - synthetic(&-d)) / (2.0 * eps);
+    }
+    Some(m)
 }
 
 /// Tilt standard deviation above which the magnetometer heading is not fused, rad.
@@ -215,41 +214,38 @@ pub fn heading_fusable(p_att_n: &Matrix3<f64>) -> bool {
 
 /// The magnetometer as a normalised 3-D vector: h = C_bn B_n, ∂h/∂δθ = [ĥ]× for the body-side
 /// attitude error.
-pub fn mag_vector_measurement(
-    n: usize,
+pub fn mag_vector_measurement<const N: usize>(
     att: Block,
     q_nb: &UnitQuaternion<f64>,
     mag: &Mag,
     cfg: &SensorsConfig,
-) -> Measurement {
+) -> Measurement<N> {
     let predicted = dcm_nb(q_nb.quaternion()).transpose() * field_n(cfg);
-    let measured = Vector3::from(mag.field_b);
-    let mut h = DMatrix::zeros(3, n);
-    h.view_mut((0, att.start), (3, 3)).copy_from(&skew(&predicted));
-    Measurement {
-        source: SensorRank::Mag as u32,
-        sample_seq: mag.seq,
-        t_valid_ns: mag.t_valid_ns,
-        observation: DVector::from_column_slice(measured.as_slice()),
-        innovation: DVector::from_column_slice((measured - predicted).as_slice()),
-        h,
-        r: DMatrix::identity(3, 3) * cfg.mag.noise.powi(2),
-    }
+    let mut m: Measurement<N> = Measurement::new(
+        SensorRank::Mag as u32,
+        mag.seq,
+        mag.t_valid_ns,
+        &mag.field_b,
+        predicted.as_slice(),
+        cfg.mag.noise.powi(2),
+    );
+    m.h.fixed_view_mut::<3, 3>(0, att.start).copy_from(&skew(&predicted));
+    m
 }
 
 /// Variances of v_b = C_bn v_n for a state of NED velocity and body-side attitude error:
 /// δv_b = C_bn δv_n + [v_b]× δθ, so the attitude's share is carried.
-pub fn body_velocity_variance(
-    p: &DMatrix<f64>,
+pub fn body_velocity_variance<const N: usize>(
+    ekf: &Ekf<N>,
     velocity: Block,
     attitude: Block,
     c_bn: &Matrix3<f64>,
     v_b: &Vector3<f64>,
 ) -> [f64; 3] {
-    let mut j = DMatrix::zeros(3, p.nrows());
-    j.view_mut((0, velocity.start), (3, 3)).copy_from(c_bn);
-    j.view_mut((0, attitude.start), (3, 3)).copy_from(&skew(v_b));
-    let cov = &j * p * j.transpose();
+    let mut j = SMatrix::<f64, 3, N>::zeros();
+    j.fixed_view_mut::<3, 3>(0, velocity.start).copy_from(c_bn);
+    j.fixed_view_mut::<3, 3>(0, attitude.start).copy_from(&skew(v_b));
+    let cov = ekf.covariance_of(&j);
     [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]]
 }
 
@@ -270,8 +266,8 @@ pub const LANDED_VELOCITY_SIGMA: f64 = 0.01;
 /// the fix's σ, height from one barometer sample (5.8 Pa at ≈ 11 Pa/m) plus 0.1 m, velocity
 /// zero while landed, attitude and its correlation with the accelerometer bias from the
 /// levelling map, the biases from the sensors' initial-bias σ.
-pub fn shared_initial_covariance(
-    p0: &mut DMatrix<f64>,
+pub fn shared_initial_covariance<const N: usize>(
+    p0: &mut SMatrix<f64, N, N>,
     b: &SharedBlocks,
     fix_sigma: &Vector3<f64>,
     init: &InitialAttitude,
@@ -286,11 +282,11 @@ pub fn shared_initial_covariance(
         p0[(b.accel_bias.start + i, b.accel_bias.start + i)] = cfg.imu.accel.initial_bias_sigma.powi(2);
         p0[(b.gyro_bias.start + i, b.gyro_bias.start + i)] = cfg.imu.gyro.initial_bias_sigma.powi(2);
     }
-    p0.view_mut((b.attitude.start, b.attitude.start), (3, 3))
+    p0.fixed_view_mut::<3, 3>(b.attitude.start, b.attitude.start)
         .copy_from(&init.p_att);
-    p0.view_mut((b.attitude.start, b.accel_bias.start), (3, 3))
+    p0.fixed_view_mut::<3, 3>(b.attitude.start, b.accel_bias.start)
         .copy_from(&init.p_att_accel_bias);
-    p0.view_mut((b.accel_bias.start, b.attitude.start), (3, 3))
+    p0.fixed_view_mut::<3, 3>(b.accel_bias.start, b.attitude.start)
         .copy_from(&init.p_att_accel_bias.transpose());
 }
 
@@ -361,10 +357,9 @@ const LINEARISATION_TAU_S: f64 = 1.0;
 /// (density σ² · 2τ); it scales with the fourth power of the attitude σ, so it shapes the
 /// INS's covariance throughout and the FSVD's only at take-off (docs/tuning.md,
 /// "Linearisation noise").
-pub fn linearisation_noise(p_att: &DMatrix<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
+pub fn linearisation_noise(p_att: &Matrix3<f64>, q_nb: &UnitQuaternion<f64>, gravity: f64) -> f64 {
     let c = q_nb.to_rotation_matrix().into_inner();
-    let p3 = p_att.fixed_view::<3, 3>(0, 0).into_owned();
-    let p_n = c * p3 * c.transpose();
+    let p_n = c * p_att * c.transpose();
     let tilt = 0.5 * (p_n[(0, 0)] + p_n[(1, 1)]);
     let heading = p_n[(2, 2)];
     gravity * gravity * (tilt * heading + 0.5 * tilt * tilt) * 2.0 * LINEARISATION_TAU_S
@@ -391,18 +386,18 @@ mod tests {
             ..Default::default()
         };
         let predicted = |down: f64, offset_pa: f64| {
-            let m = model.measurement(4, down, offset_pa, &baro, &cfg);
+            let m: Measurement<4> = model.measurement(down, offset_pa, &baro, &cfg);
             baro.pressure_pa - m.innovation[0]
         };
         for (down, offset_pa) in [(0.0, 0.0), (-50.0, 120.0), (-3.0, -250.0)] {
-            let m = model.measurement(4, down, offset_pa, &baro, &cfg);
+            let m: Measurement<4> = model.measurement(down, offset_pa, &baro, &cfg);
             let eps = 1e-3;
             let d_down = (predicted(down + eps, offset_pa) - predicted(down - eps, offset_pa)) / (2.0 * eps);
             let d_offset = (predicted(down, offset_pa + eps) - predicted(down, offset_pa - eps)) / (2.0 * eps);
             assert!((m.h[(0, 2)] - d_down).abs() < 1e-6, "{} vs {d_down}", m.h[(0, 2)]);
             assert!((m.h[(0, 3)] - d_offset).abs() < 1e-6);
             assert_eq!(m.h.iter().filter(|v| **v != 0.0).count(), 2);
-            assert_eq!(m.r[(0, 0)], cfg.baro.noise_pa.powi(2));
+            assert_eq!(m.r[0], cfg.baro.noise_pa.powi(2));
         }
     }
 
@@ -435,17 +430,20 @@ mod tests {
                     field_b: (q_true.inverse() * field).into(),
                     ..Default::default()
                 };
-                let heading = mag_heading_measurement(3, att, &q_est, &Matrix3::zeros(), &mag, &cfg)
+                let heading: Measurement<3> = mag_heading_measurement(att, &q_est, &Matrix3::zeros(), &mag, &cfg)
                     .expect("fusable at zero tilt σ");
-                let predicted = (&heading.h * DVector::from_column_slice(dtheta.as_slice()))[0];
+                let predicted = (heading.h * dtheta)[0];
                 assert!(
                     (heading.innovation[0] - predicted).abs() < 1e-3 * dtheta.norm(),
                     "heading: {} vs {predicted}",
                     heading.innovation[0]
                 );
-                let vector = mag_vector_measurement(3, att, &q_est, &mag, &cfg);
-                let predicted = &vector.h * DVector::from_column_slice(dtheta.as_slice());
-                assert!((&vector.innovation - predicted).norm() < 1e-3 * dtheta.norm(), "vector");
+                let vector: Measurement<3> = mag_vector_measurement(att, &q_est, &mag, &cfg);
+                let predicted = vector.h * dtheta;
+                assert!(
+                    (Vector3::from(vector.innovation) - predicted).norm() < 1e-3 * dtheta.norm(),
+                    "vector"
+                );
             }
         }
     }

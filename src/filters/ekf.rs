@@ -1,11 +1,11 @@
-//! The EKF core both filters share (docs/design.md, "Filters"): named state blocks, covariance
-//! propagation, gated sequential measurement updates in Joseph form, and divergence detection.
-//! It knows nothing about vehicles, the bus or the clock: a filter hands it Φ, Q and each
-//! measurement's innovation, H and R, and applies the returned error-state correction to its
-//! own nominal state.
+//! The EKF core every filter shares (docs/design.md, "Filters"): named state blocks, covariance
+//! propagation, gated measurement updates, and divergence detection, all on fixed-size
+//! matrices so that a tick allocates nothing. It knows nothing about vehicles, the bus or the
+//! clock: a filter hands it Φ, Q and each measurement's innovation, H and R, and applies the
+//! returned error-state correction to its own nominal state.
 
 use crate::messages::*;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 /// A named slice of the error state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,18 +32,84 @@ impl Block {
 /// about once per 100 s, a fault almost always.
 pub const CHI2_GATE: [f64; 3] = [15.137, 18.421, 21.108];
 
-/// One measurement, linearised at the current estimate.
-pub struct Measurement {
+/// The largest measurement the core fuses at once (a 3-axis sensor).
+pub const MAX_DIM: usize = 3;
+
+/// One measurement of an error state of N, linearised at the current estimate. Every aid's
+/// noise is uncorrelated across its axes, so R is its diagonal; rows and entries past `dim`
+/// are unused.
+#[derive(Debug, Clone, Copy)]
+pub struct Measurement<const N: usize> {
     /// `topics::SensorRank` or `topics::AID_*`.
     pub source: u32,
     pub sample_seq: u64,
     pub t_valid_ns: u64,
+    pub dim: usize,
     /// The measured values (for the record).
-    pub observation: DVector<f64>,
+    pub observation: [f64; MAX_DIM],
     /// z − h(x̂).
-    pub innovation: DVector<f64>,
-    pub h: DMatrix<f64>,
-    pub r: DMatrix<f64>,
+    pub innovation: [f64; MAX_DIM],
+    pub h: SMatrix<f64, MAX_DIM, N>,
+    /// The diagonal of R.
+    pub r: [f64; MAX_DIM],
+}
+
+impl<const N: usize> Measurement<N> {
+    /// A measurement of `z.len()` axes (at most `MAX_DIM`) with innovation z − predicted, the
+    /// same variance `r` on every axis and H zero, for the caller to fill in.
+    pub fn new(source: u32, sample_seq: u64, t_valid_ns: u64, z: &[f64], predicted: &[f64], r: f64) -> Self {
+        let mut m = Self::with_innovation(source, sample_seq, t_valid_ns, z, &[0.0; MAX_DIM][..z.len()], r);
+        for (i, p) in predicted.iter().enumerate().take(m.dim) {
+            m.innovation[i] = z[i] - p;
+        }
+        m
+    }
+
+    /// As `new`, with the innovation given (an angle wrapped, say).
+    pub fn with_innovation(
+        source: u32,
+        sample_seq: u64,
+        t_valid_ns: u64,
+        z: &[f64],
+        innovation: &[f64],
+        r: f64,
+    ) -> Self {
+        let dim = z.len().min(MAX_DIM);
+        let mut m = Self {
+            source,
+            sample_seq,
+            t_valid_ns,
+            dim,
+            observation: [f64::NAN; MAX_DIM],
+            innovation: [f64::NAN; MAX_DIM],
+            h: SMatrix::zeros(),
+            r: [f64::NAN; MAX_DIM],
+        };
+        for i in 0..dim {
+            m.observation[i] = z[i];
+            m.innovation[i] = innovation[i];
+            m.r[i] = r;
+        }
+        m
+    }
+
+    /// H of `block` set to the identity on rows 0..block.dim (a state observed directly).
+    pub fn observes(mut self, block: Block) -> Self {
+        for i in 0..block.dim.min(self.dim) {
+            self.h[(i, block.start + i)] = 1.0;
+        }
+        self
+    }
+
+    fn is_finite(&self) -> bool {
+        let d = self.dim;
+        self.innovation[..d]
+            .iter()
+            .chain(&self.observation[..d])
+            .chain(&self.r[..d])
+            .all(|v| v.is_finite())
+            && (0..d).all(|i| self.h.row(i).iter().all(|v| v.is_finite()))
+    }
 }
 
 /// The covariance is no longer a covariance: the filter must say so and reset.
@@ -52,41 +118,82 @@ pub struct Measurement {
 pub struct Divergence(pub String);
 
 #[derive(Debug, Clone)]
-pub struct Ekf {
-    pub p: DMatrix<f64>,
+pub struct Ekf<const N: usize> {
+    p: SMatrix<f64, N, N>,
     /// States the updates must not correct while set (Schmidt–Kalman *consider* states):
     /// their gain rows are zeroed, so their doubt still widens every other state's covariance
     /// but no measurement moves them; the Joseph form keeps P right for that gain.
     pub consider: Option<Block>,
+    /// Every entry of P was found finite since P last changed other than by an update. An
+    /// update with a finite gain keeps a finite P finite, so after one full check only the
+    /// diagonal needs watching until the next propagation.
+    checked: bool,
 }
 
-fn padded(v: &DVector<f64>) -> [f64; 3] {
-    let mut out = [f64::NAN; 3];
-    for (o, x) in out.iter_mut().zip(v.iter()) {
-        *o = *x;
-    }
-    out
-}
-
-impl Ekf {
-    pub fn new(p0: DMatrix<f64>) -> Self {
-        Self { p: p0, consider: None }
+impl<const N: usize> Ekf<N> {
+    pub fn new(p0: SMatrix<f64, N, N>) -> Self {
+        Self {
+            p: p0,
+            consider: None,
+            checked: false,
+        }
     }
 
-    pub fn dim(&self) -> usize {
-        self.p.nrows()
+    pub fn p(&self) -> &SMatrix<f64, N, N> {
+        &self.p
     }
 
-    /// P ← Φ P Φᵀ + Q, kept exactly symmetric.
-    pub fn propagate(&mut self, phi: &DMatrix<f64>, q: &DMatrix<f64>) {
-        self.p = phi * &self.p * phi.transpose() + q;
+    /// P for a change other than an update (a released constraint, a restored snapshot).
+    pub fn p_mut(&mut self) -> &mut SMatrix<f64, N, N> {
+        self.checked = false;
+        &mut self.p
+    }
+
+    /// P ← Φ P Φᵀ + Q, kept exactly symmetric. Φ's zeros are skipped (a transition is mostly
+    /// identity and block-sparse) while every sum keeps the order of a dense product: its
+    /// structure costs nothing to exploit, and no filter needs to describe it.
+    pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
+        // T = Φ P: column j of T sums Φ's columns k, each over its span of nonzero rows.
+        let spans: [(usize, usize); N] = std::array::from_fn(|k| {
+            let col = phi.column(k);
+            let lo = col.iter().position(|v| *v != 0.0).unwrap_or(0);
+            let hi = col.iter().rposition(|v| *v != 0.0).map_or(0, |i| i + 1);
+            (lo, hi.max(lo))
+        });
+        let phi_s = phi.as_slice();
+        let mut t = SMatrix::<f64, N, N>::zeros();
+        for j in 0..N {
+            let out = &mut t.as_mut_slice()[j * N..(j + 1) * N];
+            for (k, &(lo, hi)) in spans.iter().enumerate() {
+                let c = self.p[(k, j)];
+                let col = &phi_s[k * N..(k + 1) * N];
+                for (o, f) in out[lo..hi].iter_mut().zip(&col[lo..hi]) {
+                    *o += f * c;
+                }
+            }
+        }
+        // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
+        let mut p = SMatrix::<f64, N, N>::zeros();
+        let t_s = t.as_slice();
+        for j in 0..N {
+            let out = &mut p.as_mut_slice()[j * N..(j + 1) * N];
+            for k in 0..N {
+                let f = phi[(j, k)];
+                if f != 0.0 {
+                    for (o, v) in out.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
+                        *o += v * f;
+                    }
+                }
+            }
+        }
+        self.p = p + q;
         self.symmetrise();
+        self.checked = false;
     }
 
     fn symmetrise(&mut self) {
-        let n = self.dim();
-        for i in 0..n {
-            for j in (i + 1)..n {
+        for i in 0..N {
+            for j in (i + 1)..N {
                 let m = 0.5 * (self.p[(i, j)] + self.p[(j, i)]);
                 self.p[(i, j)] = m;
                 self.p[(j, i)] = m;
@@ -95,21 +202,26 @@ impl Ekf {
     }
 
     /// Gates and fuses one measurement. Returns the record to publish and, when fused, the
-    /// error-state correction δx = K y that the filter applies to its nominal state.
-    pub fn update(&mut self, m: &Measurement) -> (Innovation, Option<DVector<f64>>) {
+    /// error-state correction δx that the filter applies to its nominal state.
+    pub fn update(&mut self, m: &Measurement<N>) -> (Innovation, Option<SVector<f64, N>>) {
         self.update_gated(m, true)
     }
 
     /// As `update`; with `gated` false a finite sample is fused whatever its test ratio (which
     /// is still computed and published) — for a measurement that is the model's only source
     /// of a manoeuvre, where a rejection would turn it into a coast.
-    pub fn update_gated(&mut self, m: &Measurement, gated: bool) -> (Innovation, Option<DVector<f64>>) {
-        let dim = m.innovation.len();
+    ///
+    /// The χ² gate is on the joint innovation of all axes; a measurement that passes is fused
+    /// one axis at a time (R is diagonal, so that is the joint update in exact arithmetic),
+    /// each a rank-one Joseph update. With consider states set the axes are fused together:
+    /// a Schmidt–Kalman update taken axis by axis is not the joint one.
+    pub fn update_gated(&mut self, m: &Measurement<N>, gated: bool) -> (Innovation, Option<SVector<f64, N>>) {
+        let dim = m.dim;
         let mut record = Innovation {
             t_valid_ns: m.t_valid_ns,
             sample_seq: m.sample_seq,
-            observation: padded(&m.observation),
-            innovation: padded(&m.innovation),
+            observation: m.observation,
+            innovation: m.innovation,
             innovation_var: [f64::NAN; 3],
             test_ratio: f64::NAN,
             source: m.source,
@@ -117,27 +229,31 @@ impl Ekf {
             verdict: VERDICT_FUSED,
             ..Default::default()
         };
-        let finite = |x: &DMatrix<f64>| x.iter().all(|v| v.is_finite());
-        if !m.innovation.iter().all(|v| v.is_finite())
-            || !m.observation.iter().all(|v| v.is_finite())
-            || !finite(&m.h)
-            || !finite(&m.r)
-        {
+        if dim == 0 || dim > MAX_DIM || !m.is_finite() {
             record.verdict = VERDICT_REJECTED_NOT_FINITE;
             return (record, None);
         }
-        let ph_t = &self.p * m.h.transpose();
-        let s = &m.h * &ph_t + &m.r;
-        for i in 0..dim {
-            record.innovation_var[i] = s[(i, i)];
+        // P Hᵀ and S = H P Hᵀ + R, padded to 3 axes with zero columns and a unit diagonal
+        // (the padding leaves the used block's Cholesky factor and the NIS unchanged).
+        let mut ph = SMatrix::<f64, N, MAX_DIM>::zeros();
+        let mut s = Matrix3::identity();
+        for a in 0..dim {
+            ph.set_column(a, &self.times(&m.h.row(a).transpose()));
         }
-        let Some(chol) = s.clone().cholesky() else {
+        for a in 0..dim {
+            for b in 0..dim {
+                s[(a, b)] = m.h.row(a).dot(&ph.column(b).transpose());
+            }
+            s[(a, a)] += m.r[a];
+            record.innovation_var[a] = s[(a, a)];
+        }
+        let y = Vector3::from_fn(|a, _| if a < dim { m.innovation[a] } else { 0.0 });
+        let Some(chol) = s.cholesky() else {
             record.verdict = VERDICT_REJECTED_BAD_VARIANCE;
             return (record, None);
         };
-        let s_inv_y = chol.solve(&m.innovation);
-        let nis = m.innovation.dot(&s_inv_y);
-        record.test_ratio = nis / CHI2_GATE[dim.clamp(1, 3) - 1];
+        let nis = y.dot(&chol.solve(&y));
+        record.test_ratio = nis / CHI2_GATE[dim - 1];
         if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
             record.verdict = if record.test_ratio.is_finite() {
                 VERDICT_REJECTED_GATE
@@ -146,34 +262,103 @@ impl Ekf {
             };
             return (record, None);
         }
-        // K = P Hᵀ S⁻¹; Joseph form keeps P symmetric positive definite under rounding.
-        let mut k = chol.solve(&ph_t.transpose()).transpose();
-        if let Some(b) = self.consider {
-            k.rows_mut(b.start, b.dim).fill(0.0);
-        }
-        let dx = &k * &m.innovation;
-        let i_kh = DMatrix::identity(self.dim(), self.dim()) - &k * &m.h;
-        self.p = &i_kh * &self.p * i_kh.transpose() + &k * &m.r * k.transpose();
-        self.symmetrise();
+        let dx = match self.consider {
+            None => self.sequential(m),
+            Some(consider) => {
+                // K = P Hᵀ S⁻¹ with the consider rows zeroed.
+                let mut k = chol.solve(&ph.transpose()).transpose();
+                k.rows_mut(consider.start, consider.dim).fill(0.0);
+                self.joseph(&k, &ph, &s);
+                k * y
+            }
+        };
         (record, Some(dx))
     }
 
-    /// NaN, infinity or a non-positive variance anywhere: the filter cannot go on.
-    pub fn check(&self) -> Result<(), Divergence> {
-        if let Some(v) = self.p.iter().find(|v| !v.is_finite()) {
-            return Err(Divergence(format!("covariance holds {v}")));
+    /// The axes of `m` one after another, each against the innovation the previous ones left.
+    fn sequential(&mut self, m: &Measurement<N>) -> SVector<f64, N> {
+        let mut dx = SVector::<f64, N>::zeros();
+        for a in 0..m.dim {
+            let h = m.h.row(a).transpose();
+            let ph = self.times(&h);
+            let s = h.dot(&ph) + m.r[a];
+            let k = ph / s;
+            let y = m.innovation[a] - h.dot(&dx);
+            dx.axpy(y, &k, 1.0);
+            self.joseph_scalar(&k, &ph, s);
         }
-        for i in 0..self.dim() {
-            if self.p[(i, i)] <= 0.0 {
-                return Err(Divergence(format!("variance {i} is {}", self.p[(i, i)])));
+        dx
+    }
+
+    /// P v for a sparse v (an H row): only its nonzero entries' columns of P are summed.
+    fn times(&self, v: &SVector<f64, N>) -> SVector<f64, N> {
+        let mut out = SVector::<f64, N>::zeros();
+        let p = self.p.as_slice();
+        for (k, &c) in v.iter().enumerate() {
+            if c != 0.0 {
+                for (o, x) in out.iter_mut().zip(&p[k * N..(k + 1) * N]) {
+                    *o += x * c;
+                }
+            }
+        }
+        out
+    }
+
+    /// `joseph` for one axis: P ← P + k (s k − P h)ᵀ − (P h) kᵀ on the upper triangle,
+    /// mirrored.
+    fn joseph_scalar(&mut self, k: &SVector<f64, N>, ph: &SVector<f64, N>, s: f64) {
+        for j in 0..N {
+            let (a, b) = (s * k[j] - ph[j], k[j]);
+            let col = &mut self.p.as_mut_slice()[j * N..j * N + j + 1];
+            for ((p, ki), phi) in col.iter_mut().zip(k.iter()).zip(ph.iter()) {
+                *p += ki * a - phi * b;
+            }
+        }
+        for j in 0..N {
+            for i in 0..j {
+                self.p[(j, i)] = self.p[(i, j)];
+            }
+        }
+    }
+
+    /// P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K (P Hᵀ)ᵀ − P Hᵀ Kᵀ + K S Kᵀ, valid for any
+    /// gain, computed on the upper triangle and mirrored so that P stays exactly symmetric.
+    /// `k` and `ph` have as many columns as `s` is used; the rest are zero.
+    fn joseph<const C: usize>(&mut self, k: &SMatrix<f64, N, C>, ph: &SMatrix<f64, N, C>, s: &Matrix3<f64>) {
+        let ks = SMatrix::<f64, N, C>::from_fn(|i, a| (0..C).map(|b| k[(i, b)] * s[(b, a)]).sum());
+        for j in 0..N {
+            for i in 0..=j {
+                let mut d = 0.0;
+                for a in 0..C {
+                    d += ks[(i, a)] * k[(j, a)] - k[(i, a)] * ph[(j, a)] - ph[(i, a)] * k[(j, a)];
+                }
+                let v = self.p[(i, j)] + d;
+                self.p[(i, j)] = v;
+                self.p[(j, i)] = v;
+            }
+        }
+    }
+
+    /// NaN, infinity or a non-positive variance anywhere: the filter cannot go on.
+    pub fn check(&mut self) -> Result<(), Divergence> {
+        if !self.checked {
+            if let Some(v) = self.p.iter().find(|v| !v.is_finite()) {
+                return Err(Divergence(format!("covariance holds {v}")));
+            }
+            self.checked = true;
+        }
+        for i in 0..N {
+            let v = self.p[(i, i)];
+            if !v.is_finite() || v <= 0.0 {
+                return Err(Divergence(format!("variance {i} is {v}")));
             }
         }
         Ok(())
     }
 
-    /// The block × block sub-matrix.
-    pub fn block(&self, a: Block, b: Block) -> DMatrix<f64> {
-        self.p.view((a.start, b.start), (a.dim, b.dim)).into_owned()
+    /// The 3 × 3 sub-matrix at the start of two 3-dimensional blocks.
+    pub fn block3(&self, a: Block, b: Block) -> Matrix3<f64> {
+        self.p.fixed_view::<3, 3>(a.start, b.start).into_owned()
     }
 
     /// Upper triangle xx, xy, xz, yy, yz, zz of a 3-dimensional block (the contract's layout).
@@ -182,7 +367,7 @@ impl Ekf {
         [p(0, 0), p(0, 1), p(0, 2), p(1, 1), p(1, 2), p(2, 2)]
     }
 
-    pub fn diagonal<const N: usize>(&self, b: Block) -> [f64; N] {
+    pub fn diagonal<const D: usize>(&self, b: Block) -> [f64; D] {
         std::array::from_fn(|i| {
             if i < b.dim {
                 self.p[(b.start + i, b.start + i)]
@@ -191,29 +376,88 @@ impl Ekf {
             }
         })
     }
+
+    /// Var of one state.
+    pub fn var(&self, i: usize) -> f64 {
+        self.p[(i, i)]
+    }
+
+    /// Covariance of J δx for a 3 × N Jacobian.
+    pub fn covariance_of(&self, j: &SMatrix<f64, 3, N>) -> Matrix3<f64> {
+        let jp = mul(j, &self.p);
+        mul(&jp, &j.transpose())
+    }
 }
 
 /// exp(A) by scaling and squaring: a Taylor series of order 8 on A / 2^s with ‖A / 2^s‖₁ ≤ ½
 /// (truncation below 1e-8), squared s times — exact enough for a transition whose poles
 /// times the step are far outside a series' radius.
-pub fn expm(a: &DMatrix<f64>) -> DMatrix<f64> {
-    let norm = (0..a.ncols()).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
+pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    let norm = (0..M).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
     let squarings = if norm > 0.5 {
         (norm / 0.5).log2().ceil() as i32
     } else {
         0
     };
     let b = a / 2f64.powi(squarings);
-    let n = a.nrows();
-    // Horner: I + B (I + B/2 (I + B/3 (… (I + B/8)))).
-    let mut e = DMatrix::identity(n, n);
-    for k in (1..=8).rev() {
-        e = DMatrix::identity(n, n) + &b * e / k as f64;
+    // The lowest order whose truncation bound ‖B‖^(k+1)/(k+1)! is within that of order 8 at
+    // ‖B‖ = ½: a short step's transition needs fewer terms.
+    let scaled = norm / 2f64.powi(squarings);
+    let bound = 0.5f64.powi(9) / 362_880.0;
+    let mut order = 1;
+    let mut term = scaled * scaled / 2.0;
+    while order < 8 && term > bound {
+        order += 1;
+        term *= scaled / (order + 1) as f64;
     }
+    let id = SMatrix::<f64, M, M>::identity();
+    let mut e = if order <= 5 {
+        // Horner: I + B (I + B/2 (I + B/3 (… (I + B/k)))), k − 1 products.
+        let mut e = id + b / order as f64;
+        for k in (1..order).rev() {
+            e = id + mul(&b, &e) / k as f64;
+        }
+        e
+    } else {
+        // Paterson–Stockmeyer: Σ_{i<4} Bⁱ/i! + B⁴ Σ_{i≥4} B^(i−4)/i!, four products.
+        let b2 = mul(&b, &b);
+        let b3 = mul(&b2, &b);
+        let b4 = mul(&b2, &b2);
+        let c = |i: usize| {
+            if i <= order {
+                1.0 / (1..=i).map(|j| j as f64).product::<f64>()
+            } else {
+                0.0
+            }
+        };
+        let low = id + b + b2 * c(2) + b3 * c(3);
+        let high = id * c(4) + b * c(5) + b2 * c(6) + b3 * c(7) + b4 * c(8);
+        low + mul(&b4, &high)
+    };
     for _ in 0..squarings {
-        e = &e * &e;
+        e = mul(&e, &e);
     }
     e
+}
+
+/// A B for fixed sizes, column by column on contiguous slices so that the inner loop is
+/// vectorised (nalgebra's static product runs a strided kernel); the sums keep its order.
+pub fn mul<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    let mut out = SMatrix::<f64, R, C>::zeros();
+    let a = a.as_slice();
+    for j in 0..C {
+        let col = &mut out.as_mut_slice()[j * R..(j + 1) * R];
+        for k in 0..K {
+            let c = b[(k, j)];
+            for (o, x) in col.iter_mut().zip(&a[k * R..(k + 1) * R]) {
+                *o += x * c;
+            }
+        }
+    }
+    out
 }
 
 /// The record of a sample refused before any fusion (late, not finite, …).
@@ -229,13 +473,4 @@ pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> In
         test_ratio: f64::NAN,
         ..Default::default()
     }
-}
-
-/// H for a measurement that observes `block` directly (identity there, zero elsewhere).
-pub fn h_identity(n: usize, block: Block) -> DMatrix<f64> {
-    let mut h = DMatrix::zeros(block.dim, n);
-    for i in 0..block.dim {
-        h[(i, block.start + i)] = 1.0;
-    }
-    h
 }

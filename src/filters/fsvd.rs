@@ -8,7 +8,9 @@
 //! barometer's weather offset is a state in both filters (see `aiding::baro_measurement`). The
 //! attitude error is
 //! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
-//! by forward-mode dual numbers (num-dual), through a branch-free exponential map.
+//! by forward-mode dual numbers (num-dual), through a branch-free exponential map, taken over
+//! the states the model reads only (`MODEL_COLUMNS`): the biases and the barometer offset do
+//! not enter it, so their columns of F are zero and Φ is the identity there.
 //!
 //! The ground is part of that model (`models::ground`, the contact the truth integrates): the
 //! vehicle standing, sliding or tipping on its feet, lifting off and touching down is predicted
@@ -23,14 +25,14 @@
 //! discretisation, stated below as densities.
 
 use super::aiding::*;
-use super::ekf::{expm, h_identity, refused, Block, Ekf, Measurement};
+use super::ekf::{expm, mul, refused, Block, Ekf, Measurement};
 use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::ground::GroundContact;
 use crate::models::quadrotor::{derivative, rotor_output, rotor_position, External, QuadrotorParams};
 use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
-use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, RealField, SVector, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
 const P: Block = Block::new("p_n", 0, 3);
@@ -52,6 +54,23 @@ pub const PE_N: usize = PROP.end();
 /// `fsvd-pe-mass` appends the vehicle's mass, m·e^δₘ, the same way.
 const MASS: Block = PROP.then("mass_error", 1);
 pub const PE_MASS_N: usize = MASS.end();
+/// The states the model does not read: the two biases and the barometer offset.
+const NOT_IN_MODEL: usize = BA.dim + BW.dim + BARO.dim;
+/// The model's columns (`MODEL_COLUMNS`) of each filter: what its Jacobians are taken over.
+pub const PLAIN_M: usize = PLAIN_N - NOT_IN_MODEL;
+pub const PE_M: usize = PE_N - NOT_IN_MODEL;
+pub const PE_MASS_M: usize = PE_MASS_N - NOT_IN_MODEL;
+
+/// The error state's index of model column c: p, v_b, θ (0..9), ω_b (9..12), the rotor speeds
+/// (12..16), then the estimated parameters.
+const fn model_index(c: usize) -> usize {
+    match c {
+        0..9 => c,
+        9..12 => W.start + c - 9,
+        12..16 => WM.start + c - 12,
+        _ => PROP.start + c - 16,
+    }
+}
 /// P0 σ of `fsvd-pe`'s relative C_T0 and k_T errors (and `fsvd-pe-mass`'s mass): the 5 % the
 /// *varied* case draws with (ch. 5.3.6), as a user who knows them to a few percent would set it.
 pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
@@ -150,28 +169,45 @@ fn static_thrust(p: &QuadrotorParams<f64>, wm: &Vector4<f64>) -> f64 {
     wm.iter().map(|w| p.ct0 * w * w).sum()
 }
 
-fn seg3<T: RealField + Copy, const N: usize>(dx: &SVector<T, N>, b: Block) -> Vector3<T> {
+fn seg3<const N: usize>(dx: &SVector<f64, N>, b: Block) -> Vector3<f64> {
     Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2])
 }
 
-/// x̂ ⊕ δx in the scalar of δx.
-fn retract<T: RealField + Copy + From<f64>, const N: usize>(x: &State<f64>, dx: &SVector<T, N>) -> State<T> {
-    let c3 = |v: &Vector3<f64>| v.map(T::from);
-    let q = Quaternion::new(T::from(x.q.w), T::from(x.q.i), T::from(x.q.j), T::from(x.q.k)) * exp_map(&seg3(dx, ATT));
+/// x̂ ⊕ δx.
+fn retract<const N: usize>(x: &State<f64>, dx: &SVector<f64, N>) -> State<f64> {
     State {
-        p: c3(&x.p) + seg3(dx, P),
-        v_b: c3(&x.v_b) + seg3(dx, VB),
-        q,
-        ba: c3(&x.ba) + seg3(dx, BA),
-        bw: c3(&x.bw) + seg3(dx, BW),
-        w: c3(&x.w) + seg3(dx, W),
-        wm: x.wm.map(T::from) + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
-        baro_offset_pa: T::from(x.baro_offset_pa) + dx[BARO.start],
+        p: x.p + seg3(dx, P),
+        v_b: x.v_b + seg3(dx, VB),
+        q: x.q * exp_map(&seg3(dx, ATT)),
+        ba: x.ba + seg3(dx, BA),
+        bw: x.bw + seg3(dx, BW),
+        w: x.w + seg3(dx, W),
+        wm: x.wm + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
+        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
         // The estimated parameters follow the barometer offset, as many as N has room for.
+        prop: Vector3::from_fn(|i, _| x.prop[i] + if PROP.start + i < N { dx[PROP.start + i] } else { 0.0 }),
+    }
+}
+
+/// x̂ ⊕ δx for a δx over the model's columns only (`model_index`), in the scalar of δx: the
+/// state the model's Jacobians are taken at.
+fn retract_model<T: RealField + Copy + From<f64>, const M: usize>(x: &State<f64>, d: &SVector<T, M>) -> State<T> {
+    let c3 = |v: &Vector3<f64>| v.map(T::from);
+    let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
+    let q = Quaternion::new(T::from(x.q.w), T::from(x.q.i), T::from(x.q.j), T::from(x.q.k)) * exp_map(&seg(6));
+    State {
+        p: c3(&x.p) + seg(0),
+        v_b: c3(&x.v_b) + seg(3),
+        q,
+        ba: c3(&x.ba),
+        bw: c3(&x.bw),
+        w: c3(&x.w) + seg(9),
+        wm: x.wm.map(T::from) + Vector4::new(d[12], d[13], d[14], d[15]),
+        baro_offset_pa: T::from(x.baro_offset_pa),
         prop: Vector3::from_fn(|i, _| {
             let p = T::from(x.prop[i]);
-            if PROP.start + i < N {
-                p + dx[PROP.start + i]
+            if 16 + i < M {
+                p + d[16 + i]
             } else {
                 p
             }
@@ -290,16 +326,16 @@ fn rk4_step(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> Sta
 }
 
 /// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`), `PE_N` (`FsvdPe`) or `PE_MASS_N`
-/// (`FsvdPeMass`).
+/// (`FsvdPeMass`), of which M (`PLAIN_M`, …) enter the model.
 #[derive(Clone)]
-pub struct FsvdFilter<const N: usize> {
+pub struct FsvdFilter<const N: usize, const M: usize> {
     ctx: FilterContext,
     model: Model<f64>,
-    dual_model: Model<Dual<N>>,
+    dual_model: Model<Dual<M>>,
     battery_v: f64,
     t_ns: u64,
     x: Option<State<f64>>,
-    ekf: Ekf,
+    ekf: Ekf<N>,
     /// The voltages of the latest command, clamped as reality clamps them.
     input: Vector4<f64>,
     first_imu: Option<Imu>,
@@ -327,19 +363,20 @@ pub struct FsvdFilter<const N: usize> {
 }
 
 /// The plain FSVD (`fsvd`).
-pub type Fsvd = FsvdFilter<PLAIN_N>;
+pub type Fsvd = FsvdFilter<PLAIN_N, PLAIN_M>;
 /// The FSVD estimating C_T0 and k_T (`fsvd-pe`).
-pub type FsvdPe = FsvdFilter<PE_N>;
+pub type FsvdPe = FsvdFilter<PE_N, PE_M>;
 /// The FSVD estimating C_T0, k_T and the mass (`fsvd-pe-mass`).
-pub type FsvdPeMass = FsvdFilter<PE_MASS_N>;
+pub type FsvdPeMass = FsvdFilter<PE_MASS_N, PE_MASS_M>;
 
-impl<const N: usize> FsvdFilter<N> {
+impl<const N: usize, const M: usize> FsvdFilter<N, M> {
     /// How many model parameters the state carries after the barometer offset.
     const PARAMETERS: usize = {
         assert!(
             N == PLAIN_N || N == PE_N || N == PE_MASS_N,
             "the FSVD's error state is PLAIN_N, PE_N or PE_MASS_N"
         );
+        assert!(M + NOT_IN_MODEL == N, "M is the model's columns of N");
         N - PLAIN_N
     };
     const ESTIMATES_PROPULSION: bool = Self::PARAMETERS > 0;
@@ -359,7 +396,7 @@ impl<const N: usize> FsvdFilter<N> {
             ctx: ctx.clone(),
             t_ns: 0,
             x: None,
-            ekf: Ekf::new(DMatrix::identity(N, N)),
+            ekf: Ekf::new(SMatrix::identity()),
             input: Vector4::zeros(),
             first_imu: None,
             first_mag: None,
@@ -394,7 +431,7 @@ impl<const N: usize> FsvdFilter<N> {
         let p = &with_propulsion(&self.model.params, &x.prop);
         let carried = static_thrust(p, &x.wm) > 0.5 * p.mass * self.ctx.gravity;
         let c_nb = dcm_nb(&x.q);
-        let band = TRANSITION_HEIGHT_M + 3.0 * self.ekf.p[(P.start + 2, P.start + 2)].sqrt();
+        let band = TRANSITION_HEIGHT_M + 3.0 * self.ekf.var(P.start + 2).sqrt();
         let (mut in_band, mut a_foot_comes_down) = (false, false);
         for i in 0..4 {
             let r = rotor_position(p.arm, i);
@@ -418,10 +455,11 @@ impl<const N: usize> FsvdFilter<N> {
         let p = &with_propulsion(&self.model.params, &x.prop);
         let thrust_to_weight = static_thrust(p, &x.wm) / (p.mass * self.ctx.gravity);
         let b = PROP.start;
-        let mut var = self.ekf.p[(b, b)];
+        let p = self.ekf.p();
+        let mut var = p[(b, b)];
         if Self::PARAMETERS > 2 {
             let m = MASS.start;
-            var += self.ekf.p[(m, m)] - 2.0 * self.ekf.p[(b, m)];
+            var += p[(m, m)] - 2.0 * p[(b, m)];
         }
         thrust_to_weight > 1.0 - 3.0 * var.max(0.0).sqrt()
     }
@@ -441,10 +479,11 @@ impl<const N: usize> FsvdFilter<N> {
         };
         if self.gyro_refusals_lifting_off >= CONTRADICTED_GYRO_SAMPLES {
             self.set_ground(None);
+            let p = self.ekf.p_mut();
             for i in 0..3 {
-                self.ekf.p[(W.start + i, W.start + i)] += RELEASED_RATE_VAR;
-                self.ekf.p[(ATT.start + i, ATT.start + i)] += RELEASED_ATTITUDE_VAR;
-                self.ekf.p[(VB.start + i, VB.start + i)] += RELEASED_VELOCITY_VAR;
+                p[(W.start + i, W.start + i)] += RELEASED_RATE_VAR;
+                p[(ATT.start + i, ATT.start + i)] += RELEASED_ATTITUDE_VAR;
+                p[(VB.start + i, VB.start + i)] += RELEASED_VELOCITY_VAR;
             }
         }
     }
@@ -526,7 +565,7 @@ impl<const N: usize> FsvdFilter<N> {
             baro_offset_pa,
             prop: Vector3::zeros(),
         });
-        let mut p0 = DMatrix::zeros(N, N);
+        let mut p0 = SMatrix::<f64, N, N>::zeros();
         let blocks = SharedBlocks {
             position: P,
             velocity: VB,
@@ -549,34 +588,46 @@ impl<const N: usize> FsvdFilter<N> {
         self.status = STATUS_VALID;
     }
 
-    /// Φ = exp(F dt) with F from the model by dual numbers, evaluated at `x` (mid-step).
-    fn transition(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
-        let u = self.input.map(Dual::<N>::from);
+    /// Φ = exp(F dt) on the model's columns (the identity on the others), with F from the
+    /// model by dual numbers, evaluated at `x` (mid-step). F's rows of the biases, the offset
+    /// and the parameters are zero, and so are its columns of the states the model does not
+    /// read: Φ is exp of the model's M × M block and the identity elsewhere.
+    fn model_transition(&self, x: &State<f64>, dt: f64) -> SMatrix<f64, M, M> {
+        let u = self.input.map(Dual::<M>::from);
         let model = &self.dual_model;
         let (_, jac) = jacobian(
-            |dx: SVector<Dual<N>, N>| {
-                let r = model.rates(&retract(x, &dx), &u);
-                let mut out = SVector::<Dual<N>, 13>::zeros();
+            |d: SVector<Dual<M>, M>| {
+                let r = model.rates(&retract_model(x, &d), &u);
+                let mut out = SVector::<Dual<M>, 13>::zeros();
                 out.fixed_rows_mut::<3>(0).copy_from(&r.p);
                 out.fixed_rows_mut::<3>(3).copy_from(&r.v_b);
                 out.fixed_rows_mut::<3>(6).copy_from(&r.w);
                 out.fixed_rows_mut::<4>(9).copy_from(&r.wm);
                 out
             },
-            &SVector::<f64, N>::zeros(),
+            &SVector::<f64, M>::zeros(),
         );
-        let mut f = DMatrix::zeros(N, N);
-        for (row, block) in [(0, P), (3, VB), (6, W)] {
-            f.view_mut((block.start, 0), (3, N))
-                .copy_from(&jac.fixed_rows::<3>(row));
-        }
-        f.view_mut((WM.start, 0), (4, N)).copy_from(&jac.fixed_rows::<4>(9));
+        // Rows in model columns: p 0..3, v_b 3..6, θ 6..9, ω_b 9..12, rotor speeds 12..16.
+        let mut f = SMatrix::<f64, M, M>::zeros();
+        f.fixed_rows_mut::<6>(0).copy_from(&jac.fixed_rows::<6>(0));
+        f.fixed_rows_mut::<7>(9).copy_from(&jac.fixed_rows::<7>(6));
         // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
-        f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&-skew(&x.w));
-        f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
+        f.fixed_view_mut::<3, 3>(6, 6).copy_from(&-skew(&x.w));
+        f.fixed_view_mut::<3, 3>(6, 9).copy_from(&Matrix3::identity());
         // The feet's springs and dampers are stiff (tilt poles near −700 /s): a series in
         // F dt alone would not converge, so `expm` scales and squares.
         expm(&(f * dt))
+    }
+
+    /// The error state's Φ of a transition on the model's columns.
+    fn full_transition(e: &SMatrix<f64, M, M>) -> SMatrix<f64, N, N> {
+        let mut phi = SMatrix::<f64, N, N>::identity();
+        for j in 0..M {
+            for i in 0..M {
+                phi[(model_index(i), model_index(j))] = e[(i, j)];
+            }
+        }
+        phi
     }
 
     /// The state `dt` after `x` and the transition Φ over that step. In flight Φ is taken at
@@ -584,26 +635,27 @@ impl<const N: usize> FsvdFilter<N> {
     /// (0.4 % on the rotor rows). On its feet the state moves faster than one F can follow
     /// (contact poles near −700 /s), so there Φ is the product of one per 2 ms sub-step.
     /// Also returns the mid-step state, where the process noise is evaluated.
-    fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, DMatrix<f64>, State<f64>) {
+    fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, SMatrix<f64, N, N>, State<f64>) {
         let end = integrate(&self.model, x, &self.input, dt);
         let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
         if !self.model.contact(x).1 && !self.model.contact(&end).1 {
-            return (end, self.transition(&mid, dt), mid);
+            return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
         }
         let (steps, h) = substeps(dt);
         let mut s = *x;
-        let mut phi = DMatrix::identity(N, N);
+        // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block.
+        let mut e = SMatrix::<f64, M, M>::identity();
         for _ in 0..steps {
             let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
-            phi = self.transition(&mid, h) * phi;
+            e = mul(&self.model_transition(&mid, h), &e);
             s = rk4_step(&self.model, &s, &self.input, h);
         }
-        (s, phi, mid)
+        (s, Self::full_transition(&e), mid)
     }
 
     /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
     /// the motor current's reaction torque (eq. 4.18, M_i = Ψ I_i), the yaw rate at once.
-    fn input_jacobian(&self, x: &State<f64>) -> DMatrix<f64> {
+    fn input_jacobian(&self, x: &State<f64>) -> SMatrix<f64, N, 4> {
         type DualU = DualSVec64<4>;
         let model = self.model.cast::<DualU>();
         let state = State {
@@ -633,10 +685,10 @@ impl<const N: usize> FsvdFilter<N> {
             },
             &self.input,
         );
-        let mut b = DMatrix::zeros(N, 4);
-        b.view_mut((VB.start, 0), (3, 4)).copy_from(&jac.fixed_rows::<3>(0));
-        b.view_mut((W.start, 0), (3, 4)).copy_from(&jac.fixed_rows::<3>(3));
-        b.view_mut((WM.start, 0), (4, 4)).copy_from(&jac.fixed_rows::<4>(6));
+        let mut b = SMatrix::<f64, N, 4>::zeros();
+        b.fixed_rows_mut::<3>(VB.start).copy_from(&jac.fixed_rows::<3>(0));
+        b.fixed_rows_mut::<3>(W.start).copy_from(&jac.fixed_rows::<3>(3));
+        b.fixed_rows_mut::<4>(WM.start).copy_from(&jac.fixed_rows::<4>(6));
         b
     }
 
@@ -656,9 +708,9 @@ impl<const N: usize> FsvdFilter<N> {
         }
     }
 
-    fn process_noise(&self, x: &State<f64>, dt: f64) -> DMatrix<f64> {
+    fn process_noise(&self, x: &State<f64>, dt: f64) -> SMatrix<f64, N, N> {
         let s = &self.ctx.sensors.imu;
-        let mut q = DMatrix::zeros(N, N);
+        let mut q = SMatrix::<f64, N, N>::zeros();
         // Voltage noise σ_U, held over the step as the truth holds it: B Σ_A Bᵀ dt² (eq. 3.6);
         // with the commands missing, the held voltages' own doubt.
         let sigma_u = if self.command_age_ns() > COMMAND_STALE_NS {
@@ -668,7 +720,7 @@ impl<const N: usize> FsvdFilter<N> {
         };
         if sigma_u > 0.0 {
             let b = self.input_jacobian(x) * dt;
-            q += &b * b.transpose() * sigma_u.powi(2);
+            q += mul(&b, &b.transpose()) * sigma_u.powi(2);
         }
         for i in 0..3 {
             q[(P.start + i, P.start + i)] += FLOOR_P * dt;
@@ -699,7 +751,7 @@ impl<const N: usize> FsvdFilter<N> {
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
         if let Some(x) = self.x {
             let q_nb = UnitQuaternion::from_quaternion(x.q);
-            let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
+            let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
             for i in 0..3 {
                 q[(VB.start + i, VB.start + i)] += nl;
             }
@@ -707,12 +759,11 @@ impl<const N: usize> FsvdFilter<N> {
         q
     }
 
-    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
         let name = self.name();
         match self.ledger.fuse(&mut self.ekf, &m, out, name, self.t_ns) {
             Fusion::Fused(dx) => {
                 if let Some(x) = self.x.as_mut() {
-                    let dx = SVector::<f64, N>::from_column_slice(dx.as_slice());
                     let mut next = retract(x, &dx);
                     next.q = next.q.normalize();
                     next.wm = next.wm.map(|w| w.max(0.0));
@@ -727,25 +778,21 @@ impl<const N: usize> FsvdFilter<N> {
         }
     }
 
-    fn measurement(
-        &self,
-        source: u32,
-        seq: u64,
-        z: &[f64],
-        h_x: &[f64],
-        h: DMatrix<f64>,
-        r: DMatrix<f64>,
-    ) -> Measurement {
-        let z = DVector::from_column_slice(z);
-        Measurement {
-            source,
-            sample_seq: seq,
-            t_valid_ns: self.t_ns,
-            innovation: &z - DVector::from_column_slice(h_x),
-            observation: z,
-            h,
-            r,
+    /// The accelerometer's H: the model's specific force by dual numbers over the model's
+    /// columns, plus the bias it adds.
+    fn accelerometer_h(&self, x: &State<f64>) -> SMatrix<f64, 3, N> {
+        let u = self.input.map(Dual::<M>::from);
+        let model = &self.dual_model;
+        let (_, jac) = jacobian(
+            |d: SVector<Dual<M>, M>| model.specific_force(&retract_model(x, &d), &u),
+            &SVector::<f64, M>::zeros(),
+        );
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        for c in 0..M {
+            h.set_column(model_index(c), &jac.column(c));
         }
+        h.fixed_view_mut::<3, 3>(0, BA.start).copy_from(&Matrix3::identity());
+        h
     }
 
     fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
@@ -754,56 +801,50 @@ impl<const N: usize> FsvdFilter<N> {
             self.ctx.sensors.imu.gyro.noise.powi(2),
             self.ctx.sensors.imu.accel.noise.powi(2),
         );
+        let source = SensorRank::Imu as u32;
         // Gyroscope: ω_b + b_ω.
-        let mut h = DMatrix::zeros(3, N);
-        h.view_mut((0, W.start), (3, 3)).copy_from(&Matrix3::identity());
-        h.view_mut((0, BW.start), (3, 3)).copy_from(&Matrix3::identity());
         let predicted = x.w + x.bw;
-        let m = self.measurement(
-            SensorRank::Imu as u32,
+        let m = Measurement::new(
+            source,
             imu.seq,
+            self.t_ns,
             &imu.gyro_b_radps,
             predicted.as_slice(),
-            h,
-            DMatrix::identity(3, 3) * gyro_var,
-        );
+            gyro_var,
+        )
+        .observes(W)
+        .observes(BW);
         self.apply(m, out);
         let refused = out.last().is_some_and(|i| i.verdict == VERDICT_REJECTED_GATE);
         self.contact_evidence(refused);
-        // Accelerometer: the model's specific force + b_a, H by dual numbers.
+        // Accelerometer: the model's specific force + b_a.
         let Some(x) = self.x else { return };
-        let u = self.input.map(Dual::<N>::from);
-        let model = &self.dual_model;
-        let (_, h) = jacobian(
-            |dx: SVector<Dual<N>, N>| model.specific_force(&retract(&x, &dx), &u),
-            &SVector::<f64, N>::zeros(),
-        );
         let predicted = self.model.specific_force(&x, &self.input);
-        let h = DMatrix::from_iterator(3, N, h.iter().copied());
-        let m = self.measurement(
-            SensorRank::Imu as u32,
+        let mut m = Measurement::new(
+            source,
             imu.seq,
+            self.t_ns,
             &imu.accel_b_mps2,
             predicted.as_slice(),
-            h,
-            DMatrix::identity(3, 3) * accel_var,
+            accel_var,
         );
+        m.h = self.accelerometer_h(&x);
         self.apply(m, out);
     }
 
     fn fuse_motor_speed(&mut self, ms: &MotorSpeed, out: &mut Vec<Innovation>) {
-        let r = DMatrix::from_element(1, 1, self.ctx.sensors.motor_speed.noise_radps.powi(2));
+        let r = self.ctx.sensors.motor_speed.noise_radps.powi(2);
         for i in 0..4 {
             let Some(x) = self.x else { return };
-            let h = h_identity(N, WM).rows(i, 1).into_owned();
-            let m = self.measurement(
+            let mut m = Measurement::new(
                 SensorRank::MotorSpeed as u32,
                 ms.seq,
+                self.t_ns,
                 &[ms.omega_radps[i]],
                 &[x.wm[i]],
-                h,
-                r.clone(),
+                r,
             );
+            m.h[(0, WM.start + i)] = 1.0;
             self.apply(m, out);
         }
     }
@@ -816,7 +857,6 @@ impl<const N: usize> FsvdFilter<N> {
         let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
         let full = self.ctx.aiding == AidingSet::Full;
         let m = gps_position_measurement(
-            N,
             P,
             &x.p,
             &self.ctx.frame,
@@ -829,18 +869,17 @@ impl<const N: usize> FsvdFilter<N> {
             let Some(x) = self.x else { return };
             // v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
             let c = dcm_nb(&x.q);
-            let mut h = DMatrix::zeros(3, N);
-            h.view_mut((0, VB.start), (3, 3)).copy_from(&c);
-            h.view_mut((0, ATT.start), (3, 3)).copy_from(&(-c * skew(&x.v_b)));
             let v_n = c * x.v_b;
-            let m = self.measurement(
+            let mut m: Measurement<N> = Measurement::new(
                 SensorRank::Gps as u32,
                 gps.seq,
+                self.t_ns,
                 &gps.vel_n_mps,
                 v_n.as_slice(),
-                h,
-                DMatrix::identity(3, 3) * sv * sv,
+                sv * sv,
             );
+            m.h.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
+            m.h.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&(-c * skew(&x.v_b)));
             self.apply(m, out);
         }
     }
@@ -856,7 +895,7 @@ impl<const N: usize> FsvdFilter<N> {
             offset: BARO,
             origin_height_m: self.ctx.frame.origin.height_m,
         };
-        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
         self.apply(m, out);
     }
 
@@ -870,13 +909,13 @@ impl<const N: usize> FsvdFilter<N> {
         let m = match self.ctx.aiding {
             AidingSet::Thesis => {
                 let c = q.to_rotation_matrix().into_inner();
-                let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
-                let Some(m) = mag_heading_measurement(N, ATT, &q, &p_att_n, mag, &self.ctx.sensors) else {
+                let p_att_n = c * self.ekf.block3(ATT, ATT) * c.transpose();
+                let Some(m) = mag_heading_measurement(ATT, &q, &p_att_n, mag, &self.ctx.sensors) else {
                     return;
                 };
                 m
             }
-            AidingSet::Full => mag_vector_measurement(N, ATT, &q, mag, &self.ctx.sensors),
+            AidingSet::Full => mag_vector_measurement(ATT, &q, mag, &self.ctx.sensors),
             // The ground sets are a car's: its magnetometer sees the car.
             AidingSet::Ground | AidingSet::GroundNoOdometer => return,
         };
@@ -891,7 +930,7 @@ impl<const N: usize> FsvdFilter<N> {
     }
 }
 
-impl<const N: usize> Filter for FsvdFilter<N> {
+impl<const N: usize, const M: usize> Filter for FsvdFilter<N, M> {
     fn name(&self) -> &'static str {
         match Self::PARAMETERS {
             0 => "fsvd",
@@ -998,10 +1037,10 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         e.cov_p_n = self.ekf.upper_triangle(P);
         e.cov_att = self.ekf.upper_triangle(ATT);
         // v_n = C_nb v_b: its covariance through the full Jacobian, attitude included.
-        let mut j = DMatrix::zeros(3, N);
-        j.view_mut((0, VB.start), (3, 3)).copy_from(&c);
-        j.view_mut((0, ATT.start), (3, 3)).copy_from(&(-c * skew(&x.v_b)));
-        let cov_vn = &j * &self.ekf.p * j.transpose();
+        let mut j = SMatrix::<f64, 3, N>::zeros();
+        j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
+        j.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&(-c * skew(&x.v_b)));
+        let cov_vn = self.ekf.covariance_of(&j);
         e.cov_v_n = [
             cov_vn[(0, 0)],
             cov_vn[(0, 1)],
@@ -1016,7 +1055,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
         e.var_omega_b = self.ekf.diagonal(W);
         e.var_motor_omega = self.ekf.diagonal(WM);
         e.param_value[0] = x.baro_offset_pa;
-        e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
+        e.param_var[0] = self.ekf.var(BARO.start);
         let published = [
             (param::THRUST_COEFF_CT0, self.model.params.ct0),
             (param::TORQUE_COEFF_KT, self.model.params.torque_per_thrust),
@@ -1026,7 +1065,7 @@ impl<const N: usize> Filter for FsvdFilter<N> {
             e.param_id[1 + i] = id;
             let value = nominal * x.prop[i].exp();
             e.param_value[1 + i] = value;
-            e.param_var[1 + i] = value.powi(2) * self.ekf.p[(PROP.start + i, PROP.start + i)];
+            e.param_var[1 + i] = value.powi(2) * self.ekf.var(PROP.start + i);
         }
         e
     }
@@ -1058,9 +1097,9 @@ mod tests {
         d
     }
 
-    fn filter<const N: usize>() -> FsvdFilter<N> {
+    fn filter<const N: usize, const M: usize>() -> FsvdFilter<N, M> {
         let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
-        let mut f = FsvdFilter::<N>::new(&filter_context(&cfg, AidingSet::Thesis));
+        let mut f = FsvdFilter::<N, M>::new(&filter_context(&cfg, AidingSet::Thesis));
         f.input = Vector4::new(7.3, 7.0, 6.9, 7.2);
         f
     }
@@ -1109,13 +1148,13 @@ mod tests {
     /// Φ against central finite differences of the integrated model, at zero attitude error.
     #[test]
     fn transition_matches_finite_differences_of_the_model() {
-        transition_matches_finite_differences::<PLAIN_N>();
-        transition_matches_finite_differences::<PE_N>();
-        transition_matches_finite_differences::<PE_MASS_N>();
+        transition_matches_finite_differences::<PLAIN_N, PLAIN_M>();
+        transition_matches_finite_differences::<PE_N, PE_M>();
+        transition_matches_finite_differences::<PE_MASS_N, PE_MASS_M>();
     }
 
-    fn transition_matches_finite_differences<const N: usize>() {
-        let f = filter::<N>();
+    fn transition_matches_finite_differences<const N: usize, const M: usize>() {
+        let f = filter::<N, M>();
         let dt = 0.01;
         for x in states::<N>() {
             // On its feet the state moves fastest within a step, and its sub-step product
@@ -1130,7 +1169,7 @@ mod tests {
                 let minus = local(&integrate(&f.model, &retract(&x, &-d), &f.input, dt), &base);
                 let column = (plus - minus) / (2.0 * eps);
                 let scale = phi.column(j).norm().max(1.0);
-                let err = (column - SVector::<f64, N>::from_column_slice(phi.column(j).as_slice())).norm();
+                let err = (column - phi.column(j)).norm();
                 // Φ at mid-step: what remains is the state moving within the step, ≤ 3e-4 in
                 // flight; a dropped term or a sign error is ≥ 1e-2 of the column.
                 assert!(
@@ -1145,19 +1184,15 @@ mod tests {
     /// The accelerometer's H against central finite differences of its model.
     #[test]
     fn accelerometer_jacobian_matches_finite_differences() {
-        accelerometer_jacobian_matches::<PLAIN_N>();
-        accelerometer_jacobian_matches::<PE_N>();
-        accelerometer_jacobian_matches::<PE_MASS_N>();
+        accelerometer_jacobian_matches::<PLAIN_N, PLAIN_M>();
+        accelerometer_jacobian_matches::<PE_N, PE_M>();
+        accelerometer_jacobian_matches::<PE_MASS_N, PE_MASS_M>();
     }
 
-    fn accelerometer_jacobian_matches<const N: usize>() {
-        let f = filter::<N>();
-        let u = f.input.map(Dual::<N>::from);
+    fn accelerometer_jacobian_matches<const N: usize, const M: usize>() {
+        let f = filter::<N, M>();
         for x in states::<N>() {
-            let (_, h) = jacobian(
-                |dx: SVector<Dual<N>, N>| f.dual_model.specific_force(&retract(&x, &dx), &u),
-                &SVector::<f64, N>::zeros(),
-            );
+            let h = f.accelerometer_h(&x);
             let eps = 1e-6;
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
@@ -1176,7 +1211,7 @@ mod tests {
 
     #[test]
     fn the_model_stands_on_its_feet_at_idle_and_hovers_at_hover_voltage() {
-        let f = filter::<PLAIN_N>();
+        let f = filter::<PLAIN_N, PLAIN_M>();
         let x = states::<PLAIN_N>()[0];
         let p = &f.model.params;
         let idle_u = Vector4::repeat(3.0);

@@ -10,7 +10,7 @@
 //! θ_m ≈ −3.8°, ψ_m ≈ 0.9°.
 
 use super::aiding::{gps_position_n, initial_baro_offset_at, level};
-use super::ekf::{h_identity, refused, Block, Measurement};
+use super::ekf::{refused, Block, Measurement};
 use super::AidingSet;
 use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
@@ -19,7 +19,7 @@ use crate::messages::{
 };
 use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::log_map;
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 /// The GNSS course is used, and the filters start, only above this speed: below it the
 /// course of a receiver is noise.
@@ -75,47 +75,58 @@ pub struct CarState {
 
 /// The car-frame velocity v_c = C_cb C_bn v_n and its 3×n Jacobian in the error state.
 /// With q = q̂ ⊗ Exp(δθ), C_bn v_n ≈ v̂_b + [v̂_b]× δθ.
-pub fn car_velocity(n: usize, b: &CarBlocks, x: &CarState) -> (Vector3<f64>, DMatrix<f64>) {
+pub fn car_velocity<const N: usize>(b: &CarBlocks, x: &CarState) -> (Vector3<f64>, SMatrix<f64, 3, N>) {
     let c_bn = x.q_nb.to_rotation_matrix().into_inner().transpose();
     let v_b = c_bn * x.v_n;
     let (c_cb, d_pitch, d_yaw) = car_from_device(x.mount[0], x.mount[1]);
-    let mut j = DMatrix::zeros(3, n);
-    j.view_mut((0, b.velocity.start), (3, 3)).copy_from(&(c_cb * c_bn));
-    j.view_mut((0, b.attitude.start), (3, 3))
+    let mut j = SMatrix::<f64, 3, N>::zeros();
+    j.fixed_view_mut::<3, 3>(0, b.velocity.start).copy_from(&(c_cb * c_bn));
+    j.fixed_view_mut::<3, 3>(0, b.attitude.start)
         .copy_from(&(c_cb * super::aiding::skew(&v_b)));
-    j.view_mut((0, b.mount.start), (3, 1)).copy_from(&(d_pitch * v_b));
-    j.view_mut((0, b.mount.start + 1), (3, 1)).copy_from(&(d_yaw * v_b));
+    j.set_column(b.mount.start, &(d_pitch * v_b));
+    j.set_column(b.mount.start + 1, &(d_yaw * v_b));
     (c_cb * v_b, j)
 }
 
 /// The odometer: z = k · v_c,x, k the scale the filter estimates.
-pub fn odometer_measurement(n: usize, b: &CarBlocks, x: &CarState, odo: &Odometer, cfg: &SensorsConfig) -> Measurement {
-    let (v_c, j) = car_velocity(n, b, x);
-    let mut h = j.rows(0, 1) * x.odometer_scale;
-    h[(0, b.odometer_scale.start)] = v_c.x;
-    Measurement {
-        source: SensorRank::Odometer as u32,
-        sample_seq: odo.seq,
-        t_valid_ns: odo.t_valid_ns,
-        observation: DVector::from_element(1, odo.speed_mps),
-        innovation: DVector::from_element(1, odo.speed_mps - x.odometer_scale * v_c.x),
-        h,
-        r: DMatrix::from_element(1, 1, cfg.odometer.noise_mps.powi(2)),
-    }
+pub fn odometer_measurement<const N: usize>(
+    b: &CarBlocks,
+    x: &CarState,
+    odo: &Odometer,
+    cfg: &SensorsConfig,
+) -> Measurement<N> {
+    let (v_c, j) = car_velocity::<N>(b, x);
+    let mut m: Measurement<N> = Measurement::new(
+        SensorRank::Odometer as u32,
+        odo.seq,
+        odo.t_valid_ns,
+        &[odo.speed_mps],
+        &[x.odometer_scale * v_c.x],
+        cfg.odometer.noise_mps.powi(2),
+    );
+    m.h.set_row(0, &(j.row(0) * x.odometer_scale));
+    m.h[(0, b.odometer_scale.start)] = v_c.x;
+    m
 }
 
 /// The car neither slides sideways nor leaves the road: v_c,y = v_c,z = 0.
-pub fn nonholonomic_measurement(n: usize, b: &CarBlocks, x: &CarState, t_valid_ns: u64, seq: u64) -> Measurement {
-    let (v_c, j) = car_velocity(n, b, x);
-    Measurement {
-        source: AID_NONHOLONOMIC,
-        sample_seq: seq,
+pub fn nonholonomic_measurement<const N: usize>(
+    b: &CarBlocks,
+    x: &CarState,
+    t_valid_ns: u64,
+    seq: u64,
+) -> Measurement<N> {
+    let (v_c, j) = car_velocity::<N>(b, x);
+    let mut m: Measurement<N> = Measurement::new(
+        AID_NONHOLONOMIC,
+        seq,
         t_valid_ns,
-        observation: DVector::zeros(2),
-        innovation: DVector::from_column_slice(&[-v_c.y, -v_c.z]),
-        h: j.rows(1, 2).into_owned(),
-        r: DMatrix::identity(2, 2) * NONHOLONOMIC_SIGMA_MPS.powi(2),
-    }
+        &[0.0, 0.0],
+        &[v_c.y, v_c.z],
+        NONHOLONOMIC_SIGMA_MPS.powi(2),
+    );
+    m.h.fixed_rows_mut::<2>(0).copy_from(&j.fixed_rows::<2>(1));
+    m
 }
 
 /// A fix's horizontal velocity: its NED vector where it has one, else speed and course —
@@ -155,7 +166,7 @@ impl GnssLag {
     }
 
     /// The two latencies after an error-state step on a `GnssLatency::latency` block.
-    pub fn moved(&self, dx: &DVector<f64>, latency: Block) -> Self {
+    pub fn moved<const N: usize>(&self, dx: &SVector<f64, N>, latency: Block) -> Self {
         Self {
             position_s: self.position_s + dx[latency.start],
             velocity_s: self.velocity_s + dx[latency.start + 1],
@@ -185,59 +196,58 @@ pub struct GnssLatency {
 
 impl GnssLatency {
     /// The fix's position (3-D) against p − τ v.
-    pub fn position_measurement(
+    pub fn position_measurement<const N: usize>(
         &self,
-        n: usize,
         frame: &LocalFrame,
         (p_n, v_n, tau_p_s): (&Vector3<f64>, &Vector3<f64>, f64),
         gps: &Gps,
         cfg: &SensorsConfig,
-    ) -> Measurement {
+    ) -> Measurement<N> {
         let (z, sigma) = gps_position_n(frame, gps, cfg);
         let predicted = p_n - v_n * tau_p_s;
-        let mut h = h_identity(n, self.position);
+        let mut m = Measurement::new(
+            SensorRank::Gps as u32,
+            gps.seq,
+            gps.t_valid_ns,
+            z.as_slice(),
+            predicted.as_slice(),
+            0.0,
+        )
+        .observes(self.position);
         for i in 0..3 {
-            h[(i, self.velocity.start + i)] = -tau_p_s;
-            h[(i, self.latency.start)] = -v_n[i];
+            m.h[(i, self.velocity.start + i)] = -tau_p_s;
+            m.h[(i, self.latency.start)] = -v_n[i];
+            m.r[i] = sigma[i] * sigma[i];
         }
-        Measurement {
-            source: SensorRank::Gps as u32,
-            sample_seq: gps.seq,
-            t_valid_ns: gps.t_valid_ns,
-            observation: DVector::from_column_slice(z.as_slice()),
-            innovation: DVector::from_column_slice((z - predicted).as_slice()),
-            h,
-            r: DMatrix::from_diagonal(&DVector::from_iterator(3, sigma.iter().map(|s| s * s))),
-        }
+        m
     }
 
     /// GNSS speed and course (or its NED velocity) against v − τ_v a_n, horizontally; `a_n`
     /// the filter's acceleration, taken as known (its error times τ_v is millimetres per second).
-    pub fn velocity_measurement(
+    pub fn velocity_measurement<const N: usize>(
         &self,
-        n: usize,
         v_n: &Vector3<f64>,
         a_n: &Vector3<f64>,
         tau_v_s: f64,
         gps: &Gps,
         cfg: &SensorsConfig,
-    ) -> Option<Measurement> {
+    ) -> Option<Measurement<N>> {
         let z = gnss_horizontal_velocity(gps)?;
         let sigma = super::aiding::gps_velocity_sigma(gps, cfg);
         let predicted = v_n - a_n * tau_v_s;
-        let mut h = h_identity(n, self.velocity).rows(0, 2).into_owned();
+        let mut m = Measurement::new(
+            SensorRank::Gps as u32,
+            gps.seq,
+            gps.t_valid_ns,
+            &z,
+            &predicted.as_slice()[..2],
+            sigma * sigma,
+        )
+        .observes(self.velocity);
         for i in 0..2 {
-            h[(i, self.latency.start + 1)] = -a_n[i];
+            m.h[(i, self.latency.start + 1)] = -a_n[i];
         }
-        Some(Measurement {
-            source: SensorRank::Gps as u32,
-            sample_seq: gps.seq,
-            t_valid_ns: gps.t_valid_ns,
-            observation: DVector::from_column_slice(&z),
-            innovation: DVector::from_column_slice(&[z[0] - predicted.x, z[1] - predicted.y]),
-            h,
-            r: DMatrix::identity(2, 2) * sigma * sigma,
-        })
+        Some(m)
     }
 }
 
@@ -313,15 +323,14 @@ impl CarAiding {
 
     /// The odometer's speed as a measurement (`None` on the set without it), or the record
     /// refusing a sample that is not finite.
-    pub fn odometer(
+    pub fn odometer<const N: usize>(
         &self,
-        n: usize,
         b: &CarBlocks,
         x: &CarState,
         odo: &Odometer,
         aiding: AidingSet,
         cfg: &SensorsConfig,
-    ) -> Result<Option<Measurement>, Innovation> {
+    ) -> Result<Option<Measurement<N>>, Innovation> {
         if !odo.speed_mps.is_finite() {
             return Err(refused(
                 SensorRank::Odometer as u32,
@@ -330,7 +339,7 @@ impl CarAiding {
                 VERDICT_REJECTED_NOT_FINITE,
             ));
         }
-        Ok((aiding != AidingSet::GroundNoOdometer).then(|| odometer_measurement(n, b, x, odo, cfg)))
+        Ok((aiding != AidingSet::GroundNoOdometer).then(|| odometer_measurement(b, x, odo, cfg)))
     }
 
     /// A navigation-frame acceleration the INS took from an IMU sample, for `acceleration_since_fix`.
@@ -417,9 +426,9 @@ impl MovingStart {
     /// Writes P0 of position, velocity, attitude (with its correlation to the accelerometer
     /// bias), the biases, odometer scale, mounting and latency; the attitude's yaw and the
     /// mounting's yaw share the mounting's prior with opposite signs.
-    pub fn initial_covariance(
+    pub fn initial_covariance<const N: usize>(
         &self,
-        p0: &mut DMatrix<f64>,
+        p0: &mut SMatrix<f64, N, N>,
         position: Block,
         (accel_bias, gyro_bias): (Block, Block),
         b: &CarBlocks,
@@ -452,12 +461,12 @@ impl MovingStart {
         let yaw_axis_b = c_bn * Vector3::z();
         let p_att = l * l.transpose() * (bias_var + START_DYNAMICS_MPS2.powi(2) + self.mean_noise_var)
             + yaw_axis_b * yaw_axis_b.transpose() * (self.course_sigma.powi(2) + MOUNT_SIGMA_RAD.powi(2));
-        p0.view_mut((b.attitude.start, b.attitude.start), (3, 3))
+        p0.fixed_view_mut::<3, 3>(b.attitude.start, b.attitude.start)
             .copy_from(&p_att);
         let p_att_bias = -l * bias_var;
-        p0.view_mut((b.attitude.start, accel_bias.start), (3, 3))
+        p0.fixed_view_mut::<3, 3>(b.attitude.start, accel_bias.start)
             .copy_from(&p_att_bias);
-        p0.view_mut((accel_bias.start, b.attitude.start), (3, 3))
+        p0.fixed_view_mut::<3, 3>(accel_bias.start, b.attitude.start)
             .copy_from(&p_att_bias.transpose());
         p0[(b.odometer_scale.start, b.odometer_scale.start)] = ODOMETER_SCALE_SIGMA.powi(2);
         for i in 0..2 {
@@ -486,7 +495,7 @@ mod tests {
     };
     const N: usize = 9;
 
-    fn moved(x: &CarState, d: &DVector<f64>) -> CarState {
+    fn moved(x: &CarState, d: &SVector<f64, N>) -> CarState {
         CarState {
             v_n: x.v_n + Vector3::new(d[0], d[1], d[2]),
             q_nb: UnitQuaternion::from_quaternion(x.q_nb.quaternion() * exp_map(&Vector3::new(d[3], d[4], d[5]))),
@@ -516,16 +525,16 @@ mod tests {
         ];
         let odo = Odometer::default();
         for x in states {
-            let m_odo = odometer_measurement(N, &BLOCKS, &x, &odo, &cfg);
-            let m_nhc = nonholonomic_measurement(N, &BLOCKS, &x, 0, 0);
+            let m_odo: Measurement<N> = odometer_measurement(&BLOCKS, &x, &odo, &cfg);
+            let m_nhc: Measurement<N> = nonholonomic_measurement(&BLOCKS, &x, 0, 0);
             let eps = 1e-6;
             for j in 0..N {
-                let mut d = DVector::zeros(N);
+                let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
                 let predict = |x: &CarState| {
-                    let odo_pred = -odometer_measurement(N, &BLOCKS, x, &odo, &cfg).innovation[0];
-                    let nhc_pred = -nonholonomic_measurement(N, &BLOCKS, x, 0, 0).innovation;
-                    (odo_pred, nhc_pred)
+                    let odo_pred = -odometer_measurement::<N>(&BLOCKS, x, &odo, &cfg).innovation[0];
+                    let i = nonholonomic_measurement::<N>(&BLOCKS, x, 0, 0).innovation;
+                    (odo_pred, Vector3::new(-i[0], -i[1], 0.0))
                 };
                 let (op, np) = predict(&moved(&x, &d));
                 let (om, nm) = predict(&moved(&x, &-d));
@@ -569,27 +578,23 @@ mod tests {
             ..Default::default()
         };
         let a_n = Vector3::new(0.8, -0.3, 0.1);
-        let x0 = DVector::from_column_slice(&[10.0, 9.0, -1.0, 16.0, 5.8, 0.2, 0.1, 0.16]);
-        let predict = |x: &DVector<f64>| {
+        let x0 = SVector::<f64, N>::from_column_slice(&[10.0, 9.0, -1.0, 16.0, 5.8, 0.2, 0.1, 0.16]);
+        let predict = |x: &SVector<f64, N>| {
             let (p, v) = (Vector3::new(x[0], x[1], x[2]), Vector3::new(x[3], x[4], x[5]));
-            let mp = GNSS.position_measurement(N, &frame, (&p, &v, x[6]), &gps, &cfg);
-            let mv = GNSS
-                .velocity_measurement(N, &v, &a_n, x[7], &gps, &cfg)
+            let mp: Measurement<N> = GNSS.position_measurement(&frame, (&p, &v, x[6]), &gps, &cfg);
+            let mv: Measurement<N> = GNSS
+                .velocity_measurement(&v, &a_n, x[7], &gps, &cfg)
                 .expect("fast enough");
-            (
-                &mp.observation - &mp.innovation,
-                &mv.observation - &mv.innovation,
-                mp.h,
-                mv.h,
-            )
+            let predicted = |m: &Measurement<N>| Vector3::from_fn(|i, _| m.observation[i] - m.innovation[i]);
+            (predicted(&mp), predicted(&mv), mp.h, mv.h)
         };
         let (_, _, hp, hv) = predict(&x0);
         let eps = 1e-6;
         for j in 0..N {
-            let mut d = DVector::zeros(N);
+            let mut d = SVector::<f64, N>::zeros();
             d[j] = eps;
-            let (pp, vp, _, _) = predict(&(&x0 + &d));
-            let (pm, vm, _, _) = predict(&(&x0 - &d));
+            let (pp, vp, _, _) = predict(&(x0 + d));
+            let (pm, vm, _, _) = predict(&(x0 - d));
             let dp = (pp - pm) / (2.0 * eps);
             let dv = (vp - vm) / (2.0 * eps);
             for r in 0..3 {

@@ -12,16 +12,18 @@
 //! predicts with the last sample held, and when the next sample arrives with nothing fused in
 //! between it re-integrates that interval from its snapshot with the mean of both samples. A
 //! held sample acts as a half-period lag of the specific force (measured: 10 cm and 6 cm/s in
-//! the noise-free case, against < 1 cm with the trapezoid).
+//! the noise-free case, against < 1 cm with the trapezoid). The held prediction's covariance
+//! is only computed when something reads it before the next sample: otherwise the
+//! re-integration would throw it away, and the covariance is propagated once per interval.
 
 use super::aiding::*;
-use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
+use super::ekf::{refused, Block, Ekf, Measurement};
 use super::ground::*;
 use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
 use crate::messages::*;
 use crate::models::rotation::{exp_map, to_wxyz};
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 const P: Block = Block::new("p_n", 0, 3);
 const V: Block = P.then("v_n", 3);
@@ -77,21 +79,76 @@ impl Nominal {
     }
 }
 
+/// The INS/GPS: an error state of `N` in flight, `N_GROUND` on a car (the ground sets).
+/// The variants differ by their covariance's size; a filter is built once (and boxed by
+/// `make_filter`), so a box per variant would only add an indirection to every call.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone)]
-pub struct InsGps {
+pub enum InsGps {
+    Flight(Ins<N>),
+    Car(Ins<N_GROUND>),
+}
+
+impl InsGps {
+    pub fn new(ctx: &FilterContext) -> Self {
+        if ctx.aiding.is_ground() {
+            Self::Car(Ins::new(ctx))
+        } else {
+            Self::Flight(Ins::new(ctx))
+        }
+    }
+}
+
+impl Filter for InsGps {
+    fn name(&self) -> &'static str {
+        "ins"
+    }
+
+    fn predict_to(&mut self, t_ns: u64) {
+        match self {
+            Self::Flight(f) => f.predict_to(t_ns),
+            Self::Car(f) => f.predict_to(t_ns),
+        }
+    }
+
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        match self {
+            Self::Flight(f) => f.fuse(sample, out),
+            Self::Car(f) => f.fuse(sample, out),
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        match self {
+            Self::Flight(f) => f.estimate(),
+            Self::Car(f) => f.estimate(),
+        }
+    }
+}
+
+/// The state right after the last IMU sample, while only prediction has happened since: the
+/// start of the trapezoidal re-integration.
+#[derive(Clone)]
+struct Snapshot<const N: usize> {
+    x: Nominal,
+    /// The covariance there; `None` while the filter's own still is it (the held prediction's
+    /// covariance not yet computed).
+    p: Option<SMatrix<f64, N, N>>,
+    t_ns: u64,
+}
+
+/// The INS/GPS with an error state of N.
+#[derive(Clone)]
+pub struct Ins<const N: usize> {
     ctx: FilterContext,
-    /// Error-state dimension: `N` in flight, `N_GROUND` on a car.
-    n: usize,
     /// A car's levelling before its start and the constraint's pacing (ground sets).
     car: CarAiding,
     t_ns: u64,
     x: Option<Nominal>,
-    ekf: Ekf,
+    ekf: Ekf<N>,
     /// The last finite IMU sample, held as the mechanisation's input.
     imu: Option<Imu>,
-    /// State and covariance right after the last IMU sample, while only prediction has
-    /// happened since: the start of the trapezoidal re-integration.
-    snapshot: Option<(Nominal, DMatrix<f64>, u64)>,
+    snapshot: Option<Snapshot<N>>,
     imu_period_s: f64,
     first_mag: Option<Mag>,
     first_baro: Option<Baro>,
@@ -140,14 +197,13 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
 /// direction a little every step, and the zero-velocity aid, which pins the combination very
 /// precisely, then "observes" each half — measured: the σ of tilt shrinking from 2.1° to 1.0°
 /// over 25 s on the ground while its error stayed at 3.7°.
-fn transition(
+fn transition<const N: usize>(
     x: &Nominal,
     imu: &Imu,
     gravity: f64,
     rest: Option<&UnitQuaternion<f64>>,
     dt: f64,
-    n: usize,
-) -> DMatrix<f64> {
+) -> SMatrix<f64, N, N> {
     let (f, w) = match rest {
         Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
         None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
@@ -155,23 +211,35 @@ fn transition(
     let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
         .to_rotation_matrix()
         .into_inner();
-    let mut f_mat = DMatrix::zeros(n, n);
-    f_mat
-        .view_mut((P.start, V.start), (3, 3))
-        .copy_from(&Matrix3::identity());
-    f_mat
-        .view_mut((V.start, ATT.start), (3, 3))
-        .copy_from(&(-c_nb * skew(&f)));
-    f_mat.view_mut((V.start, BA.start), (3, 3)).copy_from(&(-c_nb));
-    f_mat.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&(-skew(&w)));
-    f_mat
-        .view_mut((ATT.start, BW.start), (3, 3))
-        .copy_from(&(-Matrix3::identity()));
-    DMatrix::identity(n, n) + &f_mat * dt + &f_mat * &f_mat * (0.5 * dt * dt)
+    // F's blocks and F²'s (products of the nonzero blocks only), for I + F dt + F² dt²/2.
+    let (i3, cf, wx) = (Matrix3::identity(), c_nb * skew(&f), skew(&w));
+    let f1 = [
+        (P, V, i3),
+        (V, ATT, -cf),
+        (V, BA, -c_nb),
+        (ATT, ATT, -wx),
+        (ATT, BW, -i3),
+    ];
+    let f2 = [
+        (P, ATT, -cf),
+        (P, BA, -c_nb),
+        (V, ATT, cf * wx),
+        (V, BW, cf),
+        (ATT, ATT, wx * wx),
+        (ATT, BW, wx),
+    ];
+    let mut phi = SMatrix::<f64, N, N>::identity();
+    for (blocks, scale) in [(&f1[..], dt), (&f2[..], 0.5 * dt * dt)] {
+        for (row, col, m) in blocks {
+            let mut view = phi.fixed_view_mut::<3, 3>(row.start, col.start);
+            view += m * scale;
+        }
+    }
+    phi
 }
 
 /// x ⊕ δx: the nominal state moved by an error-state vector (attitude on the body side).
-fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
+fn retract<const N: usize>(x: &Nominal, dx: &SVector<f64, N>) -> Nominal {
     let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
     Nominal {
         p: x.p + seg(P),
@@ -185,7 +253,7 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
             x.mount[0] + dx.get(MOUNT.start).copied().unwrap_or(0.0),
             x.mount[1] + dx.get(MOUNT.start + 1).copied().unwrap_or(0.0),
         ],
-        gnss_lag: if dx.len() >= LATENCY.end() {
+        gnss_lag: if N >= LATENCY.end() {
             x.gnss_lag.moved(dx, LATENCY)
         } else {
             x.gnss_lag
@@ -193,17 +261,15 @@ fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
     }
 }
 
-impl InsGps {
+impl<const N: usize> Ins<N> {
     pub fn new(ctx: &FilterContext) -> Self {
-        let n = if ctx.aiding.is_ground() { N_GROUND } else { N };
         Self {
             imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
             ctx: ctx.clone(),
-            n,
             car: CarAiding::default(),
             t_ns: 0,
             x: None,
-            ekf: Ekf::new(DMatrix::identity(n, n)),
+            ekf: Ekf::new(SMatrix::identity()),
             imu: None,
             snapshot: None,
             first_mag: None,
@@ -246,7 +312,7 @@ impl InsGps {
             mount: [0.0, 0.0],
             gnss_lag: GnssLag::default(),
         });
-        let mut p0 = DMatrix::zeros(N, N);
+        let mut p0 = SMatrix::<f64, N, N>::zeros();
         let blocks = SharedBlocks {
             position: P,
             velocity: V,
@@ -272,7 +338,7 @@ impl InsGps {
         let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
             return;
         };
-        let mut p0 = DMatrix::zeros(self.n, self.n);
+        let mut p0 = SMatrix::<f64, N, N>::zeros();
         start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         self.x = Some(Nominal {
@@ -292,16 +358,22 @@ impl InsGps {
 
     /// Strapdown mechanisation over `dt` with an IMU sample held, and covariance propagation.
     fn mechanise(&mut self, imu: Imu, dt: f64) {
-        let Some(x) = self.x.as_mut() else {
+        let Some(x) = self.x.as_ref() else {
             return;
         };
+        let before = x.clone();
+        let after = mechanise(x, &imu, self.ctx.gravity, dt);
+        self.propagate_covariance(&before, &after, &imu, dt);
+        self.x = Some(after);
+    }
+
+    /// P over `dt` from the nominal state `before` to `after` with an IMU sample held.
+    fn propagate_covariance(&mut self, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
         let g = self.ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
-        let phi = transition(x, &imu, g, rest.as_ref(), dt, self.n);
-        *x = mechanise(x, &imu, g, dt);
-
+        let phi = transition::<N>(before, imu, g, rest.as_ref(), dt);
         let s = &self.ctx.sensors.imu;
-        let mut q = DMatrix::zeros(self.n, self.n);
+        let mut q = SMatrix::<f64, N, N>::zeros();
         let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
         let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
         for i in 0..3 {
@@ -312,59 +384,57 @@ impl InsGps {
             // Floor: position takes a trace of discretisation error (documented, tiny).
             q[(P.start + i, P.start + i)] = 1e-8 * dt;
         }
-        let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &x.q, g) * dt;
+        let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &after.q, g) * dt;
         for i in 0..3 {
             q[(V.start + i, V.start + i)] += nl;
         }
         self.ekf.propagate(&phi, &q);
     }
 
+    /// Computes the held prediction's covariance where it was put off: before anything reads
+    /// or changes the covariance, or the held prediction goes on past this interval.
+    fn settle(&mut self) {
+        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_mut(), self.imu, self.x.as_ref()) else {
+            return;
+        };
+        if snapshot.p.is_some() {
+            return;
+        }
+        snapshot.p = Some(*self.ekf.p());
+        let before = snapshot.x.clone();
+        let dt = (self.t_ns - snapshot.t_ns) as f64 * 1e-9;
+        let after = x.clone();
+        self.propagate_covariance(&before, &after, &imu, dt);
+    }
+
     /// Fuses one measurement and applies its correction to the nominal state.
-    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
         match self.ledger.fuse(&mut self.ekf, &m, out, "ins", self.t_ns) {
             Fusion::Fused(dx) => {
                 if let Some(x) = self.x.as_mut() {
                     *x = retract(x, &dx);
                 }
                 // A fusion inside the interval ends the chance to re-integrate it.
-                if self.snapshot.as_ref().is_some_and(|(_, _, t0)| *t0 < self.t_ns) {
+                if self.snapshot.as_ref().is_some_and(|s| s.t_ns < self.t_ns) {
                     self.snapshot = None;
                 }
             }
             Fusion::Refused => {}
             Fusion::Diverged => {
                 self.x = None;
+                self.snapshot = None;
                 self.car = CarAiding::default();
                 self.status = STATUS_INVALID;
             }
         }
     }
 
-    fn measurement(
-        &self,
-        source: u32,
-        seq: u64,
-        z: DVector<f64>,
-        h_x: DVector<f64>,
-        h: DMatrix<f64>,
-        r: DMatrix<f64>,
-    ) -> Measurement {
-        Measurement {
-            source,
-            sample_seq: seq,
-            t_valid_ns: self.t_ns,
-            innovation: &z - h_x,
-            observation: z,
-            h,
-            r,
-        }
-    }
-
     /// Redoes the interval since the last IMU sample with the mean of it and `next`.
     fn reintegrate(&mut self, next: &Imu) {
-        let (Some((x, p, t0)), Some(prev)) = (self.snapshot.take(), self.imu) else {
+        let (Some(snapshot), Some(prev)) = (self.snapshot.take(), self.imu) else {
             return;
         };
+        let Snapshot { x, p, t_ns: t0 } = snapshot;
         if t0 >= self.t_ns {
             return;
         }
@@ -375,32 +445,29 @@ impl InsGps {
             ..prev
         };
         self.x = Some(x);
-        self.ekf.p = p;
+        if let Some(p) = p {
+            *self.ekf.p_mut() = p;
+        }
         self.mechanise(averaged, (self.t_ns - t0) as f64 * 1e-9);
     }
 
     fn landed_aids(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
         let Some(x) = self.x.as_ref() else { return };
-        let zv = self.measurement(
+        let zv = Measurement::new(
             AID_ZERO_VELOCITY,
             imu.seq,
-            DVector::zeros(3),
-            DVector::from_column_slice(x.v.as_slice()),
-            h_identity(self.n, V),
-            DMatrix::identity(3, 3) * LANDED_VELOCITY_SIGMA.powi(2),
-        );
+            self.t_ns,
+            &[0.0; 3],
+            x.v.as_slice(),
+            LANDED_VELOCITY_SIGMA.powi(2),
+        )
+        .observes(V);
         self.apply(zv, out);
         let Some(x) = self.x.as_ref() else { return };
         // At rest the gyro reads its bias: ω̃ = b_ω + noise.
         let r = self.ctx.sensors.imu.gyro.noise.powi(2) + ZERO_RATE_SIGMA.powi(2);
-        let zr = self.measurement(
-            AID_ZERO_RATE,
-            imu.seq,
-            DVector::from_column_slice(&imu.gyro_b_radps),
-            DVector::from_column_slice(x.bw.as_slice()),
-            h_identity(self.n, BW),
-            DMatrix::identity(3, 3) * r,
-        );
+        let zr =
+            Measurement::new(AID_ZERO_RATE, imu.seq, self.t_ns, &imu.gyro_b_radps, x.bw.as_slice(), r).observes(BW);
         self.apply(zr, out);
     }
 
@@ -415,7 +482,6 @@ impl InsGps {
         };
         if self.ctx.aiding.is_ground() {
             let m = GNSS.position_measurement(
-                self.n,
                 &self.ctx.frame,
                 (&x.p, &x.v, x.gnss_lag.position_s),
                 gps,
@@ -426,9 +492,7 @@ impl InsGps {
             let (Some(x), Some(a_n)) = (self.x.as_ref(), a_n) else {
                 return;
             };
-            if let Some(m) =
-                GNSS.velocity_measurement(self.n, &x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors)
-            {
+            if let Some(m) = GNSS.velocity_measurement(&x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
                 self.apply(m, out);
             }
             return;
@@ -436,18 +500,19 @@ impl InsGps {
         let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
         let full = self.ctx.aiding == AidingSet::Full;
         let dims = if full { 3 } else { 2 };
-        let m = gps_position_measurement(self.n, P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
+        let m = gps_position_measurement(P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
         self.apply(m, out);
         if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
             let Some(x) = self.x.as_ref() else { return };
-            let m = self.measurement(
+            let m = Measurement::new(
                 SensorRank::Gps as u32,
                 gps.seq,
-                DVector::from_column_slice(&gps.vel_n_mps),
-                DVector::from_column_slice(x.v.as_slice()),
-                h_identity(self.n, V),
-                DMatrix::identity(3, 3) * sv * sv,
-            );
+                self.t_ns,
+                &gps.vel_n_mps,
+                x.v.as_slice(),
+                sv * sv,
+            )
+            .observes(V);
             self.apply(m, out);
         }
     }
@@ -463,7 +528,7 @@ impl InsGps {
             offset: BARO,
             origin_height_m: self.ctx.frame.origin.height_m,
         };
-        let m = model.measurement(self.n, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
         self.apply(m, out);
     }
 
@@ -484,13 +549,13 @@ impl InsGps {
         let m = match self.ctx.aiding {
             AidingSet::Thesis => {
                 let c = x.q.to_rotation_matrix().into_inner();
-                let p_att_n = c * self.ekf.block(ATT, ATT).fixed_view::<3, 3>(0, 0) * c.transpose();
-                let Some(m) = mag_heading_measurement(N, ATT, &x.q, &p_att_n, mag, &self.ctx.sensors) else {
+                let p_att_n = c * self.ekf.block3(ATT, ATT) * c.transpose();
+                let Some(m) = mag_heading_measurement(ATT, &x.q, &p_att_n, mag, &self.ctx.sensors) else {
                     return;
                 };
                 m
             }
-            AidingSet::Full => mag_vector_measurement(N, ATT, &x.q, mag, &self.ctx.sensors),
+            AidingSet::Full => mag_vector_measurement(ATT, &x.q, mag, &self.ctx.sensors),
             // The ground sets are a car's: its magnetometer sees the car.
             AidingSet::Ground | AidingSet::GroundNoOdometer => return,
         };
@@ -498,7 +563,7 @@ impl InsGps {
     }
 }
 
-impl InsGps {
+impl<const N: usize> Ins<N> {
     /// The odometer as a velocity aid along the car's axis (with its scale), and the car's
     /// constraint paced by it — the NavBus filter's aids, from the same functions.
     fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
@@ -508,7 +573,7 @@ impl InsGps {
         let Some(x) = self.x.as_ref() else { return };
         match self
             .car
-            .odometer(self.n, &CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
+            .odometer(&CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
         {
             Err(record) => return self.ledger.refuse(record, out),
             Ok(Some(m)) => self.apply(m, out),
@@ -518,33 +583,50 @@ impl InsGps {
             return;
         }
         let Some(x) = self.x.as_ref() else { return };
-        let m = nonholonomic_measurement(self.n, &CAR, &x.car(), self.t_ns, odo.seq);
+        let m = nonholonomic_measurement(&CAR, &x.car(), self.t_ns, odo.seq);
         self.apply(m, out);
     }
 }
 
-impl Filter for InsGps {
-    fn name(&self) -> &'static str {
-        "ins"
-    }
-
+impl<const N: usize> Ins<N> {
     fn predict_to(&mut self, t_ns: u64) {
-        if t_ns > self.t_ns {
-            if let Some(imu) = self.imu {
-                if imu.t_valid_ns == self.t_ns {
-                    // Leaving the sample's time with everything valid there fused.
-                    self.snapshot = self.x.clone().map(|x| (x, self.ekf.p.clone(), self.t_ns));
-                }
-                self.mechanise(imu, (t_ns - self.t_ns) as f64 * 1e-9);
-            }
-            self.t_ns = t_ns;
+        if t_ns <= self.t_ns {
+            return;
         }
+        if let Some(imu) = self.imu {
+            let dt = (t_ns - self.t_ns) as f64 * 1e-9;
+            match self.x.as_ref() {
+                Some(x) if imu.t_valid_ns == self.t_ns => {
+                    // Leaving the sample's time with everything valid there fused: the
+                    // nominal state moves on, its covariance waits (`settle`).
+                    self.snapshot = Some(Snapshot {
+                        x: x.clone(),
+                        p: None,
+                        t_ns: self.t_ns,
+                    });
+                    self.x = Some(mechanise(x, &imu, self.ctx.gravity, dt));
+                }
+                _ => {
+                    self.settle();
+                    self.mechanise(imu, dt);
+                }
+            }
+        }
+        self.t_ns = t_ns;
     }
 
     fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
         self.freshness.saw(sample);
         match sample {
-            AnyMessage::MotorCommand(c) => self.landed = c.landed != 0,
+            AnyMessage::MotorCommand(c) => {
+                // The landed flag selects the held prediction's Jacobian: computed with the
+                // flag it was predicted under.
+                let landed = c.landed != 0;
+                if landed != self.landed {
+                    self.settle();
+                }
+                self.landed = landed;
+            }
             AnyMessage::Imu(imu) => {
                 if imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
                     self.reintegrate(imu);
@@ -561,6 +643,7 @@ impl Filter for InsGps {
                         self.landed_aids(imu, out);
                     }
                 } else {
+                    self.settle();
                     let record = refused(
                         SensorRank::Imu as u32,
                         imu.t_valid_ns,
@@ -570,15 +653,41 @@ impl Filter for InsGps {
                     self.ledger.refuse(record, out);
                 }
             }
-            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
-            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
-            AnyMessage::Mag(mag) => self.fuse_mag(mag, out),
-            AnyMessage::Odometer(odo) => self.fuse_odometer(odo, out),
+            AnyMessage::Gps(gps) => {
+                self.settle();
+                self.fuse_gps(gps, out)
+            }
+            AnyMessage::Baro(baro) => {
+                self.settle();
+                self.fuse_baro(baro, out)
+            }
+            AnyMessage::Mag(mag) => {
+                self.settle();
+                self.fuse_mag(mag, out)
+            }
+            AnyMessage::Odometer(odo) => {
+                self.settle();
+                self.fuse_odometer(odo, out)
+            }
             _ => {}
         }
     }
 
+    /// The estimate at the filter's time; a covariance still put off is computed on a copy.
     fn estimate(&self) -> Estimate {
+        if self
+            .snapshot
+            .as_ref()
+            .is_some_and(|s| s.p.is_none() && s.t_ns < self.t_ns)
+        {
+            let mut settled = self.clone();
+            settled.settle();
+            return settled.estimate_settled();
+        }
+        self.estimate_settled()
+    }
+
+    fn estimate_settled(&self) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
             status: self.ledger.status(self.status),
@@ -616,8 +725,8 @@ impl Filter for InsGps {
         e.var_accel_bias = self.ekf.diagonal(BA);
         e.var_gyro_bias = self.ekf.diagonal(BW);
         e.param_value[0] = x.baro_offset_pa;
-        e.param_var[0] = self.ekf.p[(BARO.start, BARO.start)];
-        if self.n == N_GROUND {
+        e.param_var[0] = self.ekf.var(BARO.start);
+        if N == N_GROUND {
             let params = [
                 (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
                 (param::MOUNT_PITCH, x.mount[0], MOUNT.start),
@@ -628,11 +737,11 @@ impl Filter for InsGps {
             for (slot, (id, value, index)) in params.into_iter().enumerate() {
                 e.param_id[slot + 1] = id;
                 e.param_value[slot + 1] = value;
-                e.param_var[slot + 1] = self.ekf.p[(index, index)];
+                e.param_var[slot + 1] = self.ekf.var(index);
             }
         }
         e.var_omega_b = self.ekf.diagonal(BW);
-        e.var_v_b = body_velocity_variance(&self.ekf.p, V, ATT, &c_bn, &v_b);
+        e.var_v_b = body_velocity_variance(&self.ekf, V, ATT, &c_bn, &v_b);
         e
     }
 }
@@ -643,13 +752,14 @@ mod tests {
     use crate::models::rotation::log_map;
 
     /// y ⊖ x: the error-state vector from x to y.
-    fn local(y: &Nominal, x: &Nominal) -> DVector<f64> {
-        let mut d = DVector::zeros(N);
-        d.rows_mut(P.start, 3).copy_from(&(y.p - x.p));
-        d.rows_mut(V.start, 3).copy_from(&(y.v - x.v));
-        d.rows_mut(ATT.start, 3).copy_from(&log_map(&(x.q.inverse() * y.q)));
-        d.rows_mut(BA.start, 3).copy_from(&(y.ba - x.ba));
-        d.rows_mut(BW.start, 3).copy_from(&(y.bw - x.bw));
+    fn local(y: &Nominal, x: &Nominal) -> SVector<f64, N> {
+        let mut d = SVector::<f64, N>::zeros();
+        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
+        d.fixed_rows_mut::<3>(V.start).copy_from(&(y.v - x.v));
+        d.fixed_rows_mut::<3>(ATT.start)
+            .copy_from(&log_map(&(x.q.inverse() * y.q)));
+        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
+        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
         d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
         d
     }
@@ -689,16 +799,16 @@ mod tests {
                 gyro_b_radps: w,
                 ..Default::default()
             };
-            let phi = transition(&x, &imu, 9.81, None, dt, N);
+            let phi = transition::<N>(&x, &imu, 9.81, None, dt);
             let base = mechanise(&x, &imu, 9.81, dt);
             let eps = 1e-6;
             for j in 0..N {
-                let mut d = DVector::zeros(N);
+                let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
                 let plus = local(&mechanise(&retract(&x, &d), &imu, 9.81, dt), &base);
                 let minus = local(&mechanise(&retract(&x, &-d), &imu, 9.81, dt), &base);
                 let column = (plus - minus) / (2.0 * eps);
-                let err = (&column - phi.column(j)).norm();
+                let err = (column - phi.column(j)).norm();
                 // Φ is exp(F dt) to second order: the remainder is O(dt³ |F|³), ≈ 1e-5 here
                 // against entries of order g·dt = 0.1; a sign or factor error is ≥ 1e-3.
                 assert!(err < 5e-5, "column {j} ({}): {err:e}\n{column}\n{}", j, phi.column(j));

@@ -249,9 +249,9 @@ impl LogLimiter {
 }
 
 /// What a fusion came to, for the filter to act on.
-pub enum Fusion {
+pub enum Fusion<const N: usize> {
     /// Fused: apply this error-state correction to the nominal state.
-    Fused(nalgebra::DVector<f64>),
+    Fused(nalgebra::SVector<f64, N>),
     /// Refused (gate, NaN, bad variance); the record says why.
     Refused,
     /// The covariance is no longer one: re-initialise.
@@ -320,27 +320,27 @@ pub struct FusionLedger {
 
 impl FusionLedger {
     /// Fuses `m` through the core, records the verdict, and checks the covariance after it.
-    pub fn fuse(
+    pub fn fuse<const N: usize>(
         &mut self,
-        ekf: &mut ekf::Ekf,
-        m: &ekf::Measurement,
+        ekf: &mut ekf::Ekf<N>,
+        m: &ekf::Measurement<N>,
         out: &mut Vec<Innovation>,
         filter: &str,
         t_ns: u64,
-    ) -> Fusion {
+    ) -> Fusion<N> {
         self.fuse_gated(ekf, m, true, out, filter, t_ns)
     }
 
     /// As `fuse`, gated or not (`Ekf::update_gated`).
-    pub fn fuse_gated(
+    pub fn fuse_gated<const N: usize>(
         &mut self,
-        ekf: &mut ekf::Ekf,
-        m: &ekf::Measurement,
+        ekf: &mut ekf::Ekf<N>,
+        m: &ekf::Measurement<N>,
         gated: bool,
         out: &mut Vec<Innovation>,
         filter: &str,
         t_ns: u64,
-    ) -> Fusion {
+    ) -> Fusion<N> {
         let (record, dx) = ekf.update_gated(m, gated);
         out.push(record);
         match dx {

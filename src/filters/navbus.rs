@@ -25,13 +25,13 @@
 //!   angles), since the odometer measures along the car's axis, not the device's.
 
 use super::aiding::{body_velocity_variance, linearisation_noise, skew, Barometer};
-use super::ekf::{h_identity, refused, Block, Ekf, Measurement};
+use super::ekf::{mul, refused, Block, Ekf, Measurement};
 use super::ground::*;
 use super::{Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::rotation::{exp_map, to_wxyz};
-use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 const P: Block = Block::new("p_n", 0, 3);
 const V: Block = P.then("v_n", 3);
@@ -110,22 +110,24 @@ fn propagate(x: &Nominal, gravity: f64, dt: f64) -> Nominal {
 
 /// Φ = exp(F dt) to second order with δṗ = δv, δv̇ = −C_nb [a]× δθ + C_nb δa,
 /// δθ̇ = −[ω]× δθ + δω, everything else constant (C_nb at mid-step, as `propagate` takes it).
-fn transition(x: &Nominal, dt: f64) -> DMatrix<f64> {
+fn transition(x: &Nominal, dt: f64) -> SMatrix<f64, N, N> {
     let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * (0.5 * dt))))
         .to_rotation_matrix()
         .into_inner();
-    let mut f = DMatrix::zeros(N, N);
-    f.view_mut((P.start, V.start), (3, 3)).copy_from(&Matrix3::identity());
-    f.view_mut((V.start, ATT.start), (3, 3))
+    let mut f = SMatrix::<f64, N, N>::zeros();
+    f.fixed_view_mut::<3, 3>(P.start, V.start)
+        .copy_from(&Matrix3::identity());
+    f.fixed_view_mut::<3, 3>(V.start, ATT.start)
         .copy_from(&(-c_nb * skew(&x.a)));
-    f.view_mut((V.start, A.start), (3, 3)).copy_from(&c_nb);
-    f.view_mut((ATT.start, ATT.start), (3, 3)).copy_from(&(-skew(&x.w)));
-    f.view_mut((ATT.start, W.start), (3, 3)).copy_from(&Matrix3::identity());
-    DMatrix::identity(N, N) + &f * dt + &f * &f * (0.5 * dt * dt)
+    f.fixed_view_mut::<3, 3>(V.start, A.start).copy_from(&c_nb);
+    f.fixed_view_mut::<3, 3>(ATT.start, ATT.start).copy_from(&(-skew(&x.w)));
+    f.fixed_view_mut::<3, 3>(ATT.start, W.start)
+        .copy_from(&Matrix3::identity());
+    SMatrix::<f64, N, N>::identity() + f * dt + mul(&f, &f) * (0.5 * dt * dt)
 }
 
 /// x ⊕ δx (attitude on the body side).
-fn retract(x: &Nominal, dx: &DVector<f64>) -> Nominal {
+fn retract(x: &Nominal, dx: &SVector<f64, N>) -> Nominal {
     let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
     Nominal {
         p: x.p + seg(P),
@@ -147,7 +149,7 @@ pub struct NavBus {
     ctx: FilterContext,
     t_ns: u64,
     x: Option<Nominal>,
-    ekf: Ekf,
+    ekf: Ekf<N>,
     /// The levelling before the start and the constraint's pacing.
     car: CarAiding,
     last_gyro: Option<Vector3<f64>>,
@@ -163,7 +165,7 @@ impl NavBus {
             ctx: ctx.clone(),
             t_ns: 0,
             x: None,
-            ekf: Ekf::new(DMatrix::identity(N, N)),
+            ekf: Ekf::new(SMatrix::identity()),
             car: CarAiding::default(),
             last_gyro: None,
             first_baro: None,
@@ -181,7 +183,7 @@ impl NavBus {
         let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
             return;
         };
-        let mut p0 = DMatrix::zeros(N, N);
+        let mut p0 = SMatrix::<f64, N, N>::zeros();
         start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
         let (ba_var, bw_var) = (
             s.imu.accel.initial_bias_sigma.powi(2),
@@ -198,8 +200,8 @@ impl NavBus {
         }
         // The start's a = f̄ errs by −(b_a + n̄), the levelled tilt by −L (b_a + d + n̄).
         let p_att_a = start.levelling * (ba_var + start.mean_noise_var);
-        p0.view_mut((ATT.start, A.start), (3, 3)).copy_from(&p_att_a);
-        p0.view_mut((A.start, ATT.start), (3, 3))
+        p0.fixed_view_mut::<3, 3>(ATT.start, A.start).copy_from(&p_att_a);
+        p0.fixed_view_mut::<3, 3>(A.start, ATT.start)
             .copy_from(&p_att_a.transpose());
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         self.x = Some(Nominal {
@@ -219,11 +221,11 @@ impl NavBus {
         self.status = STATUS_VALID;
     }
 
-    fn apply(&mut self, m: Measurement, out: &mut Vec<Innovation>) {
+    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
         self.apply_gated(m, true, out);
     }
 
-    fn apply_gated(&mut self, m: Measurement, gated: bool, out: &mut Vec<Innovation>) {
+    fn apply_gated(&mut self, m: Measurement<N>, gated: bool, out: &mut Vec<Innovation>) {
         match self
             .ledger
             .fuse_gated(&mut self.ekf, &m, gated, out, "navbus", self.t_ns)
@@ -257,27 +259,24 @@ impl NavBus {
         state: Block,
         bias: Block,
         sigma: f64,
-    ) -> Measurement {
-        let mut h = h_identity(N, state);
+    ) -> Measurement<N> {
+        let mut m = Measurement::new(
+            SensorRank::Imu as u32,
+            imu.seq,
+            self.t_ns,
+            &z,
+            predicted.as_slice(),
+            sigma * sigma,
+        )
+        .observes(state);
+        let p = self.ekf.p();
         for i in 0..3 {
-            h[(i, bias.start + i)] = 1.0;
-        }
-        let nu = v3(z) - predicted;
-        let mut r = DMatrix::identity(3, 3) * sigma * sigma;
-        for i in 0..3 {
+            m.h[(i, bias.start + i)] = 1.0;
             let (a, b) = (state.start + i, bias.start + i);
-            let s = self.ekf.p[(a, a)] + self.ekf.p[(b, b)] + 2.0 * self.ekf.p[(a, b)] + r[(i, i)];
-            r[(i, i)] *= (nu[i] * nu[i] / (4.0 * s)).max(1.0);
+            let s = p[(a, a)] + p[(b, b)] + 2.0 * p[(a, b)] + m.r[i];
+            m.r[i] *= (m.innovation[i] * m.innovation[i] / (4.0 * s)).max(1.0);
         }
-        Measurement {
-            source: SensorRank::Imu as u32,
-            sample_seq: imu.seq,
-            t_valid_ns: self.t_ns,
-            observation: DVector::from_column_slice(&z),
-            innovation: DVector::from_column_slice(nu.as_slice()),
-            h,
-            r,
-        }
+        m
     }
 
     fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
@@ -314,7 +313,6 @@ impl NavBus {
             return;
         };
         let m = GNSS.position_measurement(
-            N,
             &self.ctx.frame,
             (&x.p, &x.v, x.gnss_lag.position_s),
             gps,
@@ -323,7 +321,7 @@ impl NavBus {
         self.apply(m, out);
         let Some(x) = self.x.as_ref() else { return };
         let a_n = x.q * x.a + Vector3::new(0.0, 0.0, self.ctx.gravity);
-        if let Some(m) = GNSS.velocity_measurement(N, &x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
+        if let Some(m) = GNSS.velocity_measurement(&x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
             self.apply(m, out);
         }
     }
@@ -339,7 +337,7 @@ impl NavBus {
             offset: BARO,
             origin_height_m: self.ctx.frame.origin.height_m,
         };
-        let m = model.measurement(N, x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
+        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
         self.apply(m, out);
     }
 
@@ -348,7 +346,7 @@ impl NavBus {
         let Some(x) = self.x.as_ref() else { return };
         match self
             .car
-            .odometer(N, &CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
+            .odometer(&CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
         {
             Err(record) => return self.ledger.refuse(record, out),
             Ok(Some(m)) => self.apply(m, out),
@@ -358,7 +356,7 @@ impl NavBus {
             return;
         }
         let Some(x) = self.x.as_ref() else { return };
-        let m = nonholonomic_measurement(N, &CAR, &x.car(), self.t_ns, odo.seq);
+        let m = nonholonomic_measurement(&CAR, &x.car(), self.t_ns, odo.seq);
         self.apply(m, out);
     }
 
@@ -368,8 +366,8 @@ impl NavBus {
         let phi = transition(x, dt);
         *x = propagate(x, g, dt);
         let s = &self.ctx.sensors.imu;
-        let mut q = DMatrix::zeros(N, N);
-        let nl = linearisation_noise(&self.ekf.block(ATT, ATT), &x.q, g);
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &x.q, g);
         for i in 0..3 {
             q[(A.start + i, A.start + i)] = SPECIFIC_FORCE_DENSITY[i] * dt;
             q[(W.start + i, W.start + i)] = BODY_RATE_DENSITY[i] * dt;
@@ -447,7 +445,7 @@ impl Filter for NavBus {
         ];
         for (slot, (_, index)) in params.iter().enumerate() {
             e.param_value[slot] = values[slot];
-            e.param_var[slot] = self.ekf.p[(*index, *index)];
+            e.param_var[slot] = self.ekf.var(*index);
         }
         let c_bn = x.q.to_rotation_matrix().into_inner().transpose();
         let v_b = c_bn * x.v;
@@ -464,7 +462,7 @@ impl Filter for NavBus {
         e.var_accel_bias = self.ekf.diagonal(BA);
         e.var_gyro_bias = self.ekf.diagonal(BW);
         e.var_omega_b = self.ekf.diagonal(W);
-        e.var_v_b = body_velocity_variance(&self.ekf.p, V, ATT, &c_bn, &v_b);
+        e.var_v_b = body_velocity_variance(&self.ekf, V, ATT, &c_bn, &v_b);
         e
     }
 }
@@ -474,15 +472,16 @@ mod tests {
     use super::*;
     use crate::models::rotation::log_map;
 
-    fn local(y: &Nominal, x: &Nominal) -> DVector<f64> {
-        let mut d = DVector::zeros(N);
-        d.rows_mut(P.start, 3).copy_from(&(y.p - x.p));
-        d.rows_mut(V.start, 3).copy_from(&(y.v - x.v));
-        d.rows_mut(ATT.start, 3).copy_from(&log_map(&(x.q.inverse() * y.q)));
-        d.rows_mut(A.start, 3).copy_from(&(y.a - x.a));
-        d.rows_mut(W.start, 3).copy_from(&(y.w - x.w));
-        d.rows_mut(BA.start, 3).copy_from(&(y.ba - x.ba));
-        d.rows_mut(BW.start, 3).copy_from(&(y.bw - x.bw));
+    fn local(y: &Nominal, x: &Nominal) -> SVector<f64, N> {
+        let mut d = SVector::<f64, N>::zeros();
+        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
+        d.fixed_rows_mut::<3>(V.start).copy_from(&(y.v - x.v));
+        d.fixed_rows_mut::<3>(ATT.start)
+            .copy_from(&log_map(&(x.q.inverse() * y.q)));
+        d.fixed_rows_mut::<3>(A.start).copy_from(&(y.a - x.a));
+        d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
+        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
+        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
         d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
         d[ODO.start] = y.odometer_scale - x.odometer_scale;
         d[MOUNT.start] = y.mount[0] - x.mount[0];
@@ -589,12 +588,12 @@ mod tests {
             let base = propagate(&x, 9.81, dt);
             let eps = 1e-6;
             for j in 0..N {
-                let mut d = DVector::zeros(N);
+                let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
                 let plus = local(&propagate(&retract(&x, &d), 9.81, dt), &base);
                 let minus = local(&propagate(&retract(&x, &-d), 9.81, dt), &base);
                 let column = (plus - minus) / (2.0 * eps);
-                let err = (&column - phi.column(j)).norm();
+                let err = (column - phi.column(j)).norm();
                 // Second order in dt: the remainder is O(dt³ |F|³); a sign error is ≥ 1e-3.
                 assert!(err < 5e-5, "column {j}: {err:e}\n{column}\n{}", phi.column(j));
             }

@@ -11,6 +11,8 @@ use crate::messages::{Estimate, Innovation, VERDICT_REJECTED_LATE};
 #[derive(Default, Clone)]
 pub struct TickScheduler {
     pending: Vec<AnyMessage>,
+    /// The samples of the tick being fused, kept so that a tick reuses its capacity.
+    due: Vec<AnyMessage>,
     /// Everything valid up to here has been fused: an older sample is late.
     fused_until_ns: Option<u64>,
     pub late_samples: u64,
@@ -39,7 +41,8 @@ impl TickScheduler {
     /// Fuses every queued sample valid up to `t_k_ns` in canonical order, predicts to the tick
     /// and returns the estimate valid at it.
     pub fn tick(&mut self, filter: &mut dyn Filter, t_k_ns: u64, out: &mut Vec<Innovation>) -> Estimate {
-        let mut due: Vec<AnyMessage> = Vec::new();
+        let due = &mut self.due;
+        due.clear();
         self.pending.retain(|m| {
             if m.t_valid_ns() <= t_k_ns {
                 due.push(*m);
@@ -49,7 +52,7 @@ impl TickScheduler {
             }
         });
         due.sort_by_key(|m| (m.t_valid_ns(), m.sensor_rank(), m.seq()));
-        for sample in &due {
+        for sample in due.iter() {
             filter.predict_to(sample.t_valid_ns());
             filter.fuse(sample, out);
         }

@@ -69,6 +69,11 @@ impl<T: RealField + Copy> GroundContact<T> {
         let zero = T::zero();
         let mut external = External::none();
         let mut touching = false;
+        // No foot is lower than `arm` below the centre: high above the ground (twice that,
+        // clear of rounding) nothing touches, and the per-foot work is skipped.
+        if p_n.z + arm + arm < zero {
+            return Contact { external, touching };
+        }
         let c_nb = dcm_nb(q_nb);
         for i in 0..4 {
             let r = rotor_position(arm, i);
