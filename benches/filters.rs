@@ -136,8 +136,9 @@ fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMes
             let a0 = ALLOCATIONS.load(Ordering::Relaxed);
             let t0 = thread_cpu_ns();
             tick();
-            ticks.push(thread_cpu_ns().saturating_sub(t0));
-            allocations.push(ALLOCATIONS.load(Ordering::Relaxed) - a0);
+            let (t1, a1) = (thread_cpu_ns(), ALLOCATIONS.load(Ordering::Relaxed));
+            ticks.push(t1.saturating_sub(t0));
+            allocations.push(a1 - a0);
         });
     }
     ticks.sort_unstable();

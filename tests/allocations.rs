@@ -1,6 +1,7 @@
 //! No filter allocates in a tick once started: every matrix of the core is fixed-size and
-//! every buffer a tick fills keeps its capacity. Counted by a global allocator over 10 s of
-//! steady flight (and of the car's drive), after the start-up has sized the buffers.
+//! every buffer a tick fills keeps its capacity. Counted by a global allocator in every tick
+//! from 10 s (the start-up has sized the buffers) to the end of the reference flight and of
+//! the car's drive.
 
 use fsvd::config::RunConfig;
 use fsvd::filters::scheduler::TickScheduler;
@@ -66,7 +67,7 @@ impl Sink for Samples {
     }
 }
 
-/// Allocations in each tick of `filter` from `from_s` for 10 s of `scenario`'s samples.
+/// Allocations in each tick of `filter` from `from_s` to the last of `scenario`'s samples.
 fn allocations_per_tick(scenario: &str, aiding: AidingSet, filter: FilterKind, from_s: u64) -> Vec<u64> {
     let cfg = RunConfig::resolve(scenario).expect("scenario");
     let mut samples = Samples(Vec::new());
@@ -74,11 +75,12 @@ fn allocations_per_tick(scenario: &str, aiding: AidingSet, filter: FilterKind, f
     let mut f = make_filter(filter, &filter_context(&cfg, aiding));
     let mut scheduler = TickScheduler::default();
     let mut out = Vec::with_capacity(64);
-    let (start, end) = (from_s * 1_000_000_000, (from_s + 10) * 1_000_000_000);
+    let start = from_s * 1_000_000_000;
+    let end = samples.0.last().map_or(0, |m| m.t_valid_ns());
     let mut next = 0;
     let mut per_tick = Vec::with_capacity(1_000);
     let mut t = 0;
-    while t < end {
+    while t <= end {
         while next < samples.0.len() && samples.0[next].t_valid_ns() <= t {
             let _ = scheduler.push(samples.0[next]);
             next += 1;
@@ -96,10 +98,10 @@ fn allocations_per_tick(scenario: &str, aiding: AidingSet, filter: FilterKind, f
 }
 
 fn assert_no_allocation(scenario: &str, aiding: AidingSet, filter: FilterKind) {
-    let per_tick = allocations_per_tick(scenario, aiding, filter, 30);
-    assert_eq!(per_tick.len(), 1_000);
+    let per_tick = allocations_per_tick(scenario, aiding, filter, 10);
+    assert!(per_tick.len() >= 9_000, "{} ticks", per_tick.len());
     let total: u64 = per_tick.iter().sum();
-    assert_eq!(total, 0, "{filter} allocated {total} times in 1000 ticks");
+    assert_eq!(total, 0, "{filter} allocated {total} times in {} ticks", per_tick.len());
 }
 
 #[test]

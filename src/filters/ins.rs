@@ -369,6 +369,13 @@ impl<const N: usize> Ins<N> {
 
     /// P over `dt` from the nominal state `before` to `after` with an IMU sample held.
     fn propagate_covariance(&mut self, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
+        let mut ekf = self.ekf.clone();
+        self.propagate(&mut ekf, before, after, imu, dt);
+        self.ekf = ekf;
+    }
+
+    /// `propagate_covariance` on a given core: the estimate's copy of a put-off one.
+    fn propagate(&self, ekf: &mut Ekf<N>, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
         let g = self.ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
         let phi = transition::<N>(before, imu, g, rest.as_ref(), dt);
@@ -384,11 +391,11 @@ impl<const N: usize> Ins<N> {
             // Floor: position takes a trace of discretisation error (documented, tiny).
             q[(P.start + i, P.start + i)] = 1e-8 * dt;
         }
-        let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &after.q, g) * dt;
+        let nl = linearisation_noise(&ekf.block3(ATT, ATT), &after.q, g) * dt;
         for i in 0..3 {
             q[(V.start + i, V.start + i)] += nl;
         }
-        self.ekf.propagate(&phi, &q);
+        ekf.propagate(&phi, &q);
     }
 
     /// Computes the held prediction's covariance where it was put off: before anything reads
@@ -673,21 +680,20 @@ impl<const N: usize> Ins<N> {
         }
     }
 
-    /// The estimate at the filter's time; a covariance still put off is computed on a copy.
+    /// The estimate at the filter's time; a covariance still put off is computed on a copy of
+    /// the core (a plain copy: the filter's configuration would be cloned on the heap).
     fn estimate(&self) -> Estimate {
-        if self
-            .snapshot
-            .as_ref()
-            .is_some_and(|s| s.p.is_none() && s.t_ns < self.t_ns)
-        {
-            let mut settled = self.clone();
-            settled.settle();
-            return settled.estimate_settled();
+        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, self.x.as_ref()) {
+            if s.p.is_none() && s.t_ns < self.t_ns {
+                let mut ekf = self.ekf.clone();
+                self.propagate(&mut ekf, &s.x, x, &imu, (self.t_ns - s.t_ns) as f64 * 1e-9);
+                return self.estimate_with(&ekf);
+            }
         }
-        self.estimate_settled()
+        self.estimate_with(&self.ekf)
     }
 
-    fn estimate_settled(&self) -> Estimate {
+    fn estimate_with(&self, ekf: &Ekf<N>) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
             status: self.ledger.status(self.status),
@@ -719,13 +725,13 @@ impl<const N: usize> Ins<N> {
             .unwrap_or([f64::NAN; 3]);
         e.accel_bias_b_mps2 = x.ba.into();
         e.gyro_bias_b_radps = x.bw.into();
-        e.cov_p_n = self.ekf.upper_triangle(P);
-        e.cov_v_n = self.ekf.upper_triangle(V);
-        e.cov_att = self.ekf.upper_triangle(ATT);
-        e.var_accel_bias = self.ekf.diagonal(BA);
-        e.var_gyro_bias = self.ekf.diagonal(BW);
+        e.cov_p_n = ekf.upper_triangle(P);
+        e.cov_v_n = ekf.upper_triangle(V);
+        e.cov_att = ekf.upper_triangle(ATT);
+        e.var_accel_bias = ekf.diagonal(BA);
+        e.var_gyro_bias = ekf.diagonal(BW);
         e.param_value[0] = x.baro_offset_pa;
-        e.param_var[0] = self.ekf.var(BARO.start);
+        e.param_var[0] = ekf.var(BARO.start);
         if N == N_GROUND {
             let params = [
                 (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
@@ -737,11 +743,11 @@ impl<const N: usize> Ins<N> {
             for (slot, (id, value, index)) in params.into_iter().enumerate() {
                 e.param_id[slot + 1] = id;
                 e.param_value[slot + 1] = value;
-                e.param_var[slot + 1] = self.ekf.var(index);
+                e.param_var[slot + 1] = ekf.var(index);
             }
         }
-        e.var_omega_b = self.ekf.diagonal(BW);
-        e.var_v_b = body_velocity_variance(&self.ekf, V, ATT, &c_bn, &v_b);
+        e.var_omega_b = ekf.diagonal(BW);
+        e.var_v_b = body_velocity_variance(ekf, V, ATT, &c_bn, &v_b);
         e
     }
 }

@@ -272,10 +272,23 @@ pub const AID_REFUSED_MIN_SPAN_NS: u64 = 4_000_000_000;
 /// The verdicts on one position aid's measurements within `AID_REFUSED_DEGRADED_NS` of its
 /// latest: every measurement's time and the refused ones', so that the verdict is O(1) on the
 /// 100 Hz path.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 struct AidVerdicts {
     all_ns: std::collections::VecDeque<u64>,
     refused_ns: std::collections::VecDeque<u64>,
+}
+
+/// Room for the window of a 200 Hz aid, reserved at the start: a window that grows by one
+/// entry past its capacity mid-flight would make that tick allocate.
+const AID_WINDOW_CAPACITY: usize = 1024;
+
+impl Default for AidVerdicts {
+    fn default() -> Self {
+        Self {
+            all_ns: std::collections::VecDeque::with_capacity(AID_WINDOW_CAPACITY),
+            refused_ns: std::collections::VecDeque::with_capacity(AID_WINDOW_CAPACITY),
+        }
+    }
 }
 
 impl AidVerdicts {
