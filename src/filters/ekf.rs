@@ -58,7 +58,8 @@ impl<const N: usize> Measurement<N> {
     /// A measurement of `z.len()` axes (at most `MAX_DIM`) with innovation z − predicted, the
     /// same variance `r` on every axis and H zero, for the caller to fill in.
     pub fn new(source: u32, sample_seq: u64, t_valid_ns: u64, z: &[f64], predicted: &[f64], r: f64) -> Self {
-        let mut m = Self::with_innovation(source, sample_seq, t_valid_ns, z, &[0.0; MAX_DIM][..z.len()], r);
+        // An axis without a prediction keeps a NaN innovation: the core refuses it.
+        let mut m = Self::with_innovation(source, sample_seq, t_valid_ns, z, &[f64::NAN; MAX_DIM], r);
         for (i, p) in predicted.iter().enumerate().take(m.dim) {
             m.innovation[i] = z[i] - p;
         }
@@ -85,10 +86,12 @@ impl<const N: usize> Measurement<N> {
             h: SMatrix::zeros(),
             r: [f64::NAN; MAX_DIM],
         };
-        for i in 0..dim {
-            m.observation[i] = z[i];
-            m.innovation[i] = innovation[i];
+        for (i, &z) in z.iter().enumerate().take(dim) {
+            m.observation[i] = z;
             m.r[i] = r;
+        }
+        for (i, &y) in innovation.iter().enumerate().take(dim) {
+            m.innovation[i] = y;
         }
         m
     }
