@@ -249,9 +249,9 @@ impl LogLimiter {
 }
 
 /// What a fusion came to, for the filter to act on.
-pub enum Fusion {
+pub enum Fusion<const N: usize> {
     /// Fused: apply this error-state correction to the nominal state.
-    Fused(nalgebra::DVector<f64>),
+    Fused(nalgebra::SVector<f64, N>),
     /// Refused (gate, NaN, bad variance); the record says why.
     Refused,
     /// The covariance is no longer one: re-initialise.
@@ -272,10 +272,23 @@ pub const AID_REFUSED_MIN_SPAN_NS: u64 = 4_000_000_000;
 /// The verdicts on one position aid's measurements within `AID_REFUSED_DEGRADED_NS` of its
 /// latest: every measurement's time and the refused ones', so that the verdict is O(1) on the
 /// 100 Hz path.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 struct AidVerdicts {
     all_ns: std::collections::VecDeque<u64>,
     refused_ns: std::collections::VecDeque<u64>,
+}
+
+/// Room for the window of a 200 Hz aid, reserved at the start: a window that grows by one
+/// entry past its capacity mid-flight would make that tick allocate.
+const AID_WINDOW_CAPACITY: usize = 1024;
+
+impl Default for AidVerdicts {
+    fn default() -> Self {
+        Self {
+            all_ns: std::collections::VecDeque::with_capacity(AID_WINDOW_CAPACITY),
+            refused_ns: std::collections::VecDeque::with_capacity(AID_WINDOW_CAPACITY),
+        }
+    }
 }
 
 impl AidVerdicts {
@@ -320,27 +333,27 @@ pub struct FusionLedger {
 
 impl FusionLedger {
     /// Fuses `m` through the core, records the verdict, and checks the covariance after it.
-    pub fn fuse(
+    pub fn fuse<const N: usize>(
         &mut self,
-        ekf: &mut ekf::Ekf,
-        m: &ekf::Measurement,
+        ekf: &mut ekf::Ekf<N>,
+        m: &ekf::Measurement<N>,
         out: &mut Vec<Innovation>,
         filter: &str,
         t_ns: u64,
-    ) -> Fusion {
+    ) -> Fusion<N> {
         self.fuse_gated(ekf, m, true, out, filter, t_ns)
     }
 
     /// As `fuse`, gated or not (`Ekf::update_gated`).
-    pub fn fuse_gated(
+    pub fn fuse_gated<const N: usize>(
         &mut self,
-        ekf: &mut ekf::Ekf,
-        m: &ekf::Measurement,
+        ekf: &mut ekf::Ekf<N>,
+        m: &ekf::Measurement<N>,
         gated: bool,
         out: &mut Vec<Innovation>,
         filter: &str,
         t_ns: u64,
-    ) -> Fusion {
+    ) -> Fusion<N> {
         let (record, dx) = ekf.update_gated(m, gated);
         out.push(record);
         match dx {
