@@ -385,7 +385,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             entry["deadline_missed"] = last.deadline_missed.into();
             entry["missed_late_wake"] = last.missed_late_wake.into();
             entry["missed_long_compute"] = last.missed_long_compute.into();
-            entry["ticks_without_a_late_input"] = last.missed_late_input.into();
+            entry["ticks_started_without_a_due_input"] = last.missed_late_input.into();
             entry["machine_late_wakes"] = machine.into();
         }
         health.insert(process.clone(), entry);

@@ -70,8 +70,9 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         fresh: FreshnessWatch::default(),
         received: Vec::new(),
         arrivals: Vec::new(),
-        due: DueInputs::new(input_periods(&cfg)),
+        due: DueInputs::default(),
     };
+    io.due = DueInputs::new(io.inputs.iter().map(|i| input_period(i.topic(), &cfg)));
     io.lost_before = vec![0; io.inputs.len()];
     io.repeated_before = vec![0; io.inputs.len()];
     if node.mode == ClockMode::Wall {
@@ -229,27 +230,28 @@ const WAITING_NOTICE_AFTER: std::time::Duration = std::time::Duration::from_mill
 /// its publication, and ten looks a millisecond cost the loop a few microseconds.
 const INPUT_POLL_NS: u64 = 100_000;
 
-/// The configured period of each of the estimator's inputs, in `inputs` order; motor commands
-/// have none (stamped a tick ahead, they are in before their tick).
-fn input_periods(cfg: &fsvd::config::RunConfig) -> [Option<u64>; 7] {
+/// The configured period of an input topic; motor commands have none (stamped a tick ahead,
+/// they are in before their tick).
+fn input_period(topic: &str, cfg: &fsvd::config::RunConfig) -> Option<u64> {
     let s = &cfg.sensors;
-    let period = |hz: f64| Some(fsvd::sensors::period_ns(hz));
-    [
-        period(s.imu.rate_hz),
-        period(s.motor_speed.rate_hz),
-        period(s.baro.rate_hz),
-        period(s.mag.rate_hz),
-        period(s.gps.rate_hz),
-        period(s.odometer.rate_hz),
-        None,
-    ]
+    let hz = match topic {
+        topics::IMU => s.imu.rate_hz,
+        topics::MOTOR_SPEED => s.motor_speed.rate_hz,
+        topics::BARO => s.baro.rate_hz,
+        topics::MAG => s.mag.rate_hz,
+        topics::GPS => s.gps.rate_hz,
+        topics::ODOMETER => s.odometer.rate_hz,
+        _ => return None,
+    };
+    Some(fsvd::sensors::period_ns(hz))
 }
 
 /// Warnings about missed deadlines get through at most once a second, with a count of the rest.
 const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
 
-/// The wall-clock loop (docs/design.md, "Clocks"): ticks on absolute deadlines epoch + t_k +
-/// grace, where the epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of
+/// The wall-clock loop (docs/design.md, "Clocks"): wakes at epoch + t_k on an absolute
+/// deadline and ticks once the inputs due at t_k are in, at epoch + t_k + grace at the latest,
+/// where the epoch (CLOCK_MONOTONIC at the run's t = 0) is the earliest arrival of
 /// `/clock` or a sensor sample less its t_valid. Started by itself, with nobody's `/clock`, it
 /// follows the sensors; fed nothing, it ends at `--duration` after `started`.
 fn run_wall(

@@ -432,15 +432,15 @@ impl Node {
         if repeated_now <= *seen {
             return;
         }
-        for _ in *seen..repeated_now {
-            self.repeated_samples += 1;
-            if self.repeated_samples.is_power_of_two() {
-                tracing::warn!(
-                    "{}: {topic}: a sample whose sequence number its publisher had already passed (a duplicate or out of order): dropped ({} so far)",
-                    self.name,
-                    self.repeated_samples
-                );
-            }
+        let before = self.repeated_samples;
+        self.repeated_samples += repeated_now - *seen;
+        // Warned when the count passes a power of two, however many came at once.
+        if before.checked_ilog2() != self.repeated_samples.checked_ilog2() {
+            tracing::warn!(
+                "{}: {topic}: a sample whose sequence number its publisher had already passed (a duplicate or out of order): dropped ({} so far)",
+                self.name,
+                self.repeated_samples
+            );
         }
         *seen = repeated_now;
     }
