@@ -249,6 +249,24 @@ pub fn body_velocity_variance<const N: usize>(
     [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]]
 }
 
+/// An estimate's velocity from a NED velocity state: v_n and its covariance as they are, v_b
+/// with the attitude's share (`body_velocity_variance`).
+pub fn ned_velocity_estimate<const N: usize>(
+    e: &mut crate::messages::Estimate,
+    ekf: &Ekf<N>,
+    velocity: Block,
+    attitude: Block,
+    v_n: &Vector3<f64>,
+    q_nb: &UnitQuaternion<f64>,
+) {
+    let c_bn = q_nb.to_rotation_matrix().into_inner().transpose();
+    let v_b = c_bn * v_n;
+    e.v_n_mps = (*v_n).into();
+    e.v_b_mps = v_b.into();
+    e.cov_v_n = ekf.upper_triangle(velocity);
+    e.var_v_b = body_velocity_variance(ekf, velocity, attitude, &c_bn, &v_b);
+}
+
 /// The error-state blocks both filters initialise alike.
 pub struct SharedBlocks {
     pub position: Block,

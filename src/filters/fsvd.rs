@@ -25,35 +25,50 @@
 //! discretisation, stated below as densities.
 
 use super::aiding::*;
-use super::ekf::{expm, mul, refused, Block, Ekf, Measurement};
-use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
+use super::aids::{fuse_gnss, BaroAid, MagAid};
+use super::ekf::{expm, mul, Block, Measurement};
+use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
+use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::ground::GroundContact;
 use crate::models::quadrotor::{derivative, rotor_output, rotor_position, External, QuadrotorParams};
-use crate::models::rotation::{dcm_nb, exp_map, to_wxyz};
+use crate::models::rotation::{dcm_nb, exp_map};
 use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
-const P: Block = Block::new("p_n", 0, 3);
-const VB: Block = P.then("v_b", 3);
-const ATT: Block = VB.then("theta", 3);
-const BA: Block = ATT.then("accel_bias", 3);
-const BW: Block = BA.then("gyro_bias", 3);
-const W: Block = BW.then("omega_b", 3);
-const WM: Block = W.then("motor_omega", 4);
-const BARO: Block = WM.then("baro_offset", 1);
+crate::error_state! {
+    /// The nominal state in any scalar (f64, or dual numbers for Jacobians).
+    #[derive(Debug, Clone, Copy)]
+    pub struct State<T> {
+        p: Vector3<T> => P,
+        v_b: Vector3<T> => VB,
+        q: Quaternion<T> => ATT,
+        ba: Vector3<T> => BA,
+        bw: Vector3<T> => BW,
+        w: Vector3<T> => W,
+        wm: Vector4<T> => WM,
+        baro_offset_pa: T => BARO,
+        /// [δ₀, δ₁, δₘ]: ln of C_T0, k_T and the mass over the model's; zero where not
+        /// estimated (`fsvd-pe` has the first two rows, `fsvd-pe-mass` all three).
+        prop: Vector3<T> => PARAMS,
+    }
+    constrain(x) {
+        x.wm = x.wm.map(|w| w.max(0.0));
+    }
+}
 /// The plain FSVD's error state: the model's parameters are taken as right.
 pub const PLAIN_N: usize = BARO.end();
 const _: () = assert!(PLAIN_N == 23);
 /// `fsvd-pe` (ch. 5.3.7) appends the errors of the model's C_T0 and k_T as random constants —
 /// the filter's values are C_T0·e^δ₀, k_T·e^δ₁ (`with_propulsion`); every other part is the
 /// same filter.
-const PROP: Block = BARO.then("propulsion_error", 2);
+const PROP: Block = Block::new("propulsion_error", PARAMS.start, 2);
 pub const PE_N: usize = PROP.end();
 /// `fsvd-pe-mass` appends the vehicle's mass, m·e^δₘ, the same way.
 const MASS: Block = PROP.then("mass_error", 1);
 pub const PE_MASS_N: usize = MASS.end();
+const _: () = assert!(PE_MASS_N == PARAMS.end());
 /// The states the model does not read: the two biases and the barometer offset.
 const NOT_IN_MODEL: usize = BA.dim + BW.dim + BARO.dim;
 /// The model's columns (`MODEL_COLUMNS`) of each filter: what its Jacobians are taken over.
@@ -134,21 +149,6 @@ const RELEASED_RATE_VAR: f64 = 0.1; // (rad/s)²
 const RELEASED_ATTITUDE_VAR: f64 = 1e-3; // rad²
 const RELEASED_VELOCITY_VAR: f64 = 0.1; // (m/s)²
 
-/// The nominal state in any scalar (f64, or dual numbers for Jacobians).
-#[derive(Debug, Clone, Copy)]
-struct State<T: RealField + Copy> {
-    p: Vector3<T>,
-    v_b: Vector3<T>,
-    q: Quaternion<T>,
-    ba: Vector3<T>,
-    bw: Vector3<T>,
-    w: Vector3<T>,
-    wm: Vector4<T>,
-    baro_offset_pa: T,
-    /// [δ₀, δ₁, δₘ]: ln of C_T0, k_T and the mass over the model's; zero where not estimated.
-    prop: Vector3<T>,
-}
-
 /// The model's parameters with the state's propulsion errors applied: C_T0·e^δ₀, k_T·e^δ₁
 /// (exactly the model's own while they are zero). Logarithms, because the motors' load is
 /// k_T·C_T0·ω² — the product the spinning rotors pin down long before the flight separates
@@ -167,26 +167,6 @@ fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vect
 /// The rotors' thrust without inflow (C_T0 ω² summed): what standing or hovering rotors carry.
 fn static_thrust(p: &QuadrotorParams<f64>, wm: &Vector4<f64>) -> f64 {
     wm.iter().map(|w| p.ct0 * w * w).sum()
-}
-
-fn seg3<const N: usize>(dx: &SVector<f64, N>, b: Block) -> Vector3<f64> {
-    Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2])
-}
-
-/// x̂ ⊕ δx.
-fn retract<const N: usize>(x: &State<f64>, dx: &SVector<f64, N>) -> State<f64> {
-    State {
-        p: x.p + seg3(dx, P),
-        v_b: x.v_b + seg3(dx, VB),
-        q: x.q * exp_map(&seg3(dx, ATT)),
-        ba: x.ba + seg3(dx, BA),
-        bw: x.bw + seg3(dx, BW),
-        w: x.w + seg3(dx, W),
-        wm: x.wm + Vector4::new(dx[WM.start], dx[WM.start + 1], dx[WM.start + 2], dx[WM.start + 3]),
-        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
-        // The estimated parameters follow the barometer offset, as many as N has room for.
-        prop: Vector3::from_fn(|i, _| x.prop[i] + if PROP.start + i < N { dx[PROP.start + i] } else { 0.0 }),
-    }
 }
 
 /// x̂ ⊕ δx for a δx over the model's columns only (`model_index`), in the scalar of δx: the
@@ -325,28 +305,21 @@ fn rk4_step(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> Sta
     s
 }
 
-/// The FSVD with an error state of N: `PLAIN_N` (`Fsvd`), `PE_N` (`FsvdPe`) or `PE_MASS_N`
-/// (`FsvdPeMass`), of which M (`PLAIN_M`, …) enter the model.
+/// The FSVD's design with an error state of N: `PLAIN_N` (`Fsvd`), `PE_N` (`FsvdPe`) or
+/// `PE_MASS_N` (`FsvdPeMass`), of which M (`PLAIN_M`, …) enter the model.
 #[derive(Clone)]
-pub struct FsvdFilter<const N: usize, const M: usize> {
-    ctx: FilterContext,
+pub struct VehicleModel<const N: usize, const M: usize> {
     model: Model<f64>,
     dual_model: Model<Dual<M>>,
     battery_v: f64,
-    t_ns: u64,
-    x: Option<State<f64>>,
-    ekf: Ekf<N>,
     /// The voltages of the latest command, clamped as reality clamps them.
     input: Vector4<f64>,
     first_imu: Option<Imu>,
-    first_mag: Option<Mag>,
-    first_baro: Option<Baro>,
     first_motor_speed: Option<MotorSpeed>,
+    baro: BaroAid,
+    mag: MagAid,
     /// The command's *landed* flag: it only times `fsvd-pe`'s consider window.
     landed: bool,
-    status: u8,
-    freshness: InputFreshness,
-    ledger: FusionLedger,
     /// `t_valid` of the latest usable motor command.
     last_command_ns: Option<u64>,
     /// When the prediction last left the ground after the command to climb.
@@ -362,6 +335,16 @@ pub struct FsvdFilter<const N: usize, const M: usize> {
     gyro_refusals_lifting_off: u32,
 }
 
+/// The FSVD filter of N states, M of them in the model.
+pub type FsvdFilter<const N: usize, const M: usize> = ErrorStateFilter<VehicleModel<N, M>, N>;
+/// The shell an FSVD of N states runs on.
+type FsvdShell<const N: usize> = Shell<State<f64>, N>;
+
+/// Builds the FSVD of N states.
+pub fn new<const N: usize, const M: usize>(ctx: &FilterContext) -> FsvdFilter<N, M> {
+    ErrorStateFilter::new(VehicleModel::<N, M>::NAME, ctx, VehicleModel::new(ctx))
+}
+
 /// The plain FSVD (`fsvd`).
 pub type Fsvd = FsvdFilter<PLAIN_N, PLAIN_M>;
 /// The FSVD estimating C_T0 and k_T (`fsvd-pe`).
@@ -369,7 +352,7 @@ pub type FsvdPe = FsvdFilter<PE_N, PE_M>;
 /// The FSVD estimating C_T0, k_T and the mass (`fsvd-pe-mass`).
 pub type FsvdPeMass = FsvdFilter<PE_MASS_N, PE_MASS_M>;
 
-impl<const N: usize, const M: usize> FsvdFilter<N, M> {
+impl<const N: usize, const M: usize> VehicleModel<N, M> {
     /// How many model parameters the state carries after the barometer offset.
     const PARAMETERS: usize = {
         assert!(
@@ -380,10 +363,15 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         N - PLAIN_N
     };
     const ESTIMATES_PROPULSION: bool = Self::PARAMETERS > 0;
+    const NAME: &'static str = match Self::PARAMETERS {
+        0 => "fsvd",
+        2 => "fsvd-pe",
+        _ => "fsvd-pe-mass",
+    };
     /// The estimated parameters' block.
     const PARAMETER_BLOCK: Block = Block::new("model_parameters", PROP.start, Self::PARAMETERS);
 
-    pub fn new(ctx: &FilterContext) -> Self {
+    fn new(ctx: &FilterContext) -> Self {
         let model = Model {
             params: QuadrotorParams::from_config(&ctx.vehicle),
             ground: GroundContact::from_config(&ctx.vehicle.ground),
@@ -393,19 +381,12 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
             dual_model: model.cast(),
             model,
             battery_v: ctx.vehicle.battery_v,
-            ctx: ctx.clone(),
-            t_ns: 0,
-            x: None,
-            ekf: Ekf::new(SMatrix::identity()),
             input: Vector4::zeros(),
             first_imu: None,
-            first_mag: None,
-            first_baro: None,
             first_motor_speed: None,
+            baro: BaroAid::default(),
+            mag: MagAid::default(),
             landed: true,
-            status: STATUS_INITIALISING,
-            freshness: InputFreshness::default(),
-            ledger: FusionLedger::default(),
             last_command_ns: None,
             airborne_since_ns: None,
             touching_down: false,
@@ -420,8 +401,8 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
     /// lasts, through any bounce, until the vehicle rests on its feet or climbs out of the
     /// band. A level take-off is none: it leaves the ground the model stands on, where the
     /// heights agree.
-    fn update_touching_down(&mut self) {
-        let Some(x) = self.x else { return };
+    fn update_touching_down(&mut self, sh: &FsvdShell<N>) {
+        let Some(x) = sh.x else { return };
         // Without a ground (none in the vehicle file, or let go of on evidence) nothing touches
         // down, and a released lift-off stays one.
         if self.model.ground.is_none() {
@@ -429,9 +410,9 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
             return;
         }
         let p = &with_propulsion(&self.model.params, &x.prop);
-        let carried = static_thrust(p, &x.wm) > 0.5 * p.mass * self.ctx.gravity;
+        let carried = static_thrust(p, &x.wm) > 0.5 * p.mass * sh.ctx.gravity;
         let c_nb = dcm_nb(&x.q);
-        let band = TRANSITION_HEIGHT_M + 3.0 * self.ekf.var(P.start + 2).sqrt();
+        let band = TRANSITION_HEIGHT_M + 3.0 * sh.ekf.var(P.start + 2).sqrt();
         let (mut in_band, mut a_foot_comes_down) = (false, false);
         for i in 0..4 {
             let r = rotor_position(p.arm, i);
@@ -442,20 +423,20 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         }
         self.touching_down = carried && in_band && (self.touching_down || a_foot_comes_down);
         // The band first: it is a constant `false` for the plain FSVD, the contact is not.
-        self.lifting_off = self.may_carry_weight(&x) && self.model.contact(&x).1;
+        self.lifting_off = self.may_carry_weight(sh, &x) && self.model.contact(&x).1;
     }
 
     /// Whether the rotors may carry the weight: their thrust within 3σ of the propulsion's
     /// doubt (C_T0 and, where estimated, the mass) of it. Only a filter that doubts its
     /// propulsion has such a band; the plain FSVD lifts off where its model does.
-    fn may_carry_weight(&self, x: &State<f64>) -> bool {
+    fn may_carry_weight(&self, sh: &FsvdShell<N>, x: &State<f64>) -> bool {
         if !Self::ESTIMATES_PROPULSION {
             return false;
         }
         let p = &with_propulsion(&self.model.params, &x.prop);
-        let thrust_to_weight = static_thrust(p, &x.wm) / (p.mass * self.ctx.gravity);
+        let thrust_to_weight = static_thrust(p, &x.wm) / (p.mass * sh.ctx.gravity);
         let b = PROP.start;
-        let p = self.ekf.p();
+        let p = sh.ekf.p();
         let mut var = p[(b, b)];
         if Self::PARAMETERS > 2 {
             let m = MASS.start;
@@ -468,18 +449,18 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
     /// times in a row while lifting off, the truth has left the ground the model stands on
     /// (its thrust was short), so the prediction lets go of the ground and the states the
     /// contact pinned are doubted again (docs/tuning.md, "Lift-off on evidence").
-    fn contact_evidence(&mut self, gyro_refused: bool) {
+    fn contact_evidence(&mut self, sh: &mut FsvdShell<N>, gyro_refused: bool) {
         if self.model.ground.is_none() {
             return;
         }
-        self.gyro_refusals_lifting_off = if gyro_refused && self.lifting_off && self.touching() {
+        self.gyro_refusals_lifting_off = if gyro_refused && self.lifting_off && self.touching(sh) {
             self.gyro_refusals_lifting_off + 1
         } else {
             0
         };
         if self.gyro_refusals_lifting_off >= CONTRADICTED_GYRO_SAMPLES {
             self.set_ground(None);
-            let p = self.ekf.p_mut();
+            let p = sh.ekf.p_mut();
             for i in 0..3 {
                 p[(W.start + i, W.start + i)] += RELEASED_RATE_VAR;
                 p[(ATT.start + i, ATT.start + i)] += RELEASED_ATTITUDE_VAR;
@@ -490,8 +471,8 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
 
     /// The ground comes back once the model's vehicle is above it, or the controller says it
     /// is down, or the rotors no longer may carry the weight.
-    fn restore_ground(&mut self) {
-        let Some(x) = self.x else { return };
+    fn restore_ground(&mut self, sh: &FsvdShell<N>) {
+        let Some(x) = sh.x else { return };
         if !self.ground_released() {
             return;
         }
@@ -499,7 +480,7 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
             ground: self.ground,
             ..self.model
         };
-        if !full.contact(&x).1 || self.landed || !self.may_carry_weight(&x) {
+        if !full.contact(&x).1 || self.landed || !self.may_carry_weight(sh, &x) {
             self.set_ground(self.ground);
         }
     }
@@ -514,25 +495,28 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
-    fn touching(&self) -> bool {
-        self.x.is_some_and(|x| self.model.contact(&x).1)
+    fn touching(&self, sh: &FsvdShell<N>) -> bool {
+        sh.x.is_some_and(|x| self.model.contact(&x).1)
     }
 
     /// Initialises at the first GPS fix with the same rules as the INS (docs/design.md), plus the
     /// rotor speeds from the first motor-speed sample.
-    fn initialise(&mut self, gps: &Gps) {
-        let (Some(imu), Some(mag), Some(baro), Some(ms)) =
-            (self.first_imu, self.first_mag, self.first_baro, self.first_motor_speed)
-        else {
+    fn initialise(&mut self, sh: &mut FsvdShell<N>, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(baro), Some(ms)) = (
+            self.first_imu,
+            self.mag.first().copied(),
+            self.baro.first().copied(),
+            self.first_motor_speed,
+        ) else {
             return;
         };
-        let s = &self.ctx.sensors;
-        let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
+        let s = &sh.ctx.sensors;
+        let (p_gps, sigma) = gps_position_n(&sh.ctx.frame, gps, s);
         // A fix without a position is no start; the next one may be.
         if !p_gps.iter().all(|c| c.is_finite()) {
             return;
         }
-        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
+        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, sh.ctx.frame.origin.height_m, s);
         let field = Vector3::from(mag.field_b);
         let wm = Vector4::from(ms.omega_radps);
         // Standing on level ground the feet set the tilt: the vehicle starts level, sunk in as
@@ -540,21 +524,18 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         // is its bias. Without a ground the accelerometer levels it, as in the INS.
         let (init, height) = match self.model.ground {
             Some(ground) => {
-                let level = Vector3::new(0.0, 0.0, -self.ctx.gravity);
+                let level = Vector3::new(0.0, 0.0, -sh.ctx.gravity);
                 let mut init = initial_attitude_with_covariance(&level, &field, s);
                 init.p_att_accel_bias = Matrix3::zeros();
                 let p = &self.model.params;
-                (
-                    init,
-                    ground.rest_sink(p.mass * self.ctx.gravity - static_thrust(p, &wm)),
-                )
+                (init, ground.rest_sink(p.mass * sh.ctx.gravity - static_thrust(p, &wm)))
             }
             None => (
                 initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &field, s),
                 0.0,
             ),
         };
-        self.x = Some(State {
+        let x = State {
             p: Vector3::new(p_gps.x, p_gps.y, height),
             v_b: Vector3::zeros(),
             q: *init.q_nb.quaternion(),
@@ -564,7 +545,7 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
             wm,
             baro_offset_pa,
             prop: Vector3::zeros(),
-        });
+        };
         let mut p0 = SMatrix::<f64, N, N>::zeros();
         let blocks = SharedBlocks {
             position: P,
@@ -584,8 +565,7 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         for i in 0..Self::PARAMETERS {
             p0[(PROP.start + i, PROP.start + i)] = PROPULSION_PRIOR_SIGMA.powi(2);
         }
-        self.ekf = Ekf::new(p0);
-        self.status = STATUS_VALID;
+        sh.start(x, p0);
     }
 
     /// Φ = exp(F dt) on the model's columns (the identity on the others), with F from the
@@ -693,30 +673,30 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
     }
 
     /// How long the filter has been predicting past its latest command, ns (0 before any).
-    fn command_age_ns(&self) -> u64 {
-        self.last_command_ns.map_or(0, |t| self.t_ns.saturating_sub(t))
+    fn command_age_ns(&self, sh: &FsvdShell<N>) -> u64 {
+        self.last_command_ns.map_or(0, |t| sh.t_ns.saturating_sub(t))
     }
 
     /// The estimate's status: the filter's own, made *degraded* or *invalid* by a lost input,
     /// *degraded* while it is coasting (`FusionLedger::coasting`).
-    fn status(&self) -> u8 {
-        match self.command_age_ns() {
-            _ if self.status != STATUS_VALID => self.status,
+    fn status(&self, sh: &FsvdShell<N>) -> u8 {
+        match self.command_age_ns(sh) {
+            _ if sh.status != STATUS_VALID => sh.status,
             age if age > COMMAND_LOST_NS => STATUS_INVALID,
             age if age > COMMAND_STALE_NS => STATUS_DEGRADED,
-            _ => self.ledger.status(STATUS_VALID),
+            _ => sh.ledger.status(STATUS_VALID),
         }
     }
 
-    fn process_noise(&self, x: &State<f64>, dt: f64) -> SMatrix<f64, N, N> {
-        let s = &self.ctx.sensors.imu;
+    fn process_noise(&self, sh: &FsvdShell<N>, x: &State<f64>, dt: f64) -> SMatrix<f64, N, N> {
+        let s = &sh.ctx.sensors.imu;
         let mut q = SMatrix::<f64, N, N>::zeros();
         // Voltage noise σ_U, held over the step as the truth holds it: B Σ_A Bᵀ dt² (eq. 3.6);
         // with the commands missing, the held voltages' own doubt.
-        let sigma_u = if self.command_age_ns() > COMMAND_STALE_NS {
-            HELD_VOLTAGE_SIGMA_V.max(self.ctx.actuator_noise_v)
+        let sigma_u = if self.command_age_ns(sh) > COMMAND_STALE_NS {
+            HELD_VOLTAGE_SIGMA_V.max(sh.ctx.actuator_noise_v)
         } else {
-            self.ctx.actuator_noise_v
+            sh.ctx.actuator_noise_v
         };
         if sigma_u > 0.0 {
             let b = self.input_jacobian(x) * dt;
@@ -749,33 +729,14 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         }
         // Gravity's second-order leak through a large attitude error, as in the INS: in body
         // axes the FSVD's v̇_b carries C_bn g_n, so the same term enters δv_b.
-        if let Some(x) = self.x {
+        if let Some(x) = sh.x {
             let q_nb = UnitQuaternion::from_quaternion(x.q);
-            let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &q_nb, self.ctx.gravity) * dt;
+            let nl = linearisation_noise(&sh.ekf.block3(ATT, ATT), &q_nb, sh.ctx.gravity) * dt;
             for i in 0..3 {
                 q[(VB.start + i, VB.start + i)] += nl;
             }
         }
         q
-    }
-
-    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
-        let name = self.name();
-        match self.ledger.fuse(&mut self.ekf, &m, out, name, self.t_ns) {
-            Fusion::Fused(dx) => {
-                if let Some(x) = self.x.as_mut() {
-                    let mut next = retract(x, &dx);
-                    next.q = next.q.normalize();
-                    next.wm = next.wm.map(|w| w.max(0.0));
-                    *x = next;
-                }
-            }
-            Fusion::Refused => {}
-            Fusion::Diverged => {
-                self.x = None;
-                self.status = STATUS_INVALID;
-            }
-        }
     }
 
     /// The accelerometer's H: the model's specific force by dual numbers over the model's
@@ -795,11 +756,13 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         h
     }
 
-    fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x else { return };
+    fn fuse_imu(&mut self, sh: &mut FsvdShell<N>, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
+        let Some(x) = sh.x else {
+            return Outcome::default();
+        };
         let (gyro_var, accel_var) = (
-            self.ctx.sensors.imu.gyro.noise.powi(2),
-            self.ctx.sensors.imu.accel.noise.powi(2),
+            sh.ctx.sensors.imu.gyro.noise.powi(2),
+            sh.ctx.sensors.imu.accel.noise.powi(2),
         );
         let source = SensorRank::Imu as u32;
         // Gyroscope: ω_b + b_ω.
@@ -807,240 +770,166 @@ impl<const N: usize, const M: usize> FsvdFilter<N, M> {
         let m = Measurement::new(
             source,
             imu.seq,
-            self.t_ns,
+            sh.t_ns,
             &imu.gyro_b_radps,
             predicted.as_slice(),
             gyro_var,
         )
         .observes(W)
         .observes(BW);
-        self.apply(m, out);
+        let mut outcome = sh.apply(m, out);
         let refused = out.last().is_some_and(|i| i.verdict == VERDICT_REJECTED_GATE);
-        self.contact_evidence(refused);
+        self.contact_evidence(sh, refused);
         // Accelerometer: the model's specific force + b_a.
-        let Some(x) = self.x else { return };
+        let Some(x) = sh.x else { return outcome };
         let predicted = self.model.specific_force(&x, &self.input);
         let mut m = Measurement::new(
             source,
             imu.seq,
-            self.t_ns,
+            sh.t_ns,
             &imu.accel_b_mps2,
             predicted.as_slice(),
             accel_var,
         );
         m.h = self.accelerometer_h(&x);
-        self.apply(m, out);
+        outcome |= sh.apply(m, out);
+        outcome
     }
 
-    fn fuse_motor_speed(&mut self, ms: &MotorSpeed, out: &mut Vec<Innovation>) {
-        let r = self.ctx.sensors.motor_speed.noise_radps.powi(2);
+    fn fuse_motor_speed(&mut self, sh: &mut FsvdShell<N>, ms: &MotorSpeed, out: &mut Vec<Innovation>) -> Outcome {
+        let r = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
+        let mut outcome = Outcome::default();
         for i in 0..4 {
-            let Some(x) = self.x else { return };
+            let Some(x) = sh.x else { return outcome };
             let mut m = Measurement::new(
                 SensorRank::MotorSpeed as u32,
                 ms.seq,
-                self.t_ns,
+                sh.t_ns,
                 &[ms.omega_radps[i]],
                 &[x.wm[i]],
                 r,
             );
             m.h[(0, WM.start + i)] = 1.0;
-            self.apply(m, out);
+            outcome |= sh.apply(m, out);
         }
-    }
-
-    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x else {
-            self.initialise(gps);
-            return;
-        };
-        let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
-        let full = self.ctx.aiding == AidingSet::Full;
-        let m = gps_position_measurement(
-            P,
-            &x.p,
-            &self.ctx.frame,
-            gps,
-            &self.ctx.sensors,
-            if full { 3 } else { 2 },
-        );
-        self.apply(m, out);
-        if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
-            let Some(x) = self.x else { return };
-            // v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
-            let c = dcm_nb(&x.q);
-            let v_n = c * x.v_b;
-            let mut m: Measurement<N> = Measurement::new(
-                SensorRank::Gps as u32,
-                gps.seq,
-                self.t_ns,
-                &gps.vel_n_mps,
-                v_n.as_slice(),
-                sv * sv,
-            );
-            m.h.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
-            m.h.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&(-c * skew(&x.v_b)));
-            self.apply(m, out);
-        }
-    }
-
-    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        // The offset's start needs a pressure; a NaN one is left to the core to refuse.
-        if self.first_baro.is_none() && baro.pressure_pa.is_finite() {
-            self.first_baro = Some(*baro);
-        }
-        let Some(x) = self.x else { return };
-        let model = Barometer {
-            position: P,
-            offset: BARO,
-            origin_height_m: self.ctx.frame.origin.height_m,
-        };
-        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
-        self.apply(m, out);
-    }
-
-    fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
-        // The heading's start needs a field; a NaN one is left to the core to refuse.
-        if self.first_mag.is_none() && mag.field_b.iter().all(|v| v.is_finite()) {
-            self.first_mag = Some(*mag);
-        }
-        let Some(x) = self.x else { return };
-        let q = UnitQuaternion::from_quaternion(x.q);
-        let m = match self.ctx.aiding {
-            AidingSet::Thesis => {
-                let c = q.to_rotation_matrix().into_inner();
-                let p_att_n = c * self.ekf.block3(ATT, ATT) * c.transpose();
-                let Some(m) = mag_heading_measurement(ATT, &q, &p_att_n, mag, &self.ctx.sensors) else {
-                    return;
-                };
-                m
-            }
-            AidingSet::Full => mag_vector_measurement(ATT, &q, mag, &self.ctx.sensors),
-            // The ground sets are a car's: its magnetometer sees the car.
-            AidingSet::Ground | AidingSet::GroundNoOdometer => return,
-        };
-        self.apply(m, out);
-    }
-
-    fn reject_not_finite(&mut self, source: SensorRank, t_valid_ns: u64, seq: u64, out: &mut Vec<Innovation>) {
-        self.ledger.refuse(
-            refused(source as u32, t_valid_ns, seq, VERDICT_REJECTED_NOT_FINITE),
-            out,
-        );
+        outcome
     }
 }
 
-impl<const N: usize, const M: usize> Filter for FsvdFilter<N, M> {
-    fn name(&self) -> &'static str {
-        match Self::PARAMETERS {
-            0 => "fsvd",
-            2 => "fsvd-pe",
-            _ => "fsvd-pe-mass",
-        }
+impl NavState for State<f64> {
+    const POSITION: Block = P;
+    const ATTITUDE: Block = ATT;
+    const ACCEL_BIAS: Block = BA;
+    const GYRO_BIAS: Block = BW;
+    const BARO_OFFSET: Block = BARO;
+    fn p_n(&self) -> Vector3<f64> {
+        self.p
     }
+    fn q_nb(&self) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_quaternion(self.q)
+    }
+    fn accel_bias(&self) -> Vector3<f64> {
+        self.ba
+    }
+    fn gyro_bias(&self) -> Vector3<f64> {
+        self.bw
+    }
+    fn baro_offset_pa(&self) -> f64 {
+        self.baro_offset_pa
+    }
+    fn v_n(&self) -> Vector3<f64> {
+        dcm_nb(&self.q) * self.v_b
+    }
+    /// v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
+    fn v_n_jacobian<const K: usize>(&self) -> SMatrix<f64, 3, K> {
+        let c = dcm_nb(&self.q);
+        let mut j = SMatrix::<f64, 3, K>::zeros();
+        j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
+        j.fixed_view_mut::<3, 3>(0, ATT.start)
+            .copy_from(&(-c * skew(&self.v_b)));
+        j
+    }
+}
 
-    fn predict_to(&mut self, t_ns: u64) {
-        if t_ns <= self.t_ns {
-            return;
-        }
-        let dt = (t_ns - self.t_ns) as f64 * 1e-9;
-        if let Some(x) = self.x {
+impl<const N: usize, const M: usize> Design<N> for VehicleModel<N, M> {
+    type State = State<f64>;
+
+    fn predict(&mut self, sh: &mut FsvdShell<N>, t_ns: u64) {
+        let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
+        if let Some(x) = sh.x {
             let (next, phi, mid) = self.propagation(&x, dt);
-            let q = self.process_noise(&mid, dt);
-            self.x = Some(next);
-            self.ekf.propagate(&phi, &q);
-            self.update_touching_down();
-            self.restore_ground();
-            if !self.touching() {
+            let q = self.process_noise(sh, &mid, dt);
+            sh.x = Some(next);
+            sh.ekf.propagate(&phi, &q);
+            self.update_touching_down(sh);
+            self.restore_ground(sh);
+            if !self.touching(sh) {
                 self.airborne_since_ns.get_or_insert(t_ns);
             }
         }
         if self.landed {
             self.airborne_since_ns = None;
         }
-        self.t_ns = t_ns;
         if Self::ESTIMATES_PROPULSION {
             // Let go of the ground on evidence, the thrust model is short: the accelerometer
             // may say by how much.
             let considering = !self.ground_released()
                 && !self.landed
                 && self.airborne_since_ns.is_none_or(|t0| t_ns < t0 + LIFT_OFF_NS);
-            self.ekf.consider = considering.then_some(Self::PARAMETER_BLOCK);
+            sh.ekf.consider = considering.then_some(Self::PARAMETER_BLOCK);
         }
     }
 
-    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
-        self.freshness.saw(sample);
+    fn fuse(&mut self, sh: &mut FsvdShell<N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
         match sample {
             AnyMessage::MotorCommand(c) => {
                 if c.voltage_v.iter().all(|u| u.is_finite()) {
                     self.last_command_ns = Some(c.t_valid_ns);
                     self.input = Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.battery_v));
                 } else {
-                    self.reject_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
+                    sh.refuse_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
                 }
                 self.landed = c.landed != 0;
+                Outcome::default()
             }
             AnyMessage::Imu(imu) => {
                 if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
-                    self.reject_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
-                    return;
+                    sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+                    return Outcome::default();
                 }
                 if self.first_imu.is_none() {
                     self.first_imu = Some(*imu);
                 }
-                self.fuse_imu(imu, out);
+                self.fuse_imu(sh, imu, out)
             }
             AnyMessage::MotorSpeed(ms) => {
                 if self.first_motor_speed.is_none() && ms.omega_radps.iter().all(|w| w.is_finite()) {
                     self.first_motor_speed = Some(*ms);
                 }
-                if self.x.is_some() {
-                    self.fuse_motor_speed(ms, out);
-                }
+                self.fuse_motor_speed(sh, ms, out)
             }
-            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
-            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
-            AnyMessage::Mag(mag) => self.fuse_mag(mag, out),
-            _ => {}
+            AnyMessage::Gps(gps) if sh.x.is_none() => {
+                self.initialise(sh, gps);
+                Outcome::default()
+            }
+            AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),
+            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            AnyMessage::Mag(mag) => self.mag.fuse(sh, mag, out),
+            _ => Outcome::default(),
         }
     }
 
-    fn estimate(&self) -> Estimate {
-        let mut e = Estimate {
-            t_valid_ns: self.t_ns,
-            status: self.status(),
-            landed: self.touching() as u8,
-            fresh_inputs: self.freshness.mask(self.t_ns),
-            fused_count: self.ledger.fused,
-            rejected_count: self.ledger.rejected,
-            param_value: [f64::NAN; 8],
-            param_var: [f64::NAN; 8],
-            param_id: [param::BARO_OFFSET, 0, 0, 0, 0, 0, 0, 0],
-            ..Default::default()
-        };
-        let Some(x) = self.x else {
-            e.p_n_m = [f64::NAN; 3];
-            e.q_nb = [f64::NAN; 4];
-            return e;
-        };
-        let c = dcm_nb(&x.q);
-        let v_n = c * x.v_b;
-        e.p_n_m = x.p.into();
+    fn estimate(&self, sh: &FsvdShell<N>) -> Estimate {
+        let mut e = sh.estimate(&sh.ekf, self.status(sh));
+        e.landed = self.touching(sh) as u8;
+        let Some(x) = sh.x else { return e };
+        let v_n = x.v_n();
         e.v_n_mps = v_n.into();
         e.v_b_mps = x.v_b.into();
-        e.q_nb = to_wxyz(&UnitQuaternion::from_quaternion(x.q));
         e.omega_b_radps = x.w.into();
-        e.accel_bias_b_mps2 = x.ba.into();
-        e.gyro_bias_b_radps = x.bw.into();
         e.motor_omega_radps = x.wm.into();
-        e.cov_p_n = self.ekf.upper_triangle(P);
-        e.cov_att = self.ekf.upper_triangle(ATT);
         // v_n = C_nb v_b: its covariance through the full Jacobian, attitude included.
-        let mut j = SMatrix::<f64, 3, N>::zeros();
-        j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
-        j.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&(-c * skew(&x.v_b)));
-        let cov_vn = self.ekf.covariance_of(&j);
+        let cov_vn = sh.ekf.covariance_of(&x.v_n_jacobian());
         e.cov_v_n = [
             cov_vn[(0, 0)],
             cov_vn[(0, 1)],
@@ -1049,13 +938,9 @@ impl<const N: usize, const M: usize> Filter for FsvdFilter<N, M> {
             cov_vn[(1, 2)],
             cov_vn[(2, 2)],
         ];
-        e.var_v_b = self.ekf.diagonal(VB);
-        e.var_accel_bias = self.ekf.diagonal(BA);
-        e.var_gyro_bias = self.ekf.diagonal(BW);
-        e.var_omega_b = self.ekf.diagonal(W);
-        e.var_motor_omega = self.ekf.diagonal(WM);
-        e.param_value[0] = x.baro_offset_pa;
-        e.param_var[0] = self.ekf.var(BARO.start);
+        e.var_v_b = sh.ekf.diagonal(VB);
+        e.var_omega_b = sh.ekf.diagonal(W);
+        e.var_motor_omega = sh.ekf.diagonal(WM);
         let published = [
             (param::THRUST_COEFF_CT0, self.model.params.ct0),
             (param::TORQUE_COEFF_KT, self.model.params.torque_per_thrust),
@@ -1065,7 +950,7 @@ impl<const N: usize, const M: usize> Filter for FsvdFilter<N, M> {
             e.param_id[1 + i] = id;
             let value = nominal * x.prop[i].exp();
             e.param_value[1 + i] = value;
-            e.param_var[1 + i] = value.powi(2) * self.ekf.var(PROP.start + i);
+            e.param_var[1 + i] = value.powi(2) * sh.ekf.var(PROP.start + i);
         }
         e
     }
@@ -1076,30 +961,12 @@ mod tests {
     use super::*;
     use crate::config::RunConfig;
     use crate::filters::filter_context;
-    use crate::models::rotation::log_map;
+    use crate::filters::state::ErrorState;
+    use crate::filters::AidingSet;
 
-    fn local<const N: usize>(y: &State<f64>, x: &State<f64>) -> SVector<f64, N> {
-        let mut d = SVector::<f64, N>::zeros();
-        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
-        d.fixed_rows_mut::<3>(VB.start).copy_from(&(y.v_b - x.v_b));
-        let qx = UnitQuaternion::from_quaternion(x.q);
-        let qy = UnitQuaternion::from_quaternion(y.q);
-        d.fixed_rows_mut::<3>(ATT.start)
-            .copy_from(&log_map(&(qx.inverse() * qy)));
-        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
-        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
-        d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
-        d.fixed_rows_mut::<4>(WM.start).copy_from(&(y.wm - x.wm));
-        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
-        for i in 0..N - PLAIN_N {
-            d[PROP.start + i] = y.prop[i] - x.prop[i];
-        }
-        d
-    }
-
-    fn filter<const N: usize, const M: usize>() -> FsvdFilter<N, M> {
+    fn filter<const N: usize, const M: usize>() -> VehicleModel<N, M> {
         let cfg = RunConfig::builtin("reference-flight-v1").expect("scenario");
-        let mut f = FsvdFilter::<N, M>::new(&filter_context(&cfg, AidingSet::Thesis));
+        let mut f = VehicleModel::<N, M>::new(&filter_context(&cfg, AidingSet::Thesis));
         f.input = Vector4::new(7.3, 7.0, 6.9, 7.2);
         f
     }
@@ -1165,8 +1032,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = local(&integrate(&f.model, &retract(&x, &d), &f.input, dt), &base);
-                let minus = local(&integrate(&f.model, &retract(&x, &-d), &f.input, dt), &base);
+                let plus = base.local::<N>(&integrate(&f.model, &x.retract(&d), &f.input, dt));
+                let minus = base.local::<N>(&integrate(&f.model, &x.retract(&-d), &f.input, dt));
                 let column = (plus - minus) / (2.0 * eps);
                 let scale = phi.column(j).norm().max(1.0);
                 let err = (column - phi.column(j)).norm();
@@ -1197,8 +1064,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let fd = (f.model.specific_force(&retract(&x, &d), &f.input)
-                    - f.model.specific_force(&retract(&x, &-d), &f.input))
+                let fd = (f.model.specific_force(&x.retract(&d), &f.input)
+                    - f.model.specific_force(&x.retract(&-d), &f.input))
                     / (2.0 * eps);
                 assert!(
                     (fd - h.column(j)).norm() < 1e-6 * (1.0 + fd.norm()),
@@ -1217,7 +1084,7 @@ mod tests {
         let idle_u = Vector4::repeat(3.0);
         let idle = p.steady_state_speed(3.0, 0.0);
         let ground = f.model.ground.expect("the vehicle file has a ground");
-        let sink = ground.rest_sink(p.mass * f.ctx.gravity - static_thrust(p, &Vector4::repeat(idle)));
+        let sink = ground.rest_sink(p.mass * f.model.gravity - static_thrust(p, &Vector4::repeat(idle)));
         let standing = State {
             p: Vector3::new(0.0, 0.0, sink),
             wm: Vector4::repeat(idle),
@@ -1228,8 +1095,8 @@ mod tests {
         assert!(rest.v_b.norm() < 1e-6 && rest.w.norm() < 1e-6);
         // At rest the accelerometer sees the feet carry what the rotors leave of the weight.
         let f_b = f.model.specific_force(&rest, &idle_u);
-        assert!((f_b.z + f.ctx.gravity).abs() < 1e-3, "{f_b}");
-        let (hover_speed, hover_u) = p.hover(f.ctx.gravity);
+        assert!((f_b.z + f.model.gravity).abs() < 1e-3, "{f_b}");
+        let (hover_speed, hover_u) = p.hover(f.model.gravity);
         let hover = integrate(
             &f.model,
             &State {

@@ -11,6 +11,8 @@
 
 use super::aiding::{gps_position_n, initial_baro_offset_at, level};
 use super::ekf::{refused, Block, Measurement};
+use super::shell::{NavState, Outcome, Shell};
+use super::state::Tangent;
 use super::AidingSet;
 use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
@@ -19,7 +21,7 @@ use crate::messages::{
 };
 use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::log_map;
-use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
 /// The GNSS course is used, and the filters start, only above this speed: below it the
 /// course of a receiver is noise.
@@ -164,14 +166,26 @@ impl GnssLag {
             velocity_s: cfg.gps.velocity_latency_s,
         }
     }
+}
 
-    /// The two latencies after an error-state step on a `GnssLatency::latency` block.
-    pub fn moved<const N: usize>(&self, dx: &SVector<f64, N>, latency: Block) -> Self {
-        Self {
-            position_s: self.position_s + dx[latency.start],
-            velocity_s: self.velocity_s + dx[latency.start + 1],
-        }
+/// [τ_p, τ_v] as two error rows.
+impl Tangent for GnssLag {
+    const DIM: usize = 2;
+    fn retract(&self, d: &[f64]) -> Self {
+        let [position_s, velocity_s] = [self.position_s, self.velocity_s].retract(d);
+        Self { position_s, velocity_s }
     }
+    fn local(&self, y: &Self, out: &mut [f64]) {
+        [self.position_s, self.velocity_s].local(&[y.position_s, y.velocity_s], out);
+    }
+}
+
+/// What the car aids read of a filter's state beyond any navigation state's.
+pub trait CarNavState: NavState {
+    const CAR: CarBlocks;
+    const GNSS: GnssLatency;
+    fn car(&self) -> CarState;
+    fn gnss_lag(&self) -> GnssLag;
 }
 
 /// P0 of the receiver's two latencies, [position, velocity], from the configuration's prior σ
@@ -357,6 +371,63 @@ impl CarAiding {
         (count > 0).then(|| sum / count as f64)
     }
 
+    /// A fix of the moving car: its position against p − τ_p v, then its horizontal velocity
+    /// against v − τ_v a_n, `acceleration` giving a_n (`GnssLatency`).
+    pub fn fuse_gnss<S: CarNavState, const N: usize>(
+        &mut self,
+        sh: &mut Shell<S, N>,
+        gps: &Gps,
+        out: &mut Vec<Innovation>,
+        acceleration: impl FnOnce(Option<&S>, &mut Self) -> Option<Vector3<f64>>,
+    ) -> Outcome {
+        let Some(x) = sh.x.as_ref() else {
+            return Outcome::default();
+        };
+        let m = S::GNSS.position_measurement(
+            &sh.ctx.frame,
+            (&x.p_n(), &x.v_n(), x.gnss_lag().position_s),
+            gps,
+            &sh.ctx.sensors,
+        );
+        let mut outcome = sh.apply(m, out);
+        let a_n = acceleration(sh.x.as_ref(), self);
+        let (Some(x), Some(a_n)) = (sh.x.as_ref(), a_n) else {
+            return outcome;
+        };
+        if let Some(m) = S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.gnss_lag().velocity_s, gps, &sh.ctx.sensors) {
+            outcome |= sh.apply(m, out);
+        }
+        outcome
+    }
+
+    /// The odometer as a velocity aid along the car's axis (with its scale), then the car's
+    /// constraint when it is due (paced by the odometer).
+    pub fn fuse_odometer<S: CarNavState, const N: usize>(
+        &mut self,
+        sh: &mut Shell<S, N>,
+        odo: &Odometer,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome {
+        let Some(x) = sh.x.as_ref() else {
+            return Outcome::default();
+        };
+        let mut outcome = match self.odometer(&S::CAR, &x.car(), odo, sh.ctx.aiding, &sh.ctx.sensors) {
+            Err(record) => {
+                sh.ledger.refuse(record, out);
+                return Outcome::default();
+            }
+            Ok(Some(m)) => sh.apply(m, out),
+            Ok(None) => Outcome::default(),
+        };
+        if !self.constraint_due(sh.t_ns) {
+            return outcome;
+        }
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        let m = nonholonomic_measurement(&S::CAR, &x.car(), sh.t_ns, odo.seq);
+        outcome |= sh.apply(m, out);
+        outcome
+    }
+
     /// Whether the constraint is due at `t_ns` (at most every `NONHOLONOMIC_PERIOD_NS`); a
     /// `true` counts as its fusion.
     pub fn constraint_due(&mut self, t_ns: u64) -> bool {
@@ -485,6 +556,7 @@ impl MovingStart {
 mod tests {
     use super::*;
     use crate::models::rotation::exp_map;
+    use nalgebra::SVector;
 
     const BLOCKS: CarBlocks = CarBlocks {
         velocity: Block::new("v_n", 0, 3),

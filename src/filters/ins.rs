@@ -17,58 +17,80 @@
 //! re-integration would throw it away, and the covariance is propagated once per interval.
 
 use super::aiding::*;
-use super::ekf::{refused, Block, Ekf, Measurement};
+use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
+use super::ekf::{Block, Ekf};
 use super::ground::*;
-use super::{AidingSet, Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
-use crate::messages::topics::{AnyMessage, SensorRank, AID_ZERO_RATE, AID_ZERO_VELOCITY};
+use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
+use super::{Filter, FilterContext};
+use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use crate::models::rotation::{exp_map, to_wxyz};
-use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use crate::models::rotation::exp_map;
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
-const P: Block = Block::new("p_n", 0, 3);
-const V: Block = P.then("v_n", 3);
-const ATT: Block = V.then("theta", 3);
-const BA: Block = ATT.then("accel_bias", 3);
-const BW: Block = BA.then("gyro_bias", 3);
-const BARO: Block = BW.then("baro_offset", 1);
+crate::error_state! {
+    #[derive(Debug, Clone)]
+    pub struct Nominal {
+        p: Vector3<f64> => P,
+        v: Vector3<f64> => V,
+        q: UnitQuaternion<f64> => ATT,
+        ba: Vector3<f64> => BA,
+        bw: Vector3<f64> => BW,
+        baro_offset_pa: f64 => BARO,
+        // On a car (the ground aiding sets) the odometer's scale, the device's mounting and
+        // the receiver's latencies follow; in flight they are held.
+        odometer_scale: f64 => ODO,
+        mount: [f64; 2] => MOUNT,
+        gnss_lag: GnssLag => LATENCY,
+    }
+}
 const N: usize = BARO.end();
 const _: () = assert!(N == 16);
-// On a car (the ground aiding sets) the odometer's scale and the device's mounting follow.
-const ODO: Block = BARO.then("odometer_scale", 1);
-const MOUNT: Block = ODO.then("mount", 2);
-const LATENCY: Block = MOUNT.then("gnss_latency", 2);
 const N_GROUND: usize = LATENCY.end();
-const CAR: CarBlocks = CarBlocks {
-    velocity: V,
-    attitude: ATT,
-    odometer_scale: ODO,
-    mount: MOUNT,
-    latency: LATENCY,
-};
-const GNSS: GnssLatency = GnssLatency {
-    position: P,
-    velocity: V,
-    latency: LATENCY,
-};
 
-/// Extra standard deviation of the zero-rate aid beyond gyro noise, rad/s.
-const ZERO_RATE_SIGMA: f64 = 1e-3;
-
-#[derive(Debug, Clone)]
-struct Nominal {
-    p: Vector3<f64>,
-    v: Vector3<f64>,
-    q: UnitQuaternion<f64>,
-    ba: Vector3<f64>,
-    bw: Vector3<f64>,
-    baro_offset_pa: f64,
-    /// Ground sets only.
-    odometer_scale: f64,
-    mount: [f64; 2],
-    gnss_lag: GnssLag,
+impl NavState for Nominal {
+    const POSITION: Block = P;
+    const ATTITUDE: Block = ATT;
+    const ACCEL_BIAS: Block = BA;
+    const GYRO_BIAS: Block = BW;
+    const BARO_OFFSET: Block = BARO;
+    fn p_n(&self) -> Vector3<f64> {
+        self.p
+    }
+    fn q_nb(&self) -> UnitQuaternion<f64> {
+        self.q
+    }
+    fn accel_bias(&self) -> Vector3<f64> {
+        self.ba
+    }
+    fn gyro_bias(&self) -> Vector3<f64> {
+        self.bw
+    }
+    fn baro_offset_pa(&self) -> f64 {
+        self.baro_offset_pa
+    }
+    fn v_n(&self) -> Vector3<f64> {
+        self.v
+    }
+    fn v_n_jacobian<const M: usize>(&self) -> SMatrix<f64, 3, M> {
+        let mut j = SMatrix::<f64, 3, M>::zeros();
+        j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
+        j
+    }
 }
 
-impl Nominal {
+impl CarNavState for Nominal {
+    const CAR: CarBlocks = CarBlocks {
+        velocity: V,
+        attitude: ATT,
+        odometer_scale: ODO,
+        mount: MOUNT,
+        latency: LATENCY,
+    };
+    const GNSS: GnssLatency = GnssLatency {
+        position: P,
+        velocity: V,
+        latency: LATENCY,
+    };
     fn car(&self) -> CarState {
         CarState {
             v_n: self.v,
@@ -77,52 +99,17 @@ impl Nominal {
             mount: self.mount,
         }
     }
+    fn gnss_lag(&self) -> GnssLag {
+        self.gnss_lag
+    }
 }
 
 /// The INS/GPS: an error state of `N` in flight, `N_GROUND` on a car (the ground sets).
-/// The variants differ by their covariance's size; a filter is built once (and boxed by
-/// `make_filter`), so a box per variant would only add an indirection to every call.
-#[allow(clippy::large_enum_variant)]
-#[derive(Clone)]
-pub enum InsGps {
-    Flight(Ins<N>),
-    Car(Ins<N_GROUND>),
-}
-
-impl InsGps {
-    pub fn new(ctx: &FilterContext) -> Self {
-        if ctx.aiding.is_ground() {
-            Self::Car(Ins::new(ctx))
-        } else {
-            Self::Flight(Ins::new(ctx))
-        }
-    }
-}
-
-impl Filter for InsGps {
-    fn name(&self) -> &'static str {
-        "ins"
-    }
-
-    fn predict_to(&mut self, t_ns: u64) {
-        match self {
-            Self::Flight(f) => f.predict_to(t_ns),
-            Self::Car(f) => f.predict_to(t_ns),
-        }
-    }
-
-    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
-        match self {
-            Self::Flight(f) => f.fuse(sample, out),
-            Self::Car(f) => f.fuse(sample, out),
-        }
-    }
-
-    fn estimate(&self) -> Estimate {
-        match self {
-            Self::Flight(f) => f.estimate(),
-            Self::Car(f) => f.estimate(),
-        }
+pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
+    if ctx.aiding.is_ground() {
+        Box::new(ErrorStateFilter::new("ins", ctx, Strapdown::<N_GROUND>::new(ctx)))
+    } else {
+        Box::new(ErrorStateFilter::new("ins", ctx, Strapdown::<N>::new(ctx)))
     }
 }
 
@@ -137,27 +124,20 @@ struct Snapshot<const N: usize> {
     t_ns: u64,
 }
 
-/// The INS/GPS with an error state of N.
+/// The INS/GPS design: the strapdown prediction from the held IMU sample and its aids.
 #[derive(Clone)]
-pub struct Ins<const N: usize> {
-    ctx: FilterContext,
-    /// A car's levelling before its start and the constraint's pacing (ground sets).
-    car: CarAiding,
-    t_ns: u64,
-    x: Option<Nominal>,
-    ekf: Ekf<N>,
+pub struct Strapdown<const N: usize> {
     /// The last finite IMU sample, held as the mechanisation's input.
     imu: Option<Imu>,
     snapshot: Option<Snapshot<N>>,
     imu_period_s: f64,
-    first_mag: Option<Mag>,
-    first_baro: Option<Baro>,
     landed: bool,
     /// The attitude the filter initialised with: the linearisation point while landed.
     rest_attitude: Option<UnitQuaternion<f64>>,
-    status: u8,
-    freshness: InputFreshness,
-    ledger: FusionLedger,
+    baro: BaroAid,
+    mag: MagAid,
+    /// A car's levelling before its start, its GNSS, odometer and constraint (ground sets).
+    car: CarAiding,
 }
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
@@ -176,12 +156,7 @@ fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
         p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
         v: x.v + a_n * dt,
         q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
-        ba: x.ba,
-        bw: x.bw,
-        baro_offset_pa: x.baro_offset_pa,
-        odometer_scale: x.odometer_scale,
-        mount: x.mount,
-        gnss_lag: x.gnss_lag,
+        ..x.clone()
     }
 }
 
@@ -238,48 +213,18 @@ fn transition<const N: usize>(
     phi
 }
 
-/// x ⊕ δx: the nominal state moved by an error-state vector (attitude on the body side).
-fn retract<const N: usize>(x: &Nominal, dx: &SVector<f64, N>) -> Nominal {
-    let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
-    Nominal {
-        p: x.p + seg(P),
-        v: x.v + seg(V),
-        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&seg(ATT))),
-        ba: x.ba + seg(BA),
-        bw: x.bw + seg(BW),
-        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
-        odometer_scale: x.odometer_scale + dx.get(ODO.start).copied().unwrap_or(0.0),
-        mount: [
-            x.mount[0] + dx.get(MOUNT.start).copied().unwrap_or(0.0),
-            x.mount[1] + dx.get(MOUNT.start + 1).copied().unwrap_or(0.0),
-        ],
-        gnss_lag: if N >= LATENCY.end() {
-            x.gnss_lag.moved(dx, LATENCY)
-        } else {
-            x.gnss_lag
-        },
-    }
-}
-
-impl<const N: usize> Ins<N> {
-    pub fn new(ctx: &FilterContext) -> Self {
+impl<const N: usize> Strapdown<N> {
+    fn new(ctx: &FilterContext) -> Self {
         Self {
-            imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
-            ctx: ctx.clone(),
-            car: CarAiding::default(),
-            t_ns: 0,
-            x: None,
-            ekf: Ekf::new(SMatrix::identity()),
             imu: None,
             snapshot: None,
-            first_mag: None,
-            first_baro: None,
+            imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
             // A car has no motor commands to say it landed: it starts moving.
             landed: !ctx.aiding.is_ground(),
             rest_attitude: None,
-            status: STATUS_INITIALISING,
-            freshness: InputFreshness::default(),
-            ledger: FusionLedger::default(),
+            baro: BaroAid::default(),
+            mag: MagAid::default(),
+            car: CarAiding::default(),
         }
     }
 
@@ -289,29 +234,18 @@ impl<const N: usize> Ins<N> {
     /// magnetometer heading, velocity zero while landed, biases zero with P0 from the sensors'
     /// initial-bias σ — the levelling error is that bias seen through g, so tilt and horizontal
     /// accelerometer bias start correlated.
-    fn initialise(&mut self, gps: &Gps) {
-        let (Some(imu), Some(mag), Some(baro)) = (self.imu, self.first_mag, self.first_baro) else {
+    fn initialise(&mut self, sh: &mut Shell<Nominal, N>, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(baro)) = (self.imu, self.mag.first(), self.baro.first()) else {
             return;
         };
-        let s = &self.ctx.sensors;
-        let (p_gps, sigma) = gps_position_n(&self.ctx.frame, gps, s);
+        let s = &sh.ctx.sensors;
+        let (p_gps, sigma) = gps_position_n(&sh.ctx.frame, gps, s);
         // A fix without a position is no start; the next one may be.
         if !p_gps.iter().all(|c| c.is_finite()) {
             return;
         }
-        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(&baro, self.ctx.frame.origin.height_m, s);
+        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(baro, sh.ctx.frame.origin.height_m, s);
         let init = initial_attitude_with_covariance(&v3(imu.accel_b_mps2), &v3(mag.field_b), s);
-        self.x = Some(Nominal {
-            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
-            v: Vector3::zeros(),
-            q: init.q_nb,
-            ba: Vector3::zeros(),
-            bw: Vector3::zeros(),
-            baro_offset_pa,
-            odometer_scale: 1.0,
-            mount: [0.0, 0.0],
-            gnss_lag: GnssLag::default(),
-        });
         let mut p0 = SMatrix::<f64, N, N>::zeros();
         let blocks = SharedBlocks {
             position: P,
@@ -323,25 +257,35 @@ impl<const N: usize> Ins<N> {
         shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
         p0[(BARO.start, BARO.start)] = baro_offset_var;
         self.rest_attitude = Some(init.q_nb);
-        self.ekf = Ekf::new(p0);
-        self.status = STATUS_VALID;
+        let x = Nominal {
+            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
+            v: Vector3::zeros(),
+            q: init.q_nb,
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+            baro_offset_pa,
+            odometer_scale: 1.0,
+            mount: [0.0, 0.0],
+            gnss_lag: GnssLag::default(),
+        };
+        sh.start(x, p0);
     }
 
     /// A car's start at a fix of the moving vehicle (`MovingStart`), the same as the NavBus
     /// filter's: biases zero with the sensors' initial-bias σ, the barometer's offset (where
     /// there is one) from its first sample at the fix's height.
-    fn initialise_moving(&mut self, gps: &Gps) {
+    fn initialise_moving(&mut self, sh: &mut Shell<Nominal, N>, gps: &Gps) {
         if self.imu.is_none() {
             return;
         }
-        let s = &self.ctx.sensors;
-        let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
+        let s = &sh.ctx.sensors;
+        let Some(start) = self.car.start(&sh.ctx.frame, gps, self.baro.first(), s) else {
             return;
         };
         let mut p0 = SMatrix::<f64, N, N>::zeros();
-        start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
+        start.initial_covariance(&mut p0, P, (BA, BW), &Nominal::CAR, s);
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
-        self.x = Some(Nominal {
+        let x = Nominal {
             p: start.p_n,
             v: start.v_n,
             q: start.q_nb,
@@ -351,35 +295,26 @@ impl<const N: usize> Ins<N> {
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
             gnss_lag: GnssLag::prior(s),
-        });
-        self.ekf = Ekf::new(p0);
-        self.status = STATUS_VALID;
+        };
+        sh.start(x, p0);
     }
 
     /// Strapdown mechanisation over `dt` with an IMU sample held, and covariance propagation.
-    fn mechanise(&mut self, imu: Imu, dt: f64) {
-        let Some(x) = self.x.as_ref() else {
+    fn mechanise(&self, sh: &mut Shell<Nominal, N>, imu: Imu, dt: f64) {
+        let Some(x) = sh.x.as_ref() else {
             return;
         };
-        let before = x.clone();
-        let after = mechanise(x, &imu, self.ctx.gravity, dt);
-        self.propagate_covariance(&before, &after, &imu, dt);
-        self.x = Some(after);
+        let after = mechanise(x, &imu, sh.ctx.gravity, dt);
+        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, dt);
+        sh.x = Some(after);
     }
 
     /// P over `dt` from the nominal state `before` to `after` with an IMU sample held.
-    fn propagate_covariance(&mut self, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
-        let mut ekf = self.ekf.clone();
-        self.propagate(&mut ekf, before, after, imu, dt);
-        self.ekf = ekf;
-    }
-
-    /// `propagate_covariance` on a given core: the estimate's copy of a put-off one.
-    fn propagate(&self, ekf: &mut Ekf<N>, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
-        let g = self.ctx.gravity;
+    fn propagate(&self, ctx: &FilterContext, ekf: &mut Ekf<N>, before: &Nominal, after: &Nominal, imu: &Imu, dt: f64) {
+        let g = ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
         let phi = transition::<N>(before, imu, g, rest.as_ref(), dt);
-        let s = &self.ctx.sensors.imu;
+        let s = &ctx.sensors.imu;
         let mut q = SMatrix::<f64, N, N>::zeros();
         let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
         let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
@@ -400,49 +335,26 @@ impl<const N: usize> Ins<N> {
 
     /// Computes the held prediction's covariance where it was put off: before anything reads
     /// or changes the covariance, or the held prediction goes on past this interval.
-    fn settle(&mut self) {
-        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_mut(), self.imu, self.x.as_ref()) else {
+    fn settle(&mut self, sh: &mut Shell<Nominal, N>) {
+        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_mut(), self.imu, sh.x.as_ref()) else {
             return;
         };
         if snapshot.p.is_some() {
             return;
         }
-        snapshot.p = Some(*self.ekf.p());
+        snapshot.p = Some(*sh.ekf.p());
         let before = snapshot.x.clone();
-        let dt = (self.t_ns - snapshot.t_ns) as f64 * 1e-9;
-        let after = x.clone();
-        self.propagate_covariance(&before, &after, &imu, dt);
-    }
-
-    /// Fuses one measurement and applies its correction to the nominal state.
-    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
-        match self.ledger.fuse(&mut self.ekf, &m, out, "ins", self.t_ns) {
-            Fusion::Fused(dx) => {
-                if let Some(x) = self.x.as_mut() {
-                    *x = retract(x, &dx);
-                }
-                // A fusion inside the interval ends the chance to re-integrate it.
-                if self.snapshot.as_ref().is_some_and(|s| s.t_ns < self.t_ns) {
-                    self.snapshot = None;
-                }
-            }
-            Fusion::Refused => {}
-            Fusion::Diverged => {
-                self.x = None;
-                self.snapshot = None;
-                self.car = CarAiding::default();
-                self.status = STATUS_INVALID;
-            }
-        }
+        let dt = (sh.t_ns - snapshot.t_ns) as f64 * 1e-9;
+        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &imu, dt);
     }
 
     /// Redoes the interval since the last IMU sample with the mean of it and `next`.
-    fn reintegrate(&mut self, next: &Imu) {
+    fn reintegrate(&mut self, sh: &mut Shell<Nominal, N>, next: &Imu) {
         let (Some(snapshot), Some(prev)) = (self.snapshot.take(), self.imu) else {
             return;
         };
         let Snapshot { x, p, t_ns: t0 } = snapshot;
-        if t0 >= self.t_ns {
+        if t0 >= sh.t_ns {
             return;
         }
         let mean = |a: [f64; 3], b: [f64; 3]| std::array::from_fn(|i| 0.5 * (a[i] + b[i]));
@@ -451,287 +363,144 @@ impl<const N: usize> Ins<N> {
             gyro_b_radps: mean(prev.gyro_b_radps, next.gyro_b_radps),
             ..prev
         };
-        self.x = Some(x);
+        sh.x = Some(x);
         if let Some(p) = p {
-            *self.ekf.p_mut() = p;
+            *sh.ekf.p_mut() = p;
         }
-        self.mechanise(averaged, (self.t_ns - t0) as f64 * 1e-9);
+        self.mechanise(sh, averaged, (sh.t_ns - t0) as f64 * 1e-9);
     }
 
-    fn landed_aids(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x.as_ref() else { return };
-        let zv = Measurement::new(
-            AID_ZERO_VELOCITY,
-            imu.seq,
-            self.t_ns,
-            &[0.0; 3],
-            x.v.as_slice(),
-            LANDED_VELOCITY_SIGMA.powi(2),
-        )
-        .observes(V);
-        self.apply(zv, out);
-        let Some(x) = self.x.as_ref() else { return };
-        // At rest the gyro reads its bias: ω̃ = b_ω + noise.
-        let r = self.ctx.sensors.imu.gyro.noise.powi(2) + ZERO_RATE_SIGMA.powi(2);
-        let zr =
-            Measurement::new(AID_ZERO_RATE, imu.seq, self.t_ns, &imu.gyro_b_radps, x.bw.as_slice(), r).observes(BW);
-        self.apply(zr, out);
-    }
-
-    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x.as_ref() else {
-            if self.ctx.aiding.is_ground() {
-                self.initialise_moving(gps);
-            } else {
-                self.initialise(gps);
+    fn fuse_imu(&mut self, sh: &mut Shell<Nominal, N>, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
+        if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+            self.settle(sh);
+            sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+            return Outcome::default();
+        }
+        self.reintegrate(sh, imu);
+        self.imu = Some(*imu);
+        if sh.ctx.aiding.is_ground() {
+            match sh.x.as_ref() {
+                None => self.car.level_with(&imu.accel_b_mps2),
+                Some(x) => self
+                    .car
+                    .accelerated(x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, sh.ctx.gravity)),
             }
-            return;
-        };
-        if self.ctx.aiding.is_ground() {
-            let m = GNSS.position_measurement(
-                &self.ctx.frame,
-                (&x.p, &x.v, x.gnss_lag.position_s),
-                gps,
-                &self.ctx.sensors,
-            );
-            self.apply(m, out);
-            let a_n = self.car.acceleration_since_fix();
-            let (Some(x), Some(a_n)) = (self.x.as_ref(), a_n) else {
-                return;
-            };
-            if let Some(m) = GNSS.velocity_measurement(&x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
-                self.apply(m, out);
-            }
-            return;
         }
-        let sv = gps_velocity_sigma(gps, &self.ctx.sensors);
-        let full = self.ctx.aiding == AidingSet::Full;
-        let dims = if full { 3 } else { 2 };
-        let m = gps_position_measurement(P, &x.p, &self.ctx.frame, gps, &self.ctx.sensors, dims);
-        self.apply(m, out);
-        if full && gps.flags & GPS_FLAG_VELOCITY != 0 {
-            let Some(x) = self.x.as_ref() else { return };
-            let m = Measurement::new(
-                SensorRank::Gps as u32,
-                gps.seq,
-                self.t_ns,
-                &gps.vel_n_mps,
-                x.v.as_slice(),
-                sv * sv,
-            )
-            .observes(V);
-            self.apply(m, out);
-        }
-    }
-
-    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        // The offset's start needs a pressure; a NaN one is left to the core to refuse.
-        if self.first_baro.is_none() && baro.pressure_pa.is_finite() {
-            self.first_baro = Some(*baro);
-        }
-        let Some(x) = self.x.as_ref() else { return };
-        let model = Barometer {
-            position: P,
-            offset: BARO,
-            origin_height_m: self.ctx.frame.origin.height_m,
-        };
-        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
-        self.apply(m, out);
-    }
-
-    fn fuse_mag(&mut self, mag: &Mag, out: &mut Vec<Innovation>) {
-        // The heading's start needs a field; a NaN one is left to the core to refuse.
-        if self.first_mag.is_none() && mag.field_b.iter().all(|v| v.is_finite()) {
-            self.first_mag = Some(*mag);
-        }
-        let Some(x) = self.x.as_ref() else { return };
         if self.landed {
-            // Standing still, every sample repeats the initial heading's geometry: the
-            // first-order model's error (tan I · δθ²/2, ≈ 8 mrad at a 3.7° levelling error) is
-            // then constant, and 500 repetitions would make the filter believe the heading–tilt
-            // combination to 1.4 mrad (measured: attitude NEES 35 at lift-off). The
-            // initialisation took one sample; fusion resumes in flight.
-            return;
+            return fuse_at_rest(sh, imu, out);
         }
-        let m = match self.ctx.aiding {
-            AidingSet::Thesis => {
-                let c = x.q.to_rotation_matrix().into_inner();
-                let p_att_n = c * self.ekf.block3(ATT, ATT) * c.transpose();
-                let Some(m) = mag_heading_measurement(ATT, &x.q, &p_att_n, mag, &self.ctx.sensors) else {
-                    return;
-                };
-                m
-            }
-            AidingSet::Full => mag_vector_measurement(ATT, &x.q, mag, &self.ctx.sensors),
-            // The ground sets are a car's: its magnetometer sees the car.
-            AidingSet::Ground | AidingSet::GroundNoOdometer => return,
-        };
-        self.apply(m, out);
+        Outcome::default()
+    }
+
+    fn fuse_gps(&mut self, sh: &mut Shell<Nominal, N>, gps: &Gps, out: &mut Vec<Innovation>) -> Outcome {
+        match (sh.x.is_some(), sh.ctx.aiding.is_ground()) {
+            (false, false) => self.initialise(sh, gps),
+            (false, true) => self.initialise_moving(sh, gps),
+            (true, false) => return fuse_gnss(sh, gps, out),
+            (true, true) => return self.car.fuse_gnss(sh, gps, out, |_, car| car.acceleration_since_fix()),
+        }
+        Outcome::default()
     }
 }
 
-impl<const N: usize> Ins<N> {
-    /// The odometer as a velocity aid along the car's axis (with its scale), and the car's
-    /// constraint paced by it — the NavBus filter's aids, from the same functions.
-    fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
-        if !self.ctx.aiding.is_ground() {
-            return;
-        }
-        let Some(x) = self.x.as_ref() else { return };
-        match self
-            .car
-            .odometer(&CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
-        {
-            Err(record) => return self.ledger.refuse(record, out),
-            Ok(Some(m)) => self.apply(m, out),
-            Ok(None) => {}
-        }
-        if !self.car.constraint_due(self.t_ns) {
-            return;
-        }
-        let Some(x) = self.x.as_ref() else { return };
-        let m = nonholonomic_measurement(&CAR, &x.car(), self.t_ns, odo.seq);
-        self.apply(m, out);
-    }
-}
+impl<const N: usize> Design<N> for Strapdown<N> {
+    type State = Nominal;
 
-impl<const N: usize> Ins<N> {
-    fn predict_to(&mut self, t_ns: u64) {
-        if t_ns <= self.t_ns {
-            return;
-        }
-        if let Some(imu) = self.imu {
-            let dt = (t_ns - self.t_ns) as f64 * 1e-9;
-            match self.x.as_ref() {
-                Some(x) if imu.t_valid_ns == self.t_ns => {
-                    // Leaving the sample's time with everything valid there fused: the
-                    // nominal state moves on, its covariance waits (`settle`).
-                    self.snapshot = Some(Snapshot {
-                        x: x.clone(),
-                        p: None,
-                        t_ns: self.t_ns,
-                    });
-                    self.x = Some(mechanise(x, &imu, self.ctx.gravity, dt));
-                }
-                _ => {
-                    self.settle();
-                    self.mechanise(imu, dt);
-                }
+    fn predict(&mut self, sh: &mut Shell<Nominal, N>, t_ns: u64) {
+        let Some(imu) = self.imu else { return };
+        let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
+        match sh.x.as_ref() {
+            Some(x) if imu.t_valid_ns == sh.t_ns => {
+                // Leaving the sample's time with everything valid there fused: the nominal
+                // state moves on, its covariance waits (`settle`).
+                self.snapshot = Some(Snapshot {
+                    x: x.clone(),
+                    p: None,
+                    t_ns: sh.t_ns,
+                });
+                sh.x = Some(mechanise(x, &imu, sh.ctx.gravity, dt));
+            }
+            _ => {
+                self.settle(sh);
+                self.mechanise(sh, imu, dt);
             }
         }
-        self.t_ns = t_ns;
     }
 
-    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
-        self.freshness.saw(sample);
-        match sample {
+    fn fuse(&mut self, sh: &mut Shell<Nominal, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
+        // Anything read or fused but the IMU needs the held prediction's covariance.
+        if matches!(
+            sample,
+            AnyMessage::Gps(_) | AnyMessage::Baro(_) | AnyMessage::Mag(_) | AnyMessage::Odometer(_)
+        ) {
+            self.settle(sh);
+        }
+        let outcome = match sample {
             AnyMessage::MotorCommand(c) => {
                 // The landed flag selects the held prediction's Jacobian: computed with the
                 // flag it was predicted under.
                 let landed = c.landed != 0;
                 if landed != self.landed {
-                    self.settle();
+                    self.settle(sh);
                 }
                 self.landed = landed;
+                Outcome::default()
             }
-            AnyMessage::Imu(imu) => {
-                if imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
-                    self.reintegrate(imu);
-                    self.imu = Some(*imu);
-                    if self.ctx.aiding.is_ground() {
-                        match self.x.as_ref() {
-                            None => self.car.level_with(&imu.accel_b_mps2),
-                            Some(x) => self.car.accelerated(
-                                x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, self.ctx.gravity),
-                            ),
-                        }
-                    }
-                    if self.landed {
-                        self.landed_aids(imu, out);
-                    }
-                } else {
-                    self.settle();
-                    let record = refused(
-                        SensorRank::Imu as u32,
-                        imu.t_valid_ns,
-                        imu.seq,
-                        VERDICT_REJECTED_NOT_FINITE,
-                    );
-                    self.ledger.refuse(record, out);
-                }
+            AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
+            AnyMessage::Gps(gps) => self.fuse_gps(sh, gps, out),
+            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            // Standing still, every sample repeats the initial heading's geometry: the
+            // first-order model's error (tan I · δθ²/2, ≈ 8 mrad at a 3.7° levelling error) is
+            // then constant, and 500 repetitions would make the filter believe the heading–tilt
+            // combination to 1.4 mrad (measured: attitude NEES 35 at lift-off). The
+            // initialisation took one sample; fusion resumes in flight.
+            AnyMessage::Mag(mag) if self.landed => {
+                self.mag.saw(mag);
+                Outcome::default()
             }
-            AnyMessage::Gps(gps) => {
-                self.settle();
-                self.fuse_gps(gps, out)
-            }
-            AnyMessage::Baro(baro) => {
-                self.settle();
-                self.fuse_baro(baro, out)
-            }
-            AnyMessage::Mag(mag) => {
-                self.settle();
-                self.fuse_mag(mag, out)
-            }
-            AnyMessage::Odometer(odo) => {
-                self.settle();
-                self.fuse_odometer(odo, out)
-            }
-            _ => {}
+            AnyMessage::Mag(mag) => self.mag.fuse(sh, mag, out),
+            AnyMessage::Odometer(odo) if sh.ctx.aiding.is_ground() => self.car.fuse_odometer(sh, odo, out),
+            _ => Outcome::default(),
+        };
+        // A fusion inside the interval ends the chance to re-integrate it.
+        if outcome.fused && self.snapshot.as_ref().is_some_and(|s| s.t_ns < sh.t_ns) {
+            self.snapshot = None;
         }
+        outcome
+    }
+
+    fn reset(&mut self) {
+        self.snapshot = None;
+        self.car = CarAiding::default();
     }
 
     /// The estimate at the filter's time; a covariance still put off is computed on a copy of
-    /// the core (a plain copy: the filter's configuration would be cloned on the heap).
-    fn estimate(&self) -> Estimate {
-        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, self.x.as_ref()) {
-            if s.p.is_none() && s.t_ns < self.t_ns {
-                let mut ekf = self.ekf.clone();
-                self.propagate(&mut ekf, &s.x, x, &imu, (self.t_ns - s.t_ns) as f64 * 1e-9);
-                return self.estimate_with(&ekf);
+    /// the core.
+    fn estimate(&self, sh: &Shell<Nominal, N>) -> Estimate {
+        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) {
+            if s.p.is_none() && s.t_ns < sh.t_ns {
+                let mut ekf = sh.ekf.clone();
+                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &imu, (sh.t_ns - s.t_ns) as f64 * 1e-9);
+                return self.estimate_with(sh, &ekf);
             }
         }
-        self.estimate_with(&self.ekf)
+        self.estimate_with(sh, &sh.ekf)
     }
+}
 
-    fn estimate_with(&self, ekf: &Ekf<N>) -> Estimate {
-        let mut e = Estimate {
-            t_valid_ns: self.t_ns,
-            status: self.ledger.status(self.status),
-            landed: self.landed as u8,
-            ..Default::default()
-        };
-        e.fresh_inputs = self.freshness.mask(self.t_ns);
-        e.fused_count = self.ledger.fused;
-        e.rejected_count = self.ledger.rejected;
+impl<const N: usize> Strapdown<N> {
+    fn estimate_with(&self, sh: &Shell<Nominal, N>, ekf: &Ekf<N>) -> Estimate {
+        let mut e = sh.estimate(ekf, sh.ledger.status(sh.status));
+        e.landed = self.landed as u8;
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
-        e.param_value = [f64::NAN; 8];
-        e.param_var = [f64::NAN; 8];
-        e.param_id[0] = param::BARO_OFFSET;
-        let Some(x) = self.x.as_ref() else {
-            e.p_n_m = [f64::NAN; 3];
-            e.q_nb = [f64::NAN; 4];
-            return e;
-        };
-        let c_bn = x.q.to_rotation_matrix().into_inner().transpose();
-        let v_b = c_bn * x.v;
-        e.p_n_m = x.p.into();
-        e.v_n_mps = x.v.into();
-        e.v_b_mps = v_b.into();
-        e.q_nb = to_wxyz(&x.q);
+        let Some(x) = sh.x.as_ref() else { return e };
+        ned_velocity_estimate(&mut e, ekf, V, ATT, &x.v, &x.q);
         e.omega_b_radps = self
             .imu
             .map(|i| (v3(i.gyro_b_radps) - x.bw).into())
             .unwrap_or([f64::NAN; 3]);
-        e.accel_bias_b_mps2 = x.ba.into();
-        e.gyro_bias_b_radps = x.bw.into();
-        e.cov_p_n = ekf.upper_triangle(P);
-        e.cov_v_n = ekf.upper_triangle(V);
-        e.cov_att = ekf.upper_triangle(ATT);
-        e.var_accel_bias = ekf.diagonal(BA);
-        e.var_gyro_bias = ekf.diagonal(BW);
-        e.param_value[0] = x.baro_offset_pa;
-        e.param_var[0] = ekf.var(BARO.start);
+        e.var_omega_b = ekf.diagonal(BW);
         if N == N_GROUND {
             let params = [
                 (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
@@ -746,8 +515,6 @@ impl<const N: usize> Ins<N> {
                 e.param_var[slot + 1] = ekf.var(index);
             }
         }
-        e.var_omega_b = ekf.diagonal(BW);
-        e.var_v_b = body_velocity_variance(ekf, V, ATT, &c_bn, &v_b);
         e
     }
 }
@@ -755,20 +522,8 @@ impl<const N: usize> Ins<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::rotation::log_map;
-
-    /// y ⊖ x: the error-state vector from x to y.
-    fn local(y: &Nominal, x: &Nominal) -> SVector<f64, N> {
-        let mut d = SVector::<f64, N>::zeros();
-        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
-        d.fixed_rows_mut::<3>(V.start).copy_from(&(y.v - x.v));
-        d.fixed_rows_mut::<3>(ATT.start)
-            .copy_from(&log_map(&(x.q.inverse() * y.q)));
-        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
-        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
-        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
-        d
-    }
+    use crate::filters::state::ErrorState;
+    use nalgebra::SVector;
 
     /// Φ against central finite differences of the mechanisation at random states, the
     /// attitude error starting at exactly zero.
@@ -811,8 +566,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = local(&mechanise(&retract(&x, &d), &imu, 9.81, dt), &base);
-                let minus = local(&mechanise(&retract(&x, &-d), &imu, 9.81, dt), &base);
+                let plus = base.local::<N>(&mechanise(&x.retract(&d), &imu, 9.81, dt));
+                let minus = base.local::<N>(&mechanise(&x.retract(&-d), &imu, 9.81, dt));
                 let column = (plus - minus) / (2.0 * eps);
                 let err = (column - phi.column(j)).norm();
                 // Φ is exp(F dt) to second order: the remainder is O(dt³ |F|³), ≈ 1e-5 here

@@ -3,12 +3,15 @@
 //! samples go in as contract messages, estimates and innovation records come out.
 
 pub mod aiding;
+pub mod aids;
 pub mod ekf;
 pub mod fsvd;
 pub mod ground;
 pub mod ins;
 pub mod navbus;
 pub mod scheduler;
+pub mod shell;
+pub mod state;
 
 use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
@@ -192,11 +195,11 @@ pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), FilterError> {
 /// Builds a filter.
 pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
     match filter {
-        FilterKind::Fsvd => Box::new(fsvd::Fsvd::new(ctx)),
-        FilterKind::FsvdPe => Box::new(fsvd::FsvdPe::new(ctx)),
-        FilterKind::FsvdPeMass => Box::new(fsvd::FsvdPeMass::new(ctx)),
-        FilterKind::Ins => Box::new(ins::InsGps::new(ctx)),
-        FilterKind::Navbus => Box::new(navbus::NavBus::new(ctx)),
+        FilterKind::Fsvd => Box::new(fsvd::new::<{ fsvd::PLAIN_N }, { fsvd::PLAIN_M }>(ctx)),
+        FilterKind::FsvdPe => Box::new(fsvd::new::<{ fsvd::PE_N }, { fsvd::PE_M }>(ctx)),
+        FilterKind::FsvdPeMass => Box::new(fsvd::new::<{ fsvd::PE_MASS_N }, { fsvd::PE_MASS_M }>(ctx)),
+        FilterKind::Ins => ins::new(ctx),
+        FilterKind::Navbus => Box::new(navbus::new(ctx)),
     }
 }
 

@@ -24,64 +24,81 @@
 //! - the odometer has a scale state, and the device's mounting in the car is estimated (two
 //!   angles), since the odometer measures along the car's axis, not the device's.
 
-use super::aiding::{body_velocity_variance, linearisation_noise, skew, Barometer};
-use super::ekf::{mul, refused, Block, Ekf, Measurement};
+use super::aiding::{linearisation_noise, ned_velocity_estimate, skew};
+use super::aids::BaroAid;
+use super::ekf::{mul, Block, Measurement};
 use super::ground::*;
-use super::{Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
+use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
+use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use crate::models::rotation::{exp_map, to_wxyz};
-use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use crate::models::rotation::exp_map;
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
-const P: Block = Block::new("p_n", 0, 3);
-const V: Block = P.then("v_n", 3);
-const ATT: Block = V.then("theta", 3);
-const A: Block = ATT.then("specific_force_b", 3);
-const W: Block = A.then("omega_b", 3);
-const BA: Block = W.then("accel_bias", 3);
-const BW: Block = BA.then("gyro_bias", 3);
-const BARO: Block = BW.then("baro_offset", 1);
-const ODO: Block = BARO.then("odometer_scale", 1);
-const MOUNT: Block = ODO.then("mount", 2);
-const LATENCY: Block = MOUNT.then("gnss_latency", 2);
+crate::error_state! {
+    #[derive(Debug, Clone)]
+    pub struct Nominal {
+        p: Vector3<f64> => P,
+        v: Vector3<f64> => V,
+        q: UnitQuaternion<f64> => ATT,
+        /// The body's specific force and rate: the random-walk model's states.
+        a: Vector3<f64> => A,
+        w: Vector3<f64> => W,
+        ba: Vector3<f64> => BA,
+        bw: Vector3<f64> => BW,
+        baro_offset_pa: f64 => BARO,
+        odometer_scale: f64 => ODO,
+        mount: [f64; 2] => MOUNT,
+        gnss_lag: GnssLag => LATENCY,
+    }
+}
 const N: usize = LATENCY.end();
 const _: () = assert!(N == 27);
 
-const CAR: CarBlocks = CarBlocks {
-    velocity: V,
-    attitude: ATT,
-    odometer_scale: ODO,
-    mount: MOUNT,
-    latency: LATENCY,
-};
-
-const GNSS: GnssLatency = GnssLatency {
-    position: P,
-    velocity: V,
-    latency: LATENCY,
-};
-
-/// Random-walk densities of the body's specific force, (m/s²)²/s (Table 5.6 as a density).
-const SPECIFIC_FORCE_DENSITY: [f64; 3] = [6.0, 1.0, 1.0];
-/// Random-walk densities of the body rate, (rad/s)²/s (Table 5.6 as a density).
-const BODY_RATE_DENSITY: [f64; 3] = [0.2, 0.2, 0.4];
-
-#[derive(Debug, Clone)]
-struct Nominal {
-    p: Vector3<f64>,
-    v: Vector3<f64>,
-    q: UnitQuaternion<f64>,
-    a: Vector3<f64>,
-    w: Vector3<f64>,
-    ba: Vector3<f64>,
-    bw: Vector3<f64>,
-    baro_offset_pa: f64,
-    odometer_scale: f64,
-    mount: [f64; 2],
-    gnss_lag: GnssLag,
+impl NavState for Nominal {
+    const POSITION: Block = P;
+    const ATTITUDE: Block = ATT;
+    const ACCEL_BIAS: Block = BA;
+    const GYRO_BIAS: Block = BW;
+    const BARO_OFFSET: Block = BARO;
+    fn p_n(&self) -> Vector3<f64> {
+        self.p
+    }
+    fn q_nb(&self) -> UnitQuaternion<f64> {
+        self.q
+    }
+    fn accel_bias(&self) -> Vector3<f64> {
+        self.ba
+    }
+    fn gyro_bias(&self) -> Vector3<f64> {
+        self.bw
+    }
+    fn baro_offset_pa(&self) -> f64 {
+        self.baro_offset_pa
+    }
+    fn v_n(&self) -> Vector3<f64> {
+        self.v
+    }
+    fn v_n_jacobian<const M: usize>(&self) -> SMatrix<f64, 3, M> {
+        let mut j = SMatrix::<f64, 3, M>::zeros();
+        j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
+        j
+    }
 }
 
-impl Nominal {
+impl CarNavState for Nominal {
+    const CAR: CarBlocks = CarBlocks {
+        velocity: V,
+        attitude: ATT,
+        odometer_scale: ODO,
+        mount: MOUNT,
+        latency: LATENCY,
+    };
+    const GNSS: GnssLatency = GnssLatency {
+        position: P,
+        velocity: V,
+        latency: LATENCY,
+    };
     fn car(&self) -> CarState {
         CarState {
             v_n: self.v,
@@ -90,7 +107,15 @@ impl Nominal {
             mount: self.mount,
         }
     }
+    fn gnss_lag(&self) -> GnssLag {
+        self.gnss_lag
+    }
 }
+
+/// Random-walk densities of the body's specific force, (m/s²)²/s (Table 5.6 as a density).
+const SPECIFIC_FORCE_DENSITY: [f64; 3] = [6.0, 1.0, 1.0];
+/// Random-walk densities of the body rate, (rad/s)²/s (Table 5.6 as a density).
+const BODY_RATE_DENSITY: [f64; 3] = [0.2, 0.2, 0.4];
 
 fn v3(a: [f64; 3]) -> Vector3<f64> {
     Vector3::new(a[0], a[1], a[2])
@@ -126,65 +151,32 @@ fn transition(x: &Nominal, dt: f64) -> SMatrix<f64, N, N> {
     SMatrix::<f64, N, N>::identity() + f * dt + mul(&f, &f) * (0.5 * dt * dt)
 }
 
-/// x ⊕ δx (attitude on the body side).
-fn retract(x: &Nominal, dx: &SVector<f64, N>) -> Nominal {
-    let seg = |b: Block| Vector3::new(dx[b.start], dx[b.start + 1], dx[b.start + 2]);
-    Nominal {
-        p: x.p + seg(P),
-        v: x.v + seg(V),
-        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&seg(ATT))),
-        a: x.a + seg(A),
-        w: x.w + seg(W),
-        ba: x.ba + seg(BA),
-        bw: x.bw + seg(BW),
-        baro_offset_pa: x.baro_offset_pa + dx[BARO.start],
-        odometer_scale: x.odometer_scale + dx[ODO.start],
-        mount: [x.mount[0] + dx[MOUNT.start], x.mount[1] + dx[MOUNT.start + 1]],
-        gnss_lag: x.gnss_lag.moved(dx, LATENCY),
-    }
-}
-
-#[derive(Clone)]
-pub struct NavBus {
-    ctx: FilterContext,
-    t_ns: u64,
-    x: Option<Nominal>,
-    ekf: Ekf<N>,
-    /// The levelling before the start and the constraint's pacing.
+/// The NavBus design: the random-walk prediction, the IMU as a measurement and the car aids.
+#[derive(Clone, Default)]
+pub struct RandomWalk {
+    /// The levelling before the start, the GNSS, odometer and constraint.
     car: CarAiding,
     last_gyro: Option<Vector3<f64>>,
-    first_baro: Option<Baro>,
-    status: u8,
-    freshness: InputFreshness,
-    ledger: FusionLedger,
+    baro: BaroAid,
 }
 
-impl NavBus {
-    pub fn new(ctx: &FilterContext) -> Self {
-        Self {
-            ctx: ctx.clone(),
-            t_ns: 0,
-            x: None,
-            ekf: Ekf::new(SMatrix::identity()),
-            car: CarAiding::default(),
-            last_gyro: None,
-            first_baro: None,
-            status: STATUS_INITIALISING,
-            freshness: InputFreshness::default(),
-            ledger: FusionLedger::default(),
-        }
-    }
+pub type NavBus = ErrorStateFilter<RandomWalk, N>;
 
+pub fn new(ctx: &FilterContext) -> NavBus {
+    ErrorStateFilter::new("navbus", ctx, RandomWalk::default())
+}
+
+impl RandomWalk {
     /// Starts at a fix of a moving car once the IMU has been seen (`MovingStart`); a and ω
     /// start at the mean specific force and the last rate, which share the biases' errors.
-    fn initialise(&mut self, gps: &Gps) {
+    fn initialise(&mut self, sh: &mut Shell<Nominal, N>, gps: &Gps) {
         let Some(gyro) = self.last_gyro else { return };
-        let s = &self.ctx.sensors;
-        let Some(start) = self.car.start(&self.ctx.frame, gps, self.first_baro.as_ref(), s) else {
+        let s = &sh.ctx.sensors;
+        let Some(start) = self.car.start(&sh.ctx.frame, gps, self.baro.first(), s) else {
             return;
         };
         let mut p0 = SMatrix::<f64, N, N>::zeros();
-        start.initial_covariance(&mut p0, P, (BA, BW), &CAR, s);
+        start.initial_covariance(&mut p0, P, (BA, BW), &Nominal::CAR, s);
         let (ba_var, bw_var) = (
             s.imu.accel.initial_bias_sigma.powi(2),
             s.imu.gyro.initial_bias_sigma.powi(2),
@@ -204,7 +196,7 @@ impl NavBus {
         p0.fixed_view_mut::<3, 3>(A.start, ATT.start)
             .copy_from(&p_att_a.transpose());
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
-        self.x = Some(Nominal {
+        let x = Nominal {
             p: start.p_n,
             v: start.v_n,
             q: start.q_nb,
@@ -216,32 +208,8 @@ impl NavBus {
             odometer_scale: 1.0,
             mount: [0.0, 0.0],
             gnss_lag: GnssLag::prior(s),
-        });
-        self.ekf = Ekf::new(p0);
-        self.status = STATUS_VALID;
-    }
-
-    fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) {
-        self.apply_gated(m, true, out);
-    }
-
-    fn apply_gated(&mut self, m: Measurement<N>, gated: bool, out: &mut Vec<Innovation>) {
-        match self
-            .ledger
-            .fuse_gated(&mut self.ekf, &m, gated, out, "navbus", self.t_ns)
-        {
-            Fusion::Fused(dx) => {
-                if let Some(x) = self.x.as_mut() {
-                    *x = retract(x, &dx);
-                }
-            }
-            Fusion::Refused => {}
-            Fusion::Diverged => {
-                self.x = None;
-                self.car = CarAiding::default();
-                self.status = STATUS_INVALID;
-            }
-        }
+        };
+        sh.start(x, p0);
     }
 
     /// One inertial axis set as a measurement: z = state + bias.
@@ -252,24 +220,23 @@ impl NavBus {
     /// taking them at the nominal σ lets the velocity aids' correlation turn them into
     /// attitude (measured: 4° of heading within 2 s at a bump, inside a GNSS outage).
     fn inertial(
-        &self,
+        sh: &Shell<Nominal, N>,
         imu: &Imu,
         z: [f64; 3],
         predicted: Vector3<f64>,
-        state: Block,
-        bias: Block,
+        (state, bias): (Block, Block),
         sigma: f64,
     ) -> Measurement<N> {
         let mut m = Measurement::new(
             SensorRank::Imu as u32,
             imu.seq,
-            self.t_ns,
+            sh.t_ns,
             &z,
             predicted.as_slice(),
             sigma * sigma,
         )
         .observes(state);
-        let p = self.ekf.p();
+        let p = sh.ekf.p();
         for i in 0..3 {
             m.h[(i, bias.start + i)] = 1.0;
             let (a, b) = (state.start + i, bias.start + i);
@@ -279,95 +246,42 @@ impl NavBus {
         m
     }
 
-    fn fuse_imu(&mut self, imu: &Imu, out: &mut Vec<Innovation>) {
+    fn fuse_imu(&mut self, sh: &mut Shell<Nominal, N>, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
         if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
-            let record = refused(
-                SensorRank::Imu as u32,
-                imu.t_valid_ns,
-                imu.seq,
-                VERDICT_REJECTED_NOT_FINITE,
-            );
-            self.ledger.refuse(record, out);
-            return;
+            sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+            return Outcome::default();
         }
         self.last_gyro = Some(v3(imu.gyro_b_radps));
-        let Some(x) = self.x.as_ref() else {
+        let Some(x) = sh.x.as_ref() else {
             self.car.level_with(&imu.accel_b_mps2);
-            return;
+            return Outcome::default();
         };
-        let (accel_sigma, gyro_sigma) = (self.ctx.sensors.imu.accel.noise, self.ctx.sensors.imu.gyro.noise);
+        let (accel_sigma, gyro_sigma) = (sh.ctx.sensors.imu.accel.noise, sh.ctx.sensors.imu.gyro.noise);
         // Not gated: the IMU is the random-walk model's only news of a manoeuvre (a bump, a
         // swerve); a rejected sample makes the filter coast on a stale rate and the next
         // accepted one jump (measured on the comma2k19 drive: 11° of heading in one step 38 s
         // in, inside a GNSS outage). The INS, too, takes every finite sample as its input.
-        let m = self.inertial(imu, imu.accel_b_mps2, x.a + x.ba, A, BA, accel_sigma);
-        self.apply_gated(m, false, out);
-        let Some(x) = self.x.as_ref() else { return };
-        let m = self.inertial(imu, imu.gyro_b_radps, x.w + x.bw, W, BW, gyro_sigma);
-        self.apply_gated(m, false, out);
+        let m = Self::inertial(sh, imu, imu.accel_b_mps2, x.a + x.ba, (A, BA), accel_sigma);
+        let mut outcome = sh.apply_gated(m, false, out);
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        let m = Self::inertial(sh, imu, imu.gyro_b_radps, x.w + x.bw, (W, BW), gyro_sigma);
+        outcome |= sh.apply_gated(m, false, out);
+        outcome
     }
+}
 
-    fn fuse_gps(&mut self, gps: &Gps, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x.as_ref() else {
-            self.initialise(gps);
-            return;
-        };
-        let m = GNSS.position_measurement(
-            &self.ctx.frame,
-            (&x.p, &x.v, x.gnss_lag.position_s),
-            gps,
-            &self.ctx.sensors,
-        );
-        self.apply(m, out);
-        let Some(x) = self.x.as_ref() else { return };
-        let a_n = x.q * x.a + Vector3::new(0.0, 0.0, self.ctx.gravity);
-        if let Some(m) = GNSS.velocity_measurement(&x.v, &a_n, x.gnss_lag.velocity_s, gps, &self.ctx.sensors) {
-            self.apply(m, out);
-        }
-    }
+impl Design<N> for RandomWalk {
+    type State = Nominal;
 
-    fn fuse_baro(&mut self, baro: &Baro, out: &mut Vec<Innovation>) {
-        // The offset's start needs a pressure; a NaN one is left to the core to refuse.
-        if self.first_baro.is_none() && baro.pressure_pa.is_finite() {
-            self.first_baro = Some(*baro);
-        }
-        let Some(x) = self.x.as_ref() else { return };
-        let model = Barometer {
-            position: P,
-            offset: BARO,
-            origin_height_m: self.ctx.frame.origin.height_m,
-        };
-        let m = model.measurement(x.p.z, x.baro_offset_pa, baro, &self.ctx.sensors);
-        self.apply(m, out);
-    }
-
-    /// The odometer's speed, then the car's constraint when it is due (paced by the odometer).
-    fn fuse_odometer(&mut self, odo: &Odometer, out: &mut Vec<Innovation>) {
-        let Some(x) = self.x.as_ref() else { return };
-        match self
-            .car
-            .odometer(&CAR, &x.car(), odo, self.ctx.aiding, &self.ctx.sensors)
-        {
-            Err(record) => return self.ledger.refuse(record, out),
-            Ok(Some(m)) => self.apply(m, out),
-            Ok(None) => {}
-        }
-        if !self.car.constraint_due(self.t_ns) {
-            return;
-        }
-        let Some(x) = self.x.as_ref() else { return };
-        let m = nonholonomic_measurement(&CAR, &x.car(), self.t_ns, odo.seq);
-        self.apply(m, out);
-    }
-
-    fn predict(&mut self, dt: f64) {
-        let Some(x) = self.x.as_mut() else { return };
-        let g = self.ctx.gravity;
+    fn predict(&mut self, sh: &mut Shell<Nominal, N>, t_ns: u64) {
+        let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
+        let Some(x) = sh.x.as_mut() else { return };
+        let g = sh.ctx.gravity;
         let phi = transition(x, dt);
         *x = propagate(x, g, dt);
-        let s = &self.ctx.sensors.imu;
+        let s = &sh.ctx.sensors.imu;
         let mut q = SMatrix::<f64, N, N>::zeros();
-        let nl = linearisation_noise(&self.ekf.block3(ATT, ATT), &x.q, g);
+        let nl = linearisation_noise(&sh.ekf.block3(ATT, ATT), &x.q, g);
         for i in 0..3 {
             q[(A.start + i, A.start + i)] = SPECIFIC_FORCE_DENSITY[i] * dt;
             q[(W.start + i, W.start + i)] = BODY_RATE_DENSITY[i] * dt;
@@ -377,50 +291,38 @@ impl NavBus {
             q[(P.start + i, P.start + i)] = 1e-8 * dt;
             q[(V.start + i, V.start + i)] = nl * dt;
         }
-        self.ekf.propagate(&phi, &q);
-    }
-}
-
-impl Filter for NavBus {
-    fn name(&self) -> &'static str {
-        "navbus"
+        sh.ekf.propagate(&phi, &q);
     }
 
-    fn predict_to(&mut self, t_ns: u64) {
-        if t_ns > self.t_ns {
-            self.predict((t_ns - self.t_ns) as f64 * 1e-9);
-            self.t_ns = t_ns;
-        }
-    }
-
-    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
-        self.freshness.saw(sample);
+    fn fuse(&mut self, sh: &mut Shell<Nominal, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
         match sample {
-            AnyMessage::Imu(imu) => self.fuse_imu(imu, out),
-            AnyMessage::Gps(gps) => self.fuse_gps(gps, out),
-            AnyMessage::Baro(baro) => self.fuse_baro(baro, out),
-            AnyMessage::Odometer(odo) => self.fuse_odometer(odo, out),
+            AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
+            AnyMessage::Gps(gps) if sh.x.is_none() => {
+                self.initialise(sh, gps);
+                Outcome::default()
+            }
+            AnyMessage::Gps(gps) => {
+                let g = sh.ctx.gravity;
+                self.car
+                    .fuse_gnss(sh, gps, out, |x, _| x.map(|x| x.q * x.a + Vector3::new(0.0, 0.0, g)))
+            }
+            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            AnyMessage::Odometer(odo) => self.car.fuse_odometer(sh, odo, out),
             // A car's magnetometer sees the car's steel and currents; motor commands and rotor
             // speeds are the quadrotor's.
-            _ => {}
+            _ => Outcome::default(),
         }
     }
 
-    fn estimate(&self) -> Estimate {
-        let mut e = Estimate {
-            t_valid_ns: self.t_ns,
-            status: self.ledger.status(self.status),
-            ..Default::default()
-        };
-        e.fresh_inputs = self.freshness.mask(self.t_ns);
-        e.fused_count = self.ledger.fused;
-        e.rejected_count = self.ledger.rejected;
+    fn reset(&mut self) {
+        self.car = CarAiding::default();
+    }
+
+    fn estimate(&self, sh: &Shell<Nominal, N>) -> Estimate {
+        let mut e = sh.estimate(&sh.ekf, sh.ledger.status(sh.status));
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
-        e.param_value = [f64::NAN; 8];
-        e.param_var = [f64::NAN; 8];
         let params = [
-            (param::BARO_OFFSET, BARO.start),
             (param::ODOMETER_SCALE, ODO.start),
             (param::MOUNT_PITCH, MOUNT.start),
             (param::MOUNT_YAW, MOUNT.start + 1),
@@ -428,15 +330,10 @@ impl Filter for NavBus {
             (param::GNSS_VELOCITY_LATENCY, LATENCY.start + 1),
         ];
         for (slot, (id, _)) in params.iter().enumerate() {
-            e.param_id[slot] = *id;
+            e.param_id[slot + 1] = *id;
         }
-        let Some(x) = self.x.as_ref() else {
-            e.p_n_m = [f64::NAN; 3];
-            e.q_nb = [f64::NAN; 4];
-            return e;
-        };
+        let Some(x) = sh.x.as_ref() else { return e };
         let values = [
-            x.baro_offset_pa,
             x.odometer_scale,
             x.mount[0],
             x.mount[1],
@@ -444,25 +341,12 @@ impl Filter for NavBus {
             x.gnss_lag.velocity_s,
         ];
         for (slot, (_, index)) in params.iter().enumerate() {
-            e.param_value[slot] = values[slot];
-            e.param_var[slot] = self.ekf.var(*index);
+            e.param_value[slot + 1] = values[slot];
+            e.param_var[slot + 1] = sh.ekf.var(*index);
         }
-        let c_bn = x.q.to_rotation_matrix().into_inner().transpose();
-        let v_b = c_bn * x.v;
-        e.p_n_m = x.p.into();
-        e.v_n_mps = x.v.into();
-        e.v_b_mps = v_b.into();
-        e.q_nb = to_wxyz(&x.q);
+        ned_velocity_estimate(&mut e, &sh.ekf, V, ATT, &x.v, &x.q);
         e.omega_b_radps = x.w.into();
-        e.accel_bias_b_mps2 = x.ba.into();
-        e.gyro_bias_b_radps = x.bw.into();
-        e.cov_p_n = self.ekf.upper_triangle(P);
-        e.cov_v_n = self.ekf.upper_triangle(V);
-        e.cov_att = self.ekf.upper_triangle(ATT);
-        e.var_accel_bias = self.ekf.diagonal(BA);
-        e.var_gyro_bias = self.ekf.diagonal(BW);
-        e.var_omega_b = self.ekf.diagonal(W);
-        e.var_v_b = body_velocity_variance(&self.ekf, V, ATT, &c_bn, &v_b);
+        e.var_omega_b = sh.ekf.diagonal(W);
         e
     }
 }
@@ -470,26 +354,9 @@ impl Filter for NavBus {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::rotation::log_map;
-
-    fn local(y: &Nominal, x: &Nominal) -> SVector<f64, N> {
-        let mut d = SVector::<f64, N>::zeros();
-        d.fixed_rows_mut::<3>(P.start).copy_from(&(y.p - x.p));
-        d.fixed_rows_mut::<3>(V.start).copy_from(&(y.v - x.v));
-        d.fixed_rows_mut::<3>(ATT.start)
-            .copy_from(&log_map(&(x.q.inverse() * y.q)));
-        d.fixed_rows_mut::<3>(A.start).copy_from(&(y.a - x.a));
-        d.fixed_rows_mut::<3>(W.start).copy_from(&(y.w - x.w));
-        d.fixed_rows_mut::<3>(BA.start).copy_from(&(y.ba - x.ba));
-        d.fixed_rows_mut::<3>(BW.start).copy_from(&(y.bw - x.bw));
-        d[BARO.start] = y.baro_offset_pa - x.baro_offset_pa;
-        d[ODO.start] = y.odometer_scale - x.odometer_scale;
-        d[MOUNT.start] = y.mount[0] - x.mount[0];
-        d[MOUNT.start + 1] = y.mount[1] - x.mount[1];
-        d[LATENCY.start] = y.gnss_lag.position_s - x.gnss_lag.position_s;
-        d[LATENCY.start + 1] = y.gnss_lag.velocity_s - x.gnss_lag.velocity_s;
-        d
-    }
+    use crate::filters::state::ErrorState;
+    use crate::filters::Filter;
+    use nalgebra::SVector;
 
     /// A NaN barometer sample or a fix without a position before the start neither starts
     /// the filter nor poisons it: the next good fix starts it with a finite state.
@@ -497,7 +364,7 @@ mod tests {
     fn bad_samples_before_the_start_are_not_taken_for_it() {
         let cfg = crate::config::RunConfig::builtin("reference-flight-v1").expect("built-in");
         let ctx = crate::filters::filter_context(&cfg, crate::filters::AidingSet::Ground);
-        let mut f = NavBus::new(&ctx);
+        let mut f = new(&ctx);
         let mut out = Vec::new();
         let imu = Imu {
             t_valid_ns: 10_000_000,
@@ -590,8 +457,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = local(&propagate(&retract(&x, &d), 9.81, dt), &base);
-                let minus = local(&propagate(&retract(&x, &-d), 9.81, dt), &base);
+                let plus = base.local::<N>(&propagate(&x.retract(&d), 9.81, dt));
+                let minus = base.local::<N>(&propagate(&x.retract(&-d), 9.81, dt));
                 let column = (plus - minus) / (2.0 * eps);
                 let err = (column - phi.column(j)).norm();
                 // Second order in dt: the remainder is O(dt³ |F|³); a sign error is ≥ 1e-3.

@@ -1,0 +1,230 @@
+//! The error-state filter every filter is (docs/design.md, "Filters"): `ErrorStateFilter` owns
+//! the time, the nominal state, the covariance, the fusion ledger, the inputs' freshness and
+//! the status, applies corrections and resets on divergence; a filter is a `Design` — its
+//! prediction and the aids it fuses each sample with (`aids`).
+
+use super::ekf::{refused, Block, Ekf, Measurement};
+use super::state::ErrorState;
+use super::{Filter, FilterContext, Fusion, FusionLedger, InputFreshness};
+use crate::messages::topics::{AnyMessage, SensorRank};
+use crate::messages::*;
+use crate::models::rotation::to_wxyz;
+use nalgebra::{SMatrix, UnitQuaternion, Vector3};
+
+/// What every aid reads of a navigation state, wherever a filter keeps it.
+pub trait NavState: ErrorState {
+    /// NED position, m.
+    const POSITION: Block;
+    /// Body-side attitude error, q = q̂ ⊗ Exp(δθ).
+    const ATTITUDE: Block;
+    const ACCEL_BIAS: Block;
+    const GYRO_BIAS: Block;
+    /// The barometer's weather offset, Pa (`aiding::Barometer`).
+    const BARO_OFFSET: Block;
+    fn p_n(&self) -> Vector3<f64>;
+    fn q_nb(&self) -> UnitQuaternion<f64>;
+    fn accel_bias(&self) -> Vector3<f64>;
+    fn gyro_bias(&self) -> Vector3<f64>;
+    fn baro_offset_pa(&self) -> f64;
+    /// NED velocity, m/s.
+    fn v_n(&self) -> Vector3<f64>;
+    /// ∂v_n/∂δx: the identity on a NED velocity block, or a body velocity turned by the
+    /// attitude.
+    fn v_n_jacobian<const N: usize>(&self) -> SMatrix<f64, 3, N>;
+}
+
+/// What the fusions of one sample did, for the filter's own bookkeeping.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[must_use]
+pub struct Outcome {
+    /// At least one measurement was fused.
+    pub fused: bool,
+    /// The covariance broke: the state is gone and the filter re-initialises.
+    pub diverged: bool,
+}
+
+impl std::ops::BitOr for Outcome {
+    type Output = Self;
+    fn bitor(self, o: Self) -> Self {
+        Self {
+            fused: self.fused || o.fused,
+            diverged: self.diverged || o.diverged,
+        }
+    }
+}
+
+impl std::ops::BitOrAssign for Outcome {
+    fn bitor_assign(&mut self, o: Self) {
+        *self = *self | o;
+    }
+}
+
+/// The part of a filter every design shares.
+#[derive(Clone)]
+pub struct Shell<S, const N: usize> {
+    pub name: &'static str,
+    pub ctx: FilterContext,
+    /// The filter's time: everything valid up to it is fused.
+    pub t_ns: u64,
+    /// `None` until the filter has started, and again after a divergence.
+    pub x: Option<S>,
+    pub ekf: Ekf<N>,
+    /// The filter's own status (initialising, valid, invalid).
+    pub status: u8,
+    pub freshness: InputFreshness,
+    pub ledger: FusionLedger,
+}
+
+impl<S: ErrorState, const N: usize> Shell<S, N> {
+    pub fn new(name: &'static str, ctx: &FilterContext) -> Self {
+        Self {
+            name,
+            ctx: ctx.clone(),
+            t_ns: 0,
+            x: None,
+            ekf: Ekf::new(SMatrix::identity()),
+            status: STATUS_INITIALISING,
+            freshness: InputFreshness::default(),
+            ledger: FusionLedger::default(),
+        }
+    }
+
+    /// Starts (or restarts) at `x` with covariance `p0`.
+    pub fn start(&mut self, x: S, p0: SMatrix<f64, N, N>) {
+        self.x = Some(x);
+        self.ekf = Ekf::new(p0);
+        self.status = STATUS_VALID;
+    }
+
+    /// Gates and fuses one measurement and moves the nominal state by its correction.
+    pub fn apply(&mut self, m: Measurement<N>, out: &mut Vec<Innovation>) -> Outcome {
+        self.apply_gated(m, true, out)
+    }
+
+    /// As `apply`, gated or not (`Ekf::update_gated`).
+    pub fn apply_gated(&mut self, m: Measurement<N>, gated: bool, out: &mut Vec<Innovation>) -> Outcome {
+        match self
+            .ledger
+            .fuse_gated(&mut self.ekf, &m, gated, out, self.name, self.t_ns)
+        {
+            Fusion::Fused(dx) => {
+                if let Some(x) = self.x.as_mut() {
+                    *x = x.retract(&dx);
+                }
+                Outcome {
+                    fused: true,
+                    diverged: false,
+                }
+            }
+            Fusion::Refused => Outcome::default(),
+            Fusion::Diverged => {
+                self.x = None;
+                self.status = STATUS_INVALID;
+                Outcome {
+                    fused: false,
+                    diverged: true,
+                }
+            }
+        }
+    }
+
+    /// Refuses a sample that is not finite, before any fusion.
+    pub fn refuse_not_finite(&mut self, source: SensorRank, t_valid_ns: u64, seq: u64, out: &mut Vec<Innovation>) {
+        self.ledger.refuse(
+            refused(source as u32, t_valid_ns, seq, VERDICT_REJECTED_NOT_FINITE),
+            out,
+        );
+    }
+}
+
+impl<S: NavState, const N: usize> Shell<S, N> {
+    /// The estimate's parts every filter has, from covariance `ekf` (the filter's own, or a
+    /// copy brought up to date): time, status, counts, position, attitude, biases and the
+    /// barometer offset; NaN where the filter has no state. The design adds its velocity,
+    /// rates, rotor speeds and parameters.
+    pub fn estimate(&self, ekf: &Ekf<N>, status: u8) -> Estimate {
+        let mut e = Estimate {
+            t_valid_ns: self.t_ns,
+            status,
+            fresh_inputs: self.freshness.mask(self.t_ns),
+            fused_count: self.ledger.fused,
+            rejected_count: self.ledger.rejected,
+            param_value: [f64::NAN; 8],
+            param_var: [f64::NAN; 8],
+            ..Default::default()
+        };
+        e.param_id[0] = param::BARO_OFFSET;
+        let Some(x) = self.x.as_ref() else {
+            e.p_n_m = [f64::NAN; 3];
+            e.q_nb = [f64::NAN; 4];
+            return e;
+        };
+        e.p_n_m = x.p_n().into();
+        e.q_nb = to_wxyz(&x.q_nb());
+        e.accel_bias_b_mps2 = x.accel_bias().into();
+        e.gyro_bias_b_radps = x.gyro_bias().into();
+        e.cov_p_n = ekf.upper_triangle(S::POSITION);
+        e.cov_att = ekf.upper_triangle(S::ATTITUDE);
+        e.var_accel_bias = ekf.diagonal(S::ACCEL_BIAS);
+        e.var_gyro_bias = ekf.diagonal(S::GYRO_BIAS);
+        e.param_value[0] = x.baro_offset_pa();
+        e.param_var[0] = ekf.var(S::BARO_OFFSET.start);
+        e
+    }
+}
+
+/// A filter: its prediction and its aids, on the shell.
+pub trait Design<const N: usize>: Clone + Send {
+    type State: NavState + Send;
+    /// Predicts from `sh.t_ns` to `t_ns` (later); the shell then moves its time.
+    fn predict(&mut self, sh: &mut Shell<Self::State, N>, t_ns: u64);
+    /// Fuses one sample valid at `sh.t_ns` through the design's aids.
+    fn fuse(&mut self, sh: &mut Shell<Self::State, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome;
+    /// Forgets what the design kept of the state that diverged.
+    fn reset(&mut self) {}
+    /// The estimate at `sh.t_ns` (`Shell::estimate` and the design's own fields).
+    fn estimate(&self, sh: &Shell<Self::State, N>) -> Estimate;
+}
+
+/// A `Design` on its shell: what `make_filter` builds.
+#[derive(Clone)]
+pub struct ErrorStateFilter<D: Design<N>, const N: usize> {
+    pub shell: Shell<D::State, N>,
+    pub design: D,
+}
+
+impl<D: Design<N>, const N: usize> ErrorStateFilter<D, N> {
+    pub fn new(name: &'static str, ctx: &FilterContext, design: D) -> Self {
+        Self {
+            shell: Shell::new(name, ctx),
+            design,
+        }
+    }
+}
+
+impl<D: Design<N>, const N: usize> Filter for ErrorStateFilter<D, N>
+where
+    D::State: Send,
+{
+    fn name(&self) -> &'static str {
+        self.shell.name
+    }
+
+    fn predict_to(&mut self, t_ns: u64) {
+        if t_ns > self.shell.t_ns {
+            self.design.predict(&mut self.shell, t_ns);
+            self.shell.t_ns = t_ns;
+        }
+    }
+
+    fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>) {
+        self.shell.freshness.saw(sample);
+        if self.design.fuse(&mut self.shell, sample, out).diverged {
+            self.design.reset();
+        }
+    }
+
+    fn estimate(&self) -> Estimate {
+        self.design.estimate(&self.shell)
+    }
+}
