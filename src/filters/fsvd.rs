@@ -816,40 +816,7 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
     }
 }
 
-impl NavState for State<f64> {
-    const POSITION: Block = P;
-    const ATTITUDE: Block = ATT;
-    const ACCEL_BIAS: Block = BA;
-    const GYRO_BIAS: Block = BW;
-    const BARO_OFFSET: Block = BARO;
-    fn p_n(&self) -> Vector3<f64> {
-        self.p
-    }
-    fn q_nb(&self) -> UnitQuaternion<f64> {
-        UnitQuaternion::from_quaternion(self.q)
-    }
-    fn accel_bias(&self) -> Vector3<f64> {
-        self.ba
-    }
-    fn gyro_bias(&self) -> Vector3<f64> {
-        self.bw
-    }
-    fn baro_offset_pa(&self) -> f64 {
-        self.baro_offset_pa
-    }
-    fn v_n(&self) -> Vector3<f64> {
-        dcm_nb(&self.q) * self.v_b
-    }
-    /// v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
-    fn v_n_jacobian<const K: usize>(&self) -> SMatrix<f64, 3, K> {
-        let c = dcm_nb(&self.q);
-        let mut j = SMatrix::<f64, 3, K>::zeros();
-        j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
-        j.fixed_view_mut::<3, 3>(0, ATT.start)
-            .copy_from(&(-c * skew(&self.v_b)));
-        j
-    }
-}
+crate::nav_state!(State<f64>, body);
 
 impl<const N: usize, const M: usize> Design<N> for VehicleModel<N, M> {
     type State = State<f64>;
@@ -1032,8 +999,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = base.local::<N>(&integrate(&f.model, &x.retract(&d), &f.input, dt));
-                let minus = base.local::<N>(&integrate(&f.model, &x.retract(&-d), &f.input, dt));
+                let plus = integrate(&f.model, &x.boxplus(&d), &f.input, dt).boxminus::<N>(&base);
+                let minus = integrate(&f.model, &x.boxplus(&-d), &f.input, dt).boxminus::<N>(&base);
                 let column = (plus - minus) / (2.0 * eps);
                 let scale = phi.column(j).norm().max(1.0);
                 let err = (column - phi.column(j)).norm();
@@ -1064,8 +1031,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let fd = (f.model.specific_force(&x.retract(&d), &f.input)
-                    - f.model.specific_force(&x.retract(&-d), &f.input))
+                let fd = (f.model.specific_force(&x.boxplus(&d), &f.input)
+                    - f.model.specific_force(&x.boxplus(&-d), &f.input))
                     / (2.0 * eps);
                 assert!(
                     (fd - h.column(j)).norm() < 1e-6 * (1.0 + fd.norm()),

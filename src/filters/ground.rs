@@ -17,7 +17,7 @@ use super::AidingSet;
 use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
 use crate::messages::{
-    Baro, Gps, Innovation, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY, VERDICT_REJECTED_NOT_FINITE,
+    Baro, Estimate, Gps, Innovation, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY, VERDICT_REJECTED_NOT_FINITE,
 };
 use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::log_map;
@@ -64,6 +64,19 @@ pub struct CarBlocks {
     pub mount: Block,
     /// The GNSS receiver's latencies, [position, velocity] (`GnssLatency`).
     pub latency: Block,
+}
+
+impl CarBlocks {
+    /// The blocks of a state whose `CarParams` field is `params`.
+    pub const fn at(velocity: Block, attitude: Block, params: Block) -> Self {
+        Self {
+            velocity,
+            attitude,
+            odometer_scale: Block::new("odometer_scale", params.start + ODOMETER_SCALE_ROWS.start, 1),
+            mount: Block::new("mount", params.start + MOUNT_ROWS.start, 2),
+            latency: Block::new("gnss_latency", params.start + LATENCY_ROWS.start, 2),
+        }
+    }
 }
 
 /// The part of a filter's state the car aids read.
@@ -180,12 +193,78 @@ impl Tangent for GnssLag {
     }
 }
 
+crate::error_state! {
+    /// What a car's aids estimate beside the navigation state: the odometer's scale, the
+    /// device's mounting in the car ([pitch, yaw], `car_from_device`) and the receiver's
+    /// latencies. Each filter of a car carries it as one field.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub struct CarParams {
+        odometer_scale: f64 => ODOMETER_SCALE_ROWS,
+        mount: [f64; 2] => MOUNT_ROWS,
+        gnss_lag: GnssLag => LATENCY_ROWS,
+    }
+}
+
+impl CarParams {
+    /// The start's: scale 1, the mounting at its prior (zero), the latencies at their
+    /// configured prior means.
+    pub fn prior(cfg: &SensorsConfig) -> Self {
+        Self {
+            gnss_lag: GnssLag::prior(cfg),
+            ..Self::default()
+        }
+    }
+}
+
+/// Scale 1, no mounting angles, no latencies: what a flight (no car aids) holds.
+impl Default for CarParams {
+    fn default() -> Self {
+        Self {
+            odometer_scale: 1.0,
+            mount: [0.0, 0.0],
+            gnss_lag: GnssLag::default(),
+        }
+    }
+}
+
 /// What the car aids read of a filter's state beyond any navigation state's.
 pub trait CarNavState: NavState {
     const CAR: CarBlocks;
     const GNSS: GnssLatency;
     fn car(&self) -> CarState;
-    fn gnss_lag(&self) -> GnssLag;
+    fn params(&self) -> &CarParams;
+}
+
+/// The car's parameters in an estimate's parameter slots 1–5 (slot 0 is the barometer's):
+/// their ids always, their values and variances once the filter has a state.
+pub fn publish_car_params<const N: usize>(
+    e: &mut Estimate,
+    ekf: &super::ekf::Ekf<N>,
+    b: &CarBlocks,
+    params: Option<&CarParams>,
+) {
+    use crate::messages::param;
+    let rows = [
+        (param::ODOMETER_SCALE, b.odometer_scale.start),
+        (param::MOUNT_PITCH, b.mount.start),
+        (param::MOUNT_YAW, b.mount.start + 1),
+        (param::GNSS_LATENCY, b.latency.start),
+        (param::GNSS_VELOCITY_LATENCY, b.latency.start + 1),
+    ];
+    for (slot, (id, row)) in rows.into_iter().enumerate() {
+        e.param_id[slot + 1] = id;
+        if let Some(p) = params {
+            let values = [
+                p.odometer_scale,
+                p.mount[0],
+                p.mount[1],
+                p.gnss_lag.position_s,
+                p.gnss_lag.velocity_s,
+            ];
+            e.param_value[slot + 1] = values[slot];
+            e.param_var[slot + 1] = ekf.var(row);
+        }
+    }
 }
 
 /// P0 of the receiver's two latencies, [position, velocity], from the configuration's prior σ
@@ -385,7 +464,7 @@ impl CarAiding {
         };
         let m = S::GNSS.position_measurement(
             &sh.ctx.frame,
-            (&x.p_n(), &x.v_n(), x.gnss_lag().position_s),
+            (&x.p_n(), &x.v_n(), x.params().gnss_lag.position_s),
             gps,
             &sh.ctx.sensors,
         );
@@ -394,7 +473,7 @@ impl CarAiding {
         let (Some(x), Some(a_n)) = (sh.x.as_ref(), a_n) else {
             return outcome;
         };
-        if let Some(m) = S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.gnss_lag().velocity_s, gps, &sh.ctx.sensors) {
+        if let Some(m) = S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.params().gnss_lag.velocity_s, gps, &sh.ctx.sensors) {
             outcome |= sh.apply(m, out);
         }
         outcome

@@ -18,9 +18,9 @@
 
 use super::aiding::*;
 use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
-use super::ekf::{Block, Ekf};
+use super::ekf::Ekf;
 use super::ground::*;
-use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
+use super::shell::{Design, ErrorStateFilter, Outcome, Shell};
 use super::{Filter, FilterContext};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
@@ -28,7 +28,7 @@ use crate::models::rotation::exp_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
 crate::error_state! {
-    #[derive(Debug, Clone)]
+    #[derive(Debug, Clone, Copy)]
     pub struct Nominal {
         p: Vector3<f64> => P,
         v: Vector3<f64> => V,
@@ -36,73 +36,14 @@ crate::error_state! {
         ba: Vector3<f64> => BA,
         bw: Vector3<f64> => BW,
         baro_offset_pa: f64 => BARO,
-        // On a car (the ground aiding sets) the odometer's scale, the device's mounting and
-        // the receiver's latencies follow; in flight they are held.
-        odometer_scale: f64 => ODO,
-        mount: [f64; 2] => MOUNT,
-        gnss_lag: GnssLag => LATENCY,
+        /// On a car (the ground aiding sets); held in flight.
+        car: CarParams => CAR_PARAMS,
     }
 }
+crate::nav_state!(Nominal, ned, car => CAR_PARAMS);
 const N: usize = BARO.end();
 const _: () = assert!(N == 16);
-const N_GROUND: usize = LATENCY.end();
-
-impl NavState for Nominal {
-    const POSITION: Block = P;
-    const ATTITUDE: Block = ATT;
-    const ACCEL_BIAS: Block = BA;
-    const GYRO_BIAS: Block = BW;
-    const BARO_OFFSET: Block = BARO;
-    fn p_n(&self) -> Vector3<f64> {
-        self.p
-    }
-    fn q_nb(&self) -> UnitQuaternion<f64> {
-        self.q
-    }
-    fn accel_bias(&self) -> Vector3<f64> {
-        self.ba
-    }
-    fn gyro_bias(&self) -> Vector3<f64> {
-        self.bw
-    }
-    fn baro_offset_pa(&self) -> f64 {
-        self.baro_offset_pa
-    }
-    fn v_n(&self) -> Vector3<f64> {
-        self.v
-    }
-    fn v_n_jacobian<const M: usize>(&self) -> SMatrix<f64, 3, M> {
-        let mut j = SMatrix::<f64, 3, M>::zeros();
-        j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
-        j
-    }
-}
-
-impl CarNavState for Nominal {
-    const CAR: CarBlocks = CarBlocks {
-        velocity: V,
-        attitude: ATT,
-        odometer_scale: ODO,
-        mount: MOUNT,
-        latency: LATENCY,
-    };
-    const GNSS: GnssLatency = GnssLatency {
-        position: P,
-        velocity: V,
-        latency: LATENCY,
-    };
-    fn car(&self) -> CarState {
-        CarState {
-            v_n: self.v,
-            q_nb: self.q,
-            odometer_scale: self.odometer_scale,
-            mount: self.mount,
-        }
-    }
-    fn gnss_lag(&self) -> GnssLag {
-        self.gnss_lag
-    }
-}
+const N_GROUND: usize = CAR_PARAMS.end();
 
 /// The INS/GPS: an error state of `N` in flight, `N_GROUND` on a car (the ground sets).
 pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
@@ -264,9 +205,7 @@ impl<const N: usize> Strapdown<N> {
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             baro_offset_pa,
-            odometer_scale: 1.0,
-            mount: [0.0, 0.0],
-            gnss_lag: GnssLag::default(),
+            car: CarParams::default(),
         };
         sh.start(x, p0);
     }
@@ -292,9 +231,7 @@ impl<const N: usize> Strapdown<N> {
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             baro_offset_pa: start.baro_offset_pa,
-            odometer_scale: 1.0,
-            mount: [0.0, 0.0],
-            gnss_lag: GnssLag::prior(s),
+            car: CarParams::prior(s),
         };
         sh.start(x, p0);
     }
@@ -502,18 +439,7 @@ impl<const N: usize> Strapdown<N> {
             .unwrap_or([f64::NAN; 3]);
         e.var_omega_b = ekf.diagonal(BW);
         if N == N_GROUND {
-            let params = [
-                (param::ODOMETER_SCALE, x.odometer_scale, ODO.start),
-                (param::MOUNT_PITCH, x.mount[0], MOUNT.start),
-                (param::MOUNT_YAW, x.mount[1], MOUNT.start + 1),
-                (param::GNSS_LATENCY, x.gnss_lag.position_s, LATENCY.start),
-                (param::GNSS_VELOCITY_LATENCY, x.gnss_lag.velocity_s, LATENCY.start + 1),
-            ];
-            for (slot, (id, value, index)) in params.into_iter().enumerate() {
-                e.param_id[slot + 1] = id;
-                e.param_value[slot + 1] = value;
-                e.param_var[slot + 1] = ekf.var(index);
-            }
+            publish_car_params(&mut e, ekf, &Nominal::CAR, Some(&x.car));
         }
         e
     }
@@ -551,9 +477,7 @@ mod tests {
                 ba: Vector3::new(0.1, -0.2, 0.05),
                 bw: Vector3::new(0.01, 0.0, -0.02),
                 baro_offset_pa: 80.0,
-                odometer_scale: 1.0,
-                mount: [0.0, 0.0],
-                gnss_lag: GnssLag::default(),
+                car: CarParams::default(),
             };
             let imu = Imu {
                 accel_b_mps2: f,
@@ -566,8 +490,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = base.local::<N>(&mechanise(&x.retract(&d), &imu, 9.81, dt));
-                let minus = base.local::<N>(&mechanise(&x.retract(&-d), &imu, 9.81, dt));
+                let plus = mechanise(&x.boxplus(&d), &imu, 9.81, dt).boxminus::<N>(&base);
+                let minus = mechanise(&x.boxplus(&-d), &imu, 9.81, dt).boxminus::<N>(&base);
                 let column = (plus - minus) / (2.0 * eps);
                 let err = (column - phi.column(j)).norm();
                 // Φ is exp(F dt) to second order: the remainder is O(dt³ |F|³), ≈ 1e-5 here

@@ -28,7 +28,7 @@ use super::aiding::{linearisation_noise, ned_velocity_estimate, skew};
 use super::aids::BaroAid;
 use super::ekf::{mul, Block, Measurement};
 use super::ground::*;
-use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
+use super::shell::{Design, ErrorStateFilter, Outcome, Shell};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
@@ -36,7 +36,7 @@ use crate::models::rotation::exp_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
 crate::error_state! {
-    #[derive(Debug, Clone)]
+    #[derive(Debug, Clone, Copy)]
     pub struct Nominal {
         p: Vector3<f64> => P,
         v: Vector3<f64> => V,
@@ -47,70 +47,12 @@ crate::error_state! {
         ba: Vector3<f64> => BA,
         bw: Vector3<f64> => BW,
         baro_offset_pa: f64 => BARO,
-        odometer_scale: f64 => ODO,
-        mount: [f64; 2] => MOUNT,
-        gnss_lag: GnssLag => LATENCY,
+        car: CarParams => CAR_PARAMS,
     }
 }
-const N: usize = LATENCY.end();
+crate::nav_state!(Nominal, ned, car => CAR_PARAMS);
+const N: usize = CAR_PARAMS.end();
 const _: () = assert!(N == 27);
-
-impl NavState for Nominal {
-    const POSITION: Block = P;
-    const ATTITUDE: Block = ATT;
-    const ACCEL_BIAS: Block = BA;
-    const GYRO_BIAS: Block = BW;
-    const BARO_OFFSET: Block = BARO;
-    fn p_n(&self) -> Vector3<f64> {
-        self.p
-    }
-    fn q_nb(&self) -> UnitQuaternion<f64> {
-        self.q
-    }
-    fn accel_bias(&self) -> Vector3<f64> {
-        self.ba
-    }
-    fn gyro_bias(&self) -> Vector3<f64> {
-        self.bw
-    }
-    fn baro_offset_pa(&self) -> f64 {
-        self.baro_offset_pa
-    }
-    fn v_n(&self) -> Vector3<f64> {
-        self.v
-    }
-    fn v_n_jacobian<const M: usize>(&self) -> SMatrix<f64, 3, M> {
-        let mut j = SMatrix::<f64, 3, M>::zeros();
-        j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
-        j
-    }
-}
-
-impl CarNavState for Nominal {
-    const CAR: CarBlocks = CarBlocks {
-        velocity: V,
-        attitude: ATT,
-        odometer_scale: ODO,
-        mount: MOUNT,
-        latency: LATENCY,
-    };
-    const GNSS: GnssLatency = GnssLatency {
-        position: P,
-        velocity: V,
-        latency: LATENCY,
-    };
-    fn car(&self) -> CarState {
-        CarState {
-            v_n: self.v,
-            q_nb: self.q,
-            odometer_scale: self.odometer_scale,
-            mount: self.mount,
-        }
-    }
-    fn gnss_lag(&self) -> GnssLag {
-        self.gnss_lag
-    }
-}
 
 /// Random-walk densities of the body's specific force, (m/s²)²/s (Table 5.6 as a density).
 const SPECIFIC_FORCE_DENSITY: [f64; 3] = [6.0, 1.0, 1.0];
@@ -205,9 +147,7 @@ impl RandomWalk {
             ba: Vector3::zeros(),
             bw: Vector3::zeros(),
             baro_offset_pa: start.baro_offset_pa,
-            odometer_scale: 1.0,
-            mount: [0.0, 0.0],
-            gnss_lag: GnssLag::prior(s),
+            car: CarParams::prior(s),
         };
         sh.start(x, p0);
     }
@@ -322,28 +262,8 @@ impl Design<N> for RandomWalk {
         let mut e = sh.estimate(&sh.ekf, sh.ledger.status(sh.status));
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
-        let params = [
-            (param::ODOMETER_SCALE, ODO.start),
-            (param::MOUNT_PITCH, MOUNT.start),
-            (param::MOUNT_YAW, MOUNT.start + 1),
-            (param::GNSS_LATENCY, LATENCY.start),
-            (param::GNSS_VELOCITY_LATENCY, LATENCY.start + 1),
-        ];
-        for (slot, (id, _)) in params.iter().enumerate() {
-            e.param_id[slot + 1] = *id;
-        }
+        publish_car_params(&mut e, &sh.ekf, &Nominal::CAR, sh.x.as_ref().map(|x| &x.car));
         let Some(x) = sh.x.as_ref() else { return e };
-        let values = [
-            x.odometer_scale,
-            x.mount[0],
-            x.mount[1],
-            x.gnss_lag.position_s,
-            x.gnss_lag.velocity_s,
-        ];
-        for (slot, (_, index)) in params.iter().enumerate() {
-            e.param_value[slot + 1] = values[slot];
-            e.param_var[slot + 1] = sh.ekf.var(*index);
-        }
         ned_velocity_estimate(&mut e, &sh.ekf, V, ATT, &x.v, &x.q);
         e.omega_b_radps = x.w.into();
         e.var_omega_b = sh.ekf.diagonal(W);
@@ -444,11 +364,13 @@ mod tests {
                 ba: Vector3::new(0.1, -0.2, 0.05),
                 bw: Vector3::new(0.01, 0.0, -0.02),
                 baro_offset_pa: 50.0,
-                odometer_scale: 0.99,
-                mount: [-0.066, 0.016],
-                gnss_lag: GnssLag {
-                    position_s: 0.07,
-                    velocity_s: 0.15,
+                car: CarParams {
+                    odometer_scale: 0.99,
+                    mount: [-0.066, 0.016],
+                    gnss_lag: GnssLag {
+                        position_s: 0.07,
+                        velocity_s: 0.15,
+                    },
                 },
             };
             let phi = transition(&x, dt);
@@ -457,8 +379,8 @@ mod tests {
             for j in 0..N {
                 let mut d = SVector::<f64, N>::zeros();
                 d[j] = eps;
-                let plus = base.local::<N>(&propagate(&x.retract(&d), 9.81, dt));
-                let minus = base.local::<N>(&propagate(&x.retract(&-d), 9.81, dt));
+                let plus = propagate(&x.boxplus(&d), 9.81, dt).boxminus::<N>(&base);
+                let minus = propagate(&x.boxplus(&-d), 9.81, dt).boxminus::<N>(&base);
                 let column = (plus - minus) / (2.0 * eps);
                 let err = (column - phi.column(j)).norm();
                 // Second order in dt: the remainder is O(dt³ |F|³); a sign error is ≥ 1e-3.

@@ -33,6 +33,106 @@ pub trait NavState: ErrorState {
     fn v_n_jacobian<const N: usize>(&self) -> SMatrix<f64, 3, N>;
 }
 
+/// An attitude as the aids read it, whether the state keeps a unit quaternion or a plain one.
+pub trait Attitude {
+    fn unit(&self) -> UnitQuaternion<f64>;
+}
+
+impl Attitude for UnitQuaternion<f64> {
+    fn unit(&self) -> UnitQuaternion<f64> {
+        *self
+    }
+}
+
+impl Attitude for nalgebra::Quaternion<f64> {
+    fn unit(&self) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_quaternion(*self)
+    }
+}
+
+/// Implements `NavState` (and, given the field of its `ground::CarParams`,
+/// `ground::CarNavState`) for a state declared with `error_state!` under the house's names:
+/// fields `p`, `q`, `ba`, `bw`, `baro_offset_pa` in blocks `P`, `ATT`, `BA`, `BW`, `BARO`,
+/// and a velocity that is `ned` (field `v`, block `V`) or `body` (field `v_b`, block `VB`,
+/// v_n = C_nb v_b):
+///
+/// ```text
+/// nav_state!(Nominal, ned, car => CAR_PARAMS);
+/// ```
+#[macro_export]
+macro_rules! nav_state {
+    ($ty:ty, $kind:ident $(, $car:ident => $carb:ident)?) => {
+        impl $crate::filters::shell::NavState for $ty {
+            const POSITION: $crate::filters::ekf::Block = P;
+            const ATTITUDE: $crate::filters::ekf::Block = ATT;
+            const ACCEL_BIAS: $crate::filters::ekf::Block = BA;
+            const GYRO_BIAS: $crate::filters::ekf::Block = BW;
+            const BARO_OFFSET: $crate::filters::ekf::Block = BARO;
+            fn p_n(&self) -> nalgebra::Vector3<f64> {
+                self.p
+            }
+            fn q_nb(&self) -> nalgebra::UnitQuaternion<f64> {
+                $crate::filters::shell::Attitude::unit(&self.q)
+            }
+            fn accel_bias(&self) -> nalgebra::Vector3<f64> {
+                self.ba
+            }
+            fn gyro_bias(&self) -> nalgebra::Vector3<f64> {
+                self.bw
+            }
+            fn baro_offset_pa(&self) -> f64 {
+                self.baro_offset_pa
+            }
+            $crate::nav_state!(@velocity $kind);
+        }
+        $(
+            impl $crate::filters::ground::CarNavState for $ty {
+                const CAR: $crate::filters::ground::CarBlocks = $crate::filters::ground::CarBlocks::at(V, ATT, $carb);
+                const GNSS: $crate::filters::ground::GnssLatency = $crate::filters::ground::GnssLatency {
+                    position: P,
+                    velocity: V,
+                    latency: Self::CAR.latency,
+                };
+                fn car(&self) -> $crate::filters::ground::CarState {
+                    $crate::filters::ground::CarState {
+                        v_n: $crate::filters::shell::NavState::v_n(self),
+                        q_nb: $crate::filters::shell::Attitude::unit(&self.q),
+                        odometer_scale: self.$car.odometer_scale,
+                        mount: self.$car.mount,
+                    }
+                }
+                fn params(&self) -> &$crate::filters::ground::CarParams {
+                    &self.$car
+                }
+            }
+        )?
+    };
+    (@velocity ned) => {
+        fn v_n(&self) -> nalgebra::Vector3<f64> {
+            self.v
+        }
+        fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
+            let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
+            j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
+            j
+        }
+    };
+    // v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
+    (@velocity body) => {
+        fn v_n(&self) -> nalgebra::Vector3<f64> {
+            $crate::models::rotation::dcm_nb(&self.q) * self.v_b
+        }
+        fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
+            let c = $crate::models::rotation::dcm_nb(&self.q);
+            let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
+            j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
+            j.fixed_view_mut::<3, 3>(0, ATT.start)
+                .copy_from(&(-c * $crate::filters::aiding::skew(&self.v_b)));
+            j
+        }
+    };
+}
+
 /// What the fusions of one sample did, for the filter's own bookkeeping.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 #[must_use]
@@ -109,7 +209,7 @@ impl<S: ErrorState, const N: usize> Shell<S, N> {
         {
             Fusion::Fused(dx) => {
                 if let Some(x) = self.x.as_mut() {
-                    *x = x.retract(&dx);
+                    *x = x.boxplus(&dx);
                 }
                 Outcome {
                     fused: true,

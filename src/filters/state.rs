@@ -7,7 +7,7 @@ use super::ekf::Block;
 use crate::models::rotation::{exp_map, log_map};
 use nalgebra::{Quaternion, SVector, UnitQuaternion, Vector3, Vector4};
 
-/// A field of a nominal state and its tangent space: `DIM` error rows, moved by ⊕ and
+/// A nominal state, or a field of one, and its tangent space: `DIM` error rows, moved by ⊕ and
 /// compared by ⊖. Attitudes are moved on the body side, q ⊗ Exp(δθ).
 pub trait Tangent: Copy {
     const DIM: usize;
@@ -102,15 +102,22 @@ fn rows3(d: &[f64]) -> Vector3<f64> {
     Vector3::from_fn(|i, _| d.get(i).copied().unwrap_or(0.0))
 }
 
-/// A nominal state with an error state: what the filter shell and the aids move and compare.
-pub trait ErrorState: Clone {
-    /// Rows of the whole declaration.
-    const DIM: usize;
-    /// x ⊕ δx for a filter of N rows (N ≤ DIM).
-    fn retract<const N: usize>(&self, dx: &SVector<f64, N>) -> Self;
-    /// y ⊖ x, the first N rows.
-    fn local<const N: usize>(&self, y: &Self) -> SVector<f64, N>;
+/// A nominal state with an error state, moved by a filter's correction (x ⊞ δx) and compared
+/// (y ⊟ x): every `Tangent`, in a filter's N rows (N ≤ `Tangent::DIM`).
+pub trait ErrorState: Tangent {
+    /// x ⊞ δx.
+    fn boxplus<const N: usize>(&self, dx: &SVector<f64, N>) -> Self {
+        self.retract(dx.as_slice())
+    }
+    /// self ⊟ x: the δx with x ⊞ δx = self, its first N rows.
+    fn boxminus<const N: usize>(&self, x: &Self) -> SVector<f64, N> {
+        let mut d = SVector::<f64, N>::zeros();
+        x.local(self, d.as_mut_slice());
+        d
+    }
 }
+
+impl<T: Tangent> ErrorState for T {}
 
 /// The rows of `block` a filter of `dx.len()` rows has: all, some or none.
 pub fn rows(dx: &[f64], block: Block) -> &[f64] {
@@ -140,10 +147,11 @@ pub fn rows_mut(out: &mut [f64], block: Block) -> &mut [f64] {
 /// ```
 ///
 /// gives the struct, a `Block` constant per field in declaration order (named after the
-/// field, `Tangent::DIM` rows each), `DIM`, and `ErrorState` (⊕ and ⊖ field by field). A
-/// generic struct (`struct State<T> { p: Vector3<T> => P }`, for a model also evaluated in
-/// dual numbers) takes its layout and its `ErrorState` from `State<f64>`. An optional
-/// `constrain(x) { … }` after the struct brings a corrected state back into its domain.
+/// field, `Tangent::DIM` rows each), and `Tangent` (⊞ and ⊟ field by field), so that a
+/// declared state is itself a field of another. A generic struct (`struct State<T> { p:
+/// Vector3<T> => P }`, for a model also evaluated in dual numbers) takes its layout and its
+/// `Tangent` from `State<f64>`. An optional `constrain(x) { … }` after the struct brings a
+/// corrected state back into its domain.
 #[macro_export]
 macro_rules! error_state {
     (
@@ -160,14 +168,15 @@ macro_rules! error_state {
 
         $crate::error_state!(@blocks [$($t)?] 0usize; $( $field : $ty => $block ),*);
 
-        impl $crate::filters::state::ErrorState for $name $(<$crate::error_state!(@f64 $t)>)? {
+        impl $crate::filters::state::Tangent for $name $(<$crate::error_state!(@f64 $t)>)? {
             const DIM: usize = 0 $( + $block.dim )*;
 
-            fn retract<const N: usize>(&self, dx: &nalgebra::SVector<f64, N>) -> Self {
-                use $crate::filters::state::Tangent;
-                let dx = dx.as_slice();
+            fn retract(&self, d: &[f64]) -> Self {
                 let next = Self {
-                    $( $field: self.$field.retract($crate::filters::state::rows(dx, $block)), )*
+                    $( $field: $crate::filters::state::Tangent::retract(
+                        &self.$field,
+                        $crate::filters::state::rows(d, $block),
+                    ), )*
                 };
                 $( let next = {
                     let mut $x = next;
@@ -177,11 +186,12 @@ macro_rules! error_state {
                 next
             }
 
-            fn local<const N: usize>(&self, y: &Self) -> nalgebra::SVector<f64, N> {
-                use $crate::filters::state::Tangent;
-                let mut d = nalgebra::SVector::<f64, N>::zeros();
-                $( self.$field.local(&y.$field, $crate::filters::state::rows_mut(d.as_mut_slice(), $block)); )*
-                d
+            fn local(&self, y: &Self, out: &mut [f64]) {
+                $( $crate::filters::state::Tangent::local(
+                    &self.$field,
+                    &y.$field,
+                    $crate::filters::state::rows_mut(out, $block),
+                ); )*
             }
         }
     };
@@ -231,7 +241,7 @@ mod tests {
         assert_eq!((ATT.start, ATT.dim, ATT.name), (3, 3, "q"));
         assert_eq!((OFFSET.start, OFFSET.dim), (6, 1));
         assert_eq!((MOUNT.start, MOUNT.dim), (7, 2));
-        assert_eq!(<Example as ErrorState>::DIM, 9);
+        assert_eq!(<Example as Tangent>::DIM, 9);
     }
 
     /// (x ⊕ δ) ⊖ x = δ for the whole declaration, and a shorter filter holds the rest.
@@ -239,13 +249,13 @@ mod tests {
     fn retract_and_local_are_inverse_and_a_short_filter_holds_the_tail() {
         let x = example();
         let d = SVector::<f64, 9>::from_fn(|i, _| 1e-3 * (i as f64 + 1.0));
-        let y = x.retract(&d);
-        assert!((x.local::<9>(&y) - d).norm() < 1e-12);
+        let y = x.boxplus(&d);
+        assert!((y.boxminus::<9>(&x) - d).norm() < 1e-12);
         let short = SVector::<f64, 7>::from_fn(|i, _| d[i]);
-        let z = x.retract(&short);
+        let z = x.boxplus(&short);
         assert_eq!(z.mount, x.mount);
-        assert!((x.local::<7>(&z) - short).norm() < 1e-12);
-        let clamped = x.retract(&SVector::<f64, 9>::from_fn(|i, _| if i == 6 { -10.0 } else { 0.0 }));
+        assert!((z.boxminus::<7>(&x) - short).norm() < 1e-12);
+        let clamped = x.boxplus(&SVector::<f64, 9>::from_fn(|i, _| if i == 6 { -10.0 } else { 0.0 }));
         assert_eq!(clamped.offset, 0.0, "constrained");
     }
 }
