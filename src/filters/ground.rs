@@ -11,7 +11,7 @@
 
 use super::aiding::{gps_position_n, initial_baro_offset_at, level};
 use super::ekf::{refused, Block, Measurement};
-use super::shell::{NavState, Outcome, Shell};
+use super::shell::{NavCore, NavState, Outcome, Shell};
 use super::state::Tangent;
 use super::AidingSet;
 use crate::config::SensorsConfig;
@@ -473,7 +473,9 @@ impl CarAiding {
         let (Some(x), Some(a_n)) = (sh.x.as_ref(), a_n) else {
             return outcome;
         };
-        if let Some(m) = S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.params().gnss_lag.velocity_s, gps, &sh.ctx.sensors) {
+        if let Some(m) =
+            S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.params().gnss_lag.velocity_s, gps, &sh.ctx.sensors)
+        {
             outcome |= sh.apply(m, out);
         }
         outcome
@@ -571,6 +573,17 @@ impl MovingStart {
             mean_noise_var: cfg.imu.accel.noise.powi(2) / accel_samples.max(1) as f64,
             course_sigma: sv / speed,
         })
+    }
+
+    /// The navigation state it starts at, the biases zero.
+    pub fn nav_core(&self) -> NavCore {
+        NavCore {
+            p: self.p_n,
+            v: self.v_n,
+            q: self.q_nb,
+            ba: Vector3::zeros(),
+            bw: Vector3::zeros(),
+        }
     }
 
     /// Writes P0 of position, velocity, attitude (with its correlation to the accelerometer

@@ -20,7 +20,7 @@ use super::aiding::*;
 use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
 use super::ekf::Ekf;
 use super::ground::*;
-use super::shell::{Design, ErrorStateFilter, Outcome, Shell};
+use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, P, V};
 use super::{Filter, FilterContext};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
@@ -30,17 +30,13 @@ use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 crate::error_state! {
     #[derive(Debug, Clone, Copy)]
     pub struct Nominal {
-        p: Vector3<f64> => P,
-        v: Vector3<f64> => V,
-        q: UnitQuaternion<f64> => ATT,
-        ba: Vector3<f64> => BA,
-        bw: Vector3<f64> => BW,
+        nav: NavCore => NAV,
         baro_offset_pa: f64 => BARO,
         /// On a car (the ground aiding sets); held in flight.
         car: CarParams => CAR_PARAMS,
     }
 }
-crate::nav_state!(Nominal, ned, car => CAR_PARAMS);
+crate::nav_state!(Nominal, core nav, car => CAR_PARAMS);
 const N: usize = BARO.end();
 const _: () = assert!(N == 16);
 const N_GROUND: usize = CAR_PARAMS.end();
@@ -89,15 +85,18 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
 /// q̇ = ½ q ⊗ [0, ω̃ − b_ω], ṗ_n = v_n. The specific force is rotated with the mid-step
 /// attitude, which makes the step second order and exactly the map `transition` linearises.
 fn mechanise(x: &Nominal, imu: &Imu, gravity: f64, dt: f64) -> Nominal {
-    let f = v3(imu.accel_b_mps2) - x.ba;
-    let w = v3(imu.gyro_b_radps) - x.bw;
-    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))));
+    let f = v3(imu.accel_b_mps2) - x.nav.ba;
+    let w = v3(imu.gyro_b_radps) - x.nav.bw;
+    let q_mid = UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(w * (0.5 * dt))));
     let a_n = q_mid * f + Vector3::new(0.0, 0.0, gravity);
     Nominal {
-        p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
-        v: x.v + a_n * dt,
-        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
-        ..x.clone()
+        nav: NavCore {
+            p: x.nav.p + x.nav.v * dt + a_n * (0.5 * dt * dt),
+            v: x.nav.v + a_n * dt,
+            q: UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(w * dt))),
+            ..x.nav
+        },
+        ..*x
     }
 }
 
@@ -122,9 +121,9 @@ fn transition<const N: usize>(
 ) -> SMatrix<f64, N, N> {
     let (f, w) = match rest {
         Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
-        None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
+        None => (v3(imu.accel_b_mps2) - x.nav.ba, v3(imu.gyro_b_radps) - x.nav.bw),
     };
-    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
+    let c_nb = UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(w * (0.5 * dt))))
         .to_rotation_matrix()
         .into_inner();
     // F's blocks and F²'s (products of the nonzero blocks only), for I + F dt + F² dt²/2.
@@ -199,11 +198,13 @@ impl<const N: usize> Strapdown<N> {
         p0[(BARO.start, BARO.start)] = baro_offset_var;
         self.rest_attitude = Some(init.q_nb);
         let x = Nominal {
-            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
-            v: Vector3::zeros(),
-            q: init.q_nb,
-            ba: Vector3::zeros(),
-            bw: Vector3::zeros(),
+            nav: NavCore {
+                p: Vector3::new(p_gps.x, p_gps.y, 0.0),
+                v: Vector3::zeros(),
+                q: init.q_nb,
+                ba: Vector3::zeros(),
+                bw: Vector3::zeros(),
+            },
             baro_offset_pa,
             car: CarParams::default(),
         };
@@ -225,11 +226,7 @@ impl<const N: usize> Strapdown<N> {
         start.initial_covariance(&mut p0, P, (BA, BW), &Nominal::CAR, s);
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         let x = Nominal {
-            p: start.p_n,
-            v: start.v_n,
-            q: start.q_nb,
-            ba: Vector3::zeros(),
-            bw: Vector3::zeros(),
+            nav: start.nav_core(),
             baro_offset_pa: start.baro_offset_pa,
             car: CarParams::prior(s),
         };
@@ -263,7 +260,7 @@ impl<const N: usize> Strapdown<N> {
             // Floor: position takes a trace of discretisation error (documented, tiny).
             q[(P.start + i, P.start + i)] = 1e-8 * dt;
         }
-        let nl = linearisation_noise(&ekf.block3(ATT, ATT), &after.q, g) * dt;
+        let nl = linearisation_noise(&ekf.block3(ATT, ATT), &after.nav.q, g) * dt;
         for i in 0..3 {
             q[(V.start + i, V.start + i)] += nl;
         }
@@ -320,7 +317,7 @@ impl<const N: usize> Strapdown<N> {
                 None => self.car.level_with(&imu.accel_b_mps2),
                 Some(x) => self
                     .car
-                    .accelerated(x.q * (v3(imu.accel_b_mps2) - x.ba) + Vector3::new(0.0, 0.0, sh.ctx.gravity)),
+                    .accelerated(x.nav.q * (v3(imu.accel_b_mps2) - x.nav.ba) + Vector3::new(0.0, 0.0, sh.ctx.gravity)),
             }
         }
         if self.landed {
@@ -432,10 +429,10 @@ impl<const N: usize> Strapdown<N> {
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
         let Some(x) = sh.x.as_ref() else { return e };
-        ned_velocity_estimate(&mut e, ekf, V, ATT, &x.v, &x.q);
+        ned_velocity_estimate(&mut e, ekf, V, ATT, &x.nav.v, &x.nav.q);
         e.omega_b_radps = self
             .imu
-            .map(|i| (v3(i.gyro_b_radps) - x.bw).into())
+            .map(|i| (v3(i.gyro_b_radps) - x.nav.bw).into())
             .unwrap_or([f64::NAN; 3]);
         e.var_omega_b = ekf.diagonal(BW);
         if N == N_GROUND {
@@ -471,11 +468,13 @@ mod tests {
         let dt = 0.01;
         for (q, f, w) in states {
             let x = Nominal {
-                p: Vector3::new(5.0, -3.0, -20.0),
-                v: Vector3::new(2.0, -1.0, 0.5),
-                q,
-                ba: Vector3::new(0.1, -0.2, 0.05),
-                bw: Vector3::new(0.01, 0.0, -0.02),
+                nav: NavCore {
+                    p: Vector3::new(5.0, -3.0, -20.0),
+                    v: Vector3::new(2.0, -1.0, 0.5),
+                    q,
+                    ba: Vector3::new(0.1, -0.2, 0.05),
+                    bw: Vector3::new(0.01, 0.0, -0.02),
+                },
                 baro_offset_pa: 80.0,
                 car: CarParams::default(),
             };

@@ -28,7 +28,7 @@ use super::aiding::{linearisation_noise, ned_velocity_estimate, skew};
 use super::aids::BaroAid;
 use super::ekf::{mul, Block, Measurement};
 use super::ground::*;
-use super::shell::{Design, ErrorStateFilter, Outcome, Shell};
+use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, P, V};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
@@ -38,19 +38,15 @@ use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 crate::error_state! {
     #[derive(Debug, Clone, Copy)]
     pub struct Nominal {
-        p: Vector3<f64> => P,
-        v: Vector3<f64> => V,
-        q: UnitQuaternion<f64> => ATT,
+        nav: NavCore => NAV,
         /// The body's specific force and rate: the random-walk model's states.
         a: Vector3<f64> => A,
         w: Vector3<f64> => W,
-        ba: Vector3<f64> => BA,
-        bw: Vector3<f64> => BW,
         baro_offset_pa: f64 => BARO,
         car: CarParams => CAR_PARAMS,
     }
 }
-crate::nav_state!(Nominal, ned, car => CAR_PARAMS);
+crate::nav_state!(Nominal, core nav, car => CAR_PARAMS);
 const N: usize = CAR_PARAMS.end();
 const _: () = assert!(N == 27);
 
@@ -65,20 +61,23 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
 
 /// The nominal state after dt: the specific force turned with the mid-step attitude.
 fn propagate(x: &Nominal, gravity: f64, dt: f64) -> Nominal {
-    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * (0.5 * dt))));
+    let q_mid = UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(x.w * (0.5 * dt))));
     let a_n = q_mid * x.a + Vector3::new(0.0, 0.0, gravity);
     Nominal {
-        p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
-        v: x.v + a_n * dt,
-        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * dt))),
-        ..x.clone()
+        nav: NavCore {
+            p: x.nav.p + x.nav.v * dt + a_n * (0.5 * dt * dt),
+            v: x.nav.v + a_n * dt,
+            q: UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(x.w * dt))),
+            ..x.nav
+        },
+        ..*x
     }
 }
 
 /// Φ = exp(F dt) to second order with δṗ = δv, δv̇ = −C_nb [a]× δθ + C_nb δa,
 /// δθ̇ = −[ω]× δθ + δω, everything else constant (C_nb at mid-step, as `propagate` takes it).
 fn transition(x: &Nominal, dt: f64) -> SMatrix<f64, N, N> {
-    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(x.w * (0.5 * dt))))
+    let c_nb = UnitQuaternion::from_quaternion(x.nav.q.quaternion() * exp_map(&(x.w * (0.5 * dt))))
         .to_rotation_matrix()
         .into_inner();
     let mut f = SMatrix::<f64, N, N>::zeros();
@@ -139,13 +138,9 @@ impl RandomWalk {
             .copy_from(&p_att_a.transpose());
         p0[(BARO.start, BARO.start)] = start.baro_offset_var;
         let x = Nominal {
-            p: start.p_n,
-            v: start.v_n,
-            q: start.q_nb,
+            nav: start.nav_core(),
             a: start.mean_accel_b,
             w: gyro,
-            ba: Vector3::zeros(),
-            bw: Vector3::zeros(),
             baro_offset_pa: start.baro_offset_pa,
             car: CarParams::prior(s),
         };
@@ -201,10 +196,10 @@ impl RandomWalk {
         // swerve); a rejected sample makes the filter coast on a stale rate and the next
         // accepted one jump (measured on the comma2k19 drive: 11° of heading in one step 38 s
         // in, inside a GNSS outage). The INS, too, takes every finite sample as its input.
-        let m = Self::inertial(sh, imu, imu.accel_b_mps2, x.a + x.ba, (A, BA), accel_sigma);
+        let m = Self::inertial(sh, imu, imu.accel_b_mps2, x.a + x.nav.ba, (A, BA), accel_sigma);
         let mut outcome = sh.apply_gated(m, false, out);
         let Some(x) = sh.x.as_ref() else { return outcome };
-        let m = Self::inertial(sh, imu, imu.gyro_b_radps, x.w + x.bw, (W, BW), gyro_sigma);
+        let m = Self::inertial(sh, imu, imu.gyro_b_radps, x.w + x.nav.bw, (W, BW), gyro_sigma);
         outcome |= sh.apply_gated(m, false, out);
         outcome
     }
@@ -221,7 +216,7 @@ impl Design<N> for RandomWalk {
         *x = propagate(x, g, dt);
         let s = &sh.ctx.sensors.imu;
         let mut q = SMatrix::<f64, N, N>::zeros();
-        let nl = linearisation_noise(&sh.ekf.block3(ATT, ATT), &x.q, g);
+        let nl = linearisation_noise(&sh.ekf.block3(ATT, ATT), &x.nav.q, g);
         for i in 0..3 {
             q[(A.start + i, A.start + i)] = SPECIFIC_FORCE_DENSITY[i] * dt;
             q[(W.start + i, W.start + i)] = BODY_RATE_DENSITY[i] * dt;
@@ -243,8 +238,9 @@ impl Design<N> for RandomWalk {
             }
             AnyMessage::Gps(gps) => {
                 let g = sh.ctx.gravity;
-                self.car
-                    .fuse_gnss(sh, gps, out, |x, _| x.map(|x| x.q * x.a + Vector3::new(0.0, 0.0, g)))
+                self.car.fuse_gnss(sh, gps, out, |x, _| {
+                    x.map(|x| x.nav.q * x.a + Vector3::new(0.0, 0.0, g))
+                })
             }
             AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
             AnyMessage::Odometer(odo) => self.car.fuse_odometer(sh, odo, out),
@@ -264,7 +260,7 @@ impl Design<N> for RandomWalk {
         e.var_motor_omega = [f64::NAN; 4];
         publish_car_params(&mut e, &sh.ekf, &Nominal::CAR, sh.x.as_ref().map(|x| &x.car));
         let Some(x) = sh.x.as_ref() else { return e };
-        ned_velocity_estimate(&mut e, &sh.ekf, V, ATT, &x.v, &x.q);
+        ned_velocity_estimate(&mut e, &sh.ekf, V, ATT, &x.nav.v, &x.nav.q);
         e.omega_b_radps = x.w.into();
         e.var_omega_b = sh.ekf.diagonal(W);
         e
@@ -356,13 +352,15 @@ mod tests {
             ),
         ] {
             let x = Nominal {
-                p: Vector3::new(100.0, -30.0, 2.0),
-                v: Vector3::new(15.0, -4.0, 0.2),
-                q,
+                nav: NavCore {
+                    p: Vector3::new(100.0, -30.0, 2.0),
+                    v: Vector3::new(15.0, -4.0, 0.2),
+                    q,
+                    ba: Vector3::new(0.1, -0.2, 0.05),
+                    bw: Vector3::new(0.01, 0.0, -0.02),
+                },
                 a: v3(a),
                 w: v3(w),
-                ba: Vector3::new(0.1, -0.2, 0.05),
-                bw: Vector3::new(0.01, 0.0, -0.02),
                 baro_offset_pa: 50.0,
                 car: CarParams {
                     odometer_scale: 0.99,

@@ -33,70 +33,80 @@ pub trait NavState: ErrorState {
     fn v_n_jacobian<const N: usize>(&self) -> SMatrix<f64, 3, N>;
 }
 
-/// An attitude as the aids read it, whether the state keeps a unit quaternion or a plain one.
-pub trait Attitude {
-    fn unit(&self) -> UnitQuaternion<f64>;
-}
-
-impl Attitude for UnitQuaternion<f64> {
-    fn unit(&self) -> UnitQuaternion<f64> {
-        *self
-    }
-}
-
-impl Attitude for nalgebra::Quaternion<f64> {
-    fn unit(&self) -> UnitQuaternion<f64> {
-        UnitQuaternion::from_quaternion(*self)
+crate::error_state! {
+    /// The strapdown navigation core of a filter that keeps a NED velocity (the INS/GPS, the
+    /// NavBus filter): position, velocity, attitude and the IMU's two biases, the first field
+    /// of its state (`NavState`'s blocks are these).
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub struct NavCore {
+        p: Vector3<f64> => P,
+        v: Vector3<f64> => V,
+        q: UnitQuaternion<f64> => ATT,
+        ba: Vector3<f64> => BA,
+        bw: Vector3<f64> => BW,
     }
 }
 
 /// Implements `NavState` (and, given the field of its `ground::CarParams`,
-/// `ground::CarNavState`) for a state declared with `error_state!` under the house's names:
-/// fields `p`, `q`, `ba`, `bw`, `baro_offset_pa` in blocks `P`, `ATT`, `BA`, `BW`, `BARO`,
-/// and a velocity that is `ned` (field `v`, block `V`) or `body` (field `v_b`, block `VB`,
-/// v_n = C_nb v_b):
+/// `ground::CarNavState`) for a state declared with `error_state!`: either a `NavCore` first
+/// field (`core FIELD`) or, for a body velocity (v_n = C_nb v_b), the fields `p`, `v_b`, `q`,
+/// `ba`, `bw` in blocks `P`, `VB`, `ATT`, `BA`, `BW` (`body`); the barometer's offset is
+/// field `baro_offset_pa` in block `BARO` either way.
 ///
 /// ```text
-/// nav_state!(Nominal, ned, car => CAR_PARAMS);
+/// nav_state!(Nominal, core nav, car => CAR_PARAMS);
+/// nav_state!(State<f64>, body);
 /// ```
 #[macro_export]
 macro_rules! nav_state {
-    ($ty:ty, $kind:ident $(, $car:ident => $carb:ident)?) => {
+    ($ty:ty, core $nav:ident $(, $car:ident => $carb:ident)?) => {
+        const _: () = assert!(NAV.start == 0, "the navigation core is the state's first field");
         impl $crate::filters::shell::NavState for $ty {
-            const POSITION: $crate::filters::ekf::Block = P;
-            const ATTITUDE: $crate::filters::ekf::Block = ATT;
-            const ACCEL_BIAS: $crate::filters::ekf::Block = BA;
-            const GYRO_BIAS: $crate::filters::ekf::Block = BW;
+            const POSITION: $crate::filters::ekf::Block = $crate::filters::shell::P;
+            const ATTITUDE: $crate::filters::ekf::Block = $crate::filters::shell::ATT;
+            const ACCEL_BIAS: $crate::filters::ekf::Block = $crate::filters::shell::BA;
+            const GYRO_BIAS: $crate::filters::ekf::Block = $crate::filters::shell::BW;
             const BARO_OFFSET: $crate::filters::ekf::Block = BARO;
             fn p_n(&self) -> nalgebra::Vector3<f64> {
-                self.p
+                self.$nav.p
             }
             fn q_nb(&self) -> nalgebra::UnitQuaternion<f64> {
-                $crate::filters::shell::Attitude::unit(&self.q)
+                self.$nav.q
             }
             fn accel_bias(&self) -> nalgebra::Vector3<f64> {
-                self.ba
+                self.$nav.ba
             }
             fn gyro_bias(&self) -> nalgebra::Vector3<f64> {
-                self.bw
+                self.$nav.bw
             }
             fn baro_offset_pa(&self) -> f64 {
                 self.baro_offset_pa
             }
-            $crate::nav_state!(@velocity $kind);
+            fn v_n(&self) -> nalgebra::Vector3<f64> {
+                self.$nav.v
+            }
+            fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
+                let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
+                j.fixed_view_mut::<3, 3>(0, $crate::filters::shell::V.start).fill_with_identity();
+                j
+            }
         }
         $(
             impl $crate::filters::ground::CarNavState for $ty {
-                const CAR: $crate::filters::ground::CarBlocks = $crate::filters::ground::CarBlocks::at(V, ATT, $carb);
+                const CAR: $crate::filters::ground::CarBlocks = $crate::filters::ground::CarBlocks::at(
+                    $crate::filters::shell::V,
+                    $crate::filters::shell::ATT,
+                    $carb,
+                );
                 const GNSS: $crate::filters::ground::GnssLatency = $crate::filters::ground::GnssLatency {
-                    position: P,
-                    velocity: V,
+                    position: $crate::filters::shell::P,
+                    velocity: $crate::filters::shell::V,
                     latency: Self::CAR.latency,
                 };
                 fn car(&self) -> $crate::filters::ground::CarState {
                     $crate::filters::ground::CarState {
-                        v_n: $crate::filters::shell::NavState::v_n(self),
-                        q_nb: $crate::filters::shell::Attitude::unit(&self.q),
+                        v_n: self.$nav.v,
+                        q_nb: self.$nav.q,
                         odometer_scale: self.$car.odometer_scale,
                         mount: self.$car.mount,
                     }
@@ -107,28 +117,40 @@ macro_rules! nav_state {
             }
         )?
     };
-    (@velocity ned) => {
-        fn v_n(&self) -> nalgebra::Vector3<f64> {
-            self.v
-        }
-        fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
-            let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
-            j.fixed_view_mut::<3, 3>(0, V.start).fill_with_identity();
-            j
-        }
-    };
-    // v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
-    (@velocity body) => {
-        fn v_n(&self) -> nalgebra::Vector3<f64> {
-            $crate::models::rotation::dcm_nb(&self.q) * self.v_b
-        }
-        fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
-            let c = $crate::models::rotation::dcm_nb(&self.q);
-            let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
-            j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
-            j.fixed_view_mut::<3, 3>(0, ATT.start)
-                .copy_from(&(-c * $crate::filters::aiding::skew(&self.v_b)));
-            j
+    ($ty:ty, body) => {
+        impl $crate::filters::shell::NavState for $ty {
+            const POSITION: $crate::filters::ekf::Block = P;
+            const ATTITUDE: $crate::filters::ekf::Block = ATT;
+            const ACCEL_BIAS: $crate::filters::ekf::Block = BA;
+            const GYRO_BIAS: $crate::filters::ekf::Block = BW;
+            const BARO_OFFSET: $crate::filters::ekf::Block = BARO;
+            fn p_n(&self) -> nalgebra::Vector3<f64> {
+                self.p
+            }
+            fn q_nb(&self) -> nalgebra::UnitQuaternion<f64> {
+                nalgebra::UnitQuaternion::from_quaternion(self.q)
+            }
+            fn accel_bias(&self) -> nalgebra::Vector3<f64> {
+                self.ba
+            }
+            fn gyro_bias(&self) -> nalgebra::Vector3<f64> {
+                self.bw
+            }
+            fn baro_offset_pa(&self) -> f64 {
+                self.baro_offset_pa
+            }
+            fn v_n(&self) -> nalgebra::Vector3<f64> {
+                $crate::models::rotation::dcm_nb(&self.q) * self.v_b
+            }
+            /// v_n = C_nb v_b: ∂/∂δv_b = C_nb, ∂/∂δθ = −C_nb [v_b]×.
+            fn v_n_jacobian<const K: usize>(&self) -> nalgebra::SMatrix<f64, 3, K> {
+                let c = $crate::models::rotation::dcm_nb(&self.q);
+                let mut j = nalgebra::SMatrix::<f64, 3, K>::zeros();
+                j.fixed_view_mut::<3, 3>(0, VB.start).copy_from(&c);
+                j.fixed_view_mut::<3, 3>(0, ATT.start)
+                    .copy_from(&(-c * $crate::filters::aiding::skew(&self.v_b)));
+                j
+            }
         }
     };
 }

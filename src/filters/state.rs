@@ -147,7 +147,7 @@ pub fn rows_mut(out: &mut [f64], block: Block) -> &mut [f64] {
 /// ```
 ///
 /// gives the struct, a `Block` constant per field in declaration order (named after the
-/// field, `Tangent::DIM` rows each), and `Tangent` (⊞ and ⊟ field by field), so that a
+/// field, `Tangent::DIM` rows each, as visible as the struct), and `Tangent` (⊞ and ⊟ field by field), so that a
 /// declared state is itself a field of another. A generic struct (`struct State<T> { p:
 /// Vector3<T> => P }`, for a model also evaluated in dual numbers) takes its layout and its
 /// `Tangent` from `State<f64>`. An optional `constrain(x) { … }` after the struct brings a
@@ -166,7 +166,7 @@ macro_rules! error_state {
             $( $(#[$fmeta])* pub $field: $ty, )*
         }
 
-        $crate::error_state!(@blocks [$($t)?] 0usize; $( $field : $ty => $block ),*);
+        $crate::error_state!(@blocks $vis [$($t)?] 0usize; $( $field : $ty => $block ),*);
 
         impl $crate::filters::state::Tangent for $name $(<$crate::error_state!(@f64 $t)>)? {
             const DIM: usize = 0 $( + $block.dim )*;
@@ -196,16 +196,16 @@ macro_rules! error_state {
         }
     };
     (@f64 $t:ident) => { f64 };
-    (@blocks [$($t:ident)?] $start:expr; $field:ident : $ty:ty => $block:ident $(, $rf:ident : $rt:ty => $rb:ident)*) => {
+    (@blocks $vis:vis [$($t:ident)?] $start:expr; $field:ident : $ty:ty => $block:ident $(, $rf:ident : $rt:ty => $rb:ident)*) => {
         #[allow(dead_code)]
-        const $block: $crate::filters::ekf::Block = $crate::filters::ekf::Block::new(stringify!($field), $start, {
+        $vis const $block: $crate::filters::ekf::Block = $crate::filters::ekf::Block::new(stringify!($field), $start, {
             // The layout is that of the f64 state.
             $( #[allow(dead_code)] type $t = f64; )?
             <$ty as $crate::filters::state::Tangent>::DIM
         });
-        $crate::error_state!(@blocks [$($t)?] $block.end(); $( $rf : $rt => $rb ),*);
+        $crate::error_state!(@blocks $vis [$($t)?] $block.end(); $( $rf : $rt => $rb ),*);
     };
-    (@blocks [$($t:ident)?] $start:expr;) => {};
+    (@blocks $vis:vis [$($t:ident)?] $start:expr;) => {};
 }
 
 #[cfg(test)]
