@@ -235,6 +235,28 @@ pub trait CarNavState: NavState {
     fn params(&self) -> &CarParams;
 }
 
+/// A car's fix position at state `x`, against p − τ_p v (`GnssLatency`).
+pub fn gnss_position_with_latency<S: CarNavState, const N: usize>(
+    x: &S,
+    ctx: &super::FilterContext,
+    gps: &Gps,
+) -> Measurement<N> {
+    let lag = x.params().gnss_lag.position_s;
+    S::GNSS.position_measurement(&ctx.frame, (&x.p_n(), &x.v_n(), lag), gps, &ctx.sensors)
+}
+
+/// A car's fix velocity at state `x` with acceleration `a_n`, against v − τ_v a_n; `None`
+/// below the course speed (`gnss_horizontal_velocity`).
+pub fn gnss_velocity_with_latency<S: CarNavState, const N: usize>(
+    x: &S,
+    a_n: &Vector3<f64>,
+    ctx: &super::FilterContext,
+    gps: &Gps,
+) -> Option<Measurement<N>> {
+    let lag = x.params().gnss_lag.velocity_s;
+    S::GNSS.velocity_measurement(&x.v_n(), a_n, lag, gps, &ctx.sensors)
+}
+
 /// The car's parameters in an estimate's parameter slots 1–5 (slot 0 is the barometer's):
 /// their ids always, their values and variances once the filter has a state.
 pub fn publish_car_params<const N: usize>(
@@ -462,20 +484,13 @@ impl CarAiding {
         let Some(x) = sh.x.as_ref() else {
             return Outcome::default();
         };
-        let m = S::GNSS.position_measurement(
-            &sh.ctx.frame,
-            (&x.p_n(), &x.v_n(), x.params().gnss_lag.position_s),
-            gps,
-            &sh.ctx.sensors,
-        );
+        let m = gnss_position_with_latency(x, &sh.ctx, gps);
         let mut outcome = sh.apply(m, out);
         let a_n = acceleration(sh.x.as_ref(), self);
         let (Some(x), Some(a_n)) = (sh.x.as_ref(), a_n) else {
             return outcome;
         };
-        if let Some(m) =
-            S::GNSS.velocity_measurement(&x.v_n(), &a_n, x.params().gnss_lag.velocity_s, gps, &sh.ctx.sensors)
-        {
+        if let Some(m) = gnss_velocity_with_latency(x, &a_n, &sh.ctx, gps) {
             outcome |= sh.apply(m, out);
         }
         outcome
