@@ -12,6 +12,7 @@ pub mod navbus;
 pub mod scheduler;
 pub mod shell;
 pub mod state;
+pub mod strapdown;
 
 use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};

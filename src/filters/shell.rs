@@ -91,6 +91,14 @@ macro_rules! nav_state {
                 j
             }
         }
+        impl $crate::filters::strapdown::Inertial for $ty {
+            fn nav(&self) -> &$crate::filters::shell::NavCore {
+                &self.$nav
+            }
+            fn with_nav(&self, $nav: $crate::filters::shell::NavCore) -> Self {
+                Self { $nav, ..*self }
+            }
+        }
         $(
             impl $crate::filters::ground::CarNavState for $ty {
                 const CAR: $crate::filters::ground::CarBlocks = $crate::filters::ground::CarBlocks::at(

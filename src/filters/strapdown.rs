@@ -1,0 +1,352 @@
+//! The strapdown prediction of a filter driven by its IMU (the INS/GPS, ch. 2.1; the
+//! strapdown side of the model-aided designs), on any state whose first field is a
+//! `NavCore`: mechanisation with the IMU as input, the error-state transition, and the
+//! process noise as densities, discretised with each step's dt, so a different IMU rate needs
+//! no retuning — white accelerometer/gyro noise of σ per sample at the IMU period T is a
+//! density σ²T; bias random walks take the drift's density σ_w².
+//!
+//! Between IMU samples the inputs are integrated with the trapezoidal rule: the filter
+//! predicts with the last sample held, and when the next sample arrives with nothing fused in
+//! between it re-integrates that interval from its snapshot with the mean of both samples. A
+//! held sample acts as a half-period lag of the specific force (measured: 10 cm and 6 cm/s in
+//! the noise-free case, against < 1 cm with the trapezoid). The held prediction's covariance
+//! is only computed when something reads it before the next sample: otherwise the
+//! re-integration would throw it away, and the covariance is propagated once per interval.
+
+use super::aiding::{linearisation_noise, skew};
+use super::ekf::Ekf;
+use super::shell::{NavCore, NavState, Outcome, Shell, ATT, BA, BW, P, V};
+use super::FilterContext;
+use crate::messages::Imu;
+use crate::models::rotation::exp_map;
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
+use std::borrow::Cow;
+
+/// A state the strapdown prediction moves: its `NavCore`, the rest held.
+pub trait Inertial: NavState + Copy {
+    fn nav(&self) -> &NavCore;
+    fn with_nav(&self, nav: NavCore) -> Self;
+}
+
+fn v3(a: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// The navigation core after `dt` with the IMU sample held: v̇_n = C_nb (f̃ − b_a) + g_n,
+/// q̇ = ½ q ⊗ [0, ω̃ − b_ω], ṗ_n = v_n. The specific force is rotated with the mid-step
+/// attitude, which makes the step second order and exactly the map `transition` linearises.
+pub fn mechanise(x: &NavCore, imu: &Imu, gravity: f64, dt: f64) -> NavCore {
+    let f = v3(imu.accel_b_mps2) - x.ba;
+    let w = v3(imu.gyro_b_radps) - x.bw;
+    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))));
+    let a_n = q_mid * f + Vector3::new(0.0, 0.0, gravity);
+    NavCore {
+        p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
+        v: x.v + a_n * dt,
+        q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
+        ..*x
+    }
+}
+
+/// Error-state transition Φ = exp(F dt) to second order, with
+/// δṗ = δv, δv̇ = −C_nb [f]× δθ − C_nb δb_a, δθ̇ = −[ω]× δθ − δb_ω, ḃ = 0.
+/// C_nb is taken at mid-step, as the mechanisation takes it: a C_nb frozen at the start
+/// misses the ½ C [ω]×[f]× dt² of the attitude turning during the step.
+///
+/// `rest` (landed): the Jacobian is taken at rest — f = −C_bn(q₀) g_n and ω = 0 at the
+/// attitude the filter initialised with (first-estimate Jacobians), not at the noisy samples
+/// and the moving estimate. At rest tilt and horizontal accelerometer bias are observable
+/// only together, along δb_a = −[f]× δθ; a Jacobian that moves with noise turns that
+/// direction a little every step, and the zero-velocity aid, which pins the combination very
+/// precisely, then "observes" each half — measured: the σ of tilt shrinking from 2.1° to 1.0°
+/// over 25 s on the ground while its error stayed at 3.7°.
+pub fn transition<const N: usize>(
+    x: &NavCore,
+    imu: &Imu,
+    gravity: f64,
+    rest: Option<&UnitQuaternion<f64>>,
+    dt: f64,
+) -> SMatrix<f64, N, N> {
+    let (f, w) = match rest {
+        Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
+        None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
+    };
+    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
+        .to_rotation_matrix()
+        .into_inner();
+    // F's blocks and F²'s (products of the nonzero blocks only), for I + F dt + F² dt²/2.
+    let (i3, cf, wx) = (Matrix3::identity(), c_nb * skew(&f), skew(&w));
+    let f1 = [
+        (P, V, i3),
+        (V, ATT, -cf),
+        (V, BA, -c_nb),
+        (ATT, ATT, -wx),
+        (ATT, BW, -i3),
+    ];
+    let f2 = [
+        (P, ATT, -cf),
+        (P, BA, -c_nb),
+        (V, ATT, cf * wx),
+        (V, BW, cf),
+        (ATT, ATT, wx * wx),
+        (ATT, BW, wx),
+    ];
+    let mut phi = SMatrix::<f64, N, N>::identity();
+    for (blocks, scale) in [(&f1[..], dt), (&f2[..], 0.5 * dt * dt)] {
+        for (row, col, m) in blocks {
+            let mut view = phi.fixed_view_mut::<3, 3>(row.start, col.start);
+            view += m * scale;
+        }
+    }
+    phi
+}
+
+/// The state right after the last IMU sample, while only prediction has happened since: the
+/// start of the trapezoidal re-integration.
+#[derive(Clone)]
+struct Snapshot<S, const N: usize> {
+    x: S,
+    /// The covariance there; `None` while the filter's own still is it (the held prediction's
+    /// covariance not yet computed).
+    p: Option<SMatrix<f64, N, N>>,
+    t_ns: u64,
+}
+
+/// The strapdown prediction of a state S of N error rows.
+#[derive(Clone)]
+pub struct Strapdown<S, const N: usize> {
+    /// The last finite IMU sample, held as the mechanisation's input.
+    imu: Option<Imu>,
+    snapshot: Option<Snapshot<S, N>>,
+    imu_period_s: f64,
+    /// Standing still (the controller's *landed*): the Jacobian is taken at rest.
+    landed: bool,
+    /// The attitude the filter started with: the linearisation point while landed.
+    rest_attitude: Option<UnitQuaternion<f64>>,
+}
+
+impl<S: Inertial, const N: usize> Strapdown<S, N> {
+    /// `landed`: whether the vehicle starts standing (a quadrotor) or moving (a car).
+    pub fn new(ctx: &FilterContext, landed: bool) -> Self {
+        Self {
+            imu: None,
+            snapshot: None,
+            imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
+            landed,
+            rest_attitude: None,
+        }
+    }
+
+    /// The IMU sample held as the input.
+    pub fn imu(&self) -> Option<&Imu> {
+        self.imu.as_ref()
+    }
+
+    pub fn landed(&self) -> bool {
+        self.landed
+    }
+
+    /// The attitude a standing start levelled to: the Jacobian's point while landed.
+    pub fn started_at_rest(&mut self, q0: UnitQuaternion<f64>) {
+        self.rest_attitude = Some(q0);
+    }
+
+    /// The controller's *landed* flag: the held prediction's Jacobian is computed with the
+    /// flag it was predicted under.
+    pub fn set_landed(&mut self, sh: &mut Shell<S, N>, landed: bool) {
+        if landed != self.landed {
+            self.settle(sh);
+        }
+        self.landed = landed;
+    }
+
+    /// Predicts from `sh.t_ns` to `t_ns` with the held sample.
+    pub fn predict(&mut self, sh: &mut Shell<S, N>, t_ns: u64) {
+        let Some(imu) = self.imu else { return };
+        let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
+        match sh.x.as_ref() {
+            Some(x) if imu.t_valid_ns == sh.t_ns => {
+                // Leaving the sample's time with everything valid there fused: the nominal
+                // state moves on, its covariance waits (`settle`).
+                self.snapshot = Some(Snapshot {
+                    x: *x,
+                    p: None,
+                    t_ns: sh.t_ns,
+                });
+                sh.x = Some(x.with_nav(mechanise(x.nav(), &imu, sh.ctx.gravity, dt)));
+            }
+            _ => {
+                self.settle(sh);
+                self.mechanise(sh, imu, dt);
+            }
+        }
+    }
+
+    /// A finite IMU sample at `sh.t_ns`: the interval before it re-integrated with the mean
+    /// of both samples, then held.
+    pub fn take(&mut self, sh: &mut Shell<S, N>, imu: &Imu) {
+        self.reintegrate(sh, imu);
+        self.imu = Some(*imu);
+    }
+
+    /// After the fusions of a sample: one inside the interval ends the chance to
+    /// re-integrate it.
+    pub fn fused(&mut self, sh: &Shell<S, N>, outcome: Outcome) {
+        if outcome.fused && self.snapshot.as_ref().is_some_and(|s| s.t_ns < sh.t_ns) {
+            self.snapshot = None;
+        }
+    }
+
+    /// The state diverged: nothing to re-integrate.
+    pub fn reset(&mut self) {
+        self.snapshot = None;
+    }
+
+    /// The covariance at `sh.t_ns`: a copy brought up to date where it was put off, else
+    /// the filter's own.
+    pub fn covariance<'a>(&self, sh: &'a Shell<S, N>) -> Cow<'a, Ekf<N>> {
+        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) {
+            if s.p.is_none() && s.t_ns < sh.t_ns {
+                let mut ekf = sh.ekf.clone();
+                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &imu, (sh.t_ns - s.t_ns) as f64 * 1e-9);
+                return Cow::Owned(ekf);
+            }
+        }
+        Cow::Borrowed(&sh.ekf)
+    }
+
+    /// The body rate the held sample gives at state `x`.
+    pub fn rate(&self, x: &S) -> [f64; 3] {
+        self.imu
+            .map(|i| (v3(i.gyro_b_radps) - x.nav().bw).into())
+            .unwrap_or([f64::NAN; 3])
+    }
+
+    /// Mechanisation over `dt` with an IMU sample held, and covariance propagation.
+    fn mechanise(&self, sh: &mut Shell<S, N>, imu: Imu, dt: f64) {
+        let Some(x) = sh.x.as_ref() else {
+            return;
+        };
+        let after = x.with_nav(mechanise(x.nav(), &imu, sh.ctx.gravity, dt));
+        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, dt);
+        sh.x = Some(after);
+    }
+
+    /// P over `dt` from the nominal state `before` to `after` with an IMU sample held.
+    fn propagate(&self, ctx: &FilterContext, ekf: &mut Ekf<N>, before: &S, after: &S, imu: &Imu, dt: f64) {
+        let g = ctx.gravity;
+        let rest = self.rest_attitude.filter(|_| self.landed);
+        let phi = transition::<N>(before.nav(), imu, g, rest.as_ref(), dt);
+        let s = &ctx.sensors.imu;
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
+        let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
+        for i in 0..3 {
+            q[(V.start + i, V.start + i)] = accel_density * dt;
+            q[(ATT.start + i, ATT.start + i)] = gyro_density * dt;
+            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
+            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+            // Floor: position takes a trace of discretisation error (documented, tiny).
+            q[(P.start + i, P.start + i)] = 1e-8 * dt;
+        }
+        let nl = linearisation_noise(&ekf.block3(ATT, ATT), &after.nav().q, g) * dt;
+        for i in 0..3 {
+            q[(V.start + i, V.start + i)] += nl;
+        }
+        ekf.propagate(&phi, &q);
+    }
+
+    /// Computes the held prediction's covariance where it was put off: before anything reads
+    /// or changes the covariance, or the held prediction goes on past this interval.
+    pub fn settle(&mut self, sh: &mut Shell<S, N>) {
+        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_mut(), self.imu, sh.x.as_ref()) else {
+            return;
+        };
+        if snapshot.p.is_some() {
+            return;
+        }
+        snapshot.p = Some(*sh.ekf.p());
+        let before = snapshot.x;
+        let dt = (sh.t_ns - snapshot.t_ns) as f64 * 1e-9;
+        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &imu, dt);
+    }
+
+    /// Redoes the interval since the last IMU sample with the mean of it and `next`.
+    fn reintegrate(&mut self, sh: &mut Shell<S, N>, next: &Imu) {
+        let (Some(snapshot), Some(prev)) = (self.snapshot.take(), self.imu) else {
+            return;
+        };
+        let Snapshot { x, p, t_ns: t0 } = snapshot;
+        if t0 >= sh.t_ns {
+            return;
+        }
+        let mean = |a: [f64; 3], b: [f64; 3]| std::array::from_fn(|i| 0.5 * (a[i] + b[i]));
+        let averaged = Imu {
+            accel_b_mps2: mean(prev.accel_b_mps2, next.accel_b_mps2),
+            gyro_b_radps: mean(prev.gyro_b_radps, next.gyro_b_radps),
+            ..prev
+        };
+        sh.x = Some(x);
+        if let Some(p) = p {
+            *sh.ekf.p_mut() = p;
+        }
+        self.mechanise(sh, averaged, (sh.t_ns - t0) as f64 * 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::filters::state::{ErrorState, Tangent};
+    use nalgebra::SVector;
+
+    const N: usize = <NavCore as Tangent>::DIM;
+
+    /// Φ against central finite differences of the mechanisation at random states, the
+    /// attitude error starting at exactly zero.
+    #[test]
+    fn transition_matches_finite_differences_of_the_mechanisation() {
+        let states = [
+            (UnitQuaternion::identity(), [0.0, 0.0, -9.81], [0.0; 3]),
+            (
+                UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+                [1.5, -0.7, -10.2],
+                [0.4, -0.3, 0.8],
+            ),
+            (
+                UnitQuaternion::from_euler_angles(-0.1, 0.5, -2.9),
+                [-2.0, 3.0, -8.0],
+                [-1.0, 0.2, 0.1],
+            ),
+        ];
+        let dt = 0.01;
+        for (q, f, w) in states {
+            let x = NavCore {
+                p: Vector3::new(5.0, -3.0, -20.0),
+                v: Vector3::new(2.0, -1.0, 0.5),
+                q,
+                ba: Vector3::new(0.1, -0.2, 0.05),
+                bw: Vector3::new(0.01, 0.0, -0.02),
+            };
+            let imu = Imu {
+                accel_b_mps2: f,
+                gyro_b_radps: w,
+                ..Default::default()
+            };
+            let phi = transition::<N>(&x, &imu, 9.81, None, dt);
+            let base = mechanise(&x, &imu, 9.81, dt);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = SVector::<f64, N>::zeros();
+                d[j] = eps;
+                let plus = mechanise(&x.boxplus(&d), &imu, 9.81, dt).boxminus::<N>(&base);
+                let minus = mechanise(&x.boxplus(&-d), &imu, 9.81, dt).boxminus::<N>(&base);
+                let column = (plus - minus) / (2.0 * eps);
+                let err = (column - phi.column(j)).norm();
+                // Φ is exp(F dt) to second order: the remainder is O(dt³ |F|³), ≈ 1e-5 here
+                // against entries of order g·dt = 0.1; a sign or factor error is ≥ 1e-3.
+                assert!(err < 5e-5, "column {j} ({}): {err:e}\n{column}\n{}", j, phi.column(j));
+            }
+        }
+    }
+}
