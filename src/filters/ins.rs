@@ -9,7 +9,7 @@ use super::aiding::*;
 use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
 use super::ground::*;
 use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, P, V};
-use super::strapdown::Strapdown;
+use super::strapdown::{standing_start, Strapdown};
 use super::{Filter, FilterContext};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
@@ -59,51 +59,22 @@ impl<const N: usize> InsGps<N> {
         }
     }
 
-    /// Starts at the first GPS fix once an IMU, a magnetometer and a barometer sample are in
-    /// (docs/design.md, "Filters"): position from the fix and the known start height, the
-    /// barometer's offset from its first sample there, attitude from levelling and
-    /// magnetometer heading, velocity zero while landed, biases zero with P0 from the sensors'
-    /// initial-bias σ — the levelling error is that bias seen through g, so tilt and
-    /// horizontal accelerometer bias start correlated.
+    /// Starts standing at the first fix once an IMU, a magnetometer and a barometer sample
+    /// are in (`strapdown::standing_start`).
     fn start_standing(&mut self, sh: &mut Shell<Nominal, N>, gps: &Gps) {
         let (Some(imu), Some(mag), Some(baro)) = (self.strapdown.imu(), self.mag.first(), self.baro.first()) else {
             return;
         };
-        let s = &sh.ctx.sensors;
-        let (p_gps, sigma) = gps_position_n(&sh.ctx.frame, gps, s);
-        // A fix without a position is no start; the next one may be.
-        if !p_gps.iter().all(|c| c.is_finite()) {
+        let Some(start) = standing_start::<N>(&sh.ctx, gps, imu, mag, baro, BARO) else {
             return;
-        }
-        let (baro_offset_pa, baro_offset_var) = initial_baro_offset(baro, sh.ctx.frame.origin.height_m, s);
-        let init = initial_attitude_with_covariance(&Vector3::from(imu.accel_b_mps2), &Vector3::from(mag.field_b), s);
-        let mut p0 = SMatrix::<f64, N, N>::zeros();
-        let blocks = SharedBlocks {
-            position: P,
-            velocity: V,
-            attitude: ATT,
-            accel_bias: BA,
-            gyro_bias: BW,
         };
-        shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
-        p0[(BARO.start, BARO.start)] = baro_offset_var;
-        self.strapdown.started_at_rest(init.q_nb);
-        let nav = NavCore {
-            p: Vector3::new(p_gps.x, p_gps.y, 0.0),
-            v: Vector3::zeros(),
-            q: init.q_nb,
-            ba: Vector3::zeros(),
-            bw: Vector3::zeros(),
+        self.strapdown.started_at_rest(start.nav.q);
+        let x = Nominal {
+            nav: start.nav,
+            baro_offset_pa: start.baro_offset_pa,
+            car: CarParams::default(),
         };
-        let car = CarParams::default();
-        sh.start(
-            Nominal {
-                nav,
-                baro_offset_pa,
-                car,
-            },
-            p0,
-        );
+        sh.start(x, start.p0);
     }
 
     /// A car's start at a fix of the moving vehicle (`MovingStart`), the same as the NavBus

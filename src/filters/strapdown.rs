@@ -13,11 +13,14 @@
 //! is only computed when something reads it before the next sample: otherwise the
 //! re-integration would throw it away, and the covariance is propagated once per interval.
 
-use super::aiding::{linearisation_noise, skew};
-use super::ekf::Ekf;
+use super::aiding::{
+    gps_position_n, initial_attitude_with_covariance, initial_baro_offset, linearisation_noise,
+    shared_initial_covariance, skew, SharedBlocks,
+};
+use super::ekf::{Block, Ekf};
 use super::shell::{NavCore, NavState, Outcome, Shell, ATT, BA, BW, P, V};
 use super::FilterContext;
-use crate::messages::Imu;
+use crate::messages::{Baro, Gps, Imu, Mag};
 use crate::models::rotation::exp_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use std::borrow::Cow;
@@ -99,6 +102,58 @@ pub fn transition<const N: usize>(
         }
     }
     phi
+}
+
+/// Where a standing strapdown filter starts: its navigation core, the barometer's offset,
+/// and P0 of both.
+pub struct StandingStart<const N: usize> {
+    pub nav: NavCore,
+    pub baro_offset_pa: f64,
+    pub p0: SMatrix<f64, N, N>,
+}
+
+/// The start at fix `gps` (docs/design.md, "Filters"): position from the fix and the known
+/// start height, the barometer's offset (block `baro`) from its first sample there, attitude
+/// from levelling and magnetometer heading, velocity zero while landed, biases zero with P0
+/// from the sensors' initial-bias σ — the levelling error is that bias seen through g, so tilt
+/// and horizontal accelerometer bias start correlated. `None` for a fix without a position.
+pub fn standing_start<const N: usize>(
+    ctx: &FilterContext,
+    gps: &Gps,
+    imu: &Imu,
+    mag: &Mag,
+    baro: &Baro,
+    baro_block: Block,
+) -> Option<StandingStart<N>> {
+    let s = &ctx.sensors;
+    let (p_gps, sigma) = gps_position_n(&ctx.frame, gps, s);
+    if !p_gps.iter().all(|c| c.is_finite()) {
+        return None;
+    }
+    let (baro_offset_pa, baro_offset_var) = initial_baro_offset(baro, ctx.frame.origin.height_m, s);
+    let init = initial_attitude_with_covariance(&v3(imu.accel_b_mps2), &v3(mag.field_b), s);
+    let mut p0 = SMatrix::<f64, N, N>::zeros();
+    let blocks = SharedBlocks {
+        position: P,
+        velocity: V,
+        attitude: ATT,
+        accel_bias: BA,
+        gyro_bias: BW,
+    };
+    shared_initial_covariance(&mut p0, &blocks, &sigma, &init, s);
+    p0[(baro_block.start, baro_block.start)] = baro_offset_var;
+    let nav = NavCore {
+        p: Vector3::new(p_gps.x, p_gps.y, 0.0),
+        v: Vector3::zeros(),
+        q: init.q_nb,
+        ba: Vector3::zeros(),
+        bw: Vector3::zeros(),
+    };
+    Some(StandingStart {
+        nav,
+        baro_offset_pa,
+        p0,
+    })
 }
 
 /// The state right after the last IMU sample, while only prediction has happened since: the
