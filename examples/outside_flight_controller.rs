@@ -11,9 +11,9 @@ use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 
-/// `fsvd/v1/Clock`, 48 bytes (CONTRACT.md; tests/golden/contract_layout.txt).
+/// `fsvd/v2/Clock`, 48 bytes (CONTRACT.md; tests/golden/contract_layout.txt).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("fsvd/v1/Clock")]
+#[type_name("fsvd/v2/Clock")]
 #[repr(C)]
 struct Clock {
     t_valid_ns: u64,
@@ -24,9 +24,9 @@ struct Clock {
     mode: u8,
 }
 
-/// `fsvd/v1/MotorCommand`, 104 bytes.
+/// `fsvd/v2/MotorCommand`, 104 bytes.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("fsvd/v1/MotorCommand")]
+#[type_name("fsvd/v2/MotorCommand")]
 #[repr(C)]
 struct MotorCommand {
     t_valid_ns: u64,

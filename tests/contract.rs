@@ -329,3 +329,43 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
     assert_eq!(meta["feedback"], "ins");
     assert_eq!(RunSetup::from_record(&meta), Ok(metadata.setup));
 }
+
+/// The committed golden log was recorded under contract v1, whose `Health` had no per-reason
+/// counts: its health topics read by the v1 layout (they were another program's type to a
+/// reader of v2 only, and left out), with the counts v1 kept and 0 for the rest.
+#[test]
+fn a_v1_log_reads_its_health_by_the_v1_layout() {
+    let log = McapLog::open(std::path::Path::new("tests/data/golden-stepped-4s.mcap")).expect("open");
+    let contents = log.read();
+    let meta = contents.run_metadata().expect("metadata");
+    assert_eq!(meta["contract_version"], "1");
+    assert!(
+        contents.foreign.is_empty(),
+        "left out as foreign: {:?}",
+        contents.foreign
+    );
+    assert!(contents.skipped.is_empty(), "skipped: {:?}", contents.skipped);
+    let health: Vec<(&str, Health)> = contents
+        .messages
+        .iter()
+        .filter_map(|m| match m.message {
+            AnyMessage::Health(h) => Some((m.topic.as_str(), h)),
+            _ => None,
+        })
+        .collect();
+    assert!(health.len() >= 40, "{} health messages", health.len());
+    for (topic, h) in &health {
+        assert_eq!(h.contract_version, 1, "{topic}");
+        assert!(h.pid > 0, "{topic}");
+        assert_eq!((h.rejected_future, h.duplicate_by_input), (0, [0; 8]), "{topic}");
+    }
+    let last_fsvd = health
+        .iter()
+        .rev()
+        .find(|(t, _)| *t == "/health/estimate-fsvd")
+        .expect("the FSVD's health");
+    assert_eq!(
+        last_fsvd.1.ticks, 400,
+        "4 s at 100 Hz, the last tick reporting before its count"
+    );
+}

@@ -281,10 +281,13 @@ impl Bus {
             service,
             subscriber,
             listener,
-            next_seq: Default::default(),
+            publishers: Default::default(),
             lost: 0,
-            repeated: 0,
+            duplicates: 0,
+            out_of_order: 0,
+            flooded: 0,
             keep_repeats: false,
+            rate_limit: None,
         })
     }
 }
@@ -313,24 +316,71 @@ impl<M: Message + Debug + ZeroCopySend> BusPublisher<M> {
     }
 }
 
+/// A publisher's sequence numbers and rate as one subscriber has seen them.
+#[derive(Debug, Clone, Copy, Default)]
+struct PublisherTrack {
+    /// The highest sequence number received.
+    last_seq: u64,
+    /// Bit i set: sequence number `last_seq − i` was received (the last 64 numbers), so a
+    /// copy is told from a sample that comes after later ones; 0 before the first sample.
+    seen: u64,
+    /// The rate limit's theoretical arrival time of the publisher's next sample, ns.
+    tat_ns: u64,
+    /// Its samples are refused as a flood until this time, ns (CLOCK_MONOTONIC).
+    flooding_until_ns: u64,
+}
+
+/// How many of the last sequence numbers a subscriber remembers per publisher: an older
+/// number is counted out of order, whether or not it was received before.
+const SEQ_WINDOW: u64 = 64;
+
+/// A per-publisher rate limit on arrivals (the generic cell rate algorithm): a publisher may
+/// send one sample per `interval_ns` on average, with bursts of `burst_ns / interval_ns` (a
+/// subscriber that was descheduled finds its backlog at once). A publisher over it floods the
+/// topic: all its samples are refused until `hold_ns` after its last sample over the limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RateLimit {
+    pub interval_ns: u64,
+    pub burst_ns: u64,
+    pub hold_ns: u64,
+}
+
+/// What a subscriber did with a sample before handing it on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Admission {
+    Accepted,
+    Duplicate,
+    OutOfOrder,
+    Flood,
+}
+
 /// Receives one topic, counting samples lost to overflow from sequence gaps.
 pub struct BusSubscriber<M: Message + Debug + ZeroCopySend> {
     service: String,
     subscriber: Subscriber<ipc::Service, M, ()>,
     listener: Listener<ipc::Service>,
-    next_seq: std::collections::HashMap<iceoryx2::identifiers::UniquePublisherId, u64>,
+    publishers: std::collections::HashMap<iceoryx2::identifiers::UniquePublisherId, PublisherTrack>,
     /// Samples skipped by the publisher's sequence since this subscriber started.
     pub lost: u64,
-    /// Samples whose sequence number a publisher had already passed: a duplicate, or one
-    /// out of order. Dropped unless `keep_repeats`.
-    pub repeated: u64,
-    /// The recorder keeps them: its log is what was on the bus.
+    /// Samples whose sequence number their publisher had sent already (a copy). Dropped
+    /// unless `keep_repeats`.
+    pub duplicates: u64,
+    /// Samples whose sequence number their publisher had passed without sending it (they
+    /// come after later ones). Dropped unless `keep_repeats`.
+    pub out_of_order: u64,
+    /// Samples refused by `rate_limit`.
+    pub flooded: u64,
+    /// The recorder keeps repeats: its log is what was on the bus.
     pub keep_repeats: bool,
+    /// Refuses the samples of a publisher sending faster than this (the live estimators';
+    /// none by default).
+    pub rate_limit: Option<RateLimit>,
 }
 
 impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
     /// The next buffered sample, if any; a repeated one is counted and skipped (unless
-    /// `keep_repeats`), so a filter never fuses one sample twice.
+    /// `keep_repeats`), so a filter never fuses one sample twice, and so is a flooding
+    /// publisher's.
     pub fn try_receive(&mut self) -> Result<Option<M>, BusError> {
         loop {
             let Some(sample) = self.subscriber.receive().map_err(|source| BusError::Receive {
@@ -341,26 +391,50 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
                 return Ok(None);
             };
             let msg = *sample.payload();
-            let seq = msg.seq();
             // Sequence numbers are per publisher, and a topic like `/ack` has many.
             let publisher = sample.header().publisher_id();
-            match self.next_seq.get(&publisher).copied() {
-                Some(expected) if seq < expected => {
-                    self.repeated += 1;
-                    if !self.keep_repeats {
-                        continue;
-                    }
-                }
-                Some(expected) => {
-                    self.lost += seq - expected;
-                    self.next_seq.insert(publisher, seq + 1);
-                }
-                None => {
-                    self.next_seq.insert(publisher, seq.saturating_add(1));
+            let now_ns = self.rate_limit.map_or(0, |_| crate::runtime::realtime::monotonic_ns());
+            let track = self.publishers.entry(publisher).or_default();
+            let admission = admit(track, msg.seq(), self.rate_limit, now_ns, &mut self.lost);
+            match admission {
+                Admission::Accepted => return Ok(Some(msg)),
+                Admission::Duplicate => self.duplicates += 1,
+                Admission::OutOfOrder => self.out_of_order += 1,
+                Admission::Flood => {
+                    self.flooded += 1;
+                    continue;
                 }
             }
-            return Ok(Some(msg));
+            if self.keep_repeats {
+                return Ok(Some(msg));
+            }
         }
+    }
+
+    /// The file descriptor that becomes readable when a publisher notifies, for a loop that
+    /// waits on several topics at once (`runtime::realtime::wait_readable_until_ns`).
+    pub fn notification_fd(&self) -> i32 {
+        // SAFETY: the descriptor stays owned by the listener, which lives as long as `self`;
+        // the caller only polls it.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
+    /// Takes the notifications delivered so far, so the descriptor is readable again only
+    /// for later ones.
+    pub fn clear_notifications(&mut self) -> Result<(), BusError> {
+        match self.listener.try_wait(|_| {}) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(source) => Err(BusError::Wait {
+                service: self.service.clone(),
+                source,
+            }),
+        }
+    }
+
+    /// Until when (CLOCK_MONOTONIC, ns) a publisher of this topic is refused as a flood; 0
+    /// if none ever was.
+    pub fn flooded_until_ns(&self) -> u64 {
+        self.publishers.values().map(|t| t.flooding_until_ns).max().unwrap_or(0)
     }
 
     /// Blocks until a publisher notifies or `timeout` passes, without polling; returns the
@@ -379,16 +453,69 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
     }
 }
 
+/// Judges one sample of a publisher by its sequence number and, with a limit, its rate;
+/// updates what is known of the publisher and adds any gap to `lost`.
+fn admit(track: &mut PublisherTrack, seq: u64, limit: Option<RateLimit>, now_ns: u64, lost: &mut u64) -> Admission {
+    if track.seen == 0 {
+        track.seen = 1;
+    } else if seq <= track.last_seq {
+        let behind = track.last_seq - seq;
+        let bit = (behind < SEQ_WINDOW).then(|| 1u64 << behind);
+        return match bit {
+            Some(bit) if track.seen & bit != 0 => Admission::Duplicate,
+            Some(bit) => {
+                track.seen |= bit;
+                Admission::OutOfOrder
+            }
+            None => Admission::OutOfOrder,
+        };
+    } else {
+        let ahead = seq - track.last_seq;
+        *lost += ahead - 1;
+        track.seen = if ahead < SEQ_WINDOW { track.seen << ahead } else { 0 } | 1;
+    }
+    track.last_seq = seq;
+    let Some(limit) = limit else {
+        return Admission::Accepted;
+    };
+    let next = track.tat_ns.max(now_ns).saturating_add(limit.interval_ns);
+    if next > now_ns.saturating_add(limit.burst_ns) {
+        // Held at the burst's edge, so the limit lets the publisher in again as soon as it
+        // keeps its rate, once the hold has passed.
+        track.tat_ns = now_ns.saturating_add(limit.burst_ns);
+        track.flooding_until_ns = now_ns.saturating_add(limit.hold_ns);
+    } else {
+        track.tat_ns = next;
+    }
+    if now_ns < track.flooding_until_ns {
+        Admission::Flood
+    } else {
+        Admission::Accepted
+    }
+}
+
 /// A subscriber of any contract type, for the recorder: samples come out as `AnyMessage`.
 pub trait AnySubscriber {
     fn topic(&self) -> &str;
     /// Appends every buffered sample.
     fn drain(&mut self, out: &mut Vec<AnyMessage>) -> Result<(), BusError>;
     fn lost(&self) -> u64;
-    /// Samples a publisher repeated or sent out of order (`BusSubscriber::repeated`).
-    fn repeated(&self) -> u64;
+    /// Samples a publisher sent twice (`BusSubscriber::duplicates`).
+    fn duplicates(&self) -> u64;
+    /// Samples a publisher sent after later ones (`BusSubscriber::out_of_order`).
+    fn out_of_order(&self) -> u64;
+    /// Samples refused as a flood (`BusSubscriber::flooded`).
+    fn flooded(&self) -> u64;
+    /// `BusSubscriber::flooded_until_ns`.
+    fn flooded_until_ns(&self) -> u64;
+    /// `BusSubscriber::notification_fd`.
+    fn notification_fd(&self) -> i32;
+    /// `BusSubscriber::clear_notifications`.
+    fn clear_notifications(&mut self) -> Result<(), BusError>;
     /// Passes repeated samples on instead of dropping them.
     fn keep_repeats(&mut self);
+    /// Refuses the samples of a publisher faster than `limit`.
+    fn limit_rate(&mut self, limit: RateLimit);
 }
 
 struct Tagged<M: Message + Debug + ZeroCopySend> {
@@ -415,12 +542,36 @@ where
         self.subscriber.lost
     }
 
-    fn repeated(&self) -> u64 {
-        self.subscriber.repeated
+    fn duplicates(&self) -> u64 {
+        self.subscriber.duplicates
+    }
+
+    fn out_of_order(&self) -> u64 {
+        self.subscriber.out_of_order
+    }
+
+    fn flooded(&self) -> u64 {
+        self.subscriber.flooded
+    }
+
+    fn flooded_until_ns(&self) -> u64 {
+        self.subscriber.flooded_until_ns()
+    }
+
+    fn notification_fd(&self) -> i32 {
+        self.subscriber.notification_fd()
+    }
+
+    fn clear_notifications(&mut self) -> Result<(), BusError> {
+        self.subscriber.clear_notifications()
     }
 
     fn keep_repeats(&mut self) {
         self.subscriber.keep_repeats = true;
+    }
+
+    fn limit_rate(&mut self, limit: RateLimit) {
+        self.subscriber.rate_limit = Some(limit);
     }
 }
 
@@ -488,10 +639,10 @@ mod tests {
     use super::*;
     use crate::messages::Imu;
 
-    /// A publisher that repeats a sequence number (a duplicate, or a sample out of order):
-    /// the subscriber counts it and passes it on only when asked to keep repeats.
+    /// A publisher that repeats a sequence number (a copy) or sends one after later ones: the
+    /// subscriber counts each by its kind and passes it on only when asked to keep repeats.
     #[test]
-    fn a_repeated_sequence_number_is_counted_and_dropped() {
+    fn a_repeated_sequence_number_is_counted_as_a_copy_or_out_of_order_and_dropped() {
         let bus = Bus::new(
             &format!("fsvd-unit-repeats-{}", std::process::id()),
             BusLimits::default(),
@@ -501,7 +652,8 @@ mod tests {
         let mut dropping = bus.subscriber::<Imu>("/sensor/imu").expect("subscriber");
         let mut keeping = bus.subscriber::<Imu>("/sensor/imu").expect("subscriber");
         keeping.keep_repeats = true;
-        for seq in [0, 1, 2, 1, 3] {
+        // 1 again is a copy; 3 comes after 4, out of order; 3 once more is then a copy.
+        for seq in [0, 1, 2, 1, 4, 3, 3, 5] {
             publisher.seq = seq;
             let sample = Imu {
                 t_valid_ns: seq * 10_000_000,
@@ -516,9 +668,62 @@ mod tests {
             }
             got
         };
-        assert_eq!(seqs(&mut dropping), [0, 1, 2, 3]);
-        assert_eq!((dropping.repeated, dropping.lost), (1, 0));
-        assert_eq!(seqs(&mut keeping), [0, 1, 2, 1, 3]);
-        assert_eq!((keeping.repeated, keeping.lost), (1, 0));
+        assert_eq!(seqs(&mut dropping), [0, 1, 2, 4, 5]);
+        assert_eq!((dropping.duplicates, dropping.out_of_order, dropping.lost), (2, 1, 1));
+        assert_eq!(seqs(&mut keeping), [0, 1, 2, 1, 4, 3, 3, 5]);
+        assert_eq!((keeping.duplicates, keeping.out_of_order, keeping.lost), (2, 1, 1));
+    }
+
+    const MS: u64 = 1_000_000;
+    const LIMIT: RateLimit = RateLimit {
+        interval_ns: 5 * MS,
+        burst_ns: 500 * MS,
+        hold_ns: 1000 * MS,
+    };
+
+    /// A publisher at its rate, or catching up a backlog, passes; one at 10 kHz floods: all its
+    /// samples are refused from the burst's end to a second after its last one over the rate.
+    #[test]
+    fn a_publisher_over_the_rate_limit_floods_until_it_keeps_its_rate_for_the_hold() {
+        let mut lost = 0;
+        let mut honest = PublisherTrack::default();
+        let mut seq = 0;
+        // 100 Hz for 10 s, and a backlog of 60 samples found at once after a stall.
+        for k in 0..1000u64 {
+            assert_eq!(
+                admit(&mut honest, seq, Some(LIMIT), k * 10 * MS, &mut lost),
+                Admission::Accepted
+            );
+            seq += 1;
+        }
+        for _ in 0..60 {
+            assert_eq!(
+                admit(&mut honest, seq, Some(LIMIT), 10_600 * MS, &mut lost),
+                Admission::Accepted
+            );
+            seq += 1;
+        }
+        // 10 kHz from t = 20 s to 22 s.
+        let mut flood = PublisherTrack::default();
+        let verdicts: Vec<(u64, Admission)> = (0..20_000u64)
+            .map(|i| {
+                let t = 20_000 * MS + i * MS / 10;
+                (t, admit(&mut flood, i, Some(LIMIT), t, &mut lost))
+            })
+            .collect();
+        let accepted = verdicts.iter().filter(|(_, a)| *a == Admission::Accepted).count();
+        // The burst (100 samples at 5 ms) lets in about a hundred, then nothing.
+        assert!((95..=110).contains(&accepted), "{accepted} accepted");
+        assert!(verdicts[1000..].iter().all(|(_, a)| *a == Admission::Flood));
+        // Quiet, then 100 Hz again: refused within the hold, accepted after it.
+        assert_eq!(
+            admit(&mut flood, 20_000, Some(LIMIT), 22_500 * MS, &mut lost),
+            Admission::Flood
+        );
+        assert_eq!(
+            admit(&mut flood, 20_001, Some(LIMIT), 23_100 * MS, &mut lost),
+            Admission::Accepted
+        );
+        assert_eq!(lost, 0);
     }
 }

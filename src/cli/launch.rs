@@ -387,6 +387,19 @@ pub fn summarise(s: &Summary) -> Result<()> {
             entry["missed_long_compute"] = last.missed_long_compute.into();
             entry["ticks_started_without_a_due_input"] = last.missed_late_input.into();
             entry["machine_late_wakes"] = machine.into();
+            entry["input_to_estimate_p50_us"] = (last.input_to_estimate_p50_ns as f64 * 1e-3).into();
+            entry["input_to_estimate_p99_us"] = (last.input_to_estimate_p99_ns as f64 * 1e-3).into();
+            entry["status"] = last.status.into();
+            entry["late_samples"] = last.late_samples.into();
+            entry["rejected"] = serde_json::json!({
+                "future": last.rejected_future,
+                "duplicate": last.rejected_duplicate,
+                "out_of_order": last.rejected_out_of_order,
+                "flood": last.rejected_flood,
+                "not_finite": last.rejected_not_finite,
+                "gate": last.rejected_gate,
+                "bad_variance": last.rejected_bad_variance,
+            });
         }
         health.insert(process.clone(), entry);
     }

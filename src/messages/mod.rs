@@ -3,7 +3,7 @@
 //! This module is a public contract (CONTRACT.md). A flight controller in C, C++ or Python
 //! mirrors these structs byte for byte, so:
 //! - every type is `#[repr(C)]`, fixed size, and carries an explicit iceoryx2 type name that
-//!   includes the contract version (`fsvd/v1/Imu`): a peer built against another version is
+//!   includes the contract version (`fsvd/v2/Imu`): a peer built against another version is
 //!   refused by iceoryx2 (`IncompatibleTypes`) instead of misreading the bytes;
 //! - fields are ordered largest first (u64/f64, then u32, then u8), so the layout has no
 //!   interior padding and the CDR body in the MCAP file equals the struct's bytes;
@@ -64,7 +64,10 @@ use cdr::{CdrError, CdrField, CdrReader, CdrWriter, Scalar};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of this contract. Bumped on any change of a type's layout or meaning.
-pub const CONTRACT_VERSION: u32 = 1;
+pub const CONTRACT_VERSION: u32 = 2;
+
+/// The versions whose logs this one reads: v1 differs only in `Health` (`v1::Health`).
+pub const READABLE_CONTRACT_VERSIONS: [u32; 2] = [1, 2];
 
 /// One field's place in a struct, for the layout document, its pinning test and the bindings.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -171,7 +174,7 @@ macro_rules! contract_message {
 
 contract_message! {
     /// Inertial measurement: specific force and angular rate in the body frame (FRD).
-    type_name = "fsvd/v1/Imu", schema = "fsvd_msgs/Imu";
+    type_name = "fsvd/v2/Imu", schema = "fsvd_msgs/Imu";
     pub struct Imu {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -185,7 +188,7 @@ contract_message! {
 
 contract_message! {
     /// Static pressure from a barometer.
-    type_name = "fsvd/v1/Baro", schema = "fsvd_msgs/Baro";
+    type_name = "fsvd/v2/Baro", schema = "fsvd_msgs/Baro";
     pub struct Baro {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -208,7 +211,7 @@ contract_constants! {
 
 contract_message! {
     /// Magnetic field in the body frame (FRD).
-    type_name = "fsvd/v1/Mag", schema = "fsvd_msgs/Mag";
+    type_name = "fsvd/v2/Mag", schema = "fsvd_msgs/Mag";
     pub struct Mag {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -245,7 +248,7 @@ contract_constants! {
 
 contract_message! {
     /// A GNSS fix: WGS84 geodetic position, NED velocity, their standard deviations.
-    type_name = "fsvd/v1/Gps", schema = "fsvd_msgs/Gps";
+    type_name = "fsvd/v2/Gps", schema = "fsvd_msgs/Gps";
     pub struct Gps {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -279,7 +282,7 @@ contract_message! {
 
 contract_message! {
     /// Measured rotor speeds.
-    type_name = "fsvd/v1/MotorSpeed", schema = "fsvd_msgs/MotorSpeed";
+    type_name = "fsvd/v2/MotorSpeed", schema = "fsvd_msgs/MotorSpeed";
     pub struct MotorSpeed {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -291,7 +294,7 @@ contract_message! {
 
 contract_message! {
     /// Odometer of a ground vehicle.
-    type_name = "fsvd/v1/Odometer", schema = "fsvd_msgs/Odometer";
+    type_name = "fsvd/v2/Odometer", schema = "fsvd_msgs/Odometer";
     pub struct Odometer {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -315,7 +318,7 @@ contract_constants! {
 contract_message! {
     /// The flight controller's motor command. `t_valid_ns` is the start of the tick it
     /// applies to: a zero-order hold over [t_valid, t_valid + 10 ms) (docs/design.md, "Clocks").
-    type_name = "fsvd/v1/MotorCommand", schema = "fsvd_msgs/MotorCommand";
+    type_name = "fsvd/v2/MotorCommand", schema = "fsvd_msgs/MotorCommand";
     pub struct MotorCommand {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -340,7 +343,7 @@ contract_message! {
 
 contract_message! {
     /// The simulator's true state, for evaluation and for truth feedback.
-    type_name = "fsvd/v1/TruthState", schema = "fsvd_msgs/TruthState";
+    type_name = "fsvd/v2/TruthState", schema = "fsvd_msgs/TruthState";
     pub struct TruthState {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -368,7 +371,7 @@ contract_message! {
 
 contract_message! {
     /// The IMU emulator's true errors at its sample time (total bias: initial + drift).
-    type_name = "fsvd/v1/TruthImuError", schema = "fsvd_msgs/TruthImuError";
+    type_name = "fsvd/v2/TruthImuError", schema = "fsvd_msgs/TruthImuError";
     pub struct TruthImuError {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -380,7 +383,7 @@ contract_message! {
 
 contract_message! {
     /// The barometer emulator's true weather offset.
-    type_name = "fsvd/v1/TruthBaroError", schema = "fsvd_msgs/TruthBaroError";
+    type_name = "fsvd/v2/TruthBaroError", schema = "fsvd_msgs/TruthBaroError";
     pub struct TruthBaroError {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -399,7 +402,7 @@ contract_constants! {
 
 contract_message! {
     /// A recorded drive's outside reference solution (e.g. a fused reference pose).
-    type_name = "fsvd/v1/ReferenceState", schema = "fsvd_msgs/ReferenceState";
+    type_name = "fsvd/v2/ReferenceState", schema = "fsvd_msgs/ReferenceState";
     pub struct ReferenceState {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -485,7 +488,7 @@ contract_message! {
     /// A filter's navigation estimate valid at `t_valid_ns`, with its covariance.
     /// Covariance blocks are upper triangles in the order xx, xy, xz, yy, yz, zz. The attitude
     /// block is of the body-side tangent error δθ = Log(q̂⁻¹ ⊗ q), rad².
-    type_name = "fsvd/v1/Estimate", schema = "fsvd_msgs/Estimate";
+    type_name = "fsvd/v2/Estimate", schema = "fsvd_msgs/Estimate";
     pub struct Estimate {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -545,7 +548,7 @@ contract_constants! {
 
 contract_message! {
     /// One fusion of one measurement, as PX4's `estimator_aid_src_*`.
-    type_name = "fsvd/v1/Innovation", schema = "fsvd_msgs/Innovation";
+    type_name = "fsvd/v2/Innovation", schema = "fsvd_msgs/Innovation";
     pub struct Innovation {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -571,7 +574,8 @@ contract_message! {
 
 contract_message! {
     /// Process health, published by every process on `/health/<process>` at 1 Hz.
-    type_name = "fsvd/v1/Health", schema = "fsvd_msgs/Health";
+    /// The per-input arrays are indexed by `SOURCE_*` (0 motor command … 6 odometer; 7 unused).
+    type_name = "fsvd/v2/Health", schema = "fsvd_msgs/Health";
     pub struct Health {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -589,14 +593,111 @@ contract_message! {
         pub compute_p99_ns: u64,
         pub compute_max_ns: u64,
         pub input_timeouts: u64,
+        /// Samples valid at or before a tick already fused (the past): not fused.
         pub late_samples: u64,
+        /// Every sample refused: the sum of the `rejected_*` counts below.
         pub rejected_samples: u64,
         pub drops: u64,
         pub sequence_gaps: u64,
+        /// Wall clock: stamped beyond `--future-horizon-ms` ahead of the run's time.
+        pub rejected_future: u64,
+        /// A sequence number its publisher had already sent (a copy).
+        pub rejected_duplicate: u64,
+        /// A sequence number its publisher had passed without sending it (out of order).
+        pub rejected_out_of_order: u64,
+        /// Wall clock: from a publisher flooding the input beyond its rate.
+        pub rejected_flood: u64,
+        /// Refused by the filter: the sample held a NaN or infinity (`VERDICT_REJECTED_NOT_FINITE`).
+        pub rejected_not_finite: u64,
+        /// Refused by the filter's χ² gate (`VERDICT_REJECTED_GATE`).
+        pub rejected_gate: u64,
+        /// Refused by the filter: innovation covariance not positive definite.
+        pub rejected_bad_variance: u64,
+        /// Wall-clock estimators: from the receipt of the last input due at t_k to the
+        /// estimate's publication, percentiles over the run so far.
+        pub input_to_estimate_p50_ns: u64,
+        pub input_to_estimate_p99_ns: u64,
+        pub input_to_estimate_max_ns: u64,
+        /// `rejected_duplicate` per input.
+        pub duplicate_by_input: [u64; 8],
+        /// `rejected_out_of_order` per input.
+        pub out_of_order_by_input: [u64; 8],
+        /// `rejected_flood` per input.
+        pub flood_by_input: [u64; 8],
         pub pid: u32,
         pub contract_version: u32,
-        /// Reserved for the `STATUS_*` of the process's output: 0 today from every process.
+        /// `STATUS_*` of the process's output: an estimator's is its latest estimate's; the
+        /// other processes publish no status of their own and say valid.
         pub status: u8,
+    }
+}
+
+/// The types of earlier contract versions that stored logs hold, read and converted to this
+/// version's: only those whose layout changed.
+pub mod v1 {
+    use super::*;
+
+    contract_message! {
+        /// Contract v1's Health (176 bytes): no per-reason counts, no input-to-estimate times.
+        type_name = "fsvd/v1/Health", schema = "fsvd_msgs/Health";
+        pub struct Health {
+            pub t_valid_ns: u64,
+            pub t_pub_ns: u64,
+            pub seq: u64,
+            pub ticks: u64,
+            pub deadline_missed: u64,
+            pub missed_late_wake: u64,
+            pub missed_long_compute: u64,
+            pub missed_late_input: u64,
+            pub overruns: u64,
+            pub skipped_ticks: u64,
+            pub wake_late_p50_ns: u64,
+            pub wake_late_p99_ns: u64,
+            pub wake_late_max_ns: u64,
+            pub compute_p99_ns: u64,
+            pub compute_max_ns: u64,
+            pub input_timeouts: u64,
+            pub late_samples: u64,
+            pub rejected_samples: u64,
+            pub drops: u64,
+            pub sequence_gaps: u64,
+            pub pid: u32,
+            pub contract_version: u32,
+            pub status: u8,
+        }
+    }
+
+    impl From<Health> for super::Health {
+        /// What v1 counted, in the same fields; the counts it did not keep stay 0, and
+        /// `contract_version` keeps saying 1.
+        fn from(h: Health) -> Self {
+            Self {
+                t_valid_ns: h.t_valid_ns,
+                t_pub_ns: h.t_pub_ns,
+                seq: h.seq,
+                ticks: h.ticks,
+                deadline_missed: h.deadline_missed,
+                missed_late_wake: h.missed_late_wake,
+                missed_long_compute: h.missed_long_compute,
+                missed_late_input: h.missed_late_input,
+                overruns: h.overruns,
+                skipped_ticks: h.skipped_ticks,
+                wake_late_p50_ns: h.wake_late_p50_ns,
+                wake_late_p99_ns: h.wake_late_p99_ns,
+                wake_late_max_ns: h.wake_late_max_ns,
+                compute_p99_ns: h.compute_p99_ns,
+                compute_max_ns: h.compute_max_ns,
+                input_timeouts: h.input_timeouts,
+                late_samples: h.late_samples,
+                rejected_samples: h.rejected_samples,
+                drops: h.drops,
+                sequence_gaps: h.sequence_gaps,
+                pid: h.pid,
+                contract_version: h.contract_version,
+                status: h.status,
+                ..Default::default()
+            }
+        }
     }
 }
 
@@ -612,7 +713,7 @@ contract_constants! {
 
 contract_message! {
     /// Tick k of the run's clock: every sample valid in (t_{k−1}, t_k] has been published.
-    type_name = "fsvd/v1/Clock", schema = "fsvd_msgs/Clock";
+    type_name = "fsvd/v2/Clock", schema = "fsvd_msgs/Clock";
     pub struct Clock {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,
@@ -627,7 +728,7 @@ contract_message! {
 
 contract_message! {
     /// A participant's watermark in stepped mode: done with everything valid up to `watermark_ns`.
-    type_name = "fsvd/v1/Ack", schema = "fsvd_msgs/Ack";
+    type_name = "fsvd/v2/Ack", schema = "fsvd_msgs/Ack";
     pub struct Ack {
         pub t_valid_ns: u64,
         pub t_pub_ns: u64,

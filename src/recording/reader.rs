@@ -1,7 +1,7 @@
 use super::{MetadataRecord, RUN_METADATA};
 use crate::config::{clip, clip_quoted, QUOTE_CHARS};
 use crate::messages::topics::AnyMessage;
-use crate::messages::CONTRACT_VERSION;
+use crate::messages::{v1, Message, CONTRACT_VERSION};
 use mcap::records::Record;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -18,8 +18,8 @@ pub enum ReadError {
         source: mcap::McapError,
     },
     #[error(
-        "log {path} follows message contract version {found}; this fsvd reads version {}",
-        crate::messages::CONTRACT_VERSION
+        "log {path} follows message contract version {found}; this fsvd reads versions {:?}",
+        crate::messages::READABLE_CONTRACT_VERSIONS
     )]
     Contract { path: PathBuf, found: String },
 }
@@ -187,6 +187,8 @@ fn plural(n: u64, word: &str) -> String {
 enum ChannelKind {
     /// A contract schema with the contract's definition: decoded.
     Contract { schema: String },
+    /// Contract v1's `Health`, read by its own layout into this version's.
+    HealthV1,
     /// Another program's schema, or a contract name with another definition: counted.
     Foreign {
         label: String,
@@ -296,6 +298,10 @@ impl Accumulator<'_> {
             ChannelKind::Contract {
                 schema: name.to_string(),
             }
+        } else if name == v1::Health::SCHEMA_NAME
+            && schema.is_some_and(|s| v1::Health::schema_text().as_bytes() == s.data.as_slice())
+        {
+            ChannelKind::HealthV1
         } else {
             // The contract's name with another definition (a field this version does not
             // know) cannot be decoded by the contract's layout: another program's type.
@@ -352,18 +358,33 @@ impl Accumulator<'_> {
                 let (topic, reason) = (topic.clone(), reason.clone());
                 self.skip(&topic, reason, header.log_time);
             }
-            ChannelKind::Contract { schema } => match AnyMessage::decode(schema, data) {
-                Ok(message) => self.contents.messages.push(LoggedMessage {
-                    topic: topic.clone(),
-                    log_time_ns: header.log_time,
-                    publish_time_ns: header.publish_time,
-                    message,
-                }),
-                Err(e) => {
-                    let topic = topic.clone();
-                    self.skip(&topic, e.to_string(), header.log_time);
-                }
-            },
+            ChannelKind::Contract { schema } => {
+                let decoded = AnyMessage::decode(schema, data).map_err(|e| e.to_string());
+                self.decoded(header, decoded);
+            }
+            ChannelKind::HealthV1 => {
+                let decoded = v1::Health::decode_cdr(data)
+                    .map(|h| AnyMessage::Health(h.into()))
+                    .map_err(|e| e.to_string());
+                self.decoded(header, decoded);
+            }
+        }
+    }
+
+    /// A message of a contract channel, decoded or left out with the reason.
+    fn decoded(&mut self, header: mcap::records::MessageHeader, decoded: Result<AnyMessage, String>) {
+        let Some((topic, _)) = self.channels.get(&header.channel_id) else {
+            return;
+        };
+        let topic = topic.clone();
+        match decoded {
+            Ok(message) => self.contents.messages.push(LoggedMessage {
+                topic,
+                log_time_ns: header.log_time,
+                publish_time_ns: header.publish_time,
+                message,
+            }),
+            Err(reason) => self.skip(&topic, reason, header.log_time),
         }
     }
 

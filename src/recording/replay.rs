@@ -6,7 +6,7 @@
 use super::{logged_filters, LoggedMessage, McapLog, MetadataRecord, ReadError};
 use crate::config::{clip, QUOTE_CHARS};
 use crate::messages::topics::{self, AnyMessage};
-use crate::messages::CONTRACT_VERSION;
+use crate::messages::READABLE_CONTRACT_VERSIONS;
 use crate::runtime::clock::TICK_NS;
 use std::collections::BTreeMap;
 
@@ -92,13 +92,16 @@ pub struct ReplayPlan {
 impl ReplayPlan {
     /// Reads `log` and plans its replay. A message or a channel that cannot be decoded is
     /// left out with a warning per topic, a chunk that cannot be read is skipped, a damaged
-    /// file is replayed up to the damage (with a warning); a log of another contract version
-    /// is refused.
+    /// file is replayed up to the damage (with a warning); a log of a contract version this one
+    /// does not read (`READABLE_CONTRACT_VERSIONS`) is refused.
     pub fn from_log(log: &McapLog, outage: Option<Outage>) -> Result<Self, ReadError> {
         let contents = log.read();
         let metadata = contents.run_metadata().cloned().unwrap_or_default();
         if let Some(version) = metadata.get("contract_version") {
-            if version.parse::<u32>().ok() != Some(CONTRACT_VERSION) {
+            if !version
+                .parse::<u32>()
+                .is_ok_and(|v| READABLE_CONTRACT_VERSIONS.contains(&v))
+            {
                 return Err(ReadError::Contract {
                     path: log.path().to_path_buf(),
                     found: version.clone(),

@@ -83,6 +83,9 @@ pub struct TickTiming {
     pub latest_start_ns: u64,
     /// It started at the grace deadline without an input due at t_k.
     pub inputs_late: bool,
+    /// When the last input due at t_k was received, if one was: the tick's output follows it
+    /// by `published_ns − input_in_ns`.
+    pub input_in_ns: Option<u64>,
     pub published_ns: u64,
     pub due_ns: u64,
     /// The tick's t_k on CLOCK_MONOTONIC: the output's age is `published_ns − valid_ns`.
@@ -107,6 +110,8 @@ pub struct DeadlineMonitor {
     pub compute_cpu: Histogram,
     pub compute_wall: Histogram,
     pub age: Histogram,
+    /// From the receipt of a tick's last due input to the output's publication.
+    pub input_to_output: Histogram,
 }
 
 impl DeadlineMonitor {
@@ -120,6 +125,9 @@ impl DeadlineMonitor {
         self.compute_cpu.add(t.cpu_ns);
         self.age.add(t.published_ns.saturating_sub(t.valid_ns));
         self.late_inputs += u64::from(t.inputs_late);
+        if let Some(input_in) = t.input_in_ns {
+            self.input_to_output.add(t.published_ns.saturating_sub(input_in));
+        }
         if t.published_ns <= t.due_ns {
             return None;
         }
@@ -178,6 +186,7 @@ mod tests {
             started_ns: 300_000,
             latest_start_ns: 1_000_000,
             inputs_late: false,
+            input_in_ns: Some(250_000),
             published_ns: 1_200_000,
             due_ns: 2_000_000,
             valid_ns: 0,
@@ -200,6 +209,7 @@ mod tests {
         let waited = TickTiming {
             started_ns: 1_000_000,
             inputs_late: true,
+            input_in_ns: None,
             published_ns: 1_500_000,
             ..base
         };
@@ -214,6 +224,9 @@ mod tests {
             ),
             (4, 2, 1, 1, 1)
         );
+        // Three ticks had their inputs, the one at the grace deadline did not.
+        assert_eq!(m.input_to_output.count(), 3);
+        assert_eq!(m.input_to_output.max_ns(), 3_000_000 - 250_000);
     }
 
     #[test]

@@ -37,6 +37,48 @@ pub fn sleep_until_ns(deadline_ns: u64) -> Option<u64> {
     }
 }
 
+/// Waits until one of `fds` is readable (its `revents` say which) or CLOCK_MONOTONIC reads
+/// `deadline_ns`; returns the time of waking, or `None` when a stop was requested. `ppoll`
+/// times out on the high-resolution timer, so the deadline holds to the timer slack (the
+/// listeners' own timed wait rounds to the scheduler's tick). Where `ppoll` fails it sleeps to
+/// the deadline instead.
+pub fn wait_readable_until_ns(fds: &mut [libc::pollfd], deadline_ns: u64) -> Option<u64> {
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return Some(now);
+        }
+        let left = deadline_ns - now;
+        let ts = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: ppoll reads `fds.len()` pollfds we own and writes their `revents`; the
+        // signal mask pointer may be null.
+        let rc = unsafe { libc::ppoll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, &ts, std::ptr::null()) };
+        if stop_requested() {
+            return None;
+        }
+        match rc {
+            0 => {}
+            n if n > 0 => return Some(monotonic_ns()),
+            _ if std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR) => {}
+            _ => return sleep_until_ns(deadline_ns),
+        }
+    }
+}
+
+/// Which of `fds` are readable now, in their `revents`, without waiting.
+pub fn poll_readable(fds: &mut [libc::pollfd]) {
+    for fd in fds.iter_mut() {
+        fd.revents = 0;
+    }
+    // SAFETY: as in `wait_readable_until_ns`, with a zero timeout.
+    unsafe {
+        libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 0);
+    }
+}
+
 /// What the loop asks of the operating system; every part is optional.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct RealtimeOptions {

@@ -1,19 +1,19 @@
 //! `fsvd estimate --filter NAME`: the estimator daemon — any filter of the library, fed by the
 //! sensors and the motor commands, fusing in canonical order through the shared scheduler.
 
-use super::{ClockMode, Node, NodeArgs};
+use super::{ClockMode, InputDrops, Node, NodeArgs};
 use anyhow::Result;
 use clap::Args;
-use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber};
+use fsvd::bus::{AnySubscriber, BusPublisher, BusSubscriber, RateLimit};
 use fsvd::filters::filter_context;
 use fsvd::filters::{make_filter, FilterKind};
-use fsvd::messages::topics::{self, AnyMessage};
+use fsvd::messages::topics::{self, AnyMessage, SensorRank};
 use fsvd::messages::*;
 use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::deadline::{MissCause, TickTiming};
 use fsvd::runtime::due::DueInputs;
 use fsvd::runtime::estimator::{thread_cpu_ns, Estimator};
-use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
+use fsvd::runtime::realtime::{monotonic_ns, poll_readable, sleep_until_ns, wait_readable_until_ns};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::runtime::{stop_requested, Participant};
 
@@ -44,7 +44,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         control.is_some() || node.mode == ClockMode::Wall,
         "{name}: the run has no producer of motor commands"
     );
-    let inputs: Vec<Box<dyn AnySubscriber>> = vec![
+    let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
         node.bus.any_subscriber::<Imu>(topics::IMU)?,
         node.bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,
         node.bus.any_subscriber::<Baro>(topics::BARO)?,
@@ -57,24 +57,39 @@ pub fn run(args: EstimateArgs) -> Result<()> {
     let innovation_out = node
         .bus
         .publisher::<Innovation>(&topics::innovation(args.filter.name()))?;
+    // Live, anyone may publish on the inputs: a publisher over twice an input's rate floods it.
+    if node.mode == ClockMode::Wall {
+        for input in &mut inputs {
+            input.limit_rate(flood_limit(input_period(input.topic(), &cfg)));
+        }
+    }
     // Subscribed before the announcement, so the first tick reaches it.
     let clock_in = node.bus.subscriber::<Clock>(topics::CLOCK)?;
     node.clock.ready()?;
+    let wake_fds = inputs
+        .iter()
+        .map(|i| i.notification_fd())
+        .chain([clock_in.notification_fd()])
+        .map(|fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
     let mut io = Io {
+        due: DueInputs::new(inputs.iter().map(|i| input_period(i.topic(), &cfg))),
+        sources: inputs.iter().map(|i| source_of(i.topic())).collect(),
+        lost_before: vec![0; inputs.len()],
+        dropped_before: vec![InputDrops::default(); inputs.len()],
         inputs,
         estimate_out,
         innovation_out,
         clock_in,
-        lost_before: Vec::new(),
-        repeated_before: Vec::new(),
         fresh: FreshnessWatch::default(),
         received: Vec::new(),
         arrivals: Vec::new(),
-        due: DueInputs::default(),
+        wake_fds,
     };
-    io.due = DueInputs::new(io.inputs.iter().map(|i| input_period(i.topic(), &cfg)));
-    io.lost_before = vec![0; io.inputs.len()];
-    io.repeated_before = vec![0; io.inputs.len()];
     if node.mode == ClockMode::Wall {
         return run_wall(&mut node, &cfg, &args.node.run, &mut estimator, &mut io, &name, started);
     }
@@ -108,8 +123,7 @@ pub fn run(args: EstimateArgs) -> Result<()> {
             _ => t_k = node.next_clock(&mut io.clock_in)?.t_valid_ns,
         }
         io.offer_inputs(&mut node, &mut estimator)?;
-        io.tick(&mut estimator, t_k, || t_k)?;
-        node.filter_refusals = estimator.last_estimate.map_or(0, |e| u64::from(e.rejected_count));
+        io.tick(&mut node, &mut estimator, t_k, false)?;
         node.tick_done(t_k)?;
         if t_k >= last_tick {
             return Ok(());
@@ -124,8 +138,10 @@ struct Io {
     estimate_out: BusPublisher<Estimate>,
     innovation_out: BusPublisher<Innovation>,
     clock_in: BusSubscriber<Clock>,
+    /// Each input's `SOURCE_*`, its slot in the health's per-input counts.
+    sources: Vec<usize>,
     lost_before: Vec<u64>,
-    repeated_before: Vec<u64>,
+    dropped_before: Vec<InputDrops>,
     fresh: FreshnessWatch,
     /// Reused every tick: no allocation on the 100 Hz path.
     received: Vec<AnyMessage>,
@@ -133,23 +149,26 @@ struct Io {
     arrivals: Vec<usize>,
     /// Which inputs a wall-clock tick waits for.
     due: DueInputs,
+    /// The inputs' notification descriptors and, last, `/clock`'s: a wall-clock tick waits on
+    /// them for its inputs, so it sees each as it arrives.
+    wake_fds: Vec<libc::pollfd>,
 }
 
 impl Io {
     /// Everything buffered on the inputs, to the filter's scheduler. On the wall clock the
     /// sensor samples refine the run's epoch (commands do not: they are stamped a tick ahead).
     fn offer_inputs(&mut self, node: &mut Node, estimator: &mut Estimator) -> Result<()> {
-        for (i, ((input, before), seen)) in self
-            .inputs
-            .iter_mut()
-            .zip(self.lost_before.iter_mut())
-            .zip(self.repeated_before.iter_mut())
-            .enumerate()
-        {
+        for i in 0..self.inputs.len() {
+            let input = &mut self.inputs[i];
             let from = self.received.len();
             input.drain(&mut self.received)?;
-            node.losses(input.topic(), input.lost(), before)?;
-            node.repeats(input.topic(), input.repeated(), seen);
+            node.losses(input.topic(), input.lost(), &mut self.lost_before[i])?;
+            let dropped = InputDrops {
+                duplicates: input.duplicates(),
+                out_of_order: input.out_of_order(),
+                flooded: input.flooded(),
+            };
+            node.dropped(input.topic(), self.sources[i], dropped, &mut self.dropped_before[i]);
             self.arrivals.extend((from..self.received.len()).map(|_| i));
         }
         for (m, i) in self.received.drain(..).zip(self.arrivals.drain(..)) {
@@ -178,18 +197,91 @@ impl Io {
         Ok(())
     }
 
-    /// Fuses up to t_k and publishes the innovation records and the estimate, each stamped
-    /// with `t_pub()` as it goes out.
-    fn tick(&mut self, estimator: &mut Estimator, t_k: u64, t_pub: impl Fn() -> u64) -> Result<()> {
+    /// Takes the notifications of every input and of `/clock` that came so far, before their
+    /// samples are drained: a sample published after the drain notifies anew.
+    fn take_notifications(&mut self) -> Result<()> {
+        poll_readable(&mut self.wake_fds);
+        let inputs = self.inputs.len();
+        for (i, fd) in self.wake_fds.iter().enumerate() {
+            if fd.revents == 0 {
+                continue;
+            }
+            match self.inputs.get_mut(i) {
+                Some(input) => input.clear_notifications()?,
+                None if i == inputs => self.clock_in.clear_notifications()?,
+                None => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether a publisher floods one of the inputs now (wall clock; never otherwise).
+    fn flooded(&self) -> bool {
+        let now = monotonic_ns();
+        self.inputs.iter().any(|i| i.flooded_until_ns() > now)
+    }
+
+    /// Fuses up to t_k and publishes the innovation records and the estimate, each stamped as
+    /// it goes out (on the wall clock with the run's time then, else t_k). The filter's
+    /// refusals are counted by verdict; a flooded input makes a valid estimate *degraded*.
+    fn tick(&mut self, node: &mut Node, estimator: &mut Estimator, t_k: u64, flooded: bool) -> Result<()> {
+        let wall_epoch = if node.mode == ClockMode::Wall {
+            node.epoch_ns
+        } else {
+            None
+        };
+        let t_pub = || wall_epoch.map_or(t_k, |e| monotonic_ns().saturating_sub(e));
         let (estimate_out, innovation_out) = (&mut self.estimate_out, &mut self.innovation_out);
         estimator.tick(t_k, |_, msg| -> Result<()> {
             match msg {
-                AnyMessage::Estimate(e) => estimate_out.send(e, t_pub())?,
-                AnyMessage::Innovation(i) => innovation_out.send(i, t_pub())?,
+                AnyMessage::Estimate(mut e) => {
+                    if flooded && e.status == STATUS_VALID {
+                        e.status = STATUS_DEGRADED;
+                    }
+                    node.status = e.status;
+                    estimate_out.send(e, t_pub())?
+                }
+                AnyMessage::Innovation(i) => {
+                    node.refused_by_filter(i.verdict);
+                    innovation_out.send(i, t_pub())?
+                }
                 _ => {}
             }
             Ok(())
         })
+    }
+}
+
+/// The `SOURCE_*` of an input topic (0, the command's, for any other).
+fn source_of(topic: &str) -> usize {
+    let rank = match topic {
+        topics::IMU => SensorRank::Imu,
+        topics::MOTOR_SPEED => SensorRank::MotorSpeed,
+        topics::BARO => SensorRank::Baro,
+        topics::MAG => SensorRank::Mag,
+        topics::GPS => SensorRank::Gps,
+        topics::ODOMETER => SensorRank::Odometer,
+        _ => SensorRank::MotorCommand,
+    };
+    rank as usize
+}
+
+/// How long a publisher's burst may run ahead of its rate: a subscriber descheduled for half
+/// a second finds an honest backlog, not a flood.
+const FLOOD_BURST_NS: u64 = 500_000_000;
+/// How long a publisher that flooded an input stays refused after its last sample over the
+/// rate, and the estimate *degraded*.
+const FLOOD_HOLD_NS: u64 = 1_000_000_000;
+
+/// The live estimator's limit on each publisher of an input: twice the input's rate or twice
+/// the tick rate, whichever is faster (a sensor at 100 Hz, or a 4 Hz receiver, may send up
+/// to 200 samples a second; a motor command, with no rate, one per half tick).
+fn flood_limit(period_ns: Option<u64>) -> RateLimit {
+    let period = period_ns.map_or(TICK_NS, |p| p.min(TICK_NS));
+    RateLimit {
+        interval_ns: (period / 2).max(1),
+        burst_ns: FLOOD_BURST_NS,
+        hold_ns: FLOOD_HOLD_NS,
     }
 }
 
@@ -226,10 +318,6 @@ impl FreshnessWatch {
 /// for: well within a second, and past the moment a launched run's inputs usually begin.
 const WAITING_NOTICE_AFTER: std::time::Duration = std::time::Duration::from_millis(500);
 
-/// How often a tick waiting for its inputs looks again: a sample is in well within this of
-/// its publication, and ten looks a millisecond cost the loop a few microseconds.
-const INPUT_POLL_NS: u64 = 100_000;
-
 /// The configured period of an input topic; motor commands have none (stamped a tick ahead,
 /// they are in before their tick).
 fn input_period(topic: &str, cfg: &fsvd::config::RunConfig) -> Option<u64> {
@@ -245,6 +333,10 @@ fn input_period(topic: &str, cfg: &fsvd::config::RunConfig) -> Option<u64> {
     };
     Some(fsvd::sensors::period_ns(hz))
 }
+
+/// How long the wall-clock estimator waits for the run's first sample before it looks at
+/// the time and the notices again.
+const EPOCH_LOOK_NS: u64 = 1_000_000;
 
 /// Warnings about missed deadlines get through at most once a second, with a count of the rest.
 const MISS_LOG_EVERY_NS: u64 = 1_000_000_000;
@@ -271,6 +363,7 @@ fn run_wall(
     // nothing ends at `--duration` like any other (CONTRACT.md, "Running the estimator alone").
     let mut told = false;
     while node.epoch_ns.is_none() {
+        io.take_notifications()?;
         io.observe_clock(node)?;
         io.offer_inputs(node, estimator)?;
         if node.epoch_ns.is_some() {
@@ -310,13 +403,16 @@ fn run_wall(
             return Err(SteppedError::Stopped.into());
         }
         node.clock.announce_if_due()?;
-        std::thread::sleep(std::time::Duration::from_millis(1));
+        // Woken by the first sample as it arrives: its arrival less its t_valid is the
+        // epoch, which a later look would set late by the time it looked later.
+        wait_readable_until_ns(&mut io.wake_fds, monotonic_ns() + EPOCH_LOOK_NS).ok_or(SteppedError::Stopped)?;
     }
     let epoch = |node: &Node| node.epoch_ns.unwrap_or(0);
     // The first tick whose wake-up is still ahead.
     let mut k = (monotonic_ns().saturating_sub(epoch(node))).div_ceil(TICK_NS);
     let mut last_miss_log: Option<u64> = None;
     let mut misses_unlogged = 0u64;
+    let mut was_flooded = false;
     loop {
         let t_k = k * TICK_NS;
         // No sample for t_k is out before t_k: wake then, and tick as soon as every input due
@@ -324,21 +420,36 @@ fn run_wall(
         let planned_wake = epoch(node) + t_k;
         let latest_start = planned_wake + grace;
         let woke = sleep_until_ns(planned_wake).ok_or(SteppedError::Stopped)?;
-        let inputs_late = loop {
+        // Whether an input is due at t_k at all: the arrivals drained below are t_k's.
+        let expecting = !io.due.complete(t_k);
+        // When the samples drained last were received: on the first look, the planned
+        // wake-up (no sample due at t_k is published before it, so a sample already in waited
+        // at least from then); after that, the notification that woke the loop.
+        let mut received = planned_wake;
+        let (inputs_late, input_in) = loop {
+            io.take_notifications()?;
             io.observe_clock(node)?;
             io.offer_inputs(node, estimator)?;
             if io.due.complete(t_k) {
-                break false;
+                break (false, expecting.then_some(received));
             }
-            let now = monotonic_ns();
-            if now >= latest_start {
-                break true;
+            if monotonic_ns() >= latest_start {
+                break (true, None);
             }
-            sleep_until_ns((now + INPUT_POLL_NS).min(latest_start)).ok_or(SteppedError::Stopped)?;
+            received = wait_readable_until_ns(&mut io.wake_fds, latest_start).ok_or(SteppedError::Stopped)?;
         };
+        let flooded = io.flooded();
+        if flooded != was_flooded {
+            if flooded {
+                tracing::warn!("{name}: t = {:.2} s: an input is flooded by a publisher beyond its rate: its samples refused, the estimate degraded", t_k as f64 * 1e-9);
+            } else {
+                tracing::info!("{name}: t = {:.2} s: no input flooded any more", t_k as f64 * 1e-9);
+            }
+            was_flooded = flooded;
+        }
         let started = monotonic_ns();
         let cpu_start = thread_cpu_ns();
-        io.tick(estimator, t_k, || node.run_time_ns(t_k))?;
+        io.tick(node, estimator, t_k, flooded)?;
         let published = monotonic_ns();
         let timing = TickTiming {
             planned_wake_ns: planned_wake,
@@ -346,6 +457,7 @@ fn run_wall(
             started_ns: started,
             latest_start_ns: latest_start,
             inputs_late,
+            input_in_ns: input_in,
             published_ns: published,
             due_ns: epoch(node) + t_k + budget,
             valid_ns: epoch(node) + t_k,
@@ -353,7 +465,11 @@ fn run_wall(
         };
         if let Some(cause) = node.deadlines.record(&timing) {
             let why = match cause {
-                MissCause::LateWake => format!("woke {:.2} ms late", (woke - planned_wake.min(woke)) as f64 * 1e-6),
+                MissCause::LateWake => format!(
+                    "started {:.2} ms after its tick, woke {:.2} ms late",
+                    started.saturating_sub(planned_wake) as f64 * 1e-6,
+                    woke.saturating_sub(planned_wake) as f64 * 1e-6
+                ),
                 MissCause::LongCompute => format!("computed for {:.2} ms", (published - started) as f64 * 1e-6),
             };
             if last_miss_log.is_none_or(|t| published >= t + MISS_LOG_EVERY_NS) {
@@ -372,7 +488,6 @@ fn run_wall(
             node.input_timeouts += io.fresh.update(name, &e);
         }
         node.late_samples = estimator.late_samples();
-        node.filter_refusals = estimator.last_estimate.map_or(0, |e| u64::from(e.rejected_count));
         node.tick_done(t_k)?;
         if t_k >= last_tick {
             break;

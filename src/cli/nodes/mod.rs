@@ -324,10 +324,17 @@ pub struct Node {
     pub future_samples: u64,
     /// `--future-horizon-ms`.
     pub future_horizon_ns: u64,
-    /// Samples a publisher repeated or sent out of order, dropped before the filter.
-    pub repeated_samples: u64,
-    /// The filter's own refusals (gate, not finite, bad variance: `Estimate.rejected_count`).
-    pub filter_refusals: u64,
+    /// Per input (`SOURCE_*`), samples dropped before the filter: copies, ones sent after
+    /// later ones, and a flooding publisher's.
+    pub duplicate_by_input: [u64; 8],
+    pub out_of_order_by_input: [u64; 8],
+    pub flood_by_input: [u64; 8],
+    /// The filter's own refusals by verdict (`Estimate.rejected_count` is their sum).
+    pub refused_gate: u64,
+    pub refused_not_finite: u64,
+    pub refused_bad_variance: u64,
+    /// `STATUS_*` of the process's latest output (an estimator's estimate).
+    pub status: u8,
     time_started: bool,
     last_tick_ns: u64,
     /// The process's name in the run, for its messages.
@@ -393,8 +400,13 @@ impl Node {
             epoch_first_ns: None,
             future_samples: 0,
             future_horizon_ns: (args.run.future_horizon_ms * 1e6) as u64,
-            repeated_samples: 0,
-            filter_refusals: 0,
+            duplicate_by_input: [0; 8],
+            out_of_order_by_input: [0; 8],
+            flood_by_input: [0; 8],
+            refused_gate: 0,
+            refused_not_finite: 0,
+            refused_bad_variance: 0,
+            status: fsvd::messages::STATUS_VALID,
             time_started: false,
             last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
             name: name.to_string(),
@@ -426,23 +438,52 @@ impl Node {
         Ok(())
     }
 
-    /// A subscriber's repeated samples (a duplicate or out-of-order sequence number from a
-    /// publisher): counted, and warned of at every power of two.
-    pub fn repeats(&mut self, topic: &str, repeated_now: u64, seen: &mut u64) {
-        if repeated_now <= *seen {
+    /// An input's samples dropped before the filter (`InputDrops`, the subscriber's counts
+    /// now and as last seen): counted per input, and warned of when a count passes a power of
+    /// two, however many came at once.
+    pub fn dropped(&mut self, topic: &str, rank: usize, now: InputDrops, seen: &mut InputDrops) {
+        if now == *seen {
             return;
         }
-        let before = self.repeated_samples;
-        self.repeated_samples += repeated_now - *seen;
-        // Warned when the count passes a power of two, however many came at once.
-        if before.checked_ilog2() != self.repeated_samples.checked_ilog2() {
-            tracing::warn!(
-                "{}: {topic}: a sample whose sequence number its publisher had already passed (a duplicate or out of order): dropped ({} so far)",
-                self.name,
-                self.repeated_samples
-            );
+        let name = &self.name;
+        let count = |by_input: &mut [u64; 8], now: u64, before: u64, what: &str| {
+            let Some(slot) = by_input.get_mut(rank) else { return };
+            let total = *slot + now.saturating_sub(before);
+            if slot.checked_ilog2() != total.checked_ilog2() {
+                tracing::warn!("{name}: {topic}: {what}: dropped ({total} so far)");
+            }
+            *slot = total;
+        };
+        count(
+            &mut self.duplicate_by_input,
+            now.duplicates,
+            seen.duplicates,
+            "a sample whose sequence number its publisher had sent before (a copy)",
+        );
+        count(
+            &mut self.out_of_order_by_input,
+            now.out_of_order,
+            seen.out_of_order,
+            "a sample whose sequence number its publisher had passed (out of order)",
+        );
+        count(
+            &mut self.flood_by_input,
+            now.flooded,
+            seen.flooded,
+            "a sample of a publisher flooding the input beyond its rate",
+        );
+        *seen = now;
+    }
+
+    /// The refusals of the filter in its innovation records, by verdict.
+    pub fn refused_by_filter(&mut self, verdict: u8) {
+        use fsvd::messages::{VERDICT_REJECTED_BAD_VARIANCE, VERDICT_REJECTED_GATE, VERDICT_REJECTED_NOT_FINITE};
+        match verdict {
+            VERDICT_REJECTED_GATE => self.refused_gate += 1,
+            VERDICT_REJECTED_NOT_FINITE => self.refused_not_finite += 1,
+            VERDICT_REJECTED_BAD_VARIANCE => self.refused_bad_variance += 1,
+            _ => {}
         }
-        *seen = repeated_now;
     }
 
     /// The next tick this process handles after `t_k` was due: on the stepped clock `t_k`
@@ -550,6 +591,11 @@ impl Node {
     /// Health now: counts and the loop's run percentiles so far.
     fn report(&mut self, t_k: u64) -> Result<()> {
         let d = &self.deadlines;
+        let (duplicates, out_of_order, flood) = (
+            self.duplicate_by_input.iter().sum::<u64>(),
+            self.out_of_order_by_input.iter().sum::<u64>(),
+            self.flood_by_input.iter().sum::<u64>(),
+        );
         let health = Health {
             t_valid_ns: t_k,
             ticks: self.ticks,
@@ -566,18 +612,46 @@ impl Node {
             compute_max_ns: d.compute_cpu.max_ns(),
             input_timeouts: self.input_timeouts,
             late_samples: self.late_samples,
-            rejected_samples: self.future_samples + self.repeated_samples + self.filter_refusals,
+            rejected_samples: self.future_samples
+                + duplicates
+                + out_of_order
+                + flood
+                + self.refused_gate
+                + self.refused_not_finite
+                + self.refused_bad_variance,
             // Stepped mode ends the run at the first gap (`losses`); the others count them.
             sequence_gaps: self.drops,
             drops: self.drops,
+            rejected_future: self.future_samples,
+            rejected_duplicate: duplicates,
+            rejected_out_of_order: out_of_order,
+            rejected_flood: flood,
+            rejected_not_finite: self.refused_not_finite,
+            rejected_gate: self.refused_gate,
+            rejected_bad_variance: self.refused_bad_variance,
+            input_to_estimate_p50_ns: d.input_to_output.percentile_ns(50.0),
+            input_to_estimate_p99_ns: d.input_to_output.percentile_ns(99.0),
+            input_to_estimate_max_ns: d.input_to_output.max_ns(),
+            duplicate_by_input: self.duplicate_by_input,
+            out_of_order_by_input: self.out_of_order_by_input,
+            flood_by_input: self.flood_by_input,
             pid: std::process::id(),
             contract_version: CONTRACT_VERSION,
+            status: self.status,
             ..Default::default()
         };
         let t_pub = self.run_time_ns(t_k);
         self.health.send(health, t_pub)?;
         Ok(())
     }
+}
+
+/// An input subscriber's counts of samples it dropped before the filter.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InputDrops {
+    pub duplicates: u64,
+    pub out_of_order: u64,
+    pub flooded: u64,
 }
 
 /// How long a producer stays after the last tick on the wall clock: tearing its ports down
