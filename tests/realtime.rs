@@ -342,3 +342,290 @@ fn estimates_go_out_as_soon_as_their_inputs_are_in() {
         }
     }
 }
+
+/// A peer of the run's own, on raw iceoryx2 as CONTRACT.md tells an outside program to open
+/// the services: it reads `/clock` for the run's time and publishes IMU samples from
+/// publishers of its own, setting their sequence numbers itself.
+mod peer {
+    use fsvd::messages::{Clock, Imu};
+    use iceoryx2::port::notifier::Notifier;
+    use iceoryx2::port::publisher::Publisher;
+    use iceoryx2::port::subscriber::Subscriber;
+    use iceoryx2::prelude::*;
+
+    fn pubsub<M: std::fmt::Debug + ZeroCopySend>(
+        node: &Node<ipc::Service>,
+        name: &str,
+    ) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()> {
+        node.service_builder(&ServiceName::new(name).expect("service name"))
+            .publish_subscribe::<M>()
+            .max_publishers(16)
+            .max_subscribers(16)
+            .max_nodes(32)
+            .subscriber_max_buffer_size(256)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .expect("publish-subscribe service")
+    }
+
+    fn notifier(node: &Node<ipc::Service>, name: &str) -> Notifier<ipc::Service> {
+        node.service_builder(&ServiceName::new(name).expect("service name"))
+            .event()
+            .max_notifiers(16)
+            .max_listeners(16)
+            .max_nodes(32)
+            .open_or_create()
+            .expect("event service")
+            .notifier_builder()
+            .create()
+            .expect("notifier")
+    }
+
+    pub struct Peer {
+        pub node: Node<ipc::Service>,
+        clock_in: Subscriber<ipc::Service, Clock, ()>,
+        imu_name: String,
+        /// The latest `/clock` tick seen, ns.
+        pub t_ns: u64,
+    }
+
+    pub struct ImuOut {
+        publisher: Publisher<ipc::Service, Imu, ()>,
+        notifier: Notifier<ipc::Service>,
+        pub sent: u64,
+    }
+
+    impl Peer {
+        pub fn join(prefix: &str) -> Self {
+            let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+            let clock_in = pubsub::<Clock>(&node, &format!("{prefix}/clock"))
+                .subscriber_builder()
+                .buffer_size(256)
+                .create()
+                .expect("clock subscriber");
+            Self {
+                node,
+                clock_in,
+                imu_name: format!("{prefix}/sensor/imu"),
+                t_ns: 0,
+            }
+        }
+
+        /// The run's time as `/clock` last said it.
+        pub fn now(&mut self) -> u64 {
+            while let Some(c) = self.clock_in.receive().expect("receive /clock") {
+                self.t_ns = self.t_ns.max(c.payload().t_valid_ns);
+            }
+            self.t_ns
+        }
+
+        pub fn imu_publisher(&self) -> ImuOut {
+            ImuOut {
+                publisher: pubsub::<Imu>(&self.node, &self.imu_name)
+                    .publisher_builder()
+                    .create()
+                    .expect("IMU publisher"),
+                notifier: notifier(&self.node, &self.imu_name),
+                sent: 0,
+            }
+        }
+    }
+
+    impl ImuOut {
+        pub fn send(&mut self, seq: u64, t_valid_ns: u64, accel: [f64; 3]) {
+            let sample = Imu {
+                t_valid_ns,
+                t_pub_ns: t_valid_ns,
+                seq,
+                accel_b_mps2: accel,
+                gyro_b_radps: [0.0; 3],
+            };
+            self.publisher.send_copy(sample).expect("send");
+            self.notifier.notify().expect("notify");
+            self.sent += 1;
+        }
+    }
+}
+
+/// A hostile peer on the IMU of a 20 s live launch: at 3 s it sends samples stamped 10 s
+/// ahead, 1 s in the past, with NaN, copies of a sequence number and numbers out of order;
+/// from 8 s to 12 s it floods the IMU at 10 kHz with plausible samples. Each estimator
+/// publishes at least 99 % of its ticks, counts every bad sample by its reason, and says
+/// *degraded* while the flood drowns the honest IMU and *valid* after it.
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a 20 s wall-clock launch with a hostile peer"
+)]
+fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
+    use fsvd::messages::{VERDICT_REJECTED_LATE, VERDICT_REJECTED_NOT_FINITE};
+    const S: u64 = 1_000_000_000;
+    const MS: u64 = 1_000_000;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("hostile.mcap");
+    let prefix = unique("hostile");
+    let (child, _pids, stderr) = start_wall_launch_on(&out, &prefix, "20");
+    let mut peer = peer::Peer::join(&prefix);
+    let mut bad = peer.imu_publisher();
+    let mut flood = peer.imu_publisher();
+    let rest = [0.0, 0.0, -9.81];
+    let nan = [f64::NAN, 0.0, -9.81];
+    let wait_for = |peer: &mut peer::Peer, t: u64| {
+        let start = Instant::now();
+        while peer.now() < t {
+            assert!(start.elapsed() < Duration::from_secs(60), "no /clock up to {t} ns");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
+    wait_for(&mut peer, 3 * S);
+    let t = peer.now();
+    let past_t = t - S;
+    for seq in 0..5 {
+        bad.send(seq, t + 10 * S, rest);
+    }
+    for seq in 5..10 {
+        bad.send(seq, past_t, rest);
+    }
+    // Valid between this tick and the next, so no later tick takes it for its IMU sample.
+    let nan_at = |peer: &mut peer::Peer| peer.now() + 5 * MS;
+    for seq in 10..15 {
+        let at = nan_at(&mut peer);
+        bad.send(seq, at, nan);
+    }
+    for _ in 0..5 {
+        let at = nan_at(&mut peer);
+        bad.send(14, at, nan);
+    }
+    for seq in [17, 16, 15] {
+        let at = nan_at(&mut peer);
+        bad.send(seq, at, nan);
+    }
+    // 10 kHz on average: as many as are due by the elapsed time, between short sleeps.
+    wait_for(&mut peer, 8 * S);
+    let flood_start = Instant::now();
+    let mut seq = 0;
+    while peer.now() < 12 * S {
+        let due = (flood_start.elapsed().as_secs_f64() * 10_000.0) as u64;
+        let at = peer.now() + 5 * MS;
+        while flood.sent < due {
+            flood.send(seq, at, rest);
+            seq += 1;
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    let flooded = flood.sent;
+    let (ok, stdout, stderr) = finish(child, stderr);
+    assert!(ok, "{stderr}");
+    eprintln!("the peer flooded {flooded} samples in 4 s");
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    let messages = McapLog::open(&out).expect("log").messages().expect("read");
+    let imu = SensorRank::Imu as usize;
+    for filter in ["fsvd", "ins"] {
+        let estimates: Vec<fsvd::messages::Estimate> = messages
+            .iter()
+            .filter(|m| m.topic == topics::estimate(filter))
+            .filter_map(|m| match m.message {
+                AnyMessage::Estimate(e) => Some(e),
+                _ => None,
+            })
+            .collect();
+        eprintln!(
+            "{filter}: {} of 2001 estimates; {}",
+            estimates.len(),
+            summary["health"][format!("estimate-{filter}")]
+        );
+        assert!(
+            estimates.len() >= 1981,
+            "{filter}: {} of 2001 ticks published",
+            estimates.len()
+        );
+        let h = messages
+            .iter()
+            .filter(|m| m.topic == topics::health(&format!("estimate-{filter}")))
+            .filter_map(|m| match m.message {
+                AnyMessage::Health(h) => Some(h),
+                _ => None,
+            })
+            .last()
+            .expect("health");
+        assert_eq!(h.contract_version, fsvd::messages::CONTRACT_VERSION);
+        assert_eq!(h.rejected_future, 5, "{filter}: stamped 10 s ahead");
+        assert_eq!(
+            (h.rejected_duplicate, h.duplicate_by_input[imu]),
+            (5, 5),
+            "{filter}: copies of one number"
+        );
+        assert_eq!(
+            (h.rejected_out_of_order, h.out_of_order_by_input[imu]),
+            (2, 2),
+            "{filter}: 16 and 15 after 17"
+        );
+        assert_eq!(h.flood_by_input[imu], h.rejected_flood);
+        assert!(
+            h.rejected_flood + 200 >= flooded && h.rejected_flood < flooded,
+            "{filter}: {} of the {flooded} flooding samples refused",
+            h.rejected_flood
+        );
+        // The past and the NaN samples reach the scheduler: each is refused with a record, as
+        // late or (the NaN ones, unless the peer was slow to send them) as not finite.
+        let refused = |verdict: u8, pick: &dyn Fn(&fsvd::messages::Innovation) -> bool| {
+            messages
+                .iter()
+                .filter(|m| m.topic == topics::innovation(filter))
+                .filter(|m| match m.message {
+                    AnyMessage::Innovation(i) => i.source == imu as u32 && i.verdict == verdict && pick(&i),
+                    _ => false,
+                })
+                .count() as u64
+        };
+        assert_eq!(
+            refused(VERDICT_REJECTED_LATE, &|i| i.t_valid_ns == past_t && i.sample_seq < 10),
+            5,
+            "{filter}"
+        );
+        let not_finite = refused(VERDICT_REJECTED_NOT_FINITE, &|_| true);
+        let nan_late = refused(VERDICT_REJECTED_LATE, &|i| {
+            (10..18).contains(&i.sample_seq) && i.t_valid_ns != past_t
+        });
+        assert_eq!(not_finite + nan_late, 6, "{filter}: the NaN samples 10-14 and 17");
+        assert_eq!(h.rejected_not_finite, not_finite, "{filter}");
+        assert!(h.late_samples >= 5 + nan_late, "{filter}");
+        assert_eq!(
+            h.rejected_samples,
+            h.rejected_future
+                + h.rejected_duplicate
+                + h.rejected_out_of_order
+                + h.rejected_flood
+                + h.rejected_not_finite
+                + h.rejected_gate
+                + h.rejected_bad_variance
+        );
+        // Degraded while the flood lasts (from its detection, 100 samples in), valid before
+        // and from a second after it.
+        let status_in = |from: u64, to: u64| -> Vec<u8> {
+            let mut s: Vec<u8> = estimates
+                .iter()
+                .filter(|e| (from..to).contains(&e.t_valid_ns))
+                .map(|e| e.status)
+                .collect();
+            s.dedup();
+            s
+        };
+        assert_eq!(status_in(S, 8 * S), [STATUS_VALID], "{filter} before the flood");
+        assert_eq!(
+            status_in(8 * S + 100 * MS, 12 * S),
+            [STATUS_DEGRADED],
+            "{filter} in the flood"
+        );
+        assert_eq!(
+            status_in(13 * S + 200 * MS, 20 * S + 1),
+            [STATUS_VALID],
+            "{filter} after it"
+        );
+        assert_eq!(h.status, STATUS_VALID, "{filter}: the health's status at the end");
+        assert_eq!(
+            summary["health"][format!("estimate-{filter}")]["rejected"]["flood"],
+            h.rejected_flood
+        );
+    }
+}
