@@ -122,6 +122,10 @@ pub const DEFAULT_FUTURE_HORIZON_MS: f64 = 500.0;
 /// arrival; after it the epoch is fixed.
 const EPOCH_SETTLE_NS: u64 = 200_000_000;
 
+/// The SCHED_FIFO priority of a wall-clock estimator's loop without `--rt-priority`: above
+/// every normally scheduled process, below the kernel's own real-time threads.
+const ESTIMATOR_FIFO_PRIORITY: i32 = 10;
+
 /// Where a process of a run connects and logs.
 #[derive(Args, Debug, Clone, PartialEq)]
 pub struct NodeArgs {
@@ -370,6 +374,19 @@ impl Node {
             };
             for refused in realtime::apply(&options) {
                 tracing::warn!("{name}: {refused}");
+            }
+            // Unasked, an estimator still takes a low real-time priority where the system
+            // permits it: at each tick every process of the run wakes at once on two cores,
+            // and under the fair scheduler the estimator, the heaviest of them, got the CPU
+            // last, 2–5 ms late where the truth woke in time.
+            if args.run.rt_priority.is_none() && name.starts_with("estimate-") {
+                let default = RealtimeOptions {
+                    fifo_priority: Some(ESTIMATOR_FIFO_PRIORITY),
+                    ..Default::default()
+                };
+                for refused in realtime::apply(&default) {
+                    tracing::info!("{name}: {refused}");
+                }
             }
         }
         let bus = Bus::new(&args.prefix, BusLimits::default())?;
