@@ -90,6 +90,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = DEFAULT_FUTURE_HORIZON_MS)]
     pub future_horizon_ms: f64,
     /// Wall clock: SCHED_FIFO priority (1–99) for every process's loop; refused → a warning.
+    /// Without it the estimators alone take priority 10 where the system permits it.
     #[arg(long)]
     pub rt_priority: Option<i32>,
     /// Wall clock: lock every process's memory (mlockall); refused → a warning.
