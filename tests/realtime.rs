@@ -541,12 +541,12 @@ fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
         );
         let h = messages
             .iter()
+            .rev()
             .filter(|m| m.topic == topics::health(&format!("estimate-{filter}")))
-            .filter_map(|m| match m.message {
+            .find_map(|m| match m.message {
                 AnyMessage::Health(h) => Some(h),
                 _ => None,
             })
-            .last()
             .expect("health");
         assert_eq!(h.contract_version, fsvd::messages::CONTRACT_VERSION);
         assert_eq!(h.rejected_future, 5, "{filter}: stamped 10 s ahead");
