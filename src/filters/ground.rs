@@ -457,9 +457,14 @@ impl CarAiding {
         Ok((aiding != AidingSet::GroundNoOdometer).then(|| odometer_measurement(b, x, odo, cfg)))
     }
 
-    /// A navigation-frame acceleration the INS took from an IMU sample, for `acceleration_since_fix`.
-    pub fn accelerated(&mut self, a_n: Vector3<f64>) {
-        self.accel_n_since_fix.0 += a_n;
+    /// An IMU sample of a strapdown filter: levelled with before the start (`nav` `None`),
+    /// its navigation-frame acceleration kept for `acceleration_since_fix` after.
+    pub fn inertial(&mut self, nav: Option<&NavCore>, imu: &crate::messages::Imu, gravity: f64) {
+        let Some(x) = nav else {
+            return self.level_with(&imu.accel_b_mps2);
+        };
+        let f_b = Vector3::from(imu.accel_b_mps2) - x.ba;
+        self.accel_n_since_fix.0 += x.q * f_b + Vector3::new(0.0, 0.0, gravity);
         self.accel_n_since_fix.1 += 1;
     }
 

@@ -13,7 +13,7 @@ use super::strapdown::{standing_start, Strapdown};
 use super::{Filter, FilterContext};
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::SMatrix;
 
 crate::error_state! {
     #[derive(Debug, Clone, Copy)]
@@ -107,14 +107,7 @@ impl<const N: usize> InsGps<N> {
         }
         self.strapdown.take(sh, imu);
         if sh.ctx.aiding.is_ground() {
-            match sh.x.as_ref() {
-                None => self.car.level_with(&imu.accel_b_mps2),
-                Some(x) => {
-                    let f_b = Vector3::from(imu.accel_b_mps2) - x.nav.ba;
-                    self.car
-                        .accelerated(x.nav.q * f_b + Vector3::new(0.0, 0.0, sh.ctx.gravity));
-                }
-            }
+            self.car.inertial(sh.x.as_ref().map(|x| &x.nav), imu, sh.ctx.gravity);
         }
         if self.strapdown.landed() {
             return fuse_at_rest(sh, imu, out);
