@@ -13,6 +13,7 @@
 //! - `recording` — MCAP writing and reading, the replay plan, the comma2k19 import;
 //! - `bus` — the contract's topics as iceoryx2 services;
 //! - `runtime` — the tick, the estimator's core, the roster, the stepped and wall clocks, stops.
+//! - `view` — the Foxglove view of a run: well-known schemas derived from contract messages, a log exported with them.
 //!
 //! Only `bus` and `runtime` know about the bus or the clock; the process shells in `src/cli`
 //! wire them to the rest.
@@ -28,3 +29,4 @@ pub mod runtime;
 pub mod scenario;
 pub mod sensors;
 pub mod sim;
+pub mod view;

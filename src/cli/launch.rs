@@ -37,10 +37,13 @@ pub struct LaunchArgs {
     /// Overwrite an existing output file.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    foxglove: super::bridge::FoxgloveArgs,
 }
 
 pub struct Process {
-    participant: Participant,
+    /// `None` for a side process (the bridge): not of the roster.
+    participant: Option<Participant>,
     name: String,
     child: Child,
     status: Option<ExitStatus>,
@@ -145,6 +148,7 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
 
     let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
+    let side: Vec<SideProcess> = args.foxglove.side_process()?.into_iter().collect();
     let common = NodeArgs {
         run: args.run.clone(),
         prefix,
@@ -158,6 +162,7 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
                 cmd.arg("--out").arg(&out);
             }
         },
+        &side,
         &common,
         &observer,
         &RunProgress {
@@ -214,13 +219,23 @@ pub struct RunProgress<'a> {
     pub log_dir: &'a Path,
 }
 
-/// Starts one process per participant of `roster`, each with its subcommand, what `extra`
-/// adds for it and the run's `common` flags; supervises them with a progress bar from the
-/// run's `/clock` until all have exited, and stops them all when one fails or a stop is
-/// requested.
+/// A process a run starts beside its roster (the Foxglove bridge): it takes no part in the
+/// stepped clock, its failure is reported and never ends the run, and it is stopped once every
+/// participant has exited.
+pub struct SideProcess {
+    pub name: String,
+    /// Its subcommand and flags, before the run's common ones.
+    pub args: Vec<String>,
+}
+
+/// Starts the `side` processes, then one process per participant of `roster`, each with its
+/// subcommand, what `extra` adds for it and the run's `common` flags; supervises them with a
+/// progress bar from the run's `/clock` until every participant has exited (then stops the
+/// side processes), and stops them all when a participant fails or a stop is requested.
 pub fn run_roster(
     roster: &Roster,
     extra: impl Fn(Participant, &mut Command),
+    side: &[SideProcess],
     common: &NodeArgs,
     observer: &Bus,
     progress: &RunProgress,
@@ -231,11 +246,17 @@ pub fn run_roster(
     install_stop_handlers();
     let common = common.to_args();
     let mut processes = Vec::new();
-    for &participant in &roster.participants {
-        let name = participant.name();
+    // The side processes first, so that a viewer sees the run from its first tick.
+    let commands = side
+        .iter()
+        .map(|s| (None, s.name.clone(), s.args.clone()))
+        .chain(roster.participants.iter().map(|&p| (Some(p), p.name(), subcommand(p))));
+    for (participant, name, args) in commands {
         let mut cmd = Command::new(&exe);
-        cmd.args(subcommand(participant));
-        extra(participant, &mut cmd);
+        cmd.args(args);
+        if let Some(p) = participant {
+            extra(p, &mut cmd);
+        }
         cmd.args(&common)
             .env(super::LAUNCHED_ENV, std::process::id().to_string())
             .stdin(Stdio::null())
@@ -279,7 +300,7 @@ pub fn run_roster(
                 if status.success() {
                     continue;
                 }
-                if (progress.survivable)(p.participant) {
+                if p.participant.is_none_or(|p| (progress.survivable)(p)) {
                     // Live, a sensor or the controller may die: the estimators flag it and go on.
                     bar.suspend(|| {
                         eprintln!(
@@ -301,7 +322,12 @@ pub fn run_roster(
         if failed.is_some() {
             break failed;
         }
-        if processes.iter().all(|p| p.status.is_some()) {
+        if processes
+            .iter()
+            .all(|p| p.status.is_some() || p.participant.is_none())
+        {
+            // The run is over: a side process still serving it is stopped.
+            stop_all(&mut processes);
             break None;
         }
         // Progress from the run's own clock; a missed sample only delays the bar.

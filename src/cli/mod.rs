@@ -21,9 +21,11 @@ fn end_with_the_launcher() {
     }
 }
 
+mod bridge;
 mod checks;
 mod contract;
 mod eval;
+mod export;
 mod feedback;
 mod import;
 mod inspect;
@@ -67,6 +69,11 @@ enum Command {
     Eval(eval::EvalArgs),
     /// The bus contract as a Python module or a C header, for a peer in another language.
     Contract(contract::ContractArgs),
+    /// A recorded log with the Foxglove view's channels beside its own (map, 3D, errors).
+    #[command(subcommand)]
+    Export(export::ExportFormat),
+    /// Process: a run's bus served to a viewer (Foxglove), beside the run, never holding it back.
+    Bridge(bridge::BridgeArgs),
     /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
     Truth(nodes::NodeArgs),
     /// Process: one sensor emulator.
@@ -84,16 +91,16 @@ enum Command {
 pub fn main() -> i32 {
     let cli = Cli::parse();
     // A process of a run logs to stderr and to its file in the run's log folder.
-    let node: Option<(&nodes::NodeArgs, Participant)> = match &cli.command {
-        Command::Truth(a) => Some((a, Participant::Truth)),
-        Command::Control(a) => Some((a, Participant::Control)),
-        Command::Record(a) => Some((&a.node, Participant::Record)),
-        Command::Play(a) => Some((&a.node, Participant::Replayer)),
-        Command::Sensor(a) => Some((&a.node, Participant::Sensor(a.kind))),
-        Command::Estimate(a) => Some((&a.node, Participant::Estimator(a.filter))),
+    let node: Option<(&nodes::NodeArgs, String)> = match &cli.command {
+        Command::Truth(a) => Some((a, Participant::Truth.name())),
+        Command::Control(a) => Some((a, Participant::Control.name())),
+        Command::Record(a) => Some((&a.node, Participant::Record.name())),
+        Command::Play(a) => Some((&a.node, Participant::Replayer.name())),
+        Command::Sensor(a) => Some((&a.node, Participant::Sensor(a.kind).name())),
+        Command::Estimate(a) => Some((&a.node, Participant::Estimator(a.filter).name())),
+        Command::Bridge(a) => Some((&a.node, bridge::PROCESS.to_string())),
         _ => None,
     };
-    let node = node.map(|(args, p)| (args, p.name()));
     let name = node
         .as_ref()
         .map(|(_, n)| n.clone())
@@ -114,6 +121,7 @@ pub fn main() -> i32 {
             | Command::Inspect(_)
             | Command::Eval(_)
             | Command::Import(_)
+            | Command::Export(_)
             | Command::Contract(_)
     ) {
         end_quietly_when_stdout_closes();
@@ -137,6 +145,8 @@ pub fn main() -> i32 {
         Command::Import(source) => import::run(source),
         Command::Play(args) => nodes::replay::run(args),
         Command::Contract(args) => contract::run(args),
+        Command::Export(format) => export::run(format),
+        Command::Bridge(args) => bridge::run(args),
     };
     match result {
         Ok(()) => 0,

@@ -2,7 +2,7 @@
 //! of truth, sensors and controller — with the named estimator daemons and a recorder writing
 //! a new log; then the same summary as `fsvd launch`, from the new log.
 
-use super::launch::{run_roster, summarise, unique_run_name, RunProgress, Summary};
+use super::launch::{run_roster, summarise, unique_run_name, RunProgress, SideProcess, Summary};
 use super::nodes::{ClockMode, Inputs, NodeArgs, RunArgs};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -48,6 +48,8 @@ pub struct ReplayArgs {
     /// Overwrite an existing output file (never the log replayed).
     #[arg(long)]
     pub force: bool,
+    #[command(flatten)]
+    pub foxglove: super::bridge::FoxgloveArgs,
 }
 
 /// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
@@ -164,6 +166,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let observer = Bus::new(&prefix, BusLimits::default())?;
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
     let roster = fsvd::runtime::Roster::replay(&filters);
+    let side: Vec<SideProcess> = args.foxglove.side_process()?.into_iter().collect();
     let common = NodeArgs {
         run: run.clone(),
         prefix,
@@ -184,6 +187,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             }
             _ => {}
         },
+        &side,
         &common,
         &observer,
         &RunProgress {
