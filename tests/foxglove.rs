@@ -39,7 +39,10 @@ fn recorded_positions(log: &Path, cfg: &RunConfig, filter: &str) -> BTreeMap<u64
         .filter_map(|m| match m.message {
             AnyMessage::Estimate(e) => {
                 let g = frame.to_geodetic(&Vector3::from(e.p_n_m));
-                Some((e.t_valid_ns, [g.lat_rad.to_degrees(), g.lon_rad.to_degrees(), g.height_m]))
+                Some((
+                    e.t_valid_ns,
+                    [g.lat_rad.to_degrees(), g.lon_rad.to_degrees(), g.height_m],
+                ))
             }
             _ => None,
         })
@@ -117,7 +120,11 @@ fn the_golden_log_exported_for_foxglove_decodes_with_the_pypi_readers() {
         assert_eq!(channels[&fix]["encoding"], "protobuf");
         assert_eq!(count(&fix), estimates, "one LocationFix per estimate");
         assert_eq!(count(&format!("/foxglove/pose/{filter}")), estimates);
-        assert_eq!(count(&format!("/foxglove/error/{filter}")), estimates, "the golden log has a truth");
+        assert_eq!(
+            count(&format!("/foxglove/error/{filter}")),
+            estimates,
+            "the golden log has a truth"
+        );
         assert_eq!(channels[format!("/foxglove/error/{filter}")]["encoding"], "json");
         let fixes = checked["fixes"][&fix].as_array().expect("fixes");
         let recorded = recorded_positions(&golden(), &cfg, filter);
@@ -155,7 +162,10 @@ fn the_golden_log_exported_for_foxglove_decodes_with_the_pypi_readers() {
 fn the_foxglove_layout_names_only_channels_the_view_has() {
     let text = std::fs::read_to_string(root().join("docs/foxglove-layout.json")).expect("layout");
     let layout: Value = serde_json::from_str(&text).expect("the layout is JSON");
-    assert!(layout["configById"].as_object().is_some_and(|p| !p.is_empty()), "no panels");
+    assert!(
+        layout["configById"].as_object().is_some_and(|p| !p.is_empty()),
+        "no panels"
+    );
     let dir = tempfile::tempdir().expect("tempdir");
     let view = dir.path().join("view.mcap");
     json_of(&[
@@ -182,7 +192,10 @@ fn the_foxglove_layout_names_only_channels_the_view_has() {
         .iter()
         .filter(|t| !channels.contains(t.as_str()) && !live_only.contains(&t.as_str()))
         .collect();
-    assert!(missing.is_empty(), "the layout names {missing:?}, which the view does not have");
+    assert!(
+        missing.is_empty(),
+        "the layout names {missing:?}, which the view does not have"
+    );
 }
 
 /// Topics a panel configuration names: message paths (`/topic.field`, `/topic{filter}.field`)
@@ -219,7 +232,16 @@ fn wall_launch_with_a_client(test: &str, out: &Path, client: &[&str]) -> (Value,
     let port = free_port().to_string();
     let prefix = unique(test);
     let launch = fsvd()
-        .args(["launch", "--clock", "wall", "--duration", "10", "--foxglove", "--foxglove-port", &port])
+        .args([
+            "launch",
+            "--clock",
+            "wall",
+            "--duration",
+            "10",
+            "--foxglove",
+            "--foxglove-port",
+            &port,
+        ])
         .args(["--json", "--prefix", &prefix, "--out"])
         .arg(out)
         .stdout(Stdio::piped())
@@ -244,8 +266,11 @@ fn wall_launch_with_a_client(test: &str, out: &Path, client: &[&str]) -> (Value,
 fn a_websocket_client_gets_the_well_known_schemas_and_the_recorded_estimates() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("live.mcap");
-    let (summary, client) =
-        wall_launch_with_a_client("foxglove-live", &out, &["--topic", "/foxglove/fix/fsvd", "--seconds", "6"]);
+    let (summary, client) = wall_launch_with_a_client(
+        "foxglove-live",
+        &out,
+        &["--topic", "/foxglove/fix/fsvd", "--seconds", "6"],
+    );
     assert_eq!(client["protocol"], "foxglove.sdk.v1", "{}", client["protocol"]);
     let advertised = &client["advertised"];
     for (topic, schema, encoding) in [
@@ -269,7 +294,10 @@ fn a_websocket_client_gets_the_well_known_schemas_and_the_recorded_estimates() {
     // Six seconds at 100 Hz; a loaded machine may delay the client, never the match.
     assert!(compared >= 200, "only {compared} fixes received");
     assert_eq!(summary["sequence_gaps"], 0, "{summary}");
-    assert!(summary["health"]["bridge"].is_object(), "the bridge's health is recorded");
+    assert!(
+        summary["health"]["bridge"].is_object(),
+        "the bridge's health is recorded"
+    );
 }
 
 #[test]
@@ -283,7 +311,9 @@ fn a_client_that_stops_reading_costs_the_bus_nothing() {
     let (summary, client) = wall_launch_with_a_client("foxglove-stall", &out, &["--stall", "7"]);
     eprintln!(
         "stalled client: {} messages received, {} estimates of /estimate/fsvd missed; bridge health {}",
-        client["received"].as_object().map_or(0, |r| r.values().filter_map(Value::as_u64).sum::<u64>()),
+        client["received"]
+            .as_object()
+            .map_or(0, |r| r.values().filter_map(Value::as_u64).sum::<u64>()),
         client["estimate_seq_missing"],
         summary["health"]["bridge"]
     );

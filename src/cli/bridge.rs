@@ -17,6 +17,7 @@ use super::nodes::{Inputs, NodeArgs};
 use anyhow::{Context as _, Result};
 use clap::Args;
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
+use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use fsvd::bus::{AnySubscriber, Bus, BusLimits, BusPublisher};
 use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};
@@ -25,7 +26,6 @@ use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::monotonic_ns;
 use fsvd::runtime::{stop_requested, Roster};
 use fsvd::view::{Derived, Deriver};
-use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -106,7 +106,7 @@ struct Sample {
 pub fn run(args: BridgeArgs) -> Result<()> {
     anyhow::ensure!(
         args.foxglove.foxglove,
-        "fsvd bridge: say which viewer to serve: --foxglove (the Foxglove WebSocket protocol)"
+        "say which viewer to serve: --foxglove (the Foxglove WebSocket protocol)"
     );
     anyhow::ensure!(args.queue > 0, "--queue must be at least 1 sample");
     args.node.run.validate()?;
@@ -125,7 +125,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         .thread_name("bridge-ws")
         .enable_all()
         .build()
-        .context("bridge: cannot start the WebSocket server's runtime")?;
+        .context("cannot start the WebSocket server's runtime")?;
     let ctx = Context::new();
     let server = runtime
         .block_on(
@@ -135,12 +135,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
                 .context(&ctx)
                 .start(),
         )
-        .with_context(|| {
-            format!(
-                "bridge: cannot serve Foxglove on 127.0.0.1:{}",
-                args.foxglove.foxglove_port
-            )
-        })?;
+        .with_context(|| format!("cannot serve Foxglove on 127.0.0.1:{}", args.foxglove.foxglove_port))?;
     eprintln!(
         "fsvd bridge: Foxglove on ws://127.0.0.1:{} (run `{}`)",
         server.port(),
@@ -154,7 +149,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         std::thread::Builder::new()
             .name("bridge-view".to_string())
             .spawn(move || view_thread(&ctx, &names, &cfg, &rx))
-            .context("bridge: cannot start its viewer thread")?
+            .context("cannot start the viewer thread")?
     };
     let result = bus_loop(&args, &cfg, &mut inputs, &mut health, &tx);
     drop(tx);
@@ -282,7 +277,7 @@ fn bus_loop(
             }) {
                 Ok(()) => counts.handed += 1,
                 Err(TrySendError::Full(_)) => counts.queue_drops += 1,
-                Err(TrySendError::Disconnected(_)) => anyhow::bail!("bridge: its viewer thread has stopped"),
+                Err(TrySendError::Disconnected(_)) => anyhow::bail!("the viewer thread has stopped"),
             }
         }
         if let Some(t) = latest_tick.filter(|t| Some(*t) != previous) {
@@ -300,10 +295,7 @@ fn bus_loop(
         }
         match latest_tick {
             None if !waiting_said && started.elapsed() > Duration::from_secs(5) => {
-                tracing::warn!(
-                    "bridge: no /clock on `{}` yet: waiting for the run",
-                    args.node.prefix
-                );
+                tracing::warn!("bridge: no /clock on `{}` yet: waiting for the run", args.node.prefix);
                 waiting_said = true;
             }
             Some(_) if ended.is_none() && last_clock.elapsed() > silence => {

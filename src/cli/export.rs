@@ -43,7 +43,12 @@ pub fn run(format: ExportFormat) -> Result<()> {
     if let Some(damage) = &contents.damage {
         warnings.push(format!("{damage}: the messages before it are exported"));
     }
-    let end_ns = contents.messages.iter().map(|m| m.message.t_valid_ns()).max().unwrap_or(0);
+    let end_ns = contents
+        .messages
+        .iter()
+        .map(|m| m.message.t_valid_ns())
+        .max()
+        .unwrap_or(0);
     let metadata = contents.run_metadata().cloned().unwrap_or_default();
     // The recorded configuration gives the origin of the log's NED frame.
     let cfg = super::replay::log_config(&metadata, &args.file, end_ns, "fsvd export")?;

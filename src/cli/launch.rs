@@ -322,10 +322,7 @@ pub fn run_roster(
         if failed.is_some() {
             break failed;
         }
-        if processes
-            .iter()
-            .all(|p| p.status.is_some() || p.participant.is_none())
-        {
+        if processes.iter().all(|p| p.status.is_some() || p.participant.is_none()) {
             // The run is over: a side process still serving it is stopped.
             stop_all(&mut processes);
             break None;

@@ -47,13 +47,19 @@ fn an_estimate_becomes_a_fix_a_pose_and_a_transform_at_its_place() {
     let cfg = cfg();
     let mut d = Deriver::new(&cfg);
     let p = [120.0, -10.0, -50.0];
-    let out = derive(&mut d, "/estimate/fsvd", AnyMessage::Estimate(estimate(30 * TICK_NS, p)));
+    let out = derive(
+        &mut d,
+        "/estimate/fsvd",
+        AnyMessage::Estimate(estimate(30 * TICK_NS, p)),
+    );
     assert_eq!(
         topics_of(&out),
         ["/foxglove/fix/fsvd", "/foxglove/pose/fsvd", TF, TF],
         "the first state also sends world → ned"
     );
-    let ViewMessage::Fix(fix) = &out[0].message else { panic!("not a fix") };
+    let ViewMessage::Fix(fix) = &out[0].message else {
+        panic!("not a fix")
+    };
     let g = run_frame(&cfg).0.to_geodetic(&V::from(p));
     assert_eq!(
         (fix.latitude, fix.longitude, fix.altitude),
@@ -68,8 +74,13 @@ fn an_estimate_becomes_a_fix_a_pose_and_a_transform_at_its_place() {
         [9.0, 0.5, -0.125, 0.5, 4.0, -0.25, -0.125, -0.25, 16.0]
     );
     assert_eq!(fix.position_covariance_type, PositionCovarianceType::Known as i32);
-    let ViewMessage::Transform(tf) = &out[2].message else { panic!("not a transform") };
-    assert_eq!((tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()), (NED_FRAME, "fsvd"));
+    let ViewMessage::Transform(tf) = &out[2].message else {
+        panic!("not a transform")
+    };
+    assert_eq!(
+        (tf.parent_frame_id.as_str(), tf.child_frame_id.as_str()),
+        (NED_FRAME, "fsvd")
+    );
     assert_eq!(tf.translation.map(|v| [v.x, v.y, v.z]), Some(p));
     // Nothing without a position: a filter that has not initialised.
     let nan = estimate(31 * TICK_NS, [f64::NAN; 3]);
@@ -96,8 +107,17 @@ fn the_world_frame_is_east_north_up() {
 fn an_estimate_with_a_truth_of_its_time_gets_its_errors() {
     let mut d = Deriver::new(&cfg());
     let t = 10 * TICK_NS;
-    assert!(derive(&mut d, "/truth/state", AnyMessage::TruthState(truth(t + 2_000_000, [0.0; 3]))).is_empty());
-    let truth_out = derive(&mut d, "/truth/state", AnyMessage::TruthState(truth(t, [1.0, 2.0, -3.0])));
+    assert!(derive(
+        &mut d,
+        "/truth/state",
+        AnyMessage::TruthState(truth(t + 2_000_000, [0.0; 3]))
+    )
+    .is_empty());
+    let truth_out = derive(
+        &mut d,
+        "/truth/state",
+        AnyMessage::TruthState(truth(t, [1.0, 2.0, -3.0])),
+    );
     assert_eq!(
         topics_of(&truth_out),
         ["/foxglove/fix/truth", "/foxglove/pose/truth", TF, TF]
@@ -109,13 +129,19 @@ fn an_estimate_with_a_truth_of_its_time_gets_its_errors() {
         ["/foxglove/fix/ins", "/foxglove/pose/ins", TF, "/foxglove/error/ins"],
         "world → ned only once a second"
     );
-    let ViewMessage::Error(err) = &out[3].message else { panic!("not an error") };
+    let ViewMessage::Error(err) = &out[3].message else {
+        panic!("not an error")
+    };
     let expected = step_errors(&e, &truth(t, [1.0, 2.0, -3.0]), None);
     assert_eq!(err.pos_err_n_m, [-0.5, 0.0, 0.0]);
     assert!((err.pos_err_m - 0.5).abs() < 1e-12);
     assert_eq!((err.nees_pos, err.nees_vel), (expected.nees_pos, expected.nees_vel));
     // An estimate without a truth of its time has no error message.
-    let later = derive(&mut d, "/estimate/ins", AnyMessage::Estimate(estimate(t + TICK_NS, [0.0; 3])));
+    let later = derive(
+        &mut d,
+        "/estimate/ins",
+        AnyMessage::Estimate(estimate(t + TICK_NS, [0.0; 3])),
+    );
     assert_eq!(topics_of(&later), ["/foxglove/fix/ins", "/foxglove/pose/ins", TF]);
 }
 
@@ -135,7 +161,9 @@ fn a_gnss_fix_keeps_its_coordinates_and_sigma() {
     };
     let out = derive(&mut d, "/sensor/gps", AnyMessage::Gps(gps));
     assert_eq!(topics_of(&out), ["/foxglove/fix/gps"]);
-    let ViewMessage::Fix(fix) = &out[0].message else { panic!("not a fix") };
+    let ViewMessage::Fix(fix) = &out[0].message else {
+        panic!("not a fix")
+    };
     assert_eq!((fix.latitude, fix.longitude, fix.altitude), (49.861, 8.681, 161.0));
     assert_eq!(fix.position_covariance[0], 9.0);
     assert_eq!(fix.position_covariance[8], 25.0);
@@ -166,7 +194,10 @@ fn derived_messages_encode_in_their_channels_encoding() {
             ViewMessage::Pose(p) => assert_eq!(&PoseInFrame::decode(&buf[..]).expect("decode"), p),
             ViewMessage::Transform(f) => assert_eq!(&FrameTransform::decode(&buf[..]).expect("decode"), f),
             ViewMessage::Error(_) => {
-                assert_eq!((schema.encoding.as_str(), msg.message.message_encoding()), ("jsonschema", "json"));
+                assert_eq!(
+                    (schema.encoding.as_str(), msg.message.message_encoding()),
+                    ("jsonschema", "json")
+                );
                 let v: serde_json::Value = serde_json::from_slice(&buf).expect("JSON");
                 assert!(v["nees_vel"].is_null(), "{v}");
                 assert_eq!(v["t_valid_ns"], t);
