@@ -8,6 +8,8 @@ the protocol first published as `foxglove.websocket.v1`, the same messages under
         subscribes to the topic and prints one JSON object: what was advertised (topic →
         encoding, schema name, schema encoding) and every LocationFix received as
         [stamp_ns, lat, lon, alt].
+    python3 tools/foxglove_ws_client.py --port P --all --seconds 100
+        the same for every channel (what a layout of every panel asks for), counting them.
     python3 tools/foxglove_ws_client.py --port P --stall 6
         subscribes to every channel, reads for a second, stops reading for 6 s (the server
         sees a client whose socket fills), then reads until the server closes; prints the
@@ -81,6 +83,7 @@ def main():
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--topic")
     p.add_argument("--seconds", type=float, default=5.0)
+    p.add_argument("--all", action="store_true", help="subscribe to every channel")
     p.add_argument("--stall", type=float)
     p.add_argument("--connect-timeout", type=float, default=60.0)
     a = p.parse_args()
@@ -129,7 +132,7 @@ def session(ws, a):
                             "schemaName": ch["schemaName"],
                             "schemaEncoding": ch.get("schemaEncoding"),
                         }
-                        if a.stall is not None or ch["topic"] == wanted:
+                        if a.all or a.stall is not None or ch["topic"] == wanted:
                             if ch["encoding"] == "protobuf":
                                 ch["class"] = protobuf_class(ch)
                             subscribe(ch)
