@@ -166,6 +166,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         logged,
         queue_drops = counts.queue_drops,
         bus_gaps = counts.bus_gaps,
+        cpu_s = cpu_seconds(),
         "bridge closed"
     );
     if counts.drops() > 0 {
@@ -177,6 +178,18 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// CPU time this process has used, user and system, s: what serving a viewer cost the machine.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage writes one rusage we own.
+    let usage = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut u);
+        u
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(usage.ru_utime) + s(usage.ru_stime)
 }
 
 /// Every contract topic of the run, as the recorder takes them (health: of every process
