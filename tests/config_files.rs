@@ -55,6 +55,24 @@ fn built_in_takeoff_landing_is_its_file() {
     );
 }
 
+/// Every shipped scenario is a built-in name, the same configuration as its files.
+#[test]
+fn every_shipped_scenario_is_a_built_in_name() {
+    let mut shipped: Vec<String> = std::fs::read_dir("config/scenarios")
+        .expect("config/scenarios")
+        .filter_map(|e| e.ok()?.path().file_stem()?.to_str().map(str::to_string))
+        .collect();
+    shipped.sort();
+    let mut names: Vec<&str> = fsvd::config::BUILTIN_SCENARIOS.to_vec();
+    names.sort();
+    assert_eq!(shipped, names);
+    for name in names {
+        let from_files =
+            RunConfig::load(Path::new(&format!("config/scenarios/{name}.toml"))).expect("config files load");
+        assert_eq!(RunConfig::resolve(name).expect("a built-in name"), from_files, "{name}");
+    }
+}
+
 #[test]
 fn valid_fixtures_load() {
     for path in fixtures("valid-") {

@@ -318,7 +318,7 @@ impl Validate for RunConfig {
 }
 
 /// Built-in scenarios, compiled from `config/`.
-pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1", "takeoff-landing-v1"];
+pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1", "takeoff-landing-v1", "ground-drive-v1"];
 
 const BUILTIN_FILES: &[(&str, &str)] = &[
     (
@@ -328,6 +328,14 @@ const BUILTIN_FILES: &[(&str, &str)] = &[
     (
         "config/scenarios/takeoff-landing-v1.toml",
         include_str!("../../config/scenarios/takeoff-landing-v1.toml"),
+    ),
+    (
+        "config/scenarios/ground-drive-v1.toml",
+        include_str!("../../config/scenarios/ground-drive-v1.toml"),
+    ),
+    (
+        "config/ground-drive-sensors.toml",
+        include_str!("../../config/ground-drive-sensors.toml"),
     ),
     (
         "config/vehicles/quadrotor.toml",
