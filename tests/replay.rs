@@ -107,6 +107,32 @@ fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
     );
 }
 
+/// A log whose filters never started (no fix reached them) is no evaluation: `fsvd eval`
+/// says which filter gave no estimate, exits 2, and prints no NaN figures.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
+fn eval_of_a_log_whose_filters_never_started_says_so_and_exits_2() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let replayed = dir.path().join("no-fix.mcap");
+    replay_json(&golden(), &replayed, &["--gnss-outage", "0:5"]);
+    let file = replayed.to_str().expect("utf-8 path");
+    let out = fsvd().args(["eval", file]).output().expect("run fsvd eval");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("no estimate from fsvd (all 401 of its estimates initialising), ins (all 401"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("NaN"), "no NaN figures: {stderr}");
+    let out = fsvd()
+        .args(["eval", file, "--json"])
+        .output()
+        .expect("run fsvd eval --json");
+    assert_eq!(out.status.code(), Some(2));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(json["no_estimate"], serde_json::json!(["fsvd", "ins"]));
+}
+
 /// Writes the golden log's inputs and truth as an outside program would, with the `mcap`
 /// crate directly: no fsvd writer, no metadata record (unless `contract_version` is given),
 /// no chunk compression, log time = the time each message is valid for, a topic of its own

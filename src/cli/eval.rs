@@ -9,7 +9,8 @@ use clap::Args;
 use fsvd::eval::log::Against;
 use fsvd::eval::report::{LogFigures, Scoring};
 use fsvd::filters::AidingSet;
-use fsvd::recording::{McapLog, RunSetup};
+use fsvd::messages::topics::{self, AnyMessage};
+use fsvd::recording::{LoggedMessage, McapLog, RunSetup};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -37,6 +38,10 @@ pub struct EvalArgs {
 struct Report<'a> {
     file: String,
     plots: Vec<String>,
+    /// The filters of the log that never produced an estimate (every one *initialising*):
+    /// they have no figures, and `fsvd eval` exits 2.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    no_estimate: Vec<String>,
     #[serde(flatten)]
     figures: &'a LogFigures,
 }
@@ -71,6 +76,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let report = scoring.evaluate(&cfg, messages, aiding, outage, contents.complete());
     let figures = &report.figures;
+    let never = never_started(figures.filters.keys(), messages);
     let against = figures.against;
 
     let mut plots = Vec::new();
@@ -88,11 +94,12 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let summary = Report {
             file: args.file.display().to_string(),
             plots: plots.iter().map(|p| p.display().to_string()).collect(),
+            no_estimate: never.iter().map(|(name, _)| name.clone()).collect(),
             figures,
         };
         // Through a `Value`, whose maps keep their keys sorted: the order this has always had.
         println!("{}", serde_json::to_value(&summary)?);
-        return Ok(());
+        return no_estimate(&never);
     }
     let window = figures.window_s;
     eprintln!(
@@ -102,8 +109,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
         window[0],
         window[1]
     );
-    print_filter_lines(&cfg, figures.filters.iter().map(|(n, f)| (n, &f.window)), against);
-    for (name, f) in &figures.filters {
+    let started = |name: &String| !never.iter().any(|(n, _)| n == name);
+    let scored = || figures.filters.iter().filter(|(n, _)| started(n));
+    print_filter_lines(&cfg, scored().map(|(n, f)| (n, &f.window)), against);
+    for (name, f) in scored() {
         let e = &f.errors;
         eprintln!(
             "  {name:>5}: RMS {:.3} m / {:.3} m/s; per axis inside ±1σ {:.2}, ±2σ {:.2} (0.68, 0.95 if consistent)",
@@ -115,7 +124,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
             "  GNSS fixes ({}): horizontal RMS {:.3} m, {:.3} m offset removed; course vs device yaw RMS {:.2}°",
             g.fixes, g.hor_rms_m, g.hor_rms_offset_removed_m, g.course_heading_rms_deg
         );
-        for (name, f) in &figures.filters {
+        for (name, f) in scored() {
             let Some(ground) = &f.ground else { continue };
             let num = |v: Option<f64>| v.unwrap_or(f64::NAN);
             eprintln!(
@@ -138,5 +147,39 @@ pub fn run(args: EvalArgs) -> Result<()> {
     for p in &plots {
         eprintln!("  plot {}", p.display());
     }
-    Ok(())
+    no_estimate(&never)
+}
+
+/// The filters among `names` whose every estimate in `messages` is without a position (the
+/// filter never started), with how many estimates they published.
+fn never_started<'a>(names: impl Iterator<Item = &'a String>, messages: &[LoggedMessage]) -> Vec<(String, usize)> {
+    names
+        .filter_map(|name| {
+            let topic = topics::estimate(name);
+            let estimates = messages.iter().filter_map(|m| match &m.message {
+                AnyMessage::Estimate(e) if m.topic == topic => Some(e),
+                _ => None,
+            });
+            let (mut count, mut started) = (0, false);
+            for e in estimates {
+                count += 1;
+                started |= e.p_n_m.iter().all(|v| v.is_finite());
+            }
+            (!started).then(|| (name.clone(), count))
+        })
+        .collect()
+}
+
+/// A filter that never produced an estimate is an error of the evaluation, not NaN figures.
+fn no_estimate(never: &[(String, usize)]) -> Result<()> {
+    match never {
+        [] => Ok(()),
+        _ => {
+            let each: Vec<String> = never
+                .iter()
+                .map(|(name, n)| format!("{name} (all {n} of its estimates initialising)"))
+                .collect();
+            anyhow::bail!("no estimate from {}", each.join(", "))
+        }
+    }
 }
