@@ -196,9 +196,9 @@ pub fn check_aiding(aiding: AidingSet, car: bool) -> Result<(), FilterError> {
 /// Builds a filter.
 pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
     match filter {
-        FilterKind::Fsvd => Box::new(fsvd::new::<{ fsvd::PLAIN_N }, { fsvd::PLAIN_M }>(ctx)),
-        FilterKind::FsvdPe => Box::new(fsvd::new::<{ fsvd::PE_N }, { fsvd::PE_M }>(ctx)),
-        FilterKind::FsvdPeMass => Box::new(fsvd::new::<{ fsvd::PE_MASS_N }, { fsvd::PE_MASS_M }>(ctx)),
+        FilterKind::Fsvd => Box::<fsvd::Fsvd>::new(fsvd::new(ctx)),
+        FilterKind::FsvdPe => Box::<fsvd::FsvdPe>::new(fsvd::new(ctx)),
+        FilterKind::FsvdPeMass => Box::<fsvd::FsvdPeMass>::new(fsvd::new(ctx)),
         FilterKind::Ins => ins::new(ctx),
         FilterKind::Navbus => Box::new(navbus::new(ctx)),
     }
