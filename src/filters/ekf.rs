@@ -445,6 +445,7 @@ pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 
 /// A B for fixed sizes, column by column on contiguous slices so that the inner loop is
 /// vectorised (nalgebra's static product runs a strided kernel); the sums keep its order.
+/// B's zeros are skipped: a transition's powers are sparse, and a finite 0·x adds nothing.
 pub fn mul<const R: usize, const K: usize, const C: usize>(
     a: &SMatrix<f64, R, K>,
     b: &SMatrix<f64, K, C>,
@@ -455,6 +456,9 @@ pub fn mul<const R: usize, const K: usize, const C: usize>(
         let col = &mut out.as_mut_slice()[j * R..(j + 1) * R];
         for k in 0..K {
             let c = b[(k, j)];
+            if c == 0.0 {
+                continue;
+            }
             for (o, x) in col.iter_mut().zip(&a[k * R..(k + 1) * R]) {
                 *o += x * c;
             }
