@@ -332,6 +332,22 @@ fn inspect_exits_2_when_nothing_in_the_file_is_readable() {
 }
 
 #[test]
+fn inspect_names_every_refusal_by_its_reason() {
+    let out = fsvd(&["inspect", "tests/data/golden-stepped-4s.mcap", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let health = v["health"].as_object().expect("health");
+    assert!(health.contains_key("estimate-fsvd"), "{v}");
+    for (process, h) in health {
+        let reasons = h["rejected"].as_object().unwrap_or_else(|| panic!("{process}: {h}"));
+        assert_eq!(reasons.len(), 7, "{process}: {h}");
+        let sum: u64 = reasons.values().map(|n| n.as_u64().expect("a count")).sum();
+        assert_eq!(Some(sum), h["rejected_samples"].as_u64(), "{process}: {h}");
+        assert!(h["rejected_by_input"].is_object(), "{process}: {h}");
+    }
+}
+
+#[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_closed_stdout_ends_a_command_quietly() {
     use std::os::unix::process::ExitStatusExt;

@@ -520,6 +520,12 @@ fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
     let summary: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
     let messages = McapLog::open(&out).expect("log").messages().expect("read");
     let imu = SensorRank::Imu as usize;
+    let inspected = fsvd()
+        .args(["inspect", out.to_str().expect("utf-8"), "--json"])
+        .output()
+        .expect("fsvd inspect");
+    assert!(inspected.status.success(), "{}", String::from_utf8_lossy(&inspected.stderr));
+    let inspect: serde_json::Value = serde_json::from_slice(&inspected.stdout).expect("one JSON object");
     for filter in ["fsvd", "ins"] {
         let estimates: Vec<fsvd::messages::Estimate> = messages
             .iter()
@@ -627,5 +633,13 @@ fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
             summary["health"][format!("estimate-{filter}")]["rejected"]["flood"],
             h.rejected_flood
         );
+        // `fsvd inspect` reads the same counts back from the log.
+        let inspected = &inspect["health"][format!("estimate-{filter}")];
+        for (reason, n) in h.rejected_by_reason() {
+            assert_eq!(inspected["rejected"][reason], n, "{filter}: {reason} in {inspected}");
+        }
+        assert_eq!(inspected["rejected_by_input"]["flood"]["imu"], h.flood_by_input[imu]);
+        assert_eq!(inspected["rejected_by_input"]["duplicate"]["imu"], 5);
+        assert_eq!(inspected["input_to_estimate_p50_ns"], h.input_to_estimate_p50_ns);
     }
 }

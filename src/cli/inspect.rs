@@ -5,7 +5,7 @@
 use anyhow::Result;
 use clap::Args;
 use fsvd::eval::log::Traffic;
-use fsvd::messages::topics::{self, AnyMessage};
+use fsvd::messages::topics::{self, AnyMessage, SensorRank};
 use fsvd::messages::{Health, STATUS_DEGRADED, STATUS_INVALID, STATUS_VALID, VERDICT_FUSED};
 use fsvd::recording::{McapLog, ReadError};
 use serde_json::json;
@@ -165,6 +165,11 @@ pub fn run(args: InspectArgs) -> Result<()> {
                     "input_timeouts": h.input_timeouts,
                     "late_samples": h.late_samples,
                     "rejected_samples": h.rejected_samples,
+                    "rejected": h.rejected_by_reason().into_iter().collect::<serde_json::Value>(),
+                    "rejected_by_input": rejected_by_input(h),
+                    "input_to_estimate_p50_ns": h.input_to_estimate_p50_ns,
+                    "input_to_estimate_p99_ns": h.input_to_estimate_p99_ns,
+                    "input_to_estimate_max_ns": h.input_to_estimate_max_ns,
                     "drops": h.drops,
                     "sequence_gaps": h.sequence_gaps,
                 }),
@@ -302,6 +307,33 @@ fn print_human(s: &serde_json::Value) {
                 v["wake_late_max_ns"].as_u64().unwrap_or(0) / 1000,
                 v["input_timeouts"], v["late_samples"], v["rejected_samples"], v["drops"]
             );
+            let reasons: Vec<String> = v["rejected"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(_, n)| n.as_u64().unwrap_or(0) > 0)
+                .map(|(reason, n)| format!("{} {n}", reason.replace('_', " ")))
+                .collect();
+            if !reasons.is_empty() {
+                println!("      rejected by reason: {}", reasons.join(", "));
+            }
+            for (reason, inputs) in v["rejected_by_input"].as_object().into_iter().flatten() {
+                let by: Vec<String> = inputs
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .map(|(input, n)| format!("{input} {n}"))
+                    .collect();
+                println!("      {} by input: {}", reason.replace('_', " "), by.join(", "));
+            }
+            if v["input_to_estimate_max_ns"].as_u64().unwrap_or(0) > 0 {
+                println!(
+                    "      input → estimate p50/p99/max {}/{}/{} µs",
+                    v["input_to_estimate_p50_ns"].as_u64().unwrap_or(0) / 1000,
+                    v["input_to_estimate_p99_ns"].as_u64().unwrap_or(0) / 1000,
+                    v["input_to_estimate_max_ns"].as_u64().unwrap_or(0) / 1000
+                );
+            }
         }
     }
     if let Some(f) = s["filters"].as_object() {
@@ -322,4 +354,32 @@ fn print_human(s: &serde_json::Value) {
             );
         }
     }
+}
+
+/// The per-input refusals (copies, out of order, flood), each by the input's name; only the
+/// inputs with any.
+fn rejected_by_input(h: &Health) -> serde_json::Value {
+    let named = |counts: &[u64; 8]| -> serde_json::Map<String, serde_json::Value> {
+        counts
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(rank, n)| {
+                let name = SensorRank::name_of(rank as u32).map_or_else(|| format!("input {rank}"), str::to_string);
+                (name, json!(n))
+            })
+            .collect()
+    };
+    let mut out = serde_json::Map::new();
+    for (reason, counts) in [
+        ("duplicate", &h.duplicate_by_input),
+        ("out_of_order", &h.out_of_order_by_input),
+        ("flood", &h.flood_by_input),
+    ] {
+        let by = named(counts);
+        if !by.is_empty() {
+            out.insert(reason.to_string(), serde_json::Value::Object(by));
+        }
+    }
+    serde_json::Value::Object(out)
 }

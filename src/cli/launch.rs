@@ -414,15 +414,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             entry["input_to_estimate_p99_us"] = (last.input_to_estimate_p99_ns as f64 * 1e-3).into();
             entry["status"] = last.status.into();
             entry["late_samples"] = last.late_samples.into();
-            entry["rejected"] = serde_json::json!({
-                "future": last.rejected_future,
-                "duplicate": last.rejected_duplicate,
-                "out_of_order": last.rejected_out_of_order,
-                "flood": last.rejected_flood,
-                "not_finite": last.rejected_not_finite,
-                "gate": last.rejected_gate,
-                "bad_variance": last.rejected_bad_variance,
-            });
+            entry["rejected"] = last.rejected_by_reason().into_iter().collect();
         }
         health.insert(process.clone(), entry);
     }

@@ -632,6 +632,22 @@ contract_message! {
     }
 }
 
+impl Health {
+    /// The refusals by reason, named as summaries and `fsvd inspect` name them; they sum to
+    /// `rejected_samples` (`late_samples` is counted apart).
+    pub fn rejected_by_reason(&self) -> [(&'static str, u64); 7] {
+        [
+            ("future", self.rejected_future),
+            ("duplicate", self.rejected_duplicate),
+            ("out_of_order", self.rejected_out_of_order),
+            ("flood", self.rejected_flood),
+            ("not_finite", self.rejected_not_finite),
+            ("gate", self.rejected_gate),
+            ("bad_variance", self.rejected_bad_variance),
+        ]
+    }
+}
+
 /// The types of earlier contract versions that stored logs hold, read and converted to this
 /// version's: only those whose layout changed.
 pub mod v1 {
