@@ -17,15 +17,34 @@ use super::AidingSet;
 use crate::config::SensorsConfig;
 use crate::messages::topics::{SensorRank, AID_NONHOLONOMIC};
 use crate::messages::{
-    Baro, Estimate, Gps, Innovation, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY, VERDICT_REJECTED_NOT_FINITE,
+    Baro, Estimate, Gps, Innovation, Mag, Odometer, GPS_FLAG_SPEED_COURSE, GPS_FLAG_VELOCITY,
+    VERDICT_REJECTED_NOT_FINITE,
 };
 use crate::models::geodesy::LocalFrame;
 use crate::models::rotation::log_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 
-/// The GNSS course is used, and the filters start, only above this speed: below it the
-/// course of a receiver is noise.
-pub const MIN_COURSE_SPEED_MPS: f64 = 3.0;
+/// Largest yaw σ a car's filters start with, rad (10°): beyond it the first updates of an
+/// error-state filter are no longer small angles. A fix's course has σ = σ_v / speed
+/// (`course_sigma`), so with a receiver's 0.05–0.15 m/s a course serves from 0.3–0.9 m/s.
+pub const MAX_START_HEADING_SIGMA_RAD: f64 = 0.1745;
+
+/// σ of a car's magnetometer heading beyond the sensor's noise, rad (5°): the vehicle's own
+/// steel and currents (soft and hard iron, not calibrated here) turn the field it sees by
+/// degrees, changing slowly with heading and load.
+pub const CAR_MAG_HEADING_SIGMA_RAD: f64 = 0.087;
+
+/// A car's magnetometer heading is fused at most this often: its soft-iron error is a slowly
+/// varying bias, which every sample of a 50 Hz stream would repeat as if independent.
+pub const CAR_MAG_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Two fixes give a heading from the line between them only this close in time, s: over
+/// longer the car may have turned in between.
+pub const CHORD_MAX_SPAN_S: f64 = 20.0;
+
+/// σ of the horizontal velocity at a start whose fix has none and no chord gives one: a car
+/// at anything up to motorway speed, m/s. The fixes' positions then find it within seconds.
+pub const UNKNOWN_START_VELOCITY_SIGMA_MPS: f64 = 30.0;
 
 /// Prior σ of each mounting angle, rad: a device fixed by hand in a car.
 pub const MOUNT_SIGMA_RAD: f64 = 0.087;
@@ -144,21 +163,25 @@ pub fn nonholonomic_measurement<const N: usize>(
     m
 }
 
-/// A fix's horizontal velocity: its NED vector where it has one, else speed and course —
-/// `None` below `MIN_COURSE_SPEED_MPS` or without either.
+/// A fix's horizontal velocity: its NED vector where it has one, else speed and course;
+/// `None` without either. At any speed: a slow fix's course is noise, but as a vector its error
+/// is at most twice its small speed, inside the velocity's σ at a standstill; only the start
+/// needs the course itself (`course_sigma`).
 pub fn gnss_horizontal_velocity(gps: &Gps) -> Option<[f64; 2]> {
     if gps.flags & GPS_FLAG_VELOCITY != 0 && gps.vel_n_mps[..2].iter().all(|v| v.is_finite()) {
-        let v = [gps.vel_n_mps[0], gps.vel_n_mps[1]];
-        return (v[0].hypot(v[1]) >= MIN_COURSE_SPEED_MPS).then_some(v);
+        return Some([gps.vel_n_mps[0], gps.vel_n_mps[1]]);
     }
     if gps.flags & GPS_FLAG_SPEED_COURSE == 0 || !gps.speed_mps.is_finite() || !gps.course_deg.is_finite() {
         return None;
     }
-    if gps.speed_mps < MIN_COURSE_SPEED_MPS {
-        return None;
-    }
     let (s, c) = gps.course_deg.to_radians().sin_cos();
     Some([gps.speed_mps * c, gps.speed_mps * s])
+}
+
+/// The σ of a course from a horizontal velocity `v` of σ `sigma_v` per axis, rad: the
+/// cross-track σ over the speed (∞ at a standstill).
+pub fn course_sigma(v: [f64; 2], sigma_v: f64) -> f64 {
+    sigma_v / v[0].hypot(v[1])
 }
 
 /// How long a fix stamped on arrival lags what it reports, s: its position by one time, its
@@ -366,12 +389,13 @@ impl GnssLatency {
     }
 }
 
-/// How a filter starts on a car that is already moving ("start from the data, not from
-/// rest", docs/design.md, "Ground vehicle"): position from the fix moved on by the prior
-/// latency (p = fix + τ_p v, so that the first fixes do not drag the latency towards 0),
-/// velocity from its speed and course, roll and pitch from the mean specific force since the
-/// start, the device's yaw from the course with the mounting at its prior (so the two start
-/// fully anti-correlated), the scale at 1.
+/// How a filter starts on a car, moving or not ("start from the data, not from rest",
+/// docs/design.md, "Ground vehicle"): position from the fix moved on by the prior latency
+/// (p = fix + τ_p v, so that the first fixes do not drag the latency towards 0), velocity
+/// from its speed and course (or a chord, or unknown), roll and pitch from the mean specific
+/// force since the start, the device's yaw from the best heading source
+/// (`CarAiding::start`) with the mounting at its prior (so the two start fully
+/// anti-correlated), the scale at 1.
 pub struct MovingStart {
     pub p_n: Vector3<f64>,
     pub v_n: Vector3<f64>,
@@ -412,6 +436,56 @@ pub struct CarAiding {
     accel_count: u32,
     last_constraint_ns: Option<u64>,
     accel_n_since_fix: (Vector3<f64>, u32),
+    watch: StartWatch,
+    last_mag_ns: Option<u64>,
+}
+
+/// Where a car's start heading came from (README, "Starting on any drive").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeadingSource {
+    /// The fix's own course (its velocity's direction).
+    Course,
+    /// The tilt-compensated magnetometer, less the declination.
+    Magnetometer,
+    /// The line from an earlier fix to this one.
+    Chord,
+}
+
+/// A start's yaw, its σ (rad) and where it came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartHeading {
+    pub yaw: f64,
+    pub sigma: f64,
+    pub source: HeadingSource,
+}
+
+/// A start's heading with the horizontal velocity and its σ that come with it, if any.
+type Candidate = (StartHeading, Option<([f64; 2], f64)>);
+
+/// A fix's position as the chord start keeps it.
+#[derive(Debug, Clone, Copy)]
+struct Anchor {
+    t_ns: u64,
+    p: Vector3<f64>,
+    sigma_h: f64,
+}
+
+/// What the fixes before the start offered as a heading, kept so that a filter that has not
+/// started can say why (`CarAiding::waiting`).
+#[derive(Debug, Clone, Default)]
+struct StartWatch {
+    /// Fixes with a position, and of those, fixes with a horizontal velocity.
+    fixes: u64,
+    with_velocity: u64,
+    /// The smallest course σ among them, rad.
+    best_course_sigma: Option<f64>,
+    /// The fix the chord is measured from: the first, renewed once `CHORD_MAX_SPAN_S` old.
+    anchor: Option<Anchor>,
+    /// The longest chord seen within `CHORD_MAX_SPAN_S`, m, and the σ of its ends.
+    longest_chord: Option<(f64, f64)>,
+    /// The latest finite magnetometer sample, and the σ of the last heading it gave, rad.
+    mag: Option<Mag>,
+    mag_sigma: Option<f64>,
 }
 
 impl CarAiding {
@@ -421,9 +495,19 @@ impl CarAiding {
         self.accel_count += 1;
     }
 
-    /// The start at this fix (`MovingStart::from_fix`); `None` before any accelerometer sample.
+    /// A magnetometer sample before the start: the latest finite one may give its heading.
+    pub fn saw_mag(&mut self, mag: &Mag) {
+        if mag.field_b.iter().all(|v| v.is_finite()) && mag.field_b.iter().any(|v| *v != 0.0) {
+            self.watch.mag = Some(*mag);
+        }
+    }
+
+    /// The start at this fix (`MovingStart::from_fix`) with the best heading of its course,
+    /// the magnetometer and the chord from an earlier fix, if one is within
+    /// `MAX_START_HEADING_SIGMA_RAD`; `None` before any accelerometer sample or without a
+    /// position. The velocity is the fix's where it has one, else the chord's, else unknown.
     pub fn start(
-        &self,
+        &mut self,
         frame: &LocalFrame,
         gps: &Gps,
         first_baro: Option<&Baro>,
@@ -432,8 +516,129 @@ impl CarAiding {
         if self.accel_count == 0 {
             return None;
         }
+        let (p, sigma) = gps_position_n(frame, gps, cfg);
+        // A fix without a position (NaN latitude, say) is no start; the next one may be.
+        if !p.iter().all(|c| c.is_finite()) {
+            return None;
+        }
         let mean = self.accel_sum / self.accel_count as f64;
-        MovingStart::from_fix(frame, gps, &mean, self.accel_count, first_baro, cfg)
+        let w = &mut self.watch;
+        w.fixes += 1;
+        let sv = super::aiding::gps_velocity_sigma(gps, cfg);
+        let mut candidates: Vec<Candidate> = Vec::with_capacity(3);
+        let fix_velocity = gnss_horizontal_velocity(gps);
+        if let Some(v) = fix_velocity {
+            w.with_velocity += 1;
+            let sigma = course_sigma(v, sv);
+            w.best_course_sigma = Some(w.best_course_sigma.map_or(sigma, |b| b.min(sigma)));
+            let heading = StartHeading {
+                yaw: v[1].atan2(v[0]),
+                sigma,
+                source: HeadingSource::Course,
+            };
+            candidates.push((heading, Some((v, sv))));
+        }
+        if let Some(mag) = &w.mag {
+            let (roll, pitch) = level(&mean);
+            let field = super::aiding::field_n(cfg);
+            let yaw = super::aiding::mag_heading(&Vector3::from(mag.field_b), roll, pitch, field.y.atan2(field.x));
+            // Through the field's dip the levelling's tilt error leaks into the heading,
+            // tan(I) times over (2.1 at 65°): with an uncalibrated accelerometer this, not
+            // the soft iron, is what usually keeps the magnetometer from giving a start.
+            let noise = cfg.mag.noise / field.xy().norm();
+            let tilt_var =
+                (cfg.imu.accel.initial_bias_sigma.powi(2) + START_DYNAMICS_MPS2.powi(2)) / mean.norm_squared();
+            let leak = field.z / field.xy().norm();
+            let heading = StartHeading {
+                yaw,
+                sigma: (noise.powi(2) + CAR_MAG_HEADING_SIGMA_RAD.powi(2) + leak * leak * tilt_var).sqrt(),
+                source: HeadingSource::Magnetometer,
+            };
+            w.mag_sigma = Some(heading.sigma);
+            candidates.push((heading, None));
+        }
+        let here = Anchor {
+            t_ns: gps.t_valid_ns,
+            p,
+            sigma_h: sigma.x,
+        };
+        match w.anchor {
+            Some(a) if gps.t_valid_ns.saturating_sub(a.t_ns) as f64 * 1e-9 <= CHORD_MAX_SPAN_S => {
+                let d = (p - a.p).xy();
+                let (length, ends) = (d.norm(), a.sigma_h.hypot(sigma.x));
+                if w.longest_chord.is_none_or(|(l, _)| length > l) {
+                    w.longest_chord = Some((length, ends));
+                }
+                let dt = gps.t_valid_ns.saturating_sub(a.t_ns) as f64 * 1e-9;
+                if length > 0.0 && dt > 0.0 {
+                    let heading = StartHeading {
+                        yaw: d.y.atan2(d.x),
+                        sigma: ends / length,
+                        source: HeadingSource::Chord,
+                    };
+                    // The chord's mean velocity, with the speed's change over it unknown to
+                    // a tenth of the speed.
+                    let v = [d.x / dt, d.y / dt];
+                    let sigma_v = (ends / dt).hypot(0.1 * length / dt);
+                    candidates.push((heading, Some((v, sigma_v))));
+                }
+            }
+            _ => w.anchor = Some(here),
+        }
+        let best = candidates
+            .iter()
+            .filter(|(h, _)| h.sigma <= MAX_START_HEADING_SIGMA_RAD)
+            .min_by(|a, b| a.0.sigma.total_cmp(&b.0.sigma))?;
+        let heading = best.0;
+        let velocity = fix_velocity
+            .map(|v| (v, sv))
+            .or(best.1)
+            .or_else(|| candidates.iter().find_map(|(_, v)| *v))
+            .unwrap_or(([0.0, 0.0], UNKNOWN_START_VELOCITY_SIGMA_MPS));
+        Some(MovingStart::from_fix(
+            (p, sigma),
+            heading,
+            velocity,
+            (&mean, self.accel_count),
+            first_baro.map(|b| (b, frame)),
+            cfg,
+        ))
+    }
+
+    /// Why the filter has not started yet, in one line.
+    pub fn waiting(&self) -> String {
+        if self.accel_count == 0 {
+            return "no IMU sample yet".to_string();
+        }
+        let w = &self.watch;
+        if w.fixes == 0 {
+            return "no GNSS fix with a position yet".to_string();
+        }
+        let max_deg = MAX_START_HEADING_SIGMA_RAD.to_degrees();
+        let best = w.best_course_sigma.unwrap_or(f64::INFINITY);
+        let usable = if w.with_velocity == 0 {
+            "none had a velocity".to_string()
+        } else if best.is_infinite() {
+            format!("{} had a velocity, all of it zero (standing)", w.with_velocity)
+        } else {
+            format!(
+                "{} had a velocity, the best course to {:.0}° (a start needs {max_deg:.0}°)",
+                w.with_velocity,
+                best.to_degrees()
+            )
+        };
+        let mag = match w.mag_sigma {
+            Some(sigma) => format!("the magnetometer's heading to {:.0}° is too coarse", sigma.to_degrees()),
+            None => "no magnetometer".to_string(),
+        };
+        let chord = match w.longest_chord {
+            Some((length, ends)) => format!(
+                "fixes at most {length:.1} m apart within {CHORD_MAX_SPAN_S:.0} s (a heading to {max_deg:.0}° needs {:.1} m)",
+                ends / MAX_START_HEADING_SIGMA_RAD
+            ),
+            None => format!("no two fixes within {CHORD_MAX_SPAN_S:.0} s"),
+        };
+        format!("no heading source yet: of {} fixes {usable}; {mag}; {chord}", w.fixes)
     }
 
     /// The odometer's speed as a measurement (`None` on the set without it), or the record
@@ -498,6 +703,9 @@ impl CarAiding {
         if let Some(m) = gnss_velocity_with_latency(x, &a_n, &sh.ctx, gps) {
             outcome |= sh.apply(m, out);
         }
+        if sh.ctx.aiding == AidingSet::GroundNoOdometer {
+            outcome |= self.fuse_constraint(sh, gps.seq, out);
+        }
         outcome
     }
 
@@ -520,13 +728,61 @@ impl CarAiding {
             Ok(Some(m)) => sh.apply(m, out),
             Ok(None) => Outcome::default(),
         };
-        if !self.constraint_due(sh.t_ns) {
-            return outcome;
-        }
-        let Some(x) = sh.x.as_ref() else { return outcome };
-        let m = nonholonomic_measurement(&S::CAR, &x.car(), sh.t_ns, odo.seq);
-        outcome |= sh.apply(m, out);
+        outcome |= self.fuse_constraint(sh, odo.seq, out);
         outcome
+    }
+
+    /// The car's constraint when it is due, paced by the fixes where no odometer is fused
+    /// (`ground-no-odometer`): a rover without wheel speed still rolls along its axis.
+    fn fuse_constraint<S: CarNavState, const N: usize>(
+        &mut self,
+        sh: &mut Shell<S, N>,
+        seq: u64,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome {
+        if !self.constraint_due(sh.t_ns) {
+            return Outcome::default();
+        }
+        let Some(x) = sh.x.as_ref() else {
+            return Outcome::default();
+        };
+        let m = nonholonomic_measurement(&S::CAR, &x.car(), sh.t_ns, seq);
+        sh.apply(m, out)
+    }
+
+    /// A car's magnetometer: before the start a heading source (`saw_mag`); after it, on
+    /// `ground-no-odometer` only, the tilt-compensated heading with the soft iron's σ
+    /// (`CAR_MAG_HEADING_SIGMA_RAD`) at most every `CAR_MAG_PERIOD_NS`. With an odometer the
+    /// set keeps its measured figures without it.
+    pub fn fuse_mag<S: CarNavState, const N: usize>(
+        &mut self,
+        sh: &mut Shell<S, N>,
+        mag: &Mag,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome {
+        let Some(x) = sh.x.as_ref() else {
+            self.saw_mag(mag);
+            return Outcome::default();
+        };
+        if sh.ctx.aiding != AidingSet::GroundNoOdometer
+            || self.last_mag_ns.is_some_and(|t| sh.t_ns < t + CAR_MAG_PERIOD_NS)
+        {
+            return Outcome::default();
+        }
+        if !mag.field_b.iter().all(|v| v.is_finite()) {
+            sh.refuse_not_finite(SensorRank::Mag, mag.t_valid_ns, mag.seq, out);
+            return Outcome::default();
+        }
+        let q = x.q_nb();
+        let c = q.to_rotation_matrix().into_inner();
+        let p_att_n = c * sh.ekf.block3(S::ATTITUDE, S::ATTITUDE) * c.transpose();
+        let Some(mut m) = super::aiding::mag_heading_measurement::<N>(S::ATTITUDE, &q, &p_att_n, mag, &sh.ctx.sensors)
+        else {
+            return Outcome::default();
+        };
+        m.r[0] += CAR_MAG_HEADING_SIGMA_RAD.powi(2);
+        self.last_mag_ns = Some(sh.t_ns);
+        sh.apply(m, out)
     }
 
     /// Whether the constraint is due at `t_ns` (at most every `NONHOLONOMIC_PERIOD_NS`); a
@@ -544,27 +800,20 @@ impl CarAiding {
 }
 
 impl MovingStart {
-    /// `None` until the fix has a horizontal velocity above `MIN_COURSE_SPEED_MPS`.
+    /// The start at a fix's position `(p, σ)` (NED, m) with `heading` and the horizontal
+    /// velocity `(v, σ_v)`, levelled from the mean specific force of `accel_samples`, the
+    /// barometer's offset from its first sample at the fix's height.
     pub fn from_fix(
-        frame: &LocalFrame,
-        gps: &Gps,
-        mean_accel_b: &Vector3<f64>,
-        accel_samples: u32,
-        first_baro: Option<&Baro>,
+        (p, sigma): (Vector3<f64>, Vector3<f64>),
+        heading: StartHeading,
+        (v, sv): ([f64; 2], f64),
+        (mean_accel_b, accel_samples): (&Vector3<f64>, u32),
+        first_baro: Option<(&Baro, &LocalFrame)>,
         cfg: &SensorsConfig,
-    ) -> Option<Self> {
-        let v = gnss_horizontal_velocity(gps)?;
-        let (p, sigma) = gps_position_n(frame, gps, cfg);
-        // A fix without a position (NaN latitude, say) is no start; the next one may be.
-        if !p.iter().all(|c| c.is_finite()) {
-            return None;
-        }
-        let course = v[1].atan2(v[0]);
-        let speed = v[0].hypot(v[1]);
-        let sv = super::aiding::gps_velocity_sigma(gps, cfg);
+    ) -> Self {
         let levelled = |f: &Vector3<f64>| {
             let (roll, pitch) = level(f);
-            UnitQuaternion::from_euler_angles(roll, pitch, course)
+            UnitQuaternion::from_euler_angles(roll, pitch, heading.yaw)
         };
         let q0 = levelled(mean_accel_b);
         let eps = 1e-6;
@@ -577,10 +826,10 @@ impl MovingStart {
             levelling.set_column(k, &((plus - minus) / (2.0 * eps)));
         }
         let (baro_offset_pa, baro_offset_var) = match first_baro {
-            Some(b) => initial_baro_offset_at(b, frame.origin.height_m - p.z, sigma.z, cfg),
+            Some((b, frame)) => initial_baro_offset_at(b, frame.origin.height_m - p.z, sigma.z, cfg),
             None => (0.0, 1.0),
         };
-        Some(Self {
+        Self {
             baro_offset_pa,
             baro_offset_var,
             p_n: p + Vector3::new(v[0], v[1], 0.0) * cfg.gps.latency_s,
@@ -591,8 +840,8 @@ impl MovingStart {
             levelling,
             mean_accel_b: *mean_accel_b,
             mean_noise_var: cfg.imu.accel.noise.powi(2) / accel_samples.max(1) as f64,
-            course_sigma: sv / speed,
-        })
+            course_sigma: heading.sigma,
+        }
     }
 
     /// The navigation state it starts at, the biases zero.
@@ -801,8 +1050,10 @@ mod tests {
         assert!(hp[(0, 7)] == 0.0 && hv[(0, 6)] == 0.0, "each latency in its own row");
     }
 
+    /// Speed and course give the velocity at any speed, a slow fix's course a wide σ, and a
+    /// fix without either none.
     #[test]
-    fn speed_and_course_give_the_velocity_and_slow_fixes_none() {
+    fn speed_and_course_give_the_velocity_at_any_speed() {
         let gps = Gps {
             speed_mps: 10.0,
             course_deg: 90.0,
@@ -810,12 +1061,84 @@ mod tests {
             flags: GPS_FLAG_SPEED_COURSE,
             ..Default::default()
         };
-        let v = gnss_horizontal_velocity(&gps).expect("fast enough");
+        let v = gnss_horizontal_velocity(&gps).expect("a velocity");
         assert!(v[0].abs() < 1e-12 && (v[1] - 10.0).abs() < 1e-12);
-        let slow = Gps { speed_mps: 1.0, ..gps };
-        assert!(gnss_horizontal_velocity(&slow).is_none());
+        let slow = Gps { speed_mps: 0.3, ..gps };
+        let v = gnss_horizontal_velocity(&slow).expect("slow, still a velocity");
+        assert!((course_sigma(v, 0.1) - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(course_sigma([0.0, 0.0], 0.1), f64::INFINITY);
         let none = Gps { flags: 0, ..gps };
         assert!(gnss_horizontal_velocity(&none).is_none());
+    }
+
+    fn fix_at(frame: &LocalFrame, t_s: f64, north_m: f64, east_m: f64, velocity: Option<[f64; 2]>) -> Gps {
+        let g = frame.to_geodetic(&Vector3::new(north_m, east_m, 0.0));
+        Gps {
+            t_valid_ns: (t_s * 1e9) as u64,
+            lat_deg: g.lat_rad.to_degrees(),
+            lon_deg: g.lon_rad.to_degrees(),
+            height_m: g.height_m,
+            vel_n_mps: velocity.map_or([f64::NAN; 3], |v| [v[0], v[1], 0.0]),
+            flags: if velocity.is_some() { GPS_FLAG_VELOCITY } else { 0 },
+            std_horizontal_m: 0.5,
+            std_velocity_mps: 0.05,
+            speed_mps: f64::NAN,
+            course_deg: f64::NAN,
+            ..Default::default()
+        }
+    }
+
+    /// The start's heading rules (README, "Starting on any drive"): a slow fix's course once
+    /// its σ is within 10°, never at a standstill; a chord of fixes far enough apart where
+    /// the fixes have no velocity; and a filter that has not started says why.
+    #[test]
+    fn a_car_starts_from_a_slow_course_or_a_chord_and_says_why_not() {
+        let cfg = SensorsConfig::default();
+        let frame = LocalFrame::new(crate::models::geodesy::Geodetic::from_degrees(49.86, 8.68, 160.0));
+        let mut car = CarAiding::default();
+        assert!(car.waiting().contains("no IMU sample"), "{}", car.waiting());
+        car.level_with(&[0.0, 0.0, -9.81]);
+        // Standing, then 0.2 m/s east (σ 14°): no start; 0.4 m/s (7°): a start heading east.
+        for v in [[0.0, 0.0], [0.0, 0.2]] {
+            let fix = fix_at(&frame, 1.0, 0.0, 0.0, Some(v));
+            assert!(car.start(&frame, &fix, None, &cfg).is_none(), "{v:?}");
+        }
+        let why = car.waiting();
+        assert!(
+            why.contains("of 2 fixes 2 had a velocity, the best course to 14°"),
+            "{why}"
+        );
+        assert!(why.contains("no magnetometer"), "{why}");
+        let start = car
+            .start(&frame, &fix_at(&frame, 2.0, 0.0, 0.1, Some([0.0, 0.4])), None, &cfg)
+            .expect("0.4 m/s at 0.05 m/s gives a 7° course");
+        let yaw = start.q_nb.euler_angles().2;
+        assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-9, "{yaw}");
+        assert!((start.course_sigma - 0.125).abs() < 1e-12);
+
+        // Fixes without a velocity, 0.5 m each: north-east, 3 m apart after 10 s is a
+        // heading to 13°, no start; 6 m apart (6.7°) is one, with the chord's velocity.
+        let mut car = CarAiding::default();
+        car.level_with(&[0.0, 0.0, -9.81]);
+        let d = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(car
+            .start(&frame, &fix_at(&frame, 0.0, 0.0, 0.0, None), None, &cfg)
+            .is_none());
+        assert!(car
+            .start(&frame, &fix_at(&frame, 10.0, 3.0 * d, 3.0 * d, None), None, &cfg)
+            .is_none());
+        let why = car.waiting();
+        assert!(why.contains("none had a velocity"), "{why}");
+        assert!(
+            why.contains("fixes at most 3.0 m apart within 20 s (a heading to 10° needs 4.1 m)"),
+            "{why}"
+        );
+        let start = car
+            .start(&frame, &fix_at(&frame, 20.0, 6.0 * d, 6.0 * d, None), None, &cfg)
+            .expect("a 6 m chord");
+        let yaw = start.q_nb.euler_angles().2;
+        assert!((yaw - std::f64::consts::FRAC_PI_4).abs() < 1e-6, "{yaw}");
+        assert!((start.v_n.xy().norm() - 0.3).abs() < 1e-6, "{}", start.v_n);
     }
 
     /// The mounting convention: a device pitched −3.8° and yawed 0.9° in a car driving along

@@ -149,6 +149,8 @@ impl<const N: usize> Design<N> for InsGps<N> {
             AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
             AnyMessage::Gps(gps) => self.fuse_gps(sh, gps, out),
             AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            // A car's magnetometer is its own aid (`CarAiding::fuse_mag`).
+            AnyMessage::Mag(mag) if sh.ctx.aiding.is_ground() => self.car.fuse_mag(sh, mag, out),
             // Standing still, every sample repeats the initial heading's geometry: the
             // first-order model's error (tan I · δθ²/2, ≈ 8 mrad at a 3.7° levelling error) is
             // then constant, and 500 repetitions would make the filter believe the heading–tilt
@@ -169,6 +171,11 @@ impl<const N: usize> Design<N> for InsGps<N> {
     fn reset(&mut self) {
         self.strapdown.reset();
         self.car = CarAiding::default();
+    }
+
+    fn waiting(&self, sh: &Shell<Nominal, N>) -> String {
+        let car = sh.ctx.aiding.is_ground().then_some(&self.car);
+        self.strapdown.waiting(car, &self.mag, &self.baro)
     }
 
     fn estimate(&self, sh: &Shell<Nominal, N>) -> Estimate {

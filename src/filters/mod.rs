@@ -162,6 +162,10 @@ pub trait Filter: Send {
     fn fuse(&mut self, sample: &AnyMessage, out: &mut Vec<Innovation>);
     /// The estimate at the filter's current time.
     fn estimate(&self) -> Estimate;
+    /// Why the filter has no state yet, in one line; `None` once it has started.
+    fn waiting(&self) -> Option<String> {
+        None
+    }
 }
 
 /// The filters a run of this vehicle gets by default.

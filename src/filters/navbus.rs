@@ -244,10 +244,17 @@ impl Design<N> for RandomWalk {
             }
             AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
             AnyMessage::Odometer(odo) => self.car.fuse_odometer(sh, odo, out),
-            // A car's magnetometer sees the car's steel and currents; motor commands and rotor
-            // speeds are the quadrotor's.
+            AnyMessage::Mag(mag) => self.car.fuse_mag(sh, mag, out),
+            // Motor commands and rotor speeds are the quadrotor's.
             _ => Outcome::default(),
         }
+    }
+
+    fn waiting(&self, _sh: &Shell<Nominal, N>) -> String {
+        if self.last_gyro.is_none() {
+            return "no IMU sample yet".to_string();
+        }
+        self.car.waiting()
     }
 
     fn reset(&mut self) {

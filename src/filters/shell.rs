@@ -312,6 +312,10 @@ pub trait Design<const N: usize>: Clone + Send {
     fn fuse(&mut self, sh: &mut Shell<Self::State, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome;
     /// Forgets what the design kept of the state that diverged.
     fn reset(&mut self) {}
+    /// Why the design has not started yet, in one line (asked only while it has no state).
+    fn waiting(&self, _sh: &Shell<Self::State, N>) -> String {
+        "its start has not come yet".to_string()
+    }
     /// The estimate at `sh.t_ns` (`Shell::estimate` and the design's own fields).
     fn estimate(&self, sh: &Shell<Self::State, N>) -> Estimate;
 }
@@ -356,5 +360,9 @@ where
 
     fn estimate(&self) -> Estimate {
         self.design.estimate(&self.shell)
+    }
+
+    fn waiting(&self) -> Option<String> {
+        self.shell.x.is_none().then(|| self.design.waiting(&self.shell))
     }
 }

@@ -17,6 +17,7 @@ use super::aiding::{
     gps_position_n, initial_attitude_with_covariance, initial_baro_offset, linearisation_noise,
     shared_initial_covariance, skew, SharedBlocks,
 };
+use super::aids::{BaroAid, MagAid};
 use super::ekf::{Block, Ekf};
 use super::shell::{NavCore, NavState, Outcome, Shell, ATT, BA, BW, P, V};
 use super::FilterContext;
@@ -193,6 +194,26 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
     }
 
     /// The IMU sample held as the input.
+    /// Why the filter has not started: a car's from its aids (`CarAiding::waiting`); a
+    /// standing start's from whether an IMU, a magnetometer and a barometer sample have been
+    /// seen, since it needs all three and then a fix.
+    pub fn waiting(&self, car: Option<&super::ground::CarAiding>, mag: &MagAid, baro: &BaroAid) -> String {
+        if let Some(car) = car {
+            return car.waiting();
+        }
+        let seen = [self.imu().is_some(), mag.first().is_some(), baro.first().is_some()];
+        let missing: Vec<&str> = seen
+            .into_iter()
+            .zip(["an IMU", "a magnetometer", "a barometer"])
+            .filter_map(|(seen, what)| (!seen).then_some(what))
+            .collect();
+        if missing.is_empty() {
+            "no GNSS fix with a position yet".to_string()
+        } else {
+            format!("a standing start needs a sample of {}", missing.join(", "))
+        }
+    }
+
     pub fn imu(&self) -> Option<&Imu> {
         self.imu.as_ref()
     }

@@ -125,12 +125,26 @@ pub fn run(args: EstimateArgs) -> Result<()> {
         io.offer_inputs(&mut node, &mut estimator)?;
         io.tick(&mut node, &mut estimator, t_k, false)?;
         node.tick_done(t_k)?;
+        // A filter that has not started says why, every minute and at the end.
+        if t_k >= last_tick || (t_k > 0 && t_k % NOT_STARTED_WARNING_NS == 0) {
+            if let Some(reason) = estimator.filter.waiting() {
+                let how = if t_k >= last_tick {
+                    "never started"
+                } else {
+                    "not started"
+                };
+                tracing::warn!("{name}: {how} in {:.1} s: {reason}", t_k as f64 * 1e-9);
+            }
+        }
         if t_k >= last_tick {
             return Ok(());
         }
         t_k += TICK_NS;
     }
 }
+
+/// How often a filter that has not started warns why, ns of run time.
+const NOT_STARTED_WARNING_NS: u64 = 60_000_000_000;
 
 /// The estimator's ports.
 struct Io {
