@@ -114,7 +114,13 @@ fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
 fn eval_of_a_log_whose_filters_never_started_says_so_and_exits_2() {
     let dir = tempfile::tempdir().expect("tempdir");
     let replayed = dir.path().join("no-fix.mcap");
-    replay_json(&golden(), &replayed, &["--gnss-outage", "0:5"]);
+    let summary = replay_json(&golden(), &replayed, &["--gnss-outage", "0:5"]);
+    // The replay's summary says which filter never started and why, in the filter's words.
+    assert_eq!(
+        summary["never_started"]["ins"], "no GNSS fix with a position yet",
+        "{summary}"
+    );
+    assert!(summary["filters"]["ins"]["init_time_s"].is_null(), "{summary}");
     let file = replayed.to_str().expect("utf-8 path");
     let out = fsvd().args(["eval", file]).output().expect("run fsvd eval");
     let stderr = String::from_utf8_lossy(&out.stderr);

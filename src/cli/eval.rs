@@ -66,7 +66,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let messages = &contents.messages;
     let scoring = Scoring::of(&args.file, messages, args.against)?;
     let setup = RunSetup::from_record(&metadata).with_context(|| args.file.display().to_string())?;
-    let cfg = log_config(&metadata, &args.file, scoring.end_ns, "fsvd eval")?;
+    let cfg = log_config(&metadata, &args.file, scoring.end_ns, "fsvd eval", setup.car)?;
     // The aiding set only names the evaluated run; no figure depends on it.
     let aiding = setup.aiding.unwrap_or(AidingSet::Thesis);
     // A log from before the outage field: the configuration it recorded has the same outages.
@@ -111,7 +111,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
     );
     let started = |name: &String| !never.iter().any(|(n, _)| n == name);
     let scored = || figures.filters.iter().filter(|(n, _)| started(n));
-    print_filter_lines(&cfg, scored().map(|(n, f)| (n, &f.window)), against);
+    // The window figures with each filter's start, as a run's summary prints them.
+    let windows: Vec<(&String, fsvd::eval::report::WindowFigures)> = scored()
+        .map(|(n, f)| {
+            let mut w = f.window.clone();
+            w.insert("init_time_s", f.init_time_s.unwrap_or(f64::NAN));
+            (n, w)
+        })
+        .collect();
+    print_filter_lines(&cfg, windows.iter().map(|(n, w)| (*n, w)), against);
     for (name, f) in scored() {
         let e = &f.errors;
         eprintln!(

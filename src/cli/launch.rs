@@ -376,7 +376,8 @@ pub fn summarise(s: &Summary) -> Result<()> {
         result.tracking = tracking_of_log(s.cfg, &messages);
     }
     let tracking = result.tracking;
-    let figures = window_figures(s.cfg, s.aiding, &filters, result);
+    let mut figures = window_figures(s.cfg, s.aiding, &filters, result);
+    let never = super::summary::starts(s.cfg, s.aiding, s.filters, &messages, &mut figures);
     let pids: BTreeMap<&str, u32> = s.processes.iter().map(|p| (p.name.as_str(), p.child.id())).collect();
     let gaps: u64 = traffic.sequence_gaps.values().sum();
     // Per process, from its health reports: final losses and, on the scaled clock, the
@@ -442,6 +443,7 @@ pub fn summarise(s: &Summary) -> Result<()> {
             "health": health,
             "tracking": tracking.map(|t| t.to_json()),
             "filters": figures,
+            "never_started": never,
         });
         return super::print_line(&summary.to_string());
     }
@@ -456,6 +458,9 @@ pub fn summarise(s: &Summary) -> Result<()> {
         s.out.display()
     );
     print_filter_lines(s.cfg, &figures, against);
+    for (name, why) in &never {
+        eprintln!("  {name:>5}: no estimate: never started: {why}");
+    }
     print_tracking_line(s.cfg, tracking.as_ref());
     if s.clock == ClockMode::Scaled {
         if let Some(h) = health.get(fsvd::runtime::REPLAYER) {

@@ -6,7 +6,10 @@ use fsvd::eval::log::Against;
 use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::report::{one_run, run_figures, WindowFigures};
 use fsvd::eval::tracking::Tracking;
-use fsvd::filters::AidingSet;
+use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
+use fsvd::recording::LoggedMessage;
+use fsvd::runtime::clock::TICK_NS;
+use fsvd::runtime::estimator::Estimator;
 use std::collections::BTreeMap;
 
 /// Window figures per filter from one run's per-tick errors (and tick CPU times, if measured:
@@ -32,6 +35,9 @@ pub fn print_filter_lines<'a>(
         let v = |k: &str| f.get(k).copied().unwrap_or(f64::NAN);
         // A figure that is not a finite number is left out, as the JSON summary has it null.
         let finite = |k: &str| f.get(k).copied().filter(|x| x.is_finite());
+        let started = finite("init_time_s")
+            .map(|t| format!("; started at {t:.1} s"))
+            .unwrap_or_default();
         let tick = finite("tick_us_median")
             .map(|t| format!("; {t:.0} µs per tick"))
             .unwrap_or_default();
@@ -44,7 +50,7 @@ pub fn print_filter_lines<'a>(
             })
             .unwrap_or_default();
         eprintln!(
-            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against {} ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{tick}{standing}",
+            "  {name:>5}: position {:.3} m, velocity {:.3} m/s, attitude {:.3}° against {} ({t0:.0}–{t1:.0} s); NEES {:.1}/{:.1}/{:.1}{started}{tick}{standing}",
             v("pos_err_mean_m"),
             v("vel_err_mean_mps"),
             v("att_err_mean_deg"),
@@ -61,4 +67,50 @@ pub fn print_tracking_line(cfg: &RunConfig, tracking: Option<&Tracking>) {
     if let Some(t) = tracking {
         eprintln!("  {}", t.describe(cfg));
     }
+}
+
+/// Each filter's start (`init_time_s`, s; NaN, null in JSON, for one that never started) into
+/// its figures, and for each that never started, why: the filter itself, run again offline
+/// over the log's inputs in the same canonical order, says what it still waits for
+/// (`Filter::waiting`).
+pub fn starts(
+    cfg: &RunConfig,
+    aiding: AidingSet,
+    filters: &[FilterKind],
+    messages: &[LoggedMessage],
+    figures: &mut BTreeMap<String, WindowFigures>,
+) -> BTreeMap<String, String> {
+    let names = FilterKind::names(filters);
+    let started = fsvd::eval::report::init_times(messages, &names);
+    let mut reasons = BTreeMap::new();
+    for (kind, name) in filters.iter().zip(&names) {
+        let at = started.get(name).copied().flatten();
+        figures
+            .entry(name.clone())
+            .or_default()
+            .insert("init_time_s", at.unwrap_or(f64::NAN));
+        if at.is_none() {
+            reasons.insert(name.clone(), why_not_started(cfg, aiding, *kind, messages));
+        }
+    }
+    reasons
+}
+
+fn why_not_started(cfg: &RunConfig, aiding: AidingSet, kind: FilterKind, messages: &[LoggedMessage]) -> String {
+    let mut estimator = Estimator::new(make_filter(kind, &filter_context(cfg, aiding)));
+    estimator.keep_tick_cpu = false;
+    let mut inputs: Vec<_> = messages.iter().filter(|m| m.message.sensor_rank().is_some()).collect();
+    inputs.sort_by_key(|m| m.message.t_valid_ns());
+    let mut t_k = 0;
+    for m in inputs {
+        while t_k < m.message.t_valid_ns() {
+            let _ = estimator.tick(t_k, |_, _| Ok::<(), ()>(()));
+            t_k += TICK_NS;
+        }
+        estimator.offer(m.message);
+    }
+    let _ = estimator.tick(t_k, |_, _| Ok::<(), ()>(()));
+    estimator.filter.waiting().unwrap_or_else(|| {
+        "it starts when run over the log's inputs offline: the bus run lost what it needed".to_string()
+    })
 }

@@ -48,6 +48,24 @@ pub fn run_figures(evaluation: &MonteCarlo) -> BTreeMap<String, WindowFigures> {
         .collect()
 }
 
+/// When each of `filters` first gave an estimate with a position in `messages` (its start),
+/// s; `None` for one that never did.
+pub fn init_times(messages: &[LoggedMessage], filters: &[String]) -> BTreeMap<String, Option<f64>> {
+    let mut first: BTreeMap<String, Option<f64>> = filters.iter().map(|f| (f.clone(), None)).collect();
+    for m in messages {
+        let AnyMessage::Estimate(e) = &m.message else { continue };
+        let Some(name) = m.topic.strip_prefix("/estimate/") else {
+            continue;
+        };
+        if let Some(slot @ None) = first.get_mut(name) {
+            if e.p_n_m.iter().all(|v| v.is_finite()) {
+                *slot = Some(e.t_valid_ns as f64 * 1e-9);
+            }
+        }
+    }
+    first
+}
+
 /// Why a log cannot be evaluated.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EvalError {
@@ -177,11 +195,14 @@ impl Scoring {
                 _ => {}
             }
         }
+        let names: Vec<String> = evaluation.filters.iter().map(|f| f.name.clone()).collect();
+        let started = init_times(messages, &names);
         let filters = run_figures(&evaluation)
             .into_iter()
             .map(|(name, window_figures)| {
                 let p = pairs.get(&name).map(Vec::as_slice).unwrap_or(&[]);
                 let figures = FilterFigures {
+                    init_time_s: started.get(&name).copied().flatten(),
                     window: window_figures,
                     errors: ErrorFigures::of(p, window),
                     innovations: innovations
@@ -233,6 +254,8 @@ pub struct LogFigures {
 /// One filter's figures over the window.
 #[derive(Debug, Clone, Serialize)]
 pub struct FilterFigures {
+    /// When the filter started (its first estimate with a position), s; null if never.
+    pub init_time_s: Option<f64>,
     /// What a run and a Monte Carlo give (`run_figures`).
     #[serde(flatten)]
     pub window: WindowFigures,
