@@ -318,7 +318,12 @@ impl Validate for RunConfig {
 }
 
 /// Built-in scenarios, compiled from `config/`.
-pub const BUILTIN_SCENARIOS: &[&str] = &["reference-flight-v1", "takeoff-landing-v1", "ground-drive-v1"];
+pub const BUILTIN_SCENARIOS: &[&str] = &[
+    "reference-flight-v1",
+    "takeoff-landing-v1",
+    "ground-drive-v1",
+    "rover-drive-v1",
+];
 
 const BUILTIN_FILES: &[(&str, &str)] = &[
     (
@@ -336,6 +341,14 @@ const BUILTIN_FILES: &[(&str, &str)] = &[
     (
         "config/ground-drive-sensors.toml",
         include_str!("../../config/ground-drive-sensors.toml"),
+    ),
+    (
+        "config/scenarios/rover-drive-v1.toml",
+        include_str!("../../config/scenarios/rover-drive-v1.toml"),
+    ),
+    (
+        "config/rover-drive-sensors.toml",
+        include_str!("../../config/rover-drive-sensors.toml"),
     ),
     (
         "config/vehicles/quadrotor.toml",

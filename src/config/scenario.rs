@@ -13,6 +13,10 @@ pub enum TrajectoryKind {
     /// outage among "buildings" (`sim::car::ground_drive_v1`).
     #[serde(rename = "ground-drive-v1")]
     GroundDriveV1,
+    /// Frozen: a slow rover, 300 s at 0.2–1.0 m/s with turns, standing its first 5 s; GNSS
+    /// with velocity and a magnetometer, no odometer (`sim::car::rover_drive_v1`).
+    #[serde(rename = "rover-drive-v1")]
+    RoverDriveV1,
     /// Frozen: two take-offs to 10 m, a 20 m square box, two touch-downs
     /// (`scenario::trajectory::takeoff_landing_v1`).
     #[serde(rename = "takeoff-landing-v1")]
@@ -22,7 +26,7 @@ pub enum TrajectoryKind {
 impl TrajectoryKind {
     /// Whether the vehicle is a car (no motors, no controller; the ground aiding set).
     pub fn is_car(&self) -> bool {
-        matches!(self, Self::GroundDriveV1)
+        matches!(self, Self::GroundDriveV1 | Self::RoverDriveV1)
     }
 }
 

@@ -12,6 +12,6 @@ pub fn reference_at(cfg: &RunConfig, t_k: u64) -> Reference {
         TrajectoryKind::ReferenceFlightV1 => reference_flight_v1(t_k as f64 * 1e-9),
         TrajectoryKind::TakeoffLandingV1 => takeoff_landing_v1(t_k as f64 * 1e-9),
         // A car has no flight controller: the quadrotor's reference stays on the ground.
-        TrajectoryKind::GroundDriveV1 => reference_flight_v1(0.0),
+        TrajectoryKind::GroundDriveV1 | TrajectoryKind::RoverDriveV1 => reference_flight_v1(0.0),
     }
 }

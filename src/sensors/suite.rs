@@ -73,6 +73,15 @@ impl SensorSuite {
         }
     }
 
+    /// A rover's sensors (`rover-drive-v1`): IMU, barometer, GNSS and a magnetometer (a small
+    /// vehicle's, away from a car's steel), no odometer and no rotors.
+    pub fn rover(cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Self {
+        Self {
+            motor_speed: None,
+            ..Self::new(cfg, frame, seed)
+        }
+    }
+
     /// Only the sensor `kind`.
     pub fn only(kind: SensorKind, cfg: &SensorsConfig, frame: LocalFrame, seed: u64) -> Self {
         let mut all = Self::new(cfg, frame, seed);

@@ -49,6 +49,39 @@ pub fn ground_drive_v1(t_s: f64) -> DriveInput {
     }
 }
 
+/// When `rover_drive_v1` first moves, s: it stands before.
+pub const ROVER_DRIVE_V1_FIRST_MOTION_S: f64 = 5.0;
+
+/// The frozen rover drive (300 s, ≈ 170 m): standing 5 s, away north to 0.5 m/s, a 90° right
+/// turn, up to 1.0 m/s, a 90° left turn, down to a 0.2 m/s crawl, up to 0.8 m/s, a 180° right
+/// turn, an S-bend, down to 0.2 m/s with a gentle 45° left turn to the end. Slow enough that
+/// a fix's course alone is a poor heading, and no odometer: the start and the heading lean on
+/// the GNSS velocity, the magnetometer and the car's constraint.
+pub fn rover_drive_v1(t_s: f64) -> DriveInput {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    let (accel_mps2, yaw_rate_radps) = match t_s {
+        t if t < ROVER_DRIVE_V1_FIRST_MOTION_S => (0.0, 0.0),
+        t if t < 10.0 => (0.1, 0.0),
+        t if t < 40.0 => (0.0, 0.0),
+        t if t < 60.0 => (0.0, FRAC_PI_2 / 20.0),
+        t if t < 70.0 => (0.05, 0.0),
+        t if t < 100.0 => (0.0, 0.0),
+        t if t < 120.0 => (0.0, -FRAC_PI_2 / 20.0),
+        t if t < 136.0 => (-0.05, 0.0),
+        t if t < 166.0 => (0.0, 0.0),
+        t if t < 176.0 => (0.06, 0.0),
+        t if t < 206.0 => (0.0, PI / 30.0),
+        t if t < 240.0 => (0.0, 0.0),
+        t if t < 260.0 => (0.0, 0.1 * (2.0 * PI * (t - 240.0) / 20.0).sin()),
+        t if t < 270.0 => (-0.06, 0.0),
+        _ => (0.0, -FRAC_PI_4 / 30.0),
+    };
+    DriveInput {
+        accel_mps2,
+        yaw_rate_radps,
+    }
+}
+
 /// Integration steps per 10 ms tick.
 const SUBSTEPS: u32 = 4;
 
@@ -165,5 +198,25 @@ mod tests {
         let yaw = crate::eval::ground::yaw_of(previous.q_nb);
         // The device's yaw is the car's (north, 0) plus its mounting yaw.
         assert!((yaw - 0.016).abs() < 1e-6, "{yaw}");
+    }
+
+    /// The rover stands its first 5 s, then never leaves 0.2–1.0 m/s, and covers ≈ 170 m.
+    #[test]
+    fn the_rover_stands_then_drives_between_0_2_and_1_m_s() {
+        let mut car = CarDrive::new(rover_drive_v1, 0.0, [0.0, 0.0], 9.81);
+        let mut distance = 0.0;
+        while car.time_ns() < 300 * 1_000_000_000 {
+            car.step_tick();
+            let s = car.sample();
+            let t = s.t_valid_ns as f64 * 1e-9;
+            let speed = Vector3::from(s.v_n_mps).norm();
+            distance += speed * 0.01;
+            if t <= ROVER_DRIVE_V1_FIRST_MOTION_S {
+                assert_eq!(speed, 0.0, "standing at {t} s");
+            } else if t > 10.0 {
+                assert!((0.2 - 1e-6..=1.0 + 1e-6).contains(&speed), "{speed} m/s at {t} s");
+            }
+        }
+        assert!((150.0..190.0).contains(&distance), "{distance} m");
     }
 }

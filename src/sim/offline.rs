@@ -3,7 +3,7 @@
 //! a `Sink` — an MCAP file for `fsvd sim`, memory for Monte Carlo. The bus processes run the
 //! same library pieces in the same order, so both give the same numbers.
 
-use super::car::{ground_drive_v1, CarDrive, GROUND_DRIVE_V1_START_SPEED_MPS};
+use super::car::{ground_drive_v1, rover_drive_v1, CarDrive, GROUND_DRIVE_V1_START_SPEED_MPS};
 use super::controller::{Feedback, FlightController};
 use super::truth::{initial_truth, TruthSimulator};
 use crate::config::{RunConfig, TrajectoryKind};
@@ -85,12 +85,14 @@ impl OfflineRun {
                 mount_rad,
                 gravity,
             )),
+            TrajectoryKind::RoverDriveV1 => Some(CarDrive::new(rover_drive_v1, 0.0, mount_rad, gravity)),
             TrajectoryKind::ReferenceFlightV1 | TrajectoryKind::TakeoffLandingV1 => None,
         };
         let last_truth = car.as_ref().map_or_else(|| truth.sample(), CarDrive::sample);
-        let sensors = match car {
-            Some(_) => SensorSuite::car(&cfg.sensors, frame, car_from_device(mount_rad[0], mount_rad[1]).0, seed),
-            None => SensorSuite::new(&cfg.sensors, frame, seed),
+        let sensors = match (&car, cfg.scenario.trajectory) {
+            (Some(_), TrajectoryKind::RoverDriveV1) => SensorSuite::rover(&cfg.sensors, frame, seed),
+            (Some(_), _) => SensorSuite::car(&cfg.sensors, frame, car_from_device(mount_rad[0], mount_rad[1]).0, seed),
+            (None, _) => SensorSuite::new(&cfg.sensors, frame, seed),
         };
         Self {
             commands: VecDeque::from([controller.initial_command()]),
