@@ -6,11 +6,13 @@
 mod common;
 
 use common::json_of;
-use fsvd::messages::topics::AnyMessage;
-use fsvd::messages::STATUS_INITIALISING;
-use fsvd::recording::McapLog;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+/// The bare drive's figures against its reference (offset removed, heading), as measured with
+/// a margin: NavBus 0.385 m, 0.94°; INS/GPS 0.340 m, 1.03° (with the velocity: 0.210 m, 0.76°).
+const HOR_BOUND_M: f64 = 0.45;
+const HEADING_BOUND_DEG: f64 = 1.2;
 
 fn drive() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/comma2k19-example1")
@@ -168,17 +170,20 @@ fn a_bag_without_gnss_velocity_or_wheel_speed_says_so_and_replays_without_the_od
         replay["messages"]["/estimate/navbus"],
         replay["messages"]["/estimate/ins"]
     );
-    // What the filters do with it: both start only at a fix with speed and course
-    // (`filters::ground::MovingStart`), so on fixes without either they never leave
-    // initialising. This pins that: a ground filter that starts from positions alone fails
-    // here, and the test's bound is then to be replaced by scores.
-    let log = McapLog::open(&scored).expect("log");
-    let mut estimates = 0;
-    for m in log.messages().expect("read") {
-        if let AnyMessage::Estimate(e) = m.message {
-            estimates += 1;
-            assert_eq!(e.status, STATUS_INITIALISING, "{} at {} ns", m.topic, e.t_valid_ns);
-        }
+    // Without a velocity the fixes give no course, and the phone's magnetometer no heading
+    // good to 10° (its tilt leak): both filters start from the chord of fixes a few metres
+    // apart (`filters::ground::CarAiding::start`) within the first second, and are scored.
+    let eval = json_of(&["eval", path(&scored), "--against", "reference", "--json"]);
+    for f in ["navbus", "ins"] {
+        let e = &eval["filters"][f];
+        let started = figure(e, &["init_time_s"]);
+        eprintln!("{f}: started at {started} s, {e}");
+        assert!(started < 1.0, "{f}: started at {started} s");
+        let hor = figure(e, &["hor_rms_offset_removed_m"]);
+        let heading = figure(e, &["heading_rms_deg"]);
+        assert!(
+            hor < HOR_BOUND_M && heading < HEADING_BOUND_DEG,
+            "{f}: {hor} m, {heading}°"
+        );
     }
-    assert!(estimates > 2 * 5900, "{estimates} estimates");
 }
