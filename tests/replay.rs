@@ -236,7 +236,27 @@ fn a_log_written_outside_fsvd_replays_and_evaluates() {
     let outside = dir.path().join("outside.mcap");
     write_outside_log(&outside, None);
     let replayed = dir.path().join("outside-replay.mcap");
-    let summary = replay_json(&outside, &replayed, &["--filters", "fsvd,ins"]);
+    // No configuration and no vehicle: the replay is refused until it is told which.
+    let refused = fsvd()
+        .args([
+            "replay",
+            &outside.display().to_string(),
+            "--out",
+            &replayed.display().to_string(),
+        ])
+        .output()
+        .expect("run fsvd replay");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("records no configuration and no vehicle: say which with --vehicle quadrotor or --vehicle car"),
+        "{stderr}"
+    );
+    let summary = replay_json(
+        &outside,
+        &replayed,
+        &["--filters", "fsvd,ins", "--vehicle", "quadrotor"],
+    );
     assert_eq!(summary["sequence_gaps"], 0);
     // The same samples, at their valid times: the filters see the same inputs by the same
     // tick, so they give the golden run's estimates.
@@ -368,4 +388,143 @@ fn a_scaled_replay_keeps_the_recorded_timing_and_gives_the_same_estimates() {
     assert_same_filter_outputs(&golden(), &replayed, 2 * 400);
     let inspect = json_of(&["inspect", &replayed.display().to_string(), "--json"]);
     assert_eq!(inspect["metadata"]["clock_mode"], "scaled");
+}
+
+/// Copies the inputs and truth of `source` up to `until_ns` into `path` as an outside program
+/// would (no fsvd writer), with a metadata record of `metadata` where it has any entries.
+fn copy_inputs(source: &Path, path: &Path, until_ns: u64, metadata: &[(&str, &str)]) {
+    let source = std::fs::read(source).expect("read source");
+    let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    let mut writer = mcap::WriteOptions::new().create(file).expect("writer");
+    if !metadata.is_empty() {
+        let record = mcap::records::Metadata {
+            name: "fsvd.run".to_string(),
+            metadata: metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
+        };
+        writer.write_metadata(&record).expect("metadata");
+    }
+    let mut channels = std::collections::HashMap::new();
+    for item in mcap::MessageStream::new(&source).expect("stream") {
+        let m = item.expect("message");
+        let topic = m.channel.topic.clone();
+        if !(topic.starts_with("/sensor/") || topic.starts_with("/truth/")) || m.log_time > until_ns {
+            continue;
+        }
+        let id = match channels.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let schema = m.channel.schema.as_ref().expect("schema");
+                let schema_id = writer
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .expect("schema");
+                let id = writer
+                    .add_channel(schema_id, &topic, "cdr", &Default::default())
+                    .expect("channel");
+                channels.insert(topic.clone(), id);
+                id
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        writer.write_to_known_channel(&header, &m.data).expect("write");
+    }
+    writer.finish().expect("finish");
+}
+
+/// The first 60 s of the simulated rover (its origin is the built-in one) as an outside
+/// program writes it, in `dir`.
+fn rover_inputs(dir: &Path) -> PathBuf {
+    let sim = dir.join("rover-sim.mcap");
+    json_of(&[
+        "sim",
+        "--scenario",
+        "rover-drive-v1",
+        "--duration",
+        "60",
+        "--out",
+        &sim.display().to_string(),
+        "--json",
+    ]);
+    sim
+}
+
+/// A car's log with no configuration and no vehicle replays with `--vehicle car`: the car's
+/// filters on the set without an odometer (it has none), on the car's defaults with a warning,
+/// both started and scored against the truth it carries.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
+fn a_car_log_without_configuration_replays_with_vehicle_car() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bare = dir.path().join("bare.mcap");
+    copy_inputs(&rover_inputs(dir.path()), &bare, 60_000_000_000, &[]);
+    let out = dir.path().join("replayed.mcap");
+    let o = fsvd()
+        .args(["replay", &bare.display().to_string(), "--vehicle", "car", "--json"])
+        .args(["--out", &out.display().to_string()])
+        .output()
+        .expect("run fsvd replay");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("records no configuration: running on a car's defaults"),
+        "{stderr}"
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    for f in ["navbus", "ins"] {
+        let started = summary["filters"][f]["init_time_s"].as_f64().expect("started");
+        assert!(started < 35.0, "{f}: started at {started} s: {summary}");
+    }
+    let eval = json_of(&["eval", &out.display().to_string(), "--json"]);
+    for f in ["navbus", "ins"] {
+        let hor = eval["filters"][f]["hor_rms_m"].as_f64().expect("scored");
+        assert!(hor < 1.0, "{f}: {hor} m");
+    }
+}
+
+/// A partial configuration (an origin and one accelerometer key, no [sensors.gps])
+/// replays with every other key at the car's default and a warning for the
+/// sections it leaves out; before, the first missing key (`drift_tau_s`) refused it.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
+fn a_partial_configuration_replays_with_defaults_and_a_warning() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let partial = dir.path().join("partial.mcap");
+    let config = "[scenario.origin]\nlat_deg = 49.861\nlon_deg = 8.681\nheight_m = 160.0\n\n[sensors.imu.accel]\nnoise = 0.058\n";
+    copy_inputs(
+        &rover_inputs(dir.path()),
+        &partial,
+        30_000_000_000,
+        &[("contract_version", "2"), ("vehicle", "car"), ("config", config)],
+    );
+    let out = dir.path().join("replayed.mcap");
+    let o = fsvd()
+        .args(["replay", &partial.display().to_string(), "--json"])
+        .args(["--out", &out.display().to_string()])
+        .output()
+        .expect("run fsvd replay");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("configuration leaves out [sensors.gps], [sensors.baro], [sensors.mag], [sensors.odometer]: those run on a car's defaults"),
+        "{stderr}"
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
+    assert!(
+        summary["filters"]["navbus"]["init_time_s"].as_f64().is_some(),
+        "{summary}"
+    );
+    // The run's configuration: the key given, the rest the car's defaults.
+    let run_toml = std::fs::read_dir(dir.path())
+        .expect("dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.to_string_lossy().ends_with(".run.toml"))
+        .expect("the replay's configuration file");
+    let cfg = fsvd::config::RunConfig::load(&run_toml).expect("a valid configuration");
+    assert_eq!(cfg.sensors.imu.accel.noise, 0.058);
+    assert_eq!(cfg.sensors.imu.accel.drift_tau_s, 100.0);
+    assert_eq!(cfg.sensors.gps.velocity_sigma_mps, 0.15, "the car's default");
 }

@@ -51,7 +51,8 @@ pub fn run(format: ExportFormat) -> Result<()> {
         .unwrap_or(0);
     let metadata = contents.run_metadata().cloned().unwrap_or_default();
     // The recorded configuration gives the origin of the log's NED frame.
-    let cfg = super::replay::log_config(&metadata, &args.file, end_ns, "fsvd export")?;
+    let car = fsvd::recording::RunSetup::from_record(&metadata).is_ok_and(|s| s.car);
+    let cfg = super::replay::log_config(&metadata, &args.file, end_ns, "fsvd export", car)?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }

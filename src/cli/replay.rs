@@ -30,6 +30,10 @@ pub struct ReplayArgs {
     /// Filters to run (default: those the log holds estimates of).
     #[arg(long, value_enum, value_delimiter = ',')]
     pub filters: Option<Vec<FilterKind>>,
+    /// The vehicle the log is of (default: the one its metadata or configuration says;
+    /// required for a log that says neither).
+    #[arg(long, value_enum)]
+    pub vehicle: Option<Vehicle>,
     /// Aiding set (default: the recorded run's, else thesis).
     #[arg(long, value_enum)]
     pub aiding: Option<AidingSet>,
@@ -52,17 +56,84 @@ pub struct ReplayArgs {
     pub foxglove: super::bridge::FoxgloveArgs,
 }
 
-/// The run configuration a log recorded (or, for a log without one, the built-in scenario's,
-/// with a warning), lasting until `end_ns`, its evaluation window cut to fit.
-pub fn log_config(metadata: &MetadataRecord, file: &Path, end_ns: u64, who: &str) -> Result<RunConfig> {
+/// What a log is of (LOGS.md, "The vehicle").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Vehicle {
+    Quadrotor,
+    Car,
+}
+
+/// Whether the log is a car's: `--vehicle` where given, else its metadata's `vehicle`, else
+/// its configuration's trajectory; a log with neither a `vehicle` nor a configuration says
+/// nothing, and then `--vehicle` is required.
+pub fn log_vehicle(metadata: &MetadataRecord, setup: &RunSetup, given: Option<Vehicle>, file: &Path) -> Result<bool> {
+    if let Some(v) = given {
+        return Ok(v == Vehicle::Car);
+    }
+    if setup.car {
+        return Ok(true);
+    }
+    match metadata.get("config") {
+        Some(text) => Ok(RunConfig::from_recorded("", text).is_ok_and(|c| c.scenario.trajectory.is_car())),
+        None => anyhow::bail!(
+            "{}: the log records no configuration and no vehicle: say which with --vehicle quadrotor or --vehicle car",
+            file.display()
+        ),
+    }
+}
+
+/// The defaults of a car's log where it gives none (LOGS.md): the built-in origin and window,
+/// the car's sensors as measured on the comma2k19 drive (`drive::car_sensors`), the GNSS
+/// latencies not timed (0 ± 0.1 s).
+fn car_defaults() -> Result<RunConfig> {
+    let mut cfg = RunConfig::builtin("reference-flight-v1")?;
+    cfg.scenario.name = "car".to_string();
+    cfg.sensors =
+        fsvd::recording::drive::car_sensors(&fsvd::recording::drive::LatencyCalibration::measure(&[], &[], &[]));
+    Ok(cfg)
+}
+
+/// The run configuration a log recorded, every key it leaves out at its vehicle's default,
+/// lasting until `end_ns`, its evaluation window cut to fit. A log without one, or with an
+/// empty or section-less one, runs on the defaults with a warning that says so.
+pub fn log_config(metadata: &MetadataRecord, file: &Path, end_ns: u64, who: &str, car: bool) -> Result<RunConfig> {
+    let base = if car {
+        car_defaults()?
+    } else {
+        RunConfig::builtin("reference-flight-v1")?
+    };
+    let kind = if car { "a car's" } else { "the quadrotor's" };
     let mut cfg = match metadata.get("config") {
-        Some(text) => RunConfig::from_recorded(&format!("{} (recorded configuration)", file.display()), text)?,
+        Some(text) => {
+            // What the vehicle's filters read (LOGS.md, "The metadata record").
+            let read: &[&str] = if car {
+                &[
+                    "scenario.origin",
+                    "sensors.imu",
+                    "sensors.gps",
+                    "sensors.baro",
+                    "sensors.mag",
+                    "sensors.odometer",
+                ]
+            } else {
+                &["scenario", "vehicle", "sensors", "controller"]
+            };
+            let missing = RunConfig::sections_left_out(text, read);
+            if !missing.is_empty() {
+                eprintln!(
+                    "{who}: warning: {}'s configuration leaves out [{}]: those run on {kind} defaults (LOGS.md, \"The metadata record\")",
+                    file.display(),
+                    missing.join("], [")
+                );
+            }
+            RunConfig::from_recorded_over(&format!("{} (recorded configuration)", file.display()), text, &base)?
+        }
         None => {
             eprintln!(
-                "{who}: warning: {} records no configuration: using the built-in reference-flight-v1 models and window",
+                "{who}: warning: {} records no configuration: running on {kind} defaults (origin, window and sensors of LOGS.md)",
                 file.display()
             );
-            RunConfig::builtin("reference-flight-v1")?
+            base
         }
     };
     cfg.scenario.set_duration((end_ns as f64 * 1e-9).max(0.01));
@@ -85,23 +156,23 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         args.file.display()
     );
     let metadata = &plan.metadata;
+    let setup = RunSetup::from_record(metadata).with_context(|| args.file.display().to_string())?;
+    let is_car = log_vehicle(metadata, &setup, args.vehicle, &args.file)?;
     // The replay lasts as long as the log has input.
-    let mut cfg = log_config(metadata, &args.file, plan.last_tick_ns, "fsvd replay")?;
+    let mut cfg = log_config(metadata, &args.file, plan.last_tick_ns, "fsvd replay", is_car)?;
     // The outage goes into the configuration every process and the recording read, so that
     // `fsvd eval` scores the drift inside it.
     if let Some(o) = args.gnss_outage {
         cfg.sensors.gps.outages_s = vec![[o.start_s, o.end_s]];
     }
-    // A car's log — one that says so (an imported drive), or odometer samples and no motor
-    // commands — defaults to the car's filter and aiding set (LOGS.md, "The vehicle").
+    // A car's log defaults to the car's filters and, without odometer samples, the aiding
+    // set without the odometer (LOGS.md, "The vehicle").
     let count = |topic: &str| {
         REPLAYED_TOPICS
             .iter()
             .position(|(t, _)| *t == topic)
             .map_or(0, |i| plan.counts[i])
     };
-    let setup = RunSetup::from_record(metadata).with_context(|| args.file.display().to_string())?;
-    let is_car = setup.car || (count(topics::ODOMETER) > 0 && count(topics::MOTOR_COMMAND) == 0);
     let filters = match args.filters.clone() {
         Some(f) => f,
         None if !setup.filters.is_empty() => setup.filters,
@@ -117,7 +188,11 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let aiding = args
         .aiding
         .or(setup.aiding)
-        .unwrap_or(if is_car { AidingSet::Ground } else { AidingSet::Thesis });
+        .unwrap_or(match (is_car, count(topics::ODOMETER) > 0) {
+            (true, true) => AidingSet::Ground,
+            (true, false) => AidingSet::GroundNoOdometer,
+            (false, _) => AidingSet::Thesis,
+        });
     check_aiding(aiding, is_car)?;
     for f in &filters {
         check_vehicle(*f, is_car)?;

@@ -295,7 +295,7 @@ pub fn read_file(path: &Path) -> Result<String, ConfigError> {
 /// Everything one run needs, after validation. Read whole from a log's metadata record, where
 /// a section left out takes its built-in defaults: a log written outside fsvd (LOGS.md) gives
 /// the scenario's origin and its sensors, not the quadrotor's vehicle and controller.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
     #[serde(default)]
@@ -435,13 +435,67 @@ impl RunConfig {
 
     /// A whole run's configuration as `to_toml` wrote it, every section validated.
     pub fn from_recorded(label: &str, text: &str) -> Result<Self, ConfigError> {
+        Self::from_recorded_over(label, text, &Self::default())
+    }
+
+    /// A recorded configuration whose every key left out takes `base`'s value (a car's
+    /// defaults for a car's log, LOGS.md): checked key by key as a scenario file is, then
+    /// laid over `base` and validated whole.
+    pub fn from_recorded_over(label: &str, text: &str, base: &Self) -> Result<Self, ConfigError> {
         let cfg: Self = parse_toml(label, text)?;
+        if base == &Self::default() {
+            return Ok(cfg);
+        }
+        let invalid = |reason: String| ConfigError::Invalid {
+            file: label.to_string(),
+            key: "(whole configuration)".to_string(),
+            reason,
+        };
+        let given: toml::Table = toml::from_str(text).map_err(|e| syntax_error(label, text, &e))?;
+        let mut merged = match toml::Value::try_from(base) {
+            Ok(toml::Value::Table(t)) => t,
+            Ok(_) | Err(_) => return Err(invalid("the defaults do not serialise as a table".to_string())),
+        };
+        lay_over(&mut merged, given);
+        let cfg: Self = toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| invalid(e.message().to_string()))?;
+        cfg.validate(&Validator::new(label))?;
         Ok(cfg)
+    }
+
+    /// Which of `sections` (dotted table paths such as `sensors.gps`) a recorded
+    /// configuration leaves out: all of them for an empty text or one that does not parse.
+    pub fn sections_left_out<'a>(text: &str, sections: &[&'a str]) -> Vec<&'a str> {
+        let given = toml::from_str::<toml::Table>(text).unwrap_or_default();
+        let has = |path: &str| {
+            let mut table = &given;
+            path.split('.').all(|key| match table.get(key) {
+                Some(toml::Value::Table(t)) => {
+                    table = t;
+                    true
+                }
+                _ => false,
+            })
+        };
+        sections.iter().copied().filter(|s| !has(s)).collect()
     }
 
     /// The whole configuration as TOML, for the MCAP metadata record.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_else(|e| format!("# configuration not serialisable: {e}"))
+    }
+}
+
+/// `over`'s keys laid onto `base`, tables key by key, anything else replaced whole.
+fn lay_over(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => lay_over(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
     }
 }
 

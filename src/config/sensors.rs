@@ -36,9 +36,41 @@ pub struct InertialAxisConfig {
 pub struct ImuConfig {
     pub rate_hz: f64,
     /// Accelerometer, m/s².
+    #[serde(deserialize_with = "accel_or_default")]
     pub accel: InertialAxisConfig,
     /// Gyroscope, rad/s.
+    #[serde(deserialize_with = "gyro_or_default")]
     pub gyro: InertialAxisConfig,
+}
+
+/// An inertial axis triple as a file gives it: a key left out takes its sensor's default,
+/// which differs between the accelerometer and the gyroscope (so no one `Default` serves).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PartialAxis {
+    noise: Option<f64>,
+    initial_bias_sigma: Option<f64>,
+    drift_tau_s: Option<f64>,
+    drift_density: Option<f64>,
+}
+
+impl PartialAxis {
+    fn over(self, d: InertialAxisConfig) -> InertialAxisConfig {
+        InertialAxisConfig {
+            noise: self.noise.unwrap_or(d.noise),
+            initial_bias_sigma: self.initial_bias_sigma.unwrap_or(d.initial_bias_sigma),
+            drift_tau_s: self.drift_tau_s.unwrap_or(d.drift_tau_s),
+            drift_density: self.drift_density.unwrap_or(d.drift_density),
+        }
+    }
+}
+
+fn accel_or_default<'de, D: serde::Deserializer<'de>>(d: D) -> Result<InertialAxisConfig, D::Error> {
+    Ok(PartialAxis::deserialize(d)?.over(ImuConfig::default().accel))
+}
+
+fn gyro_or_default<'de, D: serde::Deserializer<'de>>(d: D) -> Result<InertialAxisConfig, D::Error> {
+    Ok(PartialAxis::deserialize(d)?.over(ImuConfig::default().gyro))
 }
 
 impl Default for ImuConfig {
