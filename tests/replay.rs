@@ -126,7 +126,8 @@ fn eval_of_a_log_whose_filters_never_started_says_so_and_exits_2() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("no estimate from fsvd (all 401 of its estimates initialising), ins (all 401"),
+        stderr.contains("no estimate from fsvd (all 401 of its estimates initialising")
+            && stderr.contains("ins (all 401 of its estimates initialising: no GNSS fix with a position yet)"),
         "{stderr}"
     );
     assert!(!stderr.contains("NaN"), "no NaN figures: {stderr}");

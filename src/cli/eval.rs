@@ -76,7 +76,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let report = scoring.evaluate(&cfg, messages, aiding, outage, contents.complete());
     let figures = &report.figures;
-    let never = never_started(figures.filters.keys(), messages);
+    let never = never_started(figures.filters.keys(), messages, |name| {
+        // In the filter's own words: it runs again over the log's inputs.
+        let kind = name.parse::<fsvd::filters::FilterKind>().ok()?;
+        Some(super::summary::why_not_started(&cfg, aiding, kind, messages))
+    });
     let against = figures.against;
 
     let mut plots = Vec::new();
@@ -94,7 +98,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let summary = Report {
             file: args.file.display().to_string(),
             plots: plots.iter().map(|p| p.display().to_string()).collect(),
-            no_estimate: never.iter().map(|(name, _)| name.clone()).collect(),
+            no_estimate: never.iter().map(|(name, _, _)| name.clone()).collect(),
             figures,
         };
         // Through a `Value`, whose maps keep their keys sorted: the order this has always had.
@@ -109,7 +113,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         window[0],
         window[1]
     );
-    let started = |name: &String| !never.iter().any(|(n, _)| n == name);
+    let started = |name: &String| !never.iter().any(|(n, _, _)| n == name);
     let scored = || figures.filters.iter().filter(|(n, _)| started(n));
     // The window figures with each filter's start, as a run's summary prints them.
     let windows: Vec<(&String, fsvd::eval::report::WindowFigures)> = scored()
@@ -158,9 +162,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
     no_estimate(&never)
 }
 
+/// A filter that never started: its name, how many estimates it published and, where its
+/// kind is known, why it did not start.
+type NeverStarted = (String, usize, Option<String>);
+
 /// The filters among `names` whose every estimate in `messages` is without a position (the
-/// filter never started), with how many estimates they published.
-fn never_started<'a>(names: impl Iterator<Item = &'a String>, messages: &[LoggedMessage]) -> Vec<(String, usize)> {
+/// filter never started), with how many estimates they published and `why`.
+fn never_started<'a>(
+    names: impl Iterator<Item = &'a String>,
+    messages: &[LoggedMessage],
+    why: impl Fn(&str) -> Option<String>,
+) -> Vec<NeverStarted> {
     names
         .filter_map(|name| {
             let topic = topics::estimate(name);
@@ -173,19 +185,22 @@ fn never_started<'a>(names: impl Iterator<Item = &'a String>, messages: &[Logged
                 count += 1;
                 started |= e.p_n_m.iter().all(|v| v.is_finite());
             }
-            (!started).then(|| (name.clone(), count))
+            (!started).then(|| (name.clone(), count, why(name)))
         })
         .collect()
 }
 
 /// A filter that never produced an estimate is an error of the evaluation, not NaN figures.
-fn no_estimate(never: &[(String, usize)]) -> Result<()> {
+fn no_estimate(never: &[NeverStarted]) -> Result<()> {
     match never {
         [] => Ok(()),
         _ => {
             let each: Vec<String> = never
                 .iter()
-                .map(|(name, n)| format!("{name} (all {n} of its estimates initialising)"))
+                .map(|(name, n, why)| match why {
+                    Some(why) => format!("{name} (all {n} of its estimates initialising: {why})"),
+                    None => format!("{name} (all {n} of its estimates initialising)"),
+                })
                 .collect();
             anyhow::bail!("no estimate from {}", each.join(", "))
         }

@@ -457,7 +457,9 @@ pub fn summarise(s: &Summary) -> Result<()> {
         gaps,
         s.out.display()
     );
-    print_filter_lines(s.cfg, &figures, against);
+    // A filter that never started has no figures to print, only its reason.
+    let started = figures.iter().filter(|(name, _)| !never.contains_key(*name));
+    print_filter_lines(s.cfg, started, against);
     for (name, why) in &never {
         eprintln!("  {name:>5}: no estimate: never started: {why}");
     }

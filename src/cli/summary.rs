@@ -96,7 +96,9 @@ pub fn starts(
     reasons
 }
 
-fn why_not_started(cfg: &RunConfig, aiding: AidingSet, kind: FilterKind, messages: &[LoggedMessage]) -> String {
+/// Why filter `kind` never started on `messages`: it runs again over their inputs, offline,
+/// and says what it still waits for.
+pub fn why_not_started(cfg: &RunConfig, aiding: AidingSet, kind: FilterKind, messages: &[LoggedMessage]) -> String {
     let mut estimator = Estimator::new(make_filter(kind, &filter_context(cfg, aiding)));
     estimator.keep_tick_cpu = false;
     let mut inputs: Vec<_> = messages.iter().filter(|m| m.message.sensor_rank().is_some()).collect();
