@@ -245,7 +245,14 @@ fn filters_and_aiding_sets_must_fit_the_vehicle() {
 fn the_slow_rover_starts_within_30_s_of_moving_and_beats_its_fixes() {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = |name: &str| dir.path().join(name).to_string_lossy().to_string();
-    json_of(&["sim", "--scenario", "rover-drive-v1", "--out", &path("rover.mcap"), "--json"]);
+    json_of(&[
+        "sim",
+        "--scenario",
+        "rover-drive-v1",
+        "--out",
+        &path("rover.mcap"),
+        "--json",
+    ]);
     let replay = json_of(&[
         "replay",
         &path("rover.mcap"),
