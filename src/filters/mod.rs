@@ -5,6 +5,7 @@
 pub mod aiding;
 pub mod aids;
 pub mod ekf;
+pub mod exvd;
 pub mod fsvd;
 pub mod ground;
 pub mod ins;
@@ -13,6 +14,7 @@ pub mod scheduler;
 pub mod shell;
 pub mod state;
 pub mod strapdown;
+pub mod vd;
 
 use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
@@ -92,6 +94,9 @@ pub enum FilterKind {
     FsvdPeMass,
     /// The INS/GPS baseline.
     Ins,
+    /// External Vehicle Dynamics (ch. 2.3): the strapdown and the vehicle dynamics predicted
+    /// side by side, tied by pseudo-measurements.
+    Exvd,
     /// The ground vehicle's model-based filter.
     Navbus,
 }
@@ -104,6 +109,7 @@ impl FilterKind {
             Self::FsvdPe => "fsvd-pe",
             Self::FsvdPeMass => "fsvd-pe-mass",
             Self::Ins => "ins",
+            Self::Exvd => "exvd",
             Self::Navbus => "navbus",
         }
     }
@@ -177,7 +183,9 @@ pub fn default_filters(car: bool) -> Vec<FilterKind> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(filter: FilterKind, car: bool) -> Result<(), FilterError> {
     match (filter, car) {
-        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass, true) => Err(FilterError::NeedsMotors(filter)),
+        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd, true) => {
+            Err(FilterError::NeedsMotors(filter))
+        }
         (FilterKind::Navbus, false) => Err(FilterError::CarOnly(filter)),
         _ => Ok(()),
     }
@@ -200,6 +208,7 @@ pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
         FilterKind::FsvdPe => Box::<fsvd::FsvdPe>::new(fsvd::new(ctx)),
         FilterKind::FsvdPeMass => Box::<fsvd::FsvdPeMass>::new(fsvd::new(ctx)),
         FilterKind::Ins => ins::new(ctx),
+        FilterKind::Exvd => exvd::new(ctx),
         FilterKind::Navbus => Box::new(navbus::new(ctx)),
     }
 }

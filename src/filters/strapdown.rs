@@ -247,7 +247,16 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
     /// After the fusions of a sample: one inside the interval ends the chance to
     /// re-integrate it.
     pub fn fused(&mut self, sh: &Shell<S, N>, outcome: Outcome) {
-        if outcome.fused && self.snapshot.as_ref().is_some_and(|s| s.t_ns < sh.t_ns) {
+        if outcome.fused {
+            self.interrupted(sh);
+        }
+    }
+
+    /// Something other than the strapdown moved the state inside the interval since the last
+    /// IMU sample (a fusion, or another block's prediction): the interval can no longer be
+    /// re-integrated.
+    pub fn interrupted(&mut self, sh: &Shell<S, N>) {
+        if self.snapshot.as_ref().is_some_and(|s| s.t_ns < sh.t_ns) {
             self.snapshot = None;
         }
     }

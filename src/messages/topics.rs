@@ -64,6 +64,8 @@ pub fn source_name(source: u32) -> &'static str {
         AID_ZERO_VELOCITY => "zero_velocity",
         AID_ZERO_RATE => "zero_rate",
         AID_NONHOLONOMIC => "nonholonomic",
+        AID_VD_VELOCITY => "vd_velocity",
+        AID_VD_ATTITUDE => "vd_attitude",
         s => SensorRank::name_of(s).unwrap_or("unknown"),
     }
 }
@@ -76,6 +78,12 @@ contract_constants! {
     pub const AID_ZERO_RATE: u32 = 101;
     /// `Innovation::source` of a car's non-holonomic constraint (no sideways or vertical motion).
     pub const AID_NONHOLONOMIC: u32 = 102;
+    /// `Innovation::source` of the ExVD's pseudo-measurement g_v: the strapdown's body velocity
+    /// against the vehicle-dynamics block's.
+    pub const AID_VD_VELOCITY: u32 = 103;
+    /// `Innovation::source` of the ExVD's pseudo-measurement g_q: the strapdown's attitude
+    /// against the vehicle-dynamics block's.
+    pub const AID_VD_ATTITUDE: u32 = 104;
 }
 
 /// Any contract message, tagged by type. Filters, schedulers and recorders pass these.

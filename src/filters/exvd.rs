@@ -1,0 +1,606 @@
+//! The ExVD, External Vehicle Dynamics (ch. 2.3, eq. 2.16–2.25, after Koifman/Bar-Itzhack and
+//! Vasconcelos et al.): the strapdown (the IMU as input, `strapdown`) and the vehicle dynamics
+//! (the motor voltages as input, `vd`) predicted side by side, each its own copy of the
+//! vehicle's motion; the vehicle dynamics act as one more sensor of the strapdown through the
+//! pseudo-measurements g_v, g_ω and g_q at every IMU sample (100 Hz, Table 5.1, eq. 2.22), and
+//! the motor-speed sensor measures the block's rotor speeds (eq. 2.22d). The aids of the
+//! chosen set are the INS/GPS's (`aids`).
+//!
+//! Error state (29): the INS/GPS's 16 — [δp_n, δv_n, δθ, δb_a, δb_ω] and the barometer's
+//! offset — then the block's [δv_b, δθ_VD, δω_b, δω_M] (eq. 2.20). Nominal, as Table 5.1
+//! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
+//! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
+
+use super::aiding::*;
+use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
+use super::ekf::{expm, Measurement};
+use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
+use super::strapdown::{standing_start, Strapdown};
+use super::vd::{self, clamped_voltage, Body, Clock, Command, VehicleDynamics};
+use super::{Filter, FilterContext};
+use crate::messages::topics::{AnyMessage, SensorRank, AID_VD_ATTITUDE, AID_VD_VELOCITY};
+use crate::messages::*;
+use crate::models::rotation::log_map;
+use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
+
+crate::error_state! {
+    #[derive(Debug, Clone, Copy)]
+    pub struct Nominal {
+        nav: NavCore => NAV,
+        baro_offset_pa: f64 => BARO,
+        /// The block's body velocity, attitude, body rate and rotor speeds (eq. 2.20).
+        v_vd: Vector3<f64> => VD_V,
+        q_vd: UnitQuaternion<f64> => VD_ATT,
+        w_vd: Vector3<f64> => VD_W,
+        wm: Vector4<f64> => VD_WM,
+    }
+    constrain(x) {
+        x.wm = x.wm.map(|w| w.max(0.0));
+    }
+}
+crate::nav_state!(Nominal, core nav);
+pub const N: usize = VD_WM.end();
+const _: () = assert!(N == 29);
+/// The block's error rows, and the order of `vd::VehicleDynamics::jacobian`'s columns in them.
+const VD: usize = VD_V.start;
+const _: () = assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd::COL_W && VD_WM.start - VD == vd::COL_WM);
+
+/// σ_zv, σ_zq of eq. 2.24: the pseudo-measurements compare two estimates of one motion, so
+/// their noise is only what linearising leaves (the rotation of the strapdown's velocity into
+/// body axes, the attitude difference's first order).
+const VD_VELOCITY_SIGMA: f64 = 0.02; // m/s
+const VD_ATTITUDE_SIGMA: f64 = 2e-3; // rad
+/// σ_zω of eq. 2.24, beyond the gyroscope's own noise.
+const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
+/// Process-noise floors of the block (densities, eq. 2.21 Q_VD): its model is the truth's, so
+/// these only keep the covariance from collapsing, as the FSVD's floors do.
+const FLOOR_V: f64 = 1e-10; // m²/s³
+const FLOOR_ATT: f64 = 1e-10; // rad²/s
+const FLOOR_W: f64 = 1e-10; // rad²/s³
+const FLOOR_WM: f64 = 1e-8; // rad²/s³
+/// The doubt added to the block's velocity and rate when it starts from the strapdown at
+/// lift-off: the block has no ground, and until the rotors carry the weight the truth stands
+/// while the block sinks (≈ (1 − T/W) g for the motors' lag).
+const LIFT_OFF_VELOCITY_VAR: f64 = 0.01; // (m/s)²
+const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
+
+/// The ExVD on the shared shell.
+pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
+    Box::new(ErrorStateFilter::new("exvd", ctx, Exvd::new(ctx)))
+}
+
+/// The ExVD's design: the strapdown, the vehicle-dynamics block and their aids.
+#[derive(Clone)]
+pub struct Exvd {
+    strapdown: Strapdown<Nominal, N>,
+    vd: VehicleDynamics,
+    clock: Clock,
+    baro: BaroAid,
+    mag: MagAid,
+    first_motor_speed: Option<MotorSpeed>,
+}
+
+type ExvdShell = Shell<Nominal, N>;
+
+impl Exvd {
+    pub fn new(ctx: &FilterContext) -> Self {
+        Self {
+            strapdown: Strapdown::new(ctx, true),
+            vd: VehicleDynamics::new(ctx),
+            clock: Clock::new(),
+            baro: BaroAid::default(),
+            mag: MagAid::default(),
+            first_motor_speed: None,
+        }
+    }
+
+    /// The block's state as eq. 2.16 reads it.
+    fn body(x: &Nominal) -> Body<f64> {
+        Body {
+            v_b: x.v_vd,
+            q: *x.q_vd.quaternion(),
+            w: x.w_vd,
+            wm: x.wm,
+        }
+    }
+
+    /// Starts standing at the first fix as the INS/GPS does, the block's rotor speeds from the
+    /// first motor-speed sample and the rest of it a copy of the strapdown (`seed`).
+    fn start(&mut self, sh: &mut ExvdShell, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(baro), Some(ms)) = (
+            self.strapdown.imu(),
+            self.mag.first(),
+            self.baro.first(),
+            self.first_motor_speed,
+        ) else {
+            return;
+        };
+        let Some(start) = standing_start::<N>(&sh.ctx, gps, imu, mag, baro, BARO) else {
+            return;
+        };
+        self.strapdown.started_at_rest(start.nav.q);
+        let x = Nominal {
+            nav: start.nav,
+            baro_offset_pa: start.baro_offset_pa,
+            v_vd: Vector3::zeros(),
+            q_vd: start.nav.q,
+            w_vd: Vector3::zeros(),
+            wm: Vector4::from(ms.omega_radps),
+        };
+        let mut p0 = start.p0;
+        for i in 0..4 {
+            p0[(VD_WM.start + i, VD_WM.start + i)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
+        }
+        sh.start(x, p0);
+        self.seed(sh, 0.0);
+    }
+
+    /// The block's body velocity, attitude and rate become the strapdown's, its errors theirs
+    /// (δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ, δω = −δb_ω plus the gyroscope's noise), with
+    /// `extra` variance on the velocity and `extra / 10` on the rate: at the start and each
+    /// lift-off.
+    fn seed(&mut self, sh: &mut ExvdShell, extra: f64) {
+        self.strapdown.settle(sh);
+        let Some(x) = sh.x.as_mut() else { return };
+        let c_bn = x.nav.q.to_rotation_matrix().into_inner().transpose();
+        let v_b = c_bn * x.nav.v;
+        x.v_vd = v_b;
+        x.q_vd = x.nav.q;
+        x.w_vd = Vector3::from(self.strapdown.rate(x));
+        if !x.w_vd.iter().all(|w| w.is_finite()) {
+            x.w_vd = Vector3::zeros();
+        }
+        let mut t = SMatrix::<f64, N, N>::identity();
+        for (block, col, m) in [
+            (VD_V, V.start, c_bn),
+            (VD_V, ATT.start, skew(&v_b)),
+            (VD_ATT, ATT.start, Matrix3::identity()),
+            (VD_W, BW.start, -Matrix3::identity()),
+        ] {
+            t.fixed_view_mut::<3, 3>(block.start, block.start).fill(0.0);
+            t.fixed_view_mut::<3, 3>(block.start, col).copy_from(&m);
+        }
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        let gyro = sh.ctx.sensors.imu.gyro.noise.powi(2);
+        for i in 0..3 {
+            q[(VD_V.start + i, VD_V.start + i)] = extra + 1e-8;
+            q[(VD_ATT.start + i, VD_ATT.start + i)] = 1e-8;
+            q[(VD_W.start + i, VD_W.start + i)] = gyro + extra * LIFT_OFF_RATE_VAR / LIFT_OFF_VELOCITY_VAR;
+        }
+        sh.ekf.propagate(&t, &q);
+        self.strapdown.interrupted(sh);
+    }
+
+    /// A command from here on (`Clock`): at a lift-off the block starts from the strapdown.
+    fn apply(&mut self, sh: &mut ExvdShell, c: Command) {
+        let lift_off = self.clock.command.landed && !c.landed;
+        self.clock.command = c;
+        if lift_off {
+            self.seed(sh, LIFT_OFF_VELOCITY_VAR);
+        }
+    }
+
+    /// Predicts the block over its pending interval, after the strapdown.
+    fn predict_block(&mut self, sh: &mut ExvdShell) {
+        let command = self.clock.command;
+        let (dt, next) = self.clock.advance(sh.t_ns);
+        if let (Some(x), true) = (sh.x.as_mut(), dt > 0.0) {
+            let body = Self::body(x);
+            let u = &command.voltage;
+            let (end, _) = self.vd.integrate(&body, u, dt, command.landed);
+            let (mid, _) = self.vd.integrate(&body, u, 0.5 * dt, command.landed);
+            x.v_vd = end.v_b;
+            x.q_vd = UnitQuaternion::from_quaternion(end.q);
+            x.w_vd = end.w;
+            x.wm = end.wm;
+            let phi = self.block_transition(&mid, u, command.landed, dt);
+            let q = self.block_noise(sh, &mid, u, command.landed, dt);
+            sh.ekf.propagate(&phi, &q);
+        }
+        if let Some(c) = next {
+            self.apply(sh, c);
+        }
+    }
+
+    /// The strapdown settled and the block brought up to the filter's time, before a sample
+    /// other than the IMU reads or changes the state.
+    fn current(&mut self, sh: &mut ExvdShell) {
+        self.strapdown.settle(sh);
+        if self.clock.pending(sh.t_ns) {
+            self.predict_block(sh);
+            self.strapdown.interrupted(sh);
+        }
+    }
+
+    /// Φ of the block (eq. 2.20), exp(F_VD dt) at mid-step, the identity elsewhere. While
+    /// landed the block holds its body still and only its rotors move.
+    fn block_transition(&self, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
+        const C: usize = vd::COLUMNS;
+        let jac = self.vd.jacobian(mid, u);
+        let mut f = SMatrix::<f64, C, C>::zeros();
+        f.fixed_rows_mut::<4>(vd::COL_WM).copy_from(&jac.fixed_rows::<4>(vd::ROW_WM));
+        if !landed {
+            f.fixed_rows_mut::<3>(vd::COL_V).copy_from(&jac.fixed_rows::<3>(vd::ROW_V));
+            f.fixed_rows_mut::<3>(vd::COL_W).copy_from(&jac.fixed_rows::<3>(vd::ROW_W));
+            // δθ̇ = δω − [ω]× δθ for the body-side error.
+            f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_ATT).copy_from(&-skew(&mid.w));
+            f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_W).copy_from(&Matrix3::identity());
+        }
+        let e = expm(&(f * dt));
+        let mut phi = SMatrix::<f64, N, N>::identity();
+        phi.fixed_view_mut::<C, C>(VD, VD).copy_from(&e);
+        phi
+    }
+
+    /// Q_VD (eq. 2.21): the voltages' noise σ_U held over the step, B Σ_U Bᵀ dt², gravity's
+    /// second-order leak through the block's attitude error (as in the INS), and the floors.
+    fn block_noise(&self, sh: &ExvdShell, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        let sigma_u = sh.ctx.actuator_noise_v;
+        if sigma_u > 0.0 {
+            let b = self.vd.input_jacobian(mid, u) * dt;
+            let rows = [(VD_V.start, 0, 3), (VD_W.start, 3, 3), (VD_WM.start, 6, 4)];
+            for &(ri, bi, ni) in &rows {
+                for &(rj, bj, nj) in &rows {
+                    if landed && (ri != VD_WM.start || rj != VD_WM.start) {
+                        continue;
+                    }
+                    for a in 0..ni {
+                        for c in 0..nj {
+                            q[(ri + a, rj + c)] += b.row(bi + a).dot(&b.row(bj + c)) * sigma_u.powi(2);
+                        }
+                    }
+                }
+            }
+        }
+        let nl = if landed {
+            0.0
+        } else {
+            let q_vd = UnitQuaternion::from_quaternion(mid.q);
+            linearisation_noise(&sh.ekf.block3(VD_ATT, VD_ATT), &q_vd, sh.ctx.gravity)
+        };
+        for i in 0..3 {
+            q[(VD_V.start + i, VD_V.start + i)] += (FLOOR_V + nl) * dt;
+            q[(VD_ATT.start + i, VD_ATT.start + i)] += FLOOR_ATT * dt;
+            q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
+        }
+        for i in 0..4 {
+            q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
+        }
+        q
+    }
+
+    fn fuse_imu(&mut self, sh: &mut ExvdShell, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
+        if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+            self.strapdown.settle(sh);
+            sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+            return Outcome::default();
+        }
+        self.strapdown.take(sh, imu);
+        self.predict_block(sh);
+        let mut outcome = Outcome::default();
+        if self.strapdown.landed() {
+            outcome |= fuse_at_rest(sh, imu, out);
+        }
+        if self.clock.command.landed {
+            return outcome;
+        }
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        outcome |= sh.apply(gyro_measurement(x, &sh.ctx, imu, sh.t_ns), out);
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        outcome |= sh.apply(velocity_measurement(x, imu, sh.t_ns), out);
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        outcome |= sh.apply(attitude_measurement(x, imu, sh.t_ns), out);
+        outcome
+    }
+
+    fn fuse_motor_speed(&mut self, sh: &mut ExvdShell, ms: &MotorSpeed, out: &mut Vec<Innovation>) -> Outcome {
+        if self.first_motor_speed.is_none() && ms.omega_radps.iter().all(|w| w.is_finite()) {
+            self.first_motor_speed = Some(*ms);
+        }
+        let mut outcome = Outcome::default();
+        for i in 0..4 {
+            let Some(x) = sh.x.as_ref() else { return outcome };
+            outcome |= sh.apply(motor_speed_measurement(x, &sh.ctx, ms, i, sh.t_ns), out);
+        }
+        outcome
+    }
+}
+
+/// g_ω (eq. 2.22a): the gyroscope reads the block's body rate plus the strapdown's bias.
+pub fn gyro_measurement(x: &Nominal, ctx: &FilterContext, imu: &Imu, t_ns: u64) -> Measurement<N> {
+    let r = ctx.sensors.imu.gyro.noise.powi(2) + VD_RATE_SIGMA.powi(2);
+    let predicted = x.w_vd + x.nav.bw;
+    Measurement::new(
+        SensorRank::Imu as u32,
+        imu.seq,
+        t_ns,
+        &imu.gyro_b_radps,
+        predicted.as_slice(),
+        r,
+    )
+    .observes(VD_W)
+    .observes(BW)
+}
+
+/// g_v (eq. 2.22b): the strapdown's velocity in body axes is the block's, z = 0 for
+/// h = C_bn v_n − v_b,VD.
+pub fn velocity_measurement(x: &Nominal, imu: &Imu, t_ns: u64) -> Measurement<N> {
+    let c_bn = x.nav.q.to_rotation_matrix().into_inner().transpose();
+    let v_b = c_bn * x.nav.v;
+    let predicted = v_b - x.v_vd;
+    let mut m = Measurement::<N>::new(
+        AID_VD_VELOCITY,
+        imu.seq,
+        t_ns,
+        &[0.0; 3],
+        predicted.as_slice(),
+        VD_VELOCITY_SIGMA.powi(2),
+    );
+    m.h.fixed_view_mut::<3, 3>(0, V.start).copy_from(&c_bn);
+    m.h.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&skew(&v_b));
+    m.h.fixed_view_mut::<3, 3>(0, VD_V.start).copy_from(&-Matrix3::identity());
+    m
+}
+
+/// g_q (eq. 2.22c): the strapdown's attitude is the block's, z = 0 for h = Log(q_VD⁻¹ q). With
+/// D = q_VD⁻¹ q and r = Log D: h(δθ, δθ_VD) ≈ r + J_r⁻¹(r) (δθ − R(D)ᵀ δθ_VD).
+pub fn attitude_measurement(x: &Nominal, imu: &Imu, t_ns: u64) -> Measurement<N> {
+    let d = x.q_vd.inverse() * x.nav.q;
+    let r = log_map(&d);
+    let jr_inv = right_jacobian_inverse(&r);
+    let mut m = Measurement::<N>::new(
+        AID_VD_ATTITUDE,
+        imu.seq,
+        t_ns,
+        &[0.0; 3],
+        r.as_slice(),
+        VD_ATTITUDE_SIGMA.powi(2),
+    );
+    m.h.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&jr_inv);
+    m.h.fixed_view_mut::<3, 3>(0, VD_ATT.start)
+        .copy_from(&(-jr_inv * d.to_rotation_matrix().into_inner().transpose()));
+    m
+}
+
+/// The motor-speed sensor reads the block's rotor speed i (eq. 2.22d).
+pub fn motor_speed_measurement(x: &Nominal, ctx: &FilterContext, ms: &MotorSpeed, i: usize, t_ns: u64) -> Measurement<N> {
+    let mut m = Measurement::new(
+        SensorRank::MotorSpeed as u32,
+        ms.seq,
+        t_ns,
+        &[ms.omega_radps[i]],
+        &[x.wm[i]],
+        ctx.sensors.motor_speed.noise_radps.powi(2),
+    );
+    m.h[(0, VD_WM.start + i)] = 1.0;
+    m
+}
+
+/// J_r⁻¹(r) of SO(3): Log(Exp(r) Exp(δ)) ≈ r + J_r⁻¹(r) δ.
+fn right_jacobian_inverse(r: &Vector3<f64>) -> Matrix3<f64> {
+    let theta = r.norm();
+    let k = skew(r);
+    // 1/θ² − (1 + cos θ)/(2θ sin θ), → 1/12 as θ → 0.
+    let c = if theta < 1e-4 {
+        1.0 / 12.0 + theta * theta / 720.0
+    } else {
+        1.0 / (theta * theta) - (1.0 + theta.cos()) / (2.0 * theta * theta.sin())
+    };
+    Matrix3::identity() + k * 0.5 + k * k * c
+}
+
+impl Design<N> for Exvd {
+    type State = Nominal;
+
+    fn predict(&mut self, sh: &mut ExvdShell, t_ns: u64) {
+        self.strapdown.predict(sh, t_ns);
+    }
+
+    fn fuse(&mut self, sh: &mut ExvdShell, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
+        if matches!(
+            sample,
+            AnyMessage::Gps(_) | AnyMessage::Baro(_) | AnyMessage::Mag(_) | AnyMessage::MotorSpeed(_)
+        ) {
+            self.current(sh);
+        }
+        let outcome = match sample {
+            AnyMessage::MotorCommand(c) => {
+                self.strapdown.set_landed(sh, c.landed != 0);
+                match clamped_voltage(c, self.vd.battery_v) {
+                    Some(voltage) => {
+                        if self.clock.full(sh.t_ns) {
+                            self.current(sh);
+                        }
+                        let command = Command {
+                            voltage,
+                            landed: c.landed != 0,
+                        };
+                        if let Some(now) = self.clock.command(sh.t_ns, command) {
+                            self.apply(sh, now);
+                        }
+                    }
+                    None => sh.refuse_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out),
+                }
+                Outcome::default()
+            }
+            AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
+            AnyMessage::MotorSpeed(ms) => self.fuse_motor_speed(sh, ms, out),
+            AnyMessage::Gps(gps) if sh.x.is_none() => {
+                self.start(sh, gps);
+                Outcome::default()
+            }
+            AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),
+            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            // Standing, the INS/GPS's rule: the start took one sample, fusion resumes in flight.
+            AnyMessage::Mag(mag) if self.strapdown.landed() => {
+                self.mag.saw(mag);
+                Outcome::default()
+            }
+            AnyMessage::Mag(mag) => self.mag.fuse(sh, mag, out),
+            _ => Outcome::default(),
+        };
+        self.strapdown.fused(sh, outcome);
+        outcome
+    }
+
+    fn reset(&mut self) {
+        self.strapdown.reset();
+    }
+
+    fn estimate(&self, sh: &ExvdShell) -> Estimate {
+        let ekf = self.strapdown.covariance(sh);
+        let mut e = sh.estimate(&ekf, sh.ledger.status(sh.status));
+        e.landed = self.strapdown.landed() as u8;
+        let Some(x) = sh.x.as_ref() else {
+            e.motor_omega_radps = [f64::NAN; 4];
+            e.var_motor_omega = [f64::NAN; 4];
+            return e;
+        };
+        ned_velocity_estimate(&mut e, &ekf, V, ATT, &x.nav.v, &x.nav.q);
+        if self.clock.command.landed {
+            e.omega_b_radps = self.strapdown.rate(x);
+            e.var_omega_b = ekf.diagonal(BW);
+        } else {
+            e.omega_b_radps = x.w_vd.into();
+            e.var_omega_b = ekf.diagonal(VD_W);
+        }
+        e.motor_omega_radps = x.wm.into();
+        e.var_motor_omega = ekf.diagonal(VD_WM);
+        e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RunConfig;
+    use crate::filters::filter_context;
+    use crate::filters::state::ErrorState;
+    use crate::filters::AidingSet;
+    use crate::models::rotation::exp_map;
+    use nalgebra::SVector;
+
+    fn context() -> FilterContext {
+        filter_context(&RunConfig::builtin("reference-flight-v1").expect("built-in"), AidingSet::Thesis)
+    }
+
+    fn state() -> Nominal {
+        let q = UnitQuaternion::from_euler_angles(0.12, -0.08, 2.2);
+        // The block a little off the strapdown, as it is between fusions.
+        let q_vd = UnitQuaternion::from_quaternion(q.quaternion() * exp_map(&Vector3::new(0.01, -0.02, 0.015)));
+        Nominal {
+            nav: NavCore {
+                p: Vector3::new(12.0, -7.0, -25.0),
+                v: Vector3::new(6.0, 3.5, -0.4),
+                q,
+                ba: Vector3::new(0.05, -0.03, 0.02),
+                bw: Vector3::new(0.002, -0.001, 0.003),
+            },
+            baro_offset_pa: 35.0,
+            v_vd: Vector3::new(2.0, -1.0, 0.3),
+            q_vd,
+            w_vd: Vector3::new(0.3, -0.5, 0.2),
+            wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+        }
+    }
+
+    /// H against central differences of the innovation, which moves by −H δx when the
+    /// estimate moves by δx.
+    fn assert_jacobian(label: &str, x: &Nominal, m: impl Fn(&Nominal) -> Measurement<N>) {
+        let at = m(x);
+        let eps = 1e-6;
+        for j in 0..N {
+            let mut d = SVector::<f64, N>::zeros();
+            d[j] = eps;
+            let (plus, minus) = (m(&x.boxplus(&d)), m(&x.boxplus(&-d)));
+            for a in 0..at.dim {
+                let fd = -(plus.innovation[a] - minus.innovation[a]) / (2.0 * eps);
+                let h = at.h[(a, j)];
+                assert!(
+                    (fd - h).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "{label}: H[{a}, {j}] = {h}, finite differences {fd}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_pseudo_measurements_match_finite_differences() {
+        let ctx = context();
+        let x = state();
+        let imu = Imu {
+            gyro_b_radps: [0.31, -0.49, 0.21],
+            ..Default::default()
+        };
+        let ms = MotorSpeed {
+            omega_radps: [471.0, 499.0, 492.0, 478.0],
+            ..Default::default()
+        };
+        assert_jacobian("g_ω", &x, |x| gyro_measurement(x, &ctx, &imu, 0));
+        assert_jacobian("g_v", &x, |x| velocity_measurement(x, &imu, 0));
+        assert_jacobian("g_q", &x, |x| attitude_measurement(x, &imu, 0));
+        for i in 0..4 {
+            assert_jacobian("motor speed", &x, |x| motor_speed_measurement(x, &ctx, &ms, i, 0));
+        }
+    }
+
+    /// The block's Φ against central differences of its integration, in flight and standing
+    /// (only the rotors move).
+    #[test]
+    fn the_block_transition_matches_finite_differences() {
+        let ctx = context();
+        let f = Exvd::new(&ctx);
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let dt = 0.01;
+        let x = state();
+        for landed in [false, true] {
+            let body = Exvd::body(&x);
+            let step = |x: &Nominal| {
+                let (end, _) = f.vd.integrate(&Exvd::body(x), &u, dt, landed);
+                Nominal {
+                    v_vd: end.v_b,
+                    q_vd: UnitQuaternion::from_quaternion(end.q),
+                    w_vd: end.w,
+                    wm: end.wm,
+                    ..*x
+                }
+            };
+            let (mid, _) = f.vd.integrate(&body, &u, 0.5 * dt, landed);
+            let phi = f.block_transition(&mid, &u, landed, dt);
+            let base = step(&x);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = SVector::<f64, N>::zeros();
+                d[j] = eps;
+                let column = (step(&x.boxplus(&d)).boxminus::<N>(&base) - step(&x.boxplus(&-d)).boxminus::<N>(&base))
+                    / (2.0 * eps);
+                let err = (column - phi.column(j)).norm();
+                // Φ at mid-step: what remains is the state moving within the step (≤ 1e-4 of a
+                // column here); a dropped term or a sign is ≥ 1e-2.
+                assert!(
+                    err < 1e-3 * phi.column(j).norm().max(1.0),
+                    "landed {landed}, column {j}: {err:e}\n{column}\n{}",
+                    phi.column(j)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_right_jacobian_inverse_inverts_the_composition() {
+        for r in [Vector3::new(0.02, -0.01, 0.03), Vector3::new(0.4, 0.2, -0.7), Vector3::zeros()] {
+            let q = UnitQuaternion::from_scaled_axis(r);
+            let jr_inv = right_jacobian_inverse(&r);
+            let eps = 1e-6;
+            for j in 0..3 {
+                let mut d = Vector3::zeros();
+                d[j] = eps;
+                let plus = log_map(&(q * UnitQuaternion::from_scaled_axis(d)));
+                let minus = log_map(&(q * UnitQuaternion::from_scaled_axis(-d)));
+                let fd = (plus - minus) / (2.0 * eps);
+                assert!((fd - jr_inv.column(j)).norm() < 1e-6, "{fd} vs {}", jr_inv.column(j));
+            }
+        }
+    }
+}

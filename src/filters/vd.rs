@@ -1,0 +1,365 @@
+//! The vehicle-dynamics block of the two model-aided INS variants (ExVD, EmVD; ch. 2.3–2.4):
+//! eq. 2.16 — the body velocity, attitude, body rate and rotor speeds of the quadrotor under
+//! its motor voltages, by the very equations the truth integrates (`models::quadrotor`) — and
+//! their Jacobians by forward-mode dual numbers.
+//!
+//! The block flies without the ground: eq. 2.16 has none, and its velocity has no position to
+//! stand on. On the ground the strapdown's standing rules hold (the controller's *landed*
+//! flag, the zero-velocity and zero-rate aids, README "ExVD and EmVD"), and each filter starts
+//! its block from the strapdown when the vehicle lifts off.
+
+use super::FilterContext;
+use crate::messages::MotorCommand;
+use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
+use crate::models::rotation::exp_map;
+use nalgebra::{Quaternion, RealField, SMatrix, SVector, Vector3, Vector4};
+use num_dual::{jacobian, DualSVec64};
+
+/// The block's state: what eq. 2.16 integrates.
+#[derive(Debug, Clone, Copy)]
+pub struct Body<T> {
+    pub v_b: Vector3<T>,
+    pub q: Quaternion<T>,
+    pub w: Vector3<T>,
+    pub wm: Vector4<T>,
+}
+
+/// Columns of `VehicleDynamics::jacobian`: the error of the body velocity, the body-side
+/// attitude error q ⊗ Exp(δθ), the body rate and the rotor speeds.
+pub const COL_V: usize = 0;
+pub const COL_ATT: usize = 3;
+pub const COL_W: usize = 6;
+pub const COL_WM: usize = 9;
+pub const COLUMNS: usize = 13;
+/// Rows of `VehicleDynamics::jacobian`: v̇_b, ω̇_b, the rotor accelerations and the specific
+/// force (what an ideal accelerometer reads, eq. 2.2 without bias and gravity).
+pub const ROW_V: usize = 0;
+pub const ROW_W: usize = 3;
+pub const ROW_WM: usize = 6;
+pub const ROW_F: usize = 10;
+pub const ROWS: usize = 13;
+
+/// The truth's integration step: the block integrates with the same.
+const SUBSTEP_S: f64 = 0.002;
+
+type Dual = DualSVec64<COLUMNS>;
+type DualU = DualSVec64<4>;
+
+/// What the block's prediction integrates over one step, per component.
+#[derive(Debug, Clone, Copy)]
+pub struct Increment {
+    pub v_b: Vector3<f64>,
+    pub q: Quaternion<f64>,
+    pub w: Vector3<f64>,
+    pub wm: Vector4<f64>,
+}
+
+/// The quadrotor's model as the vehicle-dynamics block evaluates it.
+#[derive(Debug, Clone)]
+pub struct VehicleDynamics {
+    params: QuadrotorParams<f64>,
+    dual: QuadrotorParams<Dual>,
+    dual_u: QuadrotorParams<DualU>,
+    gravity: f64,
+    /// The motors' supply: a voltage beyond it is what the controller asked, not what the
+    /// motors get.
+    pub battery_v: f64,
+}
+
+impl VehicleDynamics {
+    pub fn new(ctx: &FilterContext) -> Self {
+        let params = QuadrotorParams::from_config(&ctx.vehicle);
+        Self {
+            params,
+            dual: params.cast(),
+            dual_u: params.cast(),
+            gravity: ctx.gravity,
+            battery_v: ctx.vehicle.battery_v,
+        }
+    }
+
+    pub fn params(&self) -> &QuadrotorParams<f64> {
+        &self.params
+    }
+
+    /// The rates of eq. 2.16 at `x` under voltages `u`.
+    fn rates(&self, x: &Body<f64>, u: &Vector4<f64>) -> Body<f64> {
+        rates(&self.params, self.gravity, x, u)
+    }
+
+    /// The specific force the model gives at `x` (rotors and drag over the mass).
+    pub fn specific_force(&self, x: &Body<f64>, u: &Vector4<f64>) -> Vector3<f64> {
+        rotor_output(&self.params, &x.v_b, &x.w, &x.wm, u).force_b / self.params.mass
+    }
+
+    /// The state `dt` after `x` and the increments that took it there, by RK4 in sub-steps of
+    /// the truth's 2 ms, the voltages held. With `hold_body` the body velocity, attitude and
+    /// rate stay at `x` throughout (the EmVD's block, evaluated at the strapdown's state): only
+    /// the rotor speeds move, and the increments of the others are their rates integrated.
+    pub fn integrate(&self, x: &Body<f64>, u: &Vector4<f64>, dt: f64, hold_body: bool) -> (Body<f64>, Increment) {
+        let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
+        let h = dt / steps as f64;
+        let mut s = *x;
+        let mut total = Increment {
+            v_b: Vector3::zeros(),
+            q: Quaternion::new(0.0, 0.0, 0.0, 0.0),
+            w: Vector3::zeros(),
+            wm: Vector4::zeros(),
+        };
+        for _ in 0..steps {
+            let moved = |k: &Body<f64>, a: f64| Body {
+                v_b: if hold_body { s.v_b } else { s.v_b + k.v_b * a },
+                q: if hold_body { s.q } else { s.q + k.q * a },
+                w: if hold_body { s.w } else { s.w + k.w * a },
+                wm: s.wm + k.wm * a,
+            };
+            let k1 = self.rates(&s, u);
+            let k2 = self.rates(&moved(&k1, 0.5 * h), u);
+            let k3 = self.rates(&moved(&k2, 0.5 * h), u);
+            let k4 = self.rates(&moved(&k3, h), u);
+            let sum = |f: &dyn Fn(&Body<f64>) -> SVector<f64, 4>| (f(&k1) + f(&k2) * 2.0 + f(&k3) * 2.0 + f(&k4)) * (h / 6.0);
+            let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
+            let dv = sum(&|k| v3(k.v_b)).xyz();
+            let dw = sum(&|k| v3(k.w)).xyz();
+            let dq = sum(&|k| SVector::<f64, 4>::new(k.q.w, k.q.i, k.q.j, k.q.k));
+            let dq = Quaternion::new(dq[0], dq[1], dq[2], dq[3]);
+            let dwm = sum(&|k| k.wm);
+            total.v_b += dv;
+            total.w += dw;
+            total.q += dq;
+            total.wm += dwm;
+            s.wm = (s.wm + dwm).map(|w| w.max(0.0));
+            if !hold_body {
+                s.v_b += dv;
+                s.w += dw;
+                s.q = (s.q + dq).normalize();
+            }
+        }
+        (s, total)
+    }
+
+    /// ∂[v̇_b, ω̇_b, ω̇_M, f_b] / ∂[δv_b, δθ, δω_b, δω_M] at `x` (`ROW_*`, `COL_*`).
+    pub fn jacobian(&self, x: &Body<f64>, u: &Vector4<f64>) -> SMatrix<f64, ROWS, COLUMNS> {
+        let p = &self.dual;
+        let g = Dual::from(self.gravity);
+        let u = u.map(Dual::from);
+        let (_, jac) = jacobian(
+            |d: SVector<Dual, COLUMNS>| {
+                let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
+                let q = Quaternion::new(
+                    Dual::from(x.q.w),
+                    Dual::from(x.q.i),
+                    Dual::from(x.q.j),
+                    Dual::from(x.q.k),
+                ) * exp_map(&seg(COL_ATT));
+                let s = Body {
+                    v_b: x.v_b.map(Dual::from) + seg(COL_V),
+                    q,
+                    w: x.w.map(Dual::from) + seg(COL_W),
+                    wm: x.wm.map(Dual::from) + Vector4::new(d[COL_WM], d[COL_WM + 1], d[COL_WM + 2], d[COL_WM + 3]),
+                };
+                let r = rates(p, g, &s, &u);
+                let f = rotor_output(p, &s.v_b, &s.w, &s.wm, &u).force_b / p.mass;
+                let mut out = SVector::<Dual, ROWS>::zeros();
+                out.fixed_rows_mut::<3>(ROW_V).copy_from(&r.v_b);
+                out.fixed_rows_mut::<3>(ROW_W).copy_from(&r.w);
+                out.fixed_rows_mut::<4>(ROW_WM).copy_from(&r.wm);
+                out.fixed_rows_mut::<3>(ROW_F).copy_from(&f);
+                out
+            },
+            &SVector::<f64, COLUMNS>::zeros(),
+        );
+        jac
+    }
+
+    /// ∂[v̇_b, ω̇_b, ω̇_M] / ∂u at `x`: a voltage moves the rotor speeds and, through the
+    /// motor current's reaction torque (eq. 4.18), the yaw rate at once.
+    pub fn input_jacobian(&self, x: &Body<f64>, u: &Vector4<f64>) -> SMatrix<f64, 10, 4> {
+        let p = &self.dual_u;
+        let g = DualU::from(self.gravity);
+        let s = Body {
+            v_b: x.v_b.map(DualU::from),
+            q: Quaternion::new(
+                DualU::from(x.q.w),
+                DualU::from(x.q.i),
+                DualU::from(x.q.j),
+                DualU::from(x.q.k),
+            ),
+            w: x.w.map(DualU::from),
+            wm: x.wm.map(DualU::from),
+        };
+        let (_, jac) = jacobian(
+            |u: SVector<DualU, 4>| {
+                let r = rates(p, g, &s, &u);
+                let mut out = SVector::<DualU, 10>::zeros();
+                out.fixed_rows_mut::<3>(0).copy_from(&r.v_b);
+                out.fixed_rows_mut::<3>(3).copy_from(&r.w);
+                out.fixed_rows_mut::<4>(6).copy_from(&r.wm);
+                out
+            },
+            u,
+        );
+        jac
+    }
+}
+
+/// A motor command as the block integrates it: the voltages (clamped to the supply) and the
+/// controller's *landed* flag.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub voltage: Vector4<f64>,
+    pub landed: bool,
+}
+
+/// The block's time and the command it integrates over its pending interval. The block is
+/// predicted after the strapdown's trapezoidal re-integration, when the IMU sample that ends
+/// the interval arrives (the strapdown restores its snapshot then, and would undo anything
+/// predicted before it); a command at the end of the interval applies after it.
+#[derive(Debug, Clone, Copy)]
+pub struct Clock {
+    /// Everything up to here is predicted.
+    pub t_ns: u64,
+    /// What the block integrates from `t_ns` on.
+    pub command: Command,
+    /// A command valid at the end of the pending interval.
+    next: Option<Command>,
+}
+
+impl Clock {
+    /// Standing, the motors unpowered until the first command.
+    pub fn new() -> Self {
+        Self {
+            t_ns: 0,
+            command: Command {
+                voltage: Vector4::zeros(),
+                landed: true,
+            },
+            next: None,
+        }
+    }
+
+    /// Whether the interval up to `t_ns` is still to be predicted.
+    pub fn pending(&self, t_ns: u64) -> bool {
+        self.t_ns < t_ns
+    }
+
+    /// Whether a command at `t_ns` needs the pending interval predicted first: one command
+    /// already waits for its end (the IMU samples stopped), and a second would overwrite it.
+    pub fn full(&self, t_ns: u64) -> bool {
+        self.pending(t_ns) && self.next.is_some()
+    }
+
+    /// A command at `t_ns`: `Some` where it applies now (nothing pending), else held for the
+    /// interval's end.
+    pub fn command(&mut self, t_ns: u64, c: Command) -> Option<Command> {
+        if self.pending(t_ns) {
+            self.next = Some(c);
+            None
+        } else {
+            Some(c)
+        }
+    }
+
+    /// The pending interval predicted up to `t_ns`: its length in seconds, and the command
+    /// that waited for its end.
+    pub fn advance(&mut self, t_ns: u64) -> (f64, Option<Command>) {
+        let dt = t_ns.saturating_sub(self.t_ns) as f64 * 1e-9;
+        self.t_ns = self.t_ns.max(t_ns);
+        (dt, self.next.take())
+    }
+}
+
+impl Default for Clock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The voltages of a command as the motors get them, or `None` for a command that is not
+/// finite (the caller refuses it).
+pub fn clamped_voltage(c: &MotorCommand, battery_v: f64) -> Option<Vector4<f64>> {
+    c.voltage_v
+        .iter()
+        .all(|u| u.is_finite())
+        .then(|| Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, battery_v)))
+}
+
+/// eq. 2.16 (eq. 4.1 with the motors, eq. 4.12) in any scalar, with no ground.
+fn rates<T: RealField + Copy>(p: &QuadrotorParams<T>, gravity: T, x: &Body<T>, u: &Vector4<T>) -> Body<T> {
+    let d = derivative(p, gravity, &x.q, &x.v_b, &x.w, &x.wm, u, &External::none());
+    Body {
+        v_b: d.v_b,
+        q: d.q,
+        w: d.omega_b,
+        wm: d.motor_omega,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RunConfig;
+    use crate::filters::{filter_context, AidingSet};
+    use nalgebra::UnitQuaternion;
+
+    fn body(q: UnitQuaternion<f64>) -> Body<f64> {
+        Body {
+            v_b: Vector3::new(2.5, -1.2, 0.4),
+            q: *q.quaternion(),
+            w: Vector3::new(0.3, -0.5, 0.2),
+            wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+        }
+    }
+
+    fn moved(x: &Body<f64>, d: &SVector<f64, COLUMNS>) -> Body<f64> {
+        let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
+        Body {
+            v_b: x.v_b + seg(COL_V),
+            q: x.q * exp_map(&seg(COL_ATT)),
+            w: x.w + seg(COL_W),
+            wm: x.wm + Vector4::new(d[COL_WM], d[COL_WM + 1], d[COL_WM + 2], d[COL_WM + 3]),
+        }
+    }
+
+    /// The dual-number Jacobian against central differences of the rates and the specific
+    /// force, and the input Jacobian against differences in the voltages.
+    #[test]
+    fn the_jacobians_match_finite_differences() {
+        let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
+        let vd = VehicleDynamics::new(&filter_context(&cfg, AidingSet::Thesis));
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let flatten = |x: &Body<f64>, u: &Vector4<f64>| {
+            let r = vd.rates(x, u);
+            let f = vd.specific_force(x, u);
+            let mut out = SVector::<f64, ROWS>::zeros();
+            out.fixed_rows_mut::<3>(ROW_V).copy_from(&r.v_b);
+            out.fixed_rows_mut::<3>(ROW_W).copy_from(&r.w);
+            out.fixed_rows_mut::<4>(ROW_WM).copy_from(&r.wm);
+            out.fixed_rows_mut::<3>(ROW_F).copy_from(&f);
+            out
+        };
+        for q in [
+            UnitQuaternion::identity(),
+            UnitQuaternion::from_euler_angles(0.2, -0.15, 1.3),
+        ] {
+            let x = body(q);
+            let jac = vd.jacobian(&x, &u);
+            let eps = 1e-6;
+            for j in 0..COLUMNS {
+                let mut d = SVector::<f64, COLUMNS>::zeros();
+                d[j] = eps;
+                let fd = (flatten(&moved(&x, &d), &u) - flatten(&moved(&x, &-d), &u)) / (2.0 * eps);
+                let err = (fd - jac.column(j)).norm();
+                assert!(err < 1e-6 * (1.0 + fd.norm()), "column {j}: {fd} vs {}", jac.column(j));
+            }
+            let b = vd.input_jacobian(&x, &u);
+            for j in 0..4 {
+                let mut du = Vector4::zeros();
+                du[j] = eps;
+                let fd = (flatten(&x, &(u + du)) - flatten(&x, &(u - du))) / (2.0 * eps);
+                let fd = fd.fixed_rows::<10>(0).into_owned();
+                assert!((fd - b.column(j)).norm() < 1e-6 * (1.0 + fd.norm()), "input {j}");
+            }
+        }
+    }
+}
