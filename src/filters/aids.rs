@@ -200,7 +200,7 @@ pub fn zero_rate<S: NavState, const N: usize>(x: &S, ctx: &FilterContext, imu: &
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::RunConfig;
     use crate::filters::ground::{
@@ -213,7 +213,7 @@ mod tests {
 
     /// H against central differences of the innovation, which moves by −H δx when the
     /// estimate moves by δx, in every error-state direction of the filter's state.
-    fn assert_jacobian<S: NavState, const N: usize>(label: &str, x: &S, m: impl Fn(&S) -> Measurement<N>) {
+    pub(crate) fn assert_jacobian<S: NavState, const N: usize>(label: &str, x: &S, m: impl Fn(&S) -> Measurement<N>) {
         let at = m(x);
         assert!(at.dim > 0, "{label}: no axes");
         let eps = 1e-6;

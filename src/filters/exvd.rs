@@ -11,14 +11,13 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
+use super::aided::{Command, ModelAided, VdBlock};
 use super::aiding::*;
-use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
-use super::ekf::{expm, Measurement};
-use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
-use super::strapdown::{standing_start, Strapdown};
-use super::vd::{self, clamped_voltage, Body, Clock, Command, VehicleDynamics};
+use super::ekf::{expm, Block, Measurement};
+use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
+use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
-use crate::messages::topics::{AnyMessage, SensorRank, AID_VD_ATTITUDE, AID_VD_VELOCITY};
+use crate::messages::topics::{SensorRank, AID_VD_ATTITUDE, AID_VD_VELOCITY};
 use crate::messages::*;
 use crate::models::rotation::log_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
@@ -63,93 +62,64 @@ const FLOOR_WM: f64 = 1e-8; // rad²/s³
 /// while the block sinks (≈ (1 − T/W) g for the motors' lag).
 const LIFT_OFF_VELOCITY_VAR: f64 = 0.01; // (m/s)²
 const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
+/// The floor on a copied block's velocity and attitude variance, (m/s)² and rad².
+const SEED_FLOOR: f64 = 1e-8;
 
 /// The ExVD on the shared shell.
 pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
-    Box::new(ErrorStateFilter::new("exvd", ctx, Exvd::new(ctx)))
+    Box::new(ErrorStateFilter::new(Exvd::NAME, ctx, ModelAided::new(ctx, Exvd)))
 }
 
-/// The ExVD's design: the strapdown, the vehicle-dynamics block and their aids.
+/// The ExVD's vehicle-dynamics block: a second copy of the vehicle's motion.
 #[derive(Clone)]
-pub struct Exvd {
-    strapdown: Strapdown<Nominal, N>,
-    vd: VehicleDynamics,
-    clock: Clock,
-    baro: BaroAid,
-    mag: MagAid,
-    first_motor_speed: Option<MotorSpeed>,
-}
+pub struct Exvd;
 
 type ExvdShell = Shell<Nominal, N>;
 
-impl Exvd {
-    pub fn new(ctx: &FilterContext) -> Self {
-        Self {
-            strapdown: Strapdown::new(ctx, true),
-            vd: VehicleDynamics::new(ctx),
-            clock: Clock::new(),
-            baro: BaroAid::default(),
-            mag: MagAid::default(),
-            first_motor_speed: None,
-        }
+/// The block's state as eq. 2.16 reads it.
+fn body(x: &Nominal) -> Body<f64> {
+    Body {
+        v_b: x.v_vd,
+        q: *x.q_vd.quaternion(),
+        w: x.w_vd,
+        wm: x.wm,
     }
+}
 
-    /// The block's state as eq. 2.16 reads it.
-    fn body(x: &Nominal) -> Body<f64> {
-        Body {
-            v_b: x.v_vd,
-            q: *x.q_vd.quaternion(),
-            w: x.w_vd,
-            wm: x.wm,
-        }
-    }
+impl VdBlock<N> for Exvd {
+    type State = Nominal;
+    const NAME: &'static str = "exvd";
+    const RATE: Block = VD_W;
+    const ROTORS: Block = VD_WM;
 
-    /// Starts standing at the first fix as the INS/GPS does, the block's rotor speeds from the
-    /// first motor-speed sample and the rest of it a copy of the strapdown (`seed`).
-    fn start(&mut self, sh: &mut ExvdShell, gps: &Gps) {
-        let (Some(imu), Some(mag), Some(baro), Some(ms)) = (
-            self.strapdown.imu(),
-            self.mag.first(),
-            self.baro.first(),
-            self.first_motor_speed,
-        ) else {
-            return;
-        };
-        let Some(start) = standing_start::<N>(&sh.ctx, gps, imu, mag, baro, BARO) else {
-            return;
-        };
-        self.strapdown.started_at_rest(start.nav.q);
-        let x = Nominal {
-            nav: start.nav,
-            baro_offset_pa: start.baro_offset_pa,
+    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
+        Nominal {
+            nav,
+            baro_offset_pa,
             v_vd: Vector3::zeros(),
-            q_vd: start.nav.q,
+            q_vd: nav.q,
             w_vd: Vector3::zeros(),
-            wm: Vector4::from(ms.omega_radps),
-        };
-        let mut p0 = start.p0;
-        for i in 0..4 {
-            p0[(VD_WM.start + i, VD_WM.start + i)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
+            wm,
         }
-        sh.start(x, p0);
-        self.seed(sh, 0.0);
     }
 
-    /// The block's body velocity, attitude and rate become the strapdown's, its errors theirs
-    /// (δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ, δω = −δb_ω plus the gyroscope's noise), with
-    /// `extra` variance on the velocity and `extra / 10` on the rate: at the start and each
-    /// lift-off.
-    fn seed(&mut self, sh: &mut ExvdShell, extra: f64) {
-        self.strapdown.settle(sh);
+    fn rate(x: &Nominal) -> Vector3<f64> {
+        x.w_vd
+    }
+
+    fn rotors(x: &Nominal) -> Vector4<f64> {
+        x.wm
+    }
+
+    /// The block's body velocity, attitude and rate become the strapdown's, its errors theirs:
+    /// δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ, δω = −δb_ω plus the gyroscope's noise.
+    fn seed(&self, sh: &mut ExvdShell, imu: &Imu, lift_off: bool) {
         let Some(x) = sh.x.as_mut() else { return };
         let c_bn = x.nav.q.to_rotation_matrix().into_inner().transpose();
         let v_b = c_bn * x.nav.v;
         x.v_vd = v_b;
         x.q_vd = x.nav.q;
-        x.w_vd = Vector3::from(self.strapdown.rate(x));
-        if !x.w_vd.iter().all(|w| w.is_finite()) {
-            x.w_vd = Vector3::zeros();
-        }
+        x.w_vd = Vector3::from(imu.gyro_b_radps) - x.nav.bw;
         let mut t = SMatrix::<f64, N, N>::identity();
         for (block, col, m) in [
             (VD_V, V.start, c_bn),
@@ -160,131 +130,45 @@ impl Exvd {
             t.fixed_view_mut::<3, 3>(block.start, block.start).fill(0.0);
             t.fixed_view_mut::<3, 3>(block.start, col).copy_from(&m);
         }
+        let (v_var, w_var) = if lift_off {
+            (LIFT_OFF_VELOCITY_VAR, LIFT_OFF_RATE_VAR)
+        } else {
+            (0.0, 0.0)
+        };
         let mut q = SMatrix::<f64, N, N>::zeros();
-        let gyro = sh.ctx.sensors.imu.gyro.noise.powi(2);
         for i in 0..3 {
-            q[(VD_V.start + i, VD_V.start + i)] = extra + 1e-8;
-            q[(VD_ATT.start + i, VD_ATT.start + i)] = 1e-8;
-            q[(VD_W.start + i, VD_W.start + i)] = gyro + extra * LIFT_OFF_RATE_VAR / LIFT_OFF_VELOCITY_VAR;
+            // A copy's covariance is singular: the floor keeps it one.
+            q[(VD_V.start + i, VD_V.start + i)] = v_var + SEED_FLOOR;
+            q[(VD_ATT.start + i, VD_ATT.start + i)] = SEED_FLOOR;
+            q[(VD_W.start + i, VD_W.start + i)] = w_var + sh.ctx.sensors.imu.gyro.noise.powi(2);
         }
         sh.ekf.propagate(&t, &q);
-        self.strapdown.interrupted(sh);
     }
 
-    /// A command from here on (`Clock`): at a lift-off the block starts from the strapdown.
-    fn apply(&mut self, sh: &mut ExvdShell, c: Command) {
-        let lift_off = self.clock.command.landed && !c.landed;
-        self.clock.command = c;
-        if lift_off {
-            self.seed(sh, LIFT_OFF_VELOCITY_VAR);
-        }
+    fn predict(&self, vd: &VehicleDynamics, sh: &mut ExvdShell, command: &Command, _imu: &Imu, dt: f64) {
+        let Some(x) = sh.x.as_mut() else { return };
+        let start = body(x);
+        let u = &command.voltage;
+        let (end, _) = vd.integrate(&start, u, dt, command.landed);
+        let (mid, _) = vd.integrate(&start, u, 0.5 * dt, command.landed);
+        x.v_vd = end.v_b;
+        x.q_vd = UnitQuaternion::from_quaternion(end.q);
+        x.w_vd = end.w;
+        x.wm = end.wm;
+        let phi = block_transition(vd, &mid, u, command.landed, dt);
+        let q = block_noise(vd, sh, &mid, u, command.landed, dt);
+        sh.ekf.propagate(&phi, &q);
     }
 
-    /// Predicts the block over its pending interval, after the strapdown.
-    fn predict_block(&mut self, sh: &mut ExvdShell) {
-        let command = self.clock.command;
-        let (dt, next) = self.clock.advance(sh.t_ns);
-        if let (Some(x), true) = (sh.x.as_mut(), dt > 0.0) {
-            let body = Self::body(x);
-            let u = &command.voltage;
-            let (end, _) = self.vd.integrate(&body, u, dt, command.landed);
-            let (mid, _) = self.vd.integrate(&body, u, 0.5 * dt, command.landed);
-            x.v_vd = end.v_b;
-            x.q_vd = UnitQuaternion::from_quaternion(end.q);
-            x.w_vd = end.w;
-            x.wm = end.wm;
-            let phi = self.block_transition(&mid, u, command.landed, dt);
-            let q = self.block_noise(sh, &mid, u, command.landed, dt);
-            sh.ekf.propagate(&phi, &q);
-        }
-        if let Some(c) = next {
-            self.apply(sh, c);
-        }
-    }
-
-    /// The strapdown settled and the block brought up to the filter's time, before a sample
-    /// other than the IMU reads or changes the state.
-    fn current(&mut self, sh: &mut ExvdShell) {
-        self.strapdown.settle(sh);
-        if self.clock.pending(sh.t_ns) {
-            self.predict_block(sh);
-            self.strapdown.interrupted(sh);
-        }
-    }
-
-    /// Φ of the block (eq. 2.20), exp(F_VD dt) at mid-step, the identity elsewhere. While
-    /// landed the block holds its body still and only its rotors move.
-    fn block_transition(&self, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
-        const C: usize = vd::COLUMNS;
-        let jac = self.vd.jacobian(mid, u);
-        let mut f = SMatrix::<f64, C, C>::zeros();
-        f.fixed_rows_mut::<4>(vd::COL_WM).copy_from(&jac.fixed_rows::<4>(vd::ROW_WM));
-        if !landed {
-            f.fixed_rows_mut::<3>(vd::COL_V).copy_from(&jac.fixed_rows::<3>(vd::ROW_V));
-            f.fixed_rows_mut::<3>(vd::COL_W).copy_from(&jac.fixed_rows::<3>(vd::ROW_W));
-            // δθ̇ = δω − [ω]× δθ for the body-side error.
-            f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_ATT).copy_from(&-skew(&mid.w));
-            f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_W).copy_from(&Matrix3::identity());
-        }
-        let e = expm(&(f * dt));
-        let mut phi = SMatrix::<f64, N, N>::identity();
-        phi.fixed_view_mut::<C, C>(VD, VD).copy_from(&e);
-        phi
-    }
-
-    /// Q_VD (eq. 2.21): the voltages' noise σ_U held over the step, B Σ_U Bᵀ dt², gravity's
-    /// second-order leak through the block's attitude error (as in the INS), and the floors.
-    fn block_noise(&self, sh: &ExvdShell, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
-        let mut q = SMatrix::<f64, N, N>::zeros();
-        let sigma_u = sh.ctx.actuator_noise_v;
-        if sigma_u > 0.0 {
-            let b = self.vd.input_jacobian(mid, u) * dt;
-            let rows = [(VD_V.start, 0, 3), (VD_W.start, 3, 3), (VD_WM.start, 6, 4)];
-            for &(ri, bi, ni) in &rows {
-                for &(rj, bj, nj) in &rows {
-                    if landed && (ri != VD_WM.start || rj != VD_WM.start) {
-                        continue;
-                    }
-                    for a in 0..ni {
-                        for c in 0..nj {
-                            q[(ri + a, rj + c)] += b.row(bi + a).dot(&b.row(bj + c)) * sigma_u.powi(2);
-                        }
-                    }
-                }
-            }
-        }
-        let nl = if landed {
-            0.0
-        } else {
-            let q_vd = UnitQuaternion::from_quaternion(mid.q);
-            linearisation_noise(&sh.ekf.block3(VD_ATT, VD_ATT), &q_vd, sh.ctx.gravity)
-        };
-        for i in 0..3 {
-            q[(VD_V.start + i, VD_V.start + i)] += (FLOOR_V + nl) * dt;
-            q[(VD_ATT.start + i, VD_ATT.start + i)] += FLOOR_ATT * dt;
-            q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
-        }
-        for i in 0..4 {
-            q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
-        }
-        q
-    }
-
-    fn fuse_imu(&mut self, sh: &mut ExvdShell, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
-        if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
-            self.strapdown.settle(sh);
-            sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
-            return Outcome::default();
-        }
-        self.strapdown.take(sh, imu);
-        self.predict_block(sh);
+    fn fuse_imu(
+        &self,
+        _vd: &VehicleDynamics,
+        sh: &mut ExvdShell,
+        _command: &Command,
+        imu: &Imu,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome {
         let mut outcome = Outcome::default();
-        if self.strapdown.landed() {
-            outcome |= fuse_at_rest(sh, imu, out);
-        }
-        if self.clock.command.landed {
-            return outcome;
-        }
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(gyro_measurement(x, &sh.ctx, imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
@@ -293,18 +177,67 @@ impl Exvd {
         outcome |= sh.apply(attitude_measurement(x, imu, sh.t_ns), out);
         outcome
     }
+}
 
-    fn fuse_motor_speed(&mut self, sh: &mut ExvdShell, ms: &MotorSpeed, out: &mut Vec<Innovation>) -> Outcome {
-        if self.first_motor_speed.is_none() && ms.omega_radps.iter().all(|w| w.is_finite()) {
-            self.first_motor_speed = Some(*ms);
-        }
-        let mut outcome = Outcome::default();
-        for i in 0..4 {
-            let Some(x) = sh.x.as_ref() else { return outcome };
-            outcome |= sh.apply(motor_speed_measurement(x, &sh.ctx, ms, i, sh.t_ns), out);
-        }
-        outcome
+/// Φ of the block (eq. 2.20), exp(F_VD dt) at mid-step, the identity elsewhere. While landed
+/// the block holds its body still and only its rotors move.
+fn block_transition(vd: &VehicleDynamics, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
+    const C: usize = vd::COLUMNS;
+    let jac = vd.jacobian(mid, u);
+    let mut f = SMatrix::<f64, C, C>::zeros();
+    f.fixed_rows_mut::<4>(vd::COL_WM).copy_from(&jac.fixed_rows::<4>(vd::ROW_WM));
+    if !landed {
+        f.fixed_rows_mut::<3>(vd::COL_V).copy_from(&jac.fixed_rows::<3>(vd::ROW_V));
+        f.fixed_rows_mut::<3>(vd::COL_W).copy_from(&jac.fixed_rows::<3>(vd::ROW_W));
+        // δθ̇ = δω − [ω]× δθ for the body-side error.
+        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_ATT).copy_from(&-skew(&mid.w));
+        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_W).copy_from(&Matrix3::identity());
     }
+    let e = expm(&(f * dt));
+    let mut phi = SMatrix::<f64, N, N>::identity();
+    phi.fixed_view_mut::<C, C>(VD, VD).copy_from(&e);
+    phi
+}
+
+/// Q_VD (eq. 2.21): the voltages' noise σ_U held over the step, B Σ_U Bᵀ dt², gravity's
+/// second-order leak through the block's attitude error (as in the INS), and the floors.
+fn block_noise(
+    vd: &VehicleDynamics,
+    sh: &ExvdShell,
+    mid: &Body<f64>,
+    u: &Vector4<f64>,
+    landed: bool,
+    dt: f64,
+) -> SMatrix<f64, N, N> {
+    let mut q = SMatrix::<f64, N, N>::zeros();
+    let sigma_u = sh.ctx.actuator_noise_v;
+    if sigma_u > 0.0 {
+        // B's rows v̇_b, ω̇, ω̇_M are the block's rows VD_V, VD_W, VD_WM; standing, only the
+        // rotors move.
+        let mut b = SMatrix::<f64, N, 4>::zeros();
+        let jac = vd.input_jacobian(mid, u) * dt;
+        b.fixed_rows_mut::<4>(VD_WM.start).copy_from(&jac.fixed_rows::<4>(6));
+        if !landed {
+            b.fixed_rows_mut::<3>(VD_V.start).copy_from(&jac.fixed_rows::<3>(0));
+            b.fixed_rows_mut::<3>(VD_W.start).copy_from(&jac.fixed_rows::<3>(3));
+        }
+        q += b * b.transpose() * sigma_u.powi(2);
+    }
+    let nl = if landed {
+        0.0
+    } else {
+        let q_vd = UnitQuaternion::from_quaternion(mid.q);
+        linearisation_noise(&sh.ekf.block3(VD_ATT, VD_ATT), &q_vd, sh.ctx.gravity)
+    };
+    for i in 0..3 {
+        q[(VD_V.start + i, VD_V.start + i)] += (FLOOR_V + nl) * dt;
+        q[(VD_ATT.start + i, VD_ATT.start + i)] += FLOOR_ATT * dt;
+        q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
+    }
+    for i in 0..4 {
+        q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
+    }
+    q
 }
 
 /// g_ω (eq. 2.22a): the gyroscope reads the block's body rate plus the strapdown's bias.
@@ -363,20 +296,6 @@ pub fn attitude_measurement(x: &Nominal, imu: &Imu, t_ns: u64) -> Measurement<N>
     m
 }
 
-/// The motor-speed sensor reads the block's rotor speed i (eq. 2.22d).
-pub fn motor_speed_measurement(x: &Nominal, ctx: &FilterContext, ms: &MotorSpeed, i: usize, t_ns: u64) -> Measurement<N> {
-    let mut m = Measurement::new(
-        SensorRank::MotorSpeed as u32,
-        ms.seq,
-        t_ns,
-        &[ms.omega_radps[i]],
-        &[x.wm[i]],
-        ctx.sensors.motor_speed.noise_radps.powi(2),
-    );
-    m.h[(0, VD_WM.start + i)] = 1.0;
-    m
-}
-
 /// J_r⁻¹(r) of SO(3): Log(Exp(r) Exp(δ)) ≈ r + J_r⁻¹(r) δ.
 fn right_jacobian_inverse(r: &Vector3<f64>) -> Matrix3<f64> {
     let theta = r.norm();
@@ -390,91 +309,12 @@ fn right_jacobian_inverse(r: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + k * 0.5 + k * k * c
 }
 
-impl Design<N> for Exvd {
-    type State = Nominal;
-
-    fn predict(&mut self, sh: &mut ExvdShell, t_ns: u64) {
-        self.strapdown.predict(sh, t_ns);
-    }
-
-    fn fuse(&mut self, sh: &mut ExvdShell, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
-        if matches!(
-            sample,
-            AnyMessage::Gps(_) | AnyMessage::Baro(_) | AnyMessage::Mag(_) | AnyMessage::MotorSpeed(_)
-        ) {
-            self.current(sh);
-        }
-        let outcome = match sample {
-            AnyMessage::MotorCommand(c) => {
-                self.strapdown.set_landed(sh, c.landed != 0);
-                match clamped_voltage(c, self.vd.battery_v) {
-                    Some(voltage) => {
-                        if self.clock.full(sh.t_ns) {
-                            self.current(sh);
-                        }
-                        let command = Command {
-                            voltage,
-                            landed: c.landed != 0,
-                        };
-                        if let Some(now) = self.clock.command(sh.t_ns, command) {
-                            self.apply(sh, now);
-                        }
-                    }
-                    None => sh.refuse_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out),
-                }
-                Outcome::default()
-            }
-            AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
-            AnyMessage::MotorSpeed(ms) => self.fuse_motor_speed(sh, ms, out),
-            AnyMessage::Gps(gps) if sh.x.is_none() => {
-                self.start(sh, gps);
-                Outcome::default()
-            }
-            AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),
-            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
-            // Standing, the INS/GPS's rule: the start took one sample, fusion resumes in flight.
-            AnyMessage::Mag(mag) if self.strapdown.landed() => {
-                self.mag.saw(mag);
-                Outcome::default()
-            }
-            AnyMessage::Mag(mag) => self.mag.fuse(sh, mag, out),
-            _ => Outcome::default(),
-        };
-        self.strapdown.fused(sh, outcome);
-        outcome
-    }
-
-    fn reset(&mut self) {
-        self.strapdown.reset();
-    }
-
-    fn estimate(&self, sh: &ExvdShell) -> Estimate {
-        let ekf = self.strapdown.covariance(sh);
-        let mut e = sh.estimate(&ekf, sh.ledger.status(sh.status));
-        e.landed = self.strapdown.landed() as u8;
-        let Some(x) = sh.x.as_ref() else {
-            e.motor_omega_radps = [f64::NAN; 4];
-            e.var_motor_omega = [f64::NAN; 4];
-            return e;
-        };
-        ned_velocity_estimate(&mut e, &ekf, V, ATT, &x.nav.v, &x.nav.q);
-        if self.clock.command.landed {
-            e.omega_b_radps = self.strapdown.rate(x);
-            e.var_omega_b = ekf.diagonal(BW);
-        } else {
-            e.omega_b_radps = x.w_vd.into();
-            e.var_omega_b = ekf.diagonal(VD_W);
-        }
-        e.motor_omega_radps = x.wm.into();
-        e.var_motor_omega = ekf.diagonal(VD_WM);
-        e
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::config::RunConfig;
+    use crate::filters::aided::motor_speed_measurement;
+    use crate::filters::aids::tests::assert_jacobian;
     use crate::filters::filter_context;
     use crate::filters::state::ErrorState;
     use crate::filters::AidingSet;
@@ -505,26 +345,6 @@ mod tests {
         }
     }
 
-    /// H against central differences of the innovation, which moves by −H δx when the
-    /// estimate moves by δx.
-    fn assert_jacobian(label: &str, x: &Nominal, m: impl Fn(&Nominal) -> Measurement<N>) {
-        let at = m(x);
-        let eps = 1e-6;
-        for j in 0..N {
-            let mut d = SVector::<f64, N>::zeros();
-            d[j] = eps;
-            let (plus, minus) = (m(&x.boxplus(&d)), m(&x.boxplus(&-d)));
-            for a in 0..at.dim {
-                let fd = -(plus.innovation[a] - minus.innovation[a]) / (2.0 * eps);
-                let h = at.h[(a, j)];
-                assert!(
-                    (fd - h).abs() < 1e-5 * (1.0 + fd.abs()),
-                    "{label}: H[{a}, {j}] = {h}, finite differences {fd}"
-                );
-            }
-        }
-    }
-
     #[test]
     fn the_pseudo_measurements_match_finite_differences() {
         let ctx = context();
@@ -537,11 +357,13 @@ mod tests {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
-        assert_jacobian("g_ω", &x, |x| gyro_measurement(x, &ctx, &imu, 0));
-        assert_jacobian("g_v", &x, |x| velocity_measurement(x, &imu, 0));
-        assert_jacobian("g_q", &x, |x| attitude_measurement(x, &imu, 0));
+        assert_jacobian::<_, N>("g_ω", &x, |x| gyro_measurement(x, &ctx, &imu, 0));
+        assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
+        assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));
         for i in 0..4 {
-            assert_jacobian("motor speed", &x, |x| motor_speed_measurement(x, &ctx, &ms, i, 0));
+            assert_jacobian::<_, N>("motor speed", &x, |x| {
+                motor_speed_measurement::<Exvd, N>(x, &ctx, &ms, i, 0)
+            });
         }
     }
 
@@ -550,14 +372,14 @@ mod tests {
     #[test]
     fn the_block_transition_matches_finite_differences() {
         let ctx = context();
-        let f = Exvd::new(&ctx);
+        let vd = VehicleDynamics::new(&ctx);
         let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
         let dt = 0.01;
         let x = state();
         for landed in [false, true] {
-            let body = Exvd::body(&x);
+            let start = body(&x);
             let step = |x: &Nominal| {
-                let (end, _) = f.vd.integrate(&Exvd::body(x), &u, dt, landed);
+                let (end, _) = vd.integrate(&body(x), &u, dt, landed);
                 Nominal {
                     v_vd: end.v_b,
                     q_vd: UnitQuaternion::from_quaternion(end.q),
@@ -566,8 +388,8 @@ mod tests {
                     ..*x
                 }
             };
-            let (mid, _) = f.vd.integrate(&body, &u, 0.5 * dt, landed);
-            let phi = f.block_transition(&mid, &u, landed, dt);
+            let (mid, _) = vd.integrate(&start, &u, 0.5 * dt, landed);
+            let phi = block_transition(&vd, &mid, &u, landed, dt);
             let base = step(&x);
             let eps = 1e-6;
             for j in 0..N {

@@ -2,6 +2,7 @@
 //! filters use, and the filters themselves. Nothing here knows about the bus or the clock:
 //! samples go in as contract messages, estimates and innovation records come out.
 
+pub mod aided;
 pub mod aiding;
 pub mod aids;
 pub mod ekf;

@@ -9,7 +9,6 @@
 //! its block from the strapdown when the vehicle lifts off.
 
 use super::FilterContext;
-use crate::messages::MotorCommand;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
 use crate::models::rotation::exp_map;
 use nalgebra::{Quaternion, RealField, SMatrix, SVector, Vector3, Vector4};
@@ -201,87 +200,6 @@ impl VehicleDynamics {
         );
         jac
     }
-}
-
-/// A motor command as the block integrates it: the voltages (clamped to the supply) and the
-/// controller's *landed* flag.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Command {
-    pub voltage: Vector4<f64>,
-    pub landed: bool,
-}
-
-/// The block's time and the command it integrates over its pending interval. The block is
-/// predicted after the strapdown's trapezoidal re-integration, when the IMU sample that ends
-/// the interval arrives (the strapdown restores its snapshot then, and would undo anything
-/// predicted before it); a command at the end of the interval applies after it.
-#[derive(Debug, Clone, Copy)]
-pub struct Clock {
-    /// Everything up to here is predicted.
-    pub t_ns: u64,
-    /// What the block integrates from `t_ns` on.
-    pub command: Command,
-    /// A command valid at the end of the pending interval.
-    next: Option<Command>,
-}
-
-impl Clock {
-    /// Standing, the motors unpowered until the first command.
-    pub fn new() -> Self {
-        Self {
-            t_ns: 0,
-            command: Command {
-                voltage: Vector4::zeros(),
-                landed: true,
-            },
-            next: None,
-        }
-    }
-
-    /// Whether the interval up to `t_ns` is still to be predicted.
-    pub fn pending(&self, t_ns: u64) -> bool {
-        self.t_ns < t_ns
-    }
-
-    /// Whether a command at `t_ns` needs the pending interval predicted first: one command
-    /// already waits for its end (the IMU samples stopped), and a second would overwrite it.
-    pub fn full(&self, t_ns: u64) -> bool {
-        self.pending(t_ns) && self.next.is_some()
-    }
-
-    /// A command at `t_ns`: `Some` where it applies now (nothing pending), else held for the
-    /// interval's end.
-    pub fn command(&mut self, t_ns: u64, c: Command) -> Option<Command> {
-        if self.pending(t_ns) {
-            self.next = Some(c);
-            None
-        } else {
-            Some(c)
-        }
-    }
-
-    /// The pending interval predicted up to `t_ns`: its length in seconds, and the command
-    /// that waited for its end.
-    pub fn advance(&mut self, t_ns: u64) -> (f64, Option<Command>) {
-        let dt = t_ns.saturating_sub(self.t_ns) as f64 * 1e-9;
-        self.t_ns = self.t_ns.max(t_ns);
-        (dt, self.next.take())
-    }
-}
-
-impl Default for Clock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-/// The voltages of a command as the motors get them, or `None` for a command that is not
-/// finite (the caller refuses it).
-pub fn clamped_voltage(c: &MotorCommand, battery_v: f64) -> Option<Vector4<f64>> {
-    c.voltage_v
-        .iter()
-        .all(|u| u.is_finite())
-        .then(|| Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, battery_v)))
 }
 
 /// eq. 2.16 (eq. 4.1 with the motors, eq. 4.12) in any scalar, with no ground.

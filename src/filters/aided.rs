@@ -1,0 +1,296 @@
+//! The design the two model-aided INS variants share (ExVD, EmVD; ch. 2.3–2.4): the
+//! INS/GPS's strapdown, start and aids, plus a vehicle-dynamics block driven by the motor
+//! voltages (`vd`) whose rotor speeds the motor-speed sensor measures. What the block is — its
+//! states, its prediction and the pseudo-measurements it gives the strapdown at each IMU
+//! sample — is the filter's `Block`.
+//!
+//! The block is predicted after the strapdown's trapezoidal re-integration, when the IMU
+//! sample that ends the interval arrives: the strapdown restores its snapshot then and would
+//! undo a block predicted before it. A sample other than the IMU brings the block up to the
+//! filter's time first (the interval is then no longer re-integrated).
+
+use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
+use super::ekf::{Block, Ekf, Measurement};
+use super::shell::{Design, NavCore, Outcome, Shell, ATT, BW, V};
+use super::strapdown::{standing_start, Inertial, Strapdown};
+use super::vd::VehicleDynamics;
+use super::FilterContext;
+use crate::messages::topics::{AnyMessage, SensorRank};
+use crate::messages::*;
+use nalgebra::{Vector3, Vector4};
+
+/// A motor command as the block integrates it: the voltages (clamped to the supply) and the
+/// controller's *landed* flag.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub voltage: Vector4<f64>,
+    pub landed: bool,
+}
+
+/// What makes a model-aided filter: its state and its vehicle-dynamics block.
+pub trait VdBlock<const N: usize>: Clone + Send {
+    type State: Inertial + Send;
+    const NAME: &'static str;
+    /// The block's body rate and rotor speeds.
+    const RATE: Block;
+    const ROTORS: Block;
+    /// The state of a standing start: the strapdown's, the barometer's offset and the rotor
+    /// speeds; the rest of the block is `seed`'s.
+    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Self::State;
+    fn rate(x: &Self::State) -> Vector3<f64>;
+    fn rotors(x: &Self::State) -> Vector4<f64>;
+    /// The block starts from the strapdown (its nominal state and its errors), at the start
+    /// and at each lift-off, with `lift_off` doubt added where the block has no ground. `imu`
+    /// is the strapdown's input.
+    fn seed(&self, sh: &mut Shell<Self::State, N>, imu: &Imu, lift_off: bool);
+    /// Predicts the block over `dt` under `command` (nominal state and covariance), the
+    /// strapdown already at the end of the interval with input `imu`.
+    fn predict(&self, vd: &VehicleDynamics, sh: &mut Shell<Self::State, N>, command: &Command, imu: &Imu, dt: f64);
+    /// The block's pseudo-measurements at an IMU sample in flight.
+    fn fuse_imu(
+        &self,
+        vd: &VehicleDynamics,
+        sh: &mut Shell<Self::State, N>,
+        command: &Command,
+        imu: &Imu,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome;
+}
+
+/// A model-aided filter's design: the strapdown, the block and the aids.
+#[derive(Clone)]
+pub struct ModelAided<B: VdBlock<N>, const N: usize> {
+    strapdown: Strapdown<B::State, N>,
+    pub vd: VehicleDynamics,
+    pub block: B,
+    /// Everything up to here is predicted in the block.
+    block_t_ns: u64,
+    /// What the block integrates from `block_t_ns` on.
+    command: Command,
+    /// A command valid at the end of the block's pending interval: it applies after it.
+    next: Option<Command>,
+    baro: BaroAid,
+    mag: MagAid,
+    first_motor_speed: Option<MotorSpeed>,
+}
+
+impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
+    pub fn new(ctx: &FilterContext, block: B) -> Self {
+        Self {
+            strapdown: Strapdown::new(ctx, true),
+            vd: VehicleDynamics::new(ctx),
+            block,
+            block_t_ns: 0,
+            // Standing, the motors unpowered until the first command.
+            command: Command {
+                voltage: Vector4::zeros(),
+                landed: true,
+            },
+            next: None,
+            baro: BaroAid::default(),
+            mag: MagAid::default(),
+            first_motor_speed: None,
+        }
+    }
+
+    /// Starts standing at the first fix as the INS/GPS does, the rotor speeds from the first
+    /// motor-speed sample, the rest of the block from the strapdown.
+    fn start(&mut self, sh: &mut Shell<B::State, N>, gps: &Gps) {
+        let (Some(imu), Some(mag), Some(baro), Some(ms)) = (
+            self.strapdown.imu().copied(),
+            self.mag.first(),
+            self.baro.first(),
+            self.first_motor_speed,
+        ) else {
+            return;
+        };
+        let Some(start) = standing_start::<N>(&sh.ctx, gps, &imu, mag, baro, <B::State as super::shell::NavState>::BARO_OFFSET) else {
+            return;
+        };
+        self.strapdown.started_at_rest(start.nav.q);
+        let mut p0 = start.p0;
+        for i in 0..4 {
+            let r = B::ROTORS.start + i;
+            p0[(r, r)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
+        }
+        sh.start(B::standing(start.nav, start.baro_offset_pa, Vector4::from(ms.omega_radps)), p0);
+        self.block.seed(sh, &imu, false);
+    }
+
+    /// A command from here on: at a lift-off the block starts from the strapdown.
+    fn apply(&mut self, sh: &mut Shell<B::State, N>, c: Command) {
+        let lift_off = self.command.landed && !c.landed;
+        self.command = c;
+        if let (true, Some(imu)) = (lift_off, self.strapdown.imu().copied()) {
+            // The seed reads and changes the covariance: the held prediction's first.
+            self.strapdown.settle(sh);
+            self.block.seed(sh, &imu, true);
+            self.strapdown.interrupted(sh);
+        }
+    }
+
+    /// Predicts the block over its pending interval, after the strapdown.
+    fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
+        let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
+        self.block_t_ns = self.block_t_ns.max(sh.t_ns);
+        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), self.strapdown.imu().copied()) {
+            self.block.predict(&self.vd, sh, &self.command, &imu, dt);
+        }
+        if let Some(c) = self.next.take() {
+            self.apply(sh, c);
+        }
+    }
+
+    /// The strapdown settled and the block brought up to the filter's time, before a sample
+    /// other than the IMU reads or changes the state.
+    fn current(&mut self, sh: &mut Shell<B::State, N>) {
+        self.strapdown.settle(sh);
+        if self.block_t_ns < sh.t_ns {
+            self.predict_block(sh);
+            self.strapdown.interrupted(sh);
+        }
+    }
+
+    fn fuse_command(&mut self, sh: &mut Shell<B::State, N>, c: &MotorCommand, out: &mut Vec<Innovation>) {
+        self.strapdown.set_landed(sh, c.landed != 0);
+        if !c.voltage_v.iter().all(|u| u.is_finite()) {
+            sh.refuse_not_finite(SensorRank::MotorCommand, c.t_valid_ns, c.seq, out);
+            return;
+        }
+        let command = Command {
+            voltage: Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.vd.battery_v)),
+            landed: c.landed != 0,
+        };
+        // One command already waits for the pending interval's end (the IMU samples stopped):
+        // the interval is predicted before a second takes its place.
+        if self.block_t_ns < sh.t_ns && self.next.is_some() {
+            self.current(sh);
+        }
+        if self.block_t_ns < sh.t_ns {
+            self.next = Some(command);
+        } else {
+            self.apply(sh, command);
+        }
+    }
+
+    fn fuse_imu(&mut self, sh: &mut Shell<B::State, N>, imu: &Imu, out: &mut Vec<Innovation>) -> Outcome {
+        if !imu.accel_b_mps2.iter().chain(&imu.gyro_b_radps).all(|v| v.is_finite()) {
+            self.strapdown.settle(sh);
+            sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
+            return Outcome::default();
+        }
+        self.strapdown.take(sh, imu);
+        self.predict_block(sh);
+        let mut outcome = Outcome::default();
+        if self.strapdown.landed() {
+            outcome |= fuse_at_rest(sh, imu, out);
+        }
+        if !self.command.landed && sh.x.is_some() {
+            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, imu, out);
+        }
+        outcome
+    }
+
+    fn fuse_motor_speed(&mut self, sh: &mut Shell<B::State, N>, ms: &MotorSpeed, out: &mut Vec<Innovation>) -> Outcome {
+        if self.first_motor_speed.is_none() && ms.omega_radps.iter().all(|w| w.is_finite()) {
+            self.first_motor_speed = Some(*ms);
+        }
+        let mut outcome = Outcome::default();
+        for i in 0..4 {
+            let Some(x) = sh.x.as_ref() else { return outcome };
+            outcome |= sh.apply(motor_speed_measurement::<B, N>(x, &sh.ctx, ms, i, sh.t_ns), out);
+        }
+        outcome
+    }
+
+    /// The estimate's body rate: the block's in flight, the strapdown's while landed.
+    fn rate(&self, x: &B::State, ekf: &Ekf<N>) -> ([f64; 3], [f64; 3]) {
+        if self.command.landed {
+            (self.strapdown.rate(x), ekf.diagonal(BW))
+        } else {
+            (B::rate(x).into(), ekf.diagonal(B::RATE))
+        }
+    }
+}
+
+/// The motor-speed sensor reads the block's rotor speed i (eq. 2.22d, 2.27c).
+pub fn motor_speed_measurement<B: VdBlock<N>, const N: usize>(
+    x: &B::State,
+    ctx: &FilterContext,
+    ms: &MotorSpeed,
+    i: usize,
+    t_ns: u64,
+) -> Measurement<N> {
+    let mut m = Measurement::new(
+        SensorRank::MotorSpeed as u32,
+        ms.seq,
+        t_ns,
+        &[ms.omega_radps[i]],
+        &[B::rotors(x)[i]],
+        ctx.sensors.motor_speed.noise_radps.powi(2),
+    );
+    m.h[(0, B::ROTORS.start + i)] = 1.0;
+    m
+}
+
+impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
+    type State = B::State;
+
+    fn predict(&mut self, sh: &mut Shell<B::State, N>, t_ns: u64) {
+        self.strapdown.predict(sh, t_ns);
+    }
+
+    fn fuse(&mut self, sh: &mut Shell<B::State, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
+        if matches!(
+            sample,
+            AnyMessage::Gps(_) | AnyMessage::Baro(_) | AnyMessage::Mag(_) | AnyMessage::MotorSpeed(_)
+        ) {
+            self.current(sh);
+        }
+        let outcome = match sample {
+            AnyMessage::MotorCommand(c) => {
+                self.fuse_command(sh, c, out);
+                Outcome::default()
+            }
+            AnyMessage::Imu(imu) => self.fuse_imu(sh, imu, out),
+            AnyMessage::MotorSpeed(ms) => self.fuse_motor_speed(sh, ms, out),
+            AnyMessage::Gps(gps) if sh.x.is_none() => {
+                self.start(sh, gps);
+                self.block_t_ns = sh.t_ns;
+                Outcome::default()
+            }
+            AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),
+            AnyMessage::Baro(baro) => self.baro.fuse(sh, baro, out),
+            // Standing, the INS/GPS's rule: the start took one sample, fusion resumes in flight.
+            AnyMessage::Mag(mag) if self.strapdown.landed() => {
+                self.mag.saw(mag);
+                Outcome::default()
+            }
+            AnyMessage::Mag(mag) => self.mag.fuse(sh, mag, out),
+            _ => Outcome::default(),
+        };
+        self.strapdown.fused(sh, outcome);
+        outcome
+    }
+
+    fn reset(&mut self) {
+        self.strapdown.reset();
+    }
+
+    fn estimate(&self, sh: &Shell<B::State, N>) -> Estimate {
+        let ekf = self.strapdown.covariance(sh);
+        let mut e = sh.estimate(&ekf, sh.ledger.status(sh.status));
+        e.landed = self.strapdown.landed() as u8;
+        let Some(x) = sh.x.as_ref() else {
+            e.motor_omega_radps = [f64::NAN; 4];
+            e.var_motor_omega = [f64::NAN; 4];
+            return e;
+        };
+        let nav = x.nav();
+        super::aiding::ned_velocity_estimate(&mut e, &ekf, V, ATT, &nav.v, &nav.q);
+        (e.omega_b_radps, e.var_omega_b) = self.rate(x, &ekf);
+        e.motor_omega_radps = B::rotors(x).into();
+        e.var_motor_omega = ekf.diagonal(B::ROTORS);
+        e
+    }
+}
