@@ -11,7 +11,7 @@
 
 use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
 use super::ekf::{Block, Ekf, Measurement};
-use super::shell::{Design, NavCore, Outcome, Shell, ATT, BW, V};
+use super::shell::{Design, NavCore, NavState, Outcome, Shell, ATT, BW, V};
 use super::strapdown::{standing_start, Inertial, Strapdown};
 use super::vd::VehicleDynamics;
 use super::FilterContext;
@@ -104,7 +104,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         ) else {
             return;
         };
-        let Some(start) = standing_start::<N>(&sh.ctx, gps, &imu, mag, baro, <B::State as super::shell::NavState>::BARO_OFFSET) else {
+        let Some(start) = standing_start::<N>(&sh.ctx, gps, &imu, mag, baro, <B::State as NavState>::BARO_OFFSET) else {
             return;
         };
         self.strapdown.started_at_rest(start.nav.q);
@@ -211,6 +211,32 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             (B::rate(x).into(), ekf.diagonal(B::RATE))
         }
     }
+}
+
+/// σ_zω of eq. 2.24 and 2.32, beyond the gyroscope's own noise: what integrating the block's
+/// rate leaves.
+const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
+
+/// g_ω (eq. 2.22a, 2.27b): the gyroscope reads the block's body rate plus the strapdown's
+/// bias.
+pub fn rate_measurement<B: VdBlock<N>, const N: usize>(
+    x: &B::State,
+    ctx: &FilterContext,
+    imu: &Imu,
+    t_ns: u64,
+) -> Measurement<N> {
+    let r = ctx.sensors.imu.gyro.noise.powi(2) + VD_RATE_SIGMA.powi(2);
+    let predicted = B::rate(x) + x.gyro_bias();
+    Measurement::new(
+        SensorRank::Imu as u32,
+        imu.seq,
+        t_ns,
+        &imu.gyro_b_radps,
+        predicted.as_slice(),
+        r,
+    )
+    .observes(B::RATE)
+    .observes(<B::State as NavState>::GYRO_BIAS)
 }
 
 /// The motor-speed sensor reads the block's rotor speed i (eq. 2.22d, 2.27c).

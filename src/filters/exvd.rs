@@ -11,13 +11,13 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{Command, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
 use super::aiding::*;
 use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
 use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
-use crate::messages::topics::{SensorRank, AID_VD_ATTITUDE, AID_VD_VELOCITY};
+use crate::messages::topics::{AID_VD_ATTITUDE, AID_VD_VELOCITY};
 use crate::messages::*;
 use crate::models::rotation::log_map;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3, Vector4};
@@ -49,8 +49,6 @@ const _: () = assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd:
 /// body axes, the attitude difference's first order).
 const VD_VELOCITY_SIGMA: f64 = 0.02; // m/s
 const VD_ATTITUDE_SIGMA: f64 = 2e-3; // rad
-/// σ_zω of eq. 2.24, beyond the gyroscope's own noise.
-const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
 /// Process-noise floors of the block (densities, eq. 2.21 Q_VD): its model is the truth's, so
 /// these only keep the covariance from collapsing, as the FSVD's floors do.
 const FLOOR_V: f64 = 1e-10; // m²/s³
@@ -170,7 +168,7 @@ impl VdBlock<N> for Exvd {
     ) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(gyro_measurement(x, &sh.ctx, imu, sh.t_ns), out);
+        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(velocity_measurement(x, imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
@@ -238,22 +236,6 @@ fn block_noise(
         q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
     }
     q
-}
-
-/// g_ω (eq. 2.22a): the gyroscope reads the block's body rate plus the strapdown's bias.
-pub fn gyro_measurement(x: &Nominal, ctx: &FilterContext, imu: &Imu, t_ns: u64) -> Measurement<N> {
-    let r = ctx.sensors.imu.gyro.noise.powi(2) + VD_RATE_SIGMA.powi(2);
-    let predicted = x.w_vd + x.nav.bw;
-    Measurement::new(
-        SensorRank::Imu as u32,
-        imu.seq,
-        t_ns,
-        &imu.gyro_b_radps,
-        predicted.as_slice(),
-        r,
-    )
-    .observes(VD_W)
-    .observes(BW)
 }
 
 /// g_v (eq. 2.22b): the strapdown's velocity in body axes is the block's, z = 0 for
@@ -357,7 +339,7 @@ mod tests {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
-        assert_jacobian::<_, N>("g_ω", &x, |x| gyro_measurement(x, &ctx, &imu, 0));
+        assert_jacobian::<_, N>("g_ω", &x, |x| rate_measurement::<Exvd, N>(x, &ctx, &imu, 0));
         assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
         assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));
         for i in 0..4 {

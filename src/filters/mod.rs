@@ -6,6 +6,7 @@ pub mod aided;
 pub mod aiding;
 pub mod aids;
 pub mod ekf;
+pub mod emvd;
 pub mod exvd;
 pub mod fsvd;
 pub mod ground;
@@ -98,6 +99,9 @@ pub enum FilterKind {
     /// External Vehicle Dynamics (ch. 2.3): the strapdown and the vehicle dynamics predicted
     /// side by side, tied by pseudo-measurements.
     Exvd,
+    /// Embedded Vehicle Dynamics (ch. 2.4): the vehicle dynamics evaluated at the strapdown's
+    /// state inside its error-state prediction.
+    Emvd,
     /// The ground vehicle's model-based filter.
     Navbus,
 }
@@ -111,6 +115,7 @@ impl FilterKind {
             Self::FsvdPeMass => "fsvd-pe-mass",
             Self::Ins => "ins",
             Self::Exvd => "exvd",
+            Self::Emvd => "emvd",
             Self::Navbus => "navbus",
         }
     }
@@ -184,7 +189,7 @@ pub fn default_filters(car: bool) -> Vec<FilterKind> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(filter: FilterKind, car: bool) -> Result<(), FilterError> {
     match (filter, car) {
-        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd, true) => {
+        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd | FilterKind::Emvd, true) => {
             Err(FilterError::NeedsMotors(filter))
         }
         (FilterKind::Navbus, false) => Err(FilterError::CarOnly(filter)),
@@ -210,6 +215,7 @@ pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
         FilterKind::FsvdPeMass => Box::<fsvd::FsvdPeMass>::new(fsvd::new(ctx)),
         FilterKind::Ins => ins::new(ctx),
         FilterKind::Exvd => exvd::new(ctx),
+        FilterKind::Emvd => emvd::new(ctx),
         FilterKind::Navbus => Box::new(navbus::new(ctx)),
     }
 }

@@ -1,0 +1,356 @@
+//! The EmVD, Embedded Vehicle Dynamics (ch. 2.4, eq. 2.26–2.33, after Vasconcelos et al.): the
+//! vehicle dynamics are not a second copy of the motion but are evaluated at the strapdown's
+//! state — its velocity in body axes, its attitude, its rate ω̃ − b_ω — inside the
+//! error-state prediction, so that the block's rows of F are the model's partial derivatives
+//! with respect to the strapdown's errors (eq. 2.26, 2.30). The block keeps only what the
+//! strapdown has no copy of: the body rate the model's moments integrate to and the rotor
+//! speeds. Its measurements (eq. 2.27): the accelerometer against the model's specific force
+//! at the strapdown's state, with the state-dependent covariance of eq. 2.33 (the gyroscope's
+//! noise reaches the model through ω̃); the gyroscope against the block's rate; the
+//! motor-speed sensor against its rotor speeds. The aids of the chosen set are the INS/GPS's.
+//!
+//! Error state (23): the INS/GPS's 16, then [δω_VD, δω_M]. Nominal, as Table 5.1 counts it:
+//! 16 + 3 (+4 rotor speeds). The text's own implementation also integrates the block's
+//! velocity (f_v), which none of eq. 2.27's measurements reads; Vasconcelos et al. eliminate
+//! it (README, "ExVD and EmVD").
+
+use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
+use super::aiding::skew;
+use super::ekf::{expm, Block, Measurement};
+use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, V};
+use super::vd::{self, Body, VehicleDynamics};
+use super::{Filter, FilterContext};
+use crate::messages::topics::SensorRank;
+use crate::messages::*;
+use nalgebra::{Matrix3, SMatrix, Vector3, Vector4};
+
+crate::error_state! {
+    #[derive(Debug, Clone, Copy)]
+    pub struct Nominal {
+        nav: NavCore => NAV,
+        baro_offset_pa: f64 => BARO,
+        /// The body rate the model's moments integrate to, and the rotor speeds.
+        w_vd: Vector3<f64> => VD_W,
+        wm: Vector4<f64> => VD_WM,
+    }
+    constrain(x) {
+        x.wm = x.wm.map(|w| w.max(0.0));
+    }
+}
+crate::nav_state!(Nominal, core nav);
+pub const N: usize = VD_WM.end();
+const _: () = assert!(N == 23);
+
+/// σ_zv of eq. 2.33: what the accelerometer's model leaves beyond the sensor's noise, m/s².
+const ACCEL_MODEL_SIGMA: f64 = 0.01;
+/// Process-noise floors of the block (densities, eq. 2.32 Q_VD): its model is the truth's.
+const FLOOR_W: f64 = 1e-10; // rad²/s³
+const FLOOR_WM: f64 = 1e-8; // rad²/s³
+/// The doubt added to the block's rate when it starts from the strapdown at lift-off.
+const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
+
+/// The EmVD on the shared shell.
+pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
+    Box::new(ErrorStateFilter::new(Emvd::NAME, ctx, ModelAided::new(ctx, Emvd)))
+}
+
+/// The EmVD's vehicle-dynamics block: the model evaluated at the strapdown's state.
+#[derive(Clone)]
+pub struct Emvd;
+
+type EmvdShell = Shell<Nominal, N>;
+
+/// Where eq. 2.16 is evaluated: the strapdown's velocity in body axes, its attitude and its
+/// rate ω̃ − b_ω, with the block's rotor speeds.
+fn body(x: &Nominal, imu: &Imu) -> Body<f64> {
+    let c_bn = x.nav.q.to_rotation_matrix().into_inner().transpose();
+    Body {
+        v_b: c_bn * x.nav.v,
+        q: *x.nav.q.quaternion(),
+        w: Vector3::from(imu.gyro_b_radps) - x.nav.bw,
+        wm: x.wm,
+    }
+}
+
+/// Rows `row..row + R` of the model's Jacobian (`vd::VehicleDynamics::jacobian`) with respect
+/// to the filter's error state, through the strapdown's state: v_b = C_bn v_n moves with δv_n
+/// and with the attitude error (δv_b = C_bn δv_n + [v_b]× δθ), the rate ω̃ − b_ω with −δb_ω.
+fn through_strapdown<const R: usize>(
+    jac: &SMatrix<f64, { vd::ROWS }, { vd::COLUMNS }>,
+    row: usize,
+    at: &Body<f64>,
+    c_bn: &Matrix3<f64>,
+) -> SMatrix<f64, R, N> {
+    let mut h = SMatrix::<f64, R, N>::zeros();
+    let jv = jac.fixed_view::<R, 3>(row, vd::COL_V);
+    h.fixed_view_mut::<R, 3>(0, V.start).copy_from(&(jv * c_bn));
+    h.fixed_view_mut::<R, 3>(0, ATT.start)
+        .copy_from(&(jv * skew(&at.v_b) + jac.fixed_view::<R, 3>(row, vd::COL_ATT)));
+    h.fixed_view_mut::<R, 3>(0, BW.start)
+        .copy_from(&-jac.fixed_view::<R, 3>(row, vd::COL_W));
+    h.fixed_view_mut::<R, 4>(0, VD_WM.start)
+        .copy_from(&jac.fixed_view::<R, 4>(row, vd::COL_WM));
+    h
+}
+
+impl VdBlock<N> for Emvd {
+    type State = Nominal;
+    const NAME: &'static str = "emvd";
+    const RATE: Block = VD_W;
+    const ROTORS: Block = VD_WM;
+
+    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
+        Nominal {
+            nav,
+            baro_offset_pa,
+            w_vd: Vector3::zeros(),
+            wm,
+        }
+    }
+
+    fn rate(x: &Nominal) -> Vector3<f64> {
+        x.w_vd
+    }
+
+    fn rotors(x: &Nominal) -> Vector4<f64> {
+        x.wm
+    }
+
+    /// The block's rate becomes the strapdown's, ω̃ − b_ω, its error −δb_ω plus the
+    /// gyroscope's noise.
+    fn seed(&self, sh: &mut EmvdShell, imu: &Imu, lift_off: bool) {
+        let Some(x) = sh.x.as_mut() else { return };
+        x.w_vd = Vector3::from(imu.gyro_b_radps) - x.nav.bw;
+        let mut t = SMatrix::<f64, N, N>::identity();
+        t.fixed_view_mut::<3, 3>(VD_W.start, VD_W.start).fill(0.0);
+        t.fixed_view_mut::<3, 3>(VD_W.start, BW.start)
+            .copy_from(&-Matrix3::identity());
+        let extra = if lift_off { LIFT_OFF_RATE_VAR } else { 0.0 };
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        for i in 0..3 {
+            q[(VD_W.start + i, VD_W.start + i)] = extra + sh.ctx.sensors.imu.gyro.noise.powi(2);
+        }
+        sh.ekf.propagate(&t, &q);
+    }
+
+    /// eq. 2.26: the block's rate and rotor speeds integrate the model's rates at the
+    /// strapdown's state; while landed the rate is held and only the rotors move.
+    fn predict(&self, vd: &VehicleDynamics, sh: &mut EmvdShell, command: &Command, imu: &Imu, dt: f64) {
+        let Some(x) = sh.x.as_mut() else { return };
+        let at = body(x, imu);
+        let u = &command.voltage;
+        let (end, increment) = vd.integrate(&at, u, dt, true);
+        let (mid, _) = vd.integrate(&at, u, 0.5 * dt, true);
+        if !command.landed {
+            x.w_vd += increment.w;
+        }
+        x.wm = end.wm;
+        let (phi, g, b) = block_matrices(vd, &mid, u, command.landed, dt);
+        let s = &sh.ctx.sensors.imu.gyro;
+        // The gyroscope's white noise reaches the block through ω̃ (eq. 2.31 G_VD), a density
+        // σ² T over the step; the voltages' σ_U is held over it (B Σ_U Bᵀ dt²).
+        let gyro_density = s.noise.powi(2) / sh.ctx.sensors.imu.rate_hz;
+        let mut q = g * g.transpose() * (gyro_density * dt) + b * b.transpose() * sh.ctx.actuator_noise_v.powi(2);
+        for i in 0..3 {
+            q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
+        }
+        for i in 0..4 {
+            q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
+        }
+        sh.ekf.propagate(&phi, &q);
+    }
+
+    fn fuse_imu(
+        &self,
+        vd: &VehicleDynamics,
+        sh: &mut EmvdShell,
+        command: &Command,
+        imu: &Imu,
+        out: &mut Vec<Innovation>,
+    ) -> Outcome {
+        let mut outcome = Outcome::default();
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
+        let Some(x) = sh.x.as_ref() else { return outcome };
+        outcome |= sh.apply(accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, sh.t_ns), out);
+        outcome
+    }
+}
+
+/// Φ = exp(F dt) of the block's rows (eq. 2.30), the strapdown held over the step, G (eq.
+/// 2.31: the gyroscope's noise through ω̃) and B dt (the voltages'), at `mid`.
+fn block_matrices(
+    vd: &VehicleDynamics,
+    mid: &Body<f64>,
+    u: &Vector4<f64>,
+    landed: bool,
+    dt: f64,
+) -> (SMatrix<f64, N, N>, SMatrix<f64, N, 3>, SMatrix<f64, N, 4>) {
+    let c_bn = dcm_bn(mid);
+    let jac = vd.jacobian(mid, u);
+    let input = vd.input_jacobian(mid, u) * dt;
+    let mut f = SMatrix::<f64, N, N>::zeros();
+    let mut g = SMatrix::<f64, N, 3>::zeros();
+    let mut b = SMatrix::<f64, N, 4>::zeros();
+    f.fixed_rows_mut::<4>(VD_WM.start)
+        .copy_from(&through_strapdown::<4>(&jac, vd::ROW_WM, mid, &c_bn));
+    g.fixed_rows_mut::<4>(VD_WM.start)
+        .copy_from(&-jac.fixed_view::<4, 3>(vd::ROW_WM, vd::COL_W));
+    b.fixed_rows_mut::<4>(VD_WM.start).copy_from(&input.fixed_rows::<4>(6));
+    if !landed {
+        f.fixed_rows_mut::<3>(VD_W.start)
+            .copy_from(&through_strapdown::<3>(&jac, vd::ROW_W, mid, &c_bn));
+        g.fixed_rows_mut::<3>(VD_W.start)
+            .copy_from(&-jac.fixed_view::<3, 3>(vd::ROW_W, vd::COL_W));
+        b.fixed_rows_mut::<3>(VD_W.start).copy_from(&input.fixed_rows::<3>(3));
+    }
+    (expm(&(f * dt)), g * dt, b)
+}
+
+fn dcm_bn(at: &Body<f64>) -> Matrix3<f64> {
+    crate::models::rotation::dcm_nb(&at.q).transpose()
+}
+
+/// g_a (eq. 2.27a): the accelerometer reads the model's specific force at the strapdown's
+/// state plus its bias. R (eq. 2.33) is the sensor's noise, the gyroscope's noise through the
+/// model's rate dependence (J_ω σ_ω² J_ωᵀ: only the rotors' inflow depends on the rate, and
+/// only along body z, so it is diagonal) and σ_zv.
+pub fn accelerometer_measurement(
+    vd: &VehicleDynamics,
+    x: &Nominal,
+    ctx: &FilterContext,
+    u: &Vector4<f64>,
+    imu: &Imu,
+    t_ns: u64,
+) -> Measurement<N> {
+    let at = body(x, imu);
+    let predicted = vd.specific_force(&at, u) + x.nav.ba;
+    let s = &ctx.sensors.imu;
+    let mut m = Measurement::new(
+        SensorRank::Imu as u32,
+        imu.seq,
+        t_ns,
+        &imu.accel_b_mps2,
+        predicted.as_slice(),
+        s.accel.noise.powi(2) + ACCEL_MODEL_SIGMA.powi(2),
+    );
+    let jac = vd.jacobian(&at, u);
+    m.h = through_strapdown::<3>(&jac, vd::ROW_F, &at, &dcm_bn(&at));
+    m.h.fixed_view_mut::<3, 3>(0, BA.start).fill_with_identity();
+    let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
+    for (i, r) in m.r.iter_mut().enumerate() {
+        *r += s.gyro.noise.powi(2) * j_w.row(i).norm_squared();
+    }
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RunConfig;
+    use crate::filters::aided::motor_speed_measurement;
+    use crate::filters::aids::tests::assert_jacobian;
+    use crate::filters::filter_context;
+    use crate::filters::state::ErrorState;
+    use crate::filters::AidingSet;
+    use nalgebra::{SVector, UnitQuaternion};
+
+    fn context() -> FilterContext {
+        filter_context(&RunConfig::builtin("reference-flight-v1").expect("built-in"), AidingSet::Thesis)
+    }
+
+    fn state() -> Nominal {
+        Nominal {
+            nav: NavCore {
+                p: Vector3::new(12.0, -7.0, -25.0),
+                v: Vector3::new(6.0, 3.5, -0.4),
+                q: UnitQuaternion::from_euler_angles(0.12, -0.08, 2.2),
+                ba: Vector3::new(0.05, -0.03, 0.02),
+                bw: Vector3::new(0.002, -0.001, 0.003),
+            },
+            baro_offset_pa: 35.0,
+            w_vd: Vector3::new(0.3, -0.5, 0.2),
+            wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+        }
+    }
+
+    fn imu() -> Imu {
+        Imu {
+            accel_b_mps2: [0.4, -0.3, -9.6],
+            gyro_b_radps: [0.31, -0.49, 0.21],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_measurements_match_finite_differences() {
+        let ctx = context();
+        let vd = VehicleDynamics::new(&ctx);
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let x = state();
+        let ms = MotorSpeed {
+            omega_radps: [471.0, 499.0, 492.0, 478.0],
+            ..Default::default()
+        };
+        assert_jacobian::<_, N>("g_a", &x, |x| accelerometer_measurement(&vd, x, &ctx, &u, &imu(), 0));
+        assert_jacobian::<_, N>("g_ω", &x, |x| rate_measurement::<Emvd, N>(x, &ctx, &imu(), 0));
+        for i in 0..4 {
+            assert_jacobian::<_, N>("motor speed", &x, |x| {
+                motor_speed_measurement::<Emvd, N>(x, &ctx, &ms, i, 0)
+            });
+        }
+    }
+
+    /// eq. 2.33's R is diagonal, as the core needs it: the specific force depends on the rate
+    /// along body z only; and the gyroscope's share is there (non-zero) when the rotors turn.
+    #[test]
+    fn the_accelerometer_covariance_is_diagonal_and_carries_the_gyroscope() {
+        let ctx = context();
+        let vd = VehicleDynamics::new(&ctx);
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let at = body(&state(), &imu());
+        let jac = vd.jacobian(&at, &u);
+        let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
+        assert_eq!(j_w.row(0).norm(), 0.0);
+        assert_eq!(j_w.row(1).norm(), 0.0);
+        let m = accelerometer_measurement(&vd, &state(), &ctx, &u, &imu(), 0);
+        assert!(m.r[2] > m.r[0], "{:?}", m.r);
+    }
+
+    /// Φ against central differences of the block's integration at the strapdown's state (the
+    /// strapdown held over the step), in flight and standing.
+    #[test]
+    fn the_block_transition_matches_finite_differences() {
+        let ctx = context();
+        let vd = VehicleDynamics::new(&ctx);
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let dt = 0.01;
+        let x = state();
+        for landed in [false, true] {
+            let step = |x: &Nominal| {
+                let (end, increment) = vd.integrate(&body(x, &imu()), &u, dt, true);
+                Nominal {
+                    w_vd: if landed { x.w_vd } else { x.w_vd + increment.w },
+                    wm: end.wm,
+                    ..*x
+                }
+            };
+            let (mid, _) = vd.integrate(&body(&x, &imu()), &u, 0.5 * dt, true);
+            let (phi, _, _) = block_matrices(&vd, &mid, &u, landed, dt);
+            let base = step(&x);
+            let eps = 1e-6;
+            for j in 0..N {
+                let mut d = SVector::<f64, N>::zeros();
+                d[j] = eps;
+                let column = (step(&x.boxplus(&d)).boxminus::<N>(&base) - step(&x.boxplus(&-d)).boxminus::<N>(&base))
+                    / (2.0 * eps);
+                let err = (column - phi.column(j)).norm();
+                assert!(
+                    err < 1e-3 * phi.column(j).norm().max(1.0),
+                    "landed {landed}, column {j}: {err:e}\n{column}\n{}",
+                    phi.column(j)
+                );
+            }
+        }
+    }
+}
