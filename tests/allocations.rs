@@ -122,3 +122,11 @@ fn the_ins_does_not_allocate_in_a_tick() {
 fn the_ground_filter_does_not_allocate_in_a_tick() {
     assert_no_allocation(DRIVE, AidingSet::Ground, FilterKind::Navbus);
 }
+
+#[test]
+fn the_model_aided_ins_variants_do_not_allocate_in_a_tick() {
+    for filter in [FilterKind::Exvd, FilterKind::Emvd] {
+        assert_no_allocation("reference-flight-v1", AidingSet::Thesis, filter);
+        assert_no_allocation("reference-flight-v1", AidingSet::Full, filter);
+    }
+}

@@ -19,6 +19,10 @@ pub enum FeedbackSource {
     FsvdPeMass,
     /// The INS/GPS baseline's estimate.
     Ins,
+    /// The ExVD's estimate.
+    Exvd,
+    /// The EmVD's estimate.
+    Emvd,
 }
 
 impl FeedbackSource {
@@ -30,6 +34,8 @@ impl FeedbackSource {
             Self::FsvdPe => "fsvd-pe",
             Self::FsvdPeMass => "fsvd-pe-mass",
             Self::Ins => "ins",
+            Self::Exvd => "exvd",
+            Self::Emvd => "emvd",
         }
     }
 
@@ -41,6 +47,8 @@ impl FeedbackSource {
             Self::FsvdPe => Some(FilterKind::FsvdPe),
             Self::FsvdPeMass => Some(FilterKind::FsvdPeMass),
             Self::Ins => Some(FilterKind::Ins),
+            Self::Exvd => Some(FilterKind::Exvd),
+            Self::Emvd => Some(FilterKind::Emvd),
         }
     }
 }

@@ -42,7 +42,7 @@ pub const N: usize = VD_WM.end();
 const _: () = assert!(N == 23);
 
 /// σ_zv of eq. 2.33: what the accelerometer's model leaves beyond the sensor's noise, m/s².
-const ACCEL_MODEL_SIGMA: f64 = 0.01;
+const ACCEL_MODEL_SIGMA: f64 = 1e-3;
 /// Process-noise floors of the block (densities, eq. 2.32 Q_VD): its model is the truth's.
 const FLOOR_W: f64 = 1e-10; // rad²/s³
 const FLOOR_WM: f64 = 1e-8; // rad²/s³

@@ -47,8 +47,8 @@ const _: () = assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd:
 /// σ_zv, σ_zq of eq. 2.24: the pseudo-measurements compare two estimates of one motion, so
 /// their noise is only what linearising leaves (the rotation of the strapdown's velocity into
 /// body axes, the attitude difference's first order).
-const VD_VELOCITY_SIGMA: f64 = 0.02; // m/s
-const VD_ATTITUDE_SIGMA: f64 = 2e-3; // rad
+const VD_VELOCITY_SIGMA: f64 = 0.01; // m/s
+const VD_ATTITUDE_SIGMA: f64 = 5e-4; // rad
 /// Process-noise floors of the block (densities, eq. 2.21 Q_VD): its model is the truth's, so
 /// these only keep the covariance from collapsing, as the FSVD's floors do.
 const FLOOR_V: f64 = 1e-10; // m²/s³

@@ -462,7 +462,7 @@ mod tests {
         }
         assert_eq!(
             "kalman".parse::<FilterKind>().map_err(|e| e.to_string()),
-            Err("unknown filter `kalman` (known: fsvd, fsvd-pe, fsvd-pe-mass, ins, navbus)".to_string())
+            Err("unknown filter `kalman` (known: fsvd, fsvd-pe, fsvd-pe-mass, ins, exvd, emvd, navbus)".to_string())
         );
     }
 
