@@ -209,6 +209,8 @@ fn main() {
         FilterKind::Fsvd,
         FilterKind::FsvdPe,
         FilterKind::FsvdPeMass,
+        FilterKind::Exvd,
+        FilterKind::Emvd,
     ] {
         if wanted(kind) {
             bench(kind, &flight, AidingSet::Thesis, &samples);
