@@ -45,8 +45,10 @@ const VD: usize = VD_V.start;
 const _: () = assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd::COL_W && VD_WM.start - VD == vd::COL_WM);
 
 /// σ_zv, σ_zq of eq. 2.24: the pseudo-measurements compare two estimates of one motion, so
-/// their noise is only what linearising leaves (the rotation of the strapdown's velocity into
-/// body axes, the attitude difference's first order).
+/// their noise is only what linearising leaves. Measured (identical case, 200 runs, error and
+/// NEES median velocity / attitude): these 0.0230 m/s, 2.32 / 2.09; 5 mm/s and 0.25 mrad
+/// 0.0257 m/s, 3.75 / 4.10; 3 mm/s and 0.15 mrad 0.0265 m/s, 3.53 / 4.99. A tighter tie makes
+/// the covariance confident faster than the errors fall.
 const VD_VELOCITY_SIGMA: f64 = 0.01; // m/s
 const VD_ATTITUDE_SIGMA: f64 = 5e-4; // rad
 /// Process-noise floors of the block (densities, eq. 2.21 Q_VD): its model is the truth's, so
