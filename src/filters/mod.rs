@@ -2,9 +2,12 @@
 //! filters use, and the filters themselves. Nothing here knows about the bus or the clock:
 //! samples go in as contract messages, estimates and innovation records come out.
 
+pub mod aided;
 pub mod aiding;
 pub mod aids;
 pub mod ekf;
+pub mod emvd;
+pub mod exvd;
 pub mod fsvd;
 pub mod ground;
 pub mod ins;
@@ -13,6 +16,7 @@ pub mod scheduler;
 pub mod shell;
 pub mod state;
 pub mod strapdown;
+pub mod vd;
 
 use crate::config::{RunConfig, SensorsConfig, VehicleConfig};
 use crate::messages::topics::{AnyMessage, SensorRank};
@@ -92,6 +96,12 @@ pub enum FilterKind {
     FsvdPeMass,
     /// The INS/GPS baseline.
     Ins,
+    /// External Vehicle Dynamics (ch. 2.3): the strapdown and the vehicle dynamics predicted
+    /// side by side, tied by pseudo-measurements.
+    Exvd,
+    /// Embedded Vehicle Dynamics (ch. 2.4): the vehicle dynamics evaluated at the strapdown's
+    /// state inside its error-state prediction.
+    Emvd,
     /// The ground vehicle's model-based filter.
     Navbus,
 }
@@ -104,6 +114,8 @@ impl FilterKind {
             Self::FsvdPe => "fsvd-pe",
             Self::FsvdPeMass => "fsvd-pe-mass",
             Self::Ins => "ins",
+            Self::Exvd => "exvd",
+            Self::Emvd => "emvd",
             Self::Navbus => "navbus",
         }
     }
@@ -181,7 +193,9 @@ pub fn default_filters(car: bool) -> Vec<FilterKind> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(filter: FilterKind, car: bool) -> Result<(), FilterError> {
     match (filter, car) {
-        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass, true) => Err(FilterError::NeedsMotors(filter)),
+        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd | FilterKind::Emvd, true) => {
+            Err(FilterError::NeedsMotors(filter))
+        }
         (FilterKind::Navbus, false) => Err(FilterError::CarOnly(filter)),
         _ => Ok(()),
     }
@@ -204,6 +218,8 @@ pub fn make_filter(filter: FilterKind, ctx: &FilterContext) -> Box<dyn Filter> {
         FilterKind::FsvdPe => Box::<fsvd::FsvdPe>::new(fsvd::new(ctx)),
         FilterKind::FsvdPeMass => Box::<fsvd::FsvdPeMass>::new(fsvd::new(ctx)),
         FilterKind::Ins => ins::new(ctx),
+        FilterKind::Exvd => exvd::new(ctx),
+        FilterKind::Emvd => emvd::new(ctx),
         FilterKind::Navbus => Box::new(navbus::new(ctx)),
     }
 }
@@ -450,7 +466,7 @@ mod tests {
         }
         assert_eq!(
             "kalman".parse::<FilterKind>().map_err(|e| e.to_string()),
-            Err("unknown filter `kalman` (known: fsvd, fsvd-pe, fsvd-pe-mass, ins, navbus)".to_string())
+            Err("unknown filter `kalman` (known: fsvd, fsvd-pe, fsvd-pe-mass, ins, exvd, emvd, navbus)".to_string())
         );
     }
 
