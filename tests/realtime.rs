@@ -524,7 +524,11 @@ fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
         .args(["inspect", out.to_str().expect("utf-8"), "--json"])
         .output()
         .expect("fsvd inspect");
-    assert!(inspected.status.success(), "{}", String::from_utf8_lossy(&inspected.stderr));
+    assert!(
+        inspected.status.success(),
+        "{}",
+        String::from_utf8_lossy(&inspected.stderr)
+    );
     let inspect: serde_json::Value = serde_json::from_slice(&inspected.stdout).expect("one JSON object");
     for filter in ["fsvd", "ins"] {
         let estimates: Vec<fsvd::messages::Estimate> = messages

@@ -104,7 +104,8 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         ) else {
             return;
         };
-        let Some(start) = standing_start::<N>(&sh.ctx, gps, &imu, mag, baro, <B::State as NavState>::BARO_OFFSET) else {
+        let Some(start) = standing_start::<N>(&sh.ctx, gps, &imu, mag, baro, <B::State as NavState>::BARO_OFFSET)
+        else {
             return;
         };
         self.strapdown.started_at_rest(start.nav.q);
@@ -113,7 +114,10 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             let r = B::ROTORS.start + i;
             p0[(r, r)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
         }
-        sh.start(B::standing(start.nav, start.baro_offset_pa, Vector4::from(ms.omega_radps)), p0);
+        sh.start(
+            B::standing(start.nav, start.baro_offset_pa, Vector4::from(ms.omega_radps)),
+            p0,
+        );
         self.block.seed(sh, &imu, false);
     }
 

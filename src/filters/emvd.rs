@@ -172,7 +172,10 @@ impl VdBlock<N> for Emvd {
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, sh.t_ns), out);
+        outcome |= sh.apply(
+            accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, sh.t_ns),
+            out,
+        );
         outcome
     }
 }
@@ -256,7 +259,10 @@ mod tests {
     use nalgebra::{SVector, UnitQuaternion};
 
     fn context() -> FilterContext {
-        filter_context(&RunConfig::builtin("reference-flight-v1").expect("built-in"), AidingSet::Thesis)
+        filter_context(
+            &RunConfig::builtin("reference-flight-v1").expect("built-in"),
+            AidingSet::Thesis,
+        )
     }
 
     fn state() -> Nominal {

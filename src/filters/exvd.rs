@@ -42,7 +42,8 @@ pub const N: usize = VD_WM.end();
 const _: () = assert!(N == 29);
 /// The block's error rows, and the order of `vd::VehicleDynamics::jacobian`'s columns in them.
 const VD: usize = VD_V.start;
-const _: () = assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd::COL_W && VD_WM.start - VD == vd::COL_WM);
+const _: () =
+    assert!(VD_ATT.start - VD == vd::COL_ATT && VD_W.start - VD == vd::COL_W && VD_WM.start - VD == vd::COL_WM);
 
 /// σ_zv, σ_zq of eq. 2.24: the pseudo-measurements compare two estimates of one motion, so
 /// their noise is only what linearising leaves. Measured (identical case, 200 runs, error and
@@ -181,17 +182,28 @@ impl VdBlock<N> for Exvd {
 
 /// Φ of the block (eq. 2.20), exp(F_VD dt) at mid-step, the identity elsewhere. While landed
 /// the block holds its body still and only its rotors move.
-fn block_transition(vd: &VehicleDynamics, mid: &Body<f64>, u: &Vector4<f64>, landed: bool, dt: f64) -> SMatrix<f64, N, N> {
+fn block_transition(
+    vd: &VehicleDynamics,
+    mid: &Body<f64>,
+    u: &Vector4<f64>,
+    landed: bool,
+    dt: f64,
+) -> SMatrix<f64, N, N> {
     const C: usize = vd::COLUMNS;
     let jac = vd.jacobian(mid, u);
     let mut f = SMatrix::<f64, C, C>::zeros();
-    f.fixed_rows_mut::<4>(vd::COL_WM).copy_from(&jac.fixed_rows::<4>(vd::ROW_WM));
+    f.fixed_rows_mut::<4>(vd::COL_WM)
+        .copy_from(&jac.fixed_rows::<4>(vd::ROW_WM));
     if !landed {
-        f.fixed_rows_mut::<3>(vd::COL_V).copy_from(&jac.fixed_rows::<3>(vd::ROW_V));
-        f.fixed_rows_mut::<3>(vd::COL_W).copy_from(&jac.fixed_rows::<3>(vd::ROW_W));
+        f.fixed_rows_mut::<3>(vd::COL_V)
+            .copy_from(&jac.fixed_rows::<3>(vd::ROW_V));
+        f.fixed_rows_mut::<3>(vd::COL_W)
+            .copy_from(&jac.fixed_rows::<3>(vd::ROW_W));
         // δθ̇ = δω − [ω]× δθ for the body-side error.
-        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_ATT).copy_from(&-skew(&mid.w));
-        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_W).copy_from(&Matrix3::identity());
+        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_ATT)
+            .copy_from(&-skew(&mid.w));
+        f.fixed_view_mut::<3, 3>(vd::COL_ATT, vd::COL_W)
+            .copy_from(&Matrix3::identity());
     }
     let e = expm(&(f * dt));
     let mut phi = SMatrix::<f64, N, N>::identity();
@@ -256,7 +268,8 @@ pub fn velocity_measurement(x: &Nominal, imu: &Imu, t_ns: u64) -> Measurement<N>
     );
     m.h.fixed_view_mut::<3, 3>(0, V.start).copy_from(&c_bn);
     m.h.fixed_view_mut::<3, 3>(0, ATT.start).copy_from(&skew(&v_b));
-    m.h.fixed_view_mut::<3, 3>(0, VD_V.start).copy_from(&-Matrix3::identity());
+    m.h.fixed_view_mut::<3, 3>(0, VD_V.start)
+        .copy_from(&-Matrix3::identity());
     m
 }
 
@@ -306,7 +319,10 @@ mod tests {
     use nalgebra::SVector;
 
     fn context() -> FilterContext {
-        filter_context(&RunConfig::builtin("reference-flight-v1").expect("built-in"), AidingSet::Thesis)
+        filter_context(
+            &RunConfig::builtin("reference-flight-v1").expect("built-in"),
+            AidingSet::Thesis,
+        )
     }
 
     fn state() -> Nominal {
@@ -395,7 +411,11 @@ mod tests {
 
     #[test]
     fn the_right_jacobian_inverse_inverts_the_composition() {
-        for r in [Vector3::new(0.02, -0.01, 0.03), Vector3::new(0.4, 0.2, -0.7), Vector3::zeros()] {
+        for r in [
+            Vector3::new(0.02, -0.01, 0.03),
+            Vector3::new(0.4, 0.2, -0.7),
+            Vector3::zeros(),
+        ] {
             let q = UnitQuaternion::from_scaled_axis(r);
             let jr_inv = right_jacobian_inverse(&r);
             let eps = 1e-6;

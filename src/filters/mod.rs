@@ -193,9 +193,10 @@ pub fn default_filters(car: bool) -> Vec<FilterKind> {
 /// voltages a car does not have, and the NavBus filter starts only on a moving car.
 pub fn check_vehicle(filter: FilterKind, car: bool) -> Result<(), FilterError> {
     match (filter, car) {
-        (FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd | FilterKind::Emvd, true) => {
-            Err(FilterError::NeedsMotors(filter))
-        }
+        (
+            FilterKind::Fsvd | FilterKind::FsvdPe | FilterKind::FsvdPeMass | FilterKind::Exvd | FilterKind::Emvd,
+            true,
+        ) => Err(FilterError::NeedsMotors(filter)),
         (FilterKind::Navbus, false) => Err(FilterError::CarOnly(filter)),
         _ => Ok(()),
     }

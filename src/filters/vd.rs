@@ -116,7 +116,8 @@ impl VehicleDynamics {
             let k2 = self.rates(&moved(&k1, 0.5 * h), u);
             let k3 = self.rates(&moved(&k2, 0.5 * h), u);
             let k4 = self.rates(&moved(&k3, h), u);
-            let sum = |f: &dyn Fn(&Body<f64>) -> SVector<f64, 4>| (f(&k1) + f(&k2) * 2.0 + f(&k3) * 2.0 + f(&k4)) * (h / 6.0);
+            let sum =
+                |f: &dyn Fn(&Body<f64>) -> SVector<f64, 4>| (f(&k1) + f(&k2) * 2.0 + f(&k3) * 2.0 + f(&k4)) * (h / 6.0);
             let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
             let dv = sum(&|k| v3(k.v_b)).xyz();
             let dw = sum(&|k| v3(k.w)).xyz();
