@@ -278,8 +278,9 @@ fn integrate(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, dt: f64) -> S
     (0..steps).fold(*x, |s, _| rk4_step(model, &s, u, h))
 }
 
-/// How many of the truth's 2 ms sub-steps `dt` takes, and their length.
-fn substeps(dt: f64) -> (usize, f64) {
+/// How many of the truth's 2 ms sub-steps `dt` takes, and their length: every model the
+/// filters integrate steps as the truth does.
+pub(crate) fn substeps(dt: f64) -> (usize, f64) {
     let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
     (steps, dt / steps as f64)
 }

@@ -8,6 +8,7 @@
 //! flag, the zero-velocity and zero-rate aids, README "ExVD and EmVD"), and each filter starts
 //! its block from the strapdown when the vehicle lifts off.
 
+use super::fsvd::substeps;
 use super::FilterContext;
 use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
 use crate::models::rotation::exp_map;
@@ -37,9 +38,6 @@ pub const ROW_W: usize = 3;
 pub const ROW_WM: usize = 6;
 pub const ROW_F: usize = 10;
 pub const ROWS: usize = 13;
-
-/// The truth's integration step: the block integrates with the same.
-const SUBSTEP_S: f64 = 0.002;
 
 type Dual = DualSVec64<COLUMNS>;
 type DualU = DualSVec64<4>;
@@ -96,8 +94,7 @@ impl VehicleDynamics {
     /// rate stay at `x` throughout (the EmVD's block, evaluated at the strapdown's state): only
     /// the rotor speeds move, and the increments of the others are their rates integrated.
     pub fn integrate(&self, x: &Body<f64>, u: &Vector4<f64>, dt: f64, hold_body: bool) -> (Body<f64>, Increment) {
-        let steps = (dt / SUBSTEP_S).ceil().max(1.0) as usize;
-        let h = dt / steps as f64;
+        let (steps, h) = substeps(dt);
         let mut s = *x;
         let mut total = Increment {
             v_b: Vector3::zeros(),
