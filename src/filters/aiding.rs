@@ -9,11 +9,8 @@ use crate::models::atmosphere::{isa_pressure, isa_pressure_gradient};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::magnetic::magnetic_field_n;
 use crate::models::rotation::dcm_nb;
+pub use crate::models::rotation::skew;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
-
-pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
 
 /// A GPS fix in the local NED frame, with the per-axis standard deviations it claims (the
 /// configured values where it claims none).

@@ -7,10 +7,11 @@
 //! Error state (23): [δp_n, δv_b, δθ, δb_a, δb_ω, δω_b, δω_M, δ barometer offset]; the
 //! barometer's weather offset is a state in both filters (see `aiding::baro_measurement`). The
 //! attitude error is
-//! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
-//! by forward-mode dual numbers (num-dual), through a branch-free exponential map, taken over
-//! the states the model reads only (`MODEL_COLUMNS`): the biases and the barometer offset do
-//! not enter it, so their columns of F are zero and Φ is the identity there.
+//! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model,
+//! in the air in closed form (`quadrotor::flight_jacobian`), while a foot touches by
+//! forward-mode dual numbers (num-dual) through a branch-free exponential map, taken over the
+//! states the model reads only (`model_index`): the biases and the barometer offset do not
+//! enter it, so their columns of F are zero and Φ is the identity there.
 //!
 //! The ground is part of that model (`models::ground`, the contact the truth integrates): the
 //! vehicle standing, sliding or tipping on its feet, lifting off and touching down is predicted
@@ -32,7 +33,10 @@ use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
 use crate::models::ground::GroundContact;
-use crate::models::quadrotor::{derivative, rotor_output, rotor_position, External, QuadrotorParams};
+use crate::models::quadrotor::{
+    derivative, flight_jacobian, rotor_output, rotor_position, External, QuadrotorParams, JAC_COLUMNS, JAC_ROWS,
+    JAC_ROW_F, JAC_ROW_V, JAC_ROW_W, JAC_ROW_WM,
+};
 use crate::models::rotation::{dcm_nb, exp_map};
 use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
@@ -71,7 +75,7 @@ pub const PE_MASS_N: usize = MASS.end();
 const _: () = assert!(PE_MASS_N == PARAMS.end());
 /// The states the model does not read: the two biases and the barometer offset.
 const NOT_IN_MODEL: usize = BA.dim + BW.dim + BARO.dim;
-/// The model's columns (`MODEL_COLUMNS`) of each filter: what its Jacobians are taken over.
+/// The model's columns (`model_index`) of each filter: what its Jacobians are taken over.
 pub const PLAIN_M: usize = PLAIN_N - NOT_IN_MODEL;
 pub const PE_M: usize = PE_N - NOT_IN_MODEL;
 pub const PE_MASS_M: usize = PE_MASS_N - NOT_IN_MODEL;
@@ -569,11 +573,43 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         sh.start(x, p0);
     }
 
-    /// Φ = exp(F dt) on the model's columns (the identity on the others), with F from the
-    /// model by dual numbers, evaluated at `x` (mid-step). F's rows of the biases, the offset
-    /// and the parameters are zero, and so are its columns of the states the model does not
-    /// read: Φ is exp of the model's M × M block and the identity elsewhere.
+    /// Φ = exp(F dt) on the model's columns (the identity on the others), with F the model's
+    /// Jacobian at `x` (mid-step). F's rows of the biases, the offset and the parameters are
+    /// zero, and so are its columns of the states the model does not read: Φ is exp of the
+    /// model's M × M block and the identity elsewhere.
     fn model_transition(&self, x: &State<f64>, dt: f64) -> SMatrix<f64, M, M> {
+        let mut f = self.model_jacobian(x);
+        // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
+        f.fixed_view_mut::<3, 3>(6, 6).copy_from(&-skew(&x.w));
+        f.fixed_view_mut::<3, 3>(6, 9).copy_from(&Matrix3::identity());
+        // The feet's springs and dampers are stiff (tilt poles near −700 /s): a series in
+        // F dt alone would not converge, so `expm` scales and squares.
+        expm(&(f * dt))
+    }
+
+    /// ∂(ṗ, v̇_b, ω̇_b, ω̇_M) over the model's columns at `x` (the attitude's rows left zero). In
+    /// the air in closed form (`flight_jacobian`); while a foot touches by dual numbers
+    /// through the contact, whose springs, dampers and friction cone have none written out.
+    fn model_jacobian(&self, x: &State<f64>) -> SMatrix<f64, M, M> {
+        let mut f = SMatrix::<f64, M, M>::zeros();
+        if !self.model.contact(x).1 {
+            let jac = self.flight_partials(x);
+            let c_nb = dcm_nb(&x.q);
+            // ṗ = C_nb v_b, C_nb → Ĉ_nb (I + [δθ]×).
+            f.fixed_view_mut::<3, 3>(0, 3).copy_from(&c_nb);
+            f.fixed_view_mut::<3, 3>(0, 6).copy_from(&(-c_nb * skew(&x.v_b)));
+            for c in 3..M {
+                for (row, from) in [(3, JAC_ROW_V), (9, JAC_ROW_W)] {
+                    for k in 0..3 {
+                        f[(row + k, c)] = jac[(from + k, c - 3)];
+                    }
+                }
+                for k in 0..4 {
+                    f[(12 + k, c)] = jac[(JAC_ROW_WM + k, c - 3)];
+                }
+            }
+            return f;
+        }
         let u = self.input.map(Dual::<M>::from);
         let model = &self.dual_model;
         let (_, jac) = jacobian(
@@ -589,15 +625,16 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             &SVector::<f64, M>::zeros(),
         );
         // Rows in model columns: p 0..3, v_b 3..6, θ 6..9, ω_b 9..12, rotor speeds 12..16.
-        let mut f = SMatrix::<f64, M, M>::zeros();
         f.fixed_rows_mut::<6>(0).copy_from(&jac.fixed_rows::<6>(0));
         f.fixed_rows_mut::<7>(9).copy_from(&jac.fixed_rows::<7>(6));
-        // δθ̇ = δω_b − [ω̂]× δθ for the body-side error.
-        f.fixed_view_mut::<3, 3>(6, 6).copy_from(&-skew(&x.w));
-        f.fixed_view_mut::<3, 3>(6, 9).copy_from(&Matrix3::identity());
-        // The feet's springs and dampers are stiff (tilt poles near −700 /s): a series in
-        // F dt alone would not converge, so `expm` scales and squares.
-        expm(&(f * dt))
+        f
+    }
+
+    /// The flight model's Jacobian at `x` with its propulsion errors applied; its columns are
+    /// the model's columns from the body velocity on (`model_index`), shifted by the position's 3.
+    fn flight_partials(&self, x: &State<f64>) -> SMatrix<f64, JAC_ROWS, JAC_COLUMNS> {
+        let params = with_propulsion(&self.model.params, &x.prop);
+        flight_jacobian(&params, self.model.gravity, &x.q, &x.v_b, &x.w, &x.wm, &self.input)
     }
 
     /// The error state's Φ of a transition on the model's columns.
@@ -740,18 +777,25 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         q
     }
 
-    /// The accelerometer's H: the model's specific force by dual numbers over the model's
-    /// columns, plus the bias it adds.
+    /// The accelerometer's H: the model's specific force over the model's columns (in the air
+    /// in closed form, while a foot touches by dual numbers), plus the bias it adds.
     fn accelerometer_h(&self, x: &State<f64>) -> SMatrix<f64, 3, N> {
-        let u = self.input.map(Dual::<M>::from);
-        let model = &self.dual_model;
-        let (_, jac) = jacobian(
-            |d: SVector<Dual<M>, M>| model.specific_force(&retract_model(x, &d), &u),
-            &SVector::<f64, M>::zeros(),
-        );
         let mut h = SMatrix::<f64, 3, N>::zeros();
-        for c in 0..M {
-            h.set_column(model_index(c), &jac.column(c));
+        if !self.model.contact(x).1 {
+            let jac = self.flight_partials(x);
+            for c in 3..M {
+                h.set_column(model_index(c), &jac.fixed_view::<3, 1>(JAC_ROW_F, c - 3));
+            }
+        } else {
+            let u = self.input.map(Dual::<M>::from);
+            let model = &self.dual_model;
+            let (_, jac) = jacobian(
+                |d: SVector<Dual<M>, M>| model.specific_force(&retract_model(x, &d), &u),
+                &SVector::<f64, M>::zeros(),
+            );
+            for c in 0..M {
+                h.set_column(model_index(c), &jac.column(c));
+            }
         }
         h.fixed_view_mut::<3, 3>(0, BA.start).copy_from(&Matrix3::identity());
         h

@@ -1,7 +1,8 @@
 //! The vehicle-dynamics block of the two model-aided INS variants (ExVD, EmVD; ch. 2.3–2.4):
 //! eq. 2.16 — the body velocity, attitude, body rate and rotor speeds of the quadrotor under
 //! its motor voltages, by the very equations the truth integrates (`models::quadrotor`) — and
-//! their Jacobians by forward-mode dual numbers.
+//! their Jacobians: in closed form (`quadrotor::flight_jacobian`), the voltages' by dual
+//! numbers.
 //!
 //! The block flies without the ground: eq. 2.16 has none, and its velocity has no position to
 //! stand on. On the ground the strapdown's standing rules hold (the controller's *landed*
@@ -10,8 +11,10 @@
 
 use super::fsvd::substeps;
 use super::FilterContext;
-use crate::models::quadrotor::{derivative, rotor_output, External, QuadrotorParams};
-use crate::models::rotation::exp_map;
+use crate::models::quadrotor::{
+    derivative, flight_jacobian, rotor_output, External, QuadrotorParams, JAC_ATT, JAC_LN_CT0, JAC_ROWS, JAC_ROW_F,
+    JAC_ROW_V, JAC_ROW_W, JAC_ROW_WM, JAC_V, JAC_W, JAC_WM,
+};
 use nalgebra::{Quaternion, RealField, SMatrix, SVector, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
@@ -26,20 +29,19 @@ pub struct Body<T> {
 
 /// Columns of `VehicleDynamics::jacobian`: the error of the body velocity, the body-side
 /// attitude error q ⊗ Exp(δθ), the body rate and the rotor speeds.
-pub const COL_V: usize = 0;
-pub const COL_ATT: usize = 3;
-pub const COL_W: usize = 6;
-pub const COL_WM: usize = 9;
-pub const COLUMNS: usize = 13;
+pub const COL_V: usize = JAC_V;
+pub const COL_ATT: usize = JAC_ATT;
+pub const COL_W: usize = JAC_W;
+pub const COL_WM: usize = JAC_WM;
+pub const COLUMNS: usize = JAC_LN_CT0;
 /// Rows of `VehicleDynamics::jacobian`: v̇_b, ω̇_b, the rotor accelerations and the specific
 /// force (what an ideal accelerometer reads, eq. 2.2 without bias and gravity).
-pub const ROW_V: usize = 0;
-pub const ROW_W: usize = 3;
-pub const ROW_WM: usize = 6;
-pub const ROW_F: usize = 10;
-pub const ROWS: usize = 13;
+pub const ROW_V: usize = JAC_ROW_V;
+pub const ROW_W: usize = JAC_ROW_W;
+pub const ROW_WM: usize = JAC_ROW_WM;
+pub const ROW_F: usize = JAC_ROW_F;
+pub const ROWS: usize = JAC_ROWS;
 
-type Dual = DualSVec64<COLUMNS>;
 type DualU = DualSVec64<4>;
 
 /// What the block's prediction integrates over one step, per component.
@@ -55,7 +57,6 @@ pub struct Increment {
 #[derive(Debug, Clone)]
 pub struct VehicleDynamics {
     params: QuadrotorParams<f64>,
-    dual: QuadrotorParams<Dual>,
     dual_u: QuadrotorParams<DualU>,
     gravity: f64,
     /// The motors' supply: a voltage beyond it is what the controller asked, not what the
@@ -68,7 +69,6 @@ impl VehicleDynamics {
         let params = QuadrotorParams::from_config(&ctx.vehicle);
         Self {
             params,
-            dual: params.cast(),
             dual_u: params.cast(),
             gravity: ctx.gravity,
             battery_v: ctx.vehicle.battery_v,
@@ -137,36 +137,9 @@ impl VehicleDynamics {
 
     /// ∂[v̇_b, ω̇_b, ω̇_M, f_b] / ∂[δv_b, δθ, δω_b, δω_M] at `x` (`ROW_*`, `COL_*`).
     pub fn jacobian(&self, x: &Body<f64>, u: &Vector4<f64>) -> SMatrix<f64, ROWS, COLUMNS> {
-        let p = &self.dual;
-        let g = Dual::from(self.gravity);
-        let u = u.map(Dual::from);
-        let (_, jac) = jacobian(
-            |d: SVector<Dual, COLUMNS>| {
-                let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
-                let q = Quaternion::new(
-                    Dual::from(x.q.w),
-                    Dual::from(x.q.i),
-                    Dual::from(x.q.j),
-                    Dual::from(x.q.k),
-                ) * exp_map(&seg(COL_ATT));
-                let s = Body {
-                    v_b: x.v_b.map(Dual::from) + seg(COL_V),
-                    q,
-                    w: x.w.map(Dual::from) + seg(COL_W),
-                    wm: x.wm.map(Dual::from) + Vector4::new(d[COL_WM], d[COL_WM + 1], d[COL_WM + 2], d[COL_WM + 3]),
-                };
-                let r = rates(p, g, &s, &u);
-                let f = rotor_output(p, &s.v_b, &s.w, &s.wm, &u).force_b / p.mass;
-                let mut out = SVector::<Dual, ROWS>::zeros();
-                out.fixed_rows_mut::<3>(ROW_V).copy_from(&r.v_b);
-                out.fixed_rows_mut::<3>(ROW_W).copy_from(&r.w);
-                out.fixed_rows_mut::<4>(ROW_WM).copy_from(&r.wm);
-                out.fixed_rows_mut::<3>(ROW_F).copy_from(&f);
-                out
-            },
-            &SVector::<f64, COLUMNS>::zeros(),
-        );
-        jac
+        flight_jacobian(&self.params, self.gravity, &x.q, &x.v_b, &x.w, &x.wm, u)
+            .fixed_columns::<COLUMNS>(0)
+            .into_owned()
     }
 
     /// ∂[v̇_b, ω̇_b, ω̇_M] / ∂u at `x`: a voltage moves the rotor speeds and, through the
@@ -216,6 +189,7 @@ mod tests {
     use super::*;
     use crate::config::RunConfig;
     use crate::filters::{filter_context, AidingSet};
+    use crate::models::rotation::exp_map;
     use nalgebra::UnitQuaternion;
 
     fn body(q: UnitQuaternion<f64>) -> Body<f64> {

@@ -5,9 +5,10 @@
 //! Motors 1–4 sit at front, right, back, left: r_1 = l[1,0,0], r_2 = l[0,1,0],
 //! r_3 = −l[1,0,0], r_4 = −l[0,1,0] (eq. 4.17).
 
-use super::rotation::{dcm_nb, quaternion_rate};
+use super::rotation::{dcm_nb, quaternion_rate, skew};
 use crate::config::VehicleConfig;
-use nalgebra::{Quaternion, RealField, Vector3, Vector4};
+use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, Vector3, Vector4};
+use std::ops::AddAssign;
 
 /// Parameters of Table 4.1 in the scalar type of the computation.
 #[derive(Debug, Clone, Copy)]
@@ -221,5 +222,180 @@ pub fn derivative<T: RealField + Copy>(
         omega_b: omega_dot,
         motor_omega: rotors.motor_accel,
         specific_force_b,
+    }
+}
+
+/// Columns of `flight_jacobian`: the body velocity, the body-side attitude error
+/// q ⊗ Exp(δθ), the body rate, the rotor speeds, then the logarithms of C_T0, k_T and the mass
+/// (a relative change of each).
+pub const JAC_V: usize = 0;
+pub const JAC_ATT: usize = 3;
+pub const JAC_W: usize = 6;
+pub const JAC_WM: usize = 9;
+pub const JAC_LN_CT0: usize = 13;
+pub const JAC_LN_KT: usize = 14;
+pub const JAC_LN_MASS: usize = 15;
+pub const JAC_COLUMNS: usize = 16;
+/// Rows of `flight_jacobian`: v̇_b, ω̇_b, the rotor accelerations and the specific force.
+pub const JAC_ROW_V: usize = 0;
+pub const JAC_ROW_W: usize = 3;
+pub const JAC_ROW_WM: usize = 6;
+pub const JAC_ROW_F: usize = 10;
+pub const JAC_ROWS: usize = 13;
+
+/// ∂[v̇_b, ω̇_b, ω̇_M, f_b] / ∂[δv_b, δθ, δω_b, δω_M, δln C_T0, δln k_T, δln m] of `derivative`
+/// with no external force, in closed form: the filters take it every tick, and 16-wide dual
+/// numbers through the same equations cost several times more (the tests hold the two equal).
+/// The position does not enter the flight model.
+#[allow(clippy::too_many_arguments)]
+pub fn flight_jacobian(
+    p: &QuadrotorParams<f64>,
+    gravity: f64,
+    q: &Quaternion<f64>,
+    v_b: &Vector3<f64>,
+    omega_b: &Vector3<f64>,
+    motor_omega: &Vector4<f64>,
+    voltage: &Vector4<f64>,
+) -> SMatrix<f64, JAC_ROWS, JAC_COLUMNS> {
+    let mut jac = SMatrix::<f64, JAC_ROWS, JAC_COLUMNS>::zeros();
+    let rotors = rotor_output(p, v_b, omega_b, motor_omega, voltage);
+    let (j_m, psi, r_a) = (p.motor_inertia, p.motor_flux, p.armature_resistance);
+    // Moment arms of each rotor's thrust about x and y, and the sign of its reaction about z
+    // (eq. 4.18).
+    let arm_x = [0.0, -p.arm, 0.0, p.arm];
+    let arm_y = [p.arm, 0.0, -p.arm, 0.0];
+    let reaction_z = [-1.0, 1.0, -1.0, 1.0];
+    // Specific force and moment by the rotors, before the division by mass and inertia.
+    let mut df = SMatrix::<f64, 3, JAC_COLUMNS>::zeros();
+    let mut dm = SMatrix::<f64, 3, JAC_COLUMNS>::zeros();
+    for i in 0..4 {
+        let r = rotor_position(p.arm, i);
+        let v1 = -(v_b + omega_b.cross(&r)).z;
+        let w = motor_omega[i];
+        // ∂v1/∂v_b = −e_z, ∂v1/∂ω_b = (−r_y, r_x, 0).
+        let dv1_dw = Vector3::new(-r.y, r.x, 0.0);
+        let dt_dw = 2.0 * p.ct0 * w + p.ct1 * v1;
+        let dt_dv1 = p.ct1 * w - 2.0 * p.ct2 * v1.abs();
+        let dt_dln_ct0 = p.ct0 * w * w;
+        // The thrust's row: ∂F_i over the columns it depends on.
+        let mut dt = SMatrix::<f64, 1, JAC_COLUMNS>::zeros();
+        dt[JAC_V + 2] = -dt_dv1;
+        for k in 0..3 {
+            dt[JAC_W + k] = dt_dv1 * dv1_dw[k];
+        }
+        dt[JAC_WM + i] = dt_dw;
+        dt[JAC_LN_CT0] = dt_dln_ct0;
+        for c in 0..JAC_COLUMNS {
+            df[(2, c)] -= dt[c];
+            dm[(0, c)] += arm_x[i] * dt[c];
+            dm[(1, c)] += arm_y[i] * dt[c];
+        }
+        // Reaction Ψ I_i with I_i = (U_i − Ψ ω_i) / R_A.
+        dm[(2, JAC_WM + i)] += reaction_z[i] * -psi * psi / r_a;
+        // ω̇_i = (Ψ I_i − k_T F_i − k_m ω_i) / J_M.
+        let mut da = dt * (-p.torque_per_thrust / j_m);
+        da[JAC_WM + i] += (-psi * psi / r_a - p.bearing_friction) / j_m;
+        da[JAC_LN_KT] = -p.torque_per_thrust * rotors.thrust[i] / j_m;
+        jac.row_mut(JAC_ROW_WM + i).copy_from(&da);
+    }
+    for k in 0..3 {
+        df[(k, JAC_V + k)] += -2.0 * p.drag[k] * v_b[k].abs();
+        dm[(k, JAC_W + k)] += -2.0 * p.rot_drag[k] * omega_b[k].abs();
+    }
+    let f = df / p.mass;
+    let mut f_full = f;
+    for k in 0..3 {
+        f_full[(k, JAC_LN_MASS)] = -rotors.force_b[k] / p.mass;
+    }
+    jac.fixed_rows_mut::<3>(JAC_ROW_F).copy_from(&f_full);
+    // v̇_b = f + C_bn g_n − ω × v: gravity turns with the attitude error, C_bn g_n → g_b + [g_b]× δθ.
+    let g_b = dcm_nb(q).transpose() * Vector3::new(0.0, 0.0, gravity);
+    let mut dv = f_full;
+    dv.fixed_view_mut::<3, 3>(0, JAC_V).add_assign(&-skew(omega_b));
+    dv.fixed_view_mut::<3, 3>(0, JAC_ATT).copy_from(&skew(&g_b));
+    dv.fixed_view_mut::<3, 3>(0, JAC_W).add_assign(&skew(v_b));
+    jac.fixed_rows_mut::<3>(JAC_ROW_V).copy_from(&dv);
+    // ω̇_b = (M − ω × Jω) ⊘ J; ∂(ω × Jω)/∂ω = [ω]× J − [Jω]×.
+    let j = &p.inertia;
+    let gyroscopic = skew(omega_b) * Matrix3::from_diagonal(j) - skew(&j.component_mul(omega_b));
+    dm.fixed_view_mut::<3, 3>(0, JAC_W).add_assign(&-gyroscopic);
+    for k in 0..3 {
+        jac.row_mut(JAC_ROW_W + k).copy_from(&(dm.row(k) / j[k]));
+    }
+    jac
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::VehicleConfig;
+    use crate::models::rotation::exp_map;
+    use nalgebra::{SVector, UnitQuaternion};
+
+    /// [v̇_b, ω̇_b, ω̇_M, f_b] at the state moved by `d` over the columns of `flight_jacobian`.
+    fn flattened(
+        p: &QuadrotorParams<f64>,
+        q: &Quaternion<f64>,
+        x: (&Vector3<f64>, &Vector3<f64>, &Vector4<f64>),
+        u: &Vector4<f64>,
+        d: &SVector<f64, JAC_COLUMNS>,
+    ) -> SVector<f64, JAC_ROWS> {
+        let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
+        let moved = QuadrotorParams {
+            ct0: p.ct0 * d[JAC_LN_CT0].exp(),
+            torque_per_thrust: p.torque_per_thrust * d[JAC_LN_KT].exp(),
+            mass: p.mass * d[JAC_LN_MASS].exp(),
+            ..*p
+        };
+        let wm = x.2 + Vector4::new(d[JAC_WM], d[JAC_WM + 1], d[JAC_WM + 2], d[JAC_WM + 3]);
+        let r = derivative(
+            &moved,
+            9.81,
+            &(q * exp_map(&seg(JAC_ATT))),
+            &(x.0 + seg(JAC_V)),
+            &(x.1 + seg(JAC_W)),
+            &wm,
+            u,
+            &External::none(),
+        );
+        let mut out = SVector::<f64, JAC_ROWS>::zeros();
+        out.fixed_rows_mut::<3>(JAC_ROW_V).copy_from(&r.v_b);
+        out.fixed_rows_mut::<3>(JAC_ROW_W).copy_from(&r.omega_b);
+        out.fixed_rows_mut::<4>(JAC_ROW_WM).copy_from(&r.motor_omega);
+        out.fixed_rows_mut::<3>(JAC_ROW_F).copy_from(&r.specific_force_b);
+        out
+    }
+
+    /// Every column against central differences, climbing and sinking (the inflow's |v1| on
+    /// both sides), level and banked.
+    #[test]
+    fn the_flight_jacobian_matches_finite_differences() {
+        let p = QuadrotorParams::from_config(&VehicleConfig::default());
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let wm = Vector4::new(470.0, 500.0, 490.0, 480.0);
+        for (v, w, q) in [
+            (
+                Vector3::new(2.5, -1.2, 0.4),
+                Vector3::new(0.3, -0.5, 0.2),
+                UnitQuaternion::identity(),
+            ),
+            (
+                Vector3::new(-1.0, 3.0, -2.0),
+                Vector3::new(-0.2, 0.4, -0.7),
+                UnitQuaternion::from_euler_angles(0.2, -0.15, 1.3),
+            ),
+        ] {
+            let q = *q.quaternion();
+            let jac = flight_jacobian(&p, 9.81, &q, &v, &w, &wm, &u);
+            let eps = 1e-6;
+            for j in 0..JAC_COLUMNS {
+                let mut d = SVector::<f64, JAC_COLUMNS>::zeros();
+                d[j] = eps;
+                let fd = (flattened(&p, &q, (&v, &w, &wm), &u, &d) - flattened(&p, &q, (&v, &w, &wm), &u, &-d))
+                    / (2.0 * eps);
+                let err = (fd - jac.column(j)).norm();
+                assert!(err < 1e-6 * (1.0 + fd.norm()), "column {j}: {fd} vs {}", jac.column(j));
+            }
+        }
     }
 }

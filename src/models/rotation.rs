@@ -17,6 +17,11 @@ pub fn from_wxyz(q: [f64; 4]) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
 }
 
+/// [v]×: the matrix of the cross product v × ·.
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
 /// C_nb: the direction-cosine matrix of a (not necessarily unit) quaternion, generic so that
 /// dual numbers flow through it. Appendix eq. 3 of the dissertation.
 pub fn dcm_nb<T: RealField + Copy>(q: &Quaternion<T>) -> Matrix3<T> {
