@@ -32,12 +32,12 @@ use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use crate::models::ground::GroundContact;
+use crate::models::ground::{GroundContact, CONTACT_ATT, CONTACT_COLUMNS, CONTACT_P, CONTACT_V, CONTACT_W};
 use crate::models::quadrotor::{
-    derivative, flight_jacobian, rotor_output, rotor_position, External, QuadrotorParams, JAC_COLUMNS, JAC_ROWS,
+    derivative, flight_jacobian, rotor_output, rotor_position, External, QuadrotorParams, JAC_LN_MASS, JAC_ROWS,
     JAC_ROW_F, JAC_ROW_V, JAC_ROW_W, JAC_ROW_WM,
 };
-use crate::models::rotation::{dcm_nb, exp_map};
+use crate::models::rotation::dcm_nb;
 use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
@@ -90,6 +90,12 @@ const fn model_index(c: usize) -> usize {
         _ => PROP.start + c - 16,
     }
 }
+/// The model's column of the mass's logarithm (`fsvd-pe-mass`).
+const MASS_COLUMN: usize = 16 + 2;
+const _: () = assert!(
+    CONTACT_P == 0 && CONTACT_V == 3 && CONTACT_ATT == 6 && CONTACT_W == 9 && JAC_LN_MASS + 3 == MASS_COLUMN,
+    "the contact's columns are the model's first twelve, the flight model's the model's from the velocity on"
+);
 /// P0 σ of `fsvd-pe`'s relative C_T0 and k_T errors (and `fsvd-pe-mass`'s mass): the 5 % the
 /// *varied* case draws with (ch. 5.3.6), as a user who knows them to a few percent would set it.
 pub const PROPULSION_PRIOR_SIGMA: f64 = 0.05;
@@ -124,7 +130,6 @@ const INITIAL_RATE_SIGMA: f64 = 1e-3;
 const COMMAND_STALE_NS: u64 = 50_000_000;
 const COMMAND_LOST_NS: u64 = 1_000_000_000;
 const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
-type Dual<const N: usize> = DualSVec64<N>;
 
 /// Random-walk densities of the body rate (rad²/s³) and velocity (m²/s³) while a foot
 /// touches: what linearising the contact misses when feet leave or meet the ground at
@@ -171,32 +176,6 @@ fn with_propulsion<T: RealField + Copy>(params: &QuadrotorParams<T>, prop: &Vect
 /// The rotors' thrust without inflow (C_T0 ω² summed): what standing or hovering rotors carry.
 fn static_thrust(p: &QuadrotorParams<f64>, wm: &Vector4<f64>) -> f64 {
     wm.iter().map(|w| p.ct0 * w * w).sum()
-}
-
-/// x̂ ⊕ δx for a δx over the model's columns only (`model_index`), in the scalar of δx: the
-/// state the model's Jacobians are taken at.
-fn retract_model<T: RealField + Copy + From<f64>, const M: usize>(x: &State<f64>, d: &SVector<T, M>) -> State<T> {
-    let c3 = |v: &Vector3<f64>| v.map(T::from);
-    let seg = |c: usize| Vector3::new(d[c], d[c + 1], d[c + 2]);
-    let q = Quaternion::new(T::from(x.q.w), T::from(x.q.i), T::from(x.q.j), T::from(x.q.k)) * exp_map(&seg(6));
-    State {
-        p: c3(&x.p) + seg(0),
-        v_b: c3(&x.v_b) + seg(3),
-        q,
-        ba: c3(&x.ba),
-        bw: c3(&x.bw),
-        w: c3(&x.w) + seg(9),
-        wm: x.wm.map(T::from) + Vector4::new(d[12], d[13], d[14], d[15]),
-        baro_offset_pa: T::from(x.baro_offset_pa),
-        prop: Vector3::from_fn(|i, _| {
-            let p = T::from(x.prop[i]);
-            if 16 + i < M {
-                p + d[16 + i]
-            } else {
-                p
-            }
-        }),
-    }
 }
 
 /// What the prediction integrates: the vehicle's parameters, its ground and gravity.
@@ -315,7 +294,6 @@ fn rk4_step(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> Sta
 #[derive(Clone)]
 pub struct VehicleModel<const N: usize, const M: usize> {
     model: Model<f64>,
-    dual_model: Model<Dual<M>>,
     battery_v: f64,
     /// The voltages of the latest command, clamped as reality clamps them.
     input: Vector4<f64>,
@@ -383,7 +361,6 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             gravity: ctx.gravity,
         };
         Self {
-            dual_model: model.cast(),
             model,
             battery_v: ctx.vehicle.battery_v,
             input: Vector4::zeros(),
@@ -496,7 +473,6 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
 
     fn set_ground(&mut self, ground: Option<GroundContact<f64>>) {
         self.model.ground = ground;
-        self.dual_model.ground = ground.map(|g| g.cast());
     }
 
     /// Whether the predicted vehicle stands on any of its feet.
@@ -587,54 +563,53 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         expm(&(f * dt))
     }
 
-    /// ∂(ṗ, v̇_b, ω̇_b, ω̇_M) over the model's columns at `x` (the attitude's rows left zero). In
-    /// the air in closed form (`flight_jacobian`); while a foot touches by dual numbers
-    /// through the contact, whose springs, dampers and friction cone have none written out.
+    /// ∂(ṗ, v̇_b, ω̇_b, ω̇_M) over the model's columns at `x` (the attitude's rows left zero).
     fn model_jacobian(&self, x: &State<f64>) -> SMatrix<f64, M, M> {
+        let d = self.model_partials(x);
         let mut f = SMatrix::<f64, M, M>::zeros();
-        if !self.model.contact(x).1 {
-            let jac = self.flight_partials(x);
-            let c_nb = dcm_nb(&x.q);
-            // ṗ = C_nb v_b, C_nb → Ĉ_nb (I + [δθ]×).
-            f.fixed_view_mut::<3, 3>(0, 3).copy_from(&c_nb);
-            f.fixed_view_mut::<3, 3>(0, 6).copy_from(&(-c_nb * skew(&x.v_b)));
-            for c in 3..M {
-                for (row, from) in [(3, JAC_ROW_V), (9, JAC_ROW_W)] {
-                    for k in 0..3 {
-                        f[(row + k, c)] = jac[(from + k, c - 3)];
-                    }
-                }
-                for k in 0..4 {
-                    f[(12 + k, c)] = jac[(JAC_ROW_WM + k, c - 3)];
-                }
-            }
-            return f;
-        }
-        let u = self.input.map(Dual::<M>::from);
-        let model = &self.dual_model;
-        let (_, jac) = jacobian(
-            |d: SVector<Dual<M>, M>| {
-                let r = model.rates(&retract_model(x, &d), &u);
-                let mut out = SVector::<Dual<M>, 13>::zeros();
-                out.fixed_rows_mut::<3>(0).copy_from(&r.p);
-                out.fixed_rows_mut::<3>(3).copy_from(&r.v_b);
-                out.fixed_rows_mut::<3>(6).copy_from(&r.w);
-                out.fixed_rows_mut::<4>(9).copy_from(&r.wm);
-                out
-            },
-            &SVector::<f64, M>::zeros(),
-        );
-        // Rows in model columns: p 0..3, v_b 3..6, θ 6..9, ω_b 9..12, rotor speeds 12..16.
-        f.fixed_rows_mut::<6>(0).copy_from(&jac.fixed_rows::<6>(0));
-        f.fixed_rows_mut::<7>(9).copy_from(&jac.fixed_rows::<7>(6));
+        // ṗ = C_nb v_b, C_nb → Ĉ_nb (I + [δθ]×).
+        let c_nb = dcm_nb(&x.q);
+        f.fixed_view_mut::<3, 3>(0, 3).copy_from(&c_nb);
+        f.fixed_view_mut::<3, 3>(0, 6).copy_from(&(-c_nb * skew(&x.v_b)));
+        f.fixed_rows_mut::<3>(3).copy_from(&d.fixed_rows::<3>(JAC_ROW_V));
+        f.fixed_rows_mut::<3>(9).copy_from(&d.fixed_rows::<3>(JAC_ROW_W));
+        f.fixed_rows_mut::<4>(12).copy_from(&d.fixed_rows::<4>(JAC_ROW_WM));
         f
     }
 
-    /// The flight model's Jacobian at `x` with its propulsion errors applied; its columns are
-    /// the model's columns from the body velocity on (`model_index`), shifted by the position's 3.
-    fn flight_partials(&self, x: &State<f64>) -> SMatrix<f64, JAC_ROWS, JAC_COLUMNS> {
+    /// ∂[v̇_b, ω̇_b, ω̇_M, f_b] over the model's columns at `x`, in closed form: the flight
+    /// model's (`flight_jacobian`, with the state's propulsion errors applied) plus the feet's
+    /// (`GroundContact::jacobian`) while one touches.
+    fn model_partials(&self, x: &State<f64>) -> SMatrix<f64, JAC_ROWS, M> {
         let params = with_propulsion(&self.model.params, &x.prop);
-        flight_jacobian(&params, self.model.gravity, &x.q, &x.v_b, &x.w, &x.wm, &self.input)
+        let flight = flight_jacobian(&params, self.model.gravity, &x.q, &x.v_b, &x.w, &x.wm, &self.input);
+        let mut d = SMatrix::<f64, JAC_ROWS, M>::zeros();
+        // The flight model's columns are the model's from the body velocity on.
+        for c in 3..M {
+            d.set_column(c, &flight.column(c - 3));
+        }
+        let Some(ground) = &self.model.ground else { return d };
+        let (contact, jac) = ground.jacobian(params.arm, &x.p, &x.v_b, &x.q, &x.w);
+        if !contact.touching {
+            return d;
+        }
+        // The contact's columns are the model's first twelve (`CONTACT_*`).
+        for c in 0..CONTACT_COLUMNS {
+            for k in 0..3 {
+                let force = jac[(k, c)] / params.mass;
+                d[(JAC_ROW_V + k, c)] += force;
+                d[(JAC_ROW_F + k, c)] += force;
+                d[(JAC_ROW_W + k, c)] += jac[(3 + k, c)] / params.inertia[k];
+            }
+        }
+        if M > MASS_COLUMN {
+            for k in 0..3 {
+                let force = -contact.external.force_b[k] / params.mass;
+                d[(JAC_ROW_V + k, MASS_COLUMN)] += force;
+                d[(JAC_ROW_F + k, MASS_COLUMN)] += force;
+            }
+        }
+        d
     }
 
     /// The error state's Φ of a transition on the model's columns.
@@ -777,25 +752,13 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         q
     }
 
-    /// The accelerometer's H: the model's specific force over the model's columns (in the air
-    /// in closed form, while a foot touches by dual numbers), plus the bias it adds.
+    /// The accelerometer's H: the model's specific force over the model's columns, plus the
+    /// bias it adds.
     fn accelerometer_h(&self, x: &State<f64>) -> SMatrix<f64, 3, N> {
+        let d = self.model_partials(x);
         let mut h = SMatrix::<f64, 3, N>::zeros();
-        if !self.model.contact(x).1 {
-            let jac = self.flight_partials(x);
-            for c in 3..M {
-                h.set_column(model_index(c), &jac.fixed_view::<3, 1>(JAC_ROW_F, c - 3));
-            }
-        } else {
-            let u = self.input.map(Dual::<M>::from);
-            let model = &self.dual_model;
-            let (_, jac) = jacobian(
-                |d: SVector<Dual<M>, M>| model.specific_force(&retract_model(x, &d), &u),
-                &SVector::<f64, M>::zeros(),
-            );
-            for c in 0..M {
-                h.set_column(model_index(c), &jac.column(c));
-            }
+        for c in 0..M {
+            h.set_column(model_index(c), &d.fixed_view::<3, 1>(JAC_ROW_F, c));
         }
         h.fixed_view_mut::<3, 3>(0, BA.start).copy_from(&Matrix3::identity());
         h
