@@ -392,10 +392,69 @@ impl<const N: usize> Ekf<N> {
     }
 }
 
-/// exp(A) by scaling and squaring: a Taylor series of order 8 on A / 2^s with ‖A / 2^s‖₁ ≤ ½
-/// (truncation below 1e-8), squared s times — exact enough for a transition whose poles
-/// times the step are far outside a series' radius.
+/// exp(A) by balancing, scaling and squaring: A is balanced first (`balance`), then a Taylor
+/// series of order 8 on A / 2^s with ‖A / 2^s‖₁ ≤ ½ (truncation below 1e-8) is squared s
+/// times — exact enough for a transition whose poles times the step are far outside a
+/// series' radius.
 pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    let (d, balanced) = balance(a);
+    let mut e = expm_balanced(&balanced);
+    for j in 0..M {
+        for i in 0..M {
+            e[(i, j)] *= d[i] / d[j];
+        }
+    }
+    e
+}
+
+/// D and D⁻¹ A D for a diagonal D of powers of two that gives each state's row and column
+/// like norms (Osborne's balancing, as LAPACK's gebal does it), so exp(A) = D exp(D⁻¹ A D) D⁻¹
+/// exactly. A transition mixes units — a tilt's radians against a rate's rad/s, m/s against a
+/// rotor's rad/s — and its norm, which sets the squarings, is then far above its spectral
+/// radius: the FSVD's standing vehicle's ‖F h‖₁ is 131 for poles |λ| h ≈ 0.5.
+fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
+    let mut d = [1.0; M];
+    let mut b = *a;
+    for _sweep in 0..8 {
+        let mut changed = false;
+        for i in 0..M {
+            let (mut c, mut r) = (0.0, 0.0);
+            for k in (0..M).filter(|&k| k != i) {
+                c += b[(k, i)].abs();
+                r += b[(i, k)].abs();
+            }
+            if c == 0.0 || r == 0.0 {
+                continue;
+            }
+            // Scaling state i by f multiplies its column by f and divides its row by f.
+            let (mut f, mut cf, mut rf) = (1.0, c, r);
+            while cf < rf / 2.0 {
+                f *= 2.0;
+                cf *= 2.0;
+                rf /= 2.0;
+            }
+            while cf >= rf * 2.0 {
+                f /= 2.0;
+                cf /= 2.0;
+                rf *= 2.0;
+            }
+            if cf + rf < 0.95 * (c + r) {
+                changed = true;
+                d[i] *= f;
+                for k in 0..M {
+                    b[(k, i)] *= f;
+                    b[(i, k)] /= f;
+                }
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    (d, b)
+}
+
+fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let norm = (0..M).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
     let squarings = if norm > 0.5 {
         (norm / 0.5).log2().ceil() as i32
@@ -479,5 +538,59 @@ pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> In
         innovation_var: [f64::NAN; 3],
         test_ratio: f64::NAN,
         ..Default::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix2;
+
+    /// exp of a 2 × 2 matrix in closed form: e^s (cos ω I + sin ω / ω (A − s I)) with s half
+    /// the trace and ω² = det(A − s I) (cosh and sinh where that is negative).
+    fn expm2(a: &Matrix2<f64>) -> Matrix2<f64> {
+        let s = a.trace() / 2.0;
+        let shifted = a - Matrix2::identity() * s;
+        let w2 = shifted.determinant();
+        let (c, sinc) = if w2 > 0.0 {
+            let w = w2.sqrt();
+            (w.cos(), w.sin() / w)
+        } else {
+            let w = (-w2).sqrt();
+            (w.cosh(), if w > 0.0 { w.sinh() / w } else { 1.0 })
+        };
+        (Matrix2::identity() * c + shifted * sinc) * s.exp()
+    }
+
+    /// Stiff, badly scaled 2 × 2 blocks side by side — a standing vehicle's tilt against its
+    /// rate (‖A‖₁ = 131 for poles |λ| ≈ 0.5), a rotor against a velocity, a slow drift — each
+    /// block of exp(A) against its closed form.
+    #[test]
+    fn the_exponential_matches_closed_forms_of_stiff_badly_scaled_blocks() {
+        let blocks = [
+            Matrix2::new(0.0, 0.002, -65_600.0 * 0.002, -790.0 * 0.002),
+            Matrix2::new(-0.08, 0.0, 3.25, -0.02),
+            Matrix2::new(0.0, 1e-3, 0.0, 0.0),
+            Matrix2::new(-2.0, 40.0, -0.01, -3.0),
+        ];
+        let mut a = SMatrix::<f64, 8, 8>::zeros();
+        for (k, b) in blocks.iter().enumerate() {
+            a.fixed_view_mut::<2, 2>(2 * k, 2 * k).copy_from(b);
+        }
+        let e = expm(&a);
+        for (k, b) in blocks.iter().enumerate() {
+            let want = expm2(b);
+            let got = e.fixed_view::<2, 2>(2 * k, 2 * k);
+            let err = (got - want).norm();
+            assert!(err < 1e-8 * want.norm(), "block {k}: {got} vs {want}");
+        }
+        // Nothing leaks between blocks.
+        for j in 0..8 {
+            for i in 0..8 {
+                if i / 2 != j / 2 {
+                    assert_eq!(e[(i, j)], 0.0);
+                }
+            }
+        }
     }
 }
