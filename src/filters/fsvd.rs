@@ -7,11 +7,11 @@
 //! Error state (23): [δp_n, δv_b, δθ, δb_a, δb_ω, δω_b, δω_M, δ barometer offset]; the
 //! barometer's weather offset is a state in both filters (see `aiding::baro_measurement`). The
 //! attitude error is
-//! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model,
-//! in the air in closed form (`quadrotor::flight_jacobian`), while a foot touches by
-//! forward-mode dual numbers (num-dual) through a branch-free exponential map, taken over the
-//! states the model reads only (`model_index`): the biases and the barometer offset do not
-//! enter it, so their columns of F are zero and Φ is the identity there.
+//! body-side, q = q̂ ⊗ Exp(δθ). F and the accelerometer's H are exact Jacobians of the model
+//! in closed form — the flight model's (`quadrotor::flight_jacobian`) plus the feet's while one
+//! touches (`GroundContact::jacobian`) — taken over the states the model reads only
+//! (`model_index`): the biases and the barometer offset do not enter it, so their columns of
+//! F are zero and Φ is the identity there.
 //!
 //! The ground is part of that model (`models::ground`, the contact the truth integrates): the
 //! vehicle standing, sliding or tipping on its feet, lifting off and touching down is predicted
