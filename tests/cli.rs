@@ -13,6 +13,38 @@ fn fsvd(args: &[&str]) -> Output {
         .expect("run fsvd")
 }
 
+/// An aid outage that is no window, or one a Monte Carlo cannot measure a drift over, is
+/// refused before anything runs, the first line saying which flag and why.
+#[test]
+fn a_malformed_or_misplaced_aid_outage_is_refused_saying_what() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("x.mcap");
+    let out = out.to_str().expect("utf-8 path");
+    for window in ["70:50", "5", "a:b", "-1:3"] {
+        let o = fsvd(&["sim", "--out", out, &format!("--aid-outage={window}")]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && !stderr.contains("panicked"), "{stderr}");
+        let first = stderr.lines().next().unwrap_or_default();
+        assert!(
+            first.contains("--aid-outage") && first.contains("is not START:END"),
+            "{window}: {first}"
+        );
+    }
+    let folder = dir.path().join("mc");
+    assert_one_line_error(
+        &fsvd(&[
+            "montecarlo",
+            "--runs",
+            "1",
+            "--aid-outage",
+            "50:170",
+            "--out",
+            folder.to_str().expect("utf-8 path"),
+        ]),
+        "--aid-outage 50:170: the drift needs the window inside the run",
+    );
+}
+
 #[test]
 fn unknown_scenario_missing_or_invalid_config_and_unwritable_output_are_one_line_errors() {
     let dir = tempfile::tempdir().expect("temp dir");

@@ -299,6 +299,7 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
             aiding: Some(AidingSet::Full),
             filters: vec![FilterKind::Fsvd, FilterKind::Ins],
             gnss_outages: Vec::new(),
+            aid_outages: Vec::new(),
             car: false,
         },
     };

@@ -529,6 +529,94 @@ fn an_fsvd_whose_every_fix_is_refused_says_degraded() {
     assert!(identical[1..].iter().all(|s| *s == STATUS_VALID), "{identical:?}");
 }
 
+/// Per whole second of one offline run of `case`, seed `seed`, with `filter` alone: its
+/// estimate's status and, of the GNSS's and the barometer's fusions of the last 5 s, the
+/// fraction its gate refused.
+fn status_and_refusals(case: Case, filter: FilterKind, seed: u64) -> Vec<(f64, u8, [f64; 2])> {
+    struct Verdicts {
+        estimate: String,
+        innovation: String,
+        /// (t, source, refused by the gate) of every GNSS and barometer fusion.
+        fusions: Vec<(u64, usize, bool)>,
+        seconds: Vec<(f64, u8, [f64; 2])>,
+    }
+    impl Sink for Verdicts {
+        type Error = Infallible;
+        fn publish(&mut self, topic: &str, m: AnyMessage) -> Result<(), Infallible> {
+            match m {
+                AnyMessage::Innovation(i) if topic == self.innovation => {
+                    let aid = [SensorRank::Gps as u32, SensorRank::Baro as u32]
+                        .iter()
+                        .position(|s| *s == i.source);
+                    if let Some(aid) = aid {
+                        self.fusions
+                            .push((i.t_valid_ns, aid, i.verdict == VERDICT_REJECTED_GATE));
+                    }
+                }
+                AnyMessage::Estimate(e) if topic == self.estimate && e.t_valid_ns % 1_000_000_000 == 0 => {
+                    let recent = |aid: usize| {
+                        let window = self
+                            .fusions
+                            .iter()
+                            .filter(|(t, a, _)| *a == aid && *t + 5_000_000_000 > e.t_valid_ns && *t <= e.t_valid_ns);
+                        let (n, refused) = window.fold((0, 0), |(n, r), f| (n + 1, r + f.2 as usize));
+                        refused as f64 / n.max(1) as f64
+                    };
+                    self.seconds
+                        .push((e.t_valid_ns as f64 * 1e-9, e.status, [recent(0), recent(1)]));
+                }
+                _ => {}
+            }
+            Ok(())
+        }
+    }
+    let base = RunConfig::builtin("reference-flight-v1").expect("scenario");
+    let (truth, nominal) = case.configure(&base, seed);
+    let ctx = filter_context(&nominal, AidingSet::Thesis);
+    let mut run = OfflineRun::with_filters(&truth, vec![make_filter(filter, &ctx)]).expect("run");
+    let mut sink = Verdicts {
+        estimate: format!("/estimate/{filter}"),
+        innovation: format!("/innovation/{filter}"),
+        fusions: Vec::new(),
+        seconds: Vec::new(),
+    };
+    let Ok(()) = run.run(&mut sink);
+    sink.seconds
+}
+
+/// With the propulsion 5 % off (*varied*) the ExVD and the EmVD are lost as the FSVD is, and
+/// their estimates say so as its does: in flight, *degraded* wherever the gate refused nine
+/// in ten of a position aid's fusions of the last 5 s, *valid* wherever it refused at most a
+/// quarter of each. Seeds 1 and 5: each filter coasts somewhere in them.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: six offline flights")]
+fn the_model_based_filters_say_degraded_where_their_gates_refuse_the_position_aids() {
+    for filter in [FilterKind::Fsvd, FilterKind::Exvd, FilterKind::Emvd] {
+        let mut degraded = 0;
+        for seed in [1, 5] {
+            for (t, status, refused) in status_and_refusals(Case::Varied, filter, seed) {
+                if t < 30.0 {
+                    continue;
+                }
+                let worst = refused[0].max(refused[1]);
+                if worst >= 0.9 {
+                    assert_eq!(
+                        status, STATUS_DEGRADED,
+                        "{filter} seed {seed} at {t} s: {refused:?} refused"
+                    );
+                    degraded += 1;
+                } else if worst <= 0.25 {
+                    assert_eq!(
+                        status, STATUS_VALID,
+                        "{filter} seed {seed} at {t} s: {refused:?} refused"
+                    );
+                }
+            }
+        }
+        assert!(degraded > 0, "{filter}: never coasting in seeds 1 and 5");
+    }
+}
+
 /// ch. 5.3.7 in small: with the truth's C_T0 and k_T 5 % off (*estimated*, 10 runs) the FSVD
 /// that estimates them flies at its identical-case figures and finds both to well under 1 %,
 /// inside its own 2σ, while the FSVD that takes the model as right is lost (the README has

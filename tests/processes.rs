@@ -70,6 +70,30 @@ fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
     assert!(!distinct.contains(&std::process::id()));
 }
 
+/// The same with the dissertation's four filters, the ExVD and EmVD each a daemon of its own.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
+fn stepped_launch_of_the_four_filters_gives_the_offline_runs_bits() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let offline = dir.path().join("sim.mcap");
+    let filters = "fsvd,exvd,emvd,ins";
+    let status = fsvd()
+        .args(["sim", "--seed", "1", "--filters", filters, "--out"])
+        .arg(&offline)
+        .stderr(Stdio::null())
+        .status()
+        .expect("run fsvd sim");
+    assert!(status.success());
+    let summary = launch_json(
+        dir.path(),
+        "stepped4",
+        &["--clock", "stepped", "--seed", "1", "--filters", filters],
+    );
+    // 4 filters × 10 000 ticks of estimates, and their innovations.
+    assert_same_filter_outputs(&offline, Path::new(summary["out"].as_str().expect("out")), 40_000);
+    assert_eq!(summary["sequence_gaps"], 0);
+}
+
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn two_launches_at_once_on_different_prefixes_do_not_cross_talk() {

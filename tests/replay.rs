@@ -1,6 +1,7 @@
 //! Replay, inspection and evaluation of logs (`fsvd replay | inspect | eval`): a stepped
 //! replay gives the recorded estimates bit for bit (a fresh launch's, and the committed golden
-//! log's), a GNSS outage withholds exactly its window, a log written by a program outside
+//! log's), a GNSS outage withholds exactly its window, an aid outage the same samples offline
+//! and on the bus, a log written by a program outside
 //! fsvd replays and evaluates, and damaged files give errors and partial results, not panics.
 
 mod common;
@@ -105,6 +106,60 @@ fn a_gnss_outage_withholds_exactly_the_gps_samples_of_its_window() {
         count(&replayed, "/sensor/imu", |_| true),
         count(&golden(), "/sensor/imu", |_| true)
     );
+}
+
+/// `--aid-outage` withholds the same samples offline (`fsvd sim`, the emulators) and on the bus
+/// (`fsvd replay` of the clean run): the GNSS fixes and barometer samples valid in [1, 2) s,
+/// the magnetometer's not; both logs say so, and their estimates are the same bits.
+#[test]
+#[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
+fn an_aid_outage_withholds_the_same_samples_offline_and_on_the_bus() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = |name: &str| dir.path().join(name).display().to_string();
+    let (clean, offline, replayed) = (path("clean.mcap"), path("offline.mcap"), path("replayed.mcap"));
+    let sim = [
+        "sim",
+        "--duration",
+        "4",
+        "--filters",
+        "fsvd,exvd,emvd,ins",
+        "--json",
+        "--out",
+    ];
+    json_of(&[&sim[..], &[clean.as_str()]].concat());
+    json_of(&[&sim[..], &[offline.as_str(), "--aid-outage", "1:2"]].concat());
+    let summary = replay_json(Path::new(&clean), Path::new(&replayed), &["--aid-outage", "1:2"]);
+    let inside = |m: &AnyMessage| (1_000_000_000..2_000_000_000).contains(&m.t_valid_ns());
+    let (clean, offline, replayed) = (Path::new(&clean), Path::new(&offline), Path::new(&replayed));
+    assert_eq!(
+        count(clean, "/sensor/gps", inside),
+        4,
+        "4 Hz fixes at 1.00, 1.25, 1.50, 1.75 s"
+    );
+    let baro_inside = count(clean, "/sensor/baro", inside);
+    assert!(baro_inside > 0);
+    for log in [offline, replayed] {
+        for topic in ["/sensor/gps", "/sensor/baro"] {
+            assert_eq!(count(log, topic, inside), 0, "{topic} in {}", log.display());
+            assert_eq!(
+                count(log, topic, |_| true),
+                count(clean, topic, |_| true) - count(clean, topic, inside),
+                "{topic}: only the window's samples are withheld"
+            );
+        }
+        assert_eq!(count(log, "/sensor/mag", inside), count(clean, "/sensor/mag", inside));
+        let metadata = McapLog::open(log)
+            .expect("open")
+            .run_metadata()
+            .expect("read")
+            .expect("metadata");
+        assert_eq!(metadata.get("aid_outages_s").map(String::as_str), Some("1:2"));
+    }
+    assert_eq!(
+        summary["messages"]["/sensor/baro"],
+        (count(clean, "/sensor/baro", |_| true) - baro_inside) as u64
+    );
+    assert_same_filter_outputs(offline, replayed, 4 * 400);
 }
 
 /// A log whose filters never started (no fix reached them) is no evaluation: `fsvd eval`
@@ -351,7 +406,7 @@ fn damaged_logs_give_errors_or_partial_reads_never_panics() {
             let log = McapLog::open(&path).expect("open");
             let _ = log.run_metadata();
             let contents = log.read();
-            let _ = ReplayPlan::from_log(&log, None);
+            let _ = ReplayPlan::from_log(&log, Default::default());
             !contents.complete()
         });
         match outcome {

@@ -209,6 +209,7 @@ pub fn run(args: InspectArgs) -> Result<()> {
             "filters": meta("filters"),
             "feedback": meta("feedback"),
             "gnss_outages_s": meta("gnss_outages_s"),
+            "aid_outages_s": meta("aid_outages_s"),
             "config_bytes": meta("config").map(|c| c.len()),
         },
         // A finished file's summary section counts every message it holds, foreign ones too.

@@ -3,7 +3,7 @@
 use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
 use clap::Args;
-use fsvd::config::RunConfig;
+use fsvd::config::{Outage, RunConfig};
 use fsvd::eval::montecarlo::{Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
 use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
@@ -32,6 +32,10 @@ pub struct MonteCarloArgs {
     /// filter joins the filters when missing.
     #[arg(long, value_enum)]
     feedback: Option<FeedbackSource>,
+    /// Withhold the GNSS and barometer samples valid in [START, END) s from the filters (the
+    /// magnetometer stays); the summary gives each filter's drift over it.
+    #[arg(long)]
+    aid_outage: Option<Outage>,
     /// Built-in scenario name or scenario file.
     #[arg(long, default_value = "reference-flight-v1")]
     scenario: String,
@@ -104,6 +108,15 @@ fn markdown(mc: &MonteCarlo) -> String {
         fsvd::eval::stats::nees_band(3.0, mc.runs.max(1)).1
     );
     out.push_str(&flight_lines(mc));
+    if let Some(o) = mc.aid_outage {
+        let t = o.end_s - o.start_s;
+        out.push_str(&format!(
+            "GNSS and barometer withheld {a}–{b} s (the magnetometer not). Drift: Δe(τ) = e({a} s + τ) − e({a} s), e the mean position error at the last tick before; `outage_drift_half_m` Δe({h} s), `outage_drift_m` Δe({t} s), `outage_drift_ratio` r = Δe({t} s) / Δe({h} s) (2 for a linear drift, 4 for a quadratic one; Table 5.1).\n\n",
+            a = o.start_s,
+            b = o.end_s,
+            h = 0.5 * t,
+        ));
+    }
     let figures: Vec<_> = mc.filters.iter().map(|f| (f.name.clone(), mc.figures(f))).collect();
     out.push_str("| figure |");
     for (name, _) in &figures {
@@ -175,6 +188,14 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     }
     check_aiding(args.aiding, car)?;
     super::checks::distinct_filters(&filters)?;
+    if let Some(o) = args.aid_outage {
+        let duration = base.scenario.duration_s;
+        anyhow::ensure!(
+            o.start_s * 1e9 >= fsvd::runtime::clock::TICK_NS as f64 && o.end_s <= duration,
+            "--aid-outage {o}: the drift needs the window inside the run, from its second tick (0.01 s) to its end ({duration} s)"
+        );
+        base.sensors.aid_outages_s.push([o.start_s, o.end_s]);
+    }
     anyhow::ensure!(args.jobs != Some(0), "--jobs must be at least 1");
     let jobs = args
         .jobs

@@ -10,7 +10,7 @@ use fsvd::bus::{Bus, BusLimits};
 use fsvd::config::RunConfig;
 use fsvd::filters::{check_aiding, check_vehicle, default_filters, AidingSet, FilterKind};
 use fsvd::messages::topics;
-use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
+use fsvd::recording::replay::{Outage, ReplayPlan, Withheld, REPLAYED_TOPICS};
 use fsvd::recording::{McapLog, MetadataRecord, RunSetup};
 use fsvd::runtime::Participant;
 use std::path::{Path, PathBuf};
@@ -40,6 +40,10 @@ pub struct ReplayArgs {
     /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
     #[arg(long)]
     pub gnss_outage: Option<Outage>,
+    /// Withhold the GNSS and barometer samples valid in [START, END), seconds from the log's
+    /// start (the magnetometer stays).
+    #[arg(long)]
+    pub aid_outage: Option<Outage>,
     /// The new log (default `logs/<run>/<run>.mcap`).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -146,7 +150,11 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         "--clock wall is not a replay's clock: use stepped (deterministic) or scaled --speed X"
     );
     let log = McapLog::open(&args.file)?;
-    let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
+    let withheld = Withheld {
+        gnss: args.gnss_outage,
+        aids: args.aid_outage,
+    };
+    let plan = ReplayPlan::from_log(&log, withheld)?;
     for w in &plan.warnings {
         eprintln!("fsvd replay: warning: {w}");
     }
@@ -164,6 +172,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     // `fsvd eval` scores the drift inside it.
     if let Some(o) = args.gnss_outage {
         cfg.sensors.gps.outages_s = vec![[o.start_s, o.end_s]];
+    }
+    // Beside those the log's own run withheld: the new log says all that its filters lacked.
+    if let Some(o) = args.aid_outage {
+        cfg.sensors.aid_outages_s.push([o.start_s, o.end_s]);
     }
     // A car's log defaults to the car's filters and, without odometer samples, the aiding
     // set without the odometer (LOGS.md, "The vehicle").
@@ -255,6 +267,9 @@ pub fn run(args: ReplayArgs) -> Result<()> {
                 cmd.arg("--log").arg(&args.file);
                 if let Some(o) = args.gnss_outage {
                     cmd.arg(format!("--gnss-outage={o}"));
+                }
+                if let Some(o) = args.aid_outage {
+                    cmd.arg(format!("--aid-outage={o}"));
                 }
             }
             Participant::Record => {

@@ -4,6 +4,7 @@ use super::feedback::{add_feedback_filter, recorded_feedback, set_feedback, Feed
 use super::summary::{print_filter_lines, print_tracking_line, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
+use fsvd::config::Outage;
 use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::TruthEvaluator;
 use fsvd::filters::filter_context;
@@ -40,6 +41,10 @@ pub struct SimArgs {
     /// Aiding set of the filters: thesis or full on the quadrotor, ground or ground-no-odometer on a car.
     #[arg(long, value_enum, default_value_t = AidingSet::Thesis)]
     aiding: AidingSet,
+    /// Withhold the GNSS and barometer samples valid in [START, END) s from the filters (the
+    /// magnetometer stays).
+    #[arg(long)]
+    aid_outage: Option<Outage>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -66,6 +71,9 @@ impl Sink for McapSink {
 
 pub fn run(mut args: SimArgs) -> Result<()> {
     let mut cfg = super::nodes::resolve_config(&args.scenario, args.seed, args.duration)?;
+    if let Some(o) = args.aid_outage {
+        cfg.sensors.aid_outages_s.push([o.start_s, o.end_s]);
+    }
     if let Some(source) = args.feedback {
         set_feedback(&mut cfg, source)?;
         add_feedback_filter(Some(source), &mut args.filters);

@@ -7,12 +7,69 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorsConfig {
+    /// [start, end) s of each window in which the GNSS fixes and the barometer are withheld
+    /// from the filters, the magnetometer not (`--aid-outage`): the emulators still sample, so
+    /// the other samples stay as they were. First in the struct: TOML writes values before
+    /// the sections.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub aid_outages_s: Vec<[f64; 2]>,
     pub imu: ImuConfig,
     pub baro: BaroConfig,
     pub mag: MagConfig,
     pub gps: GpsConfig,
     pub motor_speed: MotorSpeedConfig,
     pub odometer: OdometerConfig,
+}
+
+/// A window of seconds from the run's (or the log's) start in which samples are withheld
+/// from the filters: `--gnss-outage` (the fixes, valid in [start, end], as the scenario's
+/// `gps.outages_s`) and `--aid-outage` (the fixes and the barometer, valid in [start, end)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+impl Outage {
+    /// Whether an aid outage withholds a sample valid at `t_ns` from the start: [start, end),
+    /// compared in whole nanoseconds so that 70 s is 70 000 000 000 ns on every path.
+    pub fn withholds_aid(&self, t_ns: u64) -> bool {
+        let ns = |s: f64| (s * 1e9).round() as u64;
+        t_ns >= ns(self.start_s) && t_ns < ns(self.end_s)
+    }
+
+    /// The outages of `windows` (a configuration's `[start, end]` pairs).
+    pub fn all(windows: &[[f64; 2]]) -> Vec<Self> {
+        windows
+            .iter()
+            .map(|&[start_s, end_s]| Self { start_s, end_s })
+            .collect()
+    }
+}
+
+/// The text `FromStr` reads back: `START:END`, each the shortest text of its value.
+impl std::fmt::Display for Outage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.start_s, self.end_s)
+    }
+}
+
+/// Text that is not an outage window.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum OutageError {
+    #[error("`{0}` is not START:END in seconds with 0 ≤ START < END (e.g. 20:40)")]
+    NotAWindow(String),
+}
+
+impl std::str::FromStr for Outage {
+    type Err = OutageError;
+    fn from_str(s: &str) -> Result<Self, OutageError> {
+        let parse = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite() && *v >= 0.0);
+        match s.split_once(':').map(|(a, b)| (parse(a), parse(b))) {
+            Some((Some(start_s), Some(end_s))) if start_s < end_s => Ok(Self { start_s, end_s }),
+            _ => Err(OutageError::NotAWindow(s.to_string())),
+        }
+    }
 }
 
 /// One inertial axis triple: white noise, a random-constant initial bias, and a first-order
@@ -265,6 +322,15 @@ impl Validate for SensorsConfig {
             gps.non_negative("outages_s", *start)?;
             if end.partial_cmp(start) != Some(std::cmp::Ordering::Greater) {
                 return Err(gps.fail("outages_s", format!("outage [{start}, {end}] must end after it starts")));
+            }
+        }
+        for &[start_s, end_s] in &self.aid_outages_s {
+            v.non_negative("aid_outages_s", start_s)?;
+            if end_s.partial_cmp(&start_s) != Some(std::cmp::Ordering::Greater) {
+                return Err(v.fail(
+                    "aid_outages_s",
+                    format!("outage [{start_s}, {end_s}) must end after it starts"),
+                ));
             }
         }
         let ms = v.section("motor_speed");

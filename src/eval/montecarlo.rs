@@ -6,7 +6,7 @@
 use super::stats::{mean, median, nees_band, percentile};
 use super::tracking::Tracking;
 use super::{Standing, StepErrors, METRICS};
-use crate::config::RunConfig;
+use crate::config::{Outage, RunConfig};
 use crate::filters::{default_filters, AidingSet, FilterKind};
 use crate::runtime::clock::TICK_NS;
 use crate::sensors::noise::{normal, stream, StreamId};
@@ -161,6 +161,8 @@ pub struct MonteCarlo {
     /// Per run, in the order added: the truth against the demand (`None` for a car).
     pub run_tracking: Vec<Option<Tracking>>,
     pub wall_s: f64,
+    /// The aid outage the runs had (the configuration's first), whose drift the figures give.
+    pub aid_outage: Option<Outage>,
 }
 
 impl MonteCarlo {
@@ -187,7 +189,25 @@ impl MonteCarlo {
                 .collect(),
             run_tracking: Vec::with_capacity(runs),
             wall_s: 0.0,
+            aid_outage: Outage::all(&base.sensors.aid_outages_s).first().copied(),
         }
+    }
+
+    /// The drift of the mean position error `pos` over the aid outage [a, b), T = b − a:
+    /// Δe(T/2), Δe(T) and the growth ratio r = Δe(T)/Δe(T/2) (Table 5.1's drift: 2 linear, 4
+    /// quadratic), Δe(τ) = e(a + τ) − e(a). e(t) is the mean at the last tick before t: the
+    /// estimate that has gone τ without aid, since the tick at b fuses the first fix after
+    /// it. `None` without an outage, or one that does not lie inside the run after its first tick.
+    pub fn outage_drift(&self, pos: &[f64]) -> Option<[f64; 3]> {
+        let o = self.aid_outage?;
+        let before = |t_s: f64| {
+            let k = (t_s * 1e9 / TICK_NS as f64).round() as usize;
+            k.checked_sub(1).and_then(|k| pos.get(k)).copied()
+        };
+        let e0 = before(o.start_s)?;
+        let half = before(0.5 * (o.start_s + o.end_s))? - e0;
+        let full = before(o.end_s)? - e0;
+        Some([half, full, full / half])
     }
 
     fn in_window(&self, k: usize) -> bool {
@@ -311,6 +331,11 @@ impl MonteCarlo {
                 standing.iter().map(|s| s.not_valid_ticks).sum::<usize>() as f64,
             );
         }
+        if let Some([half, full, ratio]) = self.outage_drift(&f.mean_curve(metric("pos_err_m"))) {
+            figures.insert("outage_drift_half_m", half);
+            figures.insert("outage_drift_m", full);
+            figures.insert("outage_drift_ratio", ratio);
+        }
         if let Some(all) = all_inside {
             figures.insert(
                 "params_inside_2sigma_frac",
@@ -359,6 +384,7 @@ impl MonteCarlo {
             "runs": self.runs,
             "window_s": self.window_s,
             "wall_s": self.wall_s,
+            "aid_outage_s": self.aid_outage.map(|o| [o.start_s, o.end_s]),
             "nees_band_95": nees_band(3.0, self.runs.max(1)),
             "crashed_runs": tracked.then(|| self.crashed_seeds().len()),
             "crashed_seeds": tracked.then(|| self.crashed_seeds()),

@@ -73,6 +73,9 @@ pub struct RunSetup {
     /// The windows the GNSS fixes were withheld in (the scenario's, or a replay's
     /// `--gnss-outage`); empty for none, or a log from before the field.
     pub gnss_outages: Vec<Outage>,
+    /// The windows the GNSS fixes and the barometer were withheld in (`--aid-outage`, [start,
+    /// end)); empty for none, or a log from before the field.
+    pub aid_outages: Vec<Outage>,
     /// The log is a car's, whatever its topics: recorded as `vehicle = car` by an import and
     /// by a run on a ground aiding set, so that a drive without odometer samples replays as a
     /// car's (LOGS.md, "The vehicle").
@@ -86,8 +89,8 @@ pub enum MetadataError {
     Aiding(#[source] FilterError),
     #[error("run metadata `filters`")]
     Filters(#[source] FilterError),
-    #[error("run metadata `gnss_outages_s`")]
-    Outages(#[source] OutageError),
+    #[error("run metadata `{0}`")]
+    Outages(&'static str, #[source] OutageError),
     #[error("run metadata `vehicle`: `{0}` is not a vehicle fsvd knows (`car`; leave it out for the quadrotor)")]
     Vehicle(String),
 }
@@ -97,11 +100,12 @@ impl RunSetup {
     /// comma-separated; each left out when there is none.
     fn fields(&self) -> impl Iterator<Item = (&'static str, String)> {
         let list = |items: Vec<String>| (!items.is_empty()).then(|| items.join(","));
-        let outages = self.gnss_outages.iter().map(|o| o.to_string()).collect();
+        let texts = |outages: &[Outage]| -> Vec<String> { outages.iter().map(|o| o.to_string()).collect() };
         [
             ("aiding", self.aiding.map(|a| a.name().to_string())),
             ("filters", list(FilterKind::names(&self.filters))),
-            ("gnss_outages_s", list(outages)),
+            ("gnss_outages_s", list(texts(&self.gnss_outages))),
+            ("aid_outages_s", list(texts(&self.aid_outages))),
             ("vehicle", self.car.then(|| "car".to_string())),
         ]
         .into_iter()
@@ -114,13 +118,8 @@ impl RunSetup {
             // The aiding set is the filters': a run without any records none.
             aiding: (!filters.is_empty()).then_some(aiding),
             filters: filters.to_vec(),
-            gnss_outages: cfg
-                .sensors
-                .gps
-                .outages_s
-                .iter()
-                .map(|&[start_s, end_s]| Outage { start_s, end_s })
-                .collect(),
+            gnss_outages: Outage::all(&cfg.sensors.gps.outages_s),
+            aid_outages: Outage::all(&cfg.sensors.aid_outages_s),
             car: !filters.is_empty() && aiding.is_ground(),
         }
     }
@@ -135,6 +134,12 @@ impl RunSetup {
                 .flat_map(|v| v.split(','))
                 .filter(|s| !s.is_empty())
         };
+        let outages = |key: &'static str| {
+            items(key)
+                .map(str::parse)
+                .collect::<Result<Vec<Outage>, _>>()
+                .map_err(|e| MetadataError::Outages(key, e))
+        };
         let aiding = match record.get("aiding") {
             Some(a) => Some(a.parse().map_err(MetadataError::Aiding)?),
             None => record
@@ -148,10 +153,8 @@ impl RunSetup {
                 .map(str::parse)
                 .collect::<Result<_, _>>()
                 .map_err(MetadataError::Filters)?,
-            gnss_outages: items("gnss_outages_s")
-                .map(str::parse)
-                .collect::<Result<_, _>>()
-                .map_err(MetadataError::Outages)?,
+            gnss_outages: outages("gnss_outages_s")?,
+            aid_outages: outages("aid_outages_s")?,
             car: match record.get("vehicle").map(String::as_str) {
                 None => false,
                 Some("car") => true,
@@ -201,11 +204,16 @@ mod tests {
                     end_s: 1.0 / 3.0,
                 },
             ],
+            aid_outages: vec![Outage {
+                start_s: 50.0,
+                end_s: 70.0,
+            }],
             car: true,
         };
         let fields: MetadataRecord = setup.fields().map(|(k, v)| (k.to_string(), v)).collect();
         assert_eq!(fields["filters"], "navbus,ins");
         assert_eq!(fields["vehicle"], "car");
+        assert_eq!(fields["aid_outages_s"], "50:70");
         assert_eq!(RunSetup::from_record(&fields), Ok(setup));
         assert_eq!(RunSetup::default().fields().count(), 0, "nothing to record");
         assert_eq!(RunSetup::from_record(&MetadataRecord::new()), Ok(RunSetup::default()));

@@ -39,36 +39,15 @@ fn is_output(topic: &str) -> bool {
 /// tick was estimated.
 const LIVE_GRACE_NS: u64 = (crate::runtime::clock::DEFAULT_GRACE_MS * 1e6) as u64;
 
-/// GNSS samples withheld from a replay: valid in [start, end], seconds from the log's start.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Outage {
-    pub start_s: f64,
-    pub end_s: f64,
-}
+/// The windows a replay withholds samples in (`--gnss-outage`, `--aid-outage`).
+pub use crate::config::{Outage, OutageError};
 
-/// The text `FromStr` reads back: `START:END`, each the shortest text of its value.
-impl std::fmt::Display for Outage {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}:{}", self.start_s, self.end_s)
-    }
-}
-
-/// Text that is not an outage window.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum OutageError {
-    #[error("`{0}` is not START:END in seconds with 0 ≤ START < END (e.g. 20:40)")]
-    NotAWindow(String),
-}
-
-impl std::str::FromStr for Outage {
-    type Err = OutageError;
-    fn from_str(s: &str) -> Result<Self, OutageError> {
-        let parse = |x: &str| x.trim().parse::<f64>().ok().filter(|v| v.is_finite() && *v >= 0.0);
-        match s.split_once(':').map(|(a, b)| (parse(a), parse(b))) {
-            Some((Some(start_s), Some(end_s))) if start_s < end_s => Ok(Self { start_s, end_s }),
-            _ => Err(OutageError::NotAWindow(s.to_string())),
-        }
-    }
+/// What a replay withholds: the fixes of `gnss` ([start, end]), the fixes and barometer
+/// samples of `aids` ([start, end)), each valid in its window from the log's start.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Withheld {
+    pub gnss: Option<Outage>,
+    pub aids: Option<Outage>,
 }
 
 /// The recorded inputs by the tick that publishes them.
@@ -94,7 +73,7 @@ impl ReplayPlan {
     /// left out with a warning per topic, a chunk that cannot be read is skipped, a damaged
     /// file is replayed up to the damage (with a warning); a log of a contract version this one
     /// does not read (`READABLE_CONTRACT_VERSIONS`) is refused.
-    pub fn from_log(log: &McapLog, outage: Option<Outage>) -> Result<Self, ReadError> {
+    pub fn from_log(log: &McapLog, withheld: Withheld) -> Result<Self, ReadError> {
         let contents = log.read();
         let metadata = contents.run_metadata().cloned().unwrap_or_default();
         if let Some(version) = metadata.get("contract_version") {
@@ -108,7 +87,7 @@ impl ReplayPlan {
                 });
             }
         }
-        let mut plan = Self::from_messages(&contents.messages, outage);
+        let mut plan = Self::from_messages(&contents.messages, withheld);
         plan.metadata = metadata;
         let mut warnings = contents.warnings();
         for (topic, (schema, n)) in &contents.foreign {
@@ -132,7 +111,7 @@ impl ReplayPlan {
     }
 
     /// Plans the replay of messages in file order.
-    pub fn from_messages(messages: &[LoggedMessage], outage: Option<Outage>) -> Self {
+    pub fn from_messages(messages: &[LoggedMessage], withheld: Withheld) -> Self {
         let start_ns = messages.iter().map(|m| m.log_time_ns).min().unwrap_or(0);
         let mut warnings = Vec::new();
         let mut unknown: BTreeMap<&str, u64> = BTreeMap::new();
@@ -140,7 +119,8 @@ impl ReplayPlan {
         let mut backwards: BTreeMap<usize, (u64, u64)> = BTreeMap::new();
         let mut last_valid: [Option<u64>; REPLAYED_TOPICS.len()] = [None; REPLAYED_TOPICS.len()];
         let mut counts = [0; REPLAYED_TOPICS.len()];
-        let mut withheld = 0;
+        // GPS samples of the GNSS outage; GPS and barometer samples of the aid outage.
+        let (mut gnss_withheld, mut aids_withheld) = (0, [0, 0]);
         let mut planned = Vec::new();
         for m in messages {
             let Some(index) = REPLAYED_TOPICS.iter().position(|(t, _)| *t == m.topic) else {
@@ -160,12 +140,22 @@ impl ReplayPlan {
                 continue;
             }
             last_valid[index] = Some(t_valid);
-            if let (Some(o), AnyMessage::Gps(_)) = (outage, &m.message) {
-                let t_s = t_valid.saturating_sub(start_ns) as f64 * 1e-9;
+            let since_start_ns = t_valid.saturating_sub(start_ns);
+            if let (Some(o), AnyMessage::Gps(_)) = (withheld.gnss, &m.message) {
+                let t_s = since_start_ns as f64 * 1e-9;
                 if t_s >= o.start_s && t_s <= o.end_s {
-                    withheld += 1;
+                    gnss_withheld += 1;
                     continue;
                 }
+            }
+            let aid = match m.message {
+                AnyMessage::Gps(_) => Some(0),
+                AnyMessage::Baro(_) => Some(1),
+                _ => None,
+            };
+            if let Some(aid) = aid.filter(|_| withheld.aids.is_some_and(|o| o.withholds_aid(since_start_ns))) {
+                aids_withheld[aid] += 1;
+                continue;
             }
             // Available from its publication time (its log time where a writer left that 0):
             // live, the estimator of tick t_k takes what was published by t_k + its grace, so
@@ -201,10 +191,16 @@ impl ReplayPlan {
                 first as f64 * 1e-9
             ));
         }
-        if let Some(o) = outage {
+        if let Some(o) = withheld.gnss {
             warnings.push(format!(
-                "GNSS outage {}–{} s: {withheld} GPS samples withheld",
+                "GNSS outage {}–{} s: {gnss_withheld} GPS samples withheld",
                 o.start_s, o.end_s
+            ));
+        }
+        if let Some(o) = withheld.aids {
+            warnings.push(format!(
+                "aid outage {}–{} s: {} GPS and {} barometer samples withheld",
+                o.start_s, o.end_s, aids_withheld[0], aids_withheld[1]
             ));
         }
         // Stable: within a tick, file order per topic and the canonical topic order.

@@ -1,7 +1,7 @@
 //! The sensors of a vehicle sampled together at each truth sample.
 
 use super::*;
-use crate::config::SensorsConfig;
+use crate::config::{Outage, SensorsConfig};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::TruthState;
 use crate::models::geodesy::LocalFrame;
@@ -47,6 +47,9 @@ pub struct SensorSuite {
     gps: Option<GpsEmulator>,
     motor_speed: Option<MotorSpeedEmulator>,
     odometer: Option<OdometerEmulator>,
+    /// The configuration's aid outages: the GNSS and barometer samples valid in them are
+    /// drawn (the noise streams advance) but not published.
+    aid_outages: Vec<Outage>,
 }
 
 impl SensorSuite {
@@ -58,6 +61,7 @@ impl SensorSuite {
             gps: Some(GpsEmulator::new(&cfg.gps, frame, seed)),
             motor_speed: Some(MotorSpeedEmulator::new(&cfg.motor_speed, seed)),
             odometer: None,
+            aid_outages: Outage::all(&cfg.aid_outages_s),
         }
     }
 
@@ -92,7 +96,9 @@ impl SensorSuite {
             gps: None,
             motor_speed: None,
             odometer: None,
+            aid_outages: Vec::new(),
         };
+        one.aid_outages = std::mem::take(&mut all.aid_outages);
         match kind {
             SensorKind::Imu => one.imu = all.imu.take(),
             SensorKind::Baro => one.baro = all.baro.take(),
@@ -106,6 +112,7 @@ impl SensorSuite {
     /// Samples every sensor due at the truth sample's time, in canonical rank order.
     pub fn sample(&mut self, truth: &TruthState, out: &mut Vec<(&'static str, AnyMessage)>) {
         let t = truth.t_valid_ns;
+        let aid_withheld = self.aid_outages.iter().any(|o| o.withholds_aid(t));
         if let Some(imu) = self.imu.as_mut().filter(|s| is_due(t, s.period_ns)) {
             let (sample, error) = imu.sample(truth);
             out.push((topics::IMU, sample.into()));
@@ -116,7 +123,10 @@ impl SensorSuite {
         }
         if let Some(baro) = self.baro.as_mut().filter(|s| is_due(t, s.period_ns)) {
             let (sample, error) = baro.sample(truth);
-            out.push((topics::BARO, sample.into()));
+            // The truth's barometer error is the evaluation's, not an aid: it stays.
+            if !aid_withheld {
+                out.push((topics::BARO, sample.into()));
+            }
             out.push((topics::TRUTH_BARO_ERROR, error.into()));
         }
         if let Some(mag) = self.mag.as_mut().filter(|s| is_due(t, s.period_ns)) {
@@ -130,6 +140,7 @@ impl SensorSuite {
             .as_mut()
             .filter(|s| is_due(t, s.period_ns))
             .and_then(|g| g.sample(truth))
+            .filter(|_| !aid_withheld)
         {
             out.push((topics::GPS, fix.into()));
         }

@@ -8,7 +8,7 @@ use clap::Args;
 use fsvd::bus::AnyPublisher;
 use fsvd::messages::topics::CLOCK;
 use fsvd::messages::*;
-use fsvd::recording::replay::{Outage, ReplayPlan, REPLAYED_TOPICS};
+use fsvd::recording::replay::{Outage, ReplayPlan, Withheld, REPLAYED_TOPICS};
 use fsvd::recording::McapLog;
 use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
@@ -26,12 +26,19 @@ pub struct PlayArgs {
     /// Withhold the GNSS samples valid in START:END, seconds from the log's start.
     #[arg(long)]
     pub gnss_outage: Option<Outage>,
+    /// Withhold the GNSS and barometer samples valid in [START, END), seconds from the log's start.
+    #[arg(long)]
+    pub aid_outage: Option<Outage>,
 }
 
 pub fn run(args: PlayArgs) -> Result<()> {
     let cfg = args.node.run.config()?;
     let log = McapLog::open(&args.log)?;
-    let plan = ReplayPlan::from_log(&log, args.gnss_outage)?;
+    let withheld = Withheld {
+        gnss: args.gnss_outage,
+        aids: args.aid_outage,
+    };
+    let plan = ReplayPlan::from_log(&log, withheld)?;
     // The launcher has printed the plan's warnings; the log file keeps them too.
     for w in &plan.warnings {
         tracing::info!("{w}");
