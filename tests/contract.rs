@@ -331,12 +331,13 @@ fn mcap_round_trips_every_type_bit_for_bit_with_metadata() {
     assert_eq!(RunSetup::from_record(&meta), Ok(metadata.setup));
 }
 
-/// The committed golden log was recorded under contract v1, whose `Health` had no per-reason
-/// counts: its health topics read by the v1 layout (they were another program's type to a
-/// reader of v2 only, and left out), with the counts v1 kept and 0 for the rest.
+/// A log recorded under contract v1 (the golden log as it was before the FSVD's closed-form
+/// Jacobians), whose `Health` had no per-reason counts: its health topics read by the v1
+/// layout (they were another program's type to a reader of v2 only, and left out), with the
+/// counts v1 kept and 0 for the rest.
 #[test]
 fn a_v1_log_reads_its_health_by_the_v1_layout() {
-    let log = McapLog::open(std::path::Path::new("tests/data/golden-stepped-4s.mcap")).expect("open");
+    let log = McapLog::open(std::path::Path::new("tests/data/contract-v1-stepped-4s.mcap")).expect("open");
     let contents = log.read();
     let meta = contents.run_metadata().expect("metadata");
     assert_eq!(meta["contract_version"], "1");
