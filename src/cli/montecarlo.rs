@@ -1,4 +1,7 @@
-//! `fsvd montecarlo`: N seeded flights, every filter against truth, summary, CSV and plots.
+//! `fsvd montecarlo`: N seeded flights, every filter against truth, summary, CSV and plots;
+//! or one shard of them (`--shard I/K`), merged later by `fsvd montecarlo merge` (`shard`).
+
+mod shard;
 
 use super::feedback::{add_feedback_filter, set_feedback, FeedbackSource};
 use anyhow::{Context, Result};
@@ -7,12 +10,15 @@ use fsvd::config::RunConfig;
 use fsvd::eval::montecarlo::{Case, MonteCarlo};
 use fsvd::eval::plots::write_plots;
 use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
-use fsvd::sim::campaign::run_monte_carlo;
+use fsvd::sim::campaign::run_seeds;
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct MonteCarloArgs {
+    #[command(subcommand)]
+    merge: Option<shard::MergeCommand>,
     /// Number of runs (seeds 1..=N).
     #[arg(long, default_value_t = 200)]
     runs: usize,
@@ -44,6 +50,10 @@ pub struct MonteCarloArgs {
     /// Overwrite the results of an earlier run in the output folder.
     #[arg(long)]
     force: bool,
+    /// Fly only shard I of K (0 ≤ I < K ≤ N): the contiguous seeds ⌊I·N/K⌋+1..=⌊(I+1)·N/K⌋,
+    /// written with their per-tick sums to OUT/shard.bin for `fsvd montecarlo merge`.
+    #[arg(long, value_name = "I/K", value_parser = shard::parse_shard)]
+    shard: Option<(usize, usize)>,
 }
 
 /// The dissertation's figures with the parameters right (ch. 5.3, Fig. 5.5, 5.8, 5.18;
@@ -161,8 +171,30 @@ fn flight_lines(mc: &MonteCarlo) -> String {
     )
 }
 
+/// The files a campaign's results are, which an earlier run's are not overwritten by.
+fn writes(name: &str) -> bool {
+    name.ends_with(".png")
+        || [
+            "summary.md",
+            "summary.json",
+            "mean_curves.csv",
+            fsvd::eval::shard::SHARD_FILE,
+        ]
+        .contains(&name)
+}
+
 pub fn run(args: MonteCarloArgs) -> Result<()> {
+    if let Some(shard::MergeCommand::Merge(merge)) = args.merge {
+        return shard::merge(merge);
+    }
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
+    if let Some((_, count)) = args.shard {
+        anyhow::ensure!(
+            count <= args.runs,
+            "--shard of {count} shards over {} runs: a shard would hold no run",
+            args.runs
+        );
+    }
     let mut base = RunConfig::resolve(&args.scenario)?;
     let car = base.scenario.trajectory.is_car();
     let mut filters = args.filters.unwrap_or_else(|| args.case.default_filters(car));
@@ -179,30 +211,43 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-    let out = args
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("logs/montecarlo-{}-{}", args.case.name(), args.aiding.name())));
-    let result =
-        |name: &str| name.ends_with(".png") || ["summary.md", "summary.json", "mean_curves.csv"].contains(&name);
+    let out = args.out.unwrap_or_else(|| {
+        let shard = args.shard.map_or(String::new(), |(i, k)| format!("-shard-{i}-of-{k}"));
+        PathBuf::from(format!(
+            "logs/montecarlo-{}-{}{shard}",
+            args.case.name(),
+            args.aiding.name()
+        ))
+    });
     super::checks::output_folder(
         &out,
-        &result,
+        &writes,
         &super::checks::scenario_inputs(&args.scenario, &base),
         args.force,
     )?;
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create output folder {}", out.display()))?;
 
-    let bar = ProgressBar::new(args.runs as u64);
+    let seeds = args.shard.map_or(1..=args.runs as u64, |(i, k)| {
+        fsvd::eval::shard::shard_seeds(args.runs, i, k)
+    });
+    let bar = ProgressBar::new(seeds.clone().count() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} runs  {elapsed} elapsed, ~{eta} left")
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
     bar.set_prefix(format!("montecarlo {} {}", args.case.name(), args.aiding.name()));
-    let mc = run_monte_carlo(&base, args.case, args.aiding, &filters, args.runs, jobs, &|| bar.inc(1))?;
+    let mc = run_seeds(&base, args.case, args.aiding, &filters, seeds, jobs, &|| bar.inc(1))?;
     bar.finish_and_clear();
+    match args.shard {
+        Some((index, count)) => shard::write(&out, &mc, &base, args.runs, index, count, args.json),
+        None => write_results(&mc, &out, args.json),
+    }
+}
 
-    let summary = markdown(&mc);
+/// Writes a campaign's summary, curves, per-run rows and plots, and prints the summary.
+fn write_results(mc: &MonteCarlo, out: &Path, print_json: bool) -> Result<()> {
+    let summary = markdown(mc);
     std::fs::write(out.join("summary.md"), &summary)
         .with_context(|| format!("cannot write {}/summary.md", out.display()))?;
     std::fs::write(out.join("mean_curves.csv"), mc.to_csv())
@@ -223,8 +268,8 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
         mc.case.name(),
         mc.aiding.name()
     );
-    let plots = write_plots(&mc, &out, &subtitle)?;
-    if args.json {
+    let plots = write_plots(mc, out, &subtitle)?;
+    if print_json {
         println!("{json}");
     } else {
         println!("{summary}");

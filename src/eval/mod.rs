@@ -2,11 +2,13 @@
 //! frame, NEES per 3-D block, statistics over runs and over the window. Monte Carlo and `fsvd
 //! eval` share it.
 
+pub mod exact;
 pub mod ground;
 pub mod log;
 pub mod montecarlo;
 pub mod plots;
 pub mod report;
+pub mod shard;
 pub mod stats;
 pub mod tracking;
 

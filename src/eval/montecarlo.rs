@@ -1,9 +1,10 @@
 //! Monte Carlo (docs/design.md, "Evaluation", ch. 5.3): N seeded flights of the scenario, every
-//! filter evaluated against truth at every tick, errors and NEES averaged over runs. Runs
-//! execute in parallel, but their results are summed in run order, so the figures do not depend
-//! on `--jobs`.
+//! filter evaluated against truth at every tick, errors and NEES averaged over runs. Per-tick
+//! sums are exact (`exact`), so they do not depend on `--jobs` nor on how a campaign is split
+//! into shards (`shard`); the per-run records are kept in seed order.
 
-use super::stats::{mean, median, nees_band, percentile};
+use super::exact::{CpuHistogram, ExactSum};
+use super::stats::{mean, median, nees_band};
 use super::tracking::Tracking;
 use super::{Standing, StepErrors, METRICS};
 use crate::config::RunConfig;
@@ -122,11 +123,12 @@ pub struct RunResult {
 }
 
 /// Sums over runs, per filter and tick.
+#[derive(Clone)]
 pub struct FilterAggregate {
     pub name: String,
-    /// Per tick, per metric: sum over runs of finite values, and their count.
-    sums: Vec<[f64; METRICS.len()]>,
-    counts: Vec<[u32; METRICS.len()]>,
+    /// Per tick, per metric: exact sum over runs of finite values, and their count.
+    pub(crate) sums: Vec<[ExactSum; METRICS.len()]>,
+    pub(crate) counts: Vec<[u32; METRICS.len()]>,
     /// Per run: the window mean of the position error.
     pub run_window_pos_m: Vec<f64>,
     /// Per run: the error and σ of each estimated parameter at the window's end, in the
@@ -134,7 +136,8 @@ pub struct FilterAggregate {
     pub run_final_parameters: Vec<[(f64, f64); PARAMETERS.len()]>,
     /// Per run: how the filter stood after the truth's touch-downs.
     pub run_standing: Vec<Standing>,
-    pub tick_cpu_ns: Vec<u64>,
+    /// Every tick's filter CPU time over every run.
+    pub(crate) tick_cpu: CpuHistogram,
 }
 
 impl FilterAggregate {
@@ -143,11 +146,12 @@ impl FilterAggregate {
         self.sums
             .iter()
             .zip(&self.counts)
-            .map(|(s, c)| if c[m] > 0 { s[m] / c[m] as f64 } else { f64::NAN })
+            .map(|(s, c)| if c[m] > 0 { s[m].value() / c[m] as f64 } else { f64::NAN })
             .collect()
     }
 }
 
+#[derive(Clone)]
 pub struct MonteCarlo {
     pub case: Case,
     pub aiding: AidingSet,
@@ -158,6 +162,8 @@ pub struct MonteCarlo {
     pub window_s: [f64; 2],
     pub t_s: Vec<f64>,
     pub filters: Vec<FilterAggregate>,
+    /// Per run, in the order added (seed order): its seed.
+    pub seeds: Vec<u64>,
     /// Per run, in the order added: the truth against the demand (`None` for a car).
     pub run_tracking: Vec<Option<Tracking>>,
     pub wall_s: f64,
@@ -177,14 +183,15 @@ impl MonteCarlo {
                 .iter()
                 .map(|name| FilterAggregate {
                     name: name.clone(),
-                    sums: vec![[0.0; METRICS.len()]; ticks],
+                    sums: vec![Default::default(); ticks],
                     counts: vec![[0; METRICS.len()]; ticks],
                     run_window_pos_m: Vec::with_capacity(runs),
                     run_final_parameters: Vec::with_capacity(runs),
                     run_standing: Vec::with_capacity(runs),
-                    tick_cpu_ns: Vec::new(),
+                    tick_cpu: CpuHistogram::default(),
                 })
                 .collect(),
+            seeds: Vec::with_capacity(runs),
             run_tracking: Vec::with_capacity(runs),
             wall_s: 0.0,
         }
@@ -195,9 +202,10 @@ impl MonteCarlo {
         t >= self.window_s[0] - 1e-9 && t <= self.window_s[1] + 1e-9
     }
 
-    /// Adds one run; runs must be added in seed order for bit-reproducible sums.
-    pub fn add(&mut self, result: RunResult) {
+    /// Adds run `seed`; runs are added in seed order, so the per-run records are in seed order.
+    pub fn add(&mut self, seed: u64, result: RunResult) {
         self.runs += 1;
+        self.seeds.push(seed);
         self.run_tracking.push(result.tracking);
         for (f, ((errors, cpu), standing)) in result
             .errors
@@ -217,7 +225,7 @@ impl MonteCarlo {
                 for (m, (_, get)) in METRICS.iter().enumerate() {
                     let v = get(e);
                     if v.is_finite() {
-                        agg.sums[k][m] += v;
+                        agg.sums[k][m].add(v);
                         agg.counts[k][m] += 1;
                     }
                 }
@@ -230,7 +238,9 @@ impl MonteCarlo {
                 (last.mass_pct, last.sigma_mass_pct),
             ]);
             agg.run_standing.push(standing);
-            agg.tick_cpu_ns.extend(cpu);
+            for ns in cpu {
+                agg.tick_cpu.add(ns);
+            }
         }
     }
 
@@ -257,7 +267,6 @@ impl MonteCarlo {
         let (np, npf) = nees("nees_pos");
         let (nv, nvf) = nees("nees_vel");
         let (na, naf) = nees("nees_att");
-        let cpu_us: Vec<f64> = f.tick_cpu_ns.iter().map(|&n| n as f64 * 1e-3).collect();
         let run_means: Vec<f64> = f.run_window_pos_m.iter().copied().filter(|v| v.is_finite()).collect();
         let mut figures = BTreeMap::from([
             ("pos_err_mean_m", window_mean("pos_err_m")),
@@ -274,8 +283,8 @@ impl MonteCarlo {
             ("nees_pos_frac_in_95", npf),
             ("nees_vel_frac_in_95", nvf),
             ("nees_att_frac_in_95", naf),
-            ("tick_us_median", median(&cpu_us)),
-            ("tick_us_p99", percentile(&cpu_us, 99.0)),
+            ("tick_us_median", f.tick_cpu.percentile(50.0) * 1e-3),
+            ("tick_us_p99", f.tick_cpu.percentile(99.0) * 1e-3),
         ]);
         // A filter that estimates model parameters: their errors at the window's end, the mean
         // over runs, and how many runs end inside their own 2σ.
@@ -320,9 +329,11 @@ impl MonteCarlo {
         figures
     }
 
-    /// Runs that crashed, by seed (run i is seed i), in seed order.
+    /// Runs that crashed, by seed, in seed order.
     pub fn crashed_seeds(&self) -> Vec<u64> {
-        (1..)
+        self.seeds
+            .iter()
+            .copied()
             .zip(&self.run_tracking)
             .filter(|(_, t)| t.is_some_and(|t| t.crashed()))
             .map(|(seed, _)| seed)
@@ -368,7 +379,7 @@ impl MonteCarlo {
         })
     }
 
-    /// One row per run (run i is seed i): whether and how it crashed, the truth's tracking
+    /// One row per run, in seed order: whether and how it crashed, the truth's tracking
     /// figures, and each filter's window mean of the position error.
     pub fn to_runs_csv(&self) -> String {
         let mut out = String::from("seed,crashed,crash_t_s,crash_kind,track_err_mean_m,track_err_max_m");
@@ -381,7 +392,7 @@ impl MonteCarlo {
             let cell = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
             out.push_str(&format!(
                 "{},{},{},{},{},{}",
-                run + 1,
+                self.seeds[run],
                 tracking.map_or(String::new(), |t| t.crashed().to_string()),
                 crash.map_or(String::new(), |c| format!("{:.3}", c.t_s)),
                 crash.map_or("", |c| c.kind.name()),

@@ -27,14 +27,14 @@ pub type WindowFigures = BTreeMap<&'static str, f64>;
 /// One run as a Monte Carlo of one: its curves are the run's, its figures a run's figures.
 pub fn one_run(cfg: &RunConfig, aiding: AidingSet, filters: &[String], result: RunResult) -> MonteCarlo {
     let mut evaluation = MonteCarlo::new(cfg, Case::Identical, aiding, filters, 1);
-    evaluation.add(result);
+    evaluation.add(cfg.scenario.seed, result);
     evaluation
 }
 
 /// The window figures of a one-run evaluation per filter, without `tick_us_*` when no tick
 /// was timed (the estimators of a bus run time theirs in their own processes).
 pub fn run_figures(evaluation: &MonteCarlo) -> BTreeMap<String, WindowFigures> {
-    let timed = evaluation.filters.iter().any(|f| !f.tick_cpu_ns.is_empty());
+    let timed = evaluation.filters.iter().any(|f| !f.tick_cpu.is_empty());
     evaluation
         .filters
         .iter()

@@ -60,7 +60,23 @@ pub fn run_monte_carlo(
     jobs: usize,
     progress: &(dyn Fn() + Sync),
 ) -> Result<MonteCarlo, CampaignError> {
+    run_seeds(base, case, aiding, filters, 1..=runs as u64, jobs, progress)
+}
+
+/// Runs the flights of `seeds` (a shard's, or a whole campaign's) on `jobs` threads; `progress`
+/// is called once per finished run. Results are added in seed order.
+pub fn run_seeds(
+    base: &RunConfig,
+    case: Case,
+    aiding: AidingSet,
+    filters: &[FilterKind],
+    seeds: std::ops::RangeInclusive<u64>,
+    jobs: usize,
+    progress: &(dyn Fn() + Sync),
+) -> Result<MonteCarlo, CampaignError> {
     let started = std::time::Instant::now();
+    let first = *seeds.start();
+    let runs = seeds.count();
     let mut mc = MonteCarlo::new(base, case, aiding, &FilterKind::names(filters), runs);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RunResult, OfflineError>)>();
@@ -74,7 +90,7 @@ pub fn run_monte_carlo(
                 if i >= runs {
                     break;
                 }
-                let result = run_one(base, case, aiding, filters, i as u64 + 1);
+                let result = run_one(base, case, aiding, filters, first + i as u64);
                 if tx.send((i, result)).is_err() {
                     break;
                 }
@@ -90,12 +106,15 @@ pub fn run_monte_carlo(
                     pending.insert(i, r);
                 }
                 Err(source) => {
-                    failure.get_or_insert(CampaignError::Run { run: i + 1, source });
+                    failure.get_or_insert(CampaignError::Run {
+                        run: first as usize + i,
+                        source,
+                    });
                     next.store(runs, std::sync::atomic::Ordering::Relaxed);
                 }
             }
             while let Some(r) = pending.remove(&next_to_add) {
-                mc.add(r);
+                mc.add(first + next_to_add as u64, r);
                 next_to_add += 1;
             }
         }
