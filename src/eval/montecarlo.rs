@@ -123,7 +123,6 @@ pub struct RunResult {
 }
 
 /// Sums over runs, per filter and tick.
-#[derive(Clone)]
 pub struct FilterAggregate {
     pub name: String,
     /// Per tick, per metric: exact sum over runs of finite values, and their count.
@@ -151,7 +150,6 @@ impl FilterAggregate {
     }
 }
 
-#[derive(Clone)]
 pub struct MonteCarlo {
     pub case: Case,
     pub aiding: AidingSet,

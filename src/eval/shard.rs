@@ -295,15 +295,16 @@ fn decode_body(h: &ShardHeader, body: &[u8]) -> Result<MonteCarlo, String> {
         .iter()
         .map(|name| FilterAggregate {
             name: name.clone(),
-            sums: Vec::with_capacity(h.ticks),
-            counts: Vec::with_capacity(h.ticks),
-            run_window_pos_m: Vec::with_capacity(runs),
-            run_final_parameters: Vec::with_capacity(runs),
-            run_standing: Vec::with_capacity(runs),
+            sums: Vec::new(),
+            counts: Vec::new(),
+            run_window_pos_m: Vec::new(),
+            run_final_parameters: Vec::new(),
+            run_standing: Vec::new(),
             tick_cpu: CpuHistogram::default(),
         })
         .collect();
-    let mut run_tracking = Vec::with_capacity(runs);
+    // Nothing is reserved from the header's counts: a file that lies about them ends early.
+    let mut run_tracking = Vec::new();
     for _ in 0..runs {
         run_tracking.push(match r.u8()? {
             0 => None,
