@@ -44,7 +44,10 @@ pub struct BridgeArgs {
     pub node: NodeArgs,
     #[command(flatten)]
     pub foxglove: FoxgloveArgs,
-    /// Samples the bus thread may have handed to the viewer thread and not yet seen taken;
+    #[command(flatten)]
+    pub zenoh: super::zenoh_bridge::ZenohArgs,
+    /// Samples the bus thread may have handed to the viewer (or forwarder) thread and not yet
+    /// seen taken;
     /// beyond it a new sample is dropped and counted.
     #[arg(long, default_value_t = DEFAULT_QUEUE)]
     pub queue: usize,
@@ -91,9 +94,9 @@ impl FoxgloveArgs {
 }
 
 /// How long the bridge stays after the run's last tick for the estimators' last outputs.
-const FINAL_DRAIN: Duration = Duration::from_millis(500);
+pub(super) const FINAL_DRAIN: Duration = Duration::from_millis(500);
 /// A bridge is a viewer: it yields the CPU to the run's loops (niceness, inherited by its threads).
-const NICENESS: libc::c_int = 10;
+pub(super) const NICENESS: libc::c_int = 10;
 
 /// One sample handed to the viewer thread: its topic (an index into the topic table), the
 /// message and the time the bridge received it by, on the run's clock.
@@ -103,10 +106,27 @@ struct Sample {
     log_time_ns: u64,
 }
 
+/// The process's name in the run: each kind of bridge has its own health topic and log file,
+/// so that a launch may start one of each.
+pub fn process_name(args: &BridgeArgs) -> &'static str {
+    if args.zenoh.zenoh {
+        super::zenoh_bridge::PROCESS
+    } else {
+        PROCESS
+    }
+}
+
 pub fn run(args: BridgeArgs) -> Result<()> {
     anyhow::ensure!(
+        !(args.foxglove.foxglove && args.zenoh.zenoh),
+        "one bridge per process: --foxglove or --zenoh (fsvd launch starts one of each)"
+    );
+    if args.zenoh.zenoh {
+        return super::zenoh_bridge::run(args);
+    }
+    anyhow::ensure!(
         args.foxglove.foxglove,
-        "say which viewer to serve: --foxglove (the Foxglove WebSocket protocol)"
+        "say which bridge to run: --foxglove (the Foxglove WebSocket protocol) or --zenoh (Zenoh)"
     );
     anyhow::ensure!(args.queue > 0, "--queue must be at least 1 sample");
     args.node.run.validate()?;
@@ -181,7 +201,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
 }
 
 /// CPU time this process has used, user and system, s: what serving a viewer cost the machine.
-fn cpu_seconds() -> f64 {
+pub(super) fn cpu_seconds() -> f64 {
     // SAFETY: getrusage writes one rusage we own.
     let usage = unsafe {
         let mut u: libc::rusage = std::mem::zeroed();
@@ -194,7 +214,7 @@ fn cpu_seconds() -> f64 {
 
 /// Every contract topic of the run, as the recorder takes them (health: of every process
 /// of its roster).
-fn subscribers(bus: &Bus, node: &NodeArgs) -> Result<Vec<Box<dyn AnySubscriber>>> {
+pub(super) fn subscribers(bus: &Bus, node: &NodeArgs) -> Result<Vec<Box<dyn AnySubscriber>>> {
     let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
         bus.any_subscriber::<Clock>(topics::CLOCK)?,
         // The truth before the estimates, so that an estimate finds the truth of its time.

@@ -39,6 +39,8 @@ pub struct LaunchArgs {
     force: bool,
     #[command(flatten)]
     foxglove: super::bridge::FoxgloveArgs,
+    #[command(flatten)]
+    zenoh: super::zenoh_bridge::ZenohArgs,
 }
 
 pub struct Process {
@@ -148,7 +150,12 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
 
     let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
-    let side: Vec<SideProcess> = args.foxglove.side_process()?.into_iter().collect();
+    let side: Vec<SideProcess> = args
+        .foxglove
+        .side_process()?
+        .into_iter()
+        .chain(args.zenoh.side_process()?)
+        .collect();
     let common = NodeArgs {
         run: args.run.clone(),
         prefix,

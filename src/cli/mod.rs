@@ -35,6 +35,7 @@ mod nodes;
 mod replay;
 mod sim;
 mod summary;
+mod zenoh_bridge;
 
 use clap::{Parser, Subcommand};
 use fsvd::runtime::Participant;
@@ -72,7 +73,8 @@ enum Command {
     /// A recorded log with the Foxglove view's channels beside its own (map, 3D, errors).
     #[command(subcommand)]
     Export(export::ExportFormat),
-    /// Process: a run's bus served to a viewer (Foxglove), beside the run, never holding it back.
+    /// Process: a run's bus served to a viewer (Foxglove) or forwarded to Zenoh, beside the run,
+    /// never holding it back.
     Bridge(bridge::BridgeArgs),
     /// Process: the truth simulator (500 Hz) and coordinator of the stepped clock.
     Truth(nodes::NodeArgs),
@@ -98,7 +100,7 @@ pub fn main() -> i32 {
         Command::Play(a) => Some((&a.node, Participant::Replayer.name())),
         Command::Sensor(a) => Some((&a.node, Participant::Sensor(a.kind).name())),
         Command::Estimate(a) => Some((&a.node, Participant::Estimator(a.filter).name())),
-        Command::Bridge(a) => Some((&a.node, bridge::PROCESS.to_string())),
+        Command::Bridge(a) => Some((&a.node, bridge::process_name(a).to_string())),
         _ => None,
     };
     let name = node

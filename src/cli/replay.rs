@@ -54,6 +54,8 @@ pub struct ReplayArgs {
     pub force: bool,
     #[command(flatten)]
     pub foxglove: super::bridge::FoxgloveArgs,
+    #[command(flatten)]
+    pub zenoh: super::zenoh_bridge::ZenohArgs,
 }
 
 /// What a log is of (LOGS.md, "The vehicle").
@@ -241,7 +243,12 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let observer = Bus::new(&prefix, BusLimits::default())?;
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
     let roster = fsvd::runtime::Roster::replay(&filters);
-    let side: Vec<SideProcess> = args.foxglove.side_process()?.into_iter().collect();
+    let side: Vec<SideProcess> = args
+        .foxglove
+        .side_process()?
+        .into_iter()
+        .chain(args.zenoh.side_process()?)
+        .collect();
     let common = NodeArgs {
         run: run.clone(),
         prefix,

@@ -52,8 +52,10 @@ pub fn run(args: RecordArgs) -> Result<()> {
     for name in node.clock.roster().names() {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
     }
-    // A Foxglove bridge beside the run is no participant, but its drops belong in the log.
-    inputs.push(bus.any_subscriber::<Health>(&topics::health(crate::cli::bridge::PROCESS))?);
+    // A bridge beside the run is no participant, but its drops belong in the log.
+    for bridge in [crate::cli::bridge::PROCESS, crate::cli::zenoh_bridge::PROCESS] {
+        inputs.push(bus.any_subscriber::<Health>(&topics::health(bridge))?);
+    }
     // The log is what was on the bus, a peer's repeated samples too.
     for input in &mut inputs {
         input.keep_repeats();
