@@ -180,11 +180,11 @@ fn a_controller_on_zenoh_drives_the_estimator_through_the_bridge() {
     assert!(foreign.is_none(), "{foreign:?}");
     let last = messages
         .iter()
-        .filter_map(|m| match m.message {
+        .rev()
+        .find_map(|m| match m.message {
             AnyMessage::Estimate(e) if m.topic == topics::estimate("fsvd") => Some(e),
             _ => None,
         })
-        .last()
         .expect("estimates");
     assert_eq!(
         last.status, STATUS_VALID,

@@ -66,7 +66,7 @@ def bus_arrivals(prefix, topic, arrivals, stop):
     )
     wake = contract.open_event(node, name).listener_builder().create()
     while not stop.is_set():
-        wake.timed_wait_all(lambda _id: None, iox2.Duration.from_millis(100))
+        wake.timed_wait(iox2.Duration.from_millis(100))
         while True:
             sample = sub.receive()
             if sample is None:

@@ -250,10 +250,12 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     for input in &inputs {
         let key = z.key(input.topic());
         // Block, not drop: a put waits for Zenoh's queue on the forwarder thread, so what
-        // Zenoh cannot take shows up as drops counted at the bridge's own queue.
+        // Zenoh cannot take shows up as drops counted at the bridge's own queue. Express: each
+        // sample goes out at once rather than waiting to fill a batch.
         let publisher = session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
+            .express(true)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot declare the Zenoh publisher `{key}`: {e}"))?;
         publishers.push(publisher);
