@@ -83,6 +83,8 @@ impl FoxgloveArgs {
         }
         Ok(Some(super::launch::SideProcess {
             name: PROCESS.to_string(),
+            // A viewer joins a run in progress: the run need not wait for it.
+            ready_first: false,
             args: vec![
                 "bridge".to_string(),
                 "--foxglove".to_string(),

@@ -12,7 +12,7 @@ use fsvd::eval::log::{errors_against, scored_against, Against, Traffic};
 use fsvd::eval::tracking::tracking_of_log;
 use fsvd::filters::{check_aiding, check_vehicle, AidingSet, FilterKind};
 use fsvd::messages::topics::{self, AnyMessage};
-use fsvd::messages::Clock;
+use fsvd::messages::{Clock, Health};
 use fsvd::recording::McapLog;
 use fsvd::runtime::{install_stop_handlers, stop_requested, Participant, Roster};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -233,6 +233,44 @@ pub struct SideProcess {
     pub name: String,
     /// Its subcommand and flags, before the run's common ones.
     pub args: Vec<String>,
+    /// The participants start once it has said on `/health/<name>` that it is ready (at most
+    /// `SIDE_READY_WAIT`): a bridge to another host that needs its peer before the run's first
+    /// tick, which a stepped run would otherwise be far past.
+    pub ready_first: bool,
+}
+
+/// How long a launch waits for a side process to say it is ready before it starts without it.
+const SIDE_READY_WAIT: Duration = Duration::from_secs(10);
+
+/// Waits for side process `name` to publish its first health sample, until it exits, a stop is
+/// asked for or `SIDE_READY_WAIT` has passed; only the first is an answer, the rest are said.
+fn wait_ready(
+    name: &str,
+    mut health: fsvd::bus::BusSubscriber<Health>,
+    processes: &mut [Process],
+    who: &str,
+) -> Result<()> {
+    let deadline = Instant::now() + SIDE_READY_WAIT;
+    loop {
+        if health.try_receive()?.is_some() || stop_requested() {
+            return Ok(());
+        }
+        if let Some(p) = processes.iter_mut().find(|p| p.name == name) {
+            if let Some(status) = p.child.try_wait().ok().flatten() {
+                p.status = Some(status);
+                eprintln!("{who}: `{name}` exited with {status} before it was ready; the run goes on without it");
+                return Ok(());
+            }
+        }
+        if Instant::now() >= deadline {
+            eprintln!(
+                "{who}: `{name}` not ready after {} s; the run starts without waiting for it",
+                SIDE_READY_WAIT.as_secs()
+            );
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
 }
 
 /// Starts the `side` processes, then one process per participant of `roster`, each with its
@@ -253,12 +291,23 @@ pub fn run_roster(
     install_stop_handlers();
     let common = common.to_args();
     let mut processes = Vec::new();
+    // Subscribed before they start, so that their first sample is not missed.
+    let mut readiness = side
+        .iter()
+        .filter(|s| s.ready_first)
+        .map(|s| Ok((s.name.clone(), observer.subscriber::<Health>(&topics::health(&s.name))?)))
+        .collect::<Result<Vec<_>>>()?;
     // The side processes first, so that a viewer sees the run from its first tick.
     let commands = side
         .iter()
         .map(|s| (None, s.name.clone(), s.args.clone()))
         .chain(roster.participants.iter().map(|&p| (Some(p), p.name(), subcommand(p))));
     for (participant, name, args) in commands {
+        if participant.is_some() {
+            for (side_name, health) in readiness.drain(..) {
+                wait_ready(&side_name, health, &mut processes, progress.who)?;
+            }
+        }
         let mut cmd = Command::new(&exe);
         cmd.args(args);
         if let Some(p) = participant {

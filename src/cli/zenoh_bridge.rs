@@ -160,6 +160,7 @@ impl ZenohArgs {
         Ok(Some(SideProcess {
             name: PROCESS.to_string(),
             args,
+            ready_first: true,
         }))
     }
 
@@ -273,6 +274,13 @@ pub fn run(args: BridgeArgs) -> Result<()> {
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot subscribe to `{command_key}` on Zenoh: {e}"))?
     };
+    // Ready: a launch starts the run's participants on this first health sample.
+    let ready = Health {
+        pid: std::process::id(),
+        contract_version: CONTRACT_VERSION,
+        ..Default::default()
+    };
+    health.send(ready, 0)?;
     eprintln!(
         "fsvd bridge: Zenoh keys {}/… (connect {:?}, listen {:?}; run `{}`)",
         z.zenoh_prefix, z.zenoh_connect, z.zenoh_listen, args.node.prefix
