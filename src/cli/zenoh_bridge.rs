@@ -79,11 +79,12 @@ pub enum ZenohFlagError {
         key: String,
         reason: String,
     },
-    #[error("--zenoh-listen {endpoint}: cannot listen on {address} ({source}; choose another port)")]
+    // `error`, not `source`: the reason is in the line already, not repeated as its cause.
+    #[error("--zenoh-listen {endpoint}: cannot listen on {address} ({error}; choose another port)")]
     PortInUse {
         endpoint: String,
         address: String,
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -134,10 +135,10 @@ impl ZenohArgs {
             if address.ends_with(":0") {
                 continue;
             }
-            std::net::TcpListener::bind(address).map_err(|source| ZenohFlagError::PortInUse {
+            std::net::TcpListener::bind(address).map_err(|error| ZenohFlagError::PortInUse {
                 endpoint: endpoint.clone(),
                 address: address.to_string(),
-                source,
+                error,
             })?;
         }
         Ok(())
