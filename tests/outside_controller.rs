@@ -123,7 +123,9 @@ fn alone_on(clock: &str, says: impl Fn(&str, &str) -> bool) {
     let lines = lines.join().expect("stderr reader");
     assert!(status.success(), "{status}: {lines:?}");
     let (said_at, first) = lines.first().expect("a line on stderr");
-    assert!(said_at.as_secs_f64() < 1.0, "first said after {said_at:?}: {first}");
+    // Said while there is still time to act on it: the notice comes 0.5 s into the wait, which
+    // starts after the process has come up (1.1 s in all on a host at load 7).
+    assert!(said_at.as_secs_f64() < 2.0, "first said after {said_at:?}: {first}");
     assert!(says(first, &prefix), "{clock}: {first}");
     assert!(
         (3.0..4.0).contains(&ended.as_secs_f64()),
