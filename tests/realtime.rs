@@ -14,6 +14,14 @@ use std::path::Path;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
+/// Each test here is a live 10-process run whose timing it checks; two at once on a 2-core
+/// machine made each other's deadlines (435 late wake-ups in one 20 s run), so they take turns.
+fn one_live_run_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LIVE_RUN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A test that failed holding it leaves it poisoned; the next run is still alone.
+    LIVE_RUN.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// Starts a wall-clock launch and returns it with the pids it announced on stderr.
 fn start_wall_launch(
     out: &Path,
@@ -57,12 +65,14 @@ fn start_wall_launch_on(
     let mut stderr = BufReader::new(child.stderr.take().expect("stderr"));
     let mut pids = std::collections::HashMap::new();
     let mut line = String::new();
+    let mut said = String::new();
     while pids.len() < 10 {
         line.clear();
         assert!(
             stderr.read_line(&mut line).expect("read stderr") > 0,
-            "launch ended early"
+            "launch ended early, saying: {said}"
         );
+        said.push_str(&line);
         if let Some(rest) = line.trim().strip_prefix("fsvd launch: ") {
             if let Some((name, pid)) = rest.split_once(" pid ") {
                 pids.insert(name.to_string(), pid.parse().expect("pid"));
@@ -91,6 +101,7 @@ fn finish(mut child: Child, mut stderr: BufReader<std::process::ChildStderr>) ->
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn a_killed_sensor_is_flagged_by_the_estimators_and_the_run_goes_on() {
+    let _alone = one_live_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("killed.mcap");
     let (child, pids, stderr) = start_wall_launch(&out, "kill-gps", "6");
@@ -155,6 +166,7 @@ fn a_killed_sensor_is_flagged_by_the_estimators_and_the_run_goes_on() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn stalled_motor_commands_make_the_fsvd_degraded_then_invalid_then_valid_again() {
+    let _alone = one_live_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("stalled.mcap");
     let (child, pids, stderr) = start_wall_launch(&out, "stall-control", "7");
@@ -199,6 +211,7 @@ fn stalled_motor_commands_make_the_fsvd_degraded_then_invalid_then_valid_again()
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn a_sample_from_the_future_is_refused_and_the_estimators_carry_on() {
+    let _alone = one_live_run_at_a_time();
     use fsvd::bus::{Bus, BusLimits};
     use fsvd::messages::Imu;
     let dir = tempfile::tempdir().expect("tempdir");
@@ -267,6 +280,7 @@ fn a_sample_from_the_future_is_refused_and_the_estimators_carry_on() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: wall clock")]
 fn the_children_end_when_the_launcher_is_killed() {
+    let _alone = one_live_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("orphans.mcap");
     let (mut child, pids, _stderr) = start_wall_launch(&out, "orphans", "60");
@@ -298,6 +312,7 @@ fn the_children_end_when_the_launcher_is_killed() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: a wall-clock launch")]
 fn estimates_go_out_as_soon_as_their_inputs_are_in() {
+    let _alone = one_live_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("prompt.mcap");
     let output = fsvd()
@@ -458,6 +473,7 @@ mod peer {
     ignore = "slow: a 20 s wall-clock launch with a hostile peer"
 )]
 fn a_hostile_peer_is_refused_by_reason_and_the_estimators_keep_their_ticks() {
+    let _alone = one_live_run_at_a_time();
     use fsvd::messages::{VERDICT_REJECTED_LATE, VERDICT_REJECTED_NOT_FINITE};
     const S: u64 = 1_000_000_000;
     const MS: u64 = 1_000_000;

@@ -215,10 +215,12 @@ fn init_logging(file: Option<std::fs::File>, process: Option<&str>) {
     use tracing_subscriber::util::SubscriberInitExt;
     use tracing_subscriber::{fmt, EnvFilter, Layer};
     let level = || EnvFilter::try_from_env("FSVD_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    // iceoryx2 warns in every process that it runs on its default configuration, which is
+    // this project's choice: its log file keeps that, stderr only its errors.
     let stderr_level = if process.is_some() {
-        EnvFilter::new("warn,exit=off")
+        EnvFilter::new("warn,exit=off,iceoryx2_bb_loggers=error")
     } else {
-        EnvFilter::new("info,exit=off")
+        EnvFilter::new("info,exit=off,iceoryx2_bb_loggers=error")
     };
     let stderr = fmt::layer()
         .with_writer(std::io::stderr)
