@@ -1,5 +1,6 @@
 //! Speed of the filters as a navigation engineer reads it: every tick of whole flights (the
-//! reference flight for the quadrotor's filters, the car's drive for the ground filters), its
+//! reference flight for the quadrotor's filters, also with the IMU at 250 and 500 Hz for the
+//! FSVD and the INS; the car's drive for the ground filters), its
 //! median and p99 in thread CPU time, the cost of each sensor's fusion, and the heap
 //! allocations per tick. The README states the figures.
 //!
@@ -126,7 +127,8 @@ fn us(ns: f64) -> String {
     format!("{:8.2}", ns * 1e-3)
 }
 
-fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMessage]) {
+/// `imu` labels the IMU's rate, Hz.
+fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMessage], imu: &str) {
     let ctx = filter_context(cfg, aiding);
     let mut ticks = Vec::new();
     let mut allocations = Vec::new();
@@ -149,9 +151,10 @@ fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMes
     let mean = allocations.iter().sum::<u64>() as f64 / allocations.len() as f64;
     let (median, p99) = (percentile(&ticks, 0.5), percentile(&ticks, 0.99));
     println!(
-        "{:<14} {:<7} tick median {} µs  p99 {} µs  ({:.1}× median, {} ticks)  allocations/tick: median {} mean {:.2} max after 10 s {}",
+        "{:<14} {:<7} IMU {:>3} Hz  tick median {} µs  p99 {} µs  ({:.1}× median, {} ticks)  allocations/tick: median {} mean {:.2} max after 10 s {}",
         kind.name(),
         aiding.name(),
+        imu,
         us(median),
         us(p99),
         p99 / median,
@@ -167,7 +170,7 @@ fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMes
     };
     fly(&mut timed, samples, |tick| tick());
     let mut line = format!(
-        "{:<22} per call, median µs: predict {}",
+        "{:<34} per call, median µs: predict {}",
         "",
         us(median_of(&mut timed.predict_ns))
     );
@@ -213,7 +216,19 @@ fn main() {
         FilterKind::Emvd,
     ] {
         if wanted(kind) {
-            bench(kind, &flight, AidingSet::Thesis, &samples);
+            bench(kind, &flight, AidingSet::Thesis, &samples, "100");
+        }
+    }
+    // The FSVD fuses every IMU sample at its own time; the INS integrates an interval's samples
+    // and propagates its covariance once: their ticks with the IMU faster than the grid.
+    for rate in [250.0, 500.0] {
+        let mut fast = flight.clone();
+        fast.sensors.imu.rate_hz = rate;
+        let samples = run(&fast);
+        for kind in [FilterKind::Ins, FilterKind::Fsvd] {
+            if wanted(kind) {
+                bench(kind, &fast, AidingSet::Thesis, &samples, &format!("{rate}"));
+            }
         }
     }
     let drive = RunConfig::resolve(concat!(
@@ -224,7 +239,7 @@ fn main() {
     let samples = run(&drive);
     for kind in [FilterKind::Navbus, FilterKind::Ins] {
         if wanted(kind) {
-            bench(kind, &drive, AidingSet::Ground, &samples);
+            bench(kind, &drive, AidingSet::Ground, &samples, "100");
         }
     }
 }

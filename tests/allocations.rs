@@ -67,12 +67,11 @@ impl Sink for Samples {
     }
 }
 
-/// Allocations in each tick of `filter` from `from_s` to the last of `scenario`'s samples.
-fn allocations_per_tick(scenario: &str, aiding: AidingSet, filter: FilterKind, from_s: u64) -> Vec<u64> {
-    let cfg = RunConfig::resolve(scenario).expect("scenario");
+/// Allocations in each tick of `filter` from `from_s` to the last of the run's samples.
+fn allocations_per_tick(cfg: &RunConfig, aiding: AidingSet, filter: FilterKind, from_s: u64) -> Vec<u64> {
     let mut samples = Samples(Vec::new());
-    let Ok(()) = OfflineRun::new(&cfg).run(&mut samples);
-    let mut f = make_filter(filter, &filter_context(&cfg, aiding));
+    let Ok(()) = OfflineRun::new(cfg).run(&mut samples);
+    let mut f = make_filter(filter, &filter_context(cfg, aiding));
     let mut scheduler = TickScheduler::default();
     let mut out = Vec::with_capacity(64);
     let start = from_s * 1_000_000_000;
@@ -98,7 +97,12 @@ fn allocations_per_tick(scenario: &str, aiding: AidingSet, filter: FilterKind, f
 }
 
 fn assert_no_allocation(scenario: &str, aiding: AidingSet, filter: FilterKind) {
-    let per_tick = allocations_per_tick(scenario, aiding, filter, 10);
+    let cfg = RunConfig::resolve(scenario).expect("scenario");
+    assert_no_allocation_in(&cfg, aiding, filter);
+}
+
+fn assert_no_allocation_in(cfg: &RunConfig, aiding: AidingSet, filter: FilterKind) {
+    let per_tick = allocations_per_tick(cfg, aiding, filter, 10);
     assert!(per_tick.len() >= 9_000, "{} ticks", per_tick.len());
     let total: u64 = per_tick.iter().sum();
     assert_eq!(total, 0, "{filter} allocated {total} times in {} ticks", per_tick.len());
@@ -128,5 +132,17 @@ fn the_model_aided_ins_variants_do_not_allocate_in_a_tick() {
     for filter in [FilterKind::Exvd, FilterKind::Emvd] {
         assert_no_allocation("reference-flight-v1", AidingSet::Thesis, filter);
         assert_no_allocation("reference-flight-v1", AidingSet::Full, filter);
+    }
+}
+
+/// At 500 Hz, jittered by ±20 % of the period, five IMU samples and more fall in a tick, off the
+/// truth's steps: every filter still fuses them without allocating.
+#[test]
+fn no_filter_allocates_in_a_tick_with_a_fast_jittered_imu() {
+    let mut cfg = RunConfig::resolve("reference-flight-v1").expect("scenario");
+    cfg.sensors.imu.rate_hz = 500.0;
+    cfg.sensors.imu.jitter = 0.2;
+    for filter in [FilterKind::Fsvd, FilterKind::Ins, FilterKind::Exvd, FilterKind::Emvd] {
+        assert_no_allocation_in(&cfg, AidingSet::Thesis, filter);
     }
 }

@@ -26,6 +26,15 @@ fn truth(k: u64) -> TruthState {
     }
 }
 
+/// The IMU's one sample at the truth sample `t`, due there at 100 Hz.
+fn sample(imu: &mut ImuEmulator, t: &TruthState) -> (fsvd::messages::Imu, fsvd::messages::TruthImuError) {
+    let due = imu
+        .sample_due(t)
+        .expect("a 100 Hz IMU samples at every 10 ms truth sample");
+    imu.passed(t);
+    due
+}
+
 fn std_dev(xs: &[f64]) -> f64 {
     let mean = xs.iter().sum::<f64>() / xs.len() as f64;
     (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (xs.len() - 1) as f64).sqrt()
@@ -47,7 +56,7 @@ fn imu_white_noise_has_its_configured_sigma() {
     let (mut accel, mut gyro) = (Vec::new(), Vec::new());
     for k in 0..N {
         let t = truth(k);
-        let (m, e) = imu.sample(&t);
+        let (m, e) = sample(&mut imu, &t);
         for i in 0..3 {
             accel.push(m.accel_b_mps2[i] - t.specific_force_b_mps2[i] - e.accel_bias_b_mps2[i]);
             gyro.push(m.gyro_b_radps[i] - t.omega_b_radps[i] - e.gyro_bias_b_radps[i]);
@@ -62,7 +71,7 @@ fn imu_initial_biases_spread_with_their_sigma_over_runs() {
     let cfg = SensorsConfig::default().imu;
     let (mut accel, mut gyro) = (Vec::new(), Vec::new());
     for seed in 0..1500 {
-        let (_, e) = ImuEmulator::new(&cfg, seed).sample(&truth(0));
+        let (_, e) = sample(&mut ImuEmulator::new(&cfg, seed), &truth(0));
         accel.extend_from_slice(&e.accel_bias_b_mps2);
         gyro.extend_from_slice(&e.gyro_bias_b_radps);
     }
@@ -245,14 +254,14 @@ fn every_sensor_has_its_own_stream() {
     b.gyro.initial_bias_sigma = 0.0;
     let (mut ea, mut eb) = (ImuEmulator::new(&a, 1), ImuEmulator::new(&b, 1));
     for k in 0..1000 {
-        let (ma, _) = ea.sample(&truth(k));
-        let (mb, _) = eb.sample(&truth(k));
+        let (ma, _) = sample(&mut ea, &truth(k));
+        let (mb, _) = sample(&mut eb, &truth(k));
         assert_eq!(ma.accel_b_mps2.map(f64::to_bits), mb.accel_b_mps2.map(f64::to_bits));
         assert_ne!(ma.gyro_b_radps, mb.gyro_b_radps);
     }
     // And different seeds give different noise.
-    let (m1, _) = ImuEmulator::new(&a, 1).sample(&truth(0));
-    let (m2, _) = ImuEmulator::new(&a, 2).sample(&truth(0));
+    let (m1, _) = sample(&mut ImuEmulator::new(&a, 1), &truth(0));
+    let (m2, _) = sample(&mut ImuEmulator::new(&a, 2), &truth(0));
     assert_ne!(m1.accel_b_mps2, m2.accel_b_mps2);
 }
 
@@ -262,7 +271,74 @@ fn sensors_sample_on_their_rate_grid() {
     assert_eq!(period_ns(cfg.imu.rate_hz), 10_000_000);
     assert_eq!(period_ns(cfg.mag.rate_hz), 50_000_000);
     assert_eq!(period_ns(cfg.gps.rate_hz), 250_000_000);
-    assert!(is_due(250_000_000, 50_000_000) && !is_due(260_000_000, 50_000_000));
+    assert!(is_due(None, 250_000_000, 50_000_000) && !is_due(None, 260_000_000, 50_000_000));
+    // On the truth's 2 ms steps: a period of whole steps samples on its multiples, a 3 Hz
+    // receiver at the step that follows each of its nominal times.
+    assert!(is_due(Some(248_000_000), 250_000_000, 50_000_000));
+    assert!(!is_due(Some(250_000_000), 252_000_000, 50_000_000));
+    let p = period_ns(3.0);
+    let due: Vec<u64> = (1..=500u64)
+        .map(|k| k * 2_000_000)
+        .filter(|&t| is_due(Some(t - 2_000_000), t, p))
+        .collect();
+    assert_eq!(due, [334_000_000, 668_000_000, 1_000_000_000]);
+}
+
+/// A truth sample every 2 ms (the truth's step), noise-free motion linear in time.
+fn truth_2ms(k: u64) -> TruthState {
+    let t = k as f64 * 0.002;
+    TruthState {
+        t_valid_ns: k * 2_000_000,
+        omega_b_radps: [0.1 * t, -0.2, 0.3 + t],
+        specific_force_b_mps2: [0.5 * t, -0.2, -9.81 - t],
+        ..Default::default()
+    }
+}
+
+/// The IMU at 200 Hz, off the truth's 2 ms step, and jittered by ±20 %: every sample at its
+/// own time, read from the truth interpolated there (exact for motion linear in time).
+#[test]
+fn the_imu_samples_at_its_own_rate_and_jitter_between_truth_steps() {
+    let mut cfg = SensorsConfig::default().imu;
+    cfg.rate_hz = 200.0;
+    cfg.accel.noise = 0.0;
+    cfg.gyro.noise = 0.0;
+    cfg.accel.initial_bias_sigma = 0.0;
+    cfg.gyro.initial_bias_sigma = 0.0;
+    cfg.accel.drift_density = 0.0;
+    cfg.gyro.drift_density = 0.0;
+    for jitter in [0.0, 0.2] {
+        cfg.jitter = jitter;
+        let mut imu = ImuEmulator::new(&cfg, 3);
+        let mut times = Vec::new();
+        for k in 0..=5000 {
+            let t = truth_2ms(k);
+            while let Some((m, _)) = imu.sample_due(&t) {
+                let s = m.t_valid_ns as f64 * 1e-9;
+                assert!((m.gyro_b_radps[2] - (0.3 + s)).abs() < 1e-12, "rate at {s} s");
+                assert!((m.accel_b_mps2[0] - 0.5 * s).abs() < 1e-12, "force at {s} s");
+                assert!(m.t_valid_ns <= t.t_valid_ns);
+                times.push(m.t_valid_ns);
+            }
+            imu.passed(&t);
+        }
+        // 10 s at 200 Hz; jittered, the last may fall after the last truth sample.
+        let expected = if jitter == 0.0 { 2001..=2001 } else { 2000..=2001 };
+        assert!(
+            expected.contains(&times.len()),
+            "{} samples, jitter {jitter}",
+            times.len()
+        );
+        let intervals: Vec<u64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        let (lo, hi) = (intervals.iter().min().copied(), intervals.iter().max().copied());
+        if jitter == 0.0 {
+            assert!(intervals.iter().all(|&d| d == 5_000_000), "{lo:?} … {hi:?}");
+        } else {
+            // Two draws of ±20 % of 5 ms: intervals of 3–7 ms, and they do vary.
+            assert!(lo >= Some(3_000_000) && hi <= Some(7_000_000), "{lo:?} … {hi:?}");
+            assert!(hi.zip(lo).is_some_and(|(h, l)| h - l > 2_000_000), "{lo:?} … {hi:?}");
+        }
+    }
 }
 
 /// A lagging receiver (the ground drive's: 0.1 s on position, 0.16 s on velocity) publishes

@@ -141,6 +141,43 @@ impl<'a> Validator<'a> {
         }
     }
 
+    /// An IMU's rate: any, from 1 Hz to a kilohertz. The filters take every sample at its own
+    /// time and integrate the samples' own intervals (`filters::strapdown`), so a log at any
+    /// rate replays; the emulator samples the truth at its 2 ms steps, exactly where a sample
+    /// falls on one (rates that divide 500 Hz) and linearly between two steps otherwise.
+    pub fn imu_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
+        self.finite(key, rate_hz)?;
+        if (1.0..=1000.0).contains(&rate_hz) {
+            return Ok(rate_hz);
+        }
+        Err(self.fail(
+            key,
+            format!(
+                "must lie in [1, 1000] Hz: any rate the filters take, the emulator exact at the \
+                 divisors of the truth's 500 Hz (500, 250, 166.67, 125, 100, …) and interpolating \
+                 between its steps otherwise (got {})",
+                number(rate_hz)
+            ),
+        ))
+    }
+
+    /// A GNSS receiver's rate: any from 1 to 20 Hz, as receivers have. The scheduler fuses a
+    /// fix at its own time; the emulator stamps each at the first truth step (2 ms) at or after
+    /// its nominal time, so its time of validity is the truth's own.
+    pub fn gnss_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
+        self.finite(key, rate_hz)?;
+        if (1.0..=20.0).contains(&rate_hz) {
+            return Ok(rate_hz);
+        }
+        Err(self.fail(
+            key,
+            format!(
+                "must lie in [1, 20] Hz, a GNSS receiver's rates (got {})",
+                number(rate_hz)
+            ),
+        ))
+    }
+
     /// A sensor or loop rate whose period is a whole number of 10 ms ticks, so that every
     /// sample is valid exactly at a tick of the 100 Hz grid (docs/design.md, "Clocks").
     pub fn tick_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {

@@ -92,6 +92,10 @@ pub struct InertialAxisConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ImuConfig {
     pub rate_hz: f64,
+    /// The emulator's timing jitter, a fraction of the period: sample k is valid at
+    /// k·T + u·jitter·T, u uniform in [−1, 1] (0: on the period). Below ½, so the samples
+    /// keep their order.
+    pub jitter: f64,
     /// Accelerometer, m/s².
     #[serde(deserialize_with = "accel_or_default")]
     pub accel: InertialAxisConfig,
@@ -134,6 +138,7 @@ impl Default for ImuConfig {
     fn default() -> Self {
         Self {
             rate_hz: 100.0,
+            jitter: 0.0,
             accel: InertialAxisConfig {
                 noise: 5.8e-2,
                 initial_bias_sigma: 0.5,
@@ -290,7 +295,17 @@ impl Validate for SensorsConfig {
     /// accelerometer's 100 m/s², a gyroscope's 10 rad/s, a GNSS receiver's 10 km).
     fn validate(&self, v: &Validator) -> Result<(), ConfigError> {
         let imu = v.section("imu");
-        imu.tick_rate("rate_hz", self.imu.rate_hz)?;
+        imu.imu_rate("rate_hz", self.imu.rate_hz)?;
+        if !(0.0..0.5).contains(&self.imu.jitter) {
+            return Err(imu.fail(
+                "jitter",
+                format!(
+                    "must lie in [0, 0.5): a fraction of the period, below half so that the samples \
+                     keep their order (got {})",
+                    crate::config::number(self.imu.jitter)
+                ),
+            ));
+        }
         self.imu.accel.validate(&imu.section("accel"), 100.0)?;
         self.imu.gyro.validate(&imu.section("gyro"), 10.0)?;
         let baro = v.section("baro");
@@ -303,7 +318,7 @@ impl Validate for SensorsConfig {
         mag.in_range("declination_deg", self.mag.declination_deg, -180.0, 180.0)?;
         mag.in_range("inclination_deg", self.mag.inclination_deg, -90.0, 90.0)?;
         let gps = v.section("gps");
-        gps.tick_rate("rate_hz", self.gps.rate_hz)?;
+        gps.gnss_rate("rate_hz", self.gps.rate_hz)?;
         gps.in_range("horizontal_sigma_m", self.gps.horizontal_sigma_m, 0.0, 1.0e4)?;
         gps.in_range("vertical_sigma_m", self.gps.vertical_sigma_m, 0.0, 1.0e4)?;
         gps.in_range("velocity_sigma_mps", self.gps.velocity_sigma_mps, 0.0, 100.0)?;

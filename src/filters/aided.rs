@@ -5,7 +5,7 @@
 //! sample — is the filter's `Block`.
 //!
 //! The block is predicted after the strapdown's trapezoidal re-integration, when the IMU
-//! sample that ends the interval arrives: the strapdown restores its snapshot then and would
+//! sample that closes the interval arrives: the strapdown restores its snapshot then and would
 //! undo a block predicted before it. A sample other than the IMU brings the block up to the
 //! filter's time first (the interval is then no longer re-integrated).
 
@@ -44,8 +44,17 @@ pub trait VdBlock<const N: usize>: Clone + Send {
     /// is the strapdown's input.
     fn seed(&self, sh: &mut Shell<Self::State, N>, imu: &Imu, lift_off: bool);
     /// Predicts the block over `dt` under `command` (nominal state and covariance), the
-    /// strapdown already at the end of the interval with input `imu`.
-    fn predict(&self, vd: &VehicleDynamics, sh: &mut Shell<Self::State, N>, command: &Command, imu: &Imu, dt: f64);
+    /// strapdown already at the end of the interval with input `imu`, a sample of an IMU at
+    /// `imu_rate_hz` (its own interval's).
+    fn predict(
+        &self,
+        vd: &VehicleDynamics,
+        sh: &mut Shell<Self::State, N>,
+        command: &Command,
+        imu: &Imu,
+        imu_rate_hz: f64,
+        dt: f64,
+    );
     /// The block's pseudo-measurements at an IMU sample in flight.
     fn fuse_imu(
         &self,
@@ -138,7 +147,8 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
         self.block_t_ns = self.block_t_ns.max(sh.t_ns);
         if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), self.strapdown.imu().copied()) {
-            self.block.predict(&self.vd, sh, &self.command, &imu, dt);
+            let rate = self.strapdown.imu_rate_hz();
+            self.block.predict(&self.vd, sh, &self.command, &imu, rate, dt);
         }
         if let Some(c) = self.next.take() {
             self.apply(sh, c);
@@ -183,7 +193,11 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
             return Outcome::default();
         }
-        self.strapdown.take(sh, imu);
+        if !self.strapdown.take(sh, imu) {
+            // Inside the interval: the block and its ties wait for the sample that closes it,
+            // so their information per second does not grow with the IMU's rate.
+            return Outcome::default();
+        }
         self.predict_block(sh);
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {

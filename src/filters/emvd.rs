@@ -135,7 +135,15 @@ impl VdBlock<N> for Emvd {
 
     /// eq. 2.26: the block's rate and rotor speeds integrate the model's rates at the
     /// strapdown's state; while landed the rate is held and only the rotors move.
-    fn predict(&self, vd: &VehicleDynamics, sh: &mut EmvdShell, command: &Command, imu: &Imu, dt: f64) {
+    fn predict(
+        &self,
+        vd: &VehicleDynamics,
+        sh: &mut EmvdShell,
+        command: &Command,
+        imu: &Imu,
+        imu_rate_hz: f64,
+        dt: f64,
+    ) {
         let Some(x) = sh.x.as_mut() else { return };
         let at = body(x, imu);
         let u = &command.voltage;
@@ -149,7 +157,7 @@ impl VdBlock<N> for Emvd {
         let s = &sh.ctx.sensors.imu.gyro;
         // The gyroscope's white noise reaches the block through ω̃ (eq. 2.31 G_VD), a density
         // σ² T over the step; the voltages' σ_U is held over it (B Σ_U Bᵀ dt²).
-        let gyro_density = s.noise.powi(2) / sh.ctx.sensors.imu.rate_hz;
+        let gyro_density = s.noise.powi(2) / imu_rate_hz;
         let mut q = g * g.transpose() * (gyro_density * dt) + b * b.transpose() * sh.ctx.actuator_noise_v.powi(2);
         for i in 0..3 {
             q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;

@@ -146,7 +146,15 @@ impl VdBlock<N> for Exvd {
         sh.ekf.propagate(&t, &q);
     }
 
-    fn predict(&self, vd: &VehicleDynamics, sh: &mut ExvdShell, command: &Command, _imu: &Imu, dt: f64) {
+    fn predict(
+        &self,
+        vd: &VehicleDynamics,
+        sh: &mut ExvdShell,
+        command: &Command,
+        _imu: &Imu,
+        _imu_rate_hz: f64,
+        dt: f64,
+    ) {
         let Some(x) = sh.x.as_mut() else { return };
         let start = body(x);
         let u = &command.voltage;

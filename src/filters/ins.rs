@@ -105,11 +105,13 @@ impl<const N: usize> InsGps<N> {
             sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
             return Outcome::default();
         }
-        self.strapdown.take(sh, imu);
+        let closed = self.strapdown.take(sh, imu);
         if sh.ctx.aiding.is_ground() {
             self.car.inertial(sh.x.as_ref().map(|x| &x.nav), imu, sh.ctx.gravity);
         }
-        if self.strapdown.landed() {
+        // Once per interval, at the sample that closes it: the pseudo-measurements' information
+        // per second must not grow with the IMU's rate.
+        if self.strapdown.landed() && closed {
             return fuse_at_rest(sh, imu, out);
         }
         Outcome::default()

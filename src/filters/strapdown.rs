@@ -7,11 +7,18 @@
 //!
 //! Between IMU samples the inputs are integrated with the trapezoidal rule: the filter
 //! predicts with the last sample held, and when the next sample arrives with nothing fused in
-//! between it re-integrates that interval from its snapshot with the mean of both samples. A
+//! between it re-integrates that stretch from its snapshot with the mean of both samples. A
 //! held sample acts as a half-period lag of the specific force (measured: 10 cm and 6 cm/s in
-//! the noise-free case, against < 1 cm with the trapezoid). The held prediction's covariance
-//! is only computed when something reads it before the next sample: otherwise the
-//! re-integration would throw it away, and the covariance is propagated once per interval.
+//! the noise-free case, against < 1 cm with the trapezoid).
+//!
+//! An IMU faster than the 100 Hz grid gives several samples per tick interval (t_{k−1}, t_k]:
+//! their trapezoids are summed as delta angle and delta velocity with the coning and sculling
+//! terms (`Increments`), and the interval is mechanised and its covariance propagated once, when
+//! the first sample at or after the tick boundary closes it. With one sample per interval this
+//! is the trapezoid itself, bit for bit. The held prediction's covariance is only computed
+//! when something reads it before the interval closes: otherwise the re-integration would
+//! throw it away. The noise densities take each sample's own interval as its period, so a log
+//! at any rate, or with irregular intervals, needs no configured rate.
 
 use super::aiding::{
     gps_position_n, initial_attitude_with_covariance, initial_baro_offset, linearisation_noise,
@@ -23,6 +30,7 @@ use super::shell::{NavCore, NavState, Outcome, Shell, ATT, BA, BW, P, V};
 use super::FilterContext;
 use crate::messages::{Baro, Gps, Imu, Mag};
 use crate::models::rotation::exp_map;
+use crate::runtime::clock::TICK_NS;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use std::borrow::Cow;
 
@@ -157,15 +165,89 @@ pub fn standing_start<const N: usize>(
     })
 }
 
-/// The state right after the last IMU sample, while only prediction has happened since: the
-/// start of the trapezoidal re-integration.
+/// The end of the tick interval (t_{k−1}, t_k] that follows `t_ns`: the first sample at or
+/// after it closes an interval that holds a sample at `t_ns`.
+fn interval_end(t_ns: u64) -> u64 {
+    (t_ns / TICK_NS + 1) * TICK_NS
+}
+
+/// The IMU's stretches of one interval, summed as increments (Savage's form, bias-corrected at
+/// the interval's start): Δθ = Σ δθ_i + ½ Σ α_{i−1} × δθ_i (coning) and
+/// Δv = Σ δv_i + ½ Σ (α_{i−1} × δv_i + ν_{i−1} × δθ_i) (sculling), α and ν the sums before
+/// stretch i. `input` turns them into the one sample that the mechanisation, whose mid-step
+/// attitude gives the rotation term ½ Δθ × Δv, integrates to the same increments.
+#[derive(Clone, Copy)]
+struct Increments {
+    /// The input of a single stretch, used as it is: one sample per interval is today's
+    /// arithmetic exactly.
+    first: Imu,
+    stretches: u32,
+    dt: f64,
+    /// The noise period of the stretches, weighted by their length (`Strapdown::propagate`).
+    noise_period_s: f64,
+    alpha: Vector3<f64>,
+    nu: Vector3<f64>,
+    coning: Vector3<f64>,
+    sculling: Vector3<f64>,
+}
+
+impl Increments {
+    fn new(input: Imu, dt: f64, noise_period_s: f64, nav: &NavCore) -> Self {
+        Self {
+            first: input,
+            stretches: 1,
+            dt,
+            noise_period_s,
+            alpha: (v3(input.gyro_b_radps) - nav.bw) * dt,
+            nu: (v3(input.accel_b_mps2) - nav.ba) * dt,
+            coning: Vector3::zeros(),
+            sculling: Vector3::zeros(),
+        }
+    }
+
+    /// The increments with one more stretch of `dt` under `input`.
+    fn then(&self, input: &Imu, dt: f64, noise_period_s: f64, nav: &NavCore) -> Self {
+        let dtheta = (v3(input.gyro_b_radps) - nav.bw) * dt;
+        let dv = (v3(input.accel_b_mps2) - nav.ba) * dt;
+        let total = self.dt + dt;
+        Self {
+            stretches: self.stretches + 1,
+            dt: total,
+            noise_period_s: (self.noise_period_s * self.dt + noise_period_s * dt) / total,
+            coning: self.coning + self.alpha.cross(&dtheta) * 0.5,
+            sculling: self.sculling + (self.alpha.cross(&dv) + self.nu.cross(&dtheta)) * 0.5,
+            alpha: self.alpha + dtheta,
+            nu: self.nu + dv,
+            ..*self
+        }
+    }
+
+    /// The sample held over the whole interval that gives these increments.
+    fn input(&self, nav: &NavCore) -> Imu {
+        if self.stretches == 1 {
+            return self.first;
+        }
+        Imu {
+            gyro_b_radps: ((self.alpha + self.coning) / self.dt + nav.bw).into(),
+            accel_b_mps2: ((self.nu + self.sculling) / self.dt + nav.ba).into(),
+            ..self.first
+        }
+    }
+}
+
+/// The state where the interval being integrated starts, while only prediction has happened
+/// since: the start of the re-integration.
 #[derive(Clone)]
 struct Snapshot<S, const N: usize> {
     x: S,
-    /// The covariance there; `None` while the filter's own still is it (the held prediction's
+    /// The covariance there; `None` while the filter's own still is it (the interval's
     /// covariance not yet computed).
     p: Option<SMatrix<f64, N, N>>,
     t_ns: u64,
+    /// The stretches between the samples taken since `t_ns` (none: only the held sample's).
+    taken: Option<Increments>,
+    /// The last sample taken: where the held sample's stretch begins.
+    last_ns: u64,
 }
 
 /// The strapdown prediction of a state S of N error rows.
@@ -174,7 +256,9 @@ pub struct Strapdown<S, const N: usize> {
     /// The last finite IMU sample, held as the mechanisation's input.
     imu: Option<Imu>,
     snapshot: Option<Snapshot<S, N>>,
-    imu_period_s: f64,
+    /// The held sample's own interval, from the sample before it: its noise period (the
+    /// configured rate's only until a second sample gives one).
+    imu_interval_ns: u64,
     /// Standing still (the controller's *landed*): the Jacobian is taken at rest.
     landed: bool,
     /// The attitude the filter started with: the linearisation point while landed.
@@ -187,7 +271,7 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         Self {
             imu: None,
             snapshot: None,
-            imu_period_s: 1.0 / ctx.sensors.imu.rate_hz,
+            imu_interval_ns: crate::sensors::period_ns(ctx.sensors.imu.rate_hz),
             landed,
             rest_attitude: None,
         }
@@ -238,31 +322,70 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
 
     /// Predicts from `sh.t_ns` to `t_ns` with the held sample.
     pub fn predict(&mut self, sh: &mut Shell<S, N>, t_ns: u64) {
-        let Some(imu) = self.imu else { return };
-        let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
-        match sh.x.as_ref() {
-            Some(x) if imu.t_valid_ns == sh.t_ns => {
-                // Leaving the sample's time with everything valid there fused: the nominal
-                // state moves on, its covariance waits (`settle`).
-                self.snapshot = Some(Snapshot {
-                    x: *x,
-                    p: None,
-                    t_ns: sh.t_ns,
-                });
-                sh.x = Some(x.with_nav(mechanise(x.nav(), &imu, sh.ctx.gravity, dt)));
+        let (Some(imu), Some(x)) = (self.imu, sh.x.as_ref()) else {
+            return;
+        };
+        if self.snapshot.is_none() && imu.t_valid_ns == sh.t_ns {
+            // Leaving the sample's time with everything valid there fused: the nominal state
+            // moves on, its covariance waits (`settle`).
+            self.snapshot = Some(Snapshot {
+                x: *x,
+                p: None,
+                t_ns: sh.t_ns,
+                taken: None,
+                last_ns: sh.t_ns,
+            });
+        }
+        match self.snapshot.as_ref() {
+            Some(s) if s.p.is_none() && s.last_ns == imu.t_valid_ns && t_ns <= interval_end(s.t_ns) => {
+                let (input, dt, _) = self.span(s, &imu, t_ns);
+                sh.x = Some(s.x.with_nav(mechanise(s.x.nav(), &input, sh.ctx.gravity, dt)));
             }
             _ => {
                 self.settle(sh);
-                self.mechanise(sh, imu, dt);
+                let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
+                self.mechanise(sh, imu, dt, self.noise_period_s());
             }
         }
     }
 
-    /// A finite IMU sample at `sh.t_ns`: the interval before it re-integrated with the mean
-    /// of both samples, then held.
-    pub fn take(&mut self, sh: &mut Shell<S, N>, imu: &Imu) {
-        self.reintegrate(sh, imu);
+    /// A finite IMU sample at `sh.t_ns`: the stretch before it re-integrated with the mean of
+    /// both samples, then held. True when it closes its interval (the first sample at or after
+    /// the tick boundary that follows the last one): the interval is then mechanised and its
+    /// covariance propagated, and what is due once per interval follows it.
+    pub fn take(&mut self, sh: &mut Shell<S, N>, imu: &Imu) -> bool {
+        let closes = self
+            .imu
+            .is_none_or(|prev| imu.t_valid_ns >= interval_end(prev.t_valid_ns));
+        self.reintegrate(sh, imu, closes);
+        if let Some(prev) = self.imu.filter(|p| p.t_valid_ns < imu.t_valid_ns) {
+            self.imu_interval_ns = imu.t_valid_ns - prev.t_valid_ns;
+        }
         self.imu = Some(*imu);
+        closes
+    }
+
+    /// The held sample's rate, Hz: the reciprocal of its own interval.
+    pub fn imu_rate_hz(&self) -> f64 {
+        1e9 / self.imu_interval_ns as f64
+    }
+
+    /// The held sample's noise period, s.
+    fn noise_period_s(&self) -> f64 {
+        self.imu_interval_ns as f64 / 1e9
+    }
+
+    /// The input, length and noise period of the snapshot's interval up to `t_ns`: the
+    /// stretches taken, and the held sample's from the last of them.
+    fn span(&self, s: &Snapshot<S, N>, held: &Imu, t_ns: u64) -> (Imu, f64, f64) {
+        let dt = (t_ns - s.t_ns) as f64 * 1e-9;
+        let nav = s.x.nav();
+        let increments = match (s.taken, t_ns > s.last_ns) {
+            (Some(taken), false) => taken,
+            (Some(taken), true) => taken.then(held, (t_ns - s.last_ns) as f64 * 1e-9, self.noise_period_s(), nav),
+            (None, _) => return (*held, dt, self.noise_period_s()),
+        };
+        (increments.input(nav), dt, increments.noise_period_s)
     }
 
     /// After the fusions of a sample: one inside the interval ends the chance to
@@ -293,7 +416,8 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) {
             if s.p.is_none() && s.t_ns < sh.t_ns {
                 let mut ekf = sh.ekf.clone();
-                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &imu, (sh.t_ns - s.t_ns) as f64 * 1e-9);
+                let (input, dt, noise_period_s) = self.span(s, &imu, sh.t_ns);
+                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &input, dt, noise_period_s);
                 return Cow::Owned(ekf);
             }
         }
@@ -308,24 +432,35 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
     }
 
     /// Mechanisation over `dt` with an IMU sample held, and covariance propagation.
-    fn mechanise(&self, sh: &mut Shell<S, N>, imu: Imu, dt: f64) {
+    fn mechanise(&self, sh: &mut Shell<S, N>, imu: Imu, dt: f64, noise_period_s: f64) {
         let Some(x) = sh.x.as_ref() else {
             return;
         };
         let after = x.with_nav(mechanise(x.nav(), &imu, sh.ctx.gravity, dt));
-        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, dt);
+        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, dt, noise_period_s);
         sh.x = Some(after);
     }
 
-    /// P over `dt` from the nominal state `before` to `after` with an IMU sample held.
-    fn propagate(&self, ctx: &FilterContext, ekf: &mut Ekf<N>, before: &S, after: &S, imu: &Imu, dt: f64) {
+    /// P over `dt` from the nominal state `before` to `after` with an IMU sample held; the
+    /// white noise of σ per sample is a density σ² T at the samples' own period T.
+    #[allow(clippy::too_many_arguments)]
+    fn propagate(
+        &self,
+        ctx: &FilterContext,
+        ekf: &mut Ekf<N>,
+        before: &S,
+        after: &S,
+        imu: &Imu,
+        dt: f64,
+        noise_period_s: f64,
+    ) {
         let g = ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
         let phi = transition::<N>(before.nav(), imu, g, rest.as_ref(), dt);
         let s = &ctx.sensors.imu;
         let mut q = SMatrix::<f64, N, N>::zeros();
-        let accel_density = s.accel.noise.powi(2) * self.imu_period_s;
-        let gyro_density = s.gyro.noise.powi(2) * self.imu_period_s;
+        let accel_density = s.accel.noise.powi(2) * noise_period_s;
+        let gyro_density = s.gyro.noise.powi(2) * noise_period_s;
         for i in 0..3 {
             q[(V.start + i, V.start + i)] = accel_density * dt;
             q[(ATT.start + i, ATT.start + i)] = gyro_density * dt;
@@ -341,27 +476,38 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         ekf.propagate(&phi, &q);
     }
 
-    /// Computes the held prediction's covariance where it was put off: before anything reads
-    /// or changes the covariance, or the held prediction goes on past this interval.
+    /// Computes the interval's covariance where it was put off: before anything reads or
+    /// changes the covariance, or the held prediction goes on past this interval.
     pub fn settle(&mut self, sh: &mut Shell<S, N>) {
-        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_mut(), self.imu, sh.x.as_ref()) else {
+        let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) else {
             return;
         };
         if snapshot.p.is_some() {
             return;
         }
-        snapshot.p = Some(*sh.ekf.p());
+        let (input, dt, noise_period_s) = self.span(snapshot, &imu, sh.t_ns);
         let before = snapshot.x;
-        let dt = (sh.t_ns - snapshot.t_ns) as f64 * 1e-9;
-        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &imu, dt);
+        let p0 = *sh.ekf.p();
+        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &input, dt, noise_period_s);
+        if let Some(s) = self.snapshot.as_mut() {
+            s.p = Some(p0);
+        }
     }
 
-    /// Redoes the interval since the last IMU sample with the mean of it and `next`.
-    fn reintegrate(&mut self, sh: &mut Shell<S, N>, next: &Imu) {
+    /// Redoes the stretch since the last IMU sample with the mean of it and `next`; the
+    /// interval is mechanised from its start and, when `next` closes it, its covariance
+    /// propagated.
+    fn reintegrate(&mut self, sh: &mut Shell<S, N>, next: &Imu, closes: bool) {
         let (Some(snapshot), Some(prev)) = (self.snapshot.take(), self.imu) else {
             return;
         };
-        let Snapshot { x, p, t_ns: t0 } = snapshot;
+        let Snapshot {
+            x,
+            p,
+            t_ns: t0,
+            taken,
+            last_ns,
+        } = snapshot;
         if t0 >= sh.t_ns {
             return;
         }
@@ -371,11 +517,32 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
             gyro_b_radps: mean(prev.gyro_b_radps, next.gyro_b_radps),
             ..prev
         };
+        // The stretch's own length is its noise period: its two samples' white noise spread
+        // over it.
+        let stretch_ns = sh.t_ns - last_ns;
+        let (stretch_dt, stretch_period_s) = (stretch_ns as f64 * 1e-9, stretch_ns as f64 / 1e9);
+        let increments = match taken {
+            None => Increments::new(averaged, stretch_dt, stretch_period_s, x.nav()),
+            Some(taken) => taken.then(&averaged, stretch_dt, stretch_period_s, x.nav()),
+        };
+        let input = increments.input(x.nav());
+        let dt = (sh.t_ns - t0) as f64 * 1e-9;
         sh.x = Some(x);
         if let Some(p) = p {
             *sh.ekf.p_mut() = p;
         }
-        self.mechanise(sh, averaged, (sh.t_ns - t0) as f64 * 1e-9);
+        if closes {
+            self.mechanise(sh, input, dt, increments.noise_period_s);
+        } else {
+            sh.x = Some(x.with_nav(mechanise(x.nav(), &input, sh.ctx.gravity, dt)));
+            self.snapshot = Some(Snapshot {
+                x,
+                p: None,
+                t_ns: t0,
+                taken: Some(increments),
+                last_ns: sh.t_ns,
+            });
+        }
     }
 }
 
@@ -386,6 +553,70 @@ mod tests {
     use nalgebra::SVector;
 
     const N: usize = <NavCore as Tangent>::DIM;
+
+    /// An interval of five IMU stretches (500 Hz in a 10 ms tick) on a coning and sculling
+    /// motion — the rate turning about z while it points in the x–y plane, the specific force
+    /// swinging with it — against the mechanisation in 10 000 steps: the increments with their
+    /// coning and sculling terms land far closer than the stretches' mean sample, and one
+    /// stretch is that stretch's sample exactly.
+    #[test]
+    fn an_intervals_increments_carry_coning_and_sculling() {
+        let (a, big_omega) = (5.0, 2.0 * std::f64::consts::PI * 5.0);
+        let rate = |t: f64| [a * (big_omega * t).cos(), a * (big_omega * t).sin(), 0.3];
+        let force = |t: f64| [2.0 * (big_omega * t).sin(), 0.0, -9.8 + (big_omega * t).cos()];
+        let imu = |t: f64| Imu {
+            accel_b_mps2: force(t),
+            gyro_b_radps: rate(t),
+            ..Default::default()
+        };
+        let x0 = NavCore {
+            p: Vector3::zeros(),
+            v: Vector3::zeros(),
+            q: UnitQuaternion::identity(),
+            ba: Vector3::new(0.01, -0.02, 0.03),
+            bw: Vector3::new(1e-3, 2e-3, -1e-3),
+        };
+        let g = 9.81;
+        let (t_end, fine) = (0.01, 10_000);
+        let h = t_end / fine as f64;
+        let mut reference = x0;
+        for i in 0..fine {
+            reference = mechanise(&reference, &imu((i as f64 + 0.5) * h), g, h);
+        }
+        let dt = t_end / 5.0;
+        let stretch = |i: usize| {
+            let (a, b) = (imu(i as f64 * dt), imu((i + 1) as f64 * dt));
+            Imu {
+                accel_b_mps2: std::array::from_fn(|j| 0.5 * (a.accel_b_mps2[j] + b.accel_b_mps2[j])),
+                gyro_b_radps: std::array::from_fn(|j| 0.5 * (a.gyro_b_radps[j] + b.gyro_b_radps[j])),
+                ..Default::default()
+            }
+        };
+        let one = Increments::new(stretch(0), dt, dt, &x0);
+        assert_eq!(
+            one.input(&x0).gyro_b_radps.map(f64::to_bits),
+            stretch(0).gyro_b_radps.map(f64::to_bits)
+        );
+        let increments = (1..5).fold(one, |acc, i| acc.then(&stretch(i), dt, dt, &x0));
+        let corrected = mechanise(&x0, &increments.input(&x0), g, t_end);
+        let mean = Imu {
+            accel_b_mps2: std::array::from_fn(|j| (0..5).map(|i| stretch(i).accel_b_mps2[j]).sum::<f64>() / 5.0),
+            gyro_b_radps: std::array::from_fn(|j| (0..5).map(|i| stretch(i).gyro_b_radps[j]).sum::<f64>() / 5.0),
+            ..Default::default()
+        };
+        let plain = mechanise(&x0, &mean, g, t_end);
+        let att = |x: &NavCore| (x.q.inverse() * reference.q).scaled_axis().norm();
+        let vel = |x: &NavCore| (x.v - reference.v).norm();
+        eprintln!(
+            "attitude {:.2e} rad against {:.2e}, velocity {:.2e} m/s against {:.2e}",
+            att(&corrected),
+            att(&plain),
+            vel(&corrected),
+            vel(&plain)
+        );
+        assert!(att(&corrected) < 0.3 * att(&plain), "coning");
+        assert!(vel(&corrected) < 0.2 * vel(&plain), "sculling");
+    }
 
     /// Φ against central finite differences of the mechanisation at random states, the
     /// attitude error starting at exactly zero.

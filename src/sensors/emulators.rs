@@ -9,14 +9,20 @@ use nalgebra::{Quaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
 
-/// Sample period of a rate that divides 100 Hz, ns (validated in the configuration).
+/// Sample period of a rate, ns (rounded to the nanosecond).
 pub fn period_ns(rate_hz: f64) -> u64 {
     (1e9 / rate_hz).round() as u64
 }
 
-/// Whether a sensor with this period samples at `t_ns` (samples lie on multiples of the period).
-pub fn is_due(t_ns: u64, period_ns: u64) -> bool {
-    t_ns.is_multiple_of(period_ns)
+/// Whether a sensor with this period samples at the truth sample `t_ns`, the one before it at
+/// `previous_ns`: at the first truth sample at or after each multiple of the period, stamped
+/// with the truth's time, so a period that is a whole number of truth steps samples exactly
+/// on its multiples and any other at the truth step that follows each.
+pub fn is_due(previous_ns: Option<u64>, t_ns: u64, period_ns: u64) -> bool {
+    match previous_ns {
+        Some(p) if p < t_ns => t_ns / period_ns > p / period_ns,
+        _ => t_ns.is_multiple_of(period_ns),
+    }
 }
 
 fn vec3(a: [f64; 3]) -> Vector3<f64> {
@@ -28,7 +34,10 @@ fn c_bn(q_nb: [f64; 4]) -> nalgebra::Matrix3<f64> {
 }
 
 /// Accelerometer and gyroscope: specific force (ground contact included) and body rate, each
-/// with white noise, an initial bias and a Gauss-Markov drift (eq. 4.40–4.41).
+/// with white noise, an initial bias and a Gauss-Markov drift (eq. 4.40–4.41), at their own
+/// times of validity: on the period, or jittered about it (`ImuConfig::jitter`). A time
+/// between two truth samples reads the truth interpolated linearly between them (the truth's
+/// 2 ms step: 1e-4 of the specific force's swing at the flight's 2 Hz motions).
 pub struct ImuEmulator {
     pub period_ns: u64,
     cfg: ImuConfig,
@@ -38,6 +47,12 @@ pub struct ImuEmulator {
     gyro_drift: GaussMarkov3,
     accel_rng: ChaCha8Rng,
     gyro_rng: ChaCha8Rng,
+    timing_rng: ChaCha8Rng,
+    /// The truth sample before the latest: the interpolation's other end.
+    previous: Option<TruthState>,
+    /// The next sample's index and its time of validity.
+    next_k: u64,
+    next_ns: u64,
 }
 
 impl ImuEmulator {
@@ -54,23 +69,61 @@ impl ImuEmulator {
             cfg: cfg.clone(),
             accel_rng,
             gyro_rng,
+            timing_rng: stream(seed, StreamId::ImuTiming),
+            previous: None,
+            next_k: 0,
+            next_ns: 0,
         }
     }
 
-    /// The measurement and the true bias at the truth sample's time.
-    pub fn sample(&mut self, truth: &TruthState) -> (Imu, TruthImuError) {
+    /// The next sample valid at or before the truth sample `truth`, if one is; call until
+    /// `None`, then `passed`.
+    pub fn sample_due(&mut self, truth: &TruthState) -> Option<(Imu, TruthImuError)> {
+        if self.next_ns > truth.t_valid_ns {
+            return None;
+        }
+        let t = self.next_ns;
+        let (f, w) = match self.previous.filter(|p| p.t_valid_ns < t && t < truth.t_valid_ns) {
+            Some(p) => {
+                let u = (t - p.t_valid_ns) as f64 / (truth.t_valid_ns - p.t_valid_ns) as f64;
+                let lerp = |a: [f64; 3], b: [f64; 3]| vec3(a) + (vec3(b) - vec3(a)) * u;
+                (
+                    lerp(p.specific_force_b_mps2, truth.specific_force_b_mps2),
+                    lerp(p.omega_b_radps, truth.omega_b_radps),
+                )
+            }
+            None => (vec3(truth.specific_force_b_mps2), vec3(truth.omega_b_radps)),
+        };
+        self.next_k += 1;
+        let nominal = self.next_k * self.period_ns;
+        self.next_ns = if self.cfg.jitter > 0.0 {
+            let u: f64 = rand::Rng::random_range(&mut self.timing_rng, -1.0..=1.0);
+            (nominal as f64 + u * self.cfg.jitter * self.period_ns as f64).round() as u64
+        } else {
+            nominal
+        };
+        Some(self.sample_at(t, f, w))
+    }
+
+    /// The truth sample `truth` has been sampled up to.
+    pub fn passed(&mut self, truth: &TruthState) {
+        self.previous = Some(*truth);
+    }
+
+    /// The measurement and the true bias at `t_ns` of specific force `f` and rate `w`.
+    fn sample_at(&mut self, t_ns: u64, f: Vector3<f64>, w: Vector3<f64>) -> (Imu, TruthImuError) {
         let accel_bias = self.accel_bias0 + self.accel_drift.step(&mut self.accel_rng);
         let gyro_bias = self.gyro_bias0 + self.gyro_drift.step(&mut self.gyro_rng);
-        let accel = vec3(truth.specific_force_b_mps2) + accel_bias + normal3(&mut self.accel_rng, self.cfg.accel.noise);
-        let gyro = vec3(truth.omega_b_radps) + gyro_bias + normal3(&mut self.gyro_rng, self.cfg.gyro.noise);
+        let accel = f + accel_bias + normal3(&mut self.accel_rng, self.cfg.accel.noise);
+        let gyro = w + gyro_bias + normal3(&mut self.gyro_rng, self.cfg.gyro.noise);
         let imu = Imu {
-            t_valid_ns: truth.t_valid_ns,
+            t_valid_ns: t_ns,
             accel_b_mps2: accel.into(),
             gyro_b_radps: gyro.into(),
             ..Default::default()
         };
         let error = TruthImuError {
-            t_valid_ns: truth.t_valid_ns,
+            t_valid_ns: t_ns,
             accel_bias_b_mps2: accel_bias.into(),
             gyro_bias_b_radps: gyro_bias.into(),
             ..Default::default()

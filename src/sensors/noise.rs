@@ -20,6 +20,8 @@ pub enum StreamId {
     Actuator = 8,
     /// Per-run draws of the truth's vehicle parameters (the *varied* cases).
     VehicleParameters = 9,
+    /// The IMU emulator's timing jitter (`ImuConfig::jitter`).
+    ImuTiming = 10,
 }
 
 /// The random stream `id` of the run with `seed`: ChaCha8 keyed by the seed, one stream per id.

@@ -50,6 +50,9 @@ pub struct SensorSuite {
     /// The configuration's aid outages: the GNSS and barometer samples valid in them are
     /// drawn (the noise streams advance) but not published.
     aid_outages: Vec<Outage>,
+    /// The truth sample before: a sensor is due at the first one at or after each multiple
+    /// of its period (`is_due`).
+    previous_ns: Option<u64>,
 }
 
 impl SensorSuite {
@@ -62,6 +65,7 @@ impl SensorSuite {
             motor_speed: Some(MotorSpeedEmulator::new(&cfg.motor_speed, seed)),
             odometer: None,
             aid_outages: Outage::all(&cfg.aid_outages_s),
+            previous_ns: None,
         }
     }
 
@@ -97,6 +101,7 @@ impl SensorSuite {
             motor_speed: None,
             odometer: None,
             aid_outages: Vec::new(),
+            previous_ns: None,
         };
         one.aid_outages = std::mem::take(&mut all.aid_outages);
         match kind {
@@ -109,19 +114,25 @@ impl SensorSuite {
         one
     }
 
-    /// Samples every sensor due at the truth sample's time, in canonical rank order.
+    /// Samples every sensor due at the truth sample's time, in canonical rank order; the IMU
+    /// every sample valid since the truth sample before, each at its own time. Call with
+    /// every truth sample, in order.
     pub fn sample(&mut self, truth: &TruthState, out: &mut Vec<(&'static str, AnyMessage)>) {
         let t = truth.t_valid_ns;
+        let previous = self.previous_ns.replace(t);
+        let due = |period_ns: u64| is_due(previous, t, period_ns);
         let aid_withheld = self.aid_outages.iter().any(|o| o.withholds_aid(t));
-        if let Some(imu) = self.imu.as_mut().filter(|s| is_due(t, s.period_ns)) {
-            let (sample, error) = imu.sample(truth);
-            out.push((topics::IMU, sample.into()));
-            out.push((topics::TRUTH_IMU_ERROR, error.into()));
+        if let Some(imu) = self.imu.as_mut() {
+            while let Some((sample, error)) = imu.sample_due(truth) {
+                out.push((topics::IMU, sample.into()));
+                out.push((topics::TRUTH_IMU_ERROR, error.into()));
+            }
+            imu.passed(truth);
         }
-        if let Some(motor_speed) = self.motor_speed.as_mut().filter(|s| is_due(t, s.period_ns)) {
+        if let Some(motor_speed) = self.motor_speed.as_mut().filter(|s| due(s.period_ns)) {
             out.push((topics::MOTOR_SPEED, motor_speed.sample(truth).into()));
         }
-        if let Some(baro) = self.baro.as_mut().filter(|s| is_due(t, s.period_ns)) {
+        if let Some(baro) = self.baro.as_mut().filter(|s| due(s.period_ns)) {
             let (sample, error) = baro.sample(truth);
             // The truth's barometer error is the evaluation's, not an aid: it stays.
             if !aid_withheld {
@@ -129,7 +140,7 @@ impl SensorSuite {
             }
             out.push((topics::TRUTH_BARO_ERROR, error.into()));
         }
-        if let Some(mag) = self.mag.as_mut().filter(|s| is_due(t, s.period_ns)) {
+        if let Some(mag) = self.mag.as_mut().filter(|s| due(s.period_ns)) {
             out.push((topics::MAG, mag.sample(truth).into()));
         }
         if let Some(gps) = self.gps.as_mut() {
@@ -138,13 +149,13 @@ impl SensorSuite {
         if let Some(fix) = self
             .gps
             .as_mut()
-            .filter(|s| is_due(t, s.period_ns))
+            .filter(|s| due(s.period_ns))
             .and_then(|g| g.sample(truth))
             .filter(|_| !aid_withheld)
         {
             out.push((topics::GPS, fix.into()));
         }
-        if let Some(odometer) = self.odometer.as_mut().filter(|s| is_due(t, s.period_ns)) {
+        if let Some(odometer) = self.odometer.as_mut().filter(|s| due(s.period_ns)) {
             out.push((topics::ODOMETER, odometer.sample(truth).into()));
         }
     }

@@ -167,17 +167,20 @@ impl OfflineRun {
             let initial = self.commands[0];
             self.publish(sink, topics::MOTOR_COMMAND, initial.into(), 0)?;
             self.publish(sink, topics::TRUTH_STATE, self.last_truth.into(), 0)?;
+            let first = [self.last_truth];
+            self.sense_and_estimate(sink, t_k, &first)?;
         } else {
             let command = self
                 .commands
                 .pop_front()
                 .unwrap_or_else(|| self.controller.initial_command());
-            for sample in self.truth.step_tick(&command.voltage_v) {
+            let states = self.truth.step_tick(&command.voltage_v);
+            for sample in states {
                 self.publish(sink, topics::TRUTH_STATE, sample.into(), t_k)?;
                 self.last_truth = sample;
             }
+            self.sense_and_estimate(sink, t_k, &states)?;
         }
-        self.sense_and_estimate(sink, t_k)?;
         let reference = reference_at(&self.cfg, t_k);
         let feedback = self.feedback();
         let command = self.controller.step(t_k, &reference, &feedback);
@@ -198,15 +201,19 @@ impl OfflineRun {
             self.last_truth = car.sample();
         }
         self.publish(sink, topics::TRUTH_STATE, self.last_truth.into(), t_k)?;
-        self.sense_and_estimate(sink, t_k)?;
+        let state = [self.last_truth];
+        self.sense_and_estimate(sink, t_k, &state)?;
         self.tick += 1;
         Ok(())
     }
 
-    /// Publishes the sensor samples due at t_k from the latest truth, then runs the filters.
-    fn sense_and_estimate<S: Sink>(&mut self, sink: &mut S, t_k: u64) -> Result<(), S::Error> {
+    /// Publishes the sensor samples of the tick's truth samples `truth` (every one the truth
+    /// integrated to, so a sensor samples at its own rate), then runs the filters.
+    fn sense_and_estimate<S: Sink>(&mut self, sink: &mut S, t_k: u64, truth: &[TruthState]) -> Result<(), S::Error> {
         let mut outbox = std::mem::take(&mut self.outbox);
-        self.sensors.sample(&self.last_truth, &mut outbox);
+        for state in truth {
+            self.sensors.sample(state, &mut outbox);
+        }
         for (topic, msg) in outbox.drain(..) {
             self.publish(sink, topic, msg, t_k)?;
         }

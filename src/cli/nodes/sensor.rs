@@ -84,7 +84,7 @@ pub fn run(args: SensorArgs) -> Result<()> {
             truth_by_time.insert(t.t_valid_ns, t);
         }
         node.losses("/truth/state", truth_in.lost, &mut lost_before)?;
-        let Some(truth) = truth_by_time.get(&t_k).copied() else {
+        if !truth_by_time.contains_key(&t_k) {
             anyhow::ensure!(
                 node.mode == ClockMode::Wall,
                 "{name}: no truth sample for t = {:.2} s",
@@ -98,9 +98,13 @@ pub fn run(args: SensorArgs) -> Result<()> {
             node.tick_done(t_k)?;
             t_k += TICK_NS;
             continue;
-        };
+        }
+        // Every truth sample of the tick, in order: a sensor faster than the tick samples
+        // between its ticks as offline.
+        for state in truth_by_time.range(..=t_k).map(|(_, s)| s) {
+            suite.sample(state, &mut samples);
+        }
         truth_by_time.retain(|&t, _| t > t_k);
-        suite.sample(&truth, &mut samples);
         let t_pub = node.run_time_ns(t_k);
         for (topic, msg) in samples.drain(..) {
             let (_, send) = outputs
