@@ -81,6 +81,41 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     baro: BaroAid,
     mag: MagAid,
     first_motor_speed: Option<MotorSpeed>,
+    /// The IMU samples since `block_t_ns`, the block's input over its pending interval.
+    pending_imu: ImuMean,
+}
+
+/// The mean of the IMU samples over the block's interval: one sample held over it would carry
+/// its whole noise into the block, m samples' mean the σ²/m its noise density says (one sample
+/// is that sample, as it is).
+#[derive(Clone, Default)]
+struct ImuMean {
+    last: Option<Imu>,
+    sum: (Vector3<f64>, Vector3<f64>),
+    count: u32,
+}
+
+impl ImuMean {
+    fn add(&mut self, imu: &Imu) {
+        self.last = Some(*imu);
+        self.sum.0 += Vector3::from(imu.accel_b_mps2);
+        self.sum.1 += Vector3::from(imu.gyro_b_radps);
+        self.count += 1;
+    }
+
+    /// The mean, `held` where no sample came; the sums start again.
+    fn take(&mut self, held: Option<Imu>) -> Option<Imu> {
+        let mean = std::mem::take(self);
+        match (mean.last, mean.count) {
+            (Some(last), n) if n > 1 => Some(Imu {
+                accel_b_mps2: (mean.sum.0 / n as f64).into(),
+                gyro_b_radps: (mean.sum.1 / n as f64).into(),
+                ..last
+            }),
+            (Some(last), _) => Some(last),
+            (None, _) => held,
+        }
+    }
 }
 
 impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
@@ -99,6 +134,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             baro: BaroAid::default(),
             mag: MagAid::default(),
             first_motor_speed: None,
+            pending_imu: ImuMean::default(),
         }
     }
 
@@ -146,7 +182,8 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
     fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
         let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
         self.block_t_ns = self.block_t_ns.max(sh.t_ns);
-        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), self.strapdown.imu().copied()) {
+        let input = self.pending_imu.take(self.strapdown.imu().copied());
+        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input) {
             let rate = self.strapdown.imu_rate_hz();
             self.block.predict(&self.vd, sh, &self.command, &imu, rate, dt);
         }
@@ -193,6 +230,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             sh.refuse_not_finite(SensorRank::Imu, imu.t_valid_ns, imu.seq, out);
             return Outcome::default();
         }
+        self.pending_imu.add(imu);
         if !self.strapdown.take(sh, imu) {
             // Inside the interval: the block and its ties wait for the sample that closes it,
             // so their information per second does not grow with the IMU's rate.
@@ -301,6 +339,7 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
             AnyMessage::Gps(gps) if sh.x.is_none() => {
                 self.start(sh, gps);
                 self.block_t_ns = sh.t_ns;
+                self.pending_imu = ImuMean::default();
                 Outcome::default()
             }
             AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),
