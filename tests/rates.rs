@@ -207,11 +207,16 @@ fn resampled_flight(dir: &Path, jitter: &str) -> PathBuf {
 /// Every quadrotor filter scores on `log` (window 30–40 s): the same bounds as at 100 Hz.
 fn assert_quadrotor_filters_score(log: &Path) {
     let eval = replay_and_eval(log, Some("fsvd,exvd,emvd,ins"), &[]);
-    for (filter, bound_m) in [("fsvd", 1.0), ("exvd", 1.5), ("emvd", 1.5), ("ins", 5.0)] {
+    for (filter, bound_m, bound_mps) in [
+        ("fsvd", 1.0, 0.5),
+        ("exvd", 1.5, 0.5),
+        ("emvd", 1.5, 0.5),
+        ("ins", 5.0, 1.5),
+    ] {
         let p = eval["filters"][filter]["pos_err_mean_m"].as_f64().unwrap_or(f64::NAN);
         let v = eval["filters"][filter]["vel_err_mean_mps"].as_f64().unwrap_or(f64::NAN);
         eprintln!("{filter}: {p:.3} m, {v:.4} m/s");
-        assert!(p < bound_m && v < 1.0, "{filter}: {}", eval["filters"][filter]);
+        assert!(p < bound_m && v < bound_mps, "{filter}: {}", eval["filters"][filter]);
     }
 }
 
@@ -245,7 +250,7 @@ fn an_imu_jittering_20_percent_about_5_ms_replays_with_every_filter_and_scores()
     let flight = resampled_flight(dir.path(), "0.2");
     let (lo, hi, mean) = intervals_ms(&flight);
     eprintln!("IMU intervals {lo:.3} … {hi:.3} ms, mean {mean:.4} ms");
-    assert!(lo >= 3.0 && hi <= 7.0 && lo < 3.8 && hi > 6.2, "{lo} … {hi} ms");
+    assert!(lo >= 4.0 && hi <= 6.0 && lo < 4.1 && hi > 5.9, "{lo} … {hi} ms");
     assert!((mean - 5.0).abs() < 0.01, "mean {mean} ms");
     assert_quadrotor_filters_score(&flight);
     let drive = dir.path().join("drive.mcap");

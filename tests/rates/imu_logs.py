@@ -1,8 +1,8 @@
 """Logs whose IMU runs at its own rate, written with the PyPI `mcap` writer alone (tests/rates.rs).
 
     imu_logs.py resample IN OUT PERIOD_MS JITTER SEED
-        IN's messages but its IMU, the IMU read at k·PERIOD + u·JITTER·PERIOD (u uniform in
-        [−1, 1], k > 0) by linear interpolation between IN's IMU samples (take IN at 500 Hz);
+        IN's messages but its IMU, the IMU read at intervals of PERIOD·(1 + u·JITTER) (u uniform
+        in [−1, 1]) by linear interpolation between IN's IMU samples (take IN at 500 Hz);
         IN's estimates, innovations, health and clock dropped, its configuration kept but for
         `[sensors.imu] rate_hz`, which says 100 Hz: the log does not say its IMU's rate.
     imu_logs.py drive OUT PERIOD_MS JITTER SEED
@@ -25,15 +25,15 @@ DROPPED = ("/estimate/", "/innovation/", "/health/", "/clock")
 
 
 def imu_times(end_ns, period_ns, jitter, seed):
-    """The IMU's times of validity up to `end_ns`: 0, then each period jittered."""
+    """The IMU's times of validity up to `end_ns`: 0, then each interval the period
+    jittered by u·JITTER, u uniform in [−1, 1]."""
     rng = random.Random(seed)
-    times, k = [0], 1
+    times = [0]
     while True:
-        t = round(k * period_ns + rng.uniform(-1.0, 1.0) * jitter * period_ns)
+        t = times[-1] + round(period_ns * (1.0 + rng.uniform(-1.0, 1.0) * jitter))
         if t > end_ns:
             return times
         times.append(t)
-        k += 1
 
 
 def imu_body(t_ns, seq, accel, gyro):
