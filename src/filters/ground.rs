@@ -691,6 +691,11 @@ impl CarAiding {
         out: &mut Vec<Innovation>,
         acceleration: impl FnOnce(Option<&S>, &mut Self) -> Option<Vector3<f64>>,
     ) -> Outcome {
+        if sh.x.is_none() {
+            return Outcome::default();
+        }
+        // Before the fix's height moves the vertical bias (at the fixes' pace, as they fall due).
+        vertical_bias_floor(sh);
         let Some(x) = sh.x.as_ref() else {
             return Outcome::default();
         };
@@ -796,6 +801,35 @@ impl CarAiding {
         }
         self.last_constraint_ns = Some(t_ns);
         true
+    }
+}
+
+/// Keeps the accelerometer bias along the vertical at least as uncertain as what levelling
+/// leaves in it, the second-order |e_h|²/2g of the horizontal bias error e_h (across the
+/// vertical). Levelling takes a horizontal bias for tilt but cannot take the magnitude it adds
+/// to the specific force, √(g² + |e_h|²) ≈ g + |e_h|²/2g, which the first-order model can
+/// only give to the vertical bias; the height aids then learn it within seconds and the bias
+/// is held to millimetres per second² while it is off by 0.1–0.4 m/s² (1 m/s² of horizontal
+/// bias σ). When the turns separate tilt from horizontal bias, that stale vertical bias went
+/// into roll through the turn's lateral specific force (measured on `ground-drive-v1`, seeds
+/// 1–12, 15–30 s: roll error² / σ² 18, vertical bias 46). The floor is the mean square of
+/// |e_h|²/2g for e_h ~ N(0, P_h): tr(P_h²)/2g² + (tr P_h / 2g)², added along the vertical only.
+pub fn vertical_bias_floor<S: CarNavState, const N: usize>(sh: &mut Shell<S, N>) {
+    let Some(x) = sh.x.as_ref() else { return };
+    let g = sh.ctx.gravity;
+    // The vertical (down) in body axes; the bias across it is what levelling took for tilt.
+    let down = x.q_nb().inverse() * Vector3::z();
+    let b = S::ACCEL_BIAS;
+    let p_b = sh.ekf.block3(b, b);
+    let across = Matrix3::identity() - down * down.transpose();
+    let p_h = across * p_b * across;
+    let floor = (p_h * p_h).trace() / (2.0 * g * g) + (p_h.trace() / (2.0 * g)).powi(2);
+    let along = down.dot(&(p_b * down));
+    if floor > along {
+        // A positive semi-definite addition to a principal block keeps P positive definite.
+        let add = down * down.transpose() * (floor - along);
+        let mut block = sh.ekf.p_mut().fixed_view_mut::<3, 3>(b.start, b.start);
+        block += add;
     }
 }
 
