@@ -584,3 +584,143 @@ fn a_partial_configuration_replays_with_defaults_and_a_warning() {
     assert_eq!(cfg.sensors.imu.accel.drift_tau_s, 100.0);
     assert_eq!(cfg.sensors.gps.velocity_sigma_mps, 0.15, "the car's default");
 }
+
+/// `src` with its truth made a reference of ≈ 2 Hz (every 450 ms, 3 ms off the ticks, so no
+/// sample falls on an estimate's time) and the truth taken out, written as an outside program
+/// would; everything else, the estimates too, copied as it is.
+fn with_slow_reference(src: &Path, path: &Path) {
+    let source = std::fs::read(src).expect("read source");
+    let file = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    let mut writer = mcap::WriteOptions::new().create(file).expect("writer");
+    let summary = mcap::Summary::read(&source).expect("summary").expect("a summary");
+    for index in &summary.metadata_indexes {
+        let record = mcap::read::metadata(&source, index).expect("metadata");
+        writer.write_metadata(&record).expect("metadata");
+    }
+    let mut channels = std::collections::HashMap::new();
+    let mut reference = None;
+    let mut next_ns = 3_000_000;
+    for item in mcap::MessageStream::new(&source).expect("stream") {
+        let m = item.expect("message");
+        let topic = m.channel.topic.clone();
+        if topic == "/truth/state" {
+            let schema = m.channel.schema.as_ref().expect("schema");
+            let decoded = AnyMessage::decode(&schema.name, &m.data).expect("truth");
+            let AnyMessage::TruthState(t) = decoded else { continue };
+            // The truth moves on straight lines between its 10 ms samples: the one before a
+            // reference time, moved on by its velocity, is the state there.
+            if t.t_valid_ns + 10_000_000 <= next_ns || t.t_valid_ns > next_ns {
+                continue;
+            }
+            let dt = (next_ns - t.t_valid_ns) as f64 * 1e-9;
+            let r = AnyMessage::ReferenceState(fsvd::messages::ReferenceState {
+                t_valid_ns: next_ns,
+                t_pub_ns: next_ns,
+                p_n_m: std::array::from_fn(|k| t.p_n_m[k] + t.v_n_mps[k] * dt),
+                v_n_mps: t.v_n_mps,
+                q_nb: t.q_nb,
+                std_p_n_m: [f64::NAN; 3],
+                ..Default::default()
+            });
+            let id = *reference.get_or_insert_with(|| {
+                let schema = writer
+                    .add_schema(r.schema_name(), "ros2msg", r.schema_text().as_bytes())
+                    .expect("schema");
+                writer
+                    .add_channel(schema, "/reference/state", "cdr", &Default::default())
+                    .expect("channel")
+            });
+            let mut data = Vec::new();
+            r.encode_cdr(&mut data);
+            let header = mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: (next_ns / 450_000_000) as u32,
+                log_time: next_ns,
+                publish_time: next_ns,
+            };
+            writer.write_to_known_channel(&header, &data).expect("write");
+            next_ns += 450_000_000;
+            continue;
+        }
+        if topic.starts_with("/truth/") {
+            continue;
+        }
+        let id = match channels.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let schema = m.channel.schema.as_ref().expect("schema");
+                let schema_id = writer
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .expect("schema");
+                let id = writer
+                    .add_channel(schema_id, &topic, "cdr", &Default::default())
+                    .expect("channel");
+                channels.insert(topic.clone(), id);
+                id
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        writer.write_to_known_channel(&header, &m.data).expect("write");
+    }
+    writer.finish().expect("finish");
+}
+
+/// A reference at ≈ 2 Hz: by default (200 ms) no tick lies between two samples close enough
+/// and nothing is scored; with `--reference-gap-ms 500` every tick of the drive is, to the
+/// figures against the truth the reference was made from (interpolated between samples of a
+/// rover at 0.2–1 m/s). A gap of 0 or beyond 10 s is refused in one line.
+#[test]
+fn a_slow_reference_is_scored_over_the_whole_drive_with_a_wider_gap() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let sim = dir.path().join("rover.mcap");
+    let sim_text = sim.display().to_string();
+    json_of(&[
+        "sim",
+        "--scenario",
+        "rover-drive-v1",
+        "--duration",
+        "60",
+        "--filters",
+        "navbus,ins",
+        "--aiding",
+        "ground-no-odometer",
+        "--out",
+        &sim_text,
+        "--json",
+    ]);
+    let truth = json_of(&["eval", &sim_text, "--json"]);
+    let slow = dir.path().join("slow.mcap");
+    with_slow_reference(&sim, &slow);
+    let slow_text = slow.display().to_string();
+    let hor = |v: &serde_json::Value, f: &str| v["filters"][f]["hor_rms_m"].as_f64();
+    let narrow = fsvd()
+        .args(["eval", &slow_text, "--json"])
+        .output()
+        .expect("run fsvd eval");
+    let narrow: serde_json::Value = serde_json::from_slice(&narrow.stdout).expect("one JSON object");
+    assert_eq!(narrow["against"], "reference", "{narrow}");
+    let wide = json_of(&["eval", &slow_text, "--json", "--reference-gap-ms", "500"]);
+    for f in ["navbus", "ins"] {
+        assert_eq!(
+            hor(&narrow, f),
+            None,
+            "{f}: scored across 450 ms gaps by default: {narrow}"
+        );
+        let (wide, truth) = (hor(&wide, f).expect("scored"), hor(&truth, f).expect("scored"));
+        assert!((wide - truth).abs() < 0.1 * truth, "{f}: {wide} m against {truth} m");
+    }
+    for bad in ["0", "10001", "soon"] {
+        let o = fsvd()
+            .args(["eval", &slow_text, "--reference-gap-ms", bad])
+            .output()
+            .expect("run fsvd eval");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{bad} was accepted");
+        assert!(stderr.contains("--reference-gap-ms"), "{bad}: {stderr}");
+    }
+}

@@ -31,6 +31,10 @@ pub struct EvalArgs {
     /// Overwrite the plots of an earlier evaluation in the `--plots` folder.
     #[arg(long)]
     pub force: bool,
+    /// The largest gap between two reference samples that is interpolated across, ms (above
+    /// 0, at most 10 000); a tick inside a longer gap is not scored (LOGS.md).
+    #[arg(long = "reference-gap-ms", value_name = "MS", default_value = "200", value_parser = fsvd::eval::ground::parse_reference_gap_ms)]
+    pub reference_gap_ns: u64,
 }
 
 /// `fsvd eval --json`: the log's figures, with where the log is and the plots went.
@@ -64,7 +68,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let metadata = contents.run_metadata().cloned().unwrap_or_default();
     let messages = &contents.messages;
-    let scoring = Scoring::of(&args.file, messages, args.against)?;
+    let scoring = Scoring::of(&args.file, messages, args.against)?.with_reference_gap(args.reference_gap_ns);
     let setup = RunSetup::from_record(&metadata).with_context(|| args.file.display().to_string())?;
     let cfg = log_config(&metadata, &args.file, scoring.end_ns, "fsvd eval", setup.car)?;
     // The aiding set only names the evaluated run; no figure depends on it.

@@ -208,6 +208,8 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
         out: &out,
         processes: &processes,
         wall_s,
+        // A launch is scored against its own truth, sampled every tick.
+        reference_gap_ns: fsvd::eval::ground::DEFAULT_REFERENCE_GAP_NS,
     })
 }
 
@@ -415,6 +417,8 @@ pub struct Summary<'a> {
     pub out: &'a Path,
     pub processes: &'a [Process],
     pub wall_s: f64,
+    /// The largest gap between reference samples interpolated across, ns.
+    pub reference_gap_ns: u64,
 }
 
 /// The summary of a finished run, from its recording: message counts, sequence gaps and
@@ -427,7 +431,13 @@ pub fn summarise(s: &Summary) -> Result<()> {
     let has_truth = messages.iter().any(|m| m.topic == fsvd::messages::topics::TRUTH_STATE);
     let against = if has_truth { Against::Truth } else { Against::Reference };
     let filters = FilterKind::names(s.filters);
-    let mut result = errors_against(s.cfg, &messages, &filters, &scored_against(&messages, against), against);
+    let mut result = errors_against(
+        s.cfg,
+        &messages,
+        &filters,
+        &scored_against(&messages, against, s.reference_gap_ns),
+        against,
+    );
     if against == Against::Truth {
         result.tracking = tracking_of_log(s.cfg, &messages);
     }

@@ -50,6 +50,10 @@ pub struct ReplayArgs {
     /// Seconds a participant may take to ack a tick before the replay aborts.
     #[arg(long, default_value_t = 5.0)]
     pub ack_timeout: f64,
+    /// The largest gap between two reference samples the summary interpolates across, ms
+    /// (above 0, at most 10 000), as `fsvd eval --reference-gap-ms`.
+    #[arg(long = "reference-gap-ms", value_name = "MS", default_value = "200", value_parser = fsvd::eval::ground::parse_reference_gap_ms)]
+    pub reference_gap_ns: u64,
     /// Print the summary as one JSON object on one line, the only output on stdout.
     #[arg(long)]
     pub json: bool,
@@ -317,5 +321,6 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         out: &out,
         processes: &processes,
         wall_s,
+        reference_gap_ns: args.reference_gap_ns,
     })
 }

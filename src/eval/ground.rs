@@ -10,19 +10,52 @@ use crate::models::rotation::{from_wxyz, to_wxyz};
 use crate::runtime::clock::TICK_NS;
 use std::collections::HashMap;
 
-/// Reference solutions further apart than this are not interpolated between, ns.
-pub const MAX_REFERENCE_GAP_NS: u64 = 200_000_000;
+/// Reference solutions further apart than this are not interpolated between unless the
+/// evaluation is given another limit (`--reference-gap-ms`), ns: the comma2k19 drive's
+/// reference comes at 20 Hz, so a gap of 200 ms is already four samples lost.
+pub const DEFAULT_REFERENCE_GAP_NS: u64 = 200_000_000;
+
+/// The largest gap `--reference-gap-ms` may bridge, ns: over longer, a car turns and stops,
+/// and the straight line between two samples is a figure of the interpolation, not the filter.
+pub const MAX_REFERENCE_GAP_NS: u64 = 10_000_000_000;
+
+/// A `--reference-gap-ms` value: a number of milliseconds above 0 and at most
+/// `MAX_REFERENCE_GAP_NS`, in ns.
+pub fn parse_reference_gap_ms(text: &str) -> Result<u64, String> {
+    let ms: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number of milliseconds"))?;
+    let max_ms = MAX_REFERENCE_GAP_NS as f64 * 1e-6;
+    if !(ms > 0.0 && ms <= max_ms) {
+        return Err(format!(
+            "{text} ms: the reference gap must be above 0 and at most {max_ms:.0} ms"
+        ));
+    }
+    Ok((ms * 1e6).round() as u64)
+}
 
 /// Truth or reference states in time order, readable at any time between two of them.
 pub struct Track {
     states: Vec<TruthState>,
+    /// Neighbours further apart than this are not interpolated between, ns.
+    max_gap_ns: u64,
 }
 
 impl Track {
+    /// The states, interpolated across gaps up to `DEFAULT_REFERENCE_GAP_NS`.
     pub fn new(mut states: Vec<TruthState>) -> Self {
         states.sort_by_key(|s| s.t_valid_ns);
         states.dedup_by_key(|s| s.t_valid_ns);
-        Self { states }
+        Self {
+            states,
+            max_gap_ns: DEFAULT_REFERENCE_GAP_NS,
+        }
+    }
+
+    /// The same track interpolated across gaps up to `max_gap_ns`.
+    pub fn with_max_gap(self, max_gap_ns: u64) -> Self {
+        Self { max_gap_ns, ..self }
     }
 
     pub fn states(&self) -> &[TruthState] {
@@ -30,7 +63,7 @@ impl Track {
     }
 
     /// The state at `t_ns`: exact where one is recorded; else linear in position and velocity
-    /// and slerped in attitude between neighbours at most `MAX_REFERENCE_GAP_NS` apart; never
+    /// and slerped in attitude between neighbours at most the track's gap apart; never
     /// extrapolated.
     pub fn at(&self, t_ns: u64) -> Option<TruthState> {
         let i = self.states.partition_point(|s| s.t_valid_ns < t_ns);
@@ -39,7 +72,7 @@ impl Track {
             return Some(*b);
         }
         let a = self.states.get(i.checked_sub(1)?)?;
-        if b.t_valid_ns - a.t_valid_ns > MAX_REFERENCE_GAP_NS {
+        if b.t_valid_ns - a.t_valid_ns > self.max_gap_ns {
             return None;
         }
         let f = (t_ns - a.t_valid_ns) as f64 / (b.t_valid_ns - a.t_valid_ns) as f64;
@@ -288,6 +321,22 @@ mod tests {
         assert!(track.at(401_000_000).is_none(), "no extrapolation");
         assert_eq!(track.at(50_000_000).map(|s| s.p_n_m[0]), Some(0.5));
         assert!((track.distance_m(0.0, 0.05) - 0.5).abs() < 1e-12);
+        // Given a limit of 400 ms, the 350 ms gap is bridged.
+        let wide = track.with_max_gap(parse_reference_gap_ms("400").expect("a gap"));
+        let bridged = wide.at(225_000_000).expect("bridged");
+        assert!((bridged.p_n_m[0] - 2.25).abs() < 1e-12, "{:?}", bridged.p_n_m);
+    }
+
+    /// `--reference-gap-ms` takes milliseconds above 0 and up to 10 s, and says why not.
+    #[test]
+    fn a_reference_gap_is_a_positive_number_of_milliseconds() {
+        assert_eq!(parse_reference_gap_ms("600"), Ok(600_000_000));
+        assert_eq!(parse_reference_gap_ms("0.5"), Ok(500_000));
+        assert_eq!(parse_reference_gap_ms("10000"), Ok(MAX_REFERENCE_GAP_NS));
+        for bad in ["0", "-5", "nan", "inf", "10001", "fast"] {
+            let why = parse_reference_gap_ms(bad).expect_err(bad);
+            assert!(why.contains("ms") || why.contains("milliseconds"), "{bad}: {why}");
+        }
     }
 
     /// A constant offset is removed and the scatter around it kept; heading errors wrap.

@@ -81,8 +81,8 @@ impl Against {
 }
 
 /// The truth, or the reference as a truth state (pose and velocity; a reference has no rates
-/// or sensor errors), in time order.
-pub fn track_of(messages: &[LoggedMessage], against: Against) -> Track {
+/// or sensor errors), in time order, interpolated across gaps up to `max_gap_ns`.
+pub fn track_of(messages: &[LoggedMessage], against: Against, max_gap_ns: u64) -> Track {
     Track::new(
         messages
             .iter()
@@ -99,13 +99,14 @@ pub fn track_of(messages: &[LoggedMessage], against: Against) -> Track {
             })
             .collect(),
     )
+    .with_max_gap(max_gap_ns)
 }
 
 /// What estimates are scored against, by tick: the truth's own samples, or a recorded
 /// reference — which keeps its own times (20 Hz, jittered, on the comma2k19 drive) —
-/// interpolated onto the ticks (`Track::on_ticks`).
-pub fn scored_against(messages: &[LoggedMessage], against: Against) -> HashMap<u64, TruthState> {
-    scored_on(&track_of(messages, against), against)
+/// interpolated onto the ticks (`Track::on_ticks`) across gaps up to `max_gap_ns`.
+pub fn scored_against(messages: &[LoggedMessage], against: Against, max_gap_ns: u64) -> HashMap<u64, TruthState> {
+    scored_on(&track_of(messages, against, max_gap_ns), against)
 }
 
 /// `scored_against` for a track already read (`track_of`).

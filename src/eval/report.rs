@@ -5,6 +5,7 @@
 
 use super::ground::{
     gnss_error_series, gnss_figures, ground_figures, horizontal_error_series, GnssFigures, GroundFigures, Track,
+    DEFAULT_REFERENCE_GAP_NS,
 };
 use super::log::{errors_against, scored_on, track_of, Against};
 use super::montecarlo::{Case, MonteCarlo, RunResult};
@@ -91,6 +92,9 @@ pub struct Scoring {
     pub filters: Vec<String>,
     /// The latest estimate's time: the evaluated run lasts until then.
     pub end_ns: u64,
+    /// The largest gap between reference samples that is interpolated across, ns
+    /// (`DEFAULT_REFERENCE_GAP_NS` unless `with_reference_gap` sets it).
+    pub reference_gap_ns: u64,
 }
 
 impl Scoring {
@@ -125,7 +129,16 @@ impl Scoring {
             against,
             filters,
             end_ns,
+            reference_gap_ns: DEFAULT_REFERENCE_GAP_NS,
         })
+    }
+
+    /// The same scoring with reference samples up to `gap_ns` apart interpolated between.
+    pub fn with_reference_gap(self, gap_ns: u64) -> Self {
+        Self {
+            reference_gap_ns: gap_ns,
+            ..self
+        }
     }
 
     /// Every estimate of the log against what it is scored on, with `cfg` the run's
@@ -140,7 +153,7 @@ impl Scoring {
         complete: bool,
     ) -> LogReport {
         let against = self.against;
-        let track = track_of(messages, against);
+        let track = track_of(messages, against, self.reference_gap_ns);
         let reference = scored_on(&track, against);
         let evaluation = one_run(
             cfg,
