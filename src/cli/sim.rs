@@ -57,12 +57,22 @@ pub struct SimArgs {
 struct McapSink {
     writer: McapLogWriter,
     evaluator: TruthEvaluator,
+    /// Per filter (`/estimate/<filter>`): when it first gave an estimate with a position, s
+    /// (`init_time_s`, as `eval::report::init_times` reads it from a log).
+    starts: Vec<(String, Option<f64>)>,
 }
 
 impl Sink for McapSink {
     type Error = RecordError;
     fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), RecordError> {
         self.evaluator.observe(topic, &message);
+        if let AnyMessage::Estimate(e) = &message {
+            if let Some((_, start @ None)) = self.starts.iter_mut().find(|(t, _)| t == topic) {
+                if e.p_n_m.iter().all(|v| v.is_finite()) {
+                    *start = Some(e.t_valid_ns as f64 * 1e-9);
+                }
+            }
+        }
         // Offline the recorder receives each message when it is published.
         let log_time = message.t_pub_ns();
         self.writer.write(topic, &message, log_time)
@@ -110,6 +120,10 @@ pub fn run(mut args: SimArgs) -> Result<()> {
     let mut sink = McapSink {
         writer: McapLogWriter::create(&args.out, &metadata)?,
         evaluator: TruthEvaluator::new(&names).with_tracking(&cfg),
+        starts: names
+            .iter()
+            .map(|n| (fsvd::messages::topics::estimate(n), None))
+            .collect(),
     };
     let ctx = filter_context(&cfg, args.aiding);
     let filters = args.filters.iter().map(|f| make_filter(*f, &ctx)).collect();
@@ -125,7 +139,15 @@ pub fn run(mut args: SimArgs) -> Result<()> {
         tick_cpu_ns: run.estimators.iter().map(|e| e.tick_cpu_ns.clone()).collect(),
         tracking,
     };
-    let figures = window_figures(&cfg, args.aiding, &names, result);
+    let mut figures = window_figures(&cfg, args.aiding, &names, result);
+    // Each filter's start, as `fsvd eval` and the replay's summary give it (NaN, null in
+    // JSON, for one that never started).
+    for (name, (_, start)) in names.iter().zip(&sink.starts) {
+        figures
+            .entry(name.clone())
+            .or_default()
+            .insert("init_time_s", start.unwrap_or(f64::NAN));
+    }
     if args.json {
         let summary = serde_json::json!({
             "scenario": cfg.scenario.name,
