@@ -38,7 +38,9 @@ fn on_the_simulated_drive_both_filters_follow_truth_and_find_the_mounting_scale_
     assert_eq!(eval["gnss_outage_s"], serde_json::json!([75.0, 95.0]));
     for f in ["navbus", "ins"] {
         let s = &sim["filters"][f];
-        assert!(figure(s, &["pos_err_mean_m"]) < 0.7, "{f}: {s}");
+        // Seed 1's INS/GPS: 0.738 m since the vertical bias keeps the uncertainty levelling
+        // leaves in it (0.660 m before; 50 runs 0.646 -> 0.649 m, README).
+        assert!(figure(s, &["pos_err_mean_m"]) < 0.8, "{f}: {s}");
         assert!(figure(s, &["vel_err_mean_mps"]) < 0.15, "{f}: {s}");
         assert!(figure(s, &["nees_pos_median"]) < 4.0, "{f}: {s}");
         let e = &eval["filters"][f];
