@@ -1,10 +1,14 @@
 //! Which inputs a wall-clock tick waits for. An estimate is worth most the moment its inputs are
 //! in, so the estimator ticks when every input due at t_k has delivered its sample, and at the
-//! grace deadline at the latest. An input is due at t_k when its period divides t_k and it is
-//! alive (it delivered a sample within its last two periods): a sensor that falls silent or
-//! runs slower than its period holds a tick until the grace deadline at most, never longer.
-//! The period starts as the configuration's and becomes the shortest interval the input is seen
-//! to keep, so a peer faster than the configuration is waited for too.
+//! grace deadline at the latest. An input is due at t_k when a sample is expected in
+//! (t_{k−1}, t_k] on the grid of its period from its latest sample, and it is alive (it
+//! delivered a sample within two periods, or two ticks for one faster than the grid): a sensor
+//! that falls silent or runs slower than its period holds a tick until the grace deadline at
+//! most, never longer. This
+//! holds at any rate — a 250 Hz IMU's sample at 8 ms is waited for at the 10 ms tick, a 3 Hz
+//! receiver's fixes only at the ticks they fall before. The period starts as the configuration's
+//! and becomes the shortest interval the input is seen to keep, so a faster or jittering peer is
+//! waited for until the sample after the tick is in rather than lost as late.
 
 use super::clock::TICK_NS;
 
@@ -39,10 +43,7 @@ impl DueInputs {
         let Some(input) = self.inputs.get_mut(i) else { return };
         if let (Some(period), Some(latest)) = (input.period_ns, input.latest_ns) {
             if t_valid_ns > latest {
-                // Off the tick grid (an irregular sensor), it is due at every tick.
-                let gap = t_valid_ns - latest;
-                let seen = if gap.is_multiple_of(TICK_NS) { gap } else { TICK_NS };
-                input.period_ns = Some(period.min(seen));
+                input.period_ns = Some(period.min(t_valid_ns - latest));
             }
         }
         input.latest_ns = Some(input.latest_ns.map_or(t_valid_ns, |l| l.max(t_valid_ns)));
@@ -51,7 +52,9 @@ impl DueInputs {
     fn due(input: &Input, t_k: u64) -> bool {
         match (input.period_ns, input.latest_ns) {
             (Some(period), Some(latest)) => {
-                t_k.is_multiple_of(period) && latest < t_k && latest.saturating_add(2 * period) >= t_k
+                // A sample is expected in (t_k − 1 tick, t_k] on the grid its latest sets.
+                let since = t_k.saturating_sub(latest);
+                since >= period && since % period < TICK_NS && since <= 2 * period.max(TICK_NS)
             }
             _ => false,
         }
@@ -101,5 +104,40 @@ mod tests {
         assert!(!due.complete(120 * MS));
         due.arrived(1, 120 * MS);
         assert!(due.complete(120 * MS), "the IMU, silent since 0 ms, holds nothing");
+    }
+
+    #[test]
+    fn an_input_off_the_tick_grid_is_waited_for_at_the_ticks_its_samples_fall_before() {
+        // A 250 Hz IMU: at the 10 ms tick the sample at 8 ms is due, the one at 12 ms is not.
+        let mut due = DueInputs::new([Some(4 * MS)]);
+        for t in [0, 4] {
+            due.arrived(0, t * MS);
+        }
+        assert!(!due.complete(10 * MS), "the 8 ms sample");
+        due.arrived(0, 8 * MS);
+        assert!(due.complete(10 * MS));
+        // A 3 Hz receiver, stamped at the truth's steps: due only at the tick after each fix.
+        let mut due = DueInputs::new([Some(333_333_333)]);
+        due.arrived(0, 0);
+        due.arrived(0, 334 * MS);
+        assert!(due.complete(660 * MS) && due.complete(650 * MS));
+        assert!(!due.complete(670 * MS), "the fix at 668 ms");
+        due.arrived(0, 668 * MS);
+        assert!(due.complete(670 * MS) && due.complete(990 * MS));
+        // Intervals jittering 4-6 ms: the shortest seen is its period, so the tick waits for
+        // the sample after it rather than leave one that falls before it to come in late.
+        let mut due = DueInputs::new([Some(5 * MS)]);
+        for t in [0, 6, 10] {
+            due.arrived(0, t * MS);
+        }
+        assert!(due.complete(10 * MS));
+        assert!(!due.complete(20 * MS), "the sample after 10 ms may be valid at 14 ms");
+        due.arrived(0, 15 * MS);
+        assert!(
+            !due.complete(20 * MS),
+            "nor is the 4 ms period past: one may come at 19 ms"
+        );
+        due.arrived(0, 21 * MS);
+        assert!(due.complete(20 * MS));
     }
 }
