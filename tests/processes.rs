@@ -14,6 +14,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Each test here is a run of 10 processes, stepped as fast as they go or stopped on purpose;
+/// two at once on a 2-core machine starved one's truth past its 4 s ack limit (CI, once), so
+/// they take turns.
+fn one_run_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static RUN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A test that failed holding it leaves it poisoned; the next run is still alone.
+    RUN.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
     let out = dir.join(format!("{name}.mcap"));
     let output = fsvd()
@@ -38,6 +47,7 @@ fn launch_json(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let offline = dir.path().join("sim.mcap");
     let status = fsvd()
@@ -74,6 +84,7 @@ fn stepped_launch_gives_the_offline_runs_bits_from_separate_processes() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn stepped_launch_of_the_four_filters_gives_the_offline_runs_bits() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let offline = dir.path().join("sim.mcap");
     let filters = "fsvd,exvd,emvd,ins";
@@ -97,6 +108,7 @@ fn stepped_launch_of_the_four_filters_gives_the_offline_runs_bits() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn two_launches_at_once_on_different_prefixes_do_not_cross_talk() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let (d1, d2) = (dir.path().to_path_buf(), dir.path().to_path_buf());
     let first = std::thread::spawn(move || launch_json(&d1, "first", &["--seed", "3", "--duration", "8"]));
@@ -167,6 +179,7 @@ fn launch_background_on(
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_prefix_in_use_is_refused_before_anything_joins_it() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let prefix = unique("claimed");
     let (mut first, pids, out) =
@@ -232,6 +245,7 @@ fn wait_with_timeout(child: &mut std::process::Child, limit: Duration) -> std::p
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_recorder_killed_mid_run_leaves_a_file_an_independent_reader_reads_to_its_last_chunk() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut child, pids, out) = launch_background(dir.path(), "killed", &["--seed", "2"]);
     // Let a few seconds of run time be recorded, then kill the recorder outright.
@@ -269,6 +283,7 @@ fn a_recorder_killed_mid_run_leaves_a_file_an_independent_reader_reads_to_its_la
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("stalled.mcap");
     let mut child = fsvd()
@@ -323,6 +338,7 @@ fn a_participant_that_stops_acking_aborts_the_run_with_its_name() {
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
 fn sigterm_to_the_launcher_stops_every_process_cleanly_and_closes_the_recording() {
+    let _alone = one_run_at_a_time();
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut child, pids, out) = launch_background(dir.path(), "sigterm", &["--seed", "6"]);
     std::thread::sleep(Duration::from_millis(2000));
