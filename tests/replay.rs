@@ -215,20 +215,7 @@ fn write_outside_log(path: &Path, contract_version: Option<&str>) {
         if !wanted {
             continue;
         }
-        let id = match channels.get(&topic) {
-            Some(id) => *id,
-            None => {
-                let schema = m.channel.schema.as_ref().expect("schema");
-                let schema_id = writer
-                    .add_schema(&schema.name, &schema.encoding, &schema.data)
-                    .expect("schema");
-                let id = writer
-                    .add_channel(schema_id, &topic, "cdr", &Default::default())
-                    .expect("channel");
-                channels.insert(topic.clone(), id);
-                id
-            }
-        };
+        let id = common::copied_channel(&mut writer, &mut channels, &m, "cdr");
         // CDR: 4-byte encapsulation header, then t_valid_ns first (the contract's layout).
         let t_valid = u64::from_le_bytes(m.data[4..12].try_into().expect("t_valid"));
         let header = mcap::records::MessageHeader {
@@ -466,20 +453,7 @@ fn copy_inputs(source: &Path, path: &Path, until_ns: u64, metadata: &[(&str, &st
         if !(topic.starts_with("/sensor/") || topic.starts_with("/truth/")) || m.log_time > until_ns {
             continue;
         }
-        let id = match channels.get(&topic) {
-            Some(id) => *id,
-            None => {
-                let schema = m.channel.schema.as_ref().expect("schema");
-                let schema_id = writer
-                    .add_schema(&schema.name, &schema.encoding, &schema.data)
-                    .expect("schema");
-                let id = writer
-                    .add_channel(schema_id, &topic, "cdr", &Default::default())
-                    .expect("channel");
-                channels.insert(topic.clone(), id);
-                id
-            }
-        };
+        let id = common::copied_channel(&mut writer, &mut channels, &m, "cdr");
         let header = mcap::records::MessageHeader {
             channel_id: id,
             sequence: m.sequence,
@@ -645,20 +619,7 @@ fn with_slow_reference(src: &Path, path: &Path) {
         if topic.starts_with("/truth/") {
             continue;
         }
-        let id = match channels.get(&topic) {
-            Some(id) => *id,
-            None => {
-                let schema = m.channel.schema.as_ref().expect("schema");
-                let schema_id = writer
-                    .add_schema(&schema.name, &schema.encoding, &schema.data)
-                    .expect("schema");
-                let id = writer
-                    .add_channel(schema_id, &topic, "cdr", &Default::default())
-                    .expect("channel");
-                channels.insert(topic.clone(), id);
-                id
-            }
-        };
+        let id = common::copied_channel(&mut writer, &mut channels, &m, "cdr");
         let header = mcap::records::MessageHeader {
             channel_id: id,
             sequence: m.sequence,

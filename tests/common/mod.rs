@@ -110,20 +110,7 @@ pub fn rewrite_log(
     for item in mcap::MessageStream::new(&source).expect("stream") {
         let m = item.expect("message");
         let topic = m.channel.topic.clone();
-        let id = match channels.get(&topic) {
-            Some(id) => *id,
-            None => {
-                let schema = m.channel.schema.as_ref().expect("schema");
-                let schema_id = writer
-                    .add_schema(&schema.name, &schema.encoding, &schema.data)
-                    .expect("schema");
-                let id = writer
-                    .add_channel(schema_id, &topic, &encoding(&topic), &Default::default())
-                    .expect("channel");
-                channels.insert(topic.clone(), id);
-                id
-            }
-        };
+        let id = copied_channel(&mut writer, &mut channels, &m, &encoding(&topic));
         let mut data = m.data.to_vec();
         edit(&topic, &mut data);
         let header = mcap::records::MessageHeader {
@@ -135,6 +122,28 @@ pub fn rewrite_log(
         writer.write_to_known_channel(&header, &data).expect("write");
     }
     writer.finish().expect("finish");
+}
+
+/// The channel in `writer` that copies `m`'s, added with its schema the first time its topic
+/// is seen (`channels` keeps them by topic).
+pub fn copied_channel<W: std::io::Write + std::io::Seek>(
+    writer: &mut mcap::Writer<W>,
+    channels: &mut std::collections::HashMap<String, u16>,
+    m: &mcap::Message,
+    encoding: &str,
+) -> u16 {
+    if let Some(id) = channels.get(&m.channel.topic) {
+        return *id;
+    }
+    let schema = m.channel.schema.as_ref().expect("schema");
+    let schema_id = writer
+        .add_schema(&schema.name, &schema.encoding, &schema.data)
+        .expect("schema");
+    let id = writer
+        .add_channel(schema_id, &m.channel.topic, encoding, &Default::default())
+        .expect("channel");
+    channels.insert(m.channel.topic.clone(), id);
+    id
 }
 
 /// A message's `t_valid_ns` from its CDR bytes (a 4-byte encapsulation header, then the
