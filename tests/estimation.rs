@@ -444,10 +444,32 @@ fn the_fsvd_beats_the_ins_on_the_same_sensors() {
         fsvd["vel_err_mean_mps"],
         ins["vel_err_mean_mps"]
     );
-    // The band for the medians (2–4.5), here on 10 runs (200: 2.99 / 3.00 / 3.00).
+    // Identical, the truth is deterministic given the voltages and the FSVD follows its rate
+    // and body velocity to rounding, far under the floors that set σ there (docs/tuning.md,
+    // "Contact noise only near a kink"): not optimistic is all its NEES can show. With the
+    // truth's voltages noisy (σ_U known to the filter) its covariance is measured consistent:
+    // the band for the medians (2–4.5), here on 10 runs.
     for key in ["nees_pos_median", "nees_vel_median", "nees_att_median"] {
-        assert!((2.0..4.5).contains(&fsvd[key]), "fsvd {key} = {}", fsvd[key]);
+        assert!(fsvd[key] < 4.5, "fsvd {key} = {}", fsvd[key]);
         assert!((1.0..6.0).contains(&ins[key]), "ins {key} = {}", ins[key]);
+    }
+    let noisy = run_monte_carlo(
+        &base,
+        Case::ActuatorNoise,
+        AidingSet::Thesis,
+        &filters[..1],
+        10,
+        2,
+        &|| {},
+    )
+    .expect("runs");
+    let fsvd = noisy.figures(&noisy.filters[0]);
+    for key in ["nees_pos_median", "nees_vel_median", "nees_att_median"] {
+        assert!(
+            (2.0..4.5).contains(&fsvd[key]),
+            "fsvd, actuator noise: {key} = {}",
+            fsvd[key]
+        );
     }
 }
 

@@ -37,7 +37,7 @@ use crate::models::quadrotor::{
     derivative, flight_jacobian, rotor_output, rotor_position, External, QuadrotorParams, JAC_LN_MASS, JAC_ROWS,
     JAC_ROW_F, JAC_ROW_V, JAC_ROW_W, JAC_ROW_WM,
 };
-use crate::models::rotation::dcm_nb;
+use crate::models::rotation::{dcm_nb, skew};
 use nalgebra::{Matrix3, Quaternion, RealField, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
 use num_dual::{jacobian, DualSVec64};
 
@@ -132,8 +132,11 @@ const COMMAND_LOST_NS: u64 = 1_000_000_000;
 const HELD_VOLTAGE_SIGMA_V: f64 = 0.5;
 
 /// Random-walk densities of the body rate (rad²/s³) and velocity (m²/s³) while a foot
-/// touches: what linearising the contact misses when feet leave or meet the ground at
-/// different instants. Standing, the stiff contact damps them to micro-radians.
+/// touches, scaled by how likely the linearisation crosses one of the contact's kinks
+/// (`contact_kink_doubt`): what linearising misses when feet leave or meet the ground at
+/// other instants than the model's. Standing firmly the contact is linear and the truth's
+/// rate exactly zero, so a constant density there was doubt no truth had (docs/tuning.md,
+/// "Contact noise only near a kink").
 const CONTACT_RATE_DENSITY: f64 = 1e-5;
 const CONTACT_VELOCITY_DENSITY: f64 = 1e-5;
 /// The same densities while the vehicle touches down (`update_touching_down`): its height is
@@ -732,7 +735,8 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         let (rate_density, velocity_density) = if self.touching_down || self.lifting_off {
             (TRANSITION_RATE_DENSITY, TRANSITION_VELOCITY_DENSITY)
         } else if self.model.contact(x).1 {
-            (CONTACT_RATE_DENSITY, CONTACT_VELOCITY_DENSITY)
+            let doubt = self.contact_kink_doubt(sh, x);
+            (CONTACT_RATE_DENSITY * doubt, CONTACT_VELOCITY_DENSITY * doubt)
         } else {
             (0.0, 0.0)
         };
@@ -750,6 +754,42 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             }
         }
         q
+    }
+
+    /// How likely the contact's linearisation crosses one of its kinks: the largest, over the
+    /// feet, of exp(−d²/2σ²), where d is the foot's distance from where its normal force
+    /// starts or stops (its spring's compression plus damping over stiffness times its sink
+    /// rate, or its height above the ground) and σ that distance's σ under P. Standing
+    /// firmly the contact is linear and pins the rate exactly as the truth's does.
+    fn contact_kink_doubt(&self, sh: &FsvdShell<N>, x: &State<f64>) -> f64 {
+        let Some(g) = self.model.ground else { return 0.0 };
+        let p = &with_propulsion(&self.model.params, &x.prop);
+        let c_nb = dcm_nb(&x.q);
+        let cov = sh.ekf.p();
+        let mut doubt: f64 = 0.0;
+        for i in 0..4 {
+            let r = rotor_position(p.arm, i);
+            let z = (x.p + c_nb * r).z;
+            let v_foot_b = x.v_b + x.w.cross(&r);
+            let z_dot = (c_nb * v_foot_b).z;
+            let tau = if z > 0.0 { g.damping / g.stiffness } else { 0.0 };
+            let d = z + tau * z_dot;
+            let down = c_nb.row(2);
+            let mut row = SVector::<f64, N>::zeros();
+            row[P.start + 2] = 1.0;
+            let d_att = -(down * skew(&r)) - (down * skew(&v_foot_b)) * tau;
+            let d_w = -(down * skew(&r)) * tau;
+            for k in 0..3 {
+                row[ATT.start + k] = d_att[k];
+                row[VB.start + k] = tau * down[k];
+                row[W.start + k] = d_w[k];
+            }
+            let var = (row.transpose() * cov * row)[(0, 0)];
+            if var > 0.0 {
+                doubt = doubt.max((-0.5 * d * d / var).exp());
+            }
+        }
+        doubt
     }
 
     /// The accelerometer's H: the model's specific force over the model's columns, plus the
