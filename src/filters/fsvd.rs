@@ -775,16 +775,19 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             let tau = if z > 0.0 { g.damping / g.stiffness } else { 0.0 };
             let d = z + tau * z_dot;
             let down = c_nb.row(2);
-            let mut row = SVector::<f64, N>::zeros();
-            row[P.start + 2] = 1.0;
             let d_att = -(down * skew(&r)) - (down * skew(&v_foot_b)) * tau;
             let d_w = -(down * skew(&r)) * tau;
+            // d's gradient has ten nonzero entries: its variance over them only.
+            let mut grad = [(P.start + 2, 1.0); 10];
             for k in 0..3 {
-                row[ATT.start + k] = d_att[k];
-                row[VB.start + k] = tau * down[k];
-                row[W.start + k] = d_w[k];
+                grad[1 + k] = (ATT.start + k, d_att[k]);
+                grad[4 + k] = (VB.start + k, tau * down[k]);
+                grad[7 + k] = (W.start + k, d_w[k]);
             }
-            let var = (row.transpose() * cov * row)[(0, 0)];
+            let var: f64 = grad
+                .iter()
+                .map(|&(i, gi)| gi * grad.iter().map(|&(j, gj)| cov[(i, j)] * gj).sum::<f64>())
+                .sum();
             if var > 0.0 {
                 doubt = doubt.max((-0.5 * d * d / var).exp());
             }
