@@ -9,7 +9,7 @@
 //! undo a block predicted before it. A sample other than the IMU brings the block up to the
 //! filter's time first (the interval is then no longer re-integrated).
 
-use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
+use super::aids::{fuse_at_rest_of, fuse_gnss, BaroAid, MagAid};
 use super::ekf::{Block, Ekf, Measurement};
 use super::shell::{Design, NavCore, NavState, Outcome, Shell, ATT, BW, V};
 use super::strapdown::{standing_start, Inertial, Strapdown};
@@ -55,13 +55,14 @@ pub trait VdBlock<const N: usize>: Clone + Send {
         imu_rate_hz: f64,
         dt: f64,
     );
-    /// The block's pseudo-measurements at an IMU sample in flight.
+    /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
+    /// from the mean of the interval's samples.
     fn fuse_imu(
         &self,
         vd: &VehicleDynamics,
         sh: &mut Shell<Self::State, N>,
         command: &Command,
-        imu: &Imu,
+        imu: &ImuInterval,
         out: &mut Vec<Innovation>,
     ) -> Outcome;
 }
@@ -83,16 +84,38 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     first_motor_speed: Option<MotorSpeed>,
     /// The IMU samples since `block_t_ns`, the block's input over its pending interval.
     pending_imu: ImuMean,
+    /// The IMU samples since the last sample that closed an interval: what the ties read.
+    interval_imu: ImuMean,
 }
 
-/// The mean of the IMU samples over the block's interval: one sample held over it would carry
-/// its whole noise into the block, m samples' mean the σ²/m its noise density says (one sample
-/// is that sample, as it is).
+/// The mean of the IMU samples over an interval: one sample held over it would carry its whole
+/// noise into the block, m samples' mean the σ²/m of m independent samples (one sample is that
+/// sample, as it is).
 #[derive(Clone, Default)]
 struct ImuMean {
     last: Option<Imu>,
     sum: (Vector3<f64>, Vector3<f64>),
     count: u32,
+}
+
+/// The IMU over one interval as the block and its ties read it: the mean of its samples, stamped
+/// as the last one, and how many there were.
+#[derive(Debug, Clone, Copy)]
+pub struct ImuInterval {
+    pub imu: Imu,
+    pub samples: u32,
+}
+
+impl ImuInterval {
+    /// One sample as it is.
+    pub fn single(imu: Imu) -> Self {
+        Self { imu, samples: 1 }
+    }
+
+    /// The variance of the mean of white noise of σ per sample: σ²/m.
+    pub fn variance(&self, sigma: f64) -> f64 {
+        sigma.powi(2) / f64::from(self.samples)
+    }
 }
 
 impl ImuMean {
@@ -103,17 +126,20 @@ impl ImuMean {
         self.count += 1;
     }
 
-    /// The mean, `held` where no sample came; the sums start again.
-    fn take(&mut self, held: Option<Imu>) -> Option<Imu> {
+    /// The mean, `None` where no sample came; the sums start again.
+    fn take(&mut self) -> Option<ImuInterval> {
         let mean = std::mem::take(self);
         match (mean.last, mean.count) {
-            (Some(last), n) if n > 1 => Some(Imu {
-                accel_b_mps2: (mean.sum.0 / n as f64).into(),
-                gyro_b_radps: (mean.sum.1 / n as f64).into(),
-                ..last
+            (Some(last), n) if n > 1 => Some(ImuInterval {
+                imu: Imu {
+                    accel_b_mps2: (mean.sum.0 / f64::from(n)).into(),
+                    gyro_b_radps: (mean.sum.1 / f64::from(n)).into(),
+                    ..last
+                },
+                samples: n,
             }),
-            (Some(last), _) => Some(last),
-            (None, _) => held,
+            (Some(last), _) => Some(ImuInterval::single(last)),
+            (None, _) => None,
         }
     }
 }
@@ -135,6 +161,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             mag: MagAid::default(),
             first_motor_speed: None,
             pending_imu: ImuMean::default(),
+            interval_imu: ImuMean::default(),
         }
     }
 
@@ -182,8 +209,8 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
     fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
         let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
         self.block_t_ns = self.block_t_ns.max(sh.t_ns);
-        let input = self.pending_imu.take(self.strapdown.imu().copied());
-        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input) {
+        let input = self.pending_imu.take().map(|mean| mean.imu);
+        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input.or(self.strapdown.imu().copied())) {
             let rate = self.strapdown.imu_rate_hz();
             self.block.predict(&self.vd, sh, &self.command, &imu, rate, dt);
         }
@@ -231,18 +258,20 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             return Outcome::default();
         }
         self.pending_imu.add(imu);
+        self.interval_imu.add(imu);
         if !self.strapdown.take(sh, imu) {
             // Inside the interval: the block and its ties wait for the sample that closes it,
-            // so their information per second does not grow with the IMU's rate.
+            // so the ties are fused once per interval from the mean of its samples.
             return Outcome::default();
         }
         self.predict_block(sh);
+        let interval = self.interval_imu.take().unwrap_or(ImuInterval::single(*imu));
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {
-            outcome |= fuse_at_rest(sh, imu, out);
+            outcome |= fuse_at_rest_of(sh, &interval.imu, interval.samples, out);
         }
         if !self.command.landed && sh.x.is_some() {
-            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, imu, out);
+            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, out);
         }
         outcome
     }
@@ -273,21 +302,21 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
 /// rate leaves.
 const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
 
-/// g_ω (eq. 2.22a, 2.27b): the gyroscope reads the block's body rate plus the strapdown's
-/// bias.
+/// g_ω (eq. 2.22a, 2.27b): the gyroscope (the interval's mean) reads the block's body rate
+/// plus the strapdown's bias.
 pub fn rate_measurement<B: VdBlock<N>, const N: usize>(
     x: &B::State,
     ctx: &FilterContext,
-    imu: &Imu,
+    imu: &ImuInterval,
     t_ns: u64,
 ) -> Measurement<N> {
-    let r = ctx.sensors.imu.gyro.noise.powi(2) + VD_RATE_SIGMA.powi(2);
+    let r = imu.variance(ctx.sensors.imu.gyro.noise) + VD_RATE_SIGMA.powi(2);
     let predicted = B::rate(x) + x.gyro_bias();
     Measurement::new(
         SensorRank::Imu as u32,
-        imu.seq,
+        imu.imu.seq,
         t_ns,
-        &imu.gyro_b_radps,
+        &imu.imu.gyro_b_radps,
         predicted.as_slice(),
         r,
     )
@@ -340,6 +369,7 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
                 self.start(sh, gps);
                 self.block_t_ns = sh.t_ns;
                 self.pending_imu = ImuMean::default();
+                self.interval_imu = ImuMean::default();
                 Outcome::default()
             }
             AnyMessage::Gps(gps) => fuse_gnss(sh, gps, out),

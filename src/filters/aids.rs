@@ -162,12 +162,22 @@ pub fn fuse_at_rest<S: NavState, const N: usize>(
     imu: &Imu,
     out: &mut Vec<Innovation>,
 ) -> Outcome {
+    fuse_at_rest_of(sh, imu, 1, out)
+}
+
+/// `fuse_at_rest` with `imu` the mean of `samples` samples: the gyroscope's noise is σ²/m.
+pub fn fuse_at_rest_of<S: NavState, const N: usize>(
+    sh: &mut Shell<S, N>,
+    imu: &Imu,
+    samples: u32,
+    out: &mut Vec<Innovation>,
+) -> Outcome {
     let Some(x) = sh.x.as_ref() else {
         return Outcome::default();
     };
     let mut outcome = sh.apply(zero_velocity(x, imu, sh.t_ns), out);
     let Some(x) = sh.x.as_ref() else { return outcome };
-    outcome |= sh.apply(zero_rate(x, &sh.ctx, imu, sh.t_ns), out);
+    outcome |= sh.apply(zero_rate(x, &sh.ctx, imu, samples, sh.t_ns), out);
     outcome
 }
 
@@ -185,9 +195,15 @@ pub fn zero_velocity<S: NavState, const N: usize>(x: &S, imu: &Imu, t_ns: u64) -
     m
 }
 
-/// The gyroscope of a vehicle at rest reads its bias.
-pub fn zero_rate<S: NavState, const N: usize>(x: &S, ctx: &FilterContext, imu: &Imu, t_ns: u64) -> Measurement<N> {
-    let r = ctx.sensors.imu.gyro.noise.powi(2) + ZERO_RATE_SIGMA.powi(2);
+/// The gyroscope of a vehicle at rest (`imu`, the mean of `samples` samples) reads its bias.
+pub fn zero_rate<S: NavState, const N: usize>(
+    x: &S,
+    ctx: &FilterContext,
+    imu: &Imu,
+    samples: u32,
+    t_ns: u64,
+) -> Measurement<N> {
+    let r = ctx.sensors.imu.gyro.noise.powi(2) / f64::from(samples) + ZERO_RATE_SIGMA.powi(2);
     Measurement::new(
         AID_ZERO_RATE,
         imu.seq,
@@ -353,7 +369,7 @@ pub(crate) mod tests {
             magnetometer(x, &ekf_ins, &full, &sample).expect("full")
         });
         assert_jacobian::<_, 16>("INS zero velocity", &x, |x| zero_velocity(x, &imu(), 0));
-        assert_jacobian::<_, 16>("INS zero rate", &x, |x| zero_rate(x, &thesis, &imu(), 0));
+        assert_jacobian::<_, 16>("INS zero rate", &x, |x| zero_rate(x, &thesis, &imu(), 1, 0));
 
         let x = fsvd_state();
         let gps = fix(&full, x.p_n(), x.v_n());

@@ -14,7 +14,7 @@
 //! velocity (f_v), which none of eq. 2.27's measurements reads; Vasconcelos et al. eliminate
 //! it (README, "ExVD and EmVD").
 
-use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ImuInterval, ModelAided, VdBlock};
 use super::aiding::skew;
 use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, V};
@@ -173,7 +173,7 @@ impl VdBlock<N> for Emvd {
         vd: &VehicleDynamics,
         sh: &mut EmvdShell,
         command: &Command,
-        imu: &Imu,
+        imu: &ImuInterval,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
         let mut outcome = Outcome::default();
@@ -225,15 +225,17 @@ fn dcm_bn(at: &Body<f64>) -> Matrix3<f64> {
 /// g_a (eq. 2.27a): the accelerometer reads the model's specific force at the strapdown's
 /// state plus its bias. R (eq. 2.33) is the sensor's noise, the gyroscope's noise through the
 /// model's rate dependence (J_ω σ_ω² J_ωᵀ: only the rotors' inflow depends on the rate, and
-/// only along body z, so it is diagonal) and σ_zv.
+/// only along body z, so it is diagonal) and σ_zv. Both sensors' noise is that of the
+/// interval's mean, σ²/m.
 pub fn accelerometer_measurement(
     vd: &VehicleDynamics,
     x: &Nominal,
     ctx: &FilterContext,
     u: &Vector4<f64>,
-    imu: &Imu,
+    mean: &ImuInterval,
     t_ns: u64,
 ) -> Measurement<N> {
+    let imu = &mean.imu;
     let at = body(x, imu);
     let predicted = vd.specific_force(&at, u) + x.nav.ba;
     let s = &ctx.sensors.imu;
@@ -243,14 +245,14 @@ pub fn accelerometer_measurement(
         t_ns,
         &imu.accel_b_mps2,
         predicted.as_slice(),
-        s.accel.noise.powi(2) + ACCEL_MODEL_SIGMA.powi(2),
+        mean.variance(s.accel.noise) + ACCEL_MODEL_SIGMA.powi(2),
     );
     let jac = vd.jacobian(&at, u);
     m.h = through_strapdown::<3>(&jac, vd::ROW_F, &at, &dcm_bn(&at));
     m.h.fixed_view_mut::<3, 3>(0, BA.start).fill_with_identity();
     let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
     for (i, r) in m.r.iter_mut().enumerate() {
-        *r += s.gyro.noise.powi(2) * j_w.row(i).norm_squared();
+        *r += mean.variance(s.gyro.noise) * j_w.row(i).norm_squared();
     }
     m
 }
@@ -306,8 +308,12 @@ mod tests {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
-        assert_jacobian::<_, N>("g_a", &x, |x| accelerometer_measurement(&vd, x, &ctx, &u, &imu(), 0));
-        assert_jacobian::<_, N>("g_ω", &x, |x| rate_measurement::<Emvd, N>(x, &ctx, &imu(), 0));
+        assert_jacobian::<_, N>("g_a", &x, |x| {
+            accelerometer_measurement(&vd, x, &ctx, &u, &ImuInterval::single(imu()), 0)
+        });
+        assert_jacobian::<_, N>("g_ω", &x, |x| {
+            rate_measurement::<Emvd, N>(x, &ctx, &ImuInterval::single(imu()), 0)
+        });
         for i in 0..4 {
             assert_jacobian::<_, N>("motor speed", &x, |x| {
                 motor_speed_measurement::<Emvd, N>(x, &ctx, &ms, i, 0)
@@ -327,7 +333,7 @@ mod tests {
         let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
         assert_eq!(j_w.row(0).norm(), 0.0);
         assert_eq!(j_w.row(1).norm(), 0.0);
-        let m = accelerometer_measurement(&vd, &state(), &ctx, &u, &imu(), 0);
+        let m = accelerometer_measurement(&vd, &state(), &ctx, &u, &ImuInterval::single(imu()), 0);
         assert!(m.r[2] > m.r[0], "{:?}", m.r);
     }
 

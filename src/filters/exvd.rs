@@ -11,7 +11,7 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ImuInterval, ModelAided, VdBlock};
 use super::aiding::*;
 use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
@@ -174,16 +174,17 @@ impl VdBlock<N> for Exvd {
         _vd: &VehicleDynamics,
         sh: &mut ExvdShell,
         _command: &Command,
-        imu: &Imu,
+        imu: &ImuInterval,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
+        // g_v and g_q read no IMU value: they compare the strapdown with the block.
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(velocity_measurement(x, imu, sh.t_ns), out);
+        outcome |= sh.apply(velocity_measurement(x, &imu.imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(attitude_measurement(x, imu, sh.t_ns), out);
+        outcome |= sh.apply(attitude_measurement(x, &imu.imu, sh.t_ns), out);
         outcome
     }
 }
@@ -365,7 +366,9 @@ mod tests {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
-        assert_jacobian::<_, N>("g_ω", &x, |x| rate_measurement::<Exvd, N>(x, &ctx, &imu, 0));
+        assert_jacobian::<_, N>("g_ω", &x, |x| {
+            rate_measurement::<Exvd, N>(x, &ctx, &ImuInterval::single(imu), 0)
+        });
         assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
         assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));
         for i in 0..4 {
