@@ -15,7 +15,7 @@ use super::drive::{
     car_sensors, write_drive, DriveMessages, DriveSource, ImportReport, LatencyCalibration, Unused, WriteDriveError,
 };
 use super::{ForeignMessage, McapLog, ReadError};
-use crate::config::SensorsConfig;
+use crate::config::{ConfigError, SensorsConfig, Validator};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::*;
 use crate::models::geodesy::{Geodetic, LocalFrame};
@@ -62,6 +62,14 @@ pub enum Rosbag2Error {
         key: &'static str,
         topic: String,
         count: u64,
+        reason: String,
+    },
+    #[error("{bag}: `{topic}` (`{key}`) comes at {rate_hz} Hz (its median sample period), which a sensors file cannot state: {reason}")]
+    Rate {
+        bag: PathBuf,
+        key: &'static str,
+        topic: String,
+        rate_hz: f64,
         reason: String,
     },
     #[error("--datum `{0}`: {1}")]
@@ -398,19 +406,61 @@ fn finite(v: &[f64]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
-/// The nearest rate that divides 100 Hz (what the configuration accepts) to a stream's median
-/// sample period; `None` for fewer than two samples.
-fn rate_of<T>(samples: &[Stamped<T>]) -> Option<f64> {
+/// A stream's rate from its median sample period, to three significant figures (a recorder's
+/// clock puts 100.02 Hz on a 100 Hz IMU); `None` for fewer than two samples.
+fn measured_rate<T>(samples: &[Stamped<T>]) -> Option<f64> {
     let mut periods: Vec<i64> = samples
         .windows(2)
         .map(|w| w[1].ns - w[0].ns)
         .filter(|d| *d > 0)
         .collect();
     periods.sort_unstable();
-    let period = *periods.get(periods.len() / 2)? as f64 * 1e-9;
+    let rate = 1e9 / *periods.get(periods.len() / 2)? as f64;
+    // Scaled by a power of ten that is exact in f64, so 4 Hz stays 4.0, not 4.000000000000001.
+    let digits = 2 - rate.log10().floor() as i32;
+    Some(if digits >= 0 {
+        let k = 10f64.powi(digits);
+        (rate * k).round() / k
+    } else {
+        let k = 10f64.powi(-digits);
+        (rate / k).round() * k
+    })
+}
+
+/// The nearest rate that divides 100 Hz to a stream's measured rate: the rates a sensors file
+/// takes for the barometer, magnetometer and odometer (`config::Validator::tick_rate`).
+fn tick_rate_of<T>(samples: &[Stamped<T>]) -> Option<f64> {
+    let rate = measured_rate(samples)?;
     [1.0, 2.0, 4.0, 5.0, 10.0, 20.0, 25.0, 50.0, 100.0]
         .into_iter()
-        .min_by(|a, b| ((1.0 / period) - a).abs().total_cmp(&((1.0 / period) - b).abs()))
+        .min_by(|a, b| (rate - a).abs().total_cmp(&(rate - b).abs()))
+}
+
+/// The IMU's or the receiver's measured rate as the sensors file will state it, or why it
+/// cannot: the configuration's own check (`config::Validator::imu_rate`, `gnss_rate`).
+fn stated_rate<T>(
+    bag: &Path,
+    key: Key,
+    topic: Option<&String>,
+    samples: &[Stamped<T>],
+    check: impl Fn(&Validator, f64) -> Result<f64, ConfigError>,
+) -> Result<Option<f64>, Rosbag2Error> {
+    let Some(rate_hz) = measured_rate(samples) else {
+        return Ok(None);
+    };
+    let file = bag.display().to_string();
+    check(&Validator::new(&file), rate_hz)
+        .map(Some)
+        .map_err(|e| Rosbag2Error::Rate {
+            bag: bag.to_path_buf(),
+            key: key.name(),
+            topic: topic.cloned().unwrap_or_default(),
+            rate_hz,
+            reason: match e {
+                ConfigError::Invalid { reason, .. } => reason,
+                other => other.to_string(),
+            },
+        })
 }
 
 /// The median of the values given.
@@ -580,6 +630,14 @@ pub fn import(
         }
     }
 
+    // The IMU and the receiver at the rates measured, where a sensors file can state them.
+    let imu_rate_hz = stated_rate(bag, Key::Imu, mapping.get(&Key::Imu), &imu, |v, r| {
+        v.section("imu").imu_rate("rate_hz", r)
+    })?;
+    let fix_rate_hz = stated_rate(bag, Key::Fix, mapping.get(&Key::Fix), &fixes, |v, r| {
+        v.section("gps").gnss_rate("rate_hz", r)
+    })?;
+
     // Time 0 and the origin.
     let t0 = match references.first() {
         Some(r) => r.ns,
@@ -624,7 +682,7 @@ pub fn import(
         });
     }
     // Each fix takes the velocity of its own epoch: the nearest within half the fix period.
-    let fix_period_ns = rate_of(&fixes).map_or(100_000_000, |r| (1e9 / r) as i64);
+    let fix_period_ns = fix_rate_hz.map_or(100_000_000, |r| (1e9 / r) as i64);
     let mut paired = 0usize;
     let mut fix_speeds: Vec<(f64, f64)> = Vec::new();
     for f in &fixes {
@@ -731,7 +789,16 @@ pub fn import(
         })
         .collect();
     let latency = LatencyCalibration::measure(&odometer, &fix_positions, &fix_speeds);
-    let sensors = bag_sensors(&latency, &imu, &fixes, &velocities, &speeds, &mags, &pressures);
+    let sensors = bag_sensors(
+        &latency,
+        (imu_rate_hz, fix_rate_hz),
+        &imu,
+        &fixes,
+        &velocities,
+        &speeds,
+        &mags,
+        &pressures,
+    );
 
     // What the report says.
     if velocities.is_empty() {
@@ -994,9 +1061,13 @@ fn resolve(
 }
 
 /// The car defaults (`drive::car_sensors`) with what the bag states better: the covariances
-/// its messages carry (the median over the messages) and the rates they come at.
+/// its messages carry (the median over the messages) and the rates they come at: the IMU's
+/// and the receiver's as `stated_rate` measured them (`rates`), the others' snapped to 100 Hz's
+/// divisors.
+#[allow(clippy::too_many_arguments)]
 fn bag_sensors(
     latency: &LatencyCalibration,
+    rates: (Option<f64>, Option<f64>),
     imu: &[Stamped<ImuSample>],
     fixes: &[Stamped<FixSample>],
     velocities: &[Stamped<VelocitySample>],
@@ -1029,11 +1100,11 @@ fn bag_sensors(
         s.baro.noise_pa = x;
     }
     for (rate, field) in [
-        (rate_of(imu), &mut s.imu.rate_hz),
-        (rate_of(fixes), &mut s.gps.rate_hz),
-        (rate_of(speeds), &mut s.odometer.rate_hz),
-        (rate_of(mags), &mut s.mag.rate_hz),
-        (rate_of(pressures), &mut s.baro.rate_hz),
+        (rates.0, &mut s.imu.rate_hz),
+        (rates.1, &mut s.gps.rate_hz),
+        (tick_rate_of(speeds), &mut s.odometer.rate_hz),
+        (tick_rate_of(mags), &mut s.mag.rate_hz),
+        (tick_rate_of(pressures), &mut s.baro.rate_hz),
     ] {
         if let Some(r) = rate {
             *field = r;
@@ -1068,7 +1139,13 @@ mod tests {
     /// sample's status set to a fix), and an Odometry topic, which could be the wheel speed
     /// or the reference.
     fn bag(dir: &Path) -> PathBuf {
-        let path = dir.join("bag.mcap");
+        bag_at(dir, "bag.mcap", 1, 10)
+    }
+
+    /// `bag`'s 2 s with `imu_per_10ms` IMU samples every 10 ms and a fix and an Odometry
+    /// message every `fix_every` IMU samples.
+    fn bag_at(dir: &Path, name: &str, imu_per_10ms: i64, fix_every: i64) -> PathBuf {
+        let path = dir.join(name);
         let file = std::io::BufWriter::new(std::fs::File::create(&path).expect("create"));
         let mut w = mcap::WriteOptions::new().profile("ros2").create(file).expect("writer");
         let mut channel = |topic: &str, ty: &str| {
@@ -1091,14 +1168,14 @@ mod tests {
             };
             w.write_to_known_channel(&header, data).expect("write");
         };
-        for k in 0..200 {
-            let ns = t0 + k * 10_000_000;
+        for k in 0..200 * imu_per_10ms {
+            let ns = t0 + k * 10_000_000 / imu_per_10ms;
             let mut m = sample(IMU, ns);
             if k == 50 {
                 m.truncate(40);
             }
             write(imu, ns, &m);
-            if k % 10 == 0 {
+            if k % fix_every == 0 {
                 let mut f = sample(NAV_SAT_FIX, ns);
                 f[21] = 0; // status: STATUS_FIX
                 write(fix, ns, &f);
@@ -1179,6 +1256,47 @@ mod tests {
         assert!(parse_datum("91,0,0").is_err());
         let d = parse_datum("49.8, -8.6, 160").expect("datum");
         assert!((d.lon_rad.to_degrees() + 8.6).abs() < 1e-12);
+    }
+
+    /// The IMU's and the receiver's rates are stated as measured (a 200 Hz IMU, a 25 Hz
+    /// receiver were snapped to 100 Hz's divisors once), and a rate no sensors file takes is
+    /// refused in one line naming the topic, the rate and the range.
+    #[test]
+    fn the_imu_and_receiver_rates_are_stated_as_measured_or_refused_in_one_line() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let bag = bag_at(dir.path(), "fast.mcap", 2, 40);
+        let report = import_with(&bag, &dir.path().join("fast-out.mcap"), "").expect("imports");
+        let log = McapLog::open(&report.written.out).expect("log");
+        let record = log.run_metadata().expect("metadata").expect("record");
+        let cfg: toml::Value = toml::from_str(&record["config"]).expect("config");
+        let rate = |sensor: &str| cfg["sensors"][sensor]["rate_hz"].as_float();
+        assert_eq!(rate("imu"), Some(200.0), "{cfg}");
+        assert_eq!(rate("gps"), Some(5.0), "{cfg}");
+
+        let bag = bag_at(dir.path(), "fix25.mcap", 1, 4);
+        let out = dir.path().join("fix25-out.mcap");
+        let e = import_with(&bag, &out, "").expect_err("25 Hz fixes").to_string();
+        for says in ["`/gnss/fix` (`fix`) comes at 25 Hz", "[1, 20] Hz"] {
+            assert!(e.contains(says), "{says}: {e}");
+        }
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert!(!out.exists());
+
+        // A recorder's clock: 100 Hz with a period of 9.998 ms is stated 100 Hz.
+        let jittered: Vec<Stamped<()>> = (0..50)
+            .map(|k| Stamped {
+                ns: k * 9_998_000,
+                value: (),
+            })
+            .collect();
+        assert_eq!(measured_rate(&jittered), Some(100.0));
+        let slow: Vec<Stamped<()>> = (0..5)
+            .map(|k| Stamped {
+                ns: k * 250_000_000,
+                value: (),
+            })
+            .collect();
+        assert_eq!(measured_rate(&slow), Some(4.0));
     }
 
     #[test]
