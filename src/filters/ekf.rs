@@ -154,38 +154,44 @@ impl<const N: usize> Ekf<N> {
 
     /// P ← Φ P Φᵀ + Q, kept exactly symmetric. Φ's zeros are skipped (a transition is mostly
     /// identity and block-sparse) while every sum keeps the order of a dense product: its
-    /// structure costs nothing to exploit, and no filter needs to describe it.
+    /// structure costs nothing to exploit, and no filter needs to describe it. (A skipped term
+    /// is a finite zero, and a sum that starts at +0 is unchanged by one, to the bit.)
     pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
-        // T = Φ P: column j of T sums Φ's columns k, each over its span of nonzero rows.
-        let spans: [(usize, usize); N] = std::array::from_fn(|k| {
-            let col = phi.column(k);
-            let lo = col.iter().position(|v| *v != 0.0).unwrap_or(0);
-            let hi = col.iter().rposition(|v| *v != 0.0).map_or(0, |i| i + 1);
-            (lo, hi.max(lo))
-        });
-        let phi_s = phi.as_slice();
-        let mut t = SMatrix::<f64, N, N>::zeros();
-        for j in 0..N {
-            let out = &mut t.as_mut_slice()[j * N..(j + 1) * N];
-            for (k, &(lo, hi)) in spans.iter().enumerate() {
-                let c = self.p[(k, j)];
-                let col = &phi_s[k * N..(k + 1) * N];
-                for (o, f) in out[lo..hi].iter_mut().zip(&col[lo..hi]) {
-                    *o += f * c;
+        // Φ's nonzeros row by row, (column, value), both products' only terms.
+        let mut cols = [[0usize; N]; N];
+        let mut vals = [[0.0; N]; N];
+        let mut count = [0usize; N];
+        for k in 0..N {
+            for i in 0..N {
+                let f = phi[(i, k)];
+                if f != 0.0 {
+                    cols[i][count[i]] = k;
+                    vals[i][count[i]] = f;
+                    count[i] += 1;
                 }
             }
         }
+        // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
+        // contiguous, so it is built as U = Tᵀ, column i, and turned.
+        let mut u = SMatrix::<f64, N, N>::zeros();
+        let p_s = self.p.as_slice();
+        for i in 0..N {
+            let out = &mut u.as_mut_slice()[i * N..(i + 1) * N];
+            for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
+                for (o, x) in out.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
+                    *o += f * x;
+                }
+            }
+        }
+        let t = u.transpose();
         // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
         let mut p = SMatrix::<f64, N, N>::zeros();
         let t_s = t.as_slice();
         for j in 0..N {
             let out = &mut p.as_mut_slice()[j * N..(j + 1) * N];
-            for k in 0..N {
-                let f = phi[(j, k)];
-                if f != 0.0 {
-                    for (o, v) in out.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
-                        *o += v * f;
-                    }
+            for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
+                for (o, v) in out.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
+                    *o += v * f;
                 }
             }
         }
@@ -266,7 +272,7 @@ impl<const N: usize> Ekf<N> {
             return (record, None);
         }
         let dx = match self.consider {
-            None => self.sequential(m),
+            None => self.sequential(m, &ph.column(0).into_owned()),
             Some(consider) => {
                 // K = P Hᵀ S⁻¹ with the consider rows zeroed.
                 let mut k = chol.solve(&ph.transpose()).transpose();
@@ -278,12 +284,13 @@ impl<const N: usize> Ekf<N> {
         (record, Some(dx))
     }
 
-    /// The axes of `m` one after another, each against the innovation the previous ones left.
-    fn sequential(&mut self, m: &Measurement<N>) -> SVector<f64, N> {
+    /// The axes of `m` one after another, each against the innovation the previous ones left;
+    /// `ph0` is P Hᵀ of the first axis, which the gate computed on this P.
+    fn sequential(&mut self, m: &Measurement<N>, ph0: &SVector<f64, N>) -> SVector<f64, N> {
         let mut dx = SVector::<f64, N>::zeros();
         for a in 0..m.dim {
             let h = m.h.row(a).transpose();
-            let ph = self.times(&h);
+            let ph = if a == 0 { *ph0 } else { self.times(&h) };
             let s = h.dot(&ph) + m.r[a];
             let k = ph / s;
             let y = m.innovation[a] - h.dot(&dx);
@@ -385,10 +392,39 @@ impl<const N: usize> Ekf<N> {
         self.p[(i, i)]
     }
 
-    /// Covariance of J δx for a 3 × N Jacobian.
+    /// Covariance of J δx for a 3 × N Jacobian: J P Jᵀ over J's nonzero columns only (a
+    /// Jacobian reads a few blocks), each sum in the order of the dense product.
     pub fn covariance_of(&self, j: &SMatrix<f64, 3, N>) -> Matrix3<f64> {
-        let jp = mul(j, &self.p);
-        mul(&jp, &j.transpose())
+        let mut used = [0usize; N];
+        let mut n = 0;
+        for k in 0..N {
+            if j.column(k).iter().any(|v| *v != 0.0) {
+                used[n] = k;
+                n += 1;
+            }
+        }
+        let used = &used[..n];
+        // (J P) restricted to the used columns: column c of J P sums J's columns l by P[l, c].
+        let mut jp = [Vector3::zeros(); N];
+        for (slot, &c) in jp.iter_mut().zip(used) {
+            for &l in used {
+                let p = self.p[(l, c)];
+                if p != 0.0 {
+                    *slot += j.column(l) * p;
+                }
+            }
+        }
+        let mut cov = Matrix3::zeros();
+        for b in 0..3 {
+            for (col, &k) in jp.iter().zip(used) {
+                let f = j[(b, k)];
+                if f != 0.0 {
+                    let mut out = cov.column_mut(b);
+                    out += col * f;
+                }
+            }
+        }
+        cov
     }
 }
 

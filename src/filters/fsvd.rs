@@ -636,14 +636,20 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         }
         let (steps, h) = substeps(dt);
         let mut s = *x;
-        // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block.
-        let mut e = SMatrix::<f64, M, M>::identity();
-        for _ in 0..steps {
+        // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block,
+        // the first factor taken as it is (its product with I is itself, to the bit).
+        let mut e: Option<SMatrix<f64, M, M>> = None;
+        for step in 0..steps {
             let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
-            e = mul(&self.model_transition(&mid, h), &e);
-            s = rk4_step(&self.model, &s, &self.input, h);
+            let phi = self.model_transition(&mid, h);
+            e = Some(e.map_or(phi, |e| mul(&phi, &e)));
+            // The last sub-step ends at `end`, integrated by the same steps.
+            if step + 1 < steps {
+                s = rk4_step(&self.model, &s, &self.input, h);
+            }
         }
-        (s, Self::full_transition(&e), mid)
+        let e = e.unwrap_or_else(SMatrix::identity);
+        (end, Self::full_transition(&e), mid)
     }
 
     /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
