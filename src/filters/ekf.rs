@@ -173,27 +173,30 @@ impl<const N: usize> Ekf<N> {
         }
         // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
         // contiguous, so it is built as U = Tᵀ, column i, and turned.
+        // Each column is summed in a local that stays in registers (as in `mul`).
         let mut u = SMatrix::<f64, N, N>::zeros();
         let p_s = self.p.as_slice();
         for i in 0..N {
-            let out = &mut u.as_mut_slice()[i * N..(i + 1) * N];
+            let mut acc = [0.0; N];
             for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
-                for (o, x) in out.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
+                for (o, x) in acc.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
                     *o += f * x;
                 }
             }
+            u.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
         }
         let t = u.transpose();
         // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
         let mut p = SMatrix::<f64, N, N>::zeros();
         let t_s = t.as_slice();
         for j in 0..N {
-            let out = &mut p.as_mut_slice()[j * N..(j + 1) * N];
+            let mut acc = [0.0; N];
             for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
-                for (o, v) in out.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
+                for (o, v) in acc.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
                     *o += v * f;
                 }
             }
+            p.as_mut_slice()[j * N..(j + 1) * N].copy_from_slice(&acc);
         }
         self.p = p + q;
         self.symmetrise();
@@ -302,16 +305,16 @@ impl<const N: usize> Ekf<N> {
 
     /// P v for a sparse v (an H row): only its nonzero entries' columns of P are summed.
     fn times(&self, v: &SVector<f64, N>) -> SVector<f64, N> {
-        let mut out = SVector::<f64, N>::zeros();
+        let mut acc = [0.0; N];
         let p = self.p.as_slice();
         for (k, &c) in v.iter().enumerate() {
             if c != 0.0 {
-                for (o, x) in out.iter_mut().zip(&p[k * N..(k + 1) * N]) {
+                for (o, x) in acc.iter_mut().zip(&p[k * N..(k + 1) * N]) {
                     *o += x * c;
                 }
             }
         }
-        out
+        SVector::from(acc)
     }
 
     /// `joseph` for one axis: P ← P + k (s k − P h)ᵀ − (P h) kᵀ on the upper triangle,
@@ -548,16 +551,19 @@ pub fn mul<const R: usize, const K: usize, const C: usize>(
     let mut out = SMatrix::<f64, R, C>::zeros();
     let a = a.as_slice();
     for j in 0..C {
-        let col = &mut out.as_mut_slice()[j * R..(j + 1) * R];
+        // The column is summed in a local of fixed size, which stays in registers: an
+        // accumulation into the matrix is loaded and stored again for every term.
+        let mut acc = [0.0; R];
         for k in 0..K {
             let c = b[(k, j)];
             if c == 0.0 {
                 continue;
             }
-            for (o, x) in col.iter_mut().zip(&a[k * R..(k + 1) * R]) {
+            for (o, x) in acc.iter_mut().zip(&a[k * R..(k + 1) * R]) {
                 *o += x * c;
             }
         }
+        out.as_mut_slice()[j * R..(j + 1) * R].copy_from_slice(&acc);
     }
     out
 }
