@@ -320,10 +320,12 @@ impl<const N: usize> Ekf<N> {
     /// `joseph` for one axis: P ← P + k (s k − P h)ᵀ − (P h) kᵀ on the upper triangle,
     /// mirrored.
     fn joseph_scalar(&mut self, k: &SVector<f64, N>, ph: &SVector<f64, N>, s: f64) {
+        let (k, ph) = (k.as_slice(), ph.as_slice());
         for j in 0..N {
             let (a, b) = (s * k[j] - ph[j], k[j]);
+            // Slices of one length, so that the loop is vectorised.
             let col = &mut self.p.as_mut_slice()[j * N..j * N + j + 1];
-            for ((p, ki), phi) in col.iter_mut().zip(k.iter()).zip(ph.iter()) {
+            for ((p, ki), phi) in col.iter_mut().zip(&k[..=j]).zip(&ph[..=j]) {
                 *p += ki * a - phi * b;
             }
         }
@@ -355,7 +357,11 @@ impl<const N: usize> Ekf<N> {
     /// NaN, infinity or a non-positive variance anywhere: the filter cannot go on.
     pub fn check(&mut self) -> Result<(), Divergence> {
         if !self.checked {
-            if let Some(v) = self.p.iter().find(|v| !v.is_finite()) {
+            // Counted without an early exit, so that the test is vectorised; the entry is
+            // looked for only when there is one.
+            let bad: usize = self.p.as_slice().iter().map(|v| usize::from(!v.is_finite())).sum();
+            if bad > 0 {
+                let v = self.p.iter().copied().find(|v| !v.is_finite()).unwrap_or(f64::NAN);
                 return Err(Divergence(format!("covariance holds {v}")));
             }
             self.checked = true;
