@@ -157,47 +157,15 @@ impl<const N: usize> Ekf<N> {
     /// structure costs nothing to exploit, and no filter needs to describe it. (A skipped term
     /// is a finite zero, and a sum that starts at +0 is unchanged by one, to the bit.)
     pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
-        // Φ's nonzeros row by row, (column, value), both products' only terms.
-        let mut cols = [[0usize; N]; N];
-        let mut vals = [[0.0; N]; N];
-        let mut count = [0usize; N];
-        for k in 0..N {
-            for i in 0..N {
-                let f = phi[(i, k)];
-                if f != 0.0 {
-                    cols[i][count[i]] = k;
-                    vals[i][count[i]] = f;
-                    count[i] += 1;
-                }
-            }
-        }
-        // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
-        // contiguous, so it is built as U = Tᵀ, column i, and turned.
-        // Each column is summed in a local that stays in registers (as in `mul`).
-        let mut u = SMatrix::<f64, N, N>::zeros();
-        let p_s = self.p.as_slice();
-        for i in 0..N {
-            let mut acc = [0.0; N];
-            for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
-                for (o, x) in acc.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
-                    *o += f * x;
-                }
-            }
-            u.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
-        }
-        let t = u.transpose();
-        // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
-        let mut p = SMatrix::<f64, N, N>::zeros();
-        let t_s = t.as_slice();
-        for j in 0..N {
-            let mut acc = [0.0; N];
-            for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
-                for (o, v) in acc.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
-                    *o += v * f;
-                }
-            }
-            p.as_mut_slice()[j * N..(j + 1) * N].copy_from_slice(&acc);
-        }
+        #[cfg(target_arch = "x86_64")]
+        let p = if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU was just found to have AVX2.
+            unsafe { transition_products_avx2(&self.p, phi) }
+        } else {
+            transition_products(&self.p, phi)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let p = transition_products(&self.p, phi);
         self.p = p + q;
         self.symmetrise();
         self.checked = false;
@@ -320,20 +288,12 @@ impl<const N: usize> Ekf<N> {
     /// `joseph` for one axis: P ← P + k (s k − P h)ᵀ − (P h) kᵀ on the upper triangle,
     /// mirrored.
     fn joseph_scalar(&mut self, k: &SVector<f64, N>, ph: &SVector<f64, N>, s: f64) {
-        let (k, ph) = (k.as_slice(), ph.as_slice());
-        for j in 0..N {
-            let (a, b) = (s * k[j] - ph[j], k[j]);
-            // Slices of one length, so that the loop is vectorised.
-            let col = &mut self.p.as_mut_slice()[j * N..j * N + j + 1];
-            for ((p, ki), phi) in col.iter_mut().zip(&k[..=j]).zip(&ph[..=j]) {
-                *p += ki * a - phi * b;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU was just found to have AVX2.
+            return unsafe { rank_one_joseph_avx2(&mut self.p, k.as_slice(), ph.as_slice(), s) };
         }
-        for j in 0..N {
-            for i in 0..j {
-                self.p[(j, i)] = self.p[(i, j)];
-            }
-        }
+        rank_one_joseph(&mut self.p, k.as_slice(), ph.as_slice(), s);
     }
 
     /// P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K (P Hᵀ)ᵀ − P Hᵀ Kᵀ + K S Kᵀ, valid for any
@@ -437,6 +397,89 @@ impl<const N: usize> Ekf<N> {
     }
 }
 
+/// `Ekf::joseph_scalar` on P.
+#[inline(always)]
+fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
+    for j in 0..N {
+        let (a, b) = (s * k[j] - ph[j], k[j]);
+        // Slices of one length, so that the loop is vectorised.
+        let col = &mut p.as_mut_slice()[j * N..j * N + j + 1];
+        for ((p, ki), phi) in col.iter_mut().zip(&k[..=j]).zip(&ph[..=j]) {
+            *p += ki * a - phi * b;
+        }
+    }
+    for j in 0..N {
+        for i in 0..j {
+            p[(j, i)] = p[(i, j)];
+        }
+    }
+}
+
+/// `rank_one_joseph` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
+    rank_one_joseph(p, k, ph, s)
+}
+
+/// Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric.
+#[inline(always)]
+fn transition_products<const N: usize>(p: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    // Φ's nonzeros row by row, (column, value), both products' only terms.
+    let mut cols = [[0usize; N]; N];
+    let mut vals = [[0.0; N]; N];
+    let mut count = [0usize; N];
+    for k in 0..N {
+        for i in 0..N {
+            let f = phi[(i, k)];
+            if f != 0.0 {
+                cols[i][count[i]] = k;
+                vals[i][count[i]] = f;
+                count[i] += 1;
+            }
+        }
+    }
+    // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
+    // contiguous, so it is built as U = Tᵀ, column i, and turned.
+    // Each column is summed in a local that stays in registers (as in `mul`).
+    let mut u = SMatrix::<f64, N, N>::zeros();
+    let p_s = p.as_slice();
+    for i in 0..N {
+        let mut acc = [0.0; N];
+        for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
+            for (o, x) in acc.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
+                *o += f * x;
+            }
+        }
+        u.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
+    }
+    let t = u.transpose();
+    // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
+    let mut p = SMatrix::<f64, N, N>::zeros();
+    let t_s = t.as_slice();
+    for j in 0..N {
+        let mut acc = [0.0; N];
+        for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
+            for (o, v) in acc.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
+                *o += v * f;
+            }
+        }
+        p.as_mut_slice()[j * N..(j + 1) * N].copy_from_slice(&acc);
+    }
+    p
+}
+
+/// `transition_products` compiled for AVX2 (4 lanes where the baseline has 2). Without FMA
+/// the lanes do the baseline's multiplications and additions in its order: the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transition_products_avx2<const N: usize>(
+    p: &SMatrix<f64, N, N>,
+    phi: &SMatrix<f64, N, N>,
+) -> SMatrix<f64, N, N> {
+    transition_products(p, phi)
+}
+
 /// exp(A) by balancing, scaling and squaring: A is balanced first (`balance`), then a Taylor
 /// series of order 8 on A / 2^s with ‖A / 2^s‖₁ ≤ ½ (truncation below 1e-8) is squared s
 /// times — exact enough for a transition whose poles times the step are far outside a
@@ -444,9 +487,12 @@ impl<const N: usize> Ekf<N> {
 pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let (d, balanced) = balance(a);
     let mut e = expm_balanced(&balanced);
+    // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
+    // one is the quotient.
     for j in 0..M {
+        let inv = 1.0 / d[j];
         for i in 0..M {
-            e[(i, j)] *= d[i] / d[j];
+            e[(i, j)] *= d[i] * inv;
         }
     }
     e
@@ -486,9 +532,11 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
             if cf + rf < 0.95 * (c + r) {
                 changed = true;
                 d[i] *= f;
+                // f is a power of two: dividing by it is multiplying by its exact reciprocal.
+                let inv = 1.0 / f;
                 for k in 0..M {
                     b[(k, i)] *= f;
-                    b[(i, k)] /= f;
+                    b[(i, k)] *= inv;
                 }
             }
         }
@@ -506,7 +554,8 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     } else {
         0
     };
-    let b = a / 2f64.powi(squarings);
+    // A power of two's reciprocal is exact: the product is the quotient.
+    let b = a * 2f64.powi(-squarings);
     // The lowest order whose truncation bound ‖B‖^(k+1)/(k+1)! is within that of order 8 at
     // ‖B‖ = ½: a short step's transition needs fewer terms.
     let scaled = norm / 2f64.powi(squarings);
@@ -551,6 +600,29 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 /// vectorised (nalgebra's static product runs a strided kernel); the sums keep its order.
 /// B's zeros are skipped: a transition's powers are sparse, and a finite 0·x adds nothing.
 pub fn mul<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { mul_avx2(a, b) };
+    }
+    mul_columns(a, b)
+}
+
+/// `mul` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn mul_avx2<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    mul_columns(a, b)
+}
+
+#[inline(always)]
+fn mul_columns<const R: usize, const K: usize, const C: usize>(
     a: &SMatrix<f64, R, K>,
     b: &SMatrix<f64, K, C>,
 ) -> SMatrix<f64, R, C> {
