@@ -485,6 +485,23 @@ unsafe fn transition_products_avx2<const N: usize>(
 /// times — exact enough for a transition whose poles times the step are far outside a
 /// series' radius.
 pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { expm_avx2(a) };
+    }
+    expm_scaled(a)
+}
+
+/// `expm` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn expm_avx2<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    expm_scaled(a)
+}
+
+#[inline(always)]
+fn expm_scaled<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let (d, balanced) = balance(a);
     let mut e = expm_balanced(&balanced);
     // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
@@ -503,6 +520,7 @@ pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 /// exactly. A transition mixes units — a tilt's radians against a rate's rad/s, m/s against a
 /// rotor's rad/s — and its norm, which sets the squarings, is then far above its spectral
 /// radius: the FSVD's standing vehicle's ‖F h‖₁ is 131 for poles |λ| h ≈ 0.5.
+#[inline(always)]
 fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
     let mut d = [1.0; M];
     let mut b = *a;
@@ -547,6 +565,7 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
     (d, b)
 }
 
+#[inline(always)]
 fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let norm = (0..M).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
     let squarings = if norm > 0.5 {
