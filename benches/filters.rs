@@ -205,6 +205,19 @@ fn main() {
         let Ok(()) = OfflineRun::new(cfg).run(&mut samples);
         samples.0
     };
+    // What a tick that does nothing reads: the two clock reads' own cost, in every figure.
+    let mut empty: Vec<u64> = (0..30_000)
+        .map(|_| {
+            let t0 = thread_cpu_ns();
+            thread_cpu_ns().saturating_sub(t0)
+        })
+        .collect();
+    empty.sort_unstable();
+    println!(
+        "empty tick: median {} µs  p99 {} µs (the thread-CPU clock's reads)",
+        us(percentile(&empty, 0.5)),
+        us(percentile(&empty, 0.99))
+    );
     let flight = RunConfig::builtin("reference-flight-v1").expect("built-in scenario");
     let samples = run(&flight);
     for kind in [
