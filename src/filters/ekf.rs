@@ -154,41 +154,18 @@ impl<const N: usize> Ekf<N> {
 
     /// P ← Φ P Φᵀ + Q, kept exactly symmetric. Φ's zeros are skipped (a transition is mostly
     /// identity and block-sparse) while every sum keeps the order of a dense product: its
-    /// structure costs nothing to exploit, and no filter needs to describe it.
+    /// structure costs nothing to exploit, and no filter needs to describe it. (A skipped term
+    /// is a finite zero, and a sum that starts at +0 is unchanged by one, to the bit.)
     pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
-        // T = Φ P: column j of T sums Φ's columns k, each over its span of nonzero rows.
-        let spans: [(usize, usize); N] = std::array::from_fn(|k| {
-            let col = phi.column(k);
-            let lo = col.iter().position(|v| *v != 0.0).unwrap_or(0);
-            let hi = col.iter().rposition(|v| *v != 0.0).map_or(0, |i| i + 1);
-            (lo, hi.max(lo))
-        });
-        let phi_s = phi.as_slice();
-        let mut t = SMatrix::<f64, N, N>::zeros();
-        for j in 0..N {
-            let out = &mut t.as_mut_slice()[j * N..(j + 1) * N];
-            for (k, &(lo, hi)) in spans.iter().enumerate() {
-                let c = self.p[(k, j)];
-                let col = &phi_s[k * N..(k + 1) * N];
-                for (o, f) in out[lo..hi].iter_mut().zip(&col[lo..hi]) {
-                    *o += f * c;
-                }
-            }
-        }
-        // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
-        let mut p = SMatrix::<f64, N, N>::zeros();
-        let t_s = t.as_slice();
-        for j in 0..N {
-            let out = &mut p.as_mut_slice()[j * N..(j + 1) * N];
-            for k in 0..N {
-                let f = phi[(j, k)];
-                if f != 0.0 {
-                    for (o, v) in out.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
-                        *o += v * f;
-                    }
-                }
-            }
-        }
+        #[cfg(target_arch = "x86_64")]
+        let p = if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU was just found to have AVX2.
+            unsafe { transition_products_avx2(&self.p, phi) }
+        } else {
+            transition_products(&self.p, phi)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let p = transition_products(&self.p, phi);
         self.p = p + q;
         self.symmetrise();
         self.checked = false;
@@ -266,7 +243,7 @@ impl<const N: usize> Ekf<N> {
             return (record, None);
         }
         let dx = match self.consider {
-            None => self.sequential(m),
+            None => self.sequential(m, &ph.column(0).into_owned()),
             Some(consider) => {
                 // K = P Hᵀ S⁻¹ with the consider rows zeroed.
                 let mut k = chol.solve(&ph.transpose()).transpose();
@@ -278,12 +255,13 @@ impl<const N: usize> Ekf<N> {
         (record, Some(dx))
     }
 
-    /// The axes of `m` one after another, each against the innovation the previous ones left.
-    fn sequential(&mut self, m: &Measurement<N>) -> SVector<f64, N> {
+    /// The axes of `m` one after another, each against the innovation the previous ones left;
+    /// `ph0` is P Hᵀ of the first axis, which the gate computed on this P.
+    fn sequential(&mut self, m: &Measurement<N>, ph0: &SVector<f64, N>) -> SVector<f64, N> {
         let mut dx = SVector::<f64, N>::zeros();
         for a in 0..m.dim {
             let h = m.h.row(a).transpose();
-            let ph = self.times(&h);
+            let ph = if a == 0 { *ph0 } else { self.times(&h) };
             let s = h.dot(&ph) + m.r[a];
             let k = ph / s;
             let y = m.innovation[a] - h.dot(&dx);
@@ -295,33 +273,27 @@ impl<const N: usize> Ekf<N> {
 
     /// P v for a sparse v (an H row): only its nonzero entries' columns of P are summed.
     fn times(&self, v: &SVector<f64, N>) -> SVector<f64, N> {
-        let mut out = SVector::<f64, N>::zeros();
+        let mut acc = [0.0; N];
         let p = self.p.as_slice();
         for (k, &c) in v.iter().enumerate() {
             if c != 0.0 {
-                for (o, x) in out.iter_mut().zip(&p[k * N..(k + 1) * N]) {
+                for (o, x) in acc.iter_mut().zip(&p[k * N..(k + 1) * N]) {
                     *o += x * c;
                 }
             }
         }
-        out
+        SVector::from(acc)
     }
 
     /// `joseph` for one axis: P ← P + k (s k − P h)ᵀ − (P h) kᵀ on the upper triangle,
     /// mirrored.
     fn joseph_scalar(&mut self, k: &SVector<f64, N>, ph: &SVector<f64, N>, s: f64) {
-        for j in 0..N {
-            let (a, b) = (s * k[j] - ph[j], k[j]);
-            let col = &mut self.p.as_mut_slice()[j * N..j * N + j + 1];
-            for ((p, ki), phi) in col.iter_mut().zip(k.iter()).zip(ph.iter()) {
-                *p += ki * a - phi * b;
-            }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU was just found to have AVX2.
+            return unsafe { rank_one_joseph_avx2(&mut self.p, k.as_slice(), ph.as_slice(), s) };
         }
-        for j in 0..N {
-            for i in 0..j {
-                self.p[(j, i)] = self.p[(i, j)];
-            }
-        }
+        rank_one_joseph(&mut self.p, k.as_slice(), ph.as_slice(), s);
     }
 
     /// P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K (P Hᵀ)ᵀ − P Hᵀ Kᵀ + K S Kᵀ, valid for any
@@ -345,7 +317,11 @@ impl<const N: usize> Ekf<N> {
     /// NaN, infinity or a non-positive variance anywhere: the filter cannot go on.
     pub fn check(&mut self) -> Result<(), Divergence> {
         if !self.checked {
-            if let Some(v) = self.p.iter().find(|v| !v.is_finite()) {
+            // Counted without an early exit, so that the test is vectorised; the entry is
+            // looked for only when there is one.
+            let bad: usize = self.p.as_slice().iter().map(|v| usize::from(!v.is_finite())).sum();
+            if bad > 0 {
+                let v = self.p.iter().copied().find(|v| !v.is_finite()).unwrap_or(f64::NAN);
                 return Err(Divergence(format!("covariance holds {v}")));
             }
             self.checked = true;
@@ -385,11 +361,123 @@ impl<const N: usize> Ekf<N> {
         self.p[(i, i)]
     }
 
-    /// Covariance of J δx for a 3 × N Jacobian.
+    /// Covariance of J δx for a 3 × N Jacobian: J P Jᵀ over J's nonzero columns only (a
+    /// Jacobian reads a few blocks), each sum in the order of the dense product.
     pub fn covariance_of(&self, j: &SMatrix<f64, 3, N>) -> Matrix3<f64> {
-        let jp = mul(j, &self.p);
-        mul(&jp, &j.transpose())
+        let mut used = [0usize; N];
+        let mut n = 0;
+        for k in 0..N {
+            if j.column(k).iter().any(|v| *v != 0.0) {
+                used[n] = k;
+                n += 1;
+            }
+        }
+        let used = &used[..n];
+        // (J P) restricted to the used columns: column c of J P sums J's columns l by P[l, c].
+        let mut jp = [Vector3::zeros(); N];
+        for (slot, &c) in jp.iter_mut().zip(used) {
+            for &l in used {
+                let p = self.p[(l, c)];
+                if p != 0.0 {
+                    *slot += j.column(l) * p;
+                }
+            }
+        }
+        let mut cov = Matrix3::zeros();
+        for b in 0..3 {
+            for (col, &k) in jp.iter().zip(used) {
+                let f = j[(b, k)];
+                if f != 0.0 {
+                    let mut out = cov.column_mut(b);
+                    out += col * f;
+                }
+            }
+        }
+        cov
     }
+}
+
+/// `Ekf::joseph_scalar` on P.
+#[inline(always)]
+fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
+    for j in 0..N {
+        let (a, b) = (s * k[j] - ph[j], k[j]);
+        // Slices of one length, so that the loop is vectorised.
+        let col = &mut p.as_mut_slice()[j * N..j * N + j + 1];
+        for ((p, ki), phi) in col.iter_mut().zip(&k[..=j]).zip(&ph[..=j]) {
+            *p += ki * a - phi * b;
+        }
+    }
+    for j in 0..N {
+        for i in 0..j {
+            p[(j, i)] = p[(i, j)];
+        }
+    }
+}
+
+/// `rank_one_joseph` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
+    rank_one_joseph(p, k, ph, s)
+}
+
+/// Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric.
+#[inline(always)]
+fn transition_products<const N: usize>(p: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    // Φ's nonzeros row by row, (column, value), both products' only terms.
+    let mut cols = [[0usize; N]; N];
+    let mut vals = [[0.0; N]; N];
+    let mut count = [0usize; N];
+    for k in 0..N {
+        for i in 0..N {
+            let f = phi[(i, k)];
+            if f != 0.0 {
+                cols[i][count[i]] = k;
+                vals[i][count[i]] = f;
+                count[i] += 1;
+            }
+        }
+    }
+    // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
+    // contiguous, so it is built as U = Tᵀ, column i, and turned.
+    // Each column is summed in a local that stays in registers (as in `mul`).
+    let mut u = SMatrix::<f64, N, N>::zeros();
+    let p_s = p.as_slice();
+    for i in 0..N {
+        let mut acc = [0.0; N];
+        for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
+            for (o, x) in acc.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
+                *o += f * x;
+            }
+        }
+        u.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
+    }
+    let t = u.transpose();
+    // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
+    let mut p = SMatrix::<f64, N, N>::zeros();
+    let t_s = t.as_slice();
+    for j in 0..N {
+        let mut acc = [0.0; N];
+        for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
+            for (o, v) in acc.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
+                *o += v * f;
+            }
+        }
+        p.as_mut_slice()[j * N..(j + 1) * N].copy_from_slice(&acc);
+    }
+    p
+}
+
+/// `transition_products` compiled for AVX2 (4 lanes where the baseline has 2). Without FMA
+/// the lanes do the baseline's multiplications and additions in its order: the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transition_products_avx2<const N: usize>(
+    p: &SMatrix<f64, N, N>,
+    phi: &SMatrix<f64, N, N>,
+) -> SMatrix<f64, N, N> {
+    transition_products(p, phi)
 }
 
 /// exp(A) by balancing, scaling and squaring: A is balanced first (`balance`), then a Taylor
@@ -397,11 +485,31 @@ impl<const N: usize> Ekf<N> {
 /// times — exact enough for a transition whose poles times the step are far outside a
 /// series' radius.
 pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { expm_avx2(a) };
+    }
+    expm_scaled(a)
+}
+
+/// `expm` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn expm_avx2<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    expm_scaled(a)
+}
+
+#[inline(always)]
+fn expm_scaled<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let (d, balanced) = balance(a);
     let mut e = expm_balanced(&balanced);
+    // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
+    // one is the quotient.
     for j in 0..M {
+        let inv = 1.0 / d[j];
         for i in 0..M {
-            e[(i, j)] *= d[i] / d[j];
+            e[(i, j)] *= d[i] * inv;
         }
     }
     e
@@ -412,6 +520,7 @@ pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 /// exactly. A transition mixes units — a tilt's radians against a rate's rad/s, m/s against a
 /// rotor's rad/s — and its norm, which sets the squarings, is then far above its spectral
 /// radius: the FSVD's standing vehicle's ‖F h‖₁ is 131 for poles |λ| h ≈ 0.5.
+#[inline(always)]
 fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
     let mut d = [1.0; M];
     let mut b = *a;
@@ -441,9 +550,11 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
             if cf + rf < 0.95 * (c + r) {
                 changed = true;
                 d[i] *= f;
+                // f is a power of two: dividing by it is multiplying by its exact reciprocal.
+                let inv = 1.0 / f;
                 for k in 0..M {
                     b[(k, i)] *= f;
-                    b[(i, k)] /= f;
+                    b[(i, k)] *= inv;
                 }
             }
         }
@@ -454,6 +565,7 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
     (d, b)
 }
 
+#[inline(always)]
 fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let norm = (0..M).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
     let squarings = if norm > 0.5 {
@@ -461,7 +573,8 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     } else {
         0
     };
-    let b = a / 2f64.powi(squarings);
+    // A power of two's reciprocal is exact: the product is the quotient.
+    let b = a * 2f64.powi(-squarings);
     // The lowest order whose truncation bound ‖B‖^(k+1)/(k+1)! is within that of order 8 at
     // ‖B‖ = ½: a short step's transition needs fewer terms.
     let scaled = norm / 2f64.powi(squarings);
@@ -509,19 +622,45 @@ pub fn mul<const R: usize, const K: usize, const C: usize>(
     a: &SMatrix<f64, R, K>,
     b: &SMatrix<f64, K, C>,
 ) -> SMatrix<f64, R, C> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { mul_avx2(a, b) };
+    }
+    mul_columns(a, b)
+}
+
+/// `mul` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn mul_avx2<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    mul_columns(a, b)
+}
+
+#[inline(always)]
+fn mul_columns<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
     let mut out = SMatrix::<f64, R, C>::zeros();
     let a = a.as_slice();
     for j in 0..C {
-        let col = &mut out.as_mut_slice()[j * R..(j + 1) * R];
+        // The column is summed in a local of fixed size, which stays in registers: an
+        // accumulation into the matrix is loaded and stored again for every term.
+        let mut acc = [0.0; R];
         for k in 0..K {
             let c = b[(k, j)];
             if c == 0.0 {
                 continue;
             }
-            for (o, x) in col.iter_mut().zip(&a[k * R..(k + 1) * R]) {
+            for (o, x) in acc.iter_mut().zip(&a[k * R..(k + 1) * R]) {
                 *o += x * c;
             }
         }
+        out.as_mut_slice()[j * R..(j + 1) * R].copy_from_slice(&acc);
     }
     out
 }
