@@ -453,14 +453,7 @@ fn copy_inputs(source: &Path, path: &Path, until_ns: u64, metadata: &[(&str, &st
         if !(topic.starts_with("/sensor/") || topic.starts_with("/truth/")) || m.log_time > until_ns {
             continue;
         }
-        let id = common::copied_channel(&mut writer, &mut channels, &m, "cdr");
-        let header = mcap::records::MessageHeader {
-            channel_id: id,
-            sequence: m.sequence,
-            log_time: m.log_time,
-            publish_time: m.publish_time,
-        };
-        writer.write_to_known_channel(&header, &m.data).expect("write");
+        common::copy_message(&mut writer, &mut channels, &m, "cdr", &m.data);
     }
     writer.finish().expect("finish");
 }
@@ -619,14 +612,7 @@ fn with_slow_reference(src: &Path, path: &Path) {
         if topic.starts_with("/truth/") {
             continue;
         }
-        let id = common::copied_channel(&mut writer, &mut channels, &m, "cdr");
-        let header = mcap::records::MessageHeader {
-            channel_id: id,
-            sequence: m.sequence,
-            log_time: m.log_time,
-            publish_time: m.publish_time,
-        };
-        writer.write_to_known_channel(&header, &m.data).expect("write");
+        common::copy_message(&mut writer, &mut channels, &m, "cdr", &m.data);
     }
     writer.finish().expect("finish");
 }

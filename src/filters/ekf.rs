@@ -441,32 +441,33 @@ fn transition_products<const N: usize>(p: &SMatrix<f64, N, N>, phi: &SMatrix<f64
     }
     // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
     // contiguous, so it is built as U = Tᵀ, column i, and turned.
-    // Each column is summed in a local that stays in registers (as in `mul`).
-    let mut u = SMatrix::<f64, N, N>::zeros();
-    let p_s = p.as_slice();
+    let t = rows_weighted_columns(p, &cols, &vals, &count).transpose();
+    // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
+    rows_weighted_columns(&t, &cols, &vals, &count)
+}
+
+/// The matrix whose column i is Σ_k Φ[i, k] · m's column k over Φ's nonzeros in row i (given
+/// as (column, value) lists): both products of `transition_products`. Each column is summed in
+/// a local that stays in registers (as in `mul`); f·x and x·f are the same bits.
+#[inline(always)]
+fn rows_weighted_columns<const N: usize>(
+    m: &SMatrix<f64, N, N>,
+    cols: &[[usize; N]; N],
+    vals: &[[f64; N]; N],
+    count: &[usize; N],
+) -> SMatrix<f64, N, N> {
+    let mut out = SMatrix::<f64, N, N>::zeros();
+    let m_s = m.as_slice();
     for i in 0..N {
         let mut acc = [0.0; N];
         for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
-            for (o, x) in acc.iter_mut().zip(&p_s[k * N..(k + 1) * N]) {
+            for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
                 *o += f * x;
             }
         }
-        u.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
+        out.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
     }
-    let t = u.transpose();
-    // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
-    let mut p = SMatrix::<f64, N, N>::zeros();
-    let t_s = t.as_slice();
-    for j in 0..N {
-        let mut acc = [0.0; N];
-        for (&k, &f) in cols[j][..count[j]].iter().zip(&vals[j][..count[j]]) {
-            for (o, v) in acc.iter_mut().zip(&t_s[k * N..(k + 1) * N]) {
-                *o += v * f;
-            }
-        }
-        p.as_mut_slice()[j * N..(j + 1) * N].copy_from_slice(&acc);
-    }
-    p
+    out
 }
 
 /// `transition_products` compiled for AVX2 (4 lanes where the baseline has 2). Without FMA

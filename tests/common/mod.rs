@@ -110,16 +110,9 @@ pub fn rewrite_log(
     for item in mcap::MessageStream::new(&source).expect("stream") {
         let m = item.expect("message");
         let topic = m.channel.topic.clone();
-        let id = copied_channel(&mut writer, &mut channels, &m, &encoding(&topic));
         let mut data = m.data.to_vec();
         edit(&topic, &mut data);
-        let header = mcap::records::MessageHeader {
-            channel_id: id,
-            sequence: m.sequence,
-            log_time: m.log_time,
-            publish_time: m.publish_time,
-        };
-        writer.write_to_known_channel(&header, &data).expect("write");
+        copy_message(&mut writer, &mut channels, &m, &encoding(&topic), &data);
     }
     writer.finish().expect("finish");
 }
@@ -144,6 +137,24 @@ pub fn copied_channel<W: std::io::Write + std::io::Seek>(
         .expect("channel");
     channels.insert(m.channel.topic.clone(), id);
     id
+}
+
+/// `m` written to its copied channel (`copied_channel`) with `data` for its bytes, its
+/// sequence and times kept.
+pub fn copy_message<W: std::io::Write + std::io::Seek>(
+    writer: &mut mcap::Writer<W>,
+    channels: &mut std::collections::HashMap<String, u16>,
+    m: &mcap::Message,
+    encoding: &str,
+    data: &[u8],
+) {
+    let header = mcap::records::MessageHeader {
+        channel_id: copied_channel(writer, channels, m, encoding),
+        sequence: m.sequence,
+        log_time: m.log_time,
+        publish_time: m.publish_time,
+    };
+    writer.write_to_known_channel(&header, data).expect("write");
 }
 
 /// A message's `t_valid_ns` from its CDR bytes (a 4-byte encapsulation header, then the
