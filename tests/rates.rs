@@ -1,5 +1,6 @@
 //! Sensors at their own rate (issue #21): a configuration takes any IMU rate to 1 kHz and
-//! GNSS at 1–20 Hz; a stepped bus run at 250 Hz is the offline run's bits; logs whose IMU
+//! GNSS at 1–20 Hz, the other sensors at any rate to 500 Hz; a stepped bus run at 250 Hz, its
+//! barometer, magnetometer, motor-speed sensor and odometer off the ticks, is the offline run's bits; logs whose IMU
 //! runs at 200 Hz, or jitters ±20 % about 5 ms, written by the PyPI `mcap` writer
 //! (tests/rates/imu_logs.py) and saying nothing of that rate, replay with every filter and score.
 
@@ -7,14 +8,13 @@ mod common;
 
 use common::{assert_same_filter_outputs, fsvd, json_of, unique};
 use fsvd::config::RunConfig;
-use fsvd::messages::topics::AnyMessage;
 use fsvd::recording::McapLog;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 
-/// A scenario of the reference flight whose sensors file says `[imu]` `imu`.
-fn scenario(dir: &Path, name: &str, imu: &str) -> PathBuf {
-    std::fs::write(dir.join(format!("{name}-sensors.toml")), format!("[imu]\n{imu}\n")).expect("write");
+/// A scenario of the reference flight whose sensors file is `sensors`.
+fn scenario(dir: &Path, name: &str, sensors: &str) -> PathBuf {
+    std::fs::write(dir.join(format!("{name}-sensors.toml")), sensors).expect("write");
     let path = dir.join(format!("{name}.toml"));
     std::fs::write(
         &path,
@@ -25,17 +25,22 @@ fn scenario(dir: &Path, name: &str, imu: &str) -> PathBuf {
 }
 
 #[test]
-fn any_imu_rate_to_a_kilohertz_and_gnss_at_1_to_20_hz_are_accepted() {
+fn any_imu_rate_to_a_kilohertz_gnss_at_1_to_20_hz_and_the_others_to_500_hz_are_accepted() {
     let dir = tempfile::tempdir().expect("tempdir");
     for rate in ["200.0", "250.0", "333.0", "1000.0", "1.0"] {
-        let path = scenario(dir.path(), "imu", &format!("rate_hz = {rate}"));
+        let path = scenario(dir.path(), "imu", &format!("[imu]\nrate_hz = {rate}\n"));
         let cfg = RunConfig::resolve(path.to_str().expect("path")).unwrap_or_else(|e| panic!("{rate} Hz: {e}"));
         assert_eq!(cfg.sensors.imu.rate_hz.to_string(), rate.trim_end_matches(".0"));
     }
     for (imu, expect) in [
-        ("rate_hz = 1500.0", "`imu.rate_hz`: must lie in [1, 1000] Hz"),
-        ("rate_hz = 0.5", "`imu.rate_hz`: must lie in [1, 1000] Hz"),
-        ("jitter = 0.5", "`imu.jitter`: must lie in [0, 0.5)"),
+        ("[imu]\nrate_hz = 1500.0", "`imu.rate_hz`: must lie in [1, 1000] Hz"),
+        ("[imu]\nrate_hz = 0.5", "`imu.rate_hz`: must lie in [1, 1000] Hz"),
+        ("[imu]\njitter = 0.5", "`imu.jitter`: must lie in [0, 0.5)"),
+        ("[baro]\nrate_hz = 501.0", "`baro.rate_hz`: must lie in [1, 500] Hz"),
+        (
+            "[odometer]\nrate_hz = 0.5",
+            "`odometer.rate_hz`: must lie in [1, 500] Hz",
+        ),
     ] {
         let path = scenario(dir.path(), "bad", imu);
         let e = RunConfig::resolve(path.to_str().expect("path"))
@@ -52,29 +57,45 @@ fn any_imu_rate_to_a_kilohertz_and_gnss_at_1_to_20_hz_are_accepted() {
         .expect_err("25 Hz")
         .to_string();
     assert!(e.contains("`gps.rate_hz`: must lie in [1, 20] Hz"), "{e}");
+    let path = scenario(dir.path(), "slow", OFF_THE_TICKS);
+    let cfg = RunConfig::resolve(path.to_str().expect("path")).expect("rates off the ticks");
+    let s = &cfg.sensors;
+    let rates = [s.baro.rate_hz, s.mag.rate_hz, s.motor_speed.rate_hz, s.odometer.rate_hz];
+    assert_eq!(rates, [40.0, 30.0, 75.0, 33.3]);
 }
 
-/// IMU samples of a log, in order: their times of validity.
-fn imu_times(path: &Path) -> Vec<u64> {
+/// The barometer, magnetometer, motor-speed sensor and odometer at rates whose periods are no
+/// whole number of ticks (the odometer's not even of the truth's 2 ms steps).
+const OFF_THE_TICKS: &str =
+    "[baro]\nrate_hz = 40.0\n[mag]\nrate_hz = 30.0\n[motor_speed]\nrate_hz = 75.0\n[odometer]\nrate_hz = 33.3\n";
+
+/// The times of validity of a log's samples on `topic`, in order.
+fn times_on(path: &Path, topic: &str) -> Vec<u64> {
     let log = McapLog::open(path).expect("open");
     let mut t: Vec<u64> = log
         .messages()
         .expect("read")
         .into_iter()
-        .filter_map(|m| match m.message {
-            AnyMessage::Imu(i) if m.topic == "/sensor/imu" => Some(i.t_valid_ns),
-            _ => None,
-        })
+        .filter(|m| m.topic == topic)
+        .map(|m| m.message.t_valid_ns())
         .collect();
     t.sort_unstable();
     t
 }
 
+fn imu_times(path: &Path) -> Vec<u64> {
+    times_on(path, "/sensor/imu")
+}
+
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: launches a bus run")]
-fn a_stepped_launch_at_250_hz_gives_the_offline_runs_bits() {
+fn a_stepped_launch_at_250_hz_with_sensors_off_the_ticks_gives_the_offline_runs_bits() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let s = scenario(dir.path(), "imu-250", "rate_hz = 250.0");
+    let s = scenario(
+        dir.path(),
+        "imu-250",
+        &format!("[imu]\nrate_hz = 250.0\n{OFF_THE_TICKS}"),
+    );
     let s = s.to_str().expect("path");
     let filters = "fsvd,exvd,emvd,ins";
     let offline = dir.path().join("sim.mcap");
@@ -99,6 +120,9 @@ fn a_stepped_launch_at_250_hz_gives_the_offline_runs_bits() {
     let times = imu_times(&offline);
     assert_eq!(times.len(), 10_001, "40 s at 250 Hz");
     assert!(times.windows(2).all(|w| w[1] - w[0] == 4_000_000));
+    let mag = times_on(&offline, "/sensor/mag");
+    assert_eq!(mag.len(), 1_201, "40 s at 30 Hz");
+    assert!(mag.iter().any(|t| t % 10_000_000 != 0), "samples between the ticks");
     let out = dir.path().join("stepped.mcap");
     let output = fsvd()
         .args([
@@ -174,7 +198,7 @@ fn replay_and_eval(log: &Path, filters: Option<&str>, against: &[&str]) -> serde
 /// A 40 s reference flight with the IMU emulated at 500 Hz, and that log with its IMU read at
 /// 5 ms ± `jitter` by the PyPI `mcap` writer, the configuration it carries saying 100 Hz.
 fn resampled_flight(dir: &Path, jitter: &str) -> PathBuf {
-    let s = scenario(dir, "imu-500", "rate_hz = 500.0");
+    let s = scenario(dir, "imu-500", "[imu]\nrate_hz = 500.0\n");
     let source = dir.join("imu-500.mcap");
     let status = fsvd()
         .args([

@@ -178,21 +178,23 @@ impl<'a> Validator<'a> {
         ))
     }
 
-    /// A sensor or loop rate whose period is a whole number of 10 ms ticks, so that every
-    /// sample is valid exactly at a tick of the 100 Hz grid (docs/design.md, "Clocks").
-    pub fn tick_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
-        self.positive(key, rate_hz)?;
-        let ticks = 100.0 / rate_hz;
-        if (ticks - ticks.round()).abs() > 1e-9 || ticks.round() < 1.0 {
-            return Err(self.fail(
-                key,
-                format!(
-                    "must divide 100 Hz (100, 50, 25, 20, 10, 5, 4, …; got {})",
-                    number(rate_hz)
-                ),
-            ));
+    /// The barometer's, magnetometer's, odometer's or motor-speed sensor's rate: any from 1 to
+    /// 500 Hz. The scheduler fuses each sample at its own time, so nothing needs it on the 10 ms
+    /// grid; the emulator samples the truth at its 2 ms steps (the first at or after each
+    /// multiple of the period), which is why 500 Hz is the most it can give.
+    pub fn sensor_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
+        self.finite(key, rate_hz)?;
+        if (1.0..=500.0).contains(&rate_hz) {
+            return Ok(rate_hz);
         }
-        Ok(rate_hz)
+        Err(self.fail(
+            key,
+            format!(
+                "must lie in [1, 500] Hz: each sample is fused at its own time, and the emulator \
+                 samples the truth at its 2 ms steps (got {})",
+                number(rate_hz)
+            ),
+        ))
     }
 }
 

@@ -309,11 +309,11 @@ impl Validate for SensorsConfig {
         self.imu.accel.validate(&imu.section("accel"), 100.0)?;
         self.imu.gyro.validate(&imu.section("gyro"), 10.0)?;
         let baro = v.section("baro");
-        baro.tick_rate("rate_hz", self.baro.rate_hz)?;
+        baro.sensor_rate("rate_hz", self.baro.rate_hz)?;
         baro.in_range("noise_pa", self.baro.noise_pa, 0.0, 1.0e4)?;
         baro.in_range("offset_sigma_pa", self.baro.offset_sigma_pa, 0.0, 1.0e4)?;
         let mag = v.section("mag");
-        mag.tick_rate("rate_hz", self.mag.rate_hz)?;
+        mag.sensor_rate("rate_hz", self.mag.rate_hz)?;
         mag.in_range("noise", self.mag.noise, 0.0, 10.0)?;
         mag.in_range("declination_deg", self.mag.declination_deg, -180.0, 180.0)?;
         mag.in_range("inclination_deg", self.mag.inclination_deg, -90.0, 90.0)?;
@@ -349,10 +349,10 @@ impl Validate for SensorsConfig {
             }
         }
         let ms = v.section("motor_speed");
-        ms.tick_rate("rate_hz", self.motor_speed.rate_hz)?;
+        ms.sensor_rate("rate_hz", self.motor_speed.rate_hz)?;
         ms.in_range("noise_radps", self.motor_speed.noise_radps, 0.0, 1.0e4)?;
         let odo = v.section("odometer");
-        odo.tick_rate("rate_hz", self.odometer.rate_hz)?;
+        odo.sensor_rate("rate_hz", self.odometer.rate_hz)?;
         odo.in_range("noise_mps", self.odometer.noise_mps, 0.0, 100.0)?;
         // A wheel that reads half or twice the speed is broken, not miscalibrated.
         odo.in_range("scale", self.odometer.scale, 0.5, 2.0)?;

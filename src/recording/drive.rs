@@ -118,10 +118,10 @@ impl LatencyCalibration {
 /// CAN speed is taken at 0.2 m/s: against the reference it errs by 0.07 m/s RMS, but
 /// consecutive samples are not independent (correlation 0.92 at one sample, 0.66 at one
 /// second), and at 0.05 m/s the filters took 89 such samples a second for news — the NavBus
-/// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. Rates are the
-/// nearest that divide 100 Hz (the IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at 10
-/// Hz); the filters take each sample at its own time, and the IMU's densities are 4 % off for
-/// it. An import replaces what its drive states better (a ROS 2 bag's covariances, its rates).
+/// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. The comma2k19
+/// drive's rates are stated round (the IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at
+/// 10 Hz): the filters take each sample at its own time and its own interval, so only a live
+/// replay's wait for an input reads them. An import replaces what its drive states better (a ROS 2 bag's covariances, its rates).
 pub fn car_sensors(latency: &LatencyCalibration) -> SensorsConfig {
     let mut s = SensorsConfig::default();
     s.imu.rate_hz = 100.0;

@@ -427,17 +427,8 @@ fn measured_rate<T>(samples: &[Stamped<T>]) -> Option<f64> {
     })
 }
 
-/// The nearest rate that divides 100 Hz to a stream's measured rate: the rates a sensors file
-/// takes for the barometer, magnetometer and odometer (`config::Validator::tick_rate`).
-fn tick_rate_of<T>(samples: &[Stamped<T>]) -> Option<f64> {
-    let rate = measured_rate(samples)?;
-    [1.0, 2.0, 4.0, 5.0, 10.0, 20.0, 25.0, 50.0, 100.0]
-        .into_iter()
-        .min_by(|a, b| (rate - a).abs().total_cmp(&(rate - b).abs()))
-}
-
-/// The IMU's or the receiver's measured rate as the sensors file will state it, or why it
-/// cannot: the configuration's own check (`config::Validator::imu_rate`, `gnss_rate`).
+/// A stream's measured rate as the sensors file will state it, or why it cannot: the
+/// configuration's own check (`config::Validator::imu_rate`, `gnss_rate`, `sensor_rate`).
 fn stated_rate<T>(
     bag: &Path,
     key: Key,
@@ -630,13 +621,24 @@ pub fn import(
         }
     }
 
-    // The IMU and the receiver at the rates measured, where a sensors file can state them.
-    let imu_rate_hz = stated_rate(bag, Key::Imu, mapping.get(&Key::Imu), &imu, |v, r| {
-        v.section("imu").imu_rate("rate_hz", r)
-    })?;
-    let fix_rate_hz = stated_rate(bag, Key::Fix, mapping.get(&Key::Fix), &fixes, |v, r| {
-        v.section("gps").gnss_rate("rate_hz", r)
-    })?;
+    // Every sensor at the rate measured, where a sensors file can state it.
+    let rates = StatedRates {
+        imu: stated_rate(bag, Key::Imu, mapping.get(&Key::Imu), &imu, |v, r| {
+            v.section("imu").imu_rate("rate_hz", r)
+        })?,
+        fix: stated_rate(bag, Key::Fix, mapping.get(&Key::Fix), &fixes, |v, r| {
+            v.section("gps").gnss_rate("rate_hz", r)
+        })?,
+        odometer: stated_rate(bag, Key::WheelSpeed, mapping.get(&Key::WheelSpeed), &speeds, |v, r| {
+            v.section("odometer").sensor_rate("rate_hz", r)
+        })?,
+        mag: stated_rate(bag, Key::Mag, mapping.get(&Key::Mag), &mags, |v, r| {
+            v.section("mag").sensor_rate("rate_hz", r)
+        })?,
+        baro: stated_rate(bag, Key::Pressure, mapping.get(&Key::Pressure), &pressures, |v, r| {
+            v.section("baro").sensor_rate("rate_hz", r)
+        })?,
+    };
 
     // Time 0 and the origin.
     let t0 = match references.first() {
@@ -682,7 +684,7 @@ pub fn import(
         });
     }
     // Each fix takes the velocity of its own epoch: the nearest within half the fix period.
-    let fix_period_ns = fix_rate_hz.map_or(100_000_000, |r| (1e9 / r) as i64);
+    let fix_period_ns = rates.fix.map_or(100_000_000, |r| (1e9 / r) as i64);
     let mut paired = 0usize;
     let mut fix_speeds: Vec<(f64, f64)> = Vec::new();
     for f in &fixes {
@@ -789,16 +791,7 @@ pub fn import(
         })
         .collect();
     let latency = LatencyCalibration::measure(&odometer, &fix_positions, &fix_speeds);
-    let sensors = bag_sensors(
-        &latency,
-        (imu_rate_hz, fix_rate_hz),
-        &imu,
-        &fixes,
-        &velocities,
-        &speeds,
-        &mags,
-        &pressures,
-    );
+    let sensors = bag_sensors(&latency, &rates, &imu, &fixes, &velocities, &speeds, &pressures);
 
     // What the report says.
     if velocities.is_empty() {
@@ -1060,19 +1053,24 @@ fn resolve(
     Ok((mapping, notes))
 }
 
+/// Each sensor's rate as measured (`stated_rate`); `None` where the bag has too few samples.
+struct StatedRates {
+    imu: Option<f64>,
+    fix: Option<f64>,
+    odometer: Option<f64>,
+    mag: Option<f64>,
+    baro: Option<f64>,
+}
+
 /// The car defaults (`drive::car_sensors`) with what the bag states better: the covariances
-/// its messages carry (the median over the messages) and the rates they come at: the IMU's
-/// and the receiver's as `stated_rate` measured them (`rates`), the others' snapped to 100 Hz's
-/// divisors.
-#[allow(clippy::too_many_arguments)]
+/// its messages carry (the median over the messages) and the rates they come at.
 fn bag_sensors(
     latency: &LatencyCalibration,
-    rates: (Option<f64>, Option<f64>),
+    rates: &StatedRates,
     imu: &[Stamped<ImuSample>],
     fixes: &[Stamped<FixSample>],
     velocities: &[Stamped<VelocitySample>],
     speeds: &[Stamped<SpeedSample>],
-    mags: &[Stamped<[f64; 3]>],
     pressures: &[Stamped<(f64, Option<f64>)>],
 ) -> SensorsConfig {
     let mut s = car_sensors(latency);
@@ -1100,11 +1098,11 @@ fn bag_sensors(
         s.baro.noise_pa = x;
     }
     for (rate, field) in [
-        (rates.0, &mut s.imu.rate_hz),
-        (rates.1, &mut s.gps.rate_hz),
-        (tick_rate_of(speeds), &mut s.odometer.rate_hz),
-        (tick_rate_of(mags), &mut s.mag.rate_hz),
-        (tick_rate_of(pressures), &mut s.baro.rate_hz),
+        (rates.imu, &mut s.imu.rate_hz),
+        (rates.fix, &mut s.gps.rate_hz),
+        (rates.odometer, &mut s.odometer.rate_hz),
+        (rates.mag, &mut s.mag.rate_hz),
+        (rates.baro, &mut s.baro.rate_hz),
     ] {
         if let Some(r) = rate {
             *field = r;
@@ -1139,12 +1137,12 @@ mod tests {
     /// sample's status set to a fix), and an Odometry topic, which could be the wheel speed
     /// or the reference.
     fn bag(dir: &Path) -> PathBuf {
-        bag_at(dir, "bag.mcap", 1, 10)
+        bag_at(dir, "bag.mcap", 1, 10, 10)
     }
 
-    /// `bag`'s 2 s with `imu_per_10ms` IMU samples every 10 ms and a fix and an Odometry
-    /// message every `fix_every` IMU samples.
-    fn bag_at(dir: &Path, name: &str, imu_per_10ms: i64, fix_every: i64) -> PathBuf {
+    /// `bag`'s 2 s with `imu_per_10ms` IMU samples every 10 ms, a fix every `fix_every` IMU
+    /// samples and an Odometry message every `odom_every`.
+    fn bag_at(dir: &Path, name: &str, imu_per_10ms: i64, fix_every: i64, odom_every: i64) -> PathBuf {
         let path = dir.join(name);
         let file = std::io::BufWriter::new(std::fs::File::create(&path).expect("create"));
         let mut w = mcap::WriteOptions::new().profile("ros2").create(file).expect("writer");
@@ -1179,6 +1177,8 @@ mod tests {
                 let mut f = sample(NAV_SAT_FIX, ns);
                 f[21] = 0; // status: STATUS_FIX
                 write(fix, ns, &f);
+            }
+            if k % odom_every == 0 {
                 write(odom, ns, &sample(ODOMETRY, ns));
             }
         }
@@ -1258,22 +1258,34 @@ mod tests {
         assert!((d.lon_rad.to_degrees() + 8.6).abs() < 1e-12);
     }
 
-    /// The IMU's and the receiver's rates are stated as measured (a 200 Hz IMU, a 25 Hz
-    /// receiver were snapped to 100 Hz's divisors once), and a rate no sensors file takes is
-    /// refused in one line naming the topic, the rate and the range.
+    /// Every sensor's rate is stated as measured (a 200 Hz IMU, a 25 Hz receiver, a 28.6 Hz
+    /// wheel speed were snapped to 100 Hz's divisors once), and a rate no sensors file takes
+    /// is refused in one line naming the topic, the rate and the range.
     #[test]
-    fn the_imu_and_receiver_rates_are_stated_as_measured_or_refused_in_one_line() {
+    fn every_rate_is_stated_as_measured_or_refused_in_one_line() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let bag = bag_at(dir.path(), "fast.mcap", 2, 40);
-        let report = import_with(&bag, &dir.path().join("fast-out.mcap"), "").expect("imports");
+        let bag = bag_at(dir.path(), "fast.mcap", 2, 40, 7);
+        let report = import_with(&bag, &dir.path().join("fast-out.mcap"), "wheel_speed=/odom").expect("imports");
         let log = McapLog::open(&report.written.out).expect("log");
         let record = log.run_metadata().expect("metadata").expect("record");
         let cfg: toml::Value = toml::from_str(&record["config"]).expect("config");
         let rate = |sensor: &str| cfg["sensors"][sensor]["rate_hz"].as_float();
         assert_eq!(rate("imu"), Some(200.0), "{cfg}");
         assert_eq!(rate("gps"), Some(5.0), "{cfg}");
+        assert_eq!(rate("odometer"), Some(28.6), "{cfg}");
 
-        let bag = bag_at(dir.path(), "fix25.mcap", 1, 4);
+        let bag = bag_at(dir.path(), "odom1k.mcap", 10, 100, 1);
+        let out = dir.path().join("odom1k-out.mcap");
+        let e = import_with(&bag, &out, "wheel_speed=/odom")
+            .expect_err("1 kHz wheel speed")
+            .to_string();
+        for says in ["`/odom` (`wheel_speed`) comes at 1000 Hz", "[1, 500] Hz"] {
+            assert!(e.contains(says), "{says}: {e}");
+        }
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert!(!out.exists());
+
+        let bag = bag_at(dir.path(), "fix25.mcap", 1, 4, 4);
         let out = dir.path().join("fix25-out.mcap");
         let e = import_with(&bag, &out, "").expect_err("25 Hz fixes").to_string();
         for says in ["`/gnss/fix` (`fix`) comes at 25 Hz", "[1, 20] Hz"] {
