@@ -301,15 +301,31 @@ impl<const N: usize> Ekf<N> {
     /// `k` and `ph` have as many columns as `s` is used; the rest are zero.
     fn joseph<const C: usize>(&mut self, k: &SMatrix<f64, N, C>, ph: &SMatrix<f64, N, C>, s: &Matrix3<f64>) {
         let ks = SMatrix::<f64, N, C>::from_fn(|i, a| (0..C).map(|b| k[(i, b)] * s[(b, a)]).sum());
+        // Column j's upper part at once, each entry's terms in the order a = 0, 1, …: the
+        // columns of K S, K and P Hᵀ are contiguous, so the entries are vectorised. The
+        // upper triangle is read only before it is written, so it is mirrored after.
+        let (ks_s, k_s, ph_s) = (ks.as_slice(), k.as_slice(), ph.as_slice());
         for j in 0..N {
-            for i in 0..=j {
-                let mut d = 0.0;
-                for a in 0..C {
-                    d += ks[(i, a)] * k[(j, a)] - k[(i, a)] * ph[(j, a)] - ph[(i, a)] * k[(j, a)];
+            let mut d = [0.0; N];
+            for a in 0..C {
+                let (kj, phj) = (k[(j, a)], ph[(j, a)]);
+                let col = a * N..a * N + j + 1;
+                for (((d, ks), ki), phi) in d[..=j]
+                    .iter_mut()
+                    .zip(&ks_s[col.clone()])
+                    .zip(&k_s[col.clone()])
+                    .zip(&ph_s[col])
+                {
+                    *d += ks * kj - ki * phj - phi * kj;
                 }
-                let v = self.p[(i, j)] + d;
-                self.p[(i, j)] = v;
-                self.p[(j, i)] = v;
+            }
+            for (p, d) in self.p.as_mut_slice()[j * N..j * N + j + 1].iter_mut().zip(&d) {
+                *p += d;
+            }
+        }
+        for j in 0..N {
+            for i in 0..j {
+                self.p[(j, i)] = self.p[(i, j)];
             }
         }
     }
@@ -525,14 +541,43 @@ fn expm_scaled<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
 fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
     let mut d = [1.0; M];
     let mut b = *a;
+    // Bᵀ alongside B, so that a column's and a row's magnitudes are both contiguous.
+    let mut bt = a.transpose();
+    // Every state's off-diagonal column and row sums at once, each summed over k in
+    // ascending order as a state's own sums are (the diagonal adds +0, which leaves a sum of
+    // magnitudes unchanged to the bit): they are vectorised across the states, where one
+    // state's sum is a chain of dependent additions. A scaling changes later states' sums:
+    // after one, each state's are summed on its own, in the same order.
+    let sums = |b: &SMatrix<f64, M, M>, bt: &SMatrix<f64, M, M>| {
+        let (mut c, mut r) = ([0.0; M], [0.0; M]);
+        for k in 0..M {
+            let (col, row) = (&bt.as_slice()[k * M..(k + 1) * M], &b.as_slice()[k * M..(k + 1) * M]);
+            for (i, ((c, r), (x, y))) in c.iter_mut().zip(r.iter_mut()).zip(col.iter().zip(row)).enumerate() {
+                let off = i != k;
+                *c += if off { x.abs() } else { 0.0 };
+                *r += if off { y.abs() } else { 0.0 };
+            }
+        }
+        (c, r)
+    };
     for _sweep in 0..8 {
         let mut changed = false;
+        let (cs, rs) = sums(&b, &bt);
         for i in 0..M {
-            let (mut c, mut r) = (0.0, 0.0);
-            for k in (0..M).filter(|&k| k != i) {
-                c += b[(k, i)].abs();
-                r += b[(i, k)].abs();
-            }
+            let (c, r) = if changed {
+                // B's column i and Bᵀ's (B's row i).
+                let (col, row) = (&b.as_slice()[i * M..(i + 1) * M], &bt.as_slice()[i * M..(i + 1) * M]);
+                let (mut c, mut r) = (0.0, 0.0);
+                for (k, (x, y)) in col.iter().zip(row).enumerate() {
+                    if k != i {
+                        c += x.abs();
+                        r += y.abs();
+                    }
+                }
+                (c, r)
+            } else {
+                (cs[i], rs[i])
+            };
             if c == 0.0 || r == 0.0 {
                 continue;
             }
@@ -556,6 +601,8 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
                 for k in 0..M {
                     b[(k, i)] *= f;
                     b[(i, k)] *= inv;
+                    bt[(i, k)] *= f;
+                    bt[(k, i)] *= inv;
                 }
             }
         }
@@ -606,9 +653,27 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
                 0.0
             }
         };
-        let low = id + b + b2 * c(2) + b3 * c(3);
-        let high = id * c(4) + b * c(5) + b2 * c(6) + b3 * c(7) + b4 * c(8);
-        low + mul(&b4, &high)
+        // Entry by entry in one pass, in the order of the expressions
+        // I + B + B²c₂ + B³c₃ and I c₄ + B c₅ + B² c₆ + B³ c₇ + B⁴ c₈ (no temporaries).
+        let (c2, c3, c4, c5, c6, c7, c8) = (c(2), c(3), c(4), c(5), c(6), c(7), c(8));
+        let (mut low, mut high) = (id, id);
+        for (((((l, h), &x1), &x2), &x3), &x4) in low
+            .as_mut_slice()
+            .iter_mut()
+            .zip(high.as_mut_slice().iter_mut())
+            .zip(b.as_slice())
+            .zip(b2.as_slice())
+            .zip(b3.as_slice())
+            .zip(b4.as_slice())
+        {
+            *l = *l + x1 + x2 * c2 + x3 * c3;
+            *h = *h * c4 + x1 * c5 + x2 * c6 + x3 * c7 + x4 * c8;
+        }
+        let mut e = mul(&b4, &high);
+        for (e, l) in e.as_mut_slice().iter_mut().zip(low.as_slice()) {
+            *e = *l + *e;
+        }
+        e
     };
     for _ in 0..squarings {
         e = mul(&e, &e);
@@ -700,6 +765,41 @@ mod tests {
             (w.cosh(), if w > 0.0 { w.sinh() / w } else { 1.0 })
         };
         (Matrix2::identity() * c + shifted * sinc) * s.exp()
+    }
+
+    /// The joint (consider) Joseph update, vectorised over a column, against its entries
+    /// summed one at a time as the update was first written: the same bits.
+    #[test]
+    fn the_joint_joseph_update_is_its_entrywise_sum_to_the_bit() {
+        const N: usize = 7;
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let a = SMatrix::<f64, N, N>::from_fn(|_, _| next());
+        let p0 = a * a.transpose() + SMatrix::<f64, N, N>::identity();
+        let k = SMatrix::<f64, N, 3>::from_fn(|_, _| next());
+        let ph = SMatrix::<f64, N, 3>::from_fn(|_, _| next());
+        let s = Matrix3::from_fn(|i, j| if i == j { 2.0 } else { 0.1 * next() });
+        let mut ekf = Ekf::new(p0);
+        ekf.joseph(&k, &ph, &s);
+        let ks = SMatrix::<f64, N, 3>::from_fn(|i, a| (0..3).map(|b| k[(i, b)] * s[(b, a)]).sum());
+        let mut want = p0;
+        for j in 0..N {
+            for i in 0..=j {
+                let mut d = 0.0;
+                for a in 0..3 {
+                    d += ks[(i, a)] * k[(j, a)] - k[(i, a)] * ph[(j, a)] - ph[(i, a)] * k[(j, a)];
+                }
+                let v = want[(i, j)] + d;
+                want[(i, j)] = v;
+                want[(j, i)] = v;
+            }
+        }
+        assert!(ekf.p().iter().zip(want.iter()).all(|(g, w)| g.to_bits() == w.to_bits()));
     }
 
     /// Stiff, badly scaled 2 × 2 blocks side by side — a standing vehicle's tilt against its
