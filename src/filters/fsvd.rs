@@ -632,27 +632,30 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
     /// (contact poles near −700 /s), so there Φ is the product of one per 2 ms sub-step.
     /// Also returns the mid-step state, where the process noise is evaluated.
     fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, SMatrix<f64, N, N>, State<f64>) {
-        let end = integrate(&self.model, x, &self.input, dt);
         let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
-        if !self.model.contact(x).1 && !self.model.contact(&end).1 {
-            return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
+        // Standing at the start, the sub-steps' products are needed whatever the end: the
+        // end is then integrated by the sub-step loop, whose steps are `integrate`'s.
+        let standing = self.model.contact(x).1;
+        if !standing {
+            let end = integrate(&self.model, x, &self.input, dt);
+            if !self.model.contact(&end).1 {
+                return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
+            }
         }
         let (steps, h) = substeps(dt);
         let mut s = *x;
         // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block,
         // the first factor taken as it is (its product with I is itself, to the bit).
         let mut e: Option<SMatrix<f64, M, M>> = None;
-        for step in 0..steps {
+        for _ in 0..steps {
             let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
             let phi = self.model_transition(&mid, h);
             e = Some(e.map_or(phi, |e| mul(&phi, &e)));
-            // The last sub-step ends at `end`, integrated by the same steps.
-            if step + 1 < steps {
-                s = rk4_step(&self.model, &s, &self.input, h);
-            }
+            // The same steps as `integrate`'s over dt: the last one ends at its end.
+            s = rk4_step(&self.model, &s, &self.input, h);
         }
         let e = e.unwrap_or_else(SMatrix::identity);
-        (end, Self::full_transition(&e), mid)
+        (s, Self::full_transition(&e), mid)
     }
 
     /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through
