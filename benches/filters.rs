@@ -1,7 +1,7 @@
 //! Speed of the filters as a navigation engineer reads it: every tick of whole flights (the
 //! reference flight for the quadrotor's filters, also with the IMU at 250 and 500 Hz for the
 //! FSVD and the INS; the car's drive for the ground filters), its
-//! median and p99 in thread CPU time, the cost of each sensor's fusion, and the heap
+//! median and p99 in thread CPU time and on the monotonic clock, the cost of each sensor's fusion, and the heap
 //! allocations per tick. The README states the figures.
 //!
 //!     cargo bench --bench filters [-- FILTER…]
@@ -131,27 +131,42 @@ fn us(ns: f64) -> String {
 fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMessage], imu: &str) {
     let ctx = filter_context(cfg, aiding);
     let mut ticks = Vec::new();
+    let mut wall = Vec::new();
     let mut allocations = Vec::new();
     for _ in 0..FLIGHTS {
         let mut filter = make_filter(kind, &ctx);
         fly(filter.as_mut(), samples, |tick| {
             let a0 = ALLOCATIONS.load(Ordering::Relaxed);
             let t0 = thread_cpu_ns();
+            // The monotonic clock inside the thread-CPU reads: a vDSO read of ≈ 20 ns where
+            // the thread-CPU clock is a system call (`empty tick`), and the same flights.
+            let w0 = Instant::now();
             tick();
+            let w = w0.elapsed().as_nanos() as u64;
             let (t1, a1) = (thread_cpu_ns(), ALLOCATIONS.load(Ordering::Relaxed));
             ticks.push(t1.saturating_sub(t0));
+            wall.push(w);
             allocations.push(a1 - a0);
         });
     }
+    // TICK_DUMP=PREFIX writes every tick's thread-CPU and monotonic ns, in flight order, to
+    // PREFIX-FILTER-AIDING-RATE: which ticks make the p99.
+    if let Ok(prefix) = std::env::var("TICK_DUMP") {
+        let text: String = ticks.iter().zip(&wall).map(|(t, w)| format!("{t} {w}\n")).collect();
+        let path = format!("{prefix}-{}-{}-{imu}", kind.name(), aiding.name());
+        std::fs::write(&path, text).unwrap_or_else(|e| eprintln!("{path}: {e}"));
+    }
     ticks.sort_unstable();
+    wall.sort_unstable();
     let per_flight = allocations.len() / FLIGHTS;
     // After the first 10 s: the start-up sizes every buffer once.
     let steady: Vec<u64> = allocations[..per_flight].iter().skip(1_000).copied().collect();
     allocations.sort_unstable();
     let mean = allocations.iter().sum::<u64>() as f64 / allocations.len() as f64;
     let (median, p99) = (percentile(&ticks, 0.5), percentile(&ticks, 0.99));
+    let (wall_median, wall_p99) = (percentile(&wall, 0.5), percentile(&wall, 0.99));
     println!(
-        "{:<14} {:<7} IMU {:>3} Hz  tick median {} µs  p99 {} µs  ({:.1}× median, {} ticks)  allocations/tick: median {} mean {:.2} max after 10 s {}",
+        "{:<14} {:<7} IMU {:>3} Hz  tick median {} µs  p99 {} µs  ({:.1}× median, {} ticks)  monotonic: median {} µs  p99 {} µs ({:.1}×)  allocations/tick: median {} mean {:.2} max after 10 s {}",
         kind.name(),
         aiding.name(),
         imu,
@@ -159,6 +174,9 @@ fn bench(kind: FilterKind, cfg: &RunConfig, aiding: AidingSet, samples: &[AnyMes
         us(p99),
         p99 / median,
         ticks.len(),
+        us(wall_median),
+        us(wall_p99),
+        wall_p99 / wall_median,
         percentile(&allocations, 0.5),
         mean,
         steady.iter().max().copied().unwrap_or(0),
@@ -205,18 +223,24 @@ fn main() {
         let Ok(()) = OfflineRun::new(cfg).run(&mut samples);
         samples.0
     };
-    // What a tick that does nothing reads: the two clock reads' own cost, in every figure.
-    let mut empty: Vec<u64> = (0..30_000)
+    // What a tick that does nothing reads on either clock: the clock reads' own cost, in
+    // every figure.
+    let (mut empty, mut empty_wall): (Vec<u64>, Vec<u64>) = (0..30_000)
         .map(|_| {
             let t0 = thread_cpu_ns();
-            thread_cpu_ns().saturating_sub(t0)
+            let w0 = Instant::now();
+            let w = w0.elapsed().as_nanos() as u64;
+            (thread_cpu_ns().saturating_sub(t0), w)
         })
-        .collect();
+        .unzip();
     empty.sort_unstable();
+    empty_wall.sort_unstable();
     println!(
-        "empty tick: median {} µs  p99 {} µs (the thread-CPU clock's reads)",
+        "empty tick: median {} µs  p99 {} µs (the thread-CPU clock's reads); monotonic: median {} µs  p99 {} µs",
         us(percentile(&empty, 0.5)),
-        us(percentile(&empty, 0.99))
+        us(percentile(&empty, 0.99)),
+        us(percentile(&empty_wall, 0.5)),
+        us(percentile(&empty_wall, 0.99))
     );
     let flight = RunConfig::builtin("reference-flight-v1").expect("built-in scenario");
     let samples = run(&flight);
