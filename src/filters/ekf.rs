@@ -669,11 +669,10 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
             *l = *l + x1 + x2 * c2 + x3 * c3;
             *h = *h * c4 + x1 * c5 + x2 * c6 + x3 * c7 + x4 * c8;
         }
-        let mut e = mul(&b4, &high);
-        for (e, l) in e.as_mut_slice().iter_mut().zip(low.as_slice()) {
-            *e = *l + *e;
+        for (l, e) in low.as_mut_slice().iter_mut().zip(mul(&b4, &high).as_slice()) {
+            *l += e;
         }
-        e
+        low
     };
     for _ in 0..squarings {
         e = mul(&e, &e);
