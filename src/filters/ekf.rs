@@ -519,6 +519,11 @@ unsafe fn expm_avx2<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M
 
 #[inline(always)]
 fn expm_scaled<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    // An infinite entry would never let the balancing's halving settle nor the squarings end:
+    // a transition that is not finite is reported as such, by the covariance check, at once.
+    if !a.iter().all(|x| x.is_finite()) {
+        return SMatrix::from_element(f64::NAN);
+    }
     let (d, balanced) = balance(a);
     let mut e = expm_balanced(&balanced);
     // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
@@ -749,6 +754,15 @@ pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> In
 mod tests {
     use super::*;
     use nalgebra::Matrix2;
+
+    #[test]
+    fn the_exponential_of_a_non_finite_matrix_is_not_finite_and_returns() {
+        for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+            let mut a = SMatrix::<f64, 4, 4>::identity();
+            a[(1, 2)] = bad;
+            assert!(expm(&a).iter().all(|x| x.is_nan()), "{bad}");
+        }
+    }
 
     /// exp of a 2 × 2 matrix in closed form: e^s (cos ω I + sin ω / ω (A − s I)) with s half
     /// the trace and ω² = det(A − s I) (cosh and sinh where that is negative).
