@@ -7,7 +7,7 @@ use fsvd::config::RunConfig;
 use fsvd::filters::scheduler::TickScheduler;
 use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
-use fsvd::runtime::clock::TICK_NS;
+use fsvd::messages::TICK_NS;
 use fsvd::runtime::estimator::Sink;
 use fsvd::sim::offline::OfflineRun;
 use std::alloc::{GlobalAlloc, Layout, System};

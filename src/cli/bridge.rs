@@ -21,8 +21,8 @@ use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, Web
 use fsvd::bus::{AnySubscriber, Bus, BusLimits, BusPublisher};
 use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};
+use fsvd::messages::TICK_NS;
 use fsvd::messages::*;
-use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::monotonic_ns;
 use fsvd::runtime::{stop_requested, Roster};
 use fsvd::view::{Derived, Deriver};

@@ -549,7 +549,7 @@ fn machine_late_wakes(messages: &[fsvd::recording::LoggedMessage]) -> u64 {
         .filter(|m| m.topic == fsvd::messages::topics::TRUTH_STATE)
         .filter(|m| {
             let (valid, published) = (m.message.t_valid_ns(), m.message.t_pub_ns());
-            valid.is_multiple_of(fsvd::runtime::clock::TICK_NS) && published > valid + LATE_NS
+            valid.is_multiple_of(fsvd::messages::TICK_NS) && published > valid + LATE_NS
         })
         .count() as u64
 }

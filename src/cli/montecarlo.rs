@@ -223,7 +223,7 @@ pub fn run(args: MonteCarloArgs) -> Result<()> {
     if let Some(o) = args.aid_outage {
         let duration = base.scenario.duration_s;
         anyhow::ensure!(
-            o.start_s * 1e9 >= fsvd::runtime::clock::TICK_NS as f64 && o.end_s <= duration,
+            o.start_s * 1e9 >= fsvd::messages::TICK_NS as f64 && o.end_s <= duration,
             "--aid-outage {o}: the drift needs the window inside the run, from its second tick (0.01 s) to its end ({duration} s)"
         );
         base.sensors.aid_outages_s.push([o.start_s, o.end_s]);

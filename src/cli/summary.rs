@@ -7,8 +7,8 @@ use fsvd::eval::montecarlo::RunResult;
 use fsvd::eval::report::{one_run, run_figures, WindowFigures};
 use fsvd::eval::tracking::Tracking;
 use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
+use fsvd::messages::TICK_NS;
 use fsvd::recording::LoggedMessage;
-use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::estimator::Estimator;
 use std::collections::BTreeMap;
 

@@ -4,10 +4,10 @@
 //! heading against the reference's device yaw, the drift during a GNSS outage, and the same
 //! figures for the GNSS fixes themselves, which are the floor a filter has to hold.
 
+use crate::messages::TICK_NS;
 use crate::messages::{Estimate, Gps, TruthState};
 use crate::models::geodesy::{Geodetic, LocalFrame};
 use crate::models::rotation::{from_wxyz, to_wxyz};
-use crate::runtime::clock::TICK_NS;
 use std::collections::HashMap;
 
 /// Reference solutions further apart than this are not interpolated between unless the

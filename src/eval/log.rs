@@ -7,9 +7,9 @@ use super::montecarlo::RunResult;
 use super::{step_errors, Standing, StepErrors, TouchdownDetector};
 use crate::config::RunConfig;
 use crate::messages::topics::AnyMessage;
+use crate::messages::TICK_NS;
 use crate::messages::{TruthImuError, TruthState};
 use crate::recording::LoggedMessage;
-use crate::runtime::clock::TICK_NS;
 use std::collections::{BTreeMap, HashMap};
 
 /// Per-topic traffic of a log.

@@ -9,7 +9,7 @@ use super::tracking::Tracking;
 use super::{Standing, StepErrors, METRICS};
 use crate::config::{Outage, RunConfig};
 use crate::filters::{default_filters, AidingSet, FilterKind};
-use crate::runtime::clock::TICK_NS;
+use crate::messages::TICK_NS;
 use crate::sensors::noise::{normal, stream, StreamId};
 use std::collections::BTreeMap;
 

@@ -13,7 +13,7 @@ use super::tracking::{Crash, CrashKind, Tracking};
 use super::{Standing, METRICS};
 use crate::config::{Outage, RunConfig};
 use crate::filters::AidingSet;
-use crate::runtime::clock::TICK_NS;
+use crate::messages::TICK_NS;
 use serde::{Deserialize, Serialize};
 use std::ops::RangeInclusive;
 use std::path::{Path, PathBuf};

@@ -7,8 +7,8 @@
 use crate::config::RunConfig;
 use crate::messages::topics::AnyMessage;
 use crate::messages::TruthState;
+use crate::messages::TICK_NS;
 use crate::recording::LoggedMessage;
-use crate::runtime::clock::TICK_NS;
 use crate::scenario::reference_at;
 use nalgebra::Vector3;
 

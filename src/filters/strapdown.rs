@@ -28,9 +28,9 @@ use super::aids::{BaroAid, MagAid};
 use super::ekf::{Block, Ekf};
 use super::shell::{NavCore, NavState, Outcome, Shell, ATT, BA, BW, P, V};
 use super::FilterContext;
+use crate::messages::TICK_NS;
 use crate::messages::{Baro, Gps, Imu, Mag};
 use crate::models::rotation::exp_map;
-use crate::runtime::clock::TICK_NS;
 use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use std::borrow::Cow;
 

@@ -69,6 +69,10 @@ pub const CONTRACT_VERSION: u32 = 2;
 /// The versions whose logs this one reads: v1 differs only in `Health` (`v1::Health`).
 pub const READABLE_CONTRACT_VERSIONS: [u32; 2] = [1, 2];
 
+/// One tick of the estimator's grid, 10 ms: every estimate and motor command is valid at a
+/// multiple of it (docs/design.md, "Clocks"); the samples need not be.
+pub const TICK_NS: u64 = 10_000_000;
+
 /// One field's place in a struct, for the layout document, its pinning test and the bindings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FieldLayout {

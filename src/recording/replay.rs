@@ -7,7 +7,7 @@ use super::{logged_filters, LoggedMessage, McapLog, MetadataRecord, ReadError};
 use crate::config::{clip, QUOTE_CHARS};
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::READABLE_CONTRACT_VERSIONS;
-use crate::runtime::clock::TICK_NS;
+use crate::messages::TICK_NS;
 use std::collections::BTreeMap;
 
 /// Topics a replay republishes, in the order the recording's own producers publish them

@@ -1,8 +1,5 @@
 //! The run's time base, shared by every process, the offline run, replay and evaluation.
 
-/// One control tick: 10 ms (docs/design.md, "Clocks").
-pub const TICK_NS: u64 = 10_000_000;
-
 /// The wall-clock estimator's defaults (docs/design.md, "Clocks"): it wakes this long after
 /// each tick, so the tick's samples have arrived, and its estimate is due this long after the
 /// tick.

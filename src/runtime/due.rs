@@ -10,7 +10,7 @@
 //! and becomes the shortest interval the input is seen to keep, so a faster or jittering peer is
 //! waited for until the sample after the tick is in rather than lost as late.
 
-use super::clock::TICK_NS;
+use crate::messages::TICK_NS;
 
 #[derive(Debug, Clone, Copy)]
 struct Input {

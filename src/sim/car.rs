@@ -11,8 +11,8 @@
 
 use crate::filters::ground::car_from_device;
 use crate::messages::TruthState;
+use crate::messages::TICK_NS;
 use crate::models::rotation::to_wxyz;
-use crate::runtime::clock::TICK_NS;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 /// What the driver does at time t: longitudinal acceleration (m/s²) and yaw rate (rad/s).

@@ -15,10 +15,10 @@
 //! and only then idles the motors and sets *landed*.
 
 use crate::config::{ControllerConfig, VehicleConfig};
+use crate::messages::TICK_NS;
 use crate::messages::{Estimate, MotorCommand, TruthState, COMMAND_MODE_VOLTAGE};
 use crate::models::quadrotor::{rotor_position, QuadrotorParams};
 use crate::models::rotation::{from_wxyz, log_map};
-use crate::runtime::clock::TICK_NS;
 use crate::scenario::trajectory::Reference;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
 

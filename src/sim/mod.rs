@@ -8,7 +8,7 @@ pub mod controller;
 pub mod offline;
 pub mod truth;
 
-use crate::runtime::clock::TICK_NS;
+use crate::messages::TICK_NS;
 
 /// Truth integration sub-steps per tick: 500 Hz.
 pub const SUBSTEPS: u64 = 5;

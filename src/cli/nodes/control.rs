@@ -3,9 +3,9 @@
 use super::{ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{self, MOTOR_COMMAND, TRUTH_STATE};
+use fsvd::messages::TICK_NS;
 use fsvd::messages::{Clock, Estimate, MotorCommand, TruthState, STATUS_INITIALISING};
 use fsvd::models::geodesy::run_frame;
-use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::Participant;
 use fsvd::scenario::reference_at;
 use fsvd::sim::controller::{Feedback, FlightController};

@@ -426,7 +426,7 @@ impl Node {
             refused_bad_variance: 0,
             status: fsvd::messages::STATUS_VALID,
             time_started: false,
-            last_tick_ns: cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS,
+            last_tick_ns: cfg.scenario.ticks() * fsvd::messages::TICK_NS,
             name: name.to_string(),
             _claim: claim,
         })
@@ -699,7 +699,7 @@ impl Drop for Node {
 pub fn clock_sample(t_k: u64, mode: ClockMode, speed: f64) -> Clock {
     Clock {
         t_valid_ns: t_k,
-        tick: t_k / fsvd::runtime::clock::TICK_NS,
+        tick: t_k / fsvd::messages::TICK_NS,
         speed: if mode == ClockMode::Scaled { speed } else { 1.0 },
         mode: if mode == ClockMode::Scaled {
             CLOCK_MODE_SCALED
@@ -712,7 +712,7 @@ pub fn clock_sample(t_k: u64, mode: ClockMode, speed: f64) -> Clock {
 
 /// The run's ticks: t_0 = 0 … t_N = duration.
 pub fn ticks(cfg: &RunConfig) -> impl Iterator<Item = u64> {
-    (0..=cfg.scenario.ticks()).map(|k| k * fsvd::runtime::clock::TICK_NS)
+    (0..=cfg.scenario.ticks()).map(|k| k * fsvd::messages::TICK_NS)
 }
 
 pub fn log_file(args: &NodeArgs, name: &str) -> Result<Option<std::fs::File>> {

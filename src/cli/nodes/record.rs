@@ -134,7 +134,7 @@ fn record_following_clock(
     inputs: &mut Inputs,
     writer: &mut McapLogWriter,
 ) -> Result<()> {
-    let last_tick = cfg.scenario.ticks() * fsvd::runtime::clock::TICK_NS;
+    let last_tick = cfg.scenario.ticks() * fsvd::messages::TICK_NS;
     let mut lost_before = vec![0; inputs.len()];
     let mut received = Vec::new();
     let mut round: Vec<(usize, AnyMessage)> = Vec::new();

@@ -3,9 +3,9 @@
 use super::{clock_sample, ticks, ClockMode, Node, NodeArgs};
 use anyhow::Result;
 use fsvd::messages::topics::{CLOCK, MOTOR_COMMAND, TRUTH_STATE};
+use fsvd::messages::TICK_NS;
 use fsvd::messages::{Clock, MotorCommand, TruthState};
 use fsvd::models::geodesy::run_frame;
-use fsvd::runtime::clock::TICK_NS;
 use fsvd::runtime::realtime::{monotonic_ns, sleep_until_ns};
 use fsvd::runtime::stepped::SteppedError;
 use fsvd::sim::truth::initial_truth;
