@@ -156,7 +156,8 @@ impl VdBlock<N> for Emvd {
         let (phi, g, b) = block_matrices(vd, &mid, u, command.landed, dt);
         let s = &sh.ctx.sensors.imu.gyro;
         // The gyroscope's white noise reaches the block through ω̃ (eq. 2.31 G_VD), a density
-        // σ² T over the step; the voltages' σ_U is held over it (B Σ_U Bᵀ dt²).
+        // σ² T integrated over the step (G σ² T Gᵀ dt); the voltages' σ_U is held over it
+        // (B Σ_U Bᵀ dt², b being B dt).
         let gyro_density = s.noise.powi(2) / imu_rate_hz;
         let mut q = g * g.transpose() * (gyro_density * dt) + b * b.transpose() * sh.ctx.actuator_noise_v.powi(2);
         for i in 0..3 {
@@ -189,7 +190,8 @@ impl VdBlock<N> for Emvd {
 }
 
 /// Φ = exp(F dt) of the block's rows (eq. 2.30), the strapdown held over the step, G (eq.
-/// 2.31: the gyroscope's noise through ω̃) and B dt (the voltages'), at `mid`.
+/// 2.31: the gyroscope's noise through ω̃, per unit of rate, not times dt) and B dt (the
+/// voltages'), at `mid`.
 fn block_matrices(
     vd: &VehicleDynamics,
     mid: &Body<f64>,
@@ -215,7 +217,7 @@ fn block_matrices(
             .copy_from(&-jac.fixed_view::<3, 3>(vd::ROW_W, vd::COL_W));
         b.fixed_rows_mut::<3>(VD_W.start).copy_from(&input.fixed_rows::<3>(3));
     }
-    (expm(&(f * dt)), g * dt, b)
+    (expm(&(f * dt)), g, b)
 }
 
 fn dcm_bn(at: &Body<f64>) -> Matrix3<f64> {
