@@ -9,7 +9,7 @@
 //! undo a block predicted before it. A sample other than the IMU brings the block up to the
 //! filter's time first (the interval is then no longer re-integrated).
 
-use super::aids::{fuse_at_rest_of, fuse_gnss, BaroAid, MagAid};
+use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, ImuInterval, MagAid};
 use super::ekf::{Block, Ekf, Measurement};
 use super::shell::{Design, NavCore, NavState, Outcome, Shell, ATT, BW, V};
 use super::strapdown::{standing_start, Inertial, Strapdown};
@@ -96,26 +96,6 @@ struct ImuMean {
     last: Option<Imu>,
     sum: (Vector3<f64>, Vector3<f64>),
     count: u32,
-}
-
-/// The IMU over one interval as the block and its ties read it: the mean of its samples, stamped
-/// as the last one, and how many there were.
-#[derive(Debug, Clone, Copy)]
-pub struct ImuInterval {
-    pub imu: Imu,
-    pub samples: u32,
-}
-
-impl ImuInterval {
-    /// One sample as it is.
-    pub fn single(imu: Imu) -> Self {
-        Self { imu, samples: 1 }
-    }
-
-    /// The variance of the mean of white noise of σ per sample: σ²/m.
-    pub fn variance(&self, sigma: f64) -> f64 {
-        sigma.powi(2) / f64::from(self.samples)
-    }
 }
 
 impl ImuMean {
@@ -268,7 +248,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         let interval = self.interval_imu.take().unwrap_or(ImuInterval::single(*imu));
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {
-            outcome |= fuse_at_rest_of(sh, &interval.imu, interval.samples, out);
+            outcome |= fuse_at_rest(sh, &interval, out);
         }
         if !self.command.landed && sh.x.is_some() {
             outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, out);

@@ -156,28 +156,19 @@ pub fn gnss_velocity<S: NavState, const N: usize>(
 const ZERO_RATE_SIGMA: f64 = 1e-3;
 
 /// A vehicle at rest: its velocity zero (to `LANDED_VELOCITY_SIGMA`) and its gyroscope
-/// reading its bias, ω̃ = b_ω + noise — the INS's ground aids while landed.
+/// reading its bias, ω̃ = b_ω + noise — the ground aids while landed, from one sample (the
+/// INS/GPS) or an interval's mean (the ExVD's and EmVD's, whose noise is σ²/m).
 pub fn fuse_at_rest<S: NavState, const N: usize>(
     sh: &mut Shell<S, N>,
-    imu: &Imu,
-    out: &mut Vec<Innovation>,
-) -> Outcome {
-    fuse_at_rest_of(sh, imu, 1, out)
-}
-
-/// `fuse_at_rest` with `imu` the mean of `samples` samples: the gyroscope's noise is σ²/m.
-pub fn fuse_at_rest_of<S: NavState, const N: usize>(
-    sh: &mut Shell<S, N>,
-    imu: &Imu,
-    samples: u32,
+    interval: &ImuInterval,
     out: &mut Vec<Innovation>,
 ) -> Outcome {
     let Some(x) = sh.x.as_ref() else {
         return Outcome::default();
     };
-    let mut outcome = sh.apply(zero_velocity(x, imu, sh.t_ns), out);
+    let mut outcome = sh.apply(zero_velocity(x, &interval.imu, sh.t_ns), out);
     let Some(x) = sh.x.as_ref() else { return outcome };
-    outcome |= sh.apply(zero_rate(x, &sh.ctx, imu, samples, sh.t_ns), out);
+    outcome |= sh.apply(zero_rate(x, &sh.ctx, interval, sh.t_ns), out);
     outcome
 }
 
@@ -195,15 +186,35 @@ pub fn zero_velocity<S: NavState, const N: usize>(x: &S, imu: &Imu, t_ns: u64) -
     m
 }
 
-/// The gyroscope of a vehicle at rest (`imu`, the mean of `samples` samples) reads its bias.
+/// The IMU over one interval as an aid reads it: the mean of its samples, stamped as the last
+/// one, and how many there were.
+#[derive(Debug, Clone, Copy)]
+pub struct ImuInterval {
+    pub imu: Imu,
+    pub samples: u32,
+}
+
+impl ImuInterval {
+    /// One sample as it is.
+    pub fn single(imu: Imu) -> Self {
+        Self { imu, samples: 1 }
+    }
+
+    /// The variance of the mean of white noise of σ per sample: σ²/m.
+    pub fn variance(&self, sigma: f64) -> f64 {
+        sigma.powi(2) / f64::from(self.samples)
+    }
+}
+
+/// The gyroscope of a vehicle at rest (the interval's mean) reads its bias.
 pub fn zero_rate<S: NavState, const N: usize>(
     x: &S,
     ctx: &FilterContext,
-    imu: &Imu,
-    samples: u32,
+    interval: &ImuInterval,
     t_ns: u64,
 ) -> Measurement<N> {
-    let r = ctx.sensors.imu.gyro.noise.powi(2) / f64::from(samples) + ZERO_RATE_SIGMA.powi(2);
+    let r = interval.variance(ctx.sensors.imu.gyro.noise) + ZERO_RATE_SIGMA.powi(2);
+    let imu = &interval.imu;
     Measurement::new(
         AID_ZERO_RATE,
         imu.seq,
@@ -369,7 +380,9 @@ pub(crate) mod tests {
             magnetometer(x, &ekf_ins, &full, &sample).expect("full")
         });
         assert_jacobian::<_, 16>("INS zero velocity", &x, |x| zero_velocity(x, &imu(), 0));
-        assert_jacobian::<_, 16>("INS zero rate", &x, |x| zero_rate(x, &thesis, &imu(), 1, 0));
+        assert_jacobian::<_, 16>("INS zero rate", &x, |x| {
+            zero_rate(x, &thesis, &ImuInterval::single(imu()), 0)
+        });
 
         let x = fsvd_state();
         let gps = fix(&full, x.p_n(), x.v_n());

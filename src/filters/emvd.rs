@@ -14,8 +14,9 @@
 //! velocity (f_v), which none of eq. 2.27's measurements reads; Vasconcelos et al. eliminate
 //! it (README, "ExVD and EmVD").
 
-use super::aided::{rate_measurement, Command, ImuInterval, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
 use super::aiding::skew;
+use super::aids::ImuInterval;
 use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, V};
 use super::vd::{self, Body, VehicleDynamics};

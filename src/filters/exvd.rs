@@ -11,8 +11,9 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{rate_measurement, Command, ImuInterval, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
 use super::aiding::*;
+use super::aids::ImuInterval;
 use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
 use super::vd::{self, Body, VehicleDynamics};

@@ -6,7 +6,7 @@
 //! the attitude error is body-side, q = q̂ ⊗ Exp(δθ).
 
 use super::aiding::*;
-use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, MagAid};
+use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, ImuInterval, MagAid};
 use super::ground::*;
 use super::shell::{Design, ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, P, V};
 use super::strapdown::{standing_start, Strapdown};
@@ -112,7 +112,7 @@ impl<const N: usize> InsGps<N> {
         // Once per interval, at the sample that closes it: the pseudo-measurements' information
         // per second must not grow with the IMU's rate.
         if self.strapdown.landed() && closed {
-            return fuse_at_rest(sh, imu, out);
+            return fuse_at_rest(sh, &ImuInterval::single(*imu), out);
         }
         Outcome::default()
     }
