@@ -11,10 +11,11 @@
 use fsvd::config::RunConfig;
 use fsvd::filters::scheduler::TickScheduler;
 use fsvd::filters::{filter_context, make_filter, AidingSet, Filter, FilterKind};
+use fsvd::messages::topics::Sink;
 use fsvd::messages::topics::{AnyMessage, SensorRank};
 use fsvd::messages::TICK_NS;
 use fsvd::messages::{Estimate, Innovation};
-use fsvd::runtime::estimator::{thread_cpu_ns, Sink};
+use fsvd::runtime::estimator::thread_cpu_ns;
 use fsvd::sim::offline::OfflineRun;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::convert::Infallible;

@@ -8,8 +8,8 @@ use fsvd::eval::montecarlo::Case;
 use fsvd::eval::tracking::TrackingMonitor;
 use fsvd::filters::{filter_context, make_filter, AidingSet, FilterKind};
 use fsvd::messages::topics::AnyMessage;
+use fsvd::messages::topics::Sink;
 use fsvd::messages::{Estimate, TruthState, STATUS_VALID};
-use fsvd::runtime::estimator::Sink;
 use fsvd::sim::offline::OfflineRun;
 use nalgebra::Vector3;
 

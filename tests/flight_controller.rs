@@ -1,9 +1,9 @@
 //! The flight controller flies reference-flight-v1 on truth feedback (docs/design.md, "Models").
 
 use fsvd::config::RunConfig;
+use fsvd::messages::topics::Sink;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::{MotorCommand, TruthState};
-use fsvd::runtime::estimator::Sink;
 use fsvd::scenario::trajectory::reference_flight_v1;
 use fsvd::sim::offline::OfflineRun;
 use std::convert::Infallible;

@@ -12,10 +12,10 @@ pub mod shard;
 pub mod stats;
 pub mod tracking;
 
+use crate::messages::topics::Sink;
 use crate::messages::topics::{self, AnyMessage};
 use crate::messages::{Estimate, TruthImuError, TruthState};
 use crate::models::rotation::{from_wxyz, log_map};
-use crate::runtime::estimator::Sink;
 use nalgebra::{Matrix3, Vector3, Vector4};
 
 /// One filter's errors at one time step.

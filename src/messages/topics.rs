@@ -86,6 +86,12 @@ contract_constants! {
     pub const AID_VD_ATTITUDE: u32 = 104;
 }
 
+/// Where a run's messages go: an MCAP file, an evaluator in memory.
+pub trait Sink {
+    type Error;
+    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Self::Error>;
+}
+
 /// Any contract message, tagged by type. Filters, schedulers and recorders pass these.
 // Variants differ in size (an Estimate is ~10 Imus), but they are fixed-size Copy structs:
 // boxing would cost an allocation per sample on the 100 Hz path for no gain.

@@ -8,12 +8,6 @@ use crate::messages::topics::{self, AnyMessage};
 use crate::messages::{Estimate, Innovation};
 use std::collections::HashMap;
 
-/// Where a run's messages go: an MCAP file, an evaluator in memory.
-pub trait Sink {
-    type Error;
-    fn publish(&mut self, topic: &str, message: AnyMessage) -> Result<(), Self::Error>;
-}
-
 /// Hands out per-topic sequence numbers and stamps publication times.
 #[derive(Default)]
 pub struct Publisher {
