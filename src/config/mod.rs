@@ -146,36 +146,20 @@ impl<'a> Validator<'a> {
     /// rate replays; the emulator samples the truth at its 2 ms steps, exactly where a sample
     /// falls on one (rates that divide 500 Hz) and linearly between two steps otherwise.
     pub fn imu_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
-        self.finite(key, rate_hz)?;
-        if (1.0..=1000.0).contains(&rate_hz) {
-            return Ok(rate_hz);
-        }
-        Err(self.fail(
+        self.rate_within(
             key,
-            format!(
-                "must lie in [1, 1000] Hz: any rate the filters take, the emulator exact at the \
-                 divisors of the truth's 500 Hz (500, 250, 166.67, 125, 100, …) and interpolating \
-                 between its steps otherwise (got {})",
-                number(rate_hz)
-            ),
-        ))
+            rate_hz,
+            1000.0,
+            ": any rate the filters take, the emulator exact at the divisors of the truth's 500 Hz \
+             (500, 250, 166.67, 125, 100, …) and interpolating between its steps otherwise",
+        )
     }
 
     /// A GNSS receiver's rate: any from 1 to 20 Hz, as receivers have. The scheduler fuses a
     /// fix at its own time; the emulator stamps each at the first truth step (2 ms) at or after
     /// its nominal time, so its time of validity is the truth's own.
     pub fn gnss_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
-        self.finite(key, rate_hz)?;
-        if (1.0..=20.0).contains(&rate_hz) {
-            return Ok(rate_hz);
-        }
-        Err(self.fail(
-            key,
-            format!(
-                "must lie in [1, 20] Hz, a GNSS receiver's rates (got {})",
-                number(rate_hz)
-            ),
-        ))
+        self.rate_within(key, rate_hz, 20.0, ", a GNSS receiver's rates")
     }
 
     /// The barometer's, magnetometer's, odometer's or motor-speed sensor's rate: any from 1 to
@@ -183,17 +167,23 @@ impl<'a> Validator<'a> {
     /// grid; the emulator samples the truth at its 2 ms steps (the first at or after each
     /// multiple of the period), which is why 500 Hz is the most it can give.
     pub fn sensor_rate(&self, key: &str, rate_hz: f64) -> Result<f64, ConfigError> {
+        self.rate_within(
+            key,
+            rate_hz,
+            500.0,
+            ": each sample is fused at its own time, and the emulator samples the truth at its 2 ms steps",
+        )
+    }
+
+    /// A rate in [1 Hz, `max_hz`], or the refusal with `why` after the range.
+    fn rate_within(&self, key: &str, rate_hz: f64, max_hz: f64, why: &str) -> Result<f64, ConfigError> {
         self.finite(key, rate_hz)?;
-        if (1.0..=500.0).contains(&rate_hz) {
+        if (1.0..=max_hz).contains(&rate_hz) {
             return Ok(rate_hz);
         }
         Err(self.fail(
             key,
-            format!(
-                "must lie in [1, 500] Hz: each sample is fused at its own time, and the emulator \
-                 samples the truth at its 2 ms steps (got {})",
-                number(rate_hz)
-            ),
+            format!("must lie in [1, {}] Hz{why} (got {})", number(max_hz), number(rate_hz)),
         ))
     }
 }

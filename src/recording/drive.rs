@@ -121,7 +121,8 @@ impl LatencyCalibration {
 /// filter's drift over a 20 s GNSS outage was 11.1 m against 5.4 m at 0.2. The comma2k19
 /// drive's rates are stated round (the IMU runs at 104 Hz, the CAN at ≈ 89 Hz, the u-blox at
 /// 10 Hz): the filters take each sample at its own time and its own interval, so only a live
-/// replay's wait for an input reads them. An import replaces what its drive states better (a ROS 2 bag's covariances, its rates).
+/// replay's wait for an input reads them. An import replaces what its drive states better (a
+/// ROS 2 bag's covariances, its rates).
 pub fn car_sensors(latency: &LatencyCalibration) -> SensorsConfig {
     let mut s = SensorsConfig::default();
     s.imu.rate_hz = 100.0;

@@ -427,25 +427,29 @@ fn measured_rate<T>(samples: &[Stamped<T>]) -> Option<f64> {
     })
 }
 
+/// A sensors file's check of a rate at a key of its section.
+type RateRule = fn(&Validator, &str, f64) -> Result<f64, ConfigError>;
+
 /// A stream's measured rate as the sensors file will state it, or why it cannot: the
-/// configuration's own check (`config::Validator::imu_rate`, `gnss_rate`, `sensor_rate`).
+/// configuration's own check of its section (`config::Validator::imu_rate`, `gnss_rate`,
+/// `sensor_rate`).
 fn stated_rate<T>(
     bag: &Path,
+    mapping: &BTreeMap<Key, String>,
     key: Key,
-    topic: Option<&String>,
     samples: &[Stamped<T>],
-    check: impl Fn(&Validator, f64) -> Result<f64, ConfigError>,
+    (section, check): (&str, RateRule),
 ) -> Result<Option<f64>, Rosbag2Error> {
     let Some(rate_hz) = measured_rate(samples) else {
         return Ok(None);
     };
     let file = bag.display().to_string();
-    check(&Validator::new(&file), rate_hz)
+    check(&Validator::new(&file).section(section), "rate_hz", rate_hz)
         .map(Some)
         .map_err(|e| Rosbag2Error::Rate {
             bag: bag.to_path_buf(),
             key: key.name(),
-            topic: topic.cloned().unwrap_or_default(),
+            topic: mapping.get(&key).cloned().unwrap_or_default(),
             rate_hz,
             reason: match e {
                 ConfigError::Invalid { reason, .. } => reason,
@@ -623,21 +627,23 @@ pub fn import(
 
     // Every sensor at the rate measured, where a sensors file can state it.
     let rates = StatedRates {
-        imu: stated_rate(bag, Key::Imu, mapping.get(&Key::Imu), &imu, |v, r| {
-            v.section("imu").imu_rate("rate_hz", r)
-        })?,
-        fix: stated_rate(bag, Key::Fix, mapping.get(&Key::Fix), &fixes, |v, r| {
-            v.section("gps").gnss_rate("rate_hz", r)
-        })?,
-        odometer: stated_rate(bag, Key::WheelSpeed, mapping.get(&Key::WheelSpeed), &speeds, |v, r| {
-            v.section("odometer").sensor_rate("rate_hz", r)
-        })?,
-        mag: stated_rate(bag, Key::Mag, mapping.get(&Key::Mag), &mags, |v, r| {
-            v.section("mag").sensor_rate("rate_hz", r)
-        })?,
-        baro: stated_rate(bag, Key::Pressure, mapping.get(&Key::Pressure), &pressures, |v, r| {
-            v.section("baro").sensor_rate("rate_hz", r)
-        })?,
+        imu: stated_rate(bag, &mapping, Key::Imu, &imu, ("imu", |v, k, r| v.imu_rate(k, r)))?,
+        fix: stated_rate(bag, &mapping, Key::Fix, &fixes, ("gps", |v, k, r| v.gnss_rate(k, r)))?,
+        odometer: stated_rate(
+            bag,
+            &mapping,
+            Key::WheelSpeed,
+            &speeds,
+            ("odometer", |v, k, r| v.sensor_rate(k, r)),
+        )?,
+        mag: stated_rate(bag, &mapping, Key::Mag, &mags, ("mag", |v, k, r| v.sensor_rate(k, r)))?,
+        baro: stated_rate(
+            bag,
+            &mapping,
+            Key::Pressure,
+            &pressures,
+            ("baro", |v, k, r| v.sensor_rate(k, r)),
+        )?,
     };
 
     // Time 0 and the origin.
