@@ -239,9 +239,8 @@ fn filters_and_aiding_sets_must_fit_the_vehicle() {
 
 /// `rover-drive-v1` (README, "`rover-drive-v1`"): simulated, replayed through the bus with the
 /// set without an odometer; both filters start within 30 s of the first motion (5 s) and hold
-/// the position well inside the fixes' own error. The heading goal is 3° RMS; seed 1 gives
-/// 3.04° (its 2.8σ accelerometer bias, README), so the bound here is the measured figure with
-/// a margin, not the goal.
+/// the position well inside the fixes' own error and the heading to 3° RMS (seed 1: 1.88°,
+/// README).
 #[test]
 #[cfg_attr(not(feature = "slow-tests"), ignore = "slow: replays through the bus")]
 fn the_slow_rover_starts_within_30_s_of_moving_and_beats_its_fixes() {
@@ -276,6 +275,6 @@ fn the_slow_rover_starts_within_30_s_of_moving_and_beats_its_fixes() {
         eprintln!("{f}: started {started} s, horizontal {hor} m (fixes {fixes} m), heading {heading}°");
         assert!(started <= 5.0 + 30.0, "{f}: started at {started} s");
         assert!(hor <= 0.7 * fixes, "{f}: {hor} m against the fixes' {fixes} m");
-        assert!(heading < 3.3, "{f}: heading {heading}°");
+        assert!(heading <= 3.0, "{f}: heading {heading}°");
     }
 }

@@ -326,7 +326,7 @@ struct PublisherTrack {
     seen: u64,
     /// The rate limit's theoretical arrival time of the publisher's next sample, ns.
     tat_ns: u64,
-    /// Its samples are refused as a flood until this time, ns (CLOCK_MONOTONIC).
+    /// Its samples are refused as a flood until this time, ns (on the rate limit's clock).
     flooding_until_ns: u64,
 }
 
@@ -338,11 +338,14 @@ const SEQ_WINDOW: u64 = 64;
 /// send one sample per `interval_ns` on average, with bursts of `burst_ns / interval_ns` (a
 /// subscriber that was descheduled finds its backlog at once). A publisher over it floods the
 /// topic: all its samples are refused until `hold_ns` after its last sample over the limit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy)]
 pub struct RateLimit {
     pub interval_ns: u64,
     pub burst_ns: u64,
     pub hold_ns: u64,
+    /// The arrivals' clock, ns: injected, since the transport keeps no time of its own (the
+    /// live estimator gives the host's monotonic clock).
+    pub clock: fn() -> u64,
 }
 
 /// What a subscriber did with a sample before handing it on.
@@ -393,7 +396,7 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
             let msg = *sample.payload();
             // Sequence numbers are per publisher, and a topic like `/ack` has many.
             let publisher = sample.header().publisher_id();
-            let now_ns = self.rate_limit.map_or(0, |_| crate::runtime::realtime::monotonic_ns());
+            let now_ns = self.rate_limit.map_or(0, |limit| (limit.clock)());
             let track = self.publishers.entry(publisher).or_default();
             let admission = admit(track, msg.seq(), self.rate_limit, now_ns, &mut self.lost);
             match admission {
@@ -431,7 +434,7 @@ impl<M: Message + Debug + ZeroCopySend> BusSubscriber<M> {
         }
     }
 
-    /// Until when (CLOCK_MONOTONIC, ns) a publisher of this topic is refused as a flood; 0
+    /// Until when (on the rate limit's clock, ns) a publisher of this topic is refused as a flood; 0
     /// if none ever was.
     pub fn flooded_until_ns(&self) -> u64 {
         self.publishers.values().map(|t| t.flooding_until_ns).max().unwrap_or(0)
@@ -679,6 +682,7 @@ mod tests {
         interval_ns: 5 * MS,
         burst_ns: 500 * MS,
         hold_ns: 1000 * MS,
+        clock: || 0,
     };
 
     /// A publisher at its rate, or catching up a backlog, passes; one at 10 kHz floods: all its

@@ -296,6 +296,7 @@ fn flood_limit(period_ns: Option<u64>) -> RateLimit {
         interval_ns: (period / 2).max(1),
         burst_ns: FLOOD_BURST_NS,
         hold_ns: FLOOD_HOLD_NS,
+        clock: monotonic_ns,
     }
 }
 
