@@ -2,7 +2,7 @@
 //! "Models").
 
 use fsvd::config::VehicleConfig;
-use fsvd::models::gravity::normal_gravity;
+use fsvd::models::geodesy::normal_gravity;
 use fsvd::models::quadrotor::QuadrotorParams;
 use fsvd::models::rotation::dcm_nb;
 use fsvd::sim::truth::{BodyState, TruthSimulator};

@@ -3,6 +3,7 @@
 //! the end, then summarised from the recording.
 
 use super::nodes::{flag_value, ClockMode, NodeArgs, RunArgs};
+use super::side_process::SideProcess;
 use super::summary::{print_filter_lines, print_tracking_line, window_figures};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -38,9 +39,9 @@ pub struct LaunchArgs {
     #[arg(long)]
     force: bool,
     #[command(flatten)]
-    foxglove: super::bridge::FoxgloveArgs,
+    foxglove: super::bridge::foxglove::FoxgloveArgs,
     #[command(flatten)]
-    zenoh: super::zenoh_bridge::ZenohArgs,
+    zenoh: super::bridge::zenoh::ZenohArgs,
 }
 
 pub struct Process {
@@ -226,19 +227,6 @@ pub struct RunProgress<'a> {
     pub hidden: bool,
     pub out: &'a Path,
     pub log_dir: &'a Path,
-}
-
-/// A process a run starts beside its roster (the Foxglove bridge): it takes no part in the
-/// stepped clock, its failure is reported and never ends the run, and it is stopped once every
-/// participant has exited.
-pub struct SideProcess {
-    pub name: String,
-    /// Its subcommand and flags, before the run's common ones.
-    pub args: Vec<String>,
-    /// The participants start once it has said on `/health/<name>` that it is ready (at most
-    /// `SIDE_READY_WAIT`): a bridge to another host that needs its peer before the run's first
-    /// tick, which a stepped run would otherwise be far past.
-    pub ready_first: bool,
 }
 
 /// How long a launch waits for a side process to say it is ready before it starts without it.

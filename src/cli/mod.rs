@@ -33,9 +33,9 @@ mod launch;
 mod montecarlo;
 mod nodes;
 mod replay;
+mod side_process;
 mod sim;
 mod summary;
-mod zenoh_bridge;
 
 use clap::{Parser, Subcommand};
 use fsvd::runtime::Participant;

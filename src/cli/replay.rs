@@ -2,8 +2,9 @@
 //! of truth, sensors and controller — with the named estimator daemons and a recorder writing
 //! a new log; then the same summary as `fsvd launch`, from the new log.
 
-use super::launch::{run_roster, summarise, unique_run_name, RunProgress, SideProcess, Summary};
+use super::launch::{run_roster, summarise, unique_run_name, RunProgress, Summary};
 use super::nodes::{ClockMode, Inputs, NodeArgs, RunArgs};
+use super::side_process::SideProcess;
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
@@ -61,9 +62,9 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub force: bool,
     #[command(flatten)]
-    pub foxglove: super::bridge::FoxgloveArgs,
+    pub foxglove: super::bridge::foxglove::FoxgloveArgs,
     #[command(flatten)]
-    pub zenoh: super::zenoh_bridge::ZenohArgs,
+    pub zenoh: super::bridge::zenoh::ZenohArgs,
 }
 
 /// What a log is of (LOGS.md, "The vehicle").

@@ -1,14 +1,31 @@
-//! Exact WGS84 conversions between geodetic coordinates, ECEF and a local NED frame.
-//! One function everywhere (docs/design.md, "Models"): the dissertation's spherical approximation
-//! (eq. 4.31–4.32) is off by ≈ 3 m per km of northing at 37° latitude.
+//! The WGS84 ellipsoid: exact conversions between geodetic coordinates, ECEF and a local NED
+//! frame, and its normal gravity (eq. 4.22–4.23). One function of each everywhere
+//! (docs/design.md, "Models"): the dissertation's spherical approximation (eq. 4.31–4.32) is
+//! off by ≈ 3 m per km of northing at 37° latitude, and Table 4.1's 9.8065 m/s² differs from
+//! the normal gravity at the scenario origin, which the truth and every filter evaluate, by as
+//! much as the accelerometer-bias accuracy claimed.
 
-use super::gravity::normal_gravity;
 use crate::config::RunConfig;
 use nalgebra::{Matrix3, Vector3};
 
 pub const WGS84_A: f64 = 6_378_137.0;
 pub const WGS84_F: f64 = 1.0 / 298.257_223_563;
 pub const WGS84_E2: f64 = WGS84_F * (2.0 - WGS84_F);
+
+/// Somigliana normal gravity at the ellipsoid's equator, m/s².
+const GAMMA_EQUATOR: f64 = 9.780_325_335_9;
+/// Somigliana constant k = (b γ_p − a γ_e)/(a γ_e).
+const SOMIGLIANA_K: f64 = 0.001_931_852_652_41;
+
+/// Normal gravity magnitude at geodetic latitude `lat_rad` and ellipsoidal height `h_m`, m/s².
+/// Eq. 4.22 gives the value on the ellipsoid; eq. 4.23 reduces it with height over the local
+/// radius as g(B, h) = g(B) / (1 + h/R)², R = a/√(1 − e² sin²B).
+pub fn normal_gravity(lat_rad: f64, h_m: f64) -> f64 {
+    let s2 = lat_rad.sin().powi(2);
+    let g0 = GAMMA_EQUATOR * (1.0 + SOMIGLIANA_K * s2) / (1.0 - WGS84_E2 * s2).sqrt();
+    let radius = WGS84_A / (1.0 - WGS84_E2 * s2).sqrt();
+    g0 / (1.0 + h_m / radius).powi(2)
+}
 
 /// Geodetic position: latitude and longitude in radians, height above the ellipsoid in m.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -122,5 +139,19 @@ mod tests {
         let g = Geodetic::from_degrees(49.861 + 1.0 / 60.0, 8.681, 160.0);
         let north = frame.to_ned(&g).x;
         assert!((north - 1853.6).abs() < 1.0, "north {north}");
+    }
+
+    #[test]
+    fn gravity_has_textbook_values() {
+        // WGS84 normal gravity: 9.7803 at the equator, 9.8322 at the pole.
+        assert!((normal_gravity(0.0, 0.0) - 9.780_325).abs() < 1e-5);
+        assert!((normal_gravity(90f64.to_radians(), 0.0) - 9.832_185).abs() < 1e-5);
+        // Free-air gradient ≈ −3.086e-6 s⁻² per metre.
+        let grad = (normal_gravity(0.87, 100.0) - normal_gravity(0.87, 0.0)) / 100.0;
+        assert!((grad + 3.086e-6).abs() < 0.02e-6, "gradient {grad}");
+        // At Darmstadt, Lichtwiese (docs/design.md, "Models"): ≈ 9.810 m/s², well off Table
+        // 4.1's 9.8065.
+        let g = normal_gravity(49.861f64.to_radians(), 160.0);
+        assert!((g - 9.8099).abs() < 2e-4, "g = {g}");
     }
 }

@@ -3,7 +3,6 @@
 
 pub mod atmosphere;
 pub mod geodesy;
-pub mod gravity;
 pub mod ground;
 pub mod magnetic;
 pub mod quadrotor;

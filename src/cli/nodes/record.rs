@@ -53,7 +53,10 @@ pub fn run(args: RecordArgs) -> Result<()> {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
     }
     // A bridge beside the run is no participant, but its drops belong in the log.
-    for bridge in [crate::cli::bridge::PROCESS, crate::cli::zenoh_bridge::PROCESS] {
+    for bridge in [
+        crate::cli::bridge::foxglove::PROCESS,
+        crate::cli::bridge::zenoh::PROCESS,
+    ] {
         inputs.push(bus.any_subscriber::<Health>(&topics::health(bridge))?);
     }
     // The log is what was on the bus, a peer's repeated samples too.

@@ -13,7 +13,9 @@
 //! and it takes no claim on the run's prefix: it watches a run, it is not one of its
 //! participants. Its counts go out on `/health/bridge` at 1 Hz of run time.
 
-use super::nodes::{Inputs, NodeArgs};
+use super::bus_side::{cpu_seconds, subscribers, FINAL_DRAIN, NICENESS};
+use crate::cli::nodes::NodeArgs;
+use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
 use clap::Args;
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
@@ -24,7 +26,7 @@ use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::TICK_NS;
 use fsvd::messages::*;
 use fsvd::runtime::realtime::monotonic_ns;
-use fsvd::runtime::{stop_requested, Roster};
+use fsvd::runtime::stop_requested;
 use fsvd::view::{Derived, Deriver};
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -34,24 +36,6 @@ use std::time::{Duration, Instant};
 pub const PROCESS: &str = "bridge";
 /// Foxglove's own default port for its WebSocket protocol.
 pub const DEFAULT_PORT: u16 = 8765;
-/// Samples the queue to the viewer thread holds: over a second of a quadrotor run's traffic
-/// (≈ 3 000 samples/s), so a viewer thread descheduled for a while loses nothing.
-const DEFAULT_QUEUE: usize = 4096;
-
-#[derive(Args, Debug, Clone)]
-pub struct BridgeArgs {
-    #[command(flatten)]
-    pub node: NodeArgs,
-    #[command(flatten)]
-    pub foxglove: FoxgloveArgs,
-    #[command(flatten)]
-    pub zenoh: super::zenoh_bridge::ZenohArgs,
-    /// Samples the bus thread may have handed to the viewer (or forwarder) thread and not yet
-    /// seen taken;
-    /// beyond it a new sample is dropped and counted.
-    #[arg(long, default_value_t = DEFAULT_QUEUE)]
-    pub queue: usize,
-}
 
 /// The flags that ask for the Foxglove bridge, shared by `fsvd bridge`, `fsvd launch` and
 /// `fsvd replay`.
@@ -69,7 +53,7 @@ impl FoxgloveArgs {
     /// The extra process a launch or a replay starts beside its roster, if asked for: its
     /// subcommand and flags, before the run's common ones. The port is tried first, so a port
     /// in use is one clear line before any process starts rather than a bridge that dies.
-    pub fn side_process(&self) -> Result<Option<super::launch::SideProcess>> {
+    pub fn side_process(&self) -> Result<Option<SideProcess>> {
         if !self.foxglove {
             return Ok(None);
         }
@@ -81,7 +65,7 @@ impl FoxgloveArgs {
                 )
             })?;
         }
-        Ok(Some(super::launch::SideProcess {
+        Ok(Some(SideProcess {
             name: PROCESS.to_string(),
             // A viewer joins a run in progress: the run need not wait for it.
             ready_first: false,
@@ -95,11 +79,6 @@ impl FoxgloveArgs {
     }
 }
 
-/// How long the bridge stays after the run's last tick for the estimators' last outputs.
-pub(super) const FINAL_DRAIN: Duration = Duration::from_millis(500);
-/// A bridge is a viewer: it yields the CPU to the run's loops (niceness, inherited by its threads).
-pub(super) const NICENESS: libc::c_int = 10;
-
 /// One sample handed to the viewer thread: its topic (an index into the topic table), the
 /// message and the time the bridge received it by, on the run's clock.
 struct Sample {
@@ -108,37 +87,17 @@ struct Sample {
     log_time_ns: u64,
 }
 
-/// The process's name in the run: each kind of bridge has its own health topic and log file,
-/// so that a launch may start one of each.
-pub fn process_name(args: &BridgeArgs) -> &'static str {
-    if args.zenoh.zenoh {
-        super::zenoh_bridge::PROCESS
-    } else {
-        PROCESS
-    }
-}
-
-pub fn run(args: BridgeArgs) -> Result<()> {
-    anyhow::ensure!(
-        !(args.foxglove.foxglove && args.zenoh.zenoh),
-        "one bridge per process: --foxglove or --zenoh (fsvd launch starts one of each)"
-    );
-    if args.zenoh.zenoh {
-        return super::zenoh_bridge::run(args);
-    }
-    anyhow::ensure!(
-        args.foxglove.foxglove,
-        "say which bridge to run: --foxglove (the Foxglove WebSocket protocol) or --zenoh (Zenoh)"
-    );
-    anyhow::ensure!(args.queue > 0, "--queue must be at least 1 sample");
-    args.node.run.validate()?;
-    let cfg = args.node.run.config()?;
+/// Serves the run on `node`'s bus to Foxglove until it ends, handing at most `queue` samples to
+/// the viewer thread at a time.
+pub fn run(node: &NodeArgs, foxglove: &FoxgloveArgs, queue: usize) -> Result<()> {
+    node.run.validate()?;
+    let cfg = node.run.config()?;
     // SAFETY: setpriority on this process's calling thread only, before any other starts.
     if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS) } != 0 {
         tracing::info!("bridge: cannot lower its priority (niceness {NICENESS}); it runs at the default");
     }
-    let bus = Bus::new(&args.node.prefix, BusLimits::default())?;
-    let mut inputs = subscribers(&bus, &args.node)?;
+    let bus = Bus::new(&node.prefix, BusLimits::default())?;
+    let mut inputs = subscribers(&bus, node)?;
     let names: Arc<Vec<String>> = Arc::new(inputs.iter().map(|i| i.topic().to_string()).collect());
     let mut health = bus.publisher::<Health>(&topics::health(PROCESS))?;
 
@@ -152,20 +111,20 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     let server = runtime
         .block_on(
             WebSocketServer::new()
-                .name(format!("fsvd {}", args.node.prefix))
-                .bind("127.0.0.1", args.foxglove.foxglove_port)
+                .name(format!("fsvd {}", node.prefix))
+                .bind("127.0.0.1", foxglove.foxglove_port)
                 .context(&ctx)
                 .start(),
         )
-        .with_context(|| format!("cannot serve Foxglove on 127.0.0.1:{}", args.foxglove.foxglove_port))?;
+        .with_context(|| format!("cannot serve Foxglove on 127.0.0.1:{}", foxglove.foxglove_port))?;
     eprintln!(
         "fsvd bridge: Foxglove on ws://127.0.0.1:{} (run `{}`)",
         server.port(),
-        args.node.prefix
+        node.prefix
     );
     tracing::info!(port = server.port(), "serving Foxglove");
 
-    let (tx, rx) = bounded::<Sample>(args.queue);
+    let (tx, rx) = bounded::<Sample>(queue);
     let viewer = {
         let (ctx, names, cfg) = (ctx.clone(), names.clone(), cfg.clone());
         std::thread::Builder::new()
@@ -173,7 +132,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
             .spawn(move || view_thread(&ctx, &names, &cfg, &rx))
             .context("cannot start the viewer thread")?
     };
-    let result = bus_loop(&args, &cfg, &mut inputs, &mut health, &tx);
+    let result = bus_loop(node, &cfg, &mut inputs, &mut health, &tx);
     drop(tx);
     let logged = viewer.join().unwrap_or_else(|_| {
         tracing::error!("bridge: its viewer thread panicked");
@@ -202,50 +161,6 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     Ok(())
 }
 
-/// CPU time this process has used, user and system, s: what serving a viewer cost the machine.
-pub(super) fn cpu_seconds() -> f64 {
-    // SAFETY: getrusage writes one rusage we own.
-    let usage = unsafe {
-        let mut u: libc::rusage = std::mem::zeroed();
-        libc::getrusage(libc::RUSAGE_SELF, &mut u);
-        u
-    };
-    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    s(usage.ru_utime) + s(usage.ru_stime)
-}
-
-/// Every contract topic of the run, as the recorder takes them (health: of every process
-/// of its roster).
-pub(super) fn subscribers(bus: &Bus, node: &NodeArgs) -> Result<Vec<Box<dyn AnySubscriber>>> {
-    let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
-        bus.any_subscriber::<Clock>(topics::CLOCK)?,
-        // The truth before the estimates, so that an estimate finds the truth of its time.
-        bus.any_subscriber::<TruthState>(topics::TRUTH_STATE)?,
-        bus.any_subscriber::<TruthImuError>(topics::TRUTH_IMU_ERROR)?,
-        bus.any_subscriber::<TruthBaroError>(topics::TRUTH_BARO_ERROR)?,
-        bus.any_subscriber::<ReferenceState>(topics::REFERENCE_STATE)?,
-        bus.any_subscriber::<Imu>(topics::IMU)?,
-        bus.any_subscriber::<MotorSpeed>(topics::MOTOR_SPEED)?,
-        bus.any_subscriber::<Baro>(topics::BARO)?,
-        bus.any_subscriber::<Mag>(topics::MAG)?,
-        bus.any_subscriber::<Gps>(topics::GPS)?,
-        bus.any_subscriber::<Odometer>(topics::ODOMETER)?,
-        bus.any_subscriber::<MotorCommand>(topics::MOTOR_COMMAND)?,
-    ];
-    for f in &node.run.filters {
-        inputs.push(bus.any_subscriber::<Estimate>(&topics::estimate(f.name()))?);
-        inputs.push(bus.any_subscriber::<Innovation>(&topics::innovation(f.name()))?);
-    }
-    let roster = match node.run.inputs {
-        Inputs::Sim => Roster::quadrotor(&node.run.filters, node.run.external_controller),
-        Inputs::Replay => Roster::replay(&node.run.filters),
-    };
-    for name in roster.names() {
-        inputs.push(bus.any_subscriber::<Health>(&topics::health(&name))?);
-    }
-    Ok(inputs)
-}
-
 /// What the bus thread did with the samples it received.
 #[derive(Debug, Default, Clone, Copy)]
 struct Counts {
@@ -266,15 +181,15 @@ impl Counts {
 /// Drains the bus every millisecond into the queue until the run's last tick has passed (and
 /// its last outputs with it), a stop is asked for, or the run's `/clock` falls silent.
 fn bus_loop(
-    args: &BridgeArgs,
+    node: &NodeArgs,
     cfg: &RunConfig,
     inputs: &mut [Box<dyn AnySubscriber>],
     health: &mut BusPublisher<Health>,
     tx: &Sender<Sample>,
 ) -> Result<Counts> {
-    let wall = args.node.run.clock == super::nodes::ClockMode::Wall;
+    let wall = node.run.clock == crate::cli::nodes::ClockMode::Wall;
     let last_tick = cfg.scenario.ticks() * TICK_NS;
-    let silence = args.node.run.ack_timeout()?;
+    let silence = node.run.ack_timeout()?;
     let started = Instant::now();
     let mut counts = Counts::default();
     let mut received = Vec::new();
@@ -330,7 +245,7 @@ fn bus_loop(
         }
         match latest_tick {
             None if !waiting_said && started.elapsed() > Duration::from_secs(5) => {
-                tracing::warn!("bridge: no /clock on `{}` yet: waiting for the run", args.node.prefix);
+                tracing::warn!("bridge: no /clock on `{}` yet: waiting for the run", node.prefix);
                 waiting_said = true;
             }
             Some(_) if ended.is_none() && last_clock.elapsed() > silence => {

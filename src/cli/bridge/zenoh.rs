@@ -11,8 +11,9 @@
 //! when it falls behind (counted from sequence gaps); it takes no part in the stepped clock's
 //! acks and no claim on the run's prefix. Its counts go out on `/health/bridge-zenoh` at 1 Hz.
 
-use super::bridge::{cpu_seconds, subscribers, BridgeArgs, FINAL_DRAIN, NICENESS};
-use super::launch::SideProcess;
+use super::bus_side::{cpu_seconds, subscribers, FINAL_DRAIN, NICENESS};
+use crate::cli::nodes::NodeArgs;
+use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
 use clap::Args;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
@@ -226,19 +227,19 @@ impl Counts {
     }
 }
 
-pub fn run(args: BridgeArgs) -> Result<()> {
-    let z = &args.zenoh;
-    anyhow::ensure!(args.queue > 0, "--queue must be at least 1 sample");
+/// Forwards the run on `node`'s bus to Zenoh and a peer's commands back until the run ends,
+/// handing at most `queue` samples to the forwarder thread at a time.
+pub fn run(node: &NodeArgs, z: &ZenohArgs, queue: usize) -> Result<()> {
     z.validate()?;
-    args.node.run.validate()?;
-    let cfg = args.node.run.config()?;
+    node.run.validate()?;
+    let cfg = node.run.config()?;
     // SAFETY: setpriority on this process's calling thread only, before any other starts.
     if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS) } != 0 {
         tracing::info!("bridge-zenoh: cannot lower its priority (niceness {NICENESS}); it runs at the default");
     }
     // The bus first: its subscribers hold what the run publishes while the session opens.
-    let bus = Bus::new(&args.node.prefix, BusLimits::default())?;
-    let mut inputs = subscribers(&bus, &args.node)?;
+    let bus = Bus::new(&node.prefix, BusLimits::default())?;
+    let mut inputs = subscribers(&bus, node)?;
     let mut health = bus.publisher::<Health>(&topics::health(PROCESS))?;
     let mut commands = bus.publisher::<MotorCommand>(topics::MOTOR_COMMAND)?;
 
@@ -284,10 +285,10 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     health.send(ready, 0)?;
     eprintln!(
         "fsvd bridge: Zenoh keys {}/… (connect {:?}, listen {:?}; run `{}`)",
-        z.zenoh_prefix, z.zenoh_connect, z.zenoh_listen, args.node.prefix
+        z.zenoh_prefix, z.zenoh_connect, z.zenoh_listen, node.prefix
     );
 
-    let (tx, rx) = bounded::<(usize, AnyMessage)>(args.queue);
+    let (tx, rx) = bounded::<(usize, AnyMessage)>(queue);
     let forwarder = {
         let shared = shared.clone();
         std::thread::Builder::new()
@@ -303,7 +304,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         tx: &tx,
         shared: &shared,
     };
-    let result = bus_loop(&args, cfg.scenario.ticks() * TICK_NS, &mut ports);
+    let result = bus_loop(node, cfg.scenario.ticks() * TICK_NS, &mut ports);
     drop(tx);
     let put = forwarder.join().unwrap_or_else(|_| {
         tracing::error!("bridge-zenoh: its forwarder thread panicked");
@@ -419,9 +420,9 @@ struct Ports<'a> {
 /// Drains the bus every millisecond into the queue to Zenoh, and puts Zenoh's commands on the
 /// bus as they come, until the run's last tick has passed (and its last outputs with it), a
 /// stop is asked for, or the run's `/clock` falls silent.
-fn bus_loop(args: &BridgeArgs, last_tick: u64, ports: &mut Ports) -> Result<Counts> {
-    let wall = args.node.run.clock == super::nodes::ClockMode::Wall;
-    let silence = args.node.run.ack_timeout()?;
+fn bus_loop(node: &NodeArgs, last_tick: u64, ports: &mut Ports) -> Result<Counts> {
+    let wall = node.run.clock == crate::cli::nodes::ClockMode::Wall;
+    let silence = node.run.ack_timeout()?;
     let started = Instant::now();
     let mut counts = Counts::default();
     let mut received = Vec::new();
@@ -478,10 +479,7 @@ fn bus_loop(args: &BridgeArgs, last_tick: u64, ports: &mut Ports) -> Result<Coun
         }
         match latest_tick {
             None if !waiting_said && started.elapsed() > Duration::from_secs(5) => {
-                tracing::warn!(
-                    "bridge-zenoh: no /clock on `{}` yet: waiting for the run",
-                    args.node.prefix
-                );
+                tracing::warn!("bridge-zenoh: no /clock on `{}` yet: waiting for the run", node.prefix);
                 waiting_said = true;
             }
             Some(_) if ended.is_none() && last_clock.elapsed() > silence => {
