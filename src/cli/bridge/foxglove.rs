@@ -13,7 +13,7 @@
 //! and it takes no claim on the run's prefix: it watches a run, it is not one of its
 //! participants. Its counts go out on `/health/bridge` at 1 Hz of run time.
 
-use super::bus_side::{cpu_seconds, subscribers, FINAL_DRAIN, NICENESS};
+use super::bus_side::{cpu_seconds, subscribers, RunWatch, NICENESS};
 use crate::cli::nodes::NodeArgs;
 use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
@@ -25,12 +25,10 @@ use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::TICK_NS;
 use fsvd::messages::*;
-use fsvd::runtime::realtime::monotonic_ns;
-use fsvd::runtime::stop_requested;
 use fsvd::view::{Derived, Deriver};
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The bridge's name in a run: its health topic and its log file.
 pub const PROCESS: &str = "bridge";
@@ -187,38 +185,21 @@ fn bus_loop(
     health: &mut BusPublisher<Health>,
     tx: &Sender<Sample>,
 ) -> Result<Counts> {
-    let wall = node.run.clock == crate::cli::nodes::ClockMode::Wall;
-    let last_tick = cfg.scenario.ticks() * TICK_NS;
-    let silence = node.run.ack_timeout()?;
-    let started = Instant::now();
+    let mut watch = RunWatch::new(PROCESS, node, cfg.scenario.ticks() * TICK_NS)?;
     let mut counts = Counts::default();
     let mut received = Vec::new();
     let mut round: Vec<(usize, AnyMessage)> = Vec::new();
-    let mut latest_tick: Option<u64> = None;
-    let mut last_clock = Instant::now();
-    let mut epoch_ns: Option<u64> = None;
-    let mut ended: Option<Instant> = None;
-    let mut waiting_said = false;
     loop {
+        let previous = watch.latest_tick_ns();
         for (i, input) in inputs.iter_mut().enumerate() {
             input.drain(&mut received)?;
             round.extend(received.drain(..).map(|m| (i, m)));
         }
         counts.bus_gaps = inputs.iter().map(|i| i.lost()).sum();
-        let previous = latest_tick;
         for (_, m) in &round {
-            if let AnyMessage::Clock(c) = m {
-                latest_tick = Some(latest_tick.unwrap_or(0).max(c.t_valid_ns));
-                // The least delayed `/clock` sample gives the run's epoch, as the recorder's.
-                let candidate = monotonic_ns().saturating_sub(c.t_valid_ns);
-                epoch_ns = Some(epoch_ns.map_or(candidate, |e| e.min(candidate)));
-                last_clock = Instant::now();
-            }
+            watch.saw(m);
         }
-        let log_time_ns = match (wall, epoch_ns) {
-            (true, Some(e)) => monotonic_ns().saturating_sub(e),
-            _ => latest_tick.unwrap_or(0),
-        };
+        let log_time_ns = watch.now_ns();
         for (topic, message) in round.drain(..) {
             match tx.try_send(Sample {
                 topic,
@@ -230,32 +211,14 @@ fn bus_loop(
                 Err(TrySendError::Disconnected(_)) => anyhow::bail!("the viewer thread has stopped"),
             }
         }
-        if let Some(t) = latest_tick.filter(|t| Some(*t) != previous) {
+        if let Some((t, report_due)) = watch.new_tick(previous) {
             counts.ticks += 1;
-            // Once a second of run time, and at the last tick with the final counts.
-            if previous.is_none_or(|p| p / 1_000_000_000 != t / 1_000_000_000) || t >= last_tick {
+            if report_due {
                 report(health, &counts, t, log_time_ns)?;
             }
-            if t >= last_tick && ended.is_none() {
-                ended = Some(Instant::now());
-            }
         }
-        if ended.is_some_and(|e| e.elapsed() >= FINAL_DRAIN) || stop_requested() {
+        if watch.over() {
             return Ok(counts);
-        }
-        match latest_tick {
-            None if !waiting_said && started.elapsed() > Duration::from_secs(5) => {
-                tracing::warn!("bridge: no /clock on `{}` yet: waiting for the run", node.prefix);
-                waiting_said = true;
-            }
-            Some(_) if ended.is_none() && last_clock.elapsed() > silence => {
-                tracing::warn!(
-                    "bridge: no /clock for {:.0} s: the run has ended or died; closing",
-                    silence.as_secs_f64()
-                );
-                return Ok(counts);
-            }
-            _ => {}
         }
         std::thread::sleep(Duration::from_millis(1));
     }

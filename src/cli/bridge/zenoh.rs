@@ -11,7 +11,7 @@
 //! when it falls behind (counted from sequence gaps); it takes no part in the stepped clock's
 //! acks and no claim on the run's prefix. Its counts go out on `/health/bridge-zenoh` at 1 Hz.
 
-use super::bus_side::{cpu_seconds, subscribers, FINAL_DRAIN, NICENESS};
+use super::bus_side::{cpu_seconds, subscribers, RunWatch, NICENESS};
 use crate::cli::nodes::NodeArgs;
 use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
@@ -21,8 +21,6 @@ use fsvd::bus::{AnySubscriber, Bus, BusLimits, BusPublisher};
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::TICK_NS;
 use fsvd::messages::{Health, Message, MotorCommand, CONTRACT_VERSION};
-use fsvd::runtime::realtime::monotonic_ns;
-use fsvd::runtime::stop_requested;
 use std::collections::VecDeque;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -421,31 +419,18 @@ struct Ports<'a> {
 /// bus as they come, until the run's last tick has passed (and its last outputs with it), a
 /// stop is asked for, or the run's `/clock` falls silent.
 fn bus_loop(node: &NodeArgs, last_tick: u64, ports: &mut Ports) -> Result<Counts> {
-    let wall = node.run.clock == crate::cli::nodes::ClockMode::Wall;
-    let silence = node.run.ack_timeout()?;
-    let started = Instant::now();
+    let mut watch = RunWatch::new(PROCESS, node, last_tick)?;
     let mut counts = Counts::default();
     let mut received = Vec::new();
-    let mut latest_tick: Option<u64> = None;
-    let mut last_clock = Instant::now();
-    let mut epoch_ns: Option<u64> = None;
-    let mut ended: Option<Instant> = None;
-    let mut waiting_said = false;
     // (t_valid, t_pub, seq) of the commands the bridge put on the bus itself.
     let mut own: VecDeque<(u64, u64, u64)> = VecDeque::with_capacity(ECHO_MEMORY);
     let mut next_seq = 0;
     loop {
-        let previous = latest_tick;
+        let previous = watch.latest_tick_ns();
         for (i, input) in ports.inputs.iter_mut().enumerate() {
             input.drain(&mut received)?;
             for message in received.drain(..) {
-                if let AnyMessage::Clock(c) = &message {
-                    latest_tick = Some(latest_tick.unwrap_or(0).max(c.t_valid_ns));
-                    // The least delayed `/clock` sample gives the run's epoch, as a peer's.
-                    let candidate = monotonic_ns().saturating_sub(c.t_valid_ns);
-                    epoch_ns = Some(epoch_ns.map_or(candidate, |e| e.min(candidate)));
-                    last_clock = Instant::now();
-                }
+                watch.saw(&message);
                 if let AnyMessage::MotorCommand(c) = &message {
                     if own.contains(&(c.t_valid_ns, c.t_pub_ns, c.seq)) {
                         counts.echoes += 1;
@@ -460,46 +445,21 @@ fn bus_loop(node: &NodeArgs, last_tick: u64, ports: &mut Ports) -> Result<Counts
             }
         }
         counts.bus_gaps = ports.inputs.iter().map(|i| i.lost()).sum();
-        let now_ns = match (wall, epoch_ns) {
-            (true, Some(e)) => monotonic_ns().saturating_sub(e),
-            _ => latest_tick.unwrap_or(0),
-        };
-        if let Some(t) = latest_tick.filter(|t| Some(*t) != previous) {
+        if let Some((t, report_due)) = watch.new_tick(previous) {
             counts.ticks += 1;
-            // Once a second of run time, and at the last tick with the final counts.
-            if previous.is_none_or(|p| p / 1_000_000_000 != t / 1_000_000_000) || t >= last_tick {
-                report(ports, &counts, t, now_ns)?;
-            }
-            if t >= last_tick && ended.is_none() {
-                ended = Some(Instant::now());
+            if report_due {
+                report(ports, &counts, t, watch.now_ns())?;
             }
         }
-        if ended.is_some_and(|e| e.elapsed() >= FINAL_DRAIN) || stop_requested() {
+        if watch.over() {
             return Ok(counts);
-        }
-        match latest_tick {
-            None if !waiting_said && started.elapsed() > Duration::from_secs(5) => {
-                tracing::warn!("bridge-zenoh: no /clock on `{}` yet: waiting for the run", node.prefix);
-                waiting_said = true;
-            }
-            Some(_) if ended.is_none() && last_clock.elapsed() > silence => {
-                tracing::warn!(
-                    "bridge-zenoh: no /clock for {:.0} s: the run has ended or died; closing",
-                    silence.as_secs_f64()
-                );
-                return Ok(counts);
-            }
-            _ => {}
         }
         // Waits for a command from Zenoh instead of sleeping, so a command reaches the bus as
         // soon as it arrives; the bus is drained again within a millisecond either way.
         match ports.command_rx.recv_timeout(Duration::from_millis(1)) {
             Ok(first) => {
                 for c in std::iter::once(first).chain(ports.command_rx.try_iter()) {
-                    let t_pub = match epoch_ns {
-                        Some(e) if wall => monotonic_ns().saturating_sub(e),
-                        _ => latest_tick.unwrap_or(0),
-                    };
+                    let t_pub = watch.now_ns();
                     ports.commands.send(c, t_pub)?;
                     if own.len() == ECHO_MEMORY {
                         own.pop_front();
