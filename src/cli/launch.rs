@@ -151,12 +151,7 @@ pub fn run(mut args: LaunchArgs) -> Result<()> {
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
 
     let roster = Roster::quadrotor(&args.run.filters, args.run.external_controller);
-    let side: Vec<SideProcess> = args
-        .foxglove
-        .side_process()?
-        .into_iter()
-        .chain(args.zenoh.side_process()?)
-        .collect();
+    let side = super::bridge::side_processes(&args.foxglove, &args.zenoh)?;
     let common = NodeArgs {
         run: args.run.clone(),
         prefix,

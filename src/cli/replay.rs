@@ -4,7 +4,6 @@
 
 use super::launch::{run_roster, summarise, unique_run_name, RunProgress, Summary};
 use super::nodes::{ClockMode, Inputs, NodeArgs, RunArgs};
-use super::side_process::SideProcess;
 use anyhow::{Context, Result};
 use clap::Args;
 use fsvd::bus::{Bus, BusLimits};
@@ -260,12 +259,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let observer = Bus::new(&prefix, BusLimits::default())?;
     let _claim = fsvd::bus::claim::PrefixClaim::whole_run(&prefix)?;
     let roster = fsvd::runtime::Roster::replay(&filters);
-    let side: Vec<SideProcess> = args
-        .foxglove
-        .side_process()?
-        .into_iter()
-        .chain(args.zenoh.side_process()?)
-        .collect();
+    let side = super::bridge::side_processes(&args.foxglove, &args.zenoh)?;
     let common = NodeArgs {
         run: run.clone(),
         prefix,

@@ -1,10 +1,9 @@
-//! What both bridges do on the bus side: subscribe to every topic of the run, follow its time
-//! from `/clock` and stay a while after its end, yield the CPU to the run, and say what serving
-//! cost.
+//! What both bridges do on the bus side: yield the CPU to the run, subscribe to every topic of
+//! it, follow its time from `/clock` and stay a while after its end, and say what serving cost.
 
 use crate::cli::nodes::{Inputs, NodeArgs};
 use anyhow::Result;
-use fsvd::bus::{AnySubscriber, Bus};
+use fsvd::bus::{AnySubscriber, Bus, BusLimits};
 use fsvd::messages::topics;
 use fsvd::messages::topics::AnyMessage;
 use fsvd::messages::*;
@@ -15,7 +14,20 @@ use std::time::{Duration, Instant};
 /// How long the bridge stays after the run's last tick for the estimators' last outputs.
 const FINAL_DRAIN: Duration = Duration::from_millis(500);
 /// A bridge is a viewer: it yields the CPU to the run's loops (niceness, inherited by its threads).
-pub const NICENESS: libc::c_int = 10;
+const NICENESS: libc::c_int = 10;
+
+/// The bridge `process` on `node`'s run: its priority lowered, the bus opened and every topic
+/// subscribed (`subscribers`), before anything else of the bridge starts, so that its
+/// subscribers hold what the run publishes meanwhile.
+pub fn tap(process: &str, node: &NodeArgs) -> Result<(Bus, Vec<Box<dyn AnySubscriber>>)> {
+    // SAFETY: setpriority on this process's calling thread only, before any other starts.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS) } != 0 {
+        tracing::info!("{process}: cannot lower its priority (niceness {NICENESS}); it runs at the default");
+    }
+    let bus = Bus::new(&node.prefix, BusLimits::default())?;
+    let inputs = subscribers(&bus, node)?;
+    Ok((bus, inputs))
+}
 
 /// CPU time this process has used, user and system, s: what serving a viewer cost the machine.
 pub fn cpu_seconds() -> f64 {
@@ -31,7 +43,7 @@ pub fn cpu_seconds() -> f64 {
 
 /// Every contract topic of the run, as the recorder takes them (health: of every process
 /// of its roster).
-pub fn subscribers(bus: &Bus, node: &NodeArgs) -> Result<Vec<Box<dyn AnySubscriber>>> {
+fn subscribers(bus: &Bus, node: &NodeArgs) -> Result<Vec<Box<dyn AnySubscriber>>> {
     let mut inputs: Vec<Box<dyn AnySubscriber>> = vec![
         bus.any_subscriber::<Clock>(topics::CLOCK)?,
         // The truth before the estimates, so that an estimate finds the truth of its time.

@@ -13,14 +13,14 @@
 //! and it takes no claim on the run's prefix: it watches a run, it is not one of its
 //! participants. Its counts go out on `/health/bridge` at 1 Hz of run time.
 
-use super::bus_side::{cpu_seconds, subscribers, RunWatch, NICENESS};
+use super::bus_side::{cpu_seconds, tap, RunWatch};
 use crate::cli::nodes::NodeArgs;
 use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
 use clap::Args;
 use crossbeam_channel::{bounded, Receiver, Sender, TrySendError};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use fsvd::bus::{AnySubscriber, Bus, BusLimits, BusPublisher};
+use fsvd::bus::{AnySubscriber, BusPublisher};
 use fsvd::config::RunConfig;
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::TICK_NS;
@@ -90,12 +90,7 @@ struct Sample {
 pub fn run(node: &NodeArgs, foxglove: &FoxgloveArgs, queue: usize) -> Result<()> {
     node.run.validate()?;
     let cfg = node.run.config()?;
-    // SAFETY: setpriority on this process's calling thread only, before any other starts.
-    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS) } != 0 {
-        tracing::info!("bridge: cannot lower its priority (niceness {NICENESS}); it runs at the default");
-    }
-    let bus = Bus::new(&node.prefix, BusLimits::default())?;
-    let mut inputs = subscribers(&bus, node)?;
+    let (bus, mut inputs) = tap(PROCESS, node)?;
     let names: Arc<Vec<String>> = Arc::new(inputs.iter().map(|i| i.topic().to_string()).collect());
     let mut health = bus.publisher::<Health>(&topics::health(PROCESS))?;
 

@@ -7,6 +7,7 @@ pub mod foxglove;
 pub mod zenoh;
 
 use super::nodes::NodeArgs;
+use super::side_process::SideProcess;
 use anyhow::Result;
 use clap::Args;
 
@@ -52,4 +53,13 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         "say which bridge to run: --foxglove (the Foxglove WebSocket protocol) or --zenoh (Zenoh)"
     );
     foxglove::run(&args.node, &args.foxglove, args.queue)
+}
+
+/// The bridges a launch or a replay starts beside its roster, as its flags ask.
+pub fn side_processes(foxglove: &foxglove::FoxgloveArgs, zenoh: &zenoh::ZenohArgs) -> Result<Vec<SideProcess>> {
+    Ok(foxglove
+        .side_process()?
+        .into_iter()
+        .chain(zenoh.side_process()?)
+        .collect())
 }

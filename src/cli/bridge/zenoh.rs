@@ -11,13 +11,13 @@
 //! when it falls behind (counted from sequence gaps); it takes no part in the stepped clock's
 //! acks and no claim on the run's prefix. Its counts go out on `/health/bridge-zenoh` at 1 Hz.
 
-use super::bus_side::{cpu_seconds, subscribers, RunWatch, NICENESS};
+use super::bus_side::{cpu_seconds, tap, RunWatch};
 use crate::cli::nodes::NodeArgs;
 use crate::cli::side_process::SideProcess;
 use anyhow::{Context as _, Result};
 use clap::Args;
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TrySendError};
-use fsvd::bus::{AnySubscriber, Bus, BusLimits, BusPublisher};
+use fsvd::bus::{AnySubscriber, BusPublisher};
 use fsvd::messages::topics::{self, AnyMessage};
 use fsvd::messages::TICK_NS;
 use fsvd::messages::{Health, Message, MotorCommand, CONTRACT_VERSION};
@@ -231,13 +231,8 @@ pub fn run(node: &NodeArgs, z: &ZenohArgs, queue: usize) -> Result<()> {
     z.validate()?;
     node.run.validate()?;
     let cfg = node.run.config()?;
-    // SAFETY: setpriority on this process's calling thread only, before any other starts.
-    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS) } != 0 {
-        tracing::info!("bridge-zenoh: cannot lower its priority (niceness {NICENESS}); it runs at the default");
-    }
     // The bus first: its subscribers hold what the run publishes while the session opens.
-    let bus = Bus::new(&node.prefix, BusLimits::default())?;
-    let mut inputs = subscribers(&bus, node)?;
+    let (bus, mut inputs) = tap(PROCESS, node)?;
     let mut health = bus.publisher::<Health>(&topics::health(PROCESS))?;
     let mut commands = bus.publisher::<MotorCommand>(topics::MOTOR_COMMAND)?;
 
