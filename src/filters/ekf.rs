@@ -157,28 +157,22 @@ impl<const N: usize> Ekf<N> {
     /// structure costs nothing to exploit, and no filter needs to describe it. (A skipped term
     /// is a finite zero, and a sum that starts at +0 is unchanged by one, to the bit.)
     pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
-        #[cfg(target_arch = "x86_64")]
-        let p = if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU was just found to have AVX2.
-            unsafe { transition_products_avx2(&self.p, phi) }
-        } else {
-            transition_products(&self.p, phi)
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let p = transition_products(&self.p, phi);
-        self.p = p + q;
-        self.symmetrise();
+        products(&mut self.p, phi);
+        self.p += q;
+        symmetrise(&mut self.p);
         self.checked = false;
     }
 
-    fn symmetrise(&mut self) {
-        for i in 0..N {
-            for j in (i + 1)..N {
-                let m = 0.5 * (self.p[(i, j)] + self.p[(j, i)]);
-                self.p[(i, j)] = m;
-                self.p[(j, i)] = m;
-            }
+    /// `propagate` with a diagonal Q, given as its diagonal: the same bits as the dense Q
+    /// (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing),
+    /// without building and adding N² entries.
+    pub fn propagate_diagonal(&mut self, phi: &SMatrix<f64, N, N>, q: &SVector<f64, N>) {
+        products(&mut self.p, phi);
+        for (i, q) in q.iter().enumerate() {
+            self.p[(i, i)] += q;
         }
+        symmetrise(&mut self.p);
+        self.checked = false;
     }
 
     /// Gates and fuses one measurement. Returns the record to publish and, when fused, the
@@ -333,18 +327,24 @@ impl<const N: usize> Ekf<N> {
     /// NaN, infinity or a non-positive variance anywhere: the filter cannot go on.
     pub fn check(&mut self) -> Result<(), Divergence> {
         if !self.checked {
-            // Counted without an early exit, so that the test is vectorised; the entry is
-            // looked for only when there is one.
-            let bad: usize = self.p.as_slice().iter().map(|v| usize::from(!v.is_finite())).sum();
-            if bad > 0 {
+            if !all_finite(&self.p) {
                 let v = self.p.iter().copied().find(|v| !v.is_finite()).unwrap_or(f64::NAN);
                 return Err(Divergence(format!("covariance holds {v}")));
             }
             self.checked = true;
         }
-        for i in 0..N {
-            let v = self.p[(i, i)];
-            if !v.is_finite() || v <= 0.0 {
+        // Counted without an early exit, so that the loop has no branch; the variance is
+        // looked for only when there is one.
+        let p = self.p.as_slice();
+        let bad: usize = (0..N)
+            .map(|i| p[i * (N + 1)])
+            .map(|v| usize::from(!(v > 0.0 && v < f64::INFINITY)))
+            .sum();
+        if bad > 0 {
+            if let Some((i, v)) = (0..N)
+                .map(|i| (i, p[i * (N + 1)]))
+                .find(|(_, v)| !(*v > 0.0 && *v < f64::INFINITY))
+            {
                 return Err(Divergence(format!("variance {i} is {v}")));
             }
         }
@@ -380,32 +380,39 @@ impl<const N: usize> Ekf<N> {
     /// Covariance of J δx for a 3 × N Jacobian: J P Jᵀ over J's nonzero columns only (a
     /// Jacobian reads a few blocks), each sum in the order of the dense product.
     pub fn covariance_of(&self, j: &SMatrix<f64, 3, N>) -> Matrix3<f64> {
+        // On plain arrays: nalgebra's 3-vector views cost more than the few products they
+        // hold. Each product and sum is the one its vector operation computed.
+        let (js, p) = (j.as_slice(), self.p.as_slice());
         let mut used = [0usize; N];
         let mut n = 0;
-        for k in 0..N {
-            if j.column(k).iter().any(|v| *v != 0.0) {
+        for (k, column) in js.chunks_exact(3).enumerate() {
+            if column.iter().any(|v| *v != 0.0) {
                 used[n] = k;
                 n += 1;
             }
         }
         let used = &used[..n];
         // (J P) restricted to the used columns: column c of J P sums J's columns l by P[l, c].
-        let mut jp = [Vector3::zeros(); N];
+        let mut jp = [[0.0; 3]; N];
         for (slot, &c) in jp.iter_mut().zip(used) {
+            let p_c = &p[c * N..(c + 1) * N];
             for &l in used {
-                let p = self.p[(l, c)];
+                let p = p_c[l];
                 if p != 0.0 {
-                    *slot += j.column(l) * p;
+                    for (s, j) in slot.iter_mut().zip(&js[3 * l..3 * l + 3]) {
+                        *s += j * p;
+                    }
                 }
             }
         }
         let mut cov = Matrix3::zeros();
         for b in 0..3 {
             for (col, &k) in jp.iter().zip(used) {
-                let f = j[(b, k)];
+                let f = js[3 * k + b];
                 if f != 0.0 {
-                    let mut out = cov.column_mut(b);
-                    out += col * f;
+                    for (r, c) in col.iter().enumerate() {
+                        cov[(r, b)] += c * f;
+                    }
                 }
             }
         }
@@ -438,63 +445,115 @@ unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[
     rank_one_joseph(p, k, ph, s)
 }
 
-/// Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric.
+/// P ← Φ P Φᵀ (`transition_products`), compiled for AVX2 where the CPU has it.
+fn products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { transition_products_avx2(p, phi) };
+    }
+    transition_products(p, phi)
+}
+
+/// P ← Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric.
 #[inline(always)]
-fn transition_products<const N: usize>(p: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
-    // Φ's nonzeros row by row, (column, value), both products' only terms.
-    let mut cols = [[0usize; N]; N];
-    let mut vals = [[0.0; N]; N];
-    let mut count = [0usize; N];
-    for k in 0..N {
-        for i in 0..N {
-            let f = phi[(i, k)];
-            if f != 0.0 {
-                cols[i][count[i]] = k;
-                vals[i][count[i]] = f;
-                count[i] += 1;
-            }
+fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
+    const { assert!(N <= 64, "a row's nonzeros are a mask of 64 bits") };
+    // Φ's nonzeros row by row, as a mask of their columns: both products' only terms. Built
+    // from Φ's contiguous columns without a branch, so that finding them costs a few
+    // instructions per column rather than a test and a store per entry.
+    let mut rows = [0u64; N];
+    for (k, column) in phi.as_slice().chunks_exact(N).enumerate() {
+        for (mask, f) in rows.iter_mut().zip(column) {
+            *mask |= u64::from(*f != 0.0) << k;
         }
     }
     // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
     // contiguous, so it is built as U = Tᵀ, column i, and turned.
-    let t = rows_weighted_columns(p, &cols, &vals, &count).transpose();
-    // P = T Φᵀ + Q: column j sums T's columns k weighted by Φ's row j, where nonzero.
-    rows_weighted_columns(&t, &cols, &vals, &count)
+    let mut u = SMatrix::<f64, N, N>::zeros();
+    rows_weighted_columns(p, phi, &rows, &mut u);
+    let t = u.transpose();
+    // Φ P Φᵀ = T Φᵀ: column j sums T's columns k weighted by Φ's row j, where nonzero.
+    rows_weighted_columns(&t, phi, &rows, p);
 }
 
-/// The matrix whose column i is Σ_k Φ[i, k] · m's column k over Φ's nonzeros in row i (given
-/// as (column, value) lists): both products of `transition_products`. Each column is summed in
-/// a local that stays in registers (as in `mul`); f·x and x·f are the same bits.
+/// Writes into `out` the matrix whose column i is Σ_k Φ[i, k] · m's column k over the columns
+/// k in row i's mask of Φ's nonzeros, k ascending: both products of `transition_products`.
+/// Each column is summed in a local that stays in registers (as in `mul`); f·x and x·f are
+/// the same bits.
 #[inline(always)]
 fn rows_weighted_columns<const N: usize>(
     m: &SMatrix<f64, N, N>,
-    cols: &[[usize; N]; N],
-    vals: &[[f64; N]; N],
-    count: &[usize; N],
-) -> SMatrix<f64, N, N> {
-    let mut out = SMatrix::<f64, N, N>::zeros();
-    let m_s = m.as_slice();
-    for i in 0..N {
+    phi: &SMatrix<f64, N, N>,
+    rows: &[u64; N],
+    out: &mut SMatrix<f64, N, N>,
+) {
+    let (m_s, phi_s) = (m.as_slice(), phi.as_slice());
+    for (i, (&row, column)) in rows.iter().zip(out.as_mut_slice().chunks_exact_mut(N)).enumerate() {
         let mut acc = [0.0; N];
-        for (&k, &f) in cols[i][..count[i]].iter().zip(&vals[i][..count[i]]) {
+        let mut rest = row;
+        while rest != 0 {
+            let k = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            let f = phi_s[k * N + i];
             for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
                 *o += f * x;
             }
         }
-        out.as_mut_slice()[i * N..(i + 1) * N].copy_from_slice(&acc);
+        column.copy_from_slice(&acc);
     }
-    out
 }
 
 /// `transition_products` compiled for AVX2 (4 lanes where the baseline has 2). Without FMA
 /// the lanes do the baseline's multiplications and additions in its order: the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn transition_products_avx2<const N: usize>(
-    p: &SMatrix<f64, N, N>,
-    phi: &SMatrix<f64, N, N>,
-) -> SMatrix<f64, N, N> {
+unsafe fn transition_products_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
     transition_products(p, phi)
+}
+
+/// Makes `p` exactly symmetric: each pair of entries becomes their mean.
+fn symmetrise<const N: usize>(p: &mut SMatrix<f64, N, N>) {
+    for i in 0..N {
+        for j in (i + 1)..N {
+            let m = 0.5 * (p[(i, j)] + p[(j, i)]);
+            p[(i, j)] = m;
+            p[(j, i)] = m;
+        }
+    }
+}
+
+/// Whether every entry of `m` is finite: x − x is +0 for a finite x and NaN otherwise, and
+/// their sums, kept in lanes, are vectorised where a test per entry is not.
+fn all_finite<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { all_finite_avx2(m) };
+    }
+    finite_lanes(m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn all_finite_avx2<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    finite_lanes(m)
+}
+
+#[inline(always)]
+fn finite_lanes<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
+    let mut lanes = [0.0; 8];
+    let chunks = m.as_slice().chunks_exact(8);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (l, x) in lanes.iter_mut().zip(chunk) {
+            *l += x - x;
+        }
+    }
+    for x in rest {
+        lanes[0] += x - x;
+    }
+    lanes.iter().all(|l| *l == 0.0)
 }
 
 /// exp(A) by balancing, scaling and squaring: A is balanced first (`balance`), then a Taylor

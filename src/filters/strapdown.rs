@@ -31,7 +31,7 @@ use super::FilterContext;
 use crate::messages::TICK_NS;
 use crate::messages::{Baro, Gps, Imu, Mag};
 use crate::models::rotation::exp_map;
-use nalgebra::{Matrix3, SMatrix, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 use std::borrow::Cow;
 
 /// A state the strapdown prediction moves: its `NavCore`, the rest held.
@@ -458,22 +458,23 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         let rest = self.rest_attitude.filter(|_| self.landed);
         let phi = transition::<N>(before.nav(), imu, g, rest.as_ref(), dt);
         let s = &ctx.sensors.imu;
-        let mut q = SMatrix::<f64, N, N>::zeros();
+        // Q is diagonal: its diagonal alone.
+        let mut q = SVector::<f64, N>::zeros();
         let accel_density = s.accel.noise.powi(2) * noise_period_s;
         let gyro_density = s.gyro.noise.powi(2) * noise_period_s;
         for i in 0..3 {
-            q[(V.start + i, V.start + i)] = accel_density * dt;
-            q[(ATT.start + i, ATT.start + i)] = gyro_density * dt;
-            q[(BA.start + i, BA.start + i)] = s.accel.drift_density.powi(2) * dt;
-            q[(BW.start + i, BW.start + i)] = s.gyro.drift_density.powi(2) * dt;
+            q[V.start + i] = accel_density * dt;
+            q[ATT.start + i] = gyro_density * dt;
+            q[BA.start + i] = s.accel.drift_density.powi(2) * dt;
+            q[BW.start + i] = s.gyro.drift_density.powi(2) * dt;
             // Floor: position takes a trace of discretisation error (documented, tiny).
-            q[(P.start + i, P.start + i)] = 1e-8 * dt;
+            q[P.start + i] = 1e-8 * dt;
         }
         let nl = linearisation_noise(&ekf.block3(ATT, ATT), &after.nav().q, g) * dt;
         for i in 0..3 {
-            q[(V.start + i, V.start + i)] += nl;
+            q[V.start + i] += nl;
         }
-        ekf.propagate(&phi, &q);
+        ekf.propagate_diagonal(&phi, &q);
     }
 
     /// Computes the interval's covariance where it was put off: before anything reads or
