@@ -242,7 +242,8 @@ pub fn body_velocity_variance<const N: usize>(
     let mut j = SMatrix::<f64, 3, N>::zeros();
     j.fixed_view_mut::<3, 3>(0, velocity.start).copy_from(c_bn);
     j.fixed_view_mut::<3, 3>(0, attitude.start).copy_from(&skew(v_b));
-    ekf.variances_of(&j)
+    let cov = ekf.covariance_of(&j);
+    [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]]
 }
 
 /// An estimate's velocity from a NED velocity state: v_n and its covariance as they are, v_b

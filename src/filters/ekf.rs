@@ -418,41 +418,6 @@ impl<const N: usize> Ekf<N> {
         }
         cov
     }
-
-    /// The variances of J δx: `covariance_of`'s diagonal, each the same sum to the bit,
-    /// without the off-diagonal entries (an estimate publishes only the variances).
-    pub fn variances_of(&self, j: &SMatrix<f64, 3, N>) -> [f64; 3] {
-        let (js, p) = (j.as_slice(), self.p.as_slice());
-        let mut used = [0usize; N];
-        let mut n = 0;
-        for (k, column) in js.chunks_exact(3).enumerate() {
-            if column.iter().any(|v| *v != 0.0) {
-                used[n] = k;
-                n += 1;
-            }
-        }
-        let used = &used[..n];
-        let mut var = [0.0; 3];
-        for (b, var) in var.iter_mut().enumerate() {
-            for &k in used {
-                let f = js[3 * k + b];
-                if f == 0.0 {
-                    continue;
-                }
-                // Entry b of (J P)'s column k, as `covariance_of` sums it.
-                let p_k = &p[k * N..(k + 1) * N];
-                let mut jp = 0.0;
-                for &l in used {
-                    let p = p_k[l];
-                    if p != 0.0 {
-                        jp += js[3 * l + b] * p;
-                    }
-                }
-                *var += jp * f;
-            }
-        }
-        var
-    }
 }
 
 /// `Ekf::joseph_scalar` on P.
@@ -907,33 +872,6 @@ mod tests {
             }
         }
         assert!(ekf.p().iter().zip(want.iter()).all(|(g, w)| g.to_bits() == w.to_bits()));
-    }
-
-    /// The variances of J δx are the diagonal of its covariance to the bit, with J's and
-    /// P's zeros where an estimate has them (a standing vehicle's zero body velocity).
-    #[test]
-    fn the_variances_of_a_jacobian_are_its_covariances_diagonal_to_the_bit() {
-        const N: usize = 9;
-        let mut seed = 11u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
-        let a = SMatrix::<f64, N, N>::from_fn(|_, _| next());
-        let mut p = a * a.transpose() + SMatrix::<f64, N, N>::identity();
-        p[(2, 5)] = 0.0;
-        p[(5, 2)] = 0.0;
-        let ekf = Ekf::new(p);
-        let mut j = SMatrix::<f64, 3, N>::from_fn(|_, _| next());
-        j.column_mut(4).fill(0.0);
-        j[(1, 2)] = 0.0;
-        let cov = ekf.covariance_of(&j);
-        let var = ekf.variances_of(&j);
-        for b in 0..3 {
-            assert_eq!(var[b].to_bits(), cov[(b, b)].to_bits(), "{b}");
-        }
     }
 
     /// Stiff, badly scaled 2 × 2 blocks side by side — a standing vehicle's tilt against its
