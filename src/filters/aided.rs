@@ -55,13 +55,8 @@ pub trait VdBlock<const N: usize>: Clone + Send {
         imu_rate_hz: f64,
         dt: f64,
     );
-    /// Whether the ties' noise is taken as the prediction's own from `x` on (`fuse_imu`'s
-    /// `correlated`), once airborne: a block whose ties read the samples the strapdown
-    /// integrates says when (the ExVD: once its model's rotors carry the weight). Never by
-    /// default: the EmVD diverged with it (README, "One noise, used twice").
-    fn ties_share_noise(_vd: &VehicleDynamics, _x: &Self::State, _command: &Command, _imu: &Imu) -> bool {
-        false
-    }
+    /// Whether the model's rotors carry the vehicle's weight at `x` under `command`.
+    fn carries_weight(vd: &VehicleDynamics, x: &Self::State, command: &Command, imu: &Imu) -> bool;
     /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
     /// from the mean of the interval's samples, `dt` the interval's length; `correlated`:
     /// whether their noise is taken as the one the samples put into the prediction
@@ -98,10 +93,11 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     pending_imu: ImuMean,
     /// The IMU samples since the last sample that closed an interval: what the ties read.
     interval_imu: ImuMean,
-    /// When, since the last lift-off, the block first said its ties share the prediction's
-    /// noise (`VdBlock::ties_share_noise`): from then on they are fused as correlated with it.
-    /// Taken so from the lift-off itself, the ExVD's NEES reached 26 a second after it (20
-    /// runs): on the ground a tie's innovation is model error, not the samples' noise.
+    /// When, since the last lift-off, the model's rotors first carried the weight: the ties'
+    /// noise is correlated with the prediction's from then on. Before, the ground holds the
+    /// vehicle that eq. 2.16 lets sink and turn, and a tie's innovation is that model error
+    /// rather than the samples' noise (taken as noise from the lift-off on, the ExVD's NEES
+    /// reached 26 a second after it, 20 runs).
     airborne_ns: Option<u64>,
     /// The sample that closed the last interval: the ties' interval starts there.
     closed_ns: u64,
@@ -276,7 +272,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             outcome |= fuse_at_rest(sh, &interval, out);
         }
         if let (false, Some(x)) = (self.command.landed, sh.x.as_ref()) {
-            if self.airborne_ns.is_none() && B::ties_share_noise(&self.vd, x, &self.command, &interval.imu) {
+            if self.airborne_ns.is_none() && B::carries_weight(&self.vd, x, &self.command, &interval.imu) {
                 self.airborne_ns = Some(sh.t_ns);
             }
             let correlated = self.airborne_ns.is_some();

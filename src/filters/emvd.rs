@@ -117,6 +117,10 @@ impl VdBlock<N> for Emvd {
         x.wm
     }
 
+    fn carries_weight(vd: &VehicleDynamics, x: &Nominal, command: &Command, imu: &Imu) -> bool {
+        -vd.specific_force(&body(x, imu), &command.voltage).z >= vd.gravity()
+    }
+
     /// The block's rate becomes the strapdown's, ω̃ − b_ω, its error −δb_ω plus the
     /// gyroscope's noise.
     fn seed(&self, sh: &mut EmvdShell, imu: &Imu, lift_off: bool) {

@@ -113,9 +113,7 @@ impl VdBlock<N> for Exvd {
         x.wm
     }
 
-    /// Once its model's rotors carry the weight: before, the ground holds the vehicle that the
-    /// model lets sink and turn, and g_ω's innovation is that model error, not the samples' noise.
-    fn ties_share_noise(vd: &VehicleDynamics, x: &Nominal, command: &Command, _imu: &Imu) -> bool {
+    fn carries_weight(vd: &VehicleDynamics, x: &Nominal, command: &Command, _imu: &Imu) -> bool {
         -vd.specific_force(&body(x), &command.voltage).z >= vd.gravity()
     }
 
