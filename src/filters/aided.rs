@@ -12,12 +12,12 @@
 use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, ImuInterval, MagAid};
 use super::ekf::{Block, Ekf, Measurement};
 use super::shell::{Design, NavCore, NavState, Outcome, Shell, ATT, BW, V};
-use super::strapdown::{standing_start, transition, Inertial, Strapdown};
+use super::strapdown::{standing_start, Inertial, Strapdown};
 use super::vd::VehicleDynamics;
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use nalgebra::{SMatrix, Vector3, Vector4};
+use nalgebra::{Vector3, Vector4};
 
 /// A motor command as the block integrates it: the voltages (clamped to the supply) and the
 /// controller's *landed* flag.
@@ -55,21 +55,14 @@ pub trait VdBlock<const N: usize>: Clone + Send {
         imu_rate_hz: f64,
         dt: f64,
     );
-    /// Whether the model's rotors carry the vehicle's weight at `x` under `command`.
-    fn carries_weight(vd: &VehicleDynamics, x: &Self::State, command: &Command, imu: &Imu) -> bool;
     /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
-    /// from the mean of the interval's samples, `dt` the interval's length; `correlated`:
-    /// whether their noise is taken as the one the samples put into the prediction
-    /// (`gyro_noise_share`).
-    #[allow(clippy::too_many_arguments)]
+    /// from the mean of the interval's samples.
     fn fuse_imu(
         &self,
         vd: &VehicleDynamics,
         sh: &mut Shell<Self::State, N>,
         command: &Command,
         imu: &ImuInterval,
-        dt: f64,
-        correlated: bool,
         out: &mut Vec<Innovation>,
     ) -> Outcome;
 }
@@ -93,14 +86,6 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     pending_imu: ImuMean,
     /// The IMU samples since the last sample that closed an interval: what the ties read.
     interval_imu: ImuMean,
-    /// When, since the last lift-off, the model's rotors first carried the weight: the ties'
-    /// noise is correlated with the prediction's from then on. Before, the ground holds the
-    /// vehicle that eq. 2.16 lets sink and turn, and a tie's innovation is that model error
-    /// rather than the samples' noise (taken as noise from the lift-off on, the ExVD's NEES
-    /// reached 26 a second after it, 20 runs).
-    airborne_ns: Option<u64>,
-    /// The sample that closed the last interval: the ties' interval starts there.
-    closed_ns: u64,
 }
 
 /// The mean of the IMU samples over an interval: one sample held over it would carry its whole
@@ -157,8 +142,6 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             first_motor_speed: None,
             pending_imu: ImuMean::default(),
             interval_imu: ImuMean::default(),
-            airborne_ns: None,
-            closed_ns: 0,
         }
     }
 
@@ -193,9 +176,6 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
     /// A command from here on: at a lift-off the block starts from the strapdown.
     fn apply(&mut self, sh: &mut Shell<B::State, N>, c: Command) {
         let lift_off = self.command.landed && !c.landed;
-        if lift_off {
-            self.airborne_ns = None;
-        }
         self.command = c;
         if let (true, Some(imu)) = (lift_off, self.strapdown.imu().copied()) {
             // The seed reads and changes the covariance: the held prediction's first.
@@ -266,21 +246,12 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         }
         self.predict_block(sh);
         let interval = self.interval_imu.take().unwrap_or(ImuInterval::single(*imu));
-        let closed_ns = std::mem::replace(&mut self.closed_ns, sh.t_ns);
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {
             outcome |= fuse_at_rest(sh, &interval, out);
         }
-        if let (false, Some(x)) = (self.command.landed, sh.x.as_ref()) {
-            if self.airborne_ns.is_none() && B::carries_weight(&self.vd, x, &self.command, &interval.imu) {
-                self.airborne_ns = Some(sh.t_ns);
-            }
-            let correlated = self.airborne_ns.is_some();
-            // The samples' shares add up to the interval's length, whatever their spacing.
-            let dt = sh.t_ns.saturating_sub(closed_ns) as f64 * 1e-9;
-            outcome |= self
-                .block
-                .fuse_imu(&self.vd, sh, &self.command, &interval, dt, correlated, out);
+        if !self.command.landed && sh.x.is_some() {
+            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, out);
         }
         outcome
     }
@@ -305,29 +276,6 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             (B::rate(x).into(), ekf.diagonal(B::RATE))
         }
     }
-}
-
-/// How the noise of an interval's mean gyroscope sample is in the strapdown's error after
-/// the interval (`dt`): E[e nᵀ] / σ², the transition's column of δb_ω on position, velocity
-/// and attitude (a sample's noise enters the mechanisation exactly as a bias held over its
-/// share of the interval, and the m samples' shares add up to dt). A tie that reads the same
-/// samples measures that noise, so its noise is correlated with the state's error by this
-/// column times its variance (`Ekf::noise_cross`). Taken as independent, the tie's
-/// innovation, which with a good model is mostly the samples' noise, cannot take out of the
-/// strapdown the noise it integrated, and the covariance keeps the whole random walk that the
-/// error no longer has.
-pub fn gyro_noise_share<S: Inertial, const N: usize>(
-    x: &S,
-    ctx: &FilterContext,
-    imu: &ImuInterval,
-    dt: f64,
-) -> SMatrix<f64, N, 3> {
-    let phi = transition::<N>(x.nav(), &imu.imu, ctx.gravity, None, dt);
-    let mut gyro = phi.fixed_columns::<3>(BW.start).into_owned();
-    for i in ATT.end()..N {
-        gyro.row_mut(i).fill(0.0);
-    }
-    gyro
 }
 
 /// σ_zω of eq. 2.24 and 2.32, beyond the gyroscope's own noise: what integrating the block's
@@ -400,7 +348,6 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
             AnyMessage::Gps(gps) if sh.x.is_none() => {
                 self.start(sh, gps);
                 self.block_t_ns = sh.t_ns;
-                self.closed_ns = sh.t_ns;
                 self.pending_imu = ImuMean::default();
                 self.interval_imu = ImuMean::default();
                 Outcome::default()
@@ -438,57 +385,5 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
         e.motor_omega_radps = B::rotors(x).into();
         e.var_motor_omega = ekf.diagonal(B::ROTORS);
         e
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::RunConfig;
-    use crate::filters::exvd;
-    use crate::filters::filter_context;
-    use crate::filters::state::ErrorState;
-    use crate::filters::strapdown::mechanise;
-    use crate::filters::AidingSet;
-    use nalgebra::UnitQuaternion;
-
-    /// The noise share against the mechanisation: a gyroscope noise δ moves the estimate by
-    /// x̂(ω̃ + δ) ⊟ x̂(ω̃), so the error x ⊟ x̂ by its negative, which must be the share's
-    /// column times δ.
-    #[test]
-    fn the_noise_share_is_how_a_samples_noise_moves_the_error() {
-        let ctx = filter_context(
-            &RunConfig::builtin("reference-flight-v1").expect("built-in"),
-            AidingSet::Thesis,
-        );
-        let nav = NavCore {
-            p: Vector3::new(12.0, -7.0, -25.0),
-            v: Vector3::new(6.0, 3.5, -0.4),
-            q: UnitQuaternion::from_euler_angles(0.12, -0.08, 2.2),
-            ba: Vector3::new(0.05, -0.03, 0.02),
-            bw: Vector3::new(0.002, -0.001, 0.003),
-        };
-        let imu = Imu {
-            accel_b_mps2: [0.4, -0.3, -9.6],
-            gyro_b_radps: [0.31, -0.49, 0.21],
-            ..Default::default()
-        };
-        let dt = 0.01;
-        let x = exvd::Exvd::standing(nav, 0.0, Vector4::zeros());
-        let share = gyro_noise_share::<_, { exvd::N }>(&x, &ctx, &ImuInterval::single(imu), dt);
-        let base = x.with_nav(mechanise(&nav, &imu, ctx.gravity, dt));
-        let eps = 1e-4;
-        for j in 0..3 {
-            let mut moved = imu;
-            moved.gyro_b_radps[j] += eps;
-            let x_hat = x.with_nav(mechanise(&nav, &moved, ctx.gravity, dt));
-            let error_change: nalgebra::SVector<f64, { exvd::N }> = -x_hat.boxminus(&base) / eps;
-            let diff = (error_change - share.column(j)).norm();
-            assert!(
-                diff < 1e-3 * share.column(j).norm(),
-                "axis {j}: {diff:e}\n{error_change}\n{}",
-                share.column(j)
-            );
-        }
     }
 }

@@ -127,11 +127,6 @@ pub struct Ekf<const N: usize> {
     /// their gain rows are zeroed, so their doubt still widens every other state's covariance
     /// but no measurement moves them; the Joseph form keeps P right for that gain.
     pub consider: Option<Block>,
-    /// E[e vᵀ] of the next update: the cross-covariance of the state's error with that
-    /// measurement's noise, column a for axis a, where the two share a noise (a sample that is
-    /// both a prediction's input and a measurement). Taken by the next update; `None` is the
-    /// uncorrelated update.
-    pub noise_cross: Option<SMatrix<f64, N, MAX_DIM>>,
     /// Every entry of P was found finite since P last changed other than by an update. An
     /// update with a finite gain keeps a finite P finite, so after one full check only the
     /// diagonal needs watching until the next propagation.
@@ -143,7 +138,6 @@ impl<const N: usize> Ekf<N> {
         Self {
             p: p0,
             consider: None,
-            noise_cross: None,
             checked: false,
         }
     }
@@ -195,12 +189,7 @@ impl<const N: usize> Ekf<N> {
     /// one axis at a time (R is diagonal, so that is the joint update in exact arithmetic),
     /// each a rank-one Joseph update. With consider states set the axes are fused together:
     /// a Schmidt–Kalman update taken axis by axis is not the joint one.
-    ///
-    /// With `noise_cross` set (C = E[e vᵀ]) the update is the one for correlated noise:
-    /// P Hᵀ + C in place of P Hᵀ and S = H P Hᵀ + H C + Cᵀ Hᵀ + R, the Joseph form taking them
-    /// (P − K (P Hᵀ + C)ᵀ − (P Hᵀ + C) Kᵀ + K S Kᵀ is the posterior for any gain).
     pub fn update_gated(&mut self, m: &Measurement<N>, gated: bool) -> (Innovation, Option<SVector<f64, N>>) {
-        let cross = self.noise_cross.take();
         let dim = m.dim;
         let mut record = Innovation {
             t_valid_ns: m.t_valid_ns,
@@ -225,15 +214,9 @@ impl<const N: usize> Ekf<N> {
         for a in 0..dim {
             ph.set_column(a, &self.times(&m.h.row(a).transpose()));
         }
-        if let Some(c) = &cross {
-            ph += c;
-        }
         for a in 0..dim {
             for b in 0..dim {
                 s[(a, b)] = m.h.row(a).dot(&ph.column(b).transpose());
-                if let Some(c) = &cross {
-                    s[(a, b)] += m.h.row(b).dot(&c.column(a).transpose());
-                }
             }
             s[(a, a)] += m.r[a];
             record.innovation_var[a] = s[(a, a)];
@@ -253,10 +236,9 @@ impl<const N: usize> Ekf<N> {
             };
             return (record, None);
         }
-        let dx = match (self.consider, cross) {
-            (None, None) => self.sequential(m, &ph.column(0).into_owned()),
-            (None, Some(c)) => self.sequential_correlated(m, c),
-            (Some(consider), _) => {
+        let dx = match self.consider {
+            None => self.sequential(m, &ph.column(0).into_owned()),
+            Some(consider) => {
                 // K = P Hᵀ S⁻¹ with the consider rows zeroed.
                 let mut k = chol.solve(&ph.transpose()).transpose();
                 k.rows_mut(consider.start, consider.dim).fill(0.0);
@@ -279,27 +261,6 @@ impl<const N: usize> Ekf<N> {
             let y = m.innovation[a] - h.dot(&dx);
             dx.axpy(y, &k, 1.0);
             self.joseph_scalar(&k, &ph, s);
-        }
-        dx
-    }
-
-    /// `sequential` with the state's error correlated with the axes' noise (`noise_cross`):
-    /// each axis's update leaves E[e v_bᵀ] − k (h_a·c_b) for the axes after it (R diagonal).
-    fn sequential_correlated(&mut self, m: &Measurement<N>, mut c: SMatrix<f64, N, MAX_DIM>) -> SVector<f64, N> {
-        let mut dx = SVector::<f64, N>::zeros();
-        for a in 0..m.dim {
-            let h = m.h.row(a).transpose();
-            let ca = c.column(a).into_owned();
-            let ph = self.times(&h) + ca;
-            let s = h.dot(&ph) + h.dot(&ca) + m.r[a];
-            let k = ph / s;
-            let y = m.innovation[a] - h.dot(&dx);
-            dx.axpy(y, &k, 1.0);
-            self.joseph_scalar(&k, &ph, s);
-            for b in (a + 1)..m.dim {
-                let hc = h.dot(&c.column(b));
-                c.column_mut(b).axpy(-hc, &k, 1.0);
-            }
         }
         dx
     }
@@ -852,41 +813,6 @@ pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> In
 mod tests {
     use super::*;
     use nalgebra::Matrix2;
-
-    /// The correlated update against the joint Gaussian's conditioning: with E[e vᵀ] = C the
-    /// posterior is P − (P Hᵀ + C) S⁻¹ (P Hᵀ + C)ᵀ, S = H P Hᵀ + H C + Cᵀ Hᵀ + R, and the
-    /// correction (P Hᵀ + C) S⁻¹ y; the axes fused one after another must give both.
-    #[test]
-    fn the_correlated_update_is_the_joint_conditioning() {
-        let a =
-            SMatrix::<f64, 4, 4>::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 0.1 + if i == j { 1.0 } else { 0.0 });
-        let p = a * a.transpose();
-        let mut m = Measurement::<4>::new(0, 0, 0, &[0.3, -0.2], &[0.0, 0.0], 0.5);
-        m.h[(0, 0)] = 1.0;
-        m.h[(0, 2)] = 0.4;
-        m.h[(1, 1)] = -0.7;
-        m.h[(1, 3)] = 1.0;
-        let mut c = SMatrix::<f64, 4, MAX_DIM>::zeros();
-        c[(0, 0)] = -0.1;
-        c[(2, 0)] = 0.05;
-        c[(1, 1)] = 0.08;
-        c[(3, 1)] = -0.12;
-        let h = m.h.fixed_rows::<2>(0).into_owned();
-        let c2 = c.fixed_columns::<2>(0).into_owned();
-        let phc = p * h.transpose() + c2;
-        let s = h * phc + c2.transpose() * h.transpose() + Matrix2::identity() * 0.5;
-        let s_inv = s.try_inverse().expect("invertible");
-        let expected_p = p - phc * s_inv * phc.transpose();
-        let expected_dx = phc * s_inv * nalgebra::Vector2::new(0.3, -0.2);
-        let mut ekf = Ekf::new(p);
-        ekf.noise_cross = Some(c);
-        let (record, dx) = ekf.update_gated(&m, false);
-        let dx = dx.expect("fused");
-        assert!((dx - expected_dx).norm() < 1e-12, "{dx} vs {expected_dx}");
-        assert!((ekf.p() - expected_p).norm() < 1e-12, "{} vs {expected_p}", ekf.p());
-        assert!((record.innovation_var[0] - s[(0, 0)]).abs() < 1e-12);
-        assert!(ekf.noise_cross.is_none(), "taken by the update");
-    }
 
     #[test]
     fn the_exponential_of_a_non_finite_matrix_is_not_finite_and_returns() {

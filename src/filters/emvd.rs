@@ -117,10 +117,6 @@ impl VdBlock<N> for Emvd {
         x.wm
     }
 
-    fn carries_weight(vd: &VehicleDynamics, x: &Nominal, command: &Command, imu: &Imu) -> bool {
-        -vd.specific_force(&body(x, imu), &command.voltage).z >= vd.gravity()
-    }
-
     /// The block's rate becomes the strapdown's, ω̃ − b_ω, its error −δb_ω plus the
     /// gyroscope's noise.
     fn seed(&self, sh: &mut EmvdShell, imu: &Imu, lift_off: bool) {
@@ -180,14 +176,8 @@ impl VdBlock<N> for Emvd {
         sh: &mut EmvdShell,
         command: &Command,
         imu: &ImuInterval,
-        _dt: f64,
-        _correlated: bool,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
-        // The ties' noise is taken as independent of the prediction's: with the samples'
-        // shares in the strapdown and the block (`gyro_noise_share`, the accelerometer's for
-        // g_a, the block's δb_ω columns) this filter diverged on identical runs, unlike the
-        // ExVD (README, "One noise, used twice").
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);

@@ -11,7 +11,7 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{gyro_noise_share, rate_measurement, Command, ModelAided, VdBlock};
+use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
 use super::aiding::*;
 use super::aids::ImuInterval;
 use super::ekf::{expm, Block, Measurement};
@@ -113,10 +113,6 @@ impl VdBlock<N> for Exvd {
         x.wm
     }
 
-    fn carries_weight(vd: &VehicleDynamics, x: &Nominal, command: &Command, _imu: &Imu) -> bool {
-        -vd.specific_force(&body(x), &command.voltage).z >= vd.gravity()
-    }
-
     /// The block's body velocity, attitude and rate become the strapdown's, its errors theirs:
     /// δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ, δω = −δb_ω plus the gyroscope's noise.
     fn seed(&self, sh: &mut ExvdShell, imu: &Imu, lift_off: bool) {
@@ -180,21 +176,11 @@ impl VdBlock<N> for Exvd {
         sh: &mut ExvdShell,
         _command: &Command,
         imu: &ImuInterval,
-        dt: f64,
-        correlated: bool,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
-        // The block's rate is the model's, so g_ω's innovation is mostly the samples' noise,
-        // the noise the strapdown integrated into its attitude: the update takes that
-        // correlation (`gyro_noise_share`) and so takes the noise out of the attitude again.
-        let m = rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns);
-        if correlated {
-            let gyro = gyro_noise_share::<_, N>(x, &sh.ctx, imu, dt);
-            sh.ekf.noise_cross = Some(gyro * imu.variance(sh.ctx.sensors.imu.gyro.noise));
-        }
-        outcome |= sh.apply(m, out);
+        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
         // g_v and g_q read no IMU value: they compare the strapdown with the block.
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(velocity_measurement(x, &imu.imu, sh.t_ns), out);

@@ -75,10 +75,6 @@ impl VehicleDynamics {
         }
     }
 
-    pub fn gravity(&self) -> f64 {
-        self.gravity
-    }
-
     pub fn params(&self) -> &QuadrotorParams<f64> {
         &self.params
     }
