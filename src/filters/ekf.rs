@@ -814,6 +814,29 @@ mod tests {
     use super::*;
     use nalgebra::Matrix2;
 
+    /// The covariance check's finiteness lanes see a non-finite entry wherever it stands, off
+    /// the diagonal and in the remainder after the last full lane of 8 (6² = 4 · 8 + 4, whose
+    /// remainder holds three off-diagonal entries), and let the largest finite values pass.
+    #[test]
+    fn a_non_finite_covariance_entry_is_found_anywhere() {
+        non_finite_entries_are_found::<6>();
+        non_finite_entries_are_found::<23>();
+    }
+
+    fn non_finite_entries_are_found<const N: usize>() {
+        let mut ekf = Ekf::new(SMatrix::<f64, N, N>::identity());
+        assert!(ekf.check().is_ok());
+        for (i, j) in (0..N).flat_map(|i| (0..N).map(move |j| (i, j))) {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                ekf.p_mut()[(i, j)] = bad;
+                assert!(ekf.check().is_err(), "N = {N}: {bad} at ({i}, {j}) not reported");
+            }
+            ekf.p_mut()[(i, j)] = if i == j { f64::MAX } else { -f64::MAX };
+            assert!(ekf.check().is_ok(), "N = {N}: a finite entry at ({i}, {j}) reported");
+            ekf.p_mut()[(i, j)] = if i == j { 1.0 } else { 0.0 };
+        }
+    }
+
     #[test]
     fn the_exponential_of_a_non_finite_matrix_is_not_finite_and_returns() {
         for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
