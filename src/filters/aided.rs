@@ -387,3 +387,52 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
         e
     }
 }
+
+/// What the two model-aided filters' tests check alike: the motor-speed sensor's H and the
+/// block's Φ against finite differences.
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::filters::aids::tests::assert_jacobian;
+    use crate::filters::state::ErrorState;
+    use nalgebra::{SMatrix, SVector};
+
+    /// Voltages that hold the reference vehicle near the hover, each rotor a little apart.
+    pub(crate) const VOLTAGES: Vector4<f64> = Vector4::new(7.3, 7.0, 6.9, 7.2);
+
+    pub(crate) fn assert_motor_speed_jacobians<B: VdBlock<N>, const N: usize>(x: &B::State, ctx: &FilterContext) {
+        let ms = MotorSpeed {
+            omega_radps: [471.0, 499.0, 492.0, 478.0],
+            ..Default::default()
+        };
+        for i in 0..4 {
+            assert_jacobian::<_, N>("motor speed", x, |x| motor_speed_measurement::<B, N>(x, ctx, &ms, i, 0));
+        }
+    }
+
+    /// Φ's columns against central differences of `step`, the block's integration over the
+    /// step Φ is for.
+    pub(crate) fn assert_transition<S: ErrorState, const N: usize>(
+        label: &str,
+        x: &S,
+        phi: &SMatrix<f64, N, N>,
+        step: impl Fn(&S) -> S,
+    ) {
+        let base = step(x);
+        let eps = 1e-6;
+        for j in 0..N {
+            let mut d = SVector::<f64, N>::zeros();
+            d[j] = eps;
+            let column =
+                (step(&x.boxplus(&d)).boxminus::<N>(&base) - step(&x.boxplus(&-d)).boxminus::<N>(&base)) / (2.0 * eps);
+            let err = (column - phi.column(j)).norm();
+            // Φ at mid-step: what remains is the state moving within the step (≤ 1e-4 of a
+            // column here); a dropped term or a sign is ≥ 1e-2.
+            assert!(
+                err < 1e-3 * phi.column(j).norm().max(1.0),
+                "{label}, column {j}: {err:e}\n{column}\n{}",
+                phi.column(j)
+            );
+        }
+    }
+}

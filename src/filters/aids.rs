@@ -259,11 +259,11 @@ pub(crate) mod tests {
         }
     }
 
-    fn context(aiding: AidingSet) -> FilterContext {
+    pub(crate) fn context(aiding: AidingSet) -> FilterContext {
         filter_context(&RunConfig::builtin("reference-flight-v1").expect("built-in"), aiding)
     }
 
-    fn nav() -> NavCore {
+    pub(crate) fn nav() -> NavCore {
         NavCore {
             p: Vector3::new(12.0, -7.0, -25.0),
             v: Vector3::new(6.0, 3.5, -0.4),

@@ -263,30 +263,13 @@ pub fn accelerometer_measurement(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunConfig;
-    use crate::filters::aided::motor_speed_measurement;
-    use crate::filters::aids::tests::assert_jacobian;
-    use crate::filters::filter_context;
-    use crate::filters::state::ErrorState;
+    use crate::filters::aided::tests::{assert_motor_speed_jacobians, assert_transition, VOLTAGES};
+    use crate::filters::aids::tests::{assert_jacobian, context, nav};
     use crate::filters::AidingSet;
-    use nalgebra::{SVector, UnitQuaternion};
-
-    fn context() -> FilterContext {
-        filter_context(
-            &RunConfig::builtin("reference-flight-v1").expect("built-in"),
-            AidingSet::Thesis,
-        )
-    }
 
     fn state() -> Nominal {
         Nominal {
-            nav: NavCore {
-                p: Vector3::new(12.0, -7.0, -25.0),
-                v: Vector3::new(6.0, 3.5, -0.4),
-                q: UnitQuaternion::from_euler_angles(0.12, -0.08, 2.2),
-                ba: Vector3::new(0.05, -0.03, 0.02),
-                bw: Vector3::new(0.002, -0.001, 0.003),
-            },
+            nav: nav(),
             baro_offset_pa: 35.0,
             w_vd: Vector3::new(0.3, -0.5, 0.2),
             wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
@@ -303,34 +286,26 @@ mod tests {
 
     #[test]
     fn the_measurements_match_finite_differences() {
-        let ctx = context();
+        let ctx = context(AidingSet::Thesis);
         let vd = VehicleDynamics::new(&ctx);
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let u = VOLTAGES;
         let x = state();
-        let ms = MotorSpeed {
-            omega_radps: [471.0, 499.0, 492.0, 478.0],
-            ..Default::default()
-        };
         assert_jacobian::<_, N>("g_a", &x, |x| {
             accelerometer_measurement(&vd, x, &ctx, &u, &ImuInterval::single(imu()), 0)
         });
         assert_jacobian::<_, N>("g_ω", &x, |x| {
             rate_measurement::<Emvd, N>(x, &ctx, &ImuInterval::single(imu()), 0)
         });
-        for i in 0..4 {
-            assert_jacobian::<_, N>("motor speed", &x, |x| {
-                motor_speed_measurement::<Emvd, N>(x, &ctx, &ms, i, 0)
-            });
-        }
+        assert_motor_speed_jacobians::<Emvd, N>(&x, &ctx);
     }
 
     /// eq. 2.33's R is diagonal, as the core needs it: the specific force depends on the rate
     /// along body z only; and the gyroscope's share is there (non-zero) when the rotors turn.
     #[test]
     fn the_accelerometer_covariance_is_diagonal_and_carries_the_gyroscope() {
-        let ctx = context();
+        let ctx = context(AidingSet::Thesis);
         let vd = VehicleDynamics::new(&ctx);
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let u = VOLTAGES;
         let at = body(&state(), &imu());
         let jac = vd.jacobian(&at, &u);
         let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
@@ -344,9 +319,9 @@ mod tests {
     /// strapdown held over the step), in flight and standing.
     #[test]
     fn the_block_transition_matches_finite_differences() {
-        let ctx = context();
+        let ctx = context(AidingSet::Thesis);
         let vd = VehicleDynamics::new(&ctx);
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let u = VOLTAGES;
         let dt = 0.01;
         let x = state();
         for landed in [false, true] {
@@ -360,20 +335,7 @@ mod tests {
             };
             let (mid, _) = vd.integrate(&body(&x, &imu()), &u, 0.5 * dt, true);
             let (phi, _, _) = block_matrices(&vd, &mid, &u, landed, dt);
-            let base = step(&x);
-            let eps = 1e-6;
-            for j in 0..N {
-                let mut d = SVector::<f64, N>::zeros();
-                d[j] = eps;
-                let column = (step(&x.boxplus(&d)).boxminus::<N>(&base) - step(&x.boxplus(&-d)).boxminus::<N>(&base))
-                    / (2.0 * eps);
-                let err = (column - phi.column(j)).norm();
-                assert!(
-                    err < 1e-3 * phi.column(j).norm().max(1.0),
-                    "landed {landed}, column {j}: {err:e}\n{column}\n{}",
-                    phi.column(j)
-                );
-            }
+            assert_transition::<_, N>(&format!("landed {landed}"), &x, &phi, step);
         }
     }
 }

@@ -319,34 +319,17 @@ fn right_jacobian_inverse(r: &Vector3<f64>) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunConfig;
-    use crate::filters::aided::motor_speed_measurement;
-    use crate::filters::aids::tests::assert_jacobian;
-    use crate::filters::filter_context;
-    use crate::filters::state::ErrorState;
+    use crate::filters::aided::tests::{assert_motor_speed_jacobians, assert_transition, VOLTAGES};
+    use crate::filters::aids::tests::{assert_jacobian, context, nav};
     use crate::filters::AidingSet;
     use crate::models::rotation::exp_map;
-    use nalgebra::SVector;
-
-    fn context() -> FilterContext {
-        filter_context(
-            &RunConfig::builtin("reference-flight-v1").expect("built-in"),
-            AidingSet::Thesis,
-        )
-    }
 
     fn state() -> Nominal {
-        let q = UnitQuaternion::from_euler_angles(0.12, -0.08, 2.2);
+        let nav = nav();
         // The block a little off the strapdown, as it is between fusions.
-        let q_vd = UnitQuaternion::from_quaternion(q.quaternion() * exp_map(&Vector3::new(0.01, -0.02, 0.015)));
+        let q_vd = UnitQuaternion::from_quaternion(nav.q.quaternion() * exp_map(&Vector3::new(0.01, -0.02, 0.015)));
         Nominal {
-            nav: NavCore {
-                p: Vector3::new(12.0, -7.0, -25.0),
-                v: Vector3::new(6.0, 3.5, -0.4),
-                q,
-                ba: Vector3::new(0.05, -0.03, 0.02),
-                bw: Vector3::new(0.002, -0.001, 0.003),
-            },
+            nav,
             baro_offset_pa: 35.0,
             v_vd: Vector3::new(2.0, -1.0, 0.3),
             q_vd,
@@ -357,14 +340,10 @@ mod tests {
 
     #[test]
     fn the_pseudo_measurements_match_finite_differences() {
-        let ctx = context();
+        let ctx = context(AidingSet::Thesis);
         let x = state();
         let imu = Imu {
             gyro_b_radps: [0.31, -0.49, 0.21],
-            ..Default::default()
-        };
-        let ms = MotorSpeed {
-            omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
         assert_jacobian::<_, N>("g_ω", &x, |x| {
@@ -372,20 +351,16 @@ mod tests {
         });
         assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
         assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));
-        for i in 0..4 {
-            assert_jacobian::<_, N>("motor speed", &x, |x| {
-                motor_speed_measurement::<Exvd, N>(x, &ctx, &ms, i, 0)
-            });
-        }
+        assert_motor_speed_jacobians::<Exvd, N>(&x, &ctx);
     }
 
     /// The block's Φ against central differences of its integration, in flight and standing
     /// (only the rotors move).
     #[test]
     fn the_block_transition_matches_finite_differences() {
-        let ctx = context();
+        let ctx = context(AidingSet::Thesis);
         let vd = VehicleDynamics::new(&ctx);
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let u = VOLTAGES;
         let dt = 0.01;
         let x = state();
         for landed in [false, true] {
@@ -402,22 +377,7 @@ mod tests {
             };
             let (mid, _) = vd.integrate(&start, &u, 0.5 * dt, landed);
             let phi = block_transition(&vd, &mid, &u, landed, dt);
-            let base = step(&x);
-            let eps = 1e-6;
-            for j in 0..N {
-                let mut d = SVector::<f64, N>::zeros();
-                d[j] = eps;
-                let column = (step(&x.boxplus(&d)).boxminus::<N>(&base) - step(&x.boxplus(&-d)).boxminus::<N>(&base))
-                    / (2.0 * eps);
-                let err = (column - phi.column(j)).norm();
-                // Φ at mid-step: what remains is the state moving within the step (≤ 1e-4 of a
-                // column here); a dropped term or a sign is ≥ 1e-2.
-                assert!(
-                    err < 1e-3 * phi.column(j).norm().max(1.0),
-                    "landed {landed}, column {j}: {err:e}\n{column}\n{}",
-                    phi.column(j)
-                );
-            }
+            assert_transition::<_, N>(&format!("landed {landed}"), &x, &phi, step);
         }
     }
 

@@ -666,12 +666,7 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         let state = State {
             p: x.p.map(DualU::from),
             v_b: x.v_b.map(DualU::from),
-            q: Quaternion::new(
-                DualU::from(x.q.w),
-                DualU::from(x.q.i),
-                DualU::from(x.q.j),
-                DualU::from(x.q.k),
-            ),
+            q: Quaternion::from_vector(x.q.coords.map(DualU::from)),
             ba: x.ba.map(DualU::from),
             bw: x.bw.map(DualU::from),
             w: x.w.map(DualU::from),

@@ -149,12 +149,7 @@ impl VehicleDynamics {
         let g = DualU::from(self.gravity);
         let s = Body {
             v_b: x.v_b.map(DualU::from),
-            q: Quaternion::new(
-                DualU::from(x.q.w),
-                DualU::from(x.q.i),
-                DualU::from(x.q.j),
-                DualU::from(x.q.k),
-            ),
+            q: Quaternion::from_vector(x.q.coords.map(DualU::from)),
             w: x.w.map(DualU::from),
             wm: x.wm.map(DualU::from),
         };
