@@ -2,53 +2,51 @@
 //! `feedback`, for `fsvd sim`, `fsvd launch` and `fsvd montecarlo` alike.
 
 use anyhow::Result;
+use clap::builder::PossibleValue;
 use clap::ValueEnum;
 use fsvd::config::RunConfig;
-use fsvd::filters::FilterKind;
+use fsvd::filters::{check_vehicle, FilterKind};
+use std::sync::OnceLock;
 
-/// The state the flight controller closes its loops on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum FeedbackSource {
-    /// The simulator's truth (the reproduction's lab condition).
-    Truth,
-    /// The FSVD's estimate.
-    Fsvd,
-    /// The FSVD estimating C_T0 and k_T.
-    FsvdPe,
-    /// The FSVD estimating C_T0, k_T and the mass.
-    FsvdPeMass,
-    /// The INS/GPS baseline's estimate.
-    Ins,
-    /// The ExVD's estimate.
-    Exvd,
-    /// The EmVD's estimate.
-    Emvd,
-}
+/// The state the flight controller closes its loops on: the simulator's truth (the
+/// reproduction's lab condition) or the estimate of a filter that runs on a quadrotor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FeedbackSource(pub Option<FilterKind>);
 
 impl FeedbackSource {
+    pub const TRUTH: Self = Self(None);
+
     /// The name `controller.feedback` takes: `truth` or the filter's.
     pub fn name(&self) -> &'static str {
-        match self {
-            Self::Truth => "truth",
-            Self::Fsvd => "fsvd",
-            Self::FsvdPe => "fsvd-pe",
-            Self::FsvdPeMass => "fsvd-pe-mass",
-            Self::Ins => "ins",
-            Self::Exvd => "exvd",
-            Self::Emvd => "emvd",
-        }
+        self.0.map_or("truth", |f| f.name())
     }
 
     /// The filter the controller flies on, which must run; none for truth.
     pub fn filter(&self) -> Option<FilterKind> {
-        match self {
-            Self::Truth => None,
-            Self::Fsvd => Some(FilterKind::Fsvd),
-            Self::FsvdPe => Some(FilterKind::FsvdPe),
-            Self::FsvdPeMass => Some(FilterKind::FsvdPeMass),
-            Self::Ins => Some(FilterKind::Ins),
-            Self::Exvd => Some(FilterKind::Exvd),
-            Self::Emvd => Some(FilterKind::Emvd),
+        self.0
+    }
+}
+
+impl ValueEnum for FeedbackSource {
+    /// Truth, then every filter a quadrotor can fly on, in the filters' own order.
+    fn value_variants<'a>() -> &'a [Self] {
+        static SOURCES: OnceLock<Vec<FeedbackSource>> = OnceLock::new();
+        SOURCES.get_or_init(|| {
+            std::iter::once(Self::TRUTH)
+                .chain(
+                    FilterKind::value_variants()
+                        .iter()
+                        .filter(|f| check_vehicle(**f, false).is_ok())
+                        .map(|f| Self(Some(*f))),
+                )
+                .collect()
+        })
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        match self.0 {
+            None => Some(PossibleValue::new("truth").help("The simulator's truth (the reproduction's lab condition)")),
+            Some(f) => f.to_possible_value(),
         }
     }
 }

@@ -759,7 +759,7 @@ mod tests {
         r.lock_memory = true;
         r.timer_slack_ns = Some(1000);
         r.external_controller = true;
-        r.feedback = Some(FeedbackSource::FsvdPe);
+        r.feedback = Some(FeedbackSource(Some(FilterKind::FsvdPe)));
         r.inputs = Inputs::Replay;
         r.ack_timeout = 1e-3;
         assert_eq!(parsed(&every), every);
@@ -771,11 +771,13 @@ mod tests {
         for c in ClockMode::value_variants() {
             assert_eq!(flag_value(c), c.name());
         }
+        let sources: Vec<_> = FeedbackSource::value_variants().iter().map(|f| f.name()).collect();
+        assert_eq!(sources, ["truth", "fsvd", "fsvd-pe", "fsvd-pe-mass", "ins", "exvd", "emvd"]);
         for f in FeedbackSource::value_variants() {
             assert_eq!(flag_value(f), f.name());
             assert_eq!(
                 f.filter().map(|f| f.name()),
-                (*f != FeedbackSource::Truth).then(|| f.name())
+                (*f != FeedbackSource::TRUTH).then(|| f.name())
             );
         }
         for s in <fsvd::sensors::SensorKind as ValueEnum>::value_variants() {
