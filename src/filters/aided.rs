@@ -56,13 +56,15 @@ pub trait VdBlock<const N: usize>: Clone + Send {
         dt: f64,
     );
     /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
-    /// from the mean of the interval's samples.
+    /// from the mean of the interval's samples, which is valid `lag_s` before that sample
+    /// (`ImuMean::lag_s`): what a tie predicts from the block is taken back there.
     fn fuse_imu(
         &self,
         vd: &VehicleDynamics,
         sh: &mut Shell<Self::State, N>,
         command: &Command,
         imu: &ImuInterval,
+        lag_s: f64,
         out: &mut Vec<Innovation>,
     ) -> Outcome;
 }
@@ -95,6 +97,8 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
 struct ImuMean {
     last: Option<Imu>,
     sum: (Vector3<f64>, Vector3<f64>),
+    /// The samples' times of validity, summed: where the mean is valid.
+    t_sum_ns: u128,
     count: u32,
 }
 
@@ -103,7 +107,20 @@ impl ImuMean {
         self.last = Some(*imu);
         self.sum.0 += Vector3::from(imu.accel_b_mps2);
         self.sum.1 += Vector3::from(imu.gyro_b_radps);
+        self.t_sum_ns += u128::from(imu.t_valid_ns);
         self.count += 1;
+    }
+
+    /// How long before the last sample the mean is valid, s: the samples' mean time, (m − 1)/2
+    /// periods back for m evenly spaced ones, 0 for one sample.
+    fn lag_s(&self) -> f64 {
+        match (self.last, self.count) {
+            (Some(last), n) if n > 1 => {
+                let n = u128::from(n);
+                (u128::from(last.t_valid_ns) * n).saturating_sub(self.t_sum_ns) as f64 * 1e-9 / n as f64
+            }
+            _ => 0.0,
+        }
     }
 
     /// The mean, `None` where no sample came; the sums start again.
@@ -245,13 +262,14 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             return Outcome::default();
         }
         self.predict_block(sh);
+        let lag_s = self.interval_imu.lag_s();
         let interval = self.interval_imu.take().unwrap_or(ImuInterval::single(*imu));
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {
             outcome |= fuse_at_rest(sh, &interval, out);
         }
         if !self.command.landed && sh.x.is_some() {
-            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, out);
+            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, lag_s, out);
         }
         outcome
     }
@@ -283,15 +301,16 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
 const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
 
 /// g_ω (eq. 2.22a, 2.27b): the gyroscope (the interval's mean) reads the block's body rate
-/// plus the strapdown's bias.
+/// plus the strapdown's bias; `rate` is the block's where the mean is valid.
 pub fn rate_measurement<B: VdBlock<N>, const N: usize>(
     x: &B::State,
     ctx: &FilterContext,
     imu: &ImuInterval,
+    rate: &Vector3<f64>,
     t_ns: u64,
 ) -> Measurement<N> {
     let r = imu.variance(ctx.sensors.imu.gyro.noise) + VD_RATE_SIGMA.powi(2);
-    let predicted = B::rate(x) + x.gyro_bias();
+    let predicted = rate + x.gyro_bias();
     Measurement::new(
         SensorRank::Imu as u32,
         imu.imu.seq,

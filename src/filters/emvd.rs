@@ -176,14 +176,18 @@ impl VdBlock<N> for Emvd {
         sh: &mut EmvdShell,
         command: &Command,
         imu: &ImuInterval,
+        lag_s: f64,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
+        // The block's rate moves as the model's moments at the strapdown's state say.
+        let at = body(x, &imu.imu);
+        let rate = x.w_vd + (vd.earlier(&at, &command.voltage, lag_s).w - at.w);
+        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, &rate, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(
-            accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, sh.t_ns),
+            accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, lag_s, sh.t_ns),
             out,
         );
         outcome
@@ -229,18 +233,20 @@ fn dcm_bn(at: &Body<f64>) -> Matrix3<f64> {
 /// state plus its bias. R (eq. 2.33) is the sensor's noise, the gyroscope's noise through the
 /// model's rate dependence (J_ω σ_ω² J_ωᵀ: only the rotors' inflow depends on the rate, and
 /// only along body z, so it is diagonal) and σ_zv. Both sensors' noise is that of the
-/// interval's mean, σ²/m.
+/// interval's mean, σ²/m, and the model's force is taken back to where that mean is valid,
+/// `lag_s` before the strapdown's state (the Jacobian stays the one at that state).
 pub fn accelerometer_measurement(
     vd: &VehicleDynamics,
     x: &Nominal,
     ctx: &FilterContext,
     u: &Vector4<f64>,
     mean: &ImuInterval,
+    lag_s: f64,
     t_ns: u64,
 ) -> Measurement<N> {
     let imu = &mean.imu;
     let at = body(x, imu);
-    let predicted = vd.specific_force(&at, u) + x.nav.ba;
+    let predicted = vd.specific_force(&vd.earlier(&at, u, lag_s), u) + x.nav.ba;
     let s = &ctx.sensors.imu;
     let mut m = Measurement::new(
         SensorRank::Imu as u32,
@@ -312,10 +318,10 @@ mod tests {
             ..Default::default()
         };
         assert_jacobian::<_, N>("g_a", &x, |x| {
-            accelerometer_measurement(&vd, x, &ctx, &u, &ImuInterval::single(imu()), 0)
+            accelerometer_measurement(&vd, x, &ctx, &u, &ImuInterval::single(imu()), 0.0, 0)
         });
         assert_jacobian::<_, N>("g_ω", &x, |x| {
-            rate_measurement::<Emvd, N>(x, &ctx, &ImuInterval::single(imu()), 0)
+            rate_measurement::<Emvd, N>(x, &ctx, &ImuInterval::single(imu()), &x.w_vd, 0)
         });
         for i in 0..4 {
             assert_jacobian::<_, N>("motor speed", &x, |x| {

@@ -172,15 +172,17 @@ impl VdBlock<N> for Exvd {
 
     fn fuse_imu(
         &self,
-        _vd: &VehicleDynamics,
+        vd: &VehicleDynamics,
         sh: &mut ExvdShell,
-        _command: &Command,
+        command: &Command,
         imu: &ImuInterval,
+        lag_s: f64,
         out: &mut Vec<Innovation>,
     ) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, sh.t_ns), out);
+        let rate = vd.earlier(&body(x), &command.voltage, lag_s).w;
+        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, &rate, sh.t_ns), out);
         // g_v and g_q read no IMU value: they compare the strapdown with the block.
         let Some(x) = sh.x.as_ref() else { return outcome };
         outcome |= sh.apply(velocity_measurement(x, &imu.imu, sh.t_ns), out);
@@ -368,7 +370,7 @@ mod tests {
             ..Default::default()
         };
         assert_jacobian::<_, N>("g_ω", &x, |x| {
-            rate_measurement::<Exvd, N>(x, &ctx, &ImuInterval::single(imu), 0)
+            rate_measurement::<Exvd, N>(x, &ctx, &ImuInterval::single(imu), &x.w_vd, 0)
         });
         assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
         assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));

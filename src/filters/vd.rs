@@ -135,6 +135,22 @@ impl VehicleDynamics {
         (s, total)
     }
 
+    /// The state `lag_s` before `x` to first order (x − ẋ lag), the voltages held: where the
+    /// block was at the mean time of an interval's IMU samples, which it is predicted past.
+    /// No lag is `x` itself, to the bit.
+    pub fn earlier(&self, x: &Body<f64>, u: &Vector4<f64>, lag_s: f64) -> Body<f64> {
+        if lag_s == 0.0 {
+            return *x;
+        }
+        let r = self.rates(x, u);
+        Body {
+            v_b: x.v_b - r.v_b * lag_s,
+            q: (x.q - r.q * lag_s).normalize(),
+            w: x.w - r.w * lag_s,
+            wm: x.wm - r.wm * lag_s,
+        }
+    }
+
     /// ∂[v̇_b, ω̇_b, ω̇_M, f_b] / ∂[δv_b, δθ, δω_b, δω_M] at `x` (`ROW_*`, `COL_*`).
     pub fn jacobian(&self, x: &Body<f64>, u: &Vector4<f64>) -> SMatrix<f64, ROWS, COLUMNS> {
         flight_jacobian(&self.params, self.gravity, &x.q, &x.v_b, &x.w, &x.wm, u)
