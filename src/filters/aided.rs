@@ -79,8 +79,9 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     block_t_ns: u64,
     /// What the block integrates from `block_t_ns` on.
     command: Command,
-    /// A command valid at the end of the block's pending interval: it applies after it.
-    next: Option<Command>,
+    /// A command valid inside the block's pending interval, and its time: the block is
+    /// predicted up to it under the command before.
+    next: Option<(Command, u64)>,
     baro: BaroAid,
     mag: MagAid,
     first_motor_speed: Option<MotorSpeed>,
@@ -199,20 +200,31 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             self.strapdown.settle(sh);
             self.block.seed(sh, &imu, true);
             self.strapdown.interrupted(sh);
+            // A copy of the strapdown is at the strapdown's time.
+            self.block_t_ns = self.block_t_ns.max(sh.t_ns);
         }
     }
 
-    /// Predicts the block over its pending interval, after the strapdown.
+    /// Predicts the block over its pending interval, after the strapdown, a command that came
+    /// inside it applying from its own time. Held to the interval's end, it would act late by
+    /// up to an IMU period wherever no other sample splits the interval at the command.
     fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
-        let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
-        self.block_t_ns = self.block_t_ns.max(sh.t_ns);
-        let input = self.pending_imu.take().map(|mean| mean.imu);
-        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input.or(self.strapdown.imu().copied())) {
-            let rate = self.strapdown.imu_rate_hz();
-            self.block.predict(&self.vd, sh, &self.command, &imu, rate, dt);
-        }
-        if let Some(c) = self.next.take() {
+        let input = self.pending_imu.take().map(|mean| mean.imu).or(self.strapdown.imu().copied());
+        if let Some((c, t_ns)) = self.next.take() {
+            self.predict_block_to(sh, t_ns.min(sh.t_ns), input.as_ref());
             self.apply(sh, c);
+        }
+        self.predict_block_to(sh, sh.t_ns, input.as_ref());
+    }
+
+    /// Predicts the block from its time to `t_ns` under the command in force, `input` the
+    /// interval's mean IMU sample.
+    fn predict_block_to(&mut self, sh: &mut Shell<B::State, N>, t_ns: u64, input: Option<&Imu>) {
+        let dt = t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
+        self.block_t_ns = self.block_t_ns.max(t_ns);
+        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input) {
+            let rate = self.strapdown.imu_rate_hz();
+            self.block.predict(&self.vd, sh, &self.command, imu, rate, dt);
         }
     }
 
@@ -236,13 +248,13 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             voltage: Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.vd.battery_v)),
             landed: c.landed != 0,
         };
-        // One command already waits for the pending interval's end (the IMU samples stopped):
-        // the interval is predicted before a second takes its place.
+        // One command already waits in the pending interval (the IMU samples stopped): the
+        // interval is predicted before a second takes its place.
         if self.block_t_ns < sh.t_ns && self.next.is_some() {
             self.current(sh);
         }
         if self.block_t_ns < sh.t_ns {
-            self.next = Some(command);
+            self.next = Some((command, sh.t_ns));
         } else {
             self.apply(sh, command);
         }
