@@ -209,7 +209,11 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
     /// inside it applying from its own time. Held to the interval's end, it would act late by
     /// up to an IMU period wherever no other sample splits the interval at the command.
     fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
-        let input = self.pending_imu.take().map(|mean| mean.imu).or(self.strapdown.imu().copied());
+        let input = self
+            .pending_imu
+            .take()
+            .map(|mean| mean.imu)
+            .or(self.strapdown.imu().copied());
         if let Some((c, t_ns)) = self.next.take() {
             self.predict_block_to(sh, t_ns.min(sh.t_ns), input.as_ref());
             self.apply(sh, c);
@@ -416,5 +420,43 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
         e.motor_omega_radps = B::rotors(x).into();
         e.var_motor_omega = ekf.diagonal(B::ROTORS);
         e
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_ns: u64) -> Imu {
+        Imu {
+            t_valid_ns: t_ns,
+            gyro_b_radps: [t_ns as f64 * 1e-9, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    /// The mean of m samples is valid at their mean time: (m − 1)/2 periods before the last
+    /// for even spacing, wherever they fall for uneven, and at the sample itself for one.
+    #[test]
+    fn an_intervals_mean_is_valid_at_its_samples_mean_time() {
+        for (times, lag) in [
+            (vec![4_000_000, 8_000_000, 12_000_000], 0.004),
+            (vec![16_000_000, 20_000_000], 0.002),
+            (vec![2_000_000, 4_000_000, 6_000_000, 8_000_000, 10_000_000], 0.004),
+            (vec![5_100_000, 9_700_000], 0.0023),
+            (vec![10_000_000], 0.0),
+        ] {
+            let mut mean = ImuMean::default();
+            for &t in &times {
+                mean.add(&sample(t));
+            }
+            assert!((mean.lag_s() - lag).abs() < 1e-12, "{times:?}: {}", mean.lag_s());
+            // The gyroscope reads its time here, so the mean reads the mean time.
+            let last = *times.last().expect("a sample") as f64 * 1e-9;
+            let taken = mean.take().expect("samples came");
+            assert!((taken.imu.gyro_b_radps[0] - (last - lag)).abs() < 1e-12);
+            assert_eq!(taken.samples as usize, times.len());
+        }
+        assert_eq!(ImuMean::default().lag_s(), 0.0);
     }
 }

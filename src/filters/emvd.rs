@@ -342,7 +342,7 @@ mod tests {
         let j_w = jac.fixed_view::<3, 3>(vd::ROW_F, vd::COL_W);
         assert_eq!(j_w.row(0).norm(), 0.0);
         assert_eq!(j_w.row(1).norm(), 0.0);
-        let m = accelerometer_measurement(&vd, &state(), &ctx, &u, &ImuInterval::single(imu()), 0);
+        let m = accelerometer_measurement(&vd, &state(), &ctx, &u, &ImuInterval::single(imu()), 0.0, 0);
         assert!(m.r[2] > m.r[0], "{:?}", m.r);
     }
 

@@ -227,6 +227,38 @@ mod tests {
         }
     }
 
+    /// `earlier` undoes the model's own integration over a few milliseconds to first order
+    /// (the residual is second order in the lag), and a lag of 0 is the state to the bit.
+    #[test]
+    fn the_state_a_lag_before_is_the_integration_undone() {
+        let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
+        let vd = VehicleDynamics::new(&filter_context(&cfg, AidingSet::Thesis));
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let x0 = body(UnitQuaternion::from_euler_angles(0.2, -0.15, 1.3));
+        let same = vd.earlier(&x0, &u, 0.0);
+        assert_eq!((same.v_b, same.q, same.w, same.wm), (x0.v_b, x0.q, x0.w, x0.wm));
+        for lag in [0.002, 0.004] {
+            let (x1, _) = vd.integrate(&x0, &u, lag, false);
+            let back = vd.earlier(&x1, &u, lag);
+            let r = vd.rates(&x0, &u);
+            // The first-order step leaves ½ ẍ lag²: bounded here by the rates' size times lag².
+            let tol = |rate: f64| 10.0 * rate.abs().max(1.0) * lag * lag * 100.0;
+            assert!((back.v_b - x0.v_b).norm() < tol(r.v_b.norm()), "v_b at {lag}");
+            assert!((back.w - x0.w).norm() < tol(r.w.norm()), "w at {lag}");
+            assert!((back.wm - x0.wm).norm() < tol(r.wm.norm()), "wm at {lag}");
+            assert!(
+                (back.q - x0.q).norm() < tol(r.q.norm()),
+                "q at {lag}: {}",
+                (back.q - x0.q).norm()
+            );
+            // And it moves: the lag is not lost.
+            assert!(
+                (x1.wm - x0.wm).norm() > 3.0 * (back.wm - x0.wm).norm(),
+                "wm moved at {lag}"
+            );
+        }
+    }
+
     /// The dual-number Jacobian against central differences of the rates and the specific
     /// force, and the input Jacobian against differences in the voltages.
     #[test]
