@@ -56,13 +56,15 @@ pub trait VdBlock<const N: usize>: Clone + Send {
         dt: f64,
     );
     /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
-    /// from the mean of the interval's samples.
+    /// from the mean of the interval's samples, which is valid `lag_s` before that sample
+    /// (`ImuMean::lag_s`): what a tie predicts from the block is taken back there.
     fn fuse_imu(
         &self,
         vd: &VehicleDynamics,
         sh: &mut Shell<Self::State, N>,
         command: &Command,
         imu: &ImuInterval,
+        lag_s: f64,
         out: &mut Vec<Innovation>,
     ) -> Outcome;
 }
@@ -77,8 +79,9 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
     block_t_ns: u64,
     /// What the block integrates from `block_t_ns` on.
     command: Command,
-    /// A command valid at the end of the block's pending interval: it applies after it.
-    next: Option<Command>,
+    /// A command valid inside the block's pending interval, and its time: the block is
+    /// predicted up to it under the command before.
+    next: Option<(Command, u64)>,
     baro: BaroAid,
     mag: MagAid,
     first_motor_speed: Option<MotorSpeed>,
@@ -95,6 +98,8 @@ pub struct ModelAided<B: VdBlock<N>, const N: usize> {
 struct ImuMean {
     last: Option<Imu>,
     sum: (Vector3<f64>, Vector3<f64>),
+    /// The samples' times of validity, summed: where the mean is valid.
+    t_sum_ns: u128,
     count: u32,
 }
 
@@ -103,7 +108,20 @@ impl ImuMean {
         self.last = Some(*imu);
         self.sum.0 += Vector3::from(imu.accel_b_mps2);
         self.sum.1 += Vector3::from(imu.gyro_b_radps);
+        self.t_sum_ns += u128::from(imu.t_valid_ns);
         self.count += 1;
+    }
+
+    /// How long before the last sample the mean is valid, s: the samples' mean time, (m − 1)/2
+    /// periods back for m evenly spaced ones, 0 for one sample.
+    fn lag_s(&self) -> f64 {
+        match (self.last, self.count) {
+            (Some(last), n) if n > 1 => {
+                let n = u128::from(n);
+                (u128::from(last.t_valid_ns) * n).saturating_sub(self.t_sum_ns) as f64 * 1e-9 / n as f64
+            }
+            _ => 0.0,
+        }
     }
 
     /// The mean, `None` where no sample came; the sums start again.
@@ -182,20 +200,35 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             self.strapdown.settle(sh);
             self.block.seed(sh, &imu, true);
             self.strapdown.interrupted(sh);
+            // A copy of the strapdown is at the strapdown's time.
+            self.block_t_ns = self.block_t_ns.max(sh.t_ns);
         }
     }
 
-    /// Predicts the block over its pending interval, after the strapdown.
+    /// Predicts the block over its pending interval, after the strapdown, a command that came
+    /// inside it applying from its own time. Held to the interval's end, it would act late by
+    /// up to an IMU period wherever no other sample splits the interval at the command.
     fn predict_block(&mut self, sh: &mut Shell<B::State, N>) {
-        let dt = sh.t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
-        self.block_t_ns = self.block_t_ns.max(sh.t_ns);
-        let input = self.pending_imu.take().map(|mean| mean.imu);
-        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input.or(self.strapdown.imu().copied())) {
-            let rate = self.strapdown.imu_rate_hz();
-            self.block.predict(&self.vd, sh, &self.command, &imu, rate, dt);
-        }
-        if let Some(c) = self.next.take() {
+        let input = self
+            .pending_imu
+            .take()
+            .map(|mean| mean.imu)
+            .or(self.strapdown.imu().copied());
+        if let Some((c, t_ns)) = self.next.take() {
+            self.predict_block_to(sh, t_ns.min(sh.t_ns), input.as_ref());
             self.apply(sh, c);
+        }
+        self.predict_block_to(sh, sh.t_ns, input.as_ref());
+    }
+
+    /// Predicts the block from its time to `t_ns` under the command in force, `input` the
+    /// interval's mean IMU sample.
+    fn predict_block_to(&mut self, sh: &mut Shell<B::State, N>, t_ns: u64, input: Option<&Imu>) {
+        let dt = t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
+        self.block_t_ns = self.block_t_ns.max(t_ns);
+        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input) {
+            let rate = self.strapdown.imu_rate_hz();
+            self.block.predict(&self.vd, sh, &self.command, imu, rate, dt);
         }
     }
 
@@ -219,13 +252,13 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             voltage: Vector4::from(c.voltage_v).map(|u| u.clamp(0.0, self.vd.battery_v)),
             landed: c.landed != 0,
         };
-        // One command already waits for the pending interval's end (the IMU samples stopped):
-        // the interval is predicted before a second takes its place.
+        // One command already waits in the pending interval (the IMU samples stopped): the
+        // interval is predicted before a second takes its place.
         if self.block_t_ns < sh.t_ns && self.next.is_some() {
             self.current(sh);
         }
         if self.block_t_ns < sh.t_ns {
-            self.next = Some(command);
+            self.next = Some((command, sh.t_ns));
         } else {
             self.apply(sh, command);
         }
@@ -245,13 +278,14 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             return Outcome::default();
         }
         self.predict_block(sh);
+        let lag_s = self.interval_imu.lag_s();
         let interval = self.interval_imu.take().unwrap_or(ImuInterval::single(*imu));
         let mut outcome = Outcome::default();
         if self.strapdown.landed() {
             outcome |= fuse_at_rest(sh, &interval, out);
         }
         if !self.command.landed && sh.x.is_some() {
-            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, out);
+            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, lag_s, out);
         }
         outcome
     }
@@ -283,15 +317,16 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
 const VD_RATE_SIGMA: f64 = 1e-3; // rad/s
 
 /// g_ω (eq. 2.22a, 2.27b): the gyroscope (the interval's mean) reads the block's body rate
-/// plus the strapdown's bias.
+/// plus the strapdown's bias; `rate` is the block's where the mean is valid.
 pub fn rate_measurement<B: VdBlock<N>, const N: usize>(
     x: &B::State,
     ctx: &FilterContext,
     imu: &ImuInterval,
+    rate: &Vector3<f64>,
     t_ns: u64,
 ) -> Measurement<N> {
     let r = imu.variance(ctx.sensors.imu.gyro.noise) + VD_RATE_SIGMA.powi(2);
-    let predicted = B::rate(x) + x.gyro_bias();
+    let predicted = rate + x.gyro_bias();
     Measurement::new(
         SensorRank::Imu as u32,
         imu.imu.seq,
@@ -388,8 +423,8 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
     }
 }
 
-/// What the two model-aided filters' tests check alike: the motor-speed sensor's H and the
-/// block's Φ against finite differences.
+/// What the two model-aided filters' tests check alike (the motor-speed sensor's H and the
+/// block's Φ against finite differences), and the interval's IMU mean.
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -434,5 +469,38 @@ pub(crate) mod tests {
                 phi.column(j)
             );
         }
+    }
+
+    fn sample(t_ns: u64) -> Imu {
+        Imu {
+            t_valid_ns: t_ns,
+            gyro_b_radps: [t_ns as f64 * 1e-9, 0.0, 0.0],
+            ..Default::default()
+        }
+    }
+
+    /// The mean of m samples is valid at their mean time: (m − 1)/2 periods before the last
+    /// for even spacing, wherever they fall for uneven, and at the sample itself for one.
+    #[test]
+    fn an_intervals_mean_is_valid_at_its_samples_mean_time() {
+        for (times, lag) in [
+            (vec![4_000_000, 8_000_000, 12_000_000], 0.004),
+            (vec![16_000_000, 20_000_000], 0.002),
+            (vec![2_000_000, 4_000_000, 6_000_000, 8_000_000, 10_000_000], 0.004),
+            (vec![5_100_000, 9_700_000], 0.0023),
+            (vec![10_000_000], 0.0),
+        ] {
+            let mut mean = ImuMean::default();
+            for &t in &times {
+                mean.add(&sample(t));
+            }
+            assert!((mean.lag_s() - lag).abs() < 1e-12, "{times:?}: {}", mean.lag_s());
+            // The gyroscope reads its time here, so the mean reads the mean time.
+            let last = *times.last().expect("a sample") as f64 * 1e-9;
+            let taken = mean.take().expect("samples came");
+            assert!((taken.imu.gyro_b_radps[0] - (last - lag)).abs() < 1e-12);
+            assert_eq!(taken.samples as usize, times.len());
+        }
+        assert_eq!(ImuMean::default().lag_s(), 0.0);
     }
 }

@@ -135,6 +135,22 @@ impl VehicleDynamics {
         (s, total)
     }
 
+    /// The state `lag_s` before `x` to first order (x − ẋ lag), the voltages held: where the
+    /// block was at the mean time of an interval's IMU samples, which it is predicted past.
+    /// No lag is `x` itself, to the bit.
+    pub fn earlier(&self, x: &Body<f64>, u: &Vector4<f64>, lag_s: f64) -> Body<f64> {
+        if lag_s == 0.0 {
+            return *x;
+        }
+        let r = self.rates(x, u);
+        Body {
+            v_b: x.v_b - r.v_b * lag_s,
+            q: (x.q - r.q * lag_s).normalize(),
+            w: x.w - r.w * lag_s,
+            wm: x.wm - r.wm * lag_s,
+        }
+    }
+
     /// ∂[v̇_b, ω̇_b, ω̇_M, f_b] / ∂[δv_b, δθ, δω_b, δω_M] at `x` (`ROW_*`, `COL_*`).
     pub fn jacobian(&self, x: &Body<f64>, u: &Vector4<f64>) -> SMatrix<f64, ROWS, COLUMNS> {
         flight_jacobian(&self.params, self.gravity, &x.q, &x.v_b, &x.w, &x.wm, u)
@@ -203,6 +219,38 @@ mod tests {
             q: x.q * exp_map(&seg(COL_ATT)),
             w: x.w + seg(COL_W),
             wm: x.wm + Vector4::new(d[COL_WM], d[COL_WM + 1], d[COL_WM + 2], d[COL_WM + 3]),
+        }
+    }
+
+    /// `earlier` undoes the model's own integration over a few milliseconds to first order
+    /// (the residual is second order in the lag), and a lag of 0 is the state to the bit.
+    #[test]
+    fn the_state_a_lag_before_is_the_integration_undone() {
+        let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
+        let vd = VehicleDynamics::new(&filter_context(&cfg, AidingSet::Thesis));
+        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let x0 = body(UnitQuaternion::from_euler_angles(0.2, -0.15, 1.3));
+        let same = vd.earlier(&x0, &u, 0.0);
+        assert_eq!((same.v_b, same.q, same.w, same.wm), (x0.v_b, x0.q, x0.w, x0.wm));
+        for lag in [0.002, 0.004] {
+            let (x1, _) = vd.integrate(&x0, &u, lag, false);
+            let back = vd.earlier(&x1, &u, lag);
+            let r = vd.rates(&x0, &u);
+            // The first-order step leaves ½ ẍ lag²: bounded here by the rates' size times lag².
+            let tol = |rate: f64| 10.0 * rate.abs().max(1.0) * lag * lag * 100.0;
+            assert!((back.v_b - x0.v_b).norm() < tol(r.v_b.norm()), "v_b at {lag}");
+            assert!((back.w - x0.w).norm() < tol(r.w.norm()), "w at {lag}");
+            assert!((back.wm - x0.wm).norm() < tol(r.wm.norm()), "wm at {lag}");
+            assert!(
+                (back.q - x0.q).norm() < tol(r.q.norm()),
+                "q at {lag}: {}",
+                (back.q - x0.q).norm()
+            );
+            // And it moves: the lag is not lost.
+            assert!(
+                (x1.wm - x0.wm).norm() > 3.0 * (back.wm - x0.wm).norm(),
+                "wm moved at {lag}"
+            );
         }
     }
 
