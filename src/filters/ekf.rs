@@ -157,7 +157,7 @@ impl<const N: usize> Ekf<N> {
     /// structure costs nothing to exploit, and no filter needs to describe it. (A skipped term
     /// is a finite zero, and a sum that starts at +0 is unchanged by one, to the bit.)
     pub fn propagate(&mut self, phi: &SMatrix<f64, N, N>, q: &SMatrix<f64, N, N>) {
-        products(&mut self.p, phi);
+        products(&mut self.p, phi, &nonzero_rows(phi));
         self.p += q;
         symmetrise(&mut self.p);
         self.checked = false;
@@ -167,7 +167,14 @@ impl<const N: usize> Ekf<N> {
     /// (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing),
     /// without building and adding N² entries.
     pub fn propagate_diagonal(&mut self, phi: &SMatrix<f64, N, N>, q: &SVector<f64, N>) {
-        products(&mut self.p, phi);
+        self.propagate_structured(phi, &nonzero_rows(phi), q);
+    }
+
+    /// `propagate_diagonal` with Φ's nonzeros given as one mask of columns per row by a
+    /// caller that knows them (`nonzero_rows`): a superset gives the same bits, since each
+    /// extra term is a finite zero added to a sum that started at +0.
+    pub fn propagate_structured(&mut self, phi: &SMatrix<f64, N, N>, rows: &[u64; N], q: &SVector<f64, N>) {
+        products(&mut self.p, phi, rows);
         for (i, q) in q.iter().enumerate() {
             self.p[(i, i)] += q;
         }
@@ -285,9 +292,9 @@ impl<const N: usize> Ekf<N> {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU was just found to have AVX2.
-            return unsafe { rank_one_joseph_avx2(&mut self.p, k.as_slice(), ph.as_slice(), s) };
+            return unsafe { rank_one_joseph_avx2(&mut self.p, &k.data.0[0], &ph.data.0[0], s) };
         }
-        rank_one_joseph(&mut self.p, k.as_slice(), ph.as_slice(), s);
+        rank_one_joseph(&mut self.p, &k.data.0[0], &ph.data.0[0], s);
     }
 
     /// P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K (P Hᵀ)ᵀ − P Hᵀ Kᵀ + K S Kᵀ, valid for any
@@ -333,14 +340,15 @@ impl<const N: usize> Ekf<N> {
             }
             self.checked = true;
         }
-        // Counted without an early exit, so that the loop has no branch; the variance is
-        // looked for only when there is one.
+        // On the bits, without an early exit, so that the loop has no branch: 0 < v < ∞ is
+        // exactly 1 ≤ bits(v) < bits(∞), unsigned (a negative, −0 and NaN lie above, and +0
+        // less one wraps to the top); the variance is looked for only when there is one.
         let p = self.p.as_slice();
-        let bad: usize = (0..N)
-            .map(|i| p[i * (N + 1)])
-            .map(|v| usize::from(!(v > 0.0 && v < f64::INFINITY)))
-            .sum();
-        if bad > 0 {
+        let mut bad = false;
+        for i in 0..N {
+            bad |= p[i * (N + 1)].to_bits().wrapping_sub(1) >= f64::INFINITY.to_bits() - 1;
+        }
+        if bad {
             if let Some((i, v)) = (0..N)
                 .map(|i| (i, p[i * (N + 1)]))
                 .find(|(_, v)| !(*v > 0.0 && *v < f64::INFINITY))
@@ -380,41 +388,36 @@ impl<const N: usize> Ekf<N> {
     /// Covariance of J δx for a 3 × N Jacobian: J P Jᵀ over J's nonzero columns only (a
     /// Jacobian reads a few blocks), each sum in the order of the dense product.
     pub fn covariance_of(&self, j: &SMatrix<f64, 3, N>) -> Matrix3<f64> {
-        // On plain arrays: nalgebra's 3-vector views cost more than the few products they
-        // hold. Each product and sum is the one its vector operation computed.
+        // On plain arrays, over the span of J's nonzero columns (a Jacobian reads one or two
+        // neighbouring blocks): nalgebra's 3-vector views and an index per term cost more than
+        // the few products they hold. Each product and sum is the one its vector operation
+        // computed; a zero of J or of P in the span adds a finite zero to a sum that started
+        // at +0, which changes no bit.
         let (js, p) = (j.as_slice(), self.p.as_slice());
-        let mut used = [0usize; N];
-        let mut n = 0;
-        for (k, column) in js.chunks_exact(3).enumerate() {
-            if column.iter().any(|v| *v != 0.0) {
-                used[n] = k;
-                n += 1;
-            }
-        }
-        let used = &used[..n];
-        // (J P) restricted to the used columns: column c of J P sums J's columns l by P[l, c].
+        let nonzero = |k: &usize| js[3 * k..3 * k + 3].iter().any(|v| *v != 0.0);
+        let (Some(lo), Some(hi)) = ((0..N).find(nonzero), (0..N).rev().find(nonzero)) else {
+            return Matrix3::zeros();
+        };
+        let span = &js[3 * lo..3 * (hi + 1)];
+        // (J P) over the span: column c of J P sums J's columns l by P[l, c].
         let mut jp = [[0.0; 3]; N];
-        for (slot, &c) in jp.iter_mut().zip(used) {
-            let p_c = &p[c * N..(c + 1) * N];
-            for &l in used {
-                let p = p_c[l];
-                if p != 0.0 {
-                    for (s, j) in slot.iter_mut().zip(&js[3 * l..3 * l + 3]) {
-                        *s += j * p;
-                    }
+        for (slot, p_c) in jp.iter_mut().zip(p.chunks_exact(N).skip(lo)).take(hi + 1 - lo) {
+            for (j, &p) in span.chunks_exact(3).zip(&p_c[lo..=hi]) {
+                for (s, j) in slot.iter_mut().zip(j) {
+                    *s += j * p;
                 }
             }
         }
         let mut cov = Matrix3::zeros();
         for b in 0..3 {
-            for (col, &k) in jp.iter().zip(used) {
-                let f = js[3 * k + b];
-                if f != 0.0 {
-                    for (r, c) in col.iter().enumerate() {
-                        cov[(r, b)] += c * f;
-                    }
+            let mut column = [0.0; 3];
+            for (col, j) in jp.iter().zip(span.chunks_exact(3)) {
+                let f = j[b];
+                for (r, c) in column.iter_mut().zip(col) {
+                    *r += c * f;
                 }
             }
+            cov.set_column(b, &Vector3::from(column));
         }
         cov
     }
@@ -422,12 +425,22 @@ impl<const N: usize> Ekf<N> {
 
 /// `Ekf::joseph_scalar` on P.
 #[inline(always)]
-fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
-    for j in 0..N {
+fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64; N], ph: &[f64; N], s: f64) {
+    for (j, col) in p.as_mut_slice().chunks_exact_mut(N).enumerate() {
         let (a, b) = (s * k[j] - ph[j], k[j]);
-        // Slices of one length, so that the loop is vectorised.
-        let col = &mut p.as_mut_slice()[j * N..j * N + j + 1];
-        for ((p, ki), phi) in col.iter_mut().zip(&k[..=j]).zip(&ph[..=j]) {
+        // Rows 0..=j in whole lanes of 4, so that the loop is vectorised without a remainder
+        // (but at the matrix's end): the rows under the diagonal that this takes too are
+        // overwritten by the mirror.
+        let end = ((j / 4 + 1) * 4).min(N);
+        let (col, k, ph) = (&mut col[..end], &k[..end], &ph[..end]);
+        let mut lanes = col.chunks_exact_mut(4);
+        let (mut k4, mut ph4) = (k.chunks_exact(4), ph.chunks_exact(4));
+        for ((p, ki), phi) in (&mut lanes).zip(&mut k4).zip(&mut ph4) {
+            for ((p, ki), phi) in p.iter_mut().zip(ki).zip(phi) {
+                *p += ki * a - phi * b;
+            }
+        }
+        for ((p, ki), phi) in lanes.into_remainder().iter_mut().zip(k4.remainder()).zip(ph4.remainder()) {
             *p += ki * a - phi * b;
         }
     }
@@ -441,75 +454,82 @@ fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[
 /// `rank_one_joseph` compiled for AVX2, the same bits (`transition_products_avx2`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64], ph: &[f64], s: f64) {
+unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64; N], ph: &[f64; N], s: f64) {
     rank_one_joseph(p, k, ph, s)
 }
 
-/// P ← Φ P Φᵀ (`transition_products`), compiled for AVX2 where the CPU has it.
-fn products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU was just found to have AVX2.
-        return unsafe { transition_products_avx2(p, phi) };
-    }
-    transition_products(p, phi)
-}
-
-/// P ← Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric.
-#[inline(always)]
-fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
+/// Φ's nonzeros row by row, as a mask of their columns: the only terms of both products of
+/// `transition_products`. Built from Φ's contiguous columns without a branch, so that finding
+/// them costs a few instructions per column rather than a test and a store per entry.
+pub fn nonzero_rows<const N: usize>(phi: &SMatrix<f64, N, N>) -> [u64; N] {
     const { assert!(N <= 64, "a row's nonzeros are a mask of 64 bits") };
-    // Φ's nonzeros row by row, as a mask of their columns: both products' only terms. Built
-    // from Φ's contiguous columns without a branch, so that finding them costs a few
-    // instructions per column rather than a test and a store per entry.
     let mut rows = [0u64; N];
     for (k, column) in phi.as_slice().chunks_exact(N).enumerate() {
         for (mask, f) in rows.iter_mut().zip(column) {
             *mask |= u64::from(*f != 0.0) << k;
         }
     }
-    // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
-    // contiguous, so it is built as U = Tᵀ, column i, and turned.
-    let mut u = SMatrix::<f64, N, N>::zeros();
-    rows_weighted_columns(p, phi, &rows, &mut u);
-    let t = u.transpose();
-    // Φ P Φᵀ = T Φᵀ: column j sums T's columns k weighted by Φ's row j, where nonzero.
-    rows_weighted_columns(&t, phi, &rows, p);
+    rows
 }
 
-/// Writes into `out` the matrix whose column i is Σ_k Φ[i, k] · m's column k over the columns
-/// k in row i's mask of Φ's nonzeros, k ascending: both products of `transition_products`.
-/// Each column is summed in a local that stays in registers (as in `mul`); f·x and x·f are
-/// the same bits.
-#[inline(always)]
-fn rows_weighted_columns<const N: usize>(
-    m: &SMatrix<f64, N, N>,
-    phi: &SMatrix<f64, N, N>,
-    rows: &[u64; N],
-    out: &mut SMatrix<f64, N, N>,
-) {
-    let (m_s, phi_s) = (m.as_slice(), phi.as_slice());
-    for (i, (&row, column)) in rows.iter().zip(out.as_mut_slice().chunks_exact_mut(N)).enumerate() {
-        let mut acc = [0.0; N];
-        let mut rest = row;
-        while rest != 0 {
-            let k = rest.trailing_zeros() as usize;
-            rest &= rest - 1;
-            let f = phi_s[k * N + i];
-            for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
-                *o += f * x;
-            }
-        }
-        column.copy_from_slice(&acc);
+/// P ← Φ P Φᵀ (`transition_products`), compiled for AVX2 where the CPU has it.
+fn products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { transition_products_avx2(p, phi, rows) };
     }
+    transition_products(p, phi, rows)
+}
+
+/// P ← Φ P Φᵀ for `Ekf::propagate`, P exactly symmetric, over the terms in `rows`.
+#[inline(always)]
+fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
+    // contiguous, so it is summed as a column and stored as T's row.
+    let mut t = SMatrix::<f64, N, N>::zeros();
+    let t_s = t.as_mut_slice();
+    for (i, &row) in rows.iter().enumerate() {
+        let acc = weighted_columns(p, phi, i, row);
+        for (column, v) in t_s.chunks_exact_mut(N).zip(&acc) {
+            column[i] = *v;
+        }
+    }
+    // Φ P Φᵀ = T Φᵀ: column j sums T's columns k weighted by Φ's row j, where nonzero.
+    for (j, (&row, column)) in rows.iter().zip(p.as_mut_slice().chunks_exact_mut(N)).enumerate() {
+        column.copy_from_slice(&weighted_columns(&t, phi, j, row));
+    }
+}
+
+/// Σ_k Φ[i, k] · m's column k over the columns k in `row`, Φ's row i's mask, k ascending: a
+/// column of either product of `transition_products`. Summed in a local that stays in
+/// registers (as in `mul`); f·x and x·f are the same bits.
+#[inline(always)]
+fn weighted_columns<const N: usize>(m: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, i: usize, row: u64) -> [f64; N] {
+    let (m_s, phi_s) = (m.as_slice(), phi.as_slice());
+    let mut acc = [0.0; N];
+    let mut rest = row;
+    while rest != 0 {
+        let k = rest.trailing_zeros() as usize;
+        rest &= rest - 1;
+        let f = phi_s[k * N + i];
+        for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
+            *o += f * x;
+        }
+    }
+    acc
 }
 
 /// `transition_products` compiled for AVX2 (4 lanes where the baseline has 2). Without FMA
 /// the lanes do the baseline's multiplications and additions in its order: the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn transition_products_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>) {
-    transition_products(p, phi)
+unsafe fn transition_products_avx2<const N: usize>(
+    p: &mut SMatrix<f64, N, N>,
+    phi: &SMatrix<f64, N, N>,
+    rows: &[u64; N],
+) {
+    transition_products(p, phi, rows)
 }
 
 /// Makes `p` exactly symmetric: each pair of entries becomes their mean.

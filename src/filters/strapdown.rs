@@ -113,6 +113,20 @@ pub fn transition<const N: usize>(
     phi
 }
 
+/// The columns `transition` can make nonzero, row by row (`Ekf::propagate_structured`): the
+/// diagonal, δp on δv's own axis, on δθ and on δb_a; δv on δθ, δb_a and δb_ω; δθ on δθ and
+/// δb_ω. Known from F's blocks, so that Φ's entries need not be searched for them.
+pub fn transition_rows<const N: usize>() -> [u64; N] {
+    let bits = |b: Block| ((1u64 << b.dim) - 1) << b.start;
+    let mut rows: [u64; N] = std::array::from_fn(|i| 1 << i);
+    for i in 0..3 {
+        rows[P.start + i] |= 1 << (V.start + i) | bits(ATT) | bits(BA);
+        rows[V.start + i] |= bits(ATT) | bits(BA) | bits(BW);
+        rows[ATT.start + i] |= bits(ATT) | bits(BW);
+    }
+    rows
+}
+
 /// Where a standing strapdown filter starts: its navigation core, the barometer's offset,
 /// and P0 of both.
 pub struct StandingStart<const N: usize> {
@@ -474,7 +488,7 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         for i in 0..3 {
             q[V.start + i] += nl;
         }
-        ekf.propagate_diagonal(&phi, &q);
+        ekf.propagate_structured(&phi, &transition_rows::<N>(), &q);
     }
 
     /// Computes the interval's covariance where it was put off: before anything reads or
@@ -651,6 +665,10 @@ mod tests {
                 ..Default::default()
             };
             let phi = transition::<N>(&x, &imu, 9.81, None, dt);
+            let rows = transition_rows::<N>();
+            for (i, found) in crate::filters::ekf::nonzero_rows(&phi).iter().enumerate() {
+                assert_eq!(found & !rows[i], 0, "row {i}: a nonzero outside transition_rows");
+            }
             let base = mechanise(&x, &imu, 9.81, dt);
             let eps = 1e-6;
             for j in 0..N {
