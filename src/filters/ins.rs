@@ -132,7 +132,8 @@ impl<const N: usize> Design<N> for InsGps<N> {
     type State = Nominal;
 
     fn predict(&mut self, sh: &mut Shell<Nominal, N>, t_ns: u64) {
-        self.strapdown.predict(sh, t_ns);
+        // Every reader of the state below settles it first, or asks the strapdown for it.
+        self.strapdown.predict_deferred(sh, t_ns);
     }
 
     fn fuse(&mut self, sh: &mut Shell<Nominal, N>, sample: &AnyMessage, out: &mut Vec<Innovation>) -> Outcome {
@@ -181,12 +182,12 @@ impl<const N: usize> Design<N> for InsGps<N> {
     }
 
     fn estimate(&self, sh: &Shell<Nominal, N>) -> Estimate {
-        let ekf = self.strapdown.covariance(sh);
-        let mut e = sh.estimate(&ekf, sh.ledger.status(sh.status));
+        let (x, ekf) = self.strapdown.current(sh);
+        let mut e = sh.estimate_at(x.as_ref(), &ekf, sh.ledger.status(sh.status));
         e.landed = self.strapdown.landed() as u8;
         e.motor_omega_radps = [f64::NAN; 4];
         e.var_motor_omega = [f64::NAN; 4];
-        let Some(x) = sh.x.as_ref() else { return e };
+        let Some(x) = x.as_ref() else { return e };
         ned_velocity_estimate(&mut e, &ekf, V, ATT, &x.nav.v, &x.nav.q);
         e.omega_b_radps = self.strapdown.rate(x);
         e.var_omega_b = ekf.diagonal(BW);

@@ -273,6 +273,11 @@ impl<S: NavState, const N: usize> Shell<S, N> {
     /// barometer offset; NaN where the filter has no state. The design adds its velocity,
     /// rates, rotor speeds and parameters.
     pub fn estimate(&self, ekf: &Ekf<N>, status: u8) -> Estimate {
+        self.estimate_at(self.x.as_ref(), ekf, status)
+    }
+
+    /// `estimate` of nominal state `x` (the filter's own, or one brought up to date).
+    pub fn estimate_at(&self, x: Option<&S>, ekf: &Ekf<N>, status: u8) -> Estimate {
         let mut e = Estimate {
             t_valid_ns: self.t_ns,
             status,
@@ -284,7 +289,7 @@ impl<S: NavState, const N: usize> Shell<S, N> {
             ..Default::default()
         };
         e.param_id[0] = param::BARO_OFFSET;
-        let Some(x) = self.x.as_ref() else {
+        let Some(x) = x else {
             e.p_n_m = [f64::NAN; 3];
             e.q_nb = [f64::NAN; 4];
             return e;

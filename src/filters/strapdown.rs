@@ -277,6 +277,9 @@ pub struct Strapdown<S, const N: usize> {
     landed: bool,
     /// The attitude the filter started with: the linearisation point while landed.
     rest_attitude: Option<UnitQuaternion<f64>>,
+    /// The nominal state is the snapshot's, its held prediction to the filter's time put off
+    /// (`predict_deferred`) until something reads it (`settle`, `nominal`).
+    behind: bool,
 }
 
 impl<S: Inertial, const N: usize> Strapdown<S, N> {
@@ -288,6 +291,7 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
             imu_interval_ns: crate::sensors::period_ns(ctx.sensors.imu.rate_hz),
             landed,
             rest_attitude: None,
+            behind: false,
         }
     }
 
@@ -336,6 +340,19 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
 
     /// Predicts from `sh.t_ns` to `t_ns` with the held sample.
     pub fn predict(&mut self, sh: &mut Shell<S, N>, t_ns: u64) {
+        self.predict_held(sh, t_ns, false);
+    }
+
+    /// As `predict`, but a prediction inside the interval leaves the nominal state where the
+    /// interval started until something reads it: the sample that closes the interval
+    /// re-integrates it from there, so a held prediction nothing read is never made. For a
+    /// design whose every reader of the state goes through `settle` (which catches up) or
+    /// `nominal`.
+    pub fn predict_deferred(&mut self, sh: &mut Shell<S, N>, t_ns: u64) {
+        self.predict_held(sh, t_ns, true);
+    }
+
+    fn predict_held(&mut self, sh: &mut Shell<S, N>, t_ns: u64, defer: bool) {
         let (Some(imu), Some(x)) = (self.imu, sh.x.as_ref()) else {
             return;
         };
@@ -352,14 +369,40 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         }
         match self.snapshot.as_ref() {
             Some(s) if s.p.is_none() && s.last_ns == imu.t_valid_ns && t_ns <= interval_end(s.t_ns) => {
-                let (input, dt, _) = self.span(s, &imu, t_ns);
-                sh.x = Some(s.x.with_nav(mechanise(s.x.nav(), &input, sh.ctx.gravity, dt)));
+                if defer {
+                    self.behind = true;
+                } else {
+                    sh.x = Some(self.held(s, &imu, &sh.ctx, t_ns));
+                }
             }
             _ => {
                 self.settle(sh);
                 let dt = (t_ns - sh.t_ns) as f64 * 1e-9;
                 self.mechanise(sh, imu, dt, self.noise_period_s());
             }
+        }
+    }
+
+    /// The held prediction from the snapshot's state to `t_ns`.
+    fn held(&self, s: &Snapshot<S, N>, imu: &Imu, ctx: &FilterContext, t_ns: u64) -> S {
+        let (input, dt, _) = self.span(s, imu, t_ns);
+        s.x.with_nav(mechanise(s.x.nav(), &input, ctx.gravity, dt))
+    }
+
+    /// The nominal state at `sh.t_ns`: the held prediction where it was put off, else the
+    /// filter's own.
+    pub fn nominal(&self, sh: &Shell<S, N>) -> Option<S> {
+        match (self.behind, self.snapshot.as_ref(), self.imu, sh.x) {
+            (true, Some(s), Some(imu), Some(_)) => Some(self.held(s, &imu, &sh.ctx, sh.t_ns)),
+            (_, _, _, x) => x,
+        }
+    }
+
+    /// Makes the held prediction that `predict_deferred` put off.
+    fn catch_up(&mut self, sh: &mut Shell<S, N>) {
+        if self.behind {
+            sh.x = self.nominal(sh);
+            self.behind = false;
         }
     }
 
@@ -422,12 +465,25 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
     /// The state diverged: nothing to re-integrate.
     pub fn reset(&mut self) {
         self.snapshot = None;
+        self.behind = false;
     }
 
     /// The covariance at `sh.t_ns`: a copy brought up to date where it was put off, else
     /// the filter's own.
     pub fn covariance<'a>(&self, sh: &'a Shell<S, N>) -> Cow<'a, Ekf<N>> {
-        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) {
+        self.covariance_at(sh, self.nominal(sh).as_ref())
+    }
+
+    /// The nominal state and the covariance at `sh.t_ns` (`nominal`, `covariance`).
+    pub fn current<'a>(&self, sh: &'a Shell<S, N>) -> (Option<S>, Cow<'a, Ekf<N>>) {
+        let x = self.nominal(sh);
+        let ekf = self.covariance_at(sh, x.as_ref());
+        (x, ekf)
+    }
+
+    /// `covariance` given the nominal state at `sh.t_ns`.
+    fn covariance_at<'a>(&self, sh: &'a Shell<S, N>, x: Option<&S>) -> Cow<'a, Ekf<N>> {
+        if let (Some(s), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, x) {
             if s.p.is_none() && s.t_ns < sh.t_ns {
                 let mut ekf = sh.ekf.clone();
                 let (input, dt, noise_period_s) = self.span(s, &imu, sh.t_ns);
@@ -491,9 +547,11 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         ekf.propagate_structured(&phi, &transition_rows::<N>(), &q);
     }
 
-    /// Computes the interval's covariance where it was put off: before anything reads or
-    /// changes the covariance, or the held prediction goes on past this interval.
+    /// Computes the interval's covariance where it was put off (and the held prediction where
+    /// `predict_deferred` put it off): before anything reads or changes the state or the
+    /// covariance, or the held prediction goes on past this interval.
     pub fn settle(&mut self, sh: &mut Shell<S, N>) {
+        self.catch_up(sh);
         let (Some(snapshot), Some(imu), Some(x)) = (self.snapshot.as_ref(), self.imu, sh.x.as_ref()) else {
             return;
         };
@@ -523,6 +581,8 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
             taken,
             last_ns,
         } = snapshot;
+        // The interval is mechanised from its start below: a put-off prediction is not needed.
+        self.behind = false;
         if t0 >= sh.t_ns {
             return;
         }
