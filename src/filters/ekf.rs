@@ -486,15 +486,13 @@ fn products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>
 #[inline(always)]
 fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
     // Row i of T = Φ P sums P's rows k, which are its columns (P is exactly symmetric):
-    // contiguous, so it is summed as a column and stored as T's row.
-    let mut t = SMatrix::<f64, N, N>::zeros();
-    let t_s = t.as_mut_slice();
-    for (i, &row) in rows.iter().enumerate() {
-        let acc = weighted_columns(p, phi, i, row);
-        for (column, v) in t_s.chunks_exact_mut(N).zip(&acc) {
-            column[i] = *v;
-        }
+    // contiguous, so it is built as U = Tᵀ, column i, and turned. (Stored straight into T's
+    // row, the sum is split into scalars for the scattered stores and repacked every term.)
+    let mut u = SMatrix::<f64, N, N>::zeros();
+    for (i, (&row, column)) in rows.iter().zip(u.as_mut_slice().chunks_exact_mut(N)).enumerate() {
+        column.copy_from_slice(&weighted_columns(p, phi, i, row));
     }
+    let t = u.transpose();
     // Φ P Φᵀ = T Φᵀ: column j sums T's columns k weighted by Φ's row j, where nonzero.
     for (j, (&row, column)) in rows.iter().zip(p.as_mut_slice().chunks_exact_mut(N)).enumerate() {
         column.copy_from_slice(&weighted_columns(&t, phi, j, row));
