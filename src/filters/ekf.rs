@@ -561,30 +561,42 @@ fn finite_lanes<const N: usize>(m: &SMatrix<f64, N, N>) -> bool {
 /// times — exact enough for a transition whose poles times the step are far outside a
 /// series' radius.
 pub fn expm<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    expm_with_constants::<M, M>(a)
+}
+
+/// `expm` of a transition whose rows from Q on are zero: states that are constants, such as
+/// estimated parameters. exp(A) is then [[e^A₁₁, Γ], [0, I]] and every power and product on
+/// the way keeps the zero block, so only the first Q rows are summed in full. The same bits
+/// as `expm` (and `expm` itself where a row from Q on is not zero).
+pub fn expm_with_constants<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    const { assert!(Q <= M) };
+    if (Q..M).any(|i| a.row(i).iter().any(|x| *x != 0.0)) {
+        return expm(a);
+    }
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU was just found to have AVX2.
-        return unsafe { expm_avx2(a) };
+        return unsafe { expm_avx2::<M, Q>(a) };
     }
-    expm_scaled(a)
+    expm_scaled::<M, Q>(a)
 }
 
 /// `expm` compiled for AVX2, the same bits (`transition_products_avx2`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn expm_avx2<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
-    expm_scaled(a)
+unsafe fn expm_avx2<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    expm_scaled::<M, Q>(a)
 }
 
 #[inline(always)]
-fn expm_scaled<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+fn expm_scaled<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     // An infinite entry would never let the balancing's halving settle nor the squarings end:
     // a transition that is not finite is reported as such, by the covariance check, at once.
     if !a.iter().all(|x| x.is_finite()) {
         return SMatrix::from_element(f64::NAN);
     }
     let (d, balanced) = balance(a);
-    let mut e = expm_balanced(&balanced);
+    let mut e = expm_balanced::<M, Q>(&balanced);
     // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
     // one is the quotient.
     for j in 0..M {
@@ -677,8 +689,10 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
     (d, b)
 }
 
+/// The exponential of a balanced A whose rows from Q on are zero (`expm_with_constants`);
+/// balancing keeps them zero, as it scales a zero row by a power of two.
 #[inline(always)]
-fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+fn expm_balanced<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     let norm = (0..M).map(|j| a.column(j).lp_norm(1)).fold(0.0, f64::max);
     let squarings = if norm > 0.5 {
         (norm / 0.5).log2().ceil() as i32
@@ -702,14 +716,14 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
         // Horner: I + B (I + B/2 (I + B/3 (… (I + B/k)))), k − 1 products.
         let mut e = id + b / order as f64;
         for k in (1..order).rev() {
-            e = id + mul(&b, &e) / k as f64;
+            e = id + mul_constants::<M, Q>(&b, &e) / k as f64;
         }
         e
     } else {
         // Paterson–Stockmeyer: Σ_{i<4} Bⁱ/i! + B⁴ Σ_{i≥4} B^(i−4)/i!, four products.
-        let b2 = mul(&b, &b);
-        let b3 = mul(&b2, &b);
-        let b4 = mul(&b2, &b2);
+        let b2 = mul_constants::<M, Q>(&b, &b);
+        let b3 = mul_constants::<M, Q>(&b2, &b);
+        let b4 = mul_constants::<M, Q>(&b2, &b2);
         let c = |i: usize| {
             if i <= order {
                 1.0 / (1..=i).map(|j| j as f64).product::<f64>()
@@ -733,15 +747,56 @@ fn expm_balanced<const M: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
             *l = *l + x1 + x2 * c2 + x3 * c3;
             *h = *h * c4 + x1 * c5 + x2 * c6 + x3 * c7 + x4 * c8;
         }
-        for (l, e) in low.as_mut_slice().iter_mut().zip(mul(&b4, &high).as_slice()) {
+        for (l, e) in low
+            .as_mut_slice()
+            .iter_mut()
+            .zip(mul_constants::<M, Q>(&b4, &high).as_slice())
+        {
             *l += e;
         }
         low
     };
     for _ in 0..squarings {
-        e = mul(&e, &e);
+        e = mul_constants::<M, Q>(&e, &e);
     }
     e
+}
+
+/// A B of two M × M matrices whose rows from Q on are zero left of column Q (`expm`'s powers,
+/// its polynomials and their squares): the product's are too, its corner from (Q, Q) is the
+/// corners' product, and its first Q rows are summed as `mul_columns` sums them, B's zeros
+/// skipped. Every sum has the order of the full product's (the terms it leaves out are
+/// finite zeros, which leave a sum that starts at +0 unchanged to the bit).
+#[inline(always)]
+fn mul_constants<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>, b: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
+    let mut out = SMatrix::<f64, M, M>::zeros();
+    let a = a.as_slice();
+    for j in 0..M {
+        let mut acc = [0.0; Q];
+        for k in 0..M {
+            let c = b[(k, j)];
+            if c == 0.0 {
+                continue;
+            }
+            for (o, x) in acc.iter_mut().zip(&a[k * M..k * M + Q]) {
+                *o += x * c;
+            }
+        }
+        out.as_mut_slice()[j * M..j * M + Q].copy_from_slice(&acc);
+        if j >= Q {
+            for i in Q..M {
+                let mut s = 0.0;
+                for k in Q..M {
+                    let c = b[(k, j)];
+                    if c != 0.0 {
+                        s += a[k * M + i] * c;
+                    }
+                }
+                out[(i, j)] = s;
+            }
+        }
+    }
+    out
 }
 
 /// A B for fixed sizes, column by column on contiguous slices so that the inner loop is
@@ -843,6 +898,40 @@ mod tests {
             let mut a = SMatrix::<f64, 4, 4>::identity();
             a[(1, 2)] = bad;
             assert!(expm(&a).iter().all(|x| x.is_nan()), "{bad}");
+        }
+    }
+
+    /// With constants' rows (zero from Q on), the exponential that multiplies only the first Q
+    /// rows gives `expm`'s bits, its Horner and Paterson–Stockmeyer orders and with or without
+    /// squarings, and exactly [0, I] in those rows.
+    #[test]
+    fn the_exponential_with_constants_is_expm_to_the_bit() {
+        let mut seed = 19u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for scale in [1e-4, 0.02, 0.3, 1.0, 4.0] {
+            for _ in 0..8 {
+                let mut a = SMatrix::<f64, 19, 19>::from_fn(|i, _| if i < 16 { next() * scale } else { 0.0 });
+                // Unbalanced units, as a transition's: some rows and columns far larger.
+                for k in [2, 9, 17] {
+                    a.column_mut(k).scale_mut(64.0);
+                }
+                let (want, got) = (expm(&a), expm_with_constants::<19, 16>(&a));
+                assert!(want.iter().all(|x| x.is_finite()), "scale {scale}: not finite");
+                assert!(
+                    want.iter().zip(got.iter()).all(|(w, g)| w.to_bits() == g.to_bits()),
+                    "scale {scale}"
+                );
+                for i in 16..19 {
+                    for j in 0..19 {
+                        assert_eq!(got[(i, j)], if i == j { 1.0 } else { 0.0 });
+                    }
+                }
+            }
         }
     }
 

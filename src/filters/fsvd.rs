@@ -27,7 +27,7 @@
 
 use super::aiding::*;
 use super::aids::{fuse_gnss, BaroAid, MagAid};
-use super::ekf::{expm, mul, Block, Measurement};
+use super::ekf::{expm_with_constants, mul, Block, Measurement};
 use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
@@ -562,8 +562,9 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         f.fixed_view_mut::<3, 3>(6, 6).copy_from(&-skew(&x.w));
         f.fixed_view_mut::<3, 3>(6, 9).copy_from(&Matrix3::identity());
         // The feet's springs and dampers are stiff (tilt poles near −700 /s): a series in
-        // F dt alone would not converge, so `expm` scales and squares.
-        expm(&(f * dt))
+        // F dt alone would not converge, so `expm` scales and squares. The estimated
+        // parameters after the plain FSVD's columns are constants: their rows of F are zero.
+        expm_with_constants::<M, PLAIN_M>(&(f * dt))
     }
 
     /// ∂(ṗ, v̇_b, ω̇_b, ω̇_M) over the model's columns at `x` (the attitude's rows left zero).
