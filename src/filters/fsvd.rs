@@ -32,7 +32,9 @@ use super::shell::{Design, ErrorStateFilter, NavState, Outcome, Shell};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use crate::models::ground::{GroundContact, CONTACT_ATT, CONTACT_COLUMNS, CONTACT_P, CONTACT_V, CONTACT_W};
+use crate::models::ground::{
+    GroundContact, ANY_FOOT_SLIDES, CONTACT_ATT, CONTACT_COLUMNS, CONTACT_P, CONTACT_V, CONTACT_W,
+};
 use crate::models::quadrotor::{
     derivative, flight_jacobian, rotor_output, rotor_position, External, QuadrotorParams, JAC_LN_MASS, JAC_ROWS,
     JAC_ROW_F, JAC_ROW_V, JAC_ROW_W, JAC_ROW_WM,
@@ -121,6 +123,9 @@ const FLOOR_WM: f64 = 1e-12; // rad²/s³
 const FLOOR_PROPULSION: f64 = 1e-10; // 1/s, on the logarithms
 /// The truth's integration step; the filter integrates its model with the same.
 const SUBSTEP_S: f64 = 0.002;
+/// How far F dt may move over a standing step for one exponential to serve (`settled`): a
+/// thousandth of Φ's entries, ten times below the Jacobian test's tolerance on its feet.
+const SETTLED_F_DT: f64 = 1e-3;
 /// P0 σ of the body rate at the start, rad/s: the vehicle stands still.
 const INITIAL_RATE_SIGMA: f64 = 1e-3;
 /// Loss of the prediction's input (CONTRACT.md): a command is stamped for the next tick, so
@@ -210,6 +215,13 @@ impl<T: RealField + Copy> Model<T> {
             }
             None => (External::none(), false),
         }
+    }
+
+    /// `Contact::mode` in state `x` (0 without a ground).
+    fn contact_mode(&self, x: &State<T>) -> u16 {
+        self.ground
+            .as_ref()
+            .map_or(0, |g| g.contact(self.params.arm, &x.p, &x.v_b, &x.q, &x.w).mode)
     }
 
     /// eq. 4.1 with the motors (eq. 4.12) and the ground's reaction.
@@ -627,21 +639,23 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         phi
     }
 
-    /// The state `dt` after `x` and the transition Φ over that step. In flight Φ is taken at
-    /// mid-step: a Jacobian frozen at the start misses how the state moves within the step
-    /// (0.4 % on the rotor rows). On its feet the state moves faster than one F can follow
-    /// (contact poles near −700 /s), so there Φ is the product of one per 2 ms sub-step.
+    /// The state `dt` after `x` and the transition Φ over that step, taken at mid-step: a
+    /// Jacobian frozen at the start misses how the state moves within the step (0.4 % on the
+    /// rotor rows). Where the feet's contact changes its mode within the step (a foot meets
+    /// or leaves the ground, its spring stops pushing, it slides), F jumps at the kink, so
+    /// there Φ is the product of one per 2 ms sub-step. Within one mode — in flight, and
+    /// standing firmly — the contact is smooth and F barely moves over the step, so one
+    /// exponential at mid-step serves, stiff (contact poles near −700 /s) as it is.
     /// Also returns the mid-step state, where the process noise is evaluated.
     fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, SMatrix<f64, N, N>, State<f64>) {
         let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
-        // Standing at the start, the sub-steps' products are needed whatever the end: the
-        // end is then integrated by the sub-step loop, whose steps are `integrate`'s.
-        let standing = self.model.contact(x).1;
-        if !standing {
-            let end = integrate(&self.model, x, &self.input, dt);
-            if !self.model.contact(&end).1 {
-                return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
-            }
+        let end = integrate(&self.model, x, &self.input, dt);
+        let mode = self.model.contact_mode(x);
+        let one_mode = mode & ANY_FOOT_SLIDES == 0
+            && self.model.contact_mode(&end) == mode
+            && (mode == 0 || self.model.contact_mode(&mid) == mode && self.settled(x, &end, dt));
+        if one_mode {
+            return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
         }
         let (steps, h) = substeps(dt);
         let mut s = *x;
@@ -652,11 +666,19 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
             let phi = self.model_transition(&mid, h);
             e = Some(e.map_or(phi, |e| mul(&phi, &e)));
-            // The same steps as `integrate`'s over dt: the last one ends at its end.
             s = rk4_step(&self.model, &s, &self.input, h);
         }
         let e = e.unwrap_or_else(SMatrix::identity);
-        (s, Self::full_transition(&e), mid)
+        (end, Self::full_transition(&e), mid)
+    }
+
+    /// Whether F moves so little from `x` to `end` that one exponential at mid-step is the
+    /// product of the sub-steps' (F dt changes by at most `SETTLED_F_DT` in any entry). On its
+    /// feet after a correction the feet's velocities die out within a few ms, and F's terms
+    /// in them with it: one F at mid-step then misses Φ by a tenth in the yaw column.
+    fn settled(&self, x: &State<f64>, end: &State<f64>, dt: f64) -> bool {
+        let change = self.model_jacobian(end) - self.model_jacobian(x);
+        change.amax() * dt <= SETTLED_F_DT
     }
 
     /// B = ∂f/∂u (N × 4) at `x` by dual numbers: a voltage moves the rotor speeds and, through

@@ -31,12 +31,29 @@ pub struct GroundContact<T> {
     pub friction_damping: T,
 }
 
-/// The contact's force and moment on the body, and whether any foot touches.
+/// The contact's force and moment on the body, whether any foot touches, and its mode.
 #[derive(Debug, Clone, Copy)]
 pub struct Contact<T> {
     pub external: External<T>,
     pub touching: bool,
+    /// Which branch of its piecewise law each foot is on: bits 3i, 3i + 1 and 3i + 2 say that
+    /// foot i touches, that its spring pushes, that it slides on the friction cone. Within one
+    /// mode the reaction is smooth in the state; its kinks are where the mode changes.
+    pub mode: u16,
 }
+
+/// `Contact::mode`'s bits of foot i.
+pub const fn foot_touches(i: usize) -> u16 {
+    1 << (3 * i)
+}
+pub const fn foot_pushes(i: usize) -> u16 {
+    2 << (3 * i)
+}
+pub const fn foot_slides(i: usize) -> u16 {
+    4 << (3 * i)
+}
+/// Every foot's sliding bit.
+pub const ANY_FOOT_SLIDES: u16 = foot_slides(0) | foot_slides(1) | foot_slides(2) | foot_slides(3);
 
 impl GroundContact<f64> {
     /// The vehicle file's ground; `None` where it is disabled (a vehicle that never lands).
@@ -59,8 +76,7 @@ impl GroundContact<f64> {
     }
 
     /// The contact and ∂[force_b; moment_b] / ∂[δp_n, δv_b, δθ, δω_b] (`CONTACT_*`) in
-    /// closed form, foot by foot as `contact` sums them: the filters take it at every 2 ms
-    /// sub-step while a foot touches.
+    /// closed form, foot by foot as `contact` sums them.
     pub fn jacobian(
         &self,
         arm: f64,
@@ -154,10 +170,15 @@ impl<T: RealField + Copy> GroundContact<T> {
         let zero = T::zero();
         let mut external = External::none();
         let mut touching = false;
+        let mut mode = 0;
         // No foot is lower than `arm` below the centre: high above the ground (twice that,
         // clear of rounding) nothing touches, and the per-foot work is skipped.
         if p_n.z + arm + arm < zero {
-            return Contact { external, touching };
+            return Contact {
+                external,
+                touching,
+                mode,
+            };
         }
         let c_nb = dcm_nb(q_nb);
         for i in 0..4 {
@@ -167,20 +188,31 @@ impl<T: RealField + Copy> GroundContact<T> {
                 continue;
             }
             touching = true;
+            mode |= foot_touches(i);
             let foot_vel_n = c_nb * (v_b + omega_b.cross(&r));
             let pressed = self.stiffness * foot_n.z + self.damping * foot_vel_n.z;
-            let normal_force = if pressed > zero { pressed } else { zero };
+            let normal_force = if pressed > zero {
+                mode |= foot_pushes(i);
+                pressed
+            } else {
+                zero
+            };
             let mut tangential = -foot_vel_n.xy() * self.friction_damping;
             let limit = self.friction_coeff * normal_force;
             // Compared squared: the norm of a zero dual vector has no derivative.
             if tangential.norm_squared() > limit * limit {
+                mode |= foot_slides(i);
                 tangential *= limit / tangential.norm();
             }
             let force_b = c_nb.transpose() * Vector3::new(tangential.x, tangential.y, -normal_force);
             external.force_b += force_b;
             external.moment_b += r.cross(&force_b);
         }
-        Contact { external, touching }
+        Contact {
+            external,
+            touching,
+            mode,
+        }
     }
 }
 
@@ -261,6 +293,10 @@ mod tests {
             &Vector3::zeros(),
         );
         assert!(c.touching);
+        assert_eq!(
+            c.mode,
+            (0..4).map(|i| foot_touches(i) | foot_pushes(i)).fold(0, |m, b| m | b)
+        );
         assert!((c.external.force_b.z + 10.0).abs() < 1e-9, "{}", c.external.force_b);
         assert!(c.external.moment_b.norm() < 1e-9);
     }
@@ -275,6 +311,7 @@ mod tests {
             &Vector3::zeros(),
         );
         assert!(!c.touching);
+        assert_eq!(c.mode, 0);
         assert_eq!(c.external.force_b, Vector3::zeros());
     }
 
@@ -307,6 +344,8 @@ mod tests {
             &Quaternion::identity(),
             &Vector3::zeros(),
         );
+        assert_eq!(fast.mode & ANY_FOOT_SLIDES, ANY_FOOT_SLIDES);
+        assert_eq!(c.mode & ANY_FOOT_SLIDES, 0);
         let n = -fast.external.force_b.z;
         assert!((fast.external.force_b.x.abs() - g.friction_coeff * n).abs() < 1e-9);
     }
