@@ -643,9 +643,10 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
     /// Jacobian frozen at the start misses how the state moves within the step (0.4 % on the
     /// rotor rows). Where the feet's contact changes its mode within the step (a foot meets
     /// or leaves the ground, its spring stops pushing, it slides), F jumps at the kink, so
-    /// there Φ is the product of one per 2 ms sub-step. Within one mode — in flight, and
-    /// standing firmly — the contact is smooth and F barely moves over the step, so one
-    /// exponential at mid-step serves, stiff (contact poles near −700 /s) as it is.
+    /// there Φ is the product of one per 2 ms sub-step; so it is on the feet until F has
+    /// settled (`settled`). Within one mode in flight, and standing settled, F barely moves
+    /// over the step, so one exponential at mid-step serves, stiff (contact poles near
+    /// −700 /s) as it is.
     /// Also returns the mid-step state, where the process noise is evaluated.
     fn propagation(&self, x: &State<f64>, dt: f64) -> (State<f64>, SMatrix<f64, N, N>, State<f64>) {
         let mid = integrate(&self.model, x, &self.input, 0.5 * dt);
