@@ -440,7 +440,12 @@ fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64; N], ph:
                 *p += ki * a - phi * b;
             }
         }
-        for ((p, ki), phi) in lanes.into_remainder().iter_mut().zip(k4.remainder()).zip(ph4.remainder()) {
+        for ((p, ki), phi) in lanes
+            .into_remainder()
+            .iter_mut()
+            .zip(k4.remainder())
+            .zip(ph4.remainder())
+        {
             *p += ki * a - phi * b;
         }
     }

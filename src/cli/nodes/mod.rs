@@ -772,7 +772,10 @@ mod tests {
             assert_eq!(flag_value(c), c.name());
         }
         let sources: Vec<_> = FeedbackSource::value_variants().iter().map(|f| f.name()).collect();
-        assert_eq!(sources, ["truth", "fsvd", "fsvd-pe", "fsvd-pe-mass", "ins", "exvd", "emvd"]);
+        assert_eq!(
+            sources,
+            ["truth", "fsvd", "fsvd-pe", "fsvd-pe-mass", "ins", "exvd", "emvd"]
+        );
         for f in FeedbackSource::value_variants() {
             assert_eq!(flag_value(f), f.name());
             assert_eq!(
