@@ -163,16 +163,10 @@ impl<const N: usize> Ekf<N> {
         self.checked = false;
     }
 
-    /// `propagate` with a diagonal Q, given as its diagonal: the same bits as the dense Q
-    /// (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing),
-    /// without building and adding N² entries.
-    pub fn propagate_diagonal(&mut self, phi: &SMatrix<f64, N, N>, q: &SVector<f64, N>) {
-        self.propagate_structured(phi, &nonzero_rows(phi), q);
-    }
-
-    /// `propagate_diagonal` with Φ's nonzeros given as one mask of columns per row by a
-    /// caller that knows them (`nonzero_rows`): a superset gives the same bits, since each
-    /// extra term is a finite zero added to a sum that started at +0.
+    /// `propagate` with a diagonal Q, given as its diagonal, and Φ's nonzeros as one mask of
+    /// columns per row by a caller that knows them (`nonzero_rows`). The same bits as the dense
+    /// Q (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing)
+    /// and as Φ's own nonzeros (a superset's extra terms are finite zeros added to such sums).
     pub fn propagate_structured(&mut self, phi: &SMatrix<f64, N, N>, rows: &[u64; N], q: &SVector<f64, N>) {
         products(&mut self.p, phi, rows);
         for (i, q) in q.iter().enumerate() {
@@ -892,6 +886,16 @@ mod tests {
     use super::*;
     use nalgebra::Matrix2;
 
+    /// Repeatable uniform numbers in [−0.5, 0.5) from `seed` (a 64-bit LCG's top 53 bits).
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+    }
+
     /// The covariance check's finiteness lanes see a non-finite entry wherever it stands, off
     /// the diagonal and in the remainder after the last full lane of 8 (6² = 4 · 8 + 4, whose
     /// remainder holds three off-diagonal entries), and let the largest finite values pass.
@@ -929,13 +933,7 @@ mod tests {
     /// squarings, and exactly [0, I] in those rows.
     #[test]
     fn the_exponential_with_constants_is_expm_to_the_bit() {
-        let mut seed = 19u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform(19);
         for scale in [1e-4, 0.02, 0.3, 1.0, 4.0] {
             for _ in 0..8 {
                 let mut a = SMatrix::<f64, 19, 19>::from_fn(|i, _| if i < 16 { next() * scale } else { 0.0 });
@@ -979,13 +977,7 @@ mod tests {
     #[test]
     fn the_joint_joseph_update_is_its_entrywise_sum_to_the_bit() {
         const N: usize = 7;
-        let mut seed = 7u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform(7);
         let a = SMatrix::<f64, N, N>::from_fn(|_, _| next());
         let p0 = a * a.transpose() + SMatrix::<f64, N, N>::identity();
         let k = SMatrix::<f64, N, 3>::from_fn(|_, _| next());

@@ -211,7 +211,7 @@ impl<T: RealField + Copy> Model<T> {
         match &self.ground {
             Some(g) => {
                 let c = g.contact(self.params.arm, &x.p, &x.v_b, &x.q, &x.w);
-                (c.external, c.touching)
+                (c.external, c.touching())
             }
             None => (External::none(), false),
         }
@@ -606,7 +606,7 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         }
         let Some(ground) = &self.model.ground else { return d };
         let (contact, jac) = ground.jacobian(params.arm, &x.p, &x.v_b, &x.q, &x.w);
-        if !contact.touching {
+        if !contact.touching() {
             return d;
         }
         // The contact's columns are the model's first twelve (`CONTACT_*`).
@@ -663,11 +663,14 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
         // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block,
         // the first factor taken as it is (its product with I is itself, to the bit).
         let mut e: Option<SMatrix<f64, M, M>> = None;
-        for _ in 0..steps {
+        for step in 0..steps {
             let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
             let phi = self.model_transition(&mid, h);
             e = Some(e.map_or(phi, |e| mul(&phi, &e)));
-            s = rk4_step(&self.model, &s, &self.input, h);
+            // The last step's end is `end`, integrated above by the same steps.
+            if step + 1 < steps {
+                s = rk4_step(&self.model, &s, &self.input, h);
+            }
         }
         let e = e.unwrap_or_else(SMatrix::identity);
         (end, Self::full_transition(&e), mid)

@@ -198,8 +198,9 @@ fn rates<T: RealField + Copy>(p: &QuadrotorParams<T>, gravity: T, x: &Body<T>, u
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunConfig;
-    use crate::filters::{filter_context, AidingSet};
+    use crate::filters::aided::tests::VOLTAGES;
+    use crate::filters::aids::tests::context;
+    use crate::filters::AidingSet;
     use crate::models::rotation::exp_map;
     use nalgebra::UnitQuaternion;
 
@@ -226,9 +227,8 @@ mod tests {
     /// (the residual is second order in the lag), and a lag of 0 is the state to the bit.
     #[test]
     fn the_state_a_lag_before_is_the_integration_undone() {
-        let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
-        let vd = VehicleDynamics::new(&filter_context(&cfg, AidingSet::Thesis));
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let vd = VehicleDynamics::new(&context(AidingSet::Thesis));
+        let u = VOLTAGES;
         let x0 = body(UnitQuaternion::from_euler_angles(0.2, -0.15, 1.3));
         let same = vd.earlier(&x0, &u, 0.0);
         assert_eq!((same.v_b, same.q, same.w, same.wm), (x0.v_b, x0.q, x0.w, x0.wm));
@@ -258,9 +258,8 @@ mod tests {
     /// force, and the input Jacobian against differences in the voltages.
     #[test]
     fn the_jacobians_match_finite_differences() {
-        let cfg = RunConfig::builtin("reference-flight-v1").expect("built-in");
-        let vd = VehicleDynamics::new(&filter_context(&cfg, AidingSet::Thesis));
-        let u = Vector4::new(7.3, 7.0, 6.9, 7.2);
+        let vd = VehicleDynamics::new(&context(AidingSet::Thesis));
+        let u = VOLTAGES;
         let flatten = |x: &Body<f64>, u: &Vector4<f64>| {
             let r = vd.rates(x, u);
             let f = vd.specific_force(x, u);

@@ -31,11 +31,10 @@ pub struct GroundContact<T> {
     pub friction_damping: T,
 }
 
-/// The contact's force and moment on the body, whether any foot touches, and its mode.
+/// The contact's force and moment on the body, and its mode.
 #[derive(Debug, Clone, Copy)]
 pub struct Contact<T> {
     pub external: External<T>,
-    pub touching: bool,
     /// Which branch of its piecewise law each foot is on: bits 3i, 3i + 1 and 3i + 2 say that
     /// foot i touches, that its spring pushes, that it slides on the friction cone. Within one
     /// mode the reaction is smooth in the state; its kinks are where the mode changes.
@@ -54,6 +53,13 @@ pub const fn foot_slides(i: usize) -> u16 {
 }
 /// Every foot's sliding bit.
 pub const ANY_FOOT_SLIDES: u16 = foot_slides(0) | foot_slides(1) | foot_slides(2) | foot_slides(3);
+
+impl<T> Contact<T> {
+    /// Whether any foot touches (a foot pushes or slides only where it touches).
+    pub fn touching(&self) -> bool {
+        self.mode != 0
+    }
+}
 
 impl GroundContact<f64> {
     /// The vehicle file's ground; `None` where it is disabled (a vehicle that never lands).
@@ -87,7 +93,7 @@ impl GroundContact<f64> {
     ) -> (Contact<f64>, SMatrix<f64, 6, CONTACT_COLUMNS>) {
         let contact = self.contact(arm, p_n, v_b, q_nb, omega_b);
         let mut jac = SMatrix::<f64, 6, CONTACT_COLUMNS>::zeros();
-        if !contact.touching {
+        if !contact.touching() {
             return (contact, jac);
         }
         let c_nb = dcm_nb(q_nb);
@@ -169,16 +175,11 @@ impl<T: RealField + Copy> GroundContact<T> {
     ) -> Contact<T> {
         let zero = T::zero();
         let mut external = External::none();
-        let mut touching = false;
         let mut mode = 0;
         // No foot is lower than `arm` below the centre: high above the ground (twice that,
         // clear of rounding) nothing touches, and the per-foot work is skipped.
         if p_n.z + arm + arm < zero {
-            return Contact {
-                external,
-                touching,
-                mode,
-            };
+            return Contact { external, mode };
         }
         let c_nb = dcm_nb(q_nb);
         for i in 0..4 {
@@ -187,7 +188,6 @@ impl<T: RealField + Copy> GroundContact<T> {
             if foot_n.z <= zero {
                 continue;
             }
-            touching = true;
             mode |= foot_touches(i);
             let foot_vel_n = c_nb * (v_b + omega_b.cross(&r));
             let pressed = self.stiffness * foot_n.z + self.damping * foot_vel_n.z;
@@ -208,11 +208,7 @@ impl<T: RealField + Copy> GroundContact<T> {
             external.force_b += force_b;
             external.moment_b += r.cross(&force_b);
         }
-        Contact {
-            external,
-            touching,
-            mode,
-        }
+        Contact { external, mode }
     }
 }
 
@@ -251,7 +247,7 @@ mod tests {
             ),
         ] {
             let (c, jac) = g.jacobian(arm, &p, &v, &q, &w);
-            assert!(c.touching);
+            assert!(c.touching());
             let eval = |d: &SVector<f64, CONTACT_COLUMNS>| {
                 let seg = |k: usize| Vector3::new(d[k], d[k + 1], d[k + 2]);
                 let c = g.contact(
@@ -292,7 +288,7 @@ mod tests {
             &Quaternion::identity(),
             &Vector3::zeros(),
         );
-        assert!(c.touching);
+        assert!(c.touching());
         assert_eq!(
             c.mode,
             (0..4).map(|i| foot_touches(i) | foot_pushes(i)).fold(0, |m, b| m | b)
@@ -310,7 +306,7 @@ mod tests {
             &Quaternion::identity(),
             &Vector3::zeros(),
         );
-        assert!(!c.touching);
+        assert!(!c.touching());
         assert_eq!(c.mode, 0);
         assert_eq!(c.external.force_b, Vector3::zeros());
     }

@@ -131,7 +131,7 @@ impl TruthSimulator {
         let (ext, touching) = match &self.ground {
             Some(g) => {
                 let c = g.contact(self.params.arm, &s.p_n, &s.v_b, &s.q_nb, &s.omega_b);
-                (c.external, c.touching)
+                (c.external, c.touching())
             }
             None => (External::none(), false),
         };
