@@ -13,11 +13,11 @@ use super::aids::{fuse_at_rest, fuse_gnss, BaroAid, ImuInterval, MagAid};
 use super::ekf::{Block, Ekf, Measurement};
 use super::shell::{Design, NavCore, NavState, Outcome, Shell, ATT, BW, V};
 use super::strapdown::{standing_start, Inertial, Strapdown};
-use super::vd::VehicleDynamics;
+use super::vd::{Body, Increment, VehicleDynamics};
 use super::FilterContext;
 use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::*;
-use nalgebra::{Vector3, Vector4};
+use nalgebra::{Matrix3, SMatrix, Vector3, Vector4};
 
 /// A motor command as the block integrates it: the voltages (clamped to the supply) and the
 /// controller's *landed* flag.
@@ -27,46 +27,117 @@ pub struct Command {
     pub landed: bool,
 }
 
-/// What makes a model-aided filter: its state and its vehicle-dynamics block.
-pub trait VdBlock<const N: usize>: Clone + Send {
-    type State: Inertial + Send;
-    const NAME: &'static str;
-    /// The block's body rate and rotor speeds.
+/// A model-aided filter's state: the strapdown's (`Inertial`) and the body rate and rotor
+/// speeds both blocks carry (`block_state!`).
+pub trait BlockState: Inertial + Send {
     const RATE: Block;
     const ROTORS: Block;
+    fn rate(&self) -> Vector3<f64>;
+    fn rotors(&self) -> Vector4<f64>;
+    fn set_rate(&mut self, w: Vector3<f64>);
+}
+
+/// `BlockState` for a state declared with `error_state!`, from its rate and rotor fields.
+#[macro_export]
+macro_rules! block_state {
+    ($ty:ty, rate $w:ident => $wb:ident, rotors $wm:ident => $wmb:ident) => {
+        impl $crate::filters::aided::BlockState for $ty {
+            const RATE: $crate::filters::ekf::Block = $wb;
+            const ROTORS: $crate::filters::ekf::Block = $wmb;
+            fn rate(&self) -> nalgebra::Vector3<f64> {
+                self.$w
+            }
+            fn rotors(&self) -> nalgebra::Vector4<f64> {
+                self.$wm
+            }
+            fn set_rate(&mut self, w: nalgebra::Vector3<f64>) {
+                self.$w = w;
+            }
+        }
+    };
+}
+
+/// One prediction of the block over `dt`: the model integrated under `command` from where the
+/// block evaluates it (`VdBlock::model_state`), to the end and to mid-step (where Φ is taken),
+/// with an IMU at `imu_rate_hz` (its own interval's) as the strapdown's input.
+pub struct BlockStep<'a> {
+    pub vd: &'a VehicleDynamics,
+    pub command: &'a Command,
+    pub end: Body<f64>,
+    pub increment: Increment,
+    pub mid: Body<f64>,
+    pub imu_rate_hz: f64,
+    pub dt: f64,
+}
+
+/// The ties at the IMU sample that closes an interval in flight: `imu` the mean of the
+/// interval's samples, valid `lag_s` before that sample (`ImuMean::lag_s`), where what a tie
+/// predicts from the block is taken back.
+pub struct Ties<'a> {
+    pub vd: &'a VehicleDynamics,
+    pub command: &'a Command,
+    pub imu: &'a ImuInterval,
+    pub lag_s: f64,
+}
+
+/// What makes a model-aided filter: its state and its vehicle-dynamics block.
+pub trait VdBlock<const N: usize>: Clone + Send {
+    type State: BlockState;
+    const NAME: &'static str;
+    /// The block has no body of its own (the EmVD's is the strapdown's): only its rate and
+    /// rotors move.
+    const EMBEDDED: bool;
     /// The state of a standing start: the strapdown's, the barometer's offset and the rotor
-    /// speeds; the rest of the block is `seed`'s.
+    /// speeds; the block's rate is `seed_rate`'s, the rest `seed`'s.
     fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Self::State;
-    fn rate(x: &Self::State) -> Vector3<f64>;
-    fn rotors(x: &Self::State) -> Vector4<f64>;
-    /// The block starts from the strapdown (its nominal state and its errors), at the start
-    /// and at each lift-off, with `lift_off` doubt added where the block has no ground. `imu`
-    /// is the strapdown's input.
-    fn seed(&self, sh: &mut Shell<Self::State, N>, imu: &Imu, lift_off: bool);
-    /// Predicts the block over `dt` under `command` (nominal state and covariance), the
-    /// strapdown already at the end of the interval with input `imu`, a sample of an IMU at
-    /// `imu_rate_hz` (its own interval's).
-    fn predict(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut Shell<Self::State, N>,
-        command: &Command,
-        imu: &Imu,
-        imu_rate_hz: f64,
-        dt: f64,
-    );
-    /// The block's pseudo-measurements at the IMU sample that closes an interval in flight,
-    /// from the mean of the interval's samples, which is valid `lag_s` before that sample
-    /// (`ImuMean::lag_s`): what a tie predicts from the block is taken back there.
-    fn fuse_imu(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut Shell<Self::State, N>,
-        command: &Command,
-        imu: &ImuInterval,
-        lag_s: f64,
-        out: &mut Vec<Innovation>,
-    ) -> Outcome;
+    /// Where the block's model is evaluated, `imu` the strapdown's input.
+    fn model_state(x: &Self::State, imu: &Imu) -> Body<f64>;
+    /// The block's body rate where the interval's mean is valid, `lag_s` before its state.
+    fn rate_at(vd: &VehicleDynamics, x: &Self::State, command: &Command, imu: &Imu, lag_s: f64) -> Vector3<f64>;
+    /// The block's states other than its rate start from the strapdown (nominal state and
+    /// errors), at the start and at each lift-off, with `lift_off` doubt added where the block
+    /// has no ground.
+    fn seed(&self, _sh: &mut Shell<Self::State, N>, _lift_off: bool) {}
+    /// The block's nominal state and covariance over `step`, the strapdown already at the
+    /// interval's end.
+    fn predict(&self, sh: &mut Shell<Self::State, N>, step: &BlockStep);
+    /// The block's ties beside g_ω.
+    fn fuse_ties(&self, sh: &mut Shell<Self::State, N>, ties: &Ties, out: &mut Vec<Innovation>) -> Outcome;
+}
+
+/// Process-noise floors of the block's rate and rotor speeds (densities, eq. 2.21 and 2.32
+/// Q_VD): the block's model is the truth's, so these only keep its covariance from
+/// collapsing, as the FSVD's floors do.
+const FLOOR_W: f64 = 1e-10; // rad²/s³
+const FLOOR_WM: f64 = 1e-8; // rad²/s³
+/// The doubt added to the block's rate when it starts from the strapdown at lift-off.
+const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
+
+/// The floors on the block's rate and rotor speeds, added to `q` over `dt`.
+pub fn add_spin_floors<S: BlockState, const N: usize>(q: &mut SMatrix<f64, N, N>, dt: f64) {
+    for i in 0..3 {
+        q[(S::RATE.start + i, S::RATE.start + i)] += FLOOR_W * dt;
+    }
+    for i in 0..4 {
+        q[(S::ROTORS.start + i, S::ROTORS.start + i)] += FLOOR_WM * dt;
+    }
+}
+
+/// The block's rate becomes the strapdown's, ω̃ − b_ω, its error −δb_ω plus the gyroscope's
+/// noise (and the lift-off doubt).
+fn seed_rate<S: BlockState, const N: usize>(sh: &mut Shell<S, N>, imu: &Imu, lift_off: bool) {
+    let Some(x) = sh.x.as_mut() else { return };
+    x.set_rate(Vector3::from(imu.gyro_b_radps) - x.gyro_bias());
+    let mut t = SMatrix::<f64, N, N>::identity();
+    t.fixed_view_mut::<3, 3>(S::RATE.start, S::RATE.start).fill(0.0);
+    t.fixed_view_mut::<3, 3>(S::RATE.start, BW.start)
+        .copy_from(&-Matrix3::identity());
+    let extra = if lift_off { LIFT_OFF_RATE_VAR } else { 0.0 };
+    let mut q = SMatrix::<f64, N, N>::zeros();
+    for i in 0..3 {
+        q[(S::RATE.start + i, S::RATE.start + i)] = extra + sh.ctx.sensors.imu.gyro.noise.powi(2);
+    }
+    sh.ekf.propagate(&t, &q);
 }
 
 /// A model-aided filter's design: the strapdown, the block and the aids.
@@ -181,14 +252,15 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         self.strapdown.started_at_rest(start.nav.q);
         let mut p0 = start.p0;
         for i in 0..4 {
-            let r = B::ROTORS.start + i;
+            let r = B::State::ROTORS.start + i;
             p0[(r, r)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
         }
         sh.start(
             B::standing(start.nav, start.baro_offset_pa, Vector4::from(ms.omega_radps)),
             p0,
         );
-        self.block.seed(sh, &imu, false);
+        seed_rate(sh, &imu, false);
+        self.block.seed(sh, false);
     }
 
     /// A command from here on: at a lift-off the block starts from the strapdown.
@@ -198,7 +270,8 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         if let (true, Some(imu)) = (lift_off, self.strapdown.imu().copied()) {
             // The seed reads and changes the covariance: the held prediction's first.
             self.strapdown.settle(sh);
-            self.block.seed(sh, &imu, true);
+            seed_rate(sh, &imu, true);
+            self.block.seed(sh, true);
             self.strapdown.interrupted(sh);
             // A copy of the strapdown is at the strapdown's time.
             self.block_t_ns = self.block_t_ns.max(sh.t_ns);
@@ -226,10 +299,24 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
     fn predict_block_to(&mut self, sh: &mut Shell<B::State, N>, t_ns: u64, input: Option<&Imu>) {
         let dt = t_ns.saturating_sub(self.block_t_ns) as f64 * 1e-9;
         self.block_t_ns = self.block_t_ns.max(t_ns);
-        if let (true, true, Some(imu)) = (dt > 0.0, sh.x.is_some(), input) {
-            let rate = self.strapdown.imu_rate_hz();
-            self.block.predict(&self.vd, sh, &self.command, imu, rate, dt);
-        }
+        let (true, Some(x), Some(imu)) = (dt > 0.0, sh.x.as_ref(), input) else {
+            return;
+        };
+        let at = B::model_state(x, imu);
+        let u = &self.command.voltage;
+        let hold_body = self.command.landed || B::EMBEDDED;
+        let (end, increment) = self.vd.integrate(&at, u, dt, hold_body);
+        let (mid, _) = self.vd.integrate(&at, u, 0.5 * dt, hold_body);
+        let step = BlockStep {
+            vd: &self.vd,
+            command: &self.command,
+            end,
+            increment,
+            mid,
+            imu_rate_hz: self.strapdown.imu_rate_hz(),
+            dt,
+        };
+        self.block.predict(sh, &step);
     }
 
     /// The strapdown settled and the block brought up to the filter's time, before a sample
@@ -284,8 +371,17 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         if self.strapdown.landed() {
             outcome |= fuse_at_rest(sh, &interval, out);
         }
-        if !self.command.landed && sh.x.is_some() {
-            outcome |= self.block.fuse_imu(&self.vd, sh, &self.command, &interval, lag_s, out);
+        if let (false, Some(x)) = (self.command.landed, sh.x.as_ref()) {
+            // g_ω first, then the block's own ties.
+            let rate = B::rate_at(&self.vd, x, &self.command, &interval.imu, lag_s);
+            outcome |= sh.apply(rate_measurement::<B, N>(x, &sh.ctx, &interval, &rate, sh.t_ns), out);
+            let ties = Ties {
+                vd: &self.vd,
+                command: &self.command,
+                imu: &interval,
+                lag_s,
+            };
+            outcome |= self.block.fuse_ties(sh, &ties, out);
         }
         outcome
     }
@@ -307,7 +403,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         if self.command.landed {
             (self.strapdown.rate(x), ekf.diagonal(BW))
         } else {
-            (B::rate(x).into(), ekf.diagonal(B::RATE))
+            (x.rate().into(), ekf.diagonal(B::State::RATE))
         }
     }
 }
@@ -335,7 +431,7 @@ pub fn rate_measurement<B: VdBlock<N>, const N: usize>(
         predicted.as_slice(),
         r,
     )
-    .observes(B::RATE)
+    .observes(B::State::RATE)
     .observes(<B::State as NavState>::GYRO_BIAS)
 }
 
@@ -352,10 +448,10 @@ pub fn motor_speed_measurement<B: VdBlock<N>, const N: usize>(
         ms.seq,
         t_ns,
         &[ms.omega_radps[i]],
-        &[B::rotors(x)[i]],
+        &[x.rotors()[i]],
         ctx.sensors.motor_speed.noise_radps.powi(2),
     );
-    m.h[(0, B::ROTORS.start + i)] = 1.0;
+    m.h[(0, B::State::ROTORS.start + i)] = 1.0;
     m
 }
 
@@ -417,8 +513,8 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
         let nav = x.nav();
         super::aiding::ned_velocity_estimate(&mut e, &ekf, V, ATT, &nav.v, &nav.q);
         (e.omega_b_radps, e.var_omega_b) = self.rate(x, &ekf);
-        e.motor_omega_radps = B::rotors(x).into();
-        e.var_motor_omega = ekf.diagonal(B::ROTORS);
+        e.motor_omega_radps = x.rotors().into();
+        e.var_motor_omega = ekf.diagonal(B::State::ROTORS);
         e
     }
 }
@@ -428,26 +524,48 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::filters::aids::tests::assert_jacobian;
+    use crate::filters::aids::tests::{assert_jacobian, context};
     use crate::filters::state::ErrorState;
-    use nalgebra::{SMatrix, SVector};
+    use crate::filters::AidingSet;
+    use nalgebra::SVector;
 
     /// Voltages that hold the reference vehicle near the hover, each rotor a little apart.
     pub(crate) const VOLTAGES: Vector4<f64> = Vector4::new(7.3, 7.0, 6.9, 7.2);
 
-    pub(crate) fn assert_motor_speed_jacobians<B: VdBlock<N>, const N: usize>(x: &B::State, ctx: &FilterContext) {
+    /// g_ω's and the motor-speed sensor's H against finite differences, `imu` the gyroscope's
+    /// sample.
+    pub(crate) fn assert_rate_and_motor_speed_jacobians<B: VdBlock<N>, const N: usize>(x: &B::State, imu: &Imu) {
+        let ctx = context(AidingSet::Thesis);
+        let mean = ImuInterval::single(*imu);
+        assert_jacobian::<_, N>("g_ω", x, |x| rate_measurement::<B, N>(x, &ctx, &mean, &x.rate(), 0));
         let ms = MotorSpeed {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()
         };
         for i in 0..4 {
-            assert_jacobian::<_, N>("motor speed", x, |x| motor_speed_measurement::<B, N>(x, ctx, &ms, i, 0));
+            assert_jacobian::<_, N>("motor speed", x, |x| {
+                motor_speed_measurement::<B, N>(x, &ctx, &ms, i, 0)
+            });
+        }
+    }
+
+    /// The block's Φ (`phi`) against central differences of its integration over the step
+    /// (`step`), in flight and standing.
+    pub(crate) fn assert_block_transitions<S: ErrorState, const N: usize>(
+        x: &S,
+        step: impl Fn(&VehicleDynamics, &S, bool) -> S,
+        phi: impl Fn(&VehicleDynamics, bool) -> SMatrix<f64, N, N>,
+    ) {
+        let vd = VehicleDynamics::new(&context(AidingSet::Thesis));
+        for landed in [false, true] {
+            let label = format!("landed {landed}");
+            assert_transition::<_, N>(&label, x, &phi(&vd, landed), |x| step(&vd, x, landed));
         }
     }
 
     /// Φ's columns against central differences of `step`, the block's integration over the
     /// step Φ is for.
-    pub(crate) fn assert_transition<S: ErrorState, const N: usize>(
+    fn assert_transition<S: ErrorState, const N: usize>(
         label: &str,
         x: &S,
         phi: &SMatrix<f64, N, N>,

@@ -14,10 +14,10 @@
 //! velocity (f_v), which none of eq. 2.27's measurements reads; Vasconcelos et al. eliminate
 //! it (README, "ExVD and EmVD").
 
-use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
+use super::aided::{add_spin_floors, BlockStep, Command, ModelAided, Ties, VdBlock};
 use super::aiding::skew;
 use super::aids::ImuInterval;
-use super::ekf::{expm, Block, Measurement};
+use super::ekf::{expm, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, V};
 use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
@@ -39,16 +39,12 @@ crate::error_state! {
     }
 }
 crate::nav_state!(Nominal, core nav);
+crate::block_state!(Nominal, rate w_vd => VD_W, rotors wm => VD_WM);
 pub const N: usize = VD_WM.end();
 const _: () = assert!(N == 23);
 
 /// σ_zv of eq. 2.33: what the accelerometer's model leaves beyond the sensor's noise, m/s².
 const ACCEL_MODEL_SIGMA: f64 = 1e-3;
-/// Process-noise floors of the block (densities, eq. 2.32 Q_VD): its model is the truth's.
-const FLOOR_W: f64 = 1e-10; // rad²/s³
-const FLOOR_WM: f64 = 1e-8; // rad²/s³
-/// The doubt added to the block's rate when it starts from the strapdown at lift-off.
-const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
 
 /// The EmVD on the shared shell.
 pub fn new(ctx: &FilterContext) -> Box<dyn Filter> {
@@ -97,8 +93,7 @@ fn through_strapdown<const R: usize>(
 impl VdBlock<N> for Emvd {
     type State = Nominal;
     const NAME: &'static str = "emvd";
-    const RATE: Block = VD_W;
-    const ROTORS: Block = VD_WM;
+    const EMBEDDED: bool = true;
 
     fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
         Nominal {
@@ -109,88 +104,45 @@ impl VdBlock<N> for Emvd {
         }
     }
 
-    fn rate(x: &Nominal) -> Vector3<f64> {
-        x.w_vd
+    fn model_state(x: &Nominal, imu: &Imu) -> Body<f64> {
+        body(x, imu)
     }
 
-    fn rotors(x: &Nominal) -> Vector4<f64> {
-        x.wm
-    }
-
-    /// The block's rate becomes the strapdown's, ω̃ − b_ω, its error −δb_ω plus the
-    /// gyroscope's noise.
-    fn seed(&self, sh: &mut EmvdShell, imu: &Imu, lift_off: bool) {
-        let Some(x) = sh.x.as_mut() else { return };
-        x.w_vd = Vector3::from(imu.gyro_b_radps) - x.nav.bw;
-        let mut t = SMatrix::<f64, N, N>::identity();
-        t.fixed_view_mut::<3, 3>(VD_W.start, VD_W.start).fill(0.0);
-        t.fixed_view_mut::<3, 3>(VD_W.start, BW.start)
-            .copy_from(&-Matrix3::identity());
-        let extra = if lift_off { LIFT_OFF_RATE_VAR } else { 0.0 };
-        let mut q = SMatrix::<f64, N, N>::zeros();
-        for i in 0..3 {
-            q[(VD_W.start + i, VD_W.start + i)] = extra + sh.ctx.sensors.imu.gyro.noise.powi(2);
-        }
-        sh.ekf.propagate(&t, &q);
+    /// The block's rate moves as the model's moments at the strapdown's state say.
+    fn rate_at(vd: &VehicleDynamics, x: &Nominal, command: &Command, imu: &Imu, lag_s: f64) -> Vector3<f64> {
+        let at = body(x, imu);
+        x.w_vd + (vd.earlier(&at, &command.voltage, lag_s).w - at.w)
     }
 
     /// eq. 2.26: the block's rate and rotor speeds integrate the model's rates at the
     /// strapdown's state; while landed the rate is held and only the rotors move.
-    fn predict(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut EmvdShell,
-        command: &Command,
-        imu: &Imu,
-        imu_rate_hz: f64,
-        dt: f64,
-    ) {
+    fn predict(&self, sh: &mut EmvdShell, step: &BlockStep) {
         let Some(x) = sh.x.as_mut() else { return };
-        let at = body(x, imu);
-        let u = &command.voltage;
-        let (end, increment) = vd.integrate(&at, u, dt, true);
-        let (mid, _) = vd.integrate(&at, u, 0.5 * dt, true);
-        if !command.landed {
-            x.w_vd += increment.w;
+        if !step.command.landed {
+            x.w_vd += step.increment.w;
         }
-        x.wm = end.wm;
-        let (phi, g, b) = block_matrices(vd, &mid, u, command.landed, dt);
+        x.wm = step.end.wm;
+        let (u, dt) = (&step.command.voltage, step.dt);
+        let (phi, g, b) = block_matrices(step.vd, &step.mid, u, step.command.landed, dt);
         let s = &sh.ctx.sensors.imu.gyro;
         // The gyroscope's white noise reaches the block through ω̃ (eq. 2.31 G_VD), a density
         // σ² T integrated over the step (G σ² T Gᵀ dt); the voltages' σ_U is held over it
         // (B Σ_U Bᵀ dt², b being B dt).
-        let gyro_density = s.noise.powi(2) / imu_rate_hz;
+        let gyro_density = s.noise.powi(2) / step.imu_rate_hz;
         let mut q = g * g.transpose() * (gyro_density * dt) + b * b.transpose() * sh.ctx.actuator_noise_v.powi(2);
-        for i in 0..3 {
-            q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
-        }
-        for i in 0..4 {
-            q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
-        }
+        add_spin_floors::<Nominal, N>(&mut q, dt);
         sh.ekf.propagate(&phi, &q);
     }
 
-    fn fuse_imu(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut EmvdShell,
-        command: &Command,
-        imu: &ImuInterval,
-        lag_s: f64,
-        out: &mut Vec<Innovation>,
-    ) -> Outcome {
-        let mut outcome = Outcome::default();
-        let Some(x) = sh.x.as_ref() else { return outcome };
-        // The block's rate moves as the model's moments at the strapdown's state say.
-        let at = body(x, &imu.imu);
-        let rate = x.w_vd + (vd.earlier(&at, &command.voltage, lag_s).w - at.w);
-        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, &rate, sh.t_ns), out);
-        let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(
-            accelerometer_measurement(vd, x, &sh.ctx, &command.voltage, imu, lag_s, sh.t_ns),
+    fn fuse_ties(&self, sh: &mut EmvdShell, ties: &Ties, out: &mut Vec<Innovation>) -> Outcome {
+        let Some(x) = sh.x.as_ref() else {
+            return Outcome::default();
+        };
+        let u = &ties.command.voltage;
+        sh.apply(
+            accelerometer_measurement(ties.vd, x, &sh.ctx, u, ties.imu, ties.lag_s, sh.t_ns),
             out,
-        );
-        outcome
+        )
     }
 }
 
@@ -269,7 +221,7 @@ pub fn accelerometer_measurement(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filters::aided::tests::{assert_motor_speed_jacobians, assert_transition, VOLTAGES};
+    use crate::filters::aided::tests::{assert_block_transitions, assert_rate_and_motor_speed_jacobians, VOLTAGES};
     use crate::filters::aids::tests::{assert_jacobian, context, nav};
     use crate::filters::AidingSet;
 
@@ -299,10 +251,7 @@ mod tests {
         assert_jacobian::<_, N>("g_a", &x, |x| {
             accelerometer_measurement(&vd, x, &ctx, &u, &ImuInterval::single(imu()), 0.0, 0)
         });
-        assert_jacobian::<_, N>("g_ω", &x, |x| {
-            rate_measurement::<Emvd, N>(x, &ctx, &ImuInterval::single(imu()), &x.w_vd, 0)
-        });
-        assert_motor_speed_jacobians::<Emvd, N>(&x, &ctx);
+        assert_rate_and_motor_speed_jacobians::<Emvd, N>(&x, &imu());
     }
 
     /// eq. 2.33's R is diagonal, as the core needs it: the specific force depends on the rate
@@ -325,23 +274,18 @@ mod tests {
     /// strapdown held over the step), in flight and standing.
     #[test]
     fn the_block_transition_matches_finite_differences() {
-        let ctx = context(AidingSet::Thesis);
-        let vd = VehicleDynamics::new(&ctx);
-        let u = VOLTAGES;
-        let dt = 0.01;
-        let x = state();
-        for landed in [false, true] {
-            let step = |x: &Nominal| {
-                let (end, increment) = vd.integrate(&body(x, &imu()), &u, dt, true);
-                Nominal {
-                    w_vd: if landed { x.w_vd } else { x.w_vd + increment.w },
-                    wm: end.wm,
-                    ..*x
-                }
-            };
-            let (mid, _) = vd.integrate(&body(&x, &imu()), &u, 0.5 * dt, true);
-            let (phi, _, _) = block_matrices(&vd, &mid, &u, landed, dt);
-            assert_transition::<_, N>(&format!("landed {landed}"), &x, &phi, step);
-        }
+        let (u, dt) = (VOLTAGES, 0.01);
+        let step = |vd: &VehicleDynamics, x: &Nominal, landed| {
+            let (end, increment) = vd.integrate(&body(x, &imu()), &u, dt, true);
+            Nominal {
+                w_vd: if landed { x.w_vd } else { x.w_vd + increment.w },
+                wm: end.wm,
+                ..*x
+            }
+        };
+        assert_block_transitions::<_, N>(&state(), step, |vd, landed| {
+            let (mid, _) = vd.integrate(&body(&state(), &imu()), &u, 0.5 * dt, true);
+            block_matrices(vd, &mid, &u, landed, dt).0
+        });
     }
 }

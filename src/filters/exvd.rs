@@ -11,11 +11,10 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{rate_measurement, Command, ModelAided, VdBlock};
+use super::aided::{add_spin_floors, BlockStep, Command, ModelAided, Ties, VdBlock};
 use super::aiding::*;
-use super::aids::ImuInterval;
-use super::ekf::{expm, Block, Measurement};
-use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BW, V};
+use super::ekf::{expm, Measurement};
+use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, V};
 use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
 use crate::messages::topics::{AID_VD_ATTITUDE, AID_VD_VELOCITY};
@@ -39,6 +38,7 @@ crate::error_state! {
     }
 }
 crate::nav_state!(Nominal, core nav);
+crate::block_state!(Nominal, rate w_vd => VD_W, rotors wm => VD_WM);
 pub const N: usize = VD_WM.end();
 const _: () = assert!(N == 29);
 /// The block's error rows, and the order of `vd::VehicleDynamics::jacobian`'s columns in them.
@@ -53,17 +53,14 @@ const _: () =
 /// the covariance confident faster than the errors fall.
 const VD_VELOCITY_SIGMA: f64 = 0.01; // m/s
 const VD_ATTITUDE_SIGMA: f64 = 5e-4; // rad
-/// Process-noise floors of the block (densities, eq. 2.21 Q_VD): its model is the truth's, so
-/// these only keep the covariance from collapsing, as the FSVD's floors do.
+/// The process-noise floor of the block's velocity and attitude (densities, eq. 2.21 Q_VD),
+/// beside the rate's and rotors' (`add_spin_floors`).
 const FLOOR_V: f64 = 1e-10; // m²/s³
 const FLOOR_ATT: f64 = 1e-10; // rad²/s
-const FLOOR_W: f64 = 1e-10; // rad²/s³
-const FLOOR_WM: f64 = 1e-8; // rad²/s³
-/// The doubt added to the block's velocity and rate when it starts from the strapdown at
-/// lift-off: the block has no ground, and until the rotors carry the weight the truth stands
-/// while the block sinks (≈ (1 − T/W) g for the motors' lag).
+/// The doubt added to the block's velocity when it starts from the strapdown at lift-off: the
+/// block has no ground, and until the rotors carry the weight the truth stands while the block
+/// sinks (≈ (1 − T/W) g for the motors' lag).
 const LIFT_OFF_VELOCITY_VAR: f64 = 0.01; // (m/s)²
-const LIFT_OFF_RATE_VAR: f64 = 1e-3; // (rad/s)²
 /// The floor on a copied block's velocity and attitude variance, (m/s)² and rad².
 const SEED_FLOOR: f64 = 1e-8;
 
@@ -91,8 +88,7 @@ fn body(x: &Nominal) -> Body<f64> {
 impl VdBlock<N> for Exvd {
     type State = Nominal;
     const NAME: &'static str = "exvd";
-    const RATE: Block = VD_W;
-    const ROTORS: Block = VD_WM;
+    const EMBEDDED: bool = false;
 
     fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
         Nominal {
@@ -105,89 +101,60 @@ impl VdBlock<N> for Exvd {
         }
     }
 
-    fn rate(x: &Nominal) -> Vector3<f64> {
-        x.w_vd
+    fn model_state(x: &Nominal, _imu: &Imu) -> Body<f64> {
+        body(x)
     }
 
-    fn rotors(x: &Nominal) -> Vector4<f64> {
-        x.wm
+    fn rate_at(vd: &VehicleDynamics, x: &Nominal, command: &Command, _imu: &Imu, lag_s: f64) -> Vector3<f64> {
+        vd.earlier(&body(x), &command.voltage, lag_s).w
     }
 
-    /// The block's body velocity, attitude and rate become the strapdown's, its errors theirs:
-    /// δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ, δω = −δb_ω plus the gyroscope's noise.
-    fn seed(&self, sh: &mut ExvdShell, imu: &Imu, lift_off: bool) {
+    /// The block's body velocity and attitude become the strapdown's, their errors theirs:
+    /// δv_b = C_bn δv_n + [v_b]× δθ, δθ_VD = δθ.
+    fn seed(&self, sh: &mut ExvdShell, lift_off: bool) {
         let Some(x) = sh.x.as_mut() else { return };
         let c_bn = x.nav.q.to_rotation_matrix().into_inner().transpose();
         let v_b = c_bn * x.nav.v;
         x.v_vd = v_b;
         x.q_vd = x.nav.q;
-        x.w_vd = Vector3::from(imu.gyro_b_radps) - x.nav.bw;
         let mut t = SMatrix::<f64, N, N>::identity();
         for (block, col, m) in [
             (VD_V, V.start, c_bn),
             (VD_V, ATT.start, skew(&v_b)),
             (VD_ATT, ATT.start, Matrix3::identity()),
-            (VD_W, BW.start, -Matrix3::identity()),
         ] {
             t.fixed_view_mut::<3, 3>(block.start, block.start).fill(0.0);
             t.fixed_view_mut::<3, 3>(block.start, col).copy_from(&m);
         }
-        let (v_var, w_var) = if lift_off {
-            (LIFT_OFF_VELOCITY_VAR, LIFT_OFF_RATE_VAR)
-        } else {
-            (0.0, 0.0)
-        };
+        let v_var = if lift_off { LIFT_OFF_VELOCITY_VAR } else { 0.0 };
         let mut q = SMatrix::<f64, N, N>::zeros();
         for i in 0..3 {
             // A copy's covariance is singular: the floor keeps it one.
             q[(VD_V.start + i, VD_V.start + i)] = v_var + SEED_FLOOR;
             q[(VD_ATT.start + i, VD_ATT.start + i)] = SEED_FLOOR;
-            q[(VD_W.start + i, VD_W.start + i)] = w_var + sh.ctx.sensors.imu.gyro.noise.powi(2);
         }
         sh.ekf.propagate(&t, &q);
     }
 
-    fn predict(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut ExvdShell,
-        command: &Command,
-        _imu: &Imu,
-        _imu_rate_hz: f64,
-        dt: f64,
-    ) {
+    fn predict(&self, sh: &mut ExvdShell, step: &BlockStep) {
         let Some(x) = sh.x.as_mut() else { return };
-        let start = body(x);
-        let u = &command.voltage;
-        let (end, _) = vd.integrate(&start, u, dt, command.landed);
-        let (mid, _) = vd.integrate(&start, u, 0.5 * dt, command.landed);
-        x.v_vd = end.v_b;
-        x.q_vd = UnitQuaternion::from_quaternion(end.q);
-        x.w_vd = end.w;
-        x.wm = end.wm;
-        let phi = block_transition(vd, &mid, u, command.landed, dt);
-        let q = block_noise(vd, sh, &mid, u, command.landed, dt);
+        x.v_vd = step.end.v_b;
+        x.q_vd = UnitQuaternion::from_quaternion(step.end.q);
+        x.w_vd = step.end.w;
+        x.wm = step.end.wm;
+        let (u, landed) = (&step.command.voltage, step.command.landed);
+        let phi = block_transition(step.vd, &step.mid, u, landed, step.dt);
+        let q = block_noise(step.vd, sh, &step.mid, u, landed, step.dt);
         sh.ekf.propagate(&phi, &q);
     }
 
-    fn fuse_imu(
-        &self,
-        vd: &VehicleDynamics,
-        sh: &mut ExvdShell,
-        command: &Command,
-        imu: &ImuInterval,
-        lag_s: f64,
-        out: &mut Vec<Innovation>,
-    ) -> Outcome {
+    /// g_v and g_q read no IMU value: they compare the strapdown with the block.
+    fn fuse_ties(&self, sh: &mut ExvdShell, ties: &Ties, out: &mut Vec<Innovation>) -> Outcome {
         let mut outcome = Outcome::default();
         let Some(x) = sh.x.as_ref() else { return outcome };
-        let rate = vd.earlier(&body(x), &command.voltage, lag_s).w;
-        outcome |= sh.apply(rate_measurement::<Self, N>(x, &sh.ctx, imu, &rate, sh.t_ns), out);
-        // g_v and g_q read no IMU value: they compare the strapdown with the block.
+        outcome |= sh.apply(velocity_measurement(x, &ties.imu.imu, sh.t_ns), out);
         let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(velocity_measurement(x, &imu.imu, sh.t_ns), out);
-        let Some(x) = sh.x.as_ref() else { return outcome };
-        outcome |= sh.apply(attitude_measurement(x, &imu.imu, sh.t_ns), out);
+        outcome |= sh.apply(attitude_measurement(x, &ties.imu.imu, sh.t_ns), out);
         outcome
     }
 }
@@ -256,11 +223,8 @@ fn block_noise(
     for i in 0..3 {
         q[(VD_V.start + i, VD_V.start + i)] += (FLOOR_V + nl) * dt;
         q[(VD_ATT.start + i, VD_ATT.start + i)] += FLOOR_ATT * dt;
-        q[(VD_W.start + i, VD_W.start + i)] += FLOOR_W * dt;
     }
-    for i in 0..4 {
-        q[(VD_WM.start + i, VD_WM.start + i)] += FLOOR_WM * dt;
-    }
+    add_spin_floors::<Nominal, N>(&mut q, dt);
     q
 }
 
@@ -321,9 +285,8 @@ fn right_jacobian_inverse(r: &Vector3<f64>) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::filters::aided::tests::{assert_motor_speed_jacobians, assert_transition, VOLTAGES};
-    use crate::filters::aids::tests::{assert_jacobian, context, nav};
-    use crate::filters::AidingSet;
+    use crate::filters::aided::tests::{assert_block_transitions, assert_rate_and_motor_speed_jacobians, VOLTAGES};
+    use crate::filters::aids::tests::{assert_jacobian, nav};
     use crate::models::rotation::exp_map;
 
     fn state() -> Nominal {
@@ -342,45 +305,35 @@ mod tests {
 
     #[test]
     fn the_pseudo_measurements_match_finite_differences() {
-        let ctx = context(AidingSet::Thesis);
         let x = state();
         let imu = Imu {
             gyro_b_radps: [0.31, -0.49, 0.21],
             ..Default::default()
         };
-        assert_jacobian::<_, N>("g_ω", &x, |x| {
-            rate_measurement::<Exvd, N>(x, &ctx, &ImuInterval::single(imu), &x.w_vd, 0)
-        });
+        assert_rate_and_motor_speed_jacobians::<Exvd, N>(&x, &imu);
         assert_jacobian::<_, N>("g_v", &x, |x| velocity_measurement(x, &imu, 0));
         assert_jacobian::<_, N>("g_q", &x, |x| attitude_measurement(x, &imu, 0));
-        assert_motor_speed_jacobians::<Exvd, N>(&x, &ctx);
     }
 
-    /// The block's Φ against central differences of its integration, in flight and standing
-    /// (only the rotors move).
+    /// The block's Φ against central differences of its integration; standing, only the
+    /// rotors move.
     #[test]
     fn the_block_transition_matches_finite_differences() {
-        let ctx = context(AidingSet::Thesis);
-        let vd = VehicleDynamics::new(&ctx);
-        let u = VOLTAGES;
-        let dt = 0.01;
-        let x = state();
-        for landed in [false, true] {
-            let start = body(&x);
-            let step = |x: &Nominal| {
-                let (end, _) = vd.integrate(&body(x), &u, dt, landed);
-                Nominal {
-                    v_vd: end.v_b,
-                    q_vd: UnitQuaternion::from_quaternion(end.q),
-                    w_vd: end.w,
-                    wm: end.wm,
-                    ..*x
-                }
-            };
-            let (mid, _) = vd.integrate(&start, &u, 0.5 * dt, landed);
-            let phi = block_transition(&vd, &mid, &u, landed, dt);
-            assert_transition::<_, N>(&format!("landed {landed}"), &x, &phi, step);
-        }
+        let (u, dt) = (VOLTAGES, 0.01);
+        let step = |vd: &VehicleDynamics, x: &Nominal, landed| {
+            let (end, _) = vd.integrate(&body(x), &u, dt, landed);
+            Nominal {
+                v_vd: end.v_b,
+                q_vd: UnitQuaternion::from_quaternion(end.q),
+                w_vd: end.w,
+                wm: end.wm,
+                ..*x
+            }
+        };
+        assert_block_transitions::<_, N>(&state(), step, |vd, landed| {
+            let (mid, _) = vd.integrate(&body(&state()), &u, 0.5 * dt, landed);
+            block_transition(vd, &mid, &u, landed, dt)
+        });
     }
 
     #[test]
