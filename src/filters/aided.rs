@@ -27,31 +27,42 @@ pub struct Command {
     pub landed: bool,
 }
 
-/// A model-aided filter's state: the strapdown's (`Inertial`) and the body rate and rotor
-/// speeds both blocks carry (`block_state!`).
-pub trait BlockState: Inertial + Send {
-    const RATE: Block;
-    const ROTORS: Block;
-    fn rate(&self) -> Vector3<f64>;
-    fn rotors(&self) -> Vector4<f64>;
-    fn set_rate(&mut self, w: Vector3<f64>);
+crate::error_state! {
+    /// What both blocks carry last: the body rate the model's moments integrate to and the
+    /// rotor speeds the motor-speed sensor measures.
+    #[derive(Debug, Clone, Copy)]
+    pub struct Spin {
+        w: Vector3<f64> => SPIN_RATE,
+        wm: Vector4<f64> => SPIN_ROTORS,
+    }
+    constrain(x) {
+        x.wm = x.wm.map(|w| w.max(0.0));
+    }
 }
 
-/// `BlockState` for a state declared with `error_state!`, from its rate and rotor fields.
+/// A model-aided filter's state: the strapdown's (`Inertial`) and the block's `Spin`, its
+/// `SPIN` rows (`block_state!`).
+pub trait BlockState: Inertial + Send {
+    const SPIN: Block;
+    const RATE: Block = Block::new("w_vd", Self::SPIN.start + SPIN_RATE.start, SPIN_RATE.dim);
+    const ROTORS: Block = Block::new("wm", Self::SPIN.start + SPIN_ROTORS.start, SPIN_ROTORS.dim);
+    fn spin(&self) -> &Spin;
+    fn spin_mut(&mut self) -> &mut Spin;
+}
+
+/// `NavState` and `BlockState` for a state declared with `error_state!`, from its navigation
+/// core's and its spin's fields.
 #[macro_export]
 macro_rules! block_state {
-    ($ty:ty, rate $w:ident => $wb:ident, rotors $wm:ident => $wmb:ident) => {
+    ($ty:ty, core $nav:ident, spin $spin:ident => $block:ident) => {
+        $crate::nav_state!($ty, core $nav);
         impl $crate::filters::aided::BlockState for $ty {
-            const RATE: $crate::filters::ekf::Block = $wb;
-            const ROTORS: $crate::filters::ekf::Block = $wmb;
-            fn rate(&self) -> nalgebra::Vector3<f64> {
-                self.$w
+            const SPIN: $crate::filters::ekf::Block = $block;
+            fn spin(&self) -> &$crate::filters::aided::Spin {
+                &self.$spin
             }
-            fn rotors(&self) -> nalgebra::Vector4<f64> {
-                self.$wm
-            }
-            fn set_rate(&mut self, w: nalgebra::Vector3<f64>) {
-                self.$w = w;
+            fn spin_mut(&mut self) -> &mut $crate::filters::aided::Spin {
+                &mut self.$spin
             }
         }
     };
@@ -87,9 +98,9 @@ pub trait VdBlock<const N: usize>: Clone + Send {
     /// The block has no body of its own (the EmVD's is the strapdown's): only its rate and
     /// rotors move.
     const EMBEDDED: bool;
-    /// The state of a standing start: the strapdown's, the barometer's offset and the rotor
-    /// speeds; the block's rate is `seed_rate`'s, the rest `seed`'s.
-    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Self::State;
+    /// The state of a standing start: the strapdown's, the barometer's offset and the block's
+    /// spin (its rate `seed_rate`'s); the rest is `seed`'s.
+    fn standing(nav: NavCore, baro_offset_pa: f64, spin: Spin) -> Self::State;
     /// Where the block's model is evaluated, `imu` the strapdown's input.
     fn model_state(x: &Self::State, imu: &Imu) -> Body<f64>;
     /// The block's body rate where the interval's mean is valid, `lag_s` before its state.
@@ -127,7 +138,7 @@ pub fn add_spin_floors<S: BlockState, const N: usize>(q: &mut SMatrix<f64, N, N>
 /// noise (and the lift-off doubt).
 fn seed_rate<S: BlockState, const N: usize>(sh: &mut Shell<S, N>, imu: &Imu, lift_off: bool) {
     let Some(x) = sh.x.as_mut() else { return };
-    x.set_rate(Vector3::from(imu.gyro_b_radps) - x.gyro_bias());
+    x.spin_mut().w = Vector3::from(imu.gyro_b_radps) - x.gyro_bias();
     let mut t = SMatrix::<f64, N, N>::identity();
     t.fixed_view_mut::<3, 3>(S::RATE.start, S::RATE.start).fill(0.0);
     t.fixed_view_mut::<3, 3>(S::RATE.start, BW.start)
@@ -256,7 +267,14 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
             p0[(r, r)] = sh.ctx.sensors.motor_speed.noise_radps.powi(2);
         }
         sh.start(
-            B::standing(start.nav, start.baro_offset_pa, Vector4::from(ms.omega_radps)),
+            B::standing(
+                start.nav,
+                start.baro_offset_pa,
+                Spin {
+                    w: Vector3::zeros(),
+                    wm: Vector4::from(ms.omega_radps),
+                },
+            ),
             p0,
         );
         seed_rate(sh, &imu, false);
@@ -403,7 +421,7 @@ impl<B: VdBlock<N>, const N: usize> ModelAided<B, N> {
         if self.command.landed {
             (self.strapdown.rate(x), ekf.diagonal(BW))
         } else {
-            (x.rate().into(), ekf.diagonal(B::State::RATE))
+            (x.spin().w.into(), ekf.diagonal(B::State::RATE))
         }
     }
 }
@@ -448,7 +466,7 @@ pub fn motor_speed_measurement<B: VdBlock<N>, const N: usize>(
         ms.seq,
         t_ns,
         &[ms.omega_radps[i]],
-        &[x.rotors()[i]],
+        &[x.spin().wm[i]],
         ctx.sensors.motor_speed.noise_radps.powi(2),
     );
     m.h[(0, B::State::ROTORS.start + i)] = 1.0;
@@ -513,7 +531,7 @@ impl<B: VdBlock<N>, const N: usize> Design<N> for ModelAided<B, N> {
         let nav = x.nav();
         super::aiding::ned_velocity_estimate(&mut e, &ekf, V, ATT, &nav.v, &nav.q);
         (e.omega_b_radps, e.var_omega_b) = self.rate(x, &ekf);
-        e.motor_omega_radps = x.rotors().into();
+        e.motor_omega_radps = x.spin().wm.into();
         e.var_motor_omega = ekf.diagonal(B::State::ROTORS);
         e
     }
@@ -537,7 +555,7 @@ pub(crate) mod tests {
     pub(crate) fn assert_rate_and_motor_speed_jacobians<B: VdBlock<N>, const N: usize>(x: &B::State, imu: &Imu) {
         let ctx = context(AidingSet::Thesis);
         let mean = ImuInterval::single(*imu);
-        assert_jacobian::<_, N>("g_ω", x, |x| rate_measurement::<B, N>(x, &ctx, &mean, &x.rate(), 0));
+        assert_jacobian::<_, N>("g_ω", x, |x| rate_measurement::<B, N>(x, &ctx, &mean, &x.spin().w, 0));
         let ms = MotorSpeed {
             omega_radps: [471.0, 499.0, 492.0, 478.0],
             ..Default::default()

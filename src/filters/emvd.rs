@@ -14,10 +14,10 @@
 //! velocity (f_v), which none of eq. 2.27's measurements reads; Vasconcelos et al. eliminate
 //! it (README, "ExVD and EmVD").
 
-use super::aided::{add_spin_floors, BlockStep, Command, ModelAided, Ties, VdBlock};
+use super::aided::{add_spin_floors, BlockState, BlockStep, Command, ModelAided, Spin, Ties, VdBlock};
 use super::aiding::skew;
 use super::aids::ImuInterval;
-use super::ekf::{expm, Measurement};
+use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, BA, BW, V};
 use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
@@ -31,16 +31,13 @@ crate::error_state! {
         nav: NavCore => NAV,
         baro_offset_pa: f64 => BARO,
         /// The body rate the model's moments integrate to, and the rotor speeds.
-        w_vd: Vector3<f64> => VD_W,
-        wm: Vector4<f64> => VD_WM,
-    }
-    constrain(x) {
-        x.wm = x.wm.map(|w| w.max(0.0));
+        spin: Spin => VD_SPIN,
     }
 }
-crate::nav_state!(Nominal, core nav);
-crate::block_state!(Nominal, rate w_vd => VD_W, rotors wm => VD_WM);
-pub const N: usize = VD_WM.end();
+crate::block_state!(Nominal, core nav, spin spin => VD_SPIN);
+pub const N: usize = VD_SPIN.end();
+const VD_W: Block = <Nominal as BlockState>::RATE;
+const VD_WM: Block = <Nominal as BlockState>::ROTORS;
 const _: () = assert!(N == 23);
 
 /// σ_zv of eq. 2.33: what the accelerometer's model leaves beyond the sensor's noise, m/s².
@@ -65,7 +62,7 @@ fn body(x: &Nominal, imu: &Imu) -> Body<f64> {
         v_b: c_bn * x.nav.v,
         q: *x.nav.q.quaternion(),
         w: Vector3::from(imu.gyro_b_radps) - x.nav.bw,
-        wm: x.wm,
+        wm: x.spin.wm,
     }
 }
 
@@ -95,12 +92,11 @@ impl VdBlock<N> for Emvd {
     const NAME: &'static str = "emvd";
     const EMBEDDED: bool = true;
 
-    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
+    fn standing(nav: NavCore, baro_offset_pa: f64, spin: Spin) -> Nominal {
         Nominal {
             nav,
             baro_offset_pa,
-            w_vd: Vector3::zeros(),
-            wm,
+            spin,
         }
     }
 
@@ -111,7 +107,7 @@ impl VdBlock<N> for Emvd {
     /// The block's rate moves as the model's moments at the strapdown's state say.
     fn rate_at(vd: &VehicleDynamics, x: &Nominal, command: &Command, imu: &Imu, lag_s: f64) -> Vector3<f64> {
         let at = body(x, imu);
-        x.w_vd + (vd.earlier(&at, &command.voltage, lag_s).w - at.w)
+        x.spin.w + (vd.earlier(&at, &command.voltage, lag_s).w - at.w)
     }
 
     /// eq. 2.26: the block's rate and rotor speeds integrate the model's rates at the
@@ -119,9 +115,9 @@ impl VdBlock<N> for Emvd {
     fn predict(&self, sh: &mut EmvdShell, step: &BlockStep) {
         let Some(x) = sh.x.as_mut() else { return };
         if !step.command.landed {
-            x.w_vd += step.increment.w;
+            x.spin.w += step.increment.w;
         }
-        x.wm = step.end.wm;
+        x.spin.wm = step.end.wm;
         let (u, dt) = (&step.command.voltage, step.dt);
         let (phi, g, b) = block_matrices(step.vd, &step.mid, u, step.command.landed, dt);
         let s = &sh.ctx.sensors.imu.gyro;
@@ -229,8 +225,10 @@ mod tests {
         Nominal {
             nav: nav(),
             baro_offset_pa: 35.0,
-            w_vd: Vector3::new(0.3, -0.5, 0.2),
-            wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+            spin: Spin {
+                w: Vector3::new(0.3, -0.5, 0.2),
+                wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+            },
         }
     }
 
@@ -278,8 +276,10 @@ mod tests {
         let step = |vd: &VehicleDynamics, x: &Nominal, landed| {
             let (end, increment) = vd.integrate(&body(x, &imu()), &u, dt, true);
             Nominal {
-                w_vd: if landed { x.w_vd } else { x.w_vd + increment.w },
-                wm: end.wm,
+                spin: Spin {
+                    w: if landed { x.spin.w } else { x.spin.w + increment.w },
+                    wm: end.wm,
+                },
                 ..*x
             }
         };

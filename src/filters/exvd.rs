@@ -11,9 +11,9 @@
 //! counts it: 16 + 10 (+4 rotor speeds). The transition is block diagonal (eq. 2.18): the
 //! strapdown's Φ and the block's exp(F_VD dt), F_VD by dual numbers.
 
-use super::aided::{add_spin_floors, BlockStep, Command, ModelAided, Ties, VdBlock};
+use super::aided::{add_spin_floors, BlockState, BlockStep, Command, ModelAided, Spin, Ties, VdBlock};
 use super::aiding::*;
-use super::ekf::{expm, Measurement};
+use super::ekf::{expm, Block, Measurement};
 use super::shell::{ErrorStateFilter, NavCore, Outcome, Shell, ATT, V};
 use super::vd::{self, Body, VehicleDynamics};
 use super::{Filter, FilterContext};
@@ -30,16 +30,13 @@ crate::error_state! {
         /// The block's body velocity, attitude, body rate and rotor speeds (eq. 2.20).
         v_vd: Vector3<f64> => VD_V,
         q_vd: UnitQuaternion<f64> => VD_ATT,
-        w_vd: Vector3<f64> => VD_W,
-        wm: Vector4<f64> => VD_WM,
-    }
-    constrain(x) {
-        x.wm = x.wm.map(|w| w.max(0.0));
+        spin: Spin => VD_SPIN,
     }
 }
-crate::nav_state!(Nominal, core nav);
-crate::block_state!(Nominal, rate w_vd => VD_W, rotors wm => VD_WM);
-pub const N: usize = VD_WM.end();
+crate::block_state!(Nominal, core nav, spin spin => VD_SPIN);
+pub const N: usize = VD_SPIN.end();
+const VD_W: Block = <Nominal as BlockState>::RATE;
+const VD_WM: Block = <Nominal as BlockState>::ROTORS;
 const _: () = assert!(N == 29);
 /// The block's error rows, and the order of `vd::VehicleDynamics::jacobian`'s columns in them.
 const VD: usize = VD_V.start;
@@ -80,8 +77,8 @@ fn body(x: &Nominal) -> Body<f64> {
     Body {
         v_b: x.v_vd,
         q: *x.q_vd.quaternion(),
-        w: x.w_vd,
-        wm: x.wm,
+        w: x.spin.w,
+        wm: x.spin.wm,
     }
 }
 
@@ -90,14 +87,13 @@ impl VdBlock<N> for Exvd {
     const NAME: &'static str = "exvd";
     const EMBEDDED: bool = false;
 
-    fn standing(nav: NavCore, baro_offset_pa: f64, wm: Vector4<f64>) -> Nominal {
+    fn standing(nav: NavCore, baro_offset_pa: f64, spin: Spin) -> Nominal {
         Nominal {
             nav,
             baro_offset_pa,
             v_vd: Vector3::zeros(),
             q_vd: nav.q,
-            w_vd: Vector3::zeros(),
-            wm,
+            spin,
         }
     }
 
@@ -140,8 +136,10 @@ impl VdBlock<N> for Exvd {
         let Some(x) = sh.x.as_mut() else { return };
         x.v_vd = step.end.v_b;
         x.q_vd = UnitQuaternion::from_quaternion(step.end.q);
-        x.w_vd = step.end.w;
-        x.wm = step.end.wm;
+        x.spin = Spin {
+            w: step.end.w,
+            wm: step.end.wm,
+        };
         let (u, landed) = (&step.command.voltage, step.command.landed);
         let phi = block_transition(step.vd, &step.mid, u, landed, step.dt);
         let q = block_noise(step.vd, sh, &step.mid, u, landed, step.dt);
@@ -298,8 +296,10 @@ mod tests {
             baro_offset_pa: 35.0,
             v_vd: Vector3::new(2.0, -1.0, 0.3),
             q_vd,
-            w_vd: Vector3::new(0.3, -0.5, 0.2),
-            wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+            spin: Spin {
+                w: Vector3::new(0.3, -0.5, 0.2),
+                wm: Vector4::new(470.0, 500.0, 490.0, 480.0),
+            },
         }
     }
 
@@ -325,8 +325,7 @@ mod tests {
             Nominal {
                 v_vd: end.v_b,
                 q_vd: UnitQuaternion::from_quaternion(end.q),
-                w_vd: end.w,
-                wm: end.wm,
+                spin: Spin { w: end.w, wm: end.wm },
                 ..*x
             }
         };
