@@ -609,10 +609,10 @@ unsafe fn expm_avx2<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> S
 fn expm_scaled<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
     // An infinite entry would never let the balancing's halving settle nor the squarings end:
     // a transition that is not finite is reported as such, by the covariance check, at once.
-    if !a.iter().all(|x| x.is_finite()) {
+    if !finite_lanes(a) {
         return SMatrix::from_element(f64::NAN);
     }
-    let (d, balanced) = balance(a);
+    let (d, balanced) = balance::<M, Q>(a);
     let mut e = expm_balanced::<M, Q>(&balanced);
     // D's entries are powers of two: their reciprocals and ratios are exact, and a product by
     // one is the quotient.
@@ -629,43 +629,32 @@ fn expm_scaled<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMatri
 /// like norms (Osborne's balancing, as LAPACK's gebal does it), so exp(A) = D exp(D⁻¹ A D) D⁻¹
 /// exactly. A transition mixes units — a tilt's radians against a rate's rad/s, m/s against a
 /// rotor's rad/s — and its norm, which sets the squarings, is then far above its spectral
-/// radius: the FSVD's standing vehicle's ‖F h‖₁ is 131 for poles |λ| h ≈ 0.5.
+/// radius: the FSVD's standing vehicle's ‖F h‖₁ is 131 for poles |λ| h ≈ 0.5. A's rows from Q
+/// on are zero (`expm_with_constants`): those states are never scaled (their row's sum is 0),
+/// and their rows add only zeros to the other states' column sums, so neither is summed.
 #[inline(always)]
-fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
+fn balance<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M, M>) {
     let mut d = [1.0; M];
     let mut b = *a;
     // Bᵀ alongside B, so that a column's and a row's magnitudes are both contiguous.
     let mut bt = a.transpose();
-    // Every state's off-diagonal column and row sums at once, each summed over k in
-    // ascending order as a state's own sums are (the diagonal adds +0, which leaves a sum of
-    // magnitudes unchanged to the bit): they are vectorised across the states, where one
-    // state's sum is a chain of dependent additions. A scaling changes later states' sums:
-    // after one, each state's are summed on its own, in the same order.
-    let sums = |b: &SMatrix<f64, M, M>, bt: &SMatrix<f64, M, M>| {
-        let (mut c, mut r) = ([0.0; M], [0.0; M]);
-        for k in 0..M {
-            let (col, row) = (&bt.as_slice()[k * M..(k + 1) * M], &b.as_slice()[k * M..(k + 1) * M]);
-            for (i, ((c, r), (x, y))) in c.iter_mut().zip(r.iter_mut()).zip(col.iter().zip(row)).enumerate() {
-                let off = i != k;
-                *c += if off { x.abs() } else { 0.0 };
-                *r += if off { y.abs() } else { 0.0 };
-            }
-        }
-        (c, r)
-    };
     for _sweep in 0..8 {
         let mut changed = false;
-        let (cs, rs) = sums(&b, &bt);
-        for i in 0..M {
+        // A scaling changes later states' sums: after one, each state's are summed on its own,
+        // in the same order.
+        let (cs, rs) = state_sums::<M, Q>(&b, &bt);
+        for i in 0..Q {
             let (c, r) = if changed {
                 // B's column i and Bᵀ's (B's row i).
                 let (col, row) = (&b.as_slice()[i * M..(i + 1) * M], &bt.as_slice()[i * M..(i + 1) * M]);
                 let (mut c, mut r) = (0.0, 0.0);
-                for (k, (x, y)) in col.iter().zip(row).enumerate() {
-                    if k != i {
-                        c += x.abs();
-                        r += y.abs();
-                    }
+                for (k, (x, y)) in col[..Q].iter().zip(&row[..Q]).enumerate() {
+                    let off = k != i;
+                    c += if off { x.abs() } else { 0.0 };
+                    r += if off { y.abs() } else { 0.0 };
+                }
+                for y in &row[Q..] {
+                    r += y.abs();
                 }
                 (c, r)
             } else {
@@ -691,12 +680,7 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
                 d[i] *= f;
                 // f is a power of two: dividing by it is multiplying by its exact reciprocal.
                 let inv = 1.0 / f;
-                for k in 0..M {
-                    b[(k, i)] *= f;
-                    b[(i, k)] *= inv;
-                    bt[(i, k)] *= f;
-                    bt[(k, i)] *= inv;
-                }
+                scale_state::<M, Q>(&mut b, &mut bt, i, f, inv);
             }
         }
         if !changed {
@@ -704,6 +688,57 @@ fn balance<const M: usize>(a: &SMatrix<f64, M, M>) -> ([f64; M], SMatrix<f64, M,
         }
     }
     (d, b)
+}
+
+/// Every state's off-diagonal column and row sums of B (Bᵀ its transpose) at once, each
+/// summed over k in ascending order as a state's own sums are (the diagonal adds +0, which
+/// leaves a sum of magnitudes unchanged to the bit): they are vectorised across the states,
+/// where one state's sum is a chain of dependent additions.
+#[inline(always)]
+fn state_sums<const M: usize, const Q: usize>(b: &SMatrix<f64, M, M>, bt: &SMatrix<f64, M, M>) -> ([f64; Q], [f64; Q]) {
+    let (mut c, mut r) = ([0.0; Q], [0.0; Q]);
+    for k in 0..Q {
+        let (col, row) = (&bt.as_slice()[k * M..k * M + Q], &b.as_slice()[k * M..k * M + Q]);
+        for (i, ((c, r), (x, y))) in c.iter_mut().zip(r.iter_mut()).zip(col.iter().zip(row)).enumerate() {
+            let off = i != k;
+            *c += if off { x.abs() } else { 0.0 };
+            *r += if off { y.abs() } else { 0.0 };
+        }
+    }
+    for k in Q..M {
+        for (r, y) in r.iter_mut().zip(&b.as_slice()[k * M..k * M + Q]) {
+            *r += y.abs();
+        }
+    }
+    (c, r)
+}
+
+/// State i's column of B times f and its row times inv (the diagonal times both, in that
+/// order), Bᵀ kept its transpose: each on the contiguous copy, B's column and Bᵀ's (B's row),
+/// then copied across to the strided one. Rows from Q on are zero and stay so.
+#[inline(always)]
+fn scale_state<const M: usize, const Q: usize>(
+    b: &mut SMatrix<f64, M, M>,
+    bt: &mut SMatrix<f64, M, M>,
+    i: usize,
+    f: f64,
+    inv: f64,
+) {
+    let diagonal = b[(i, i)] * f * inv;
+    for x in &mut b.as_mut_slice()[i * M..i * M + Q] {
+        *x *= f;
+    }
+    for x in &mut bt.as_mut_slice()[i * M..(i + 1) * M] {
+        *x *= inv;
+    }
+    b[(i, i)] = diagonal;
+    bt[(i, i)] = diagonal;
+    for k in 0..M {
+        b[(i, k)] = bt[(k, i)];
+    }
+    for k in 0..Q {
+        bt[(i, k)] = b[(k, i)];
+    }
 }
 
 /// The exponential of a balanced A whose rows from Q on are zero (`expm_with_constants`);
@@ -728,9 +763,9 @@ fn expm_balanced<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMat
         order += 1;
         term *= scaled / (order + 1) as f64;
     }
-    let id = SMatrix::<f64, M, M>::identity();
     let mut e = if order <= 5 {
         // Horner: I + B (I + B/2 (I + B/3 (… (I + B/k)))), k − 1 products.
+        let id = SMatrix::<f64, M, M>::identity();
         let mut e = id + b / order as f64;
         for k in (1..order).rev() {
             e = id + mul_constants::<M, Q>(&b, &e) / k as f64;
@@ -750,19 +785,24 @@ fn expm_balanced<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMat
         };
         // Entry by entry in one pass, in the order of the expressions
         // I + B + B²c₂ + B³c₃ and I c₄ + B c₅ + B² c₆ + B³ c₇ + B⁴ c₈ (no temporaries).
+        // Written over B² and B³, each entry after it is read, column by column.
         let (c2, c3, c4, c5, c6, c7, c8) = (c(2), c(3), c(4), c(5), c(6), c(7), c(8));
-        let (mut low, mut high) = (id, id);
-        for (((((l, h), &x1), &x2), &x3), &x4) in low
+        let (mut low, mut high) = (b2, b3);
+        for (j, (((l, h), x1), x4)) in low
             .as_mut_slice()
-            .iter_mut()
-            .zip(high.as_mut_slice().iter_mut())
-            .zip(b.as_slice())
-            .zip(b2.as_slice())
-            .zip(b3.as_slice())
-            .zip(b4.as_slice())
+            .chunks_exact_mut(M)
+            .zip(high.as_mut_slice().chunks_exact_mut(M))
+            .zip(b.as_slice().chunks_exact(M))
+            .zip(b4.as_slice().chunks_exact(M))
+            .enumerate()
         {
-            *l = *l + x1 + x2 * c2 + x3 * c3;
-            *h = *h * c4 + x1 * c5 + x2 * c6 + x3 * c7 + x4 * c8;
+            for (i, (((l, h), &x1), &x4)) in l.iter_mut().zip(h.iter_mut()).zip(x1).zip(x4).enumerate() {
+                // I's entry.
+                let one = if i == j { 1.0 } else { 0.0 };
+                let (x2, x3) = (*l, *h);
+                *l = one + x1 + x2 * c2 + x3 * c3;
+                *h = one * c4 + x1 * c5 + x2 * c6 + x3 * c7 + x4 * c8;
+            }
         }
         for (l, e) in low
             .as_mut_slice()
@@ -786,9 +826,12 @@ fn expm_balanced<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>) -> SMat
 /// finite zeros, which leave a sum that starts at +0 unchanged to the bit).
 #[inline(always)]
 fn mul_constants<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>, b: &SMatrix<f64, M, M>) -> SMatrix<f64, M, M> {
-    let mut out = SMatrix::<f64, M, M>::zeros();
+    // Every entry is written below. Zeroed first, a matrix of more than 2 kB is a call to
+    // memset, which fills it a byte a step (`rep stosb`); any other value is a few vector
+    // stores, and NaN would show an entry left out.
+    let mut out = SMatrix::<f64, M, M>::from_element(f64::NAN);
     let a = a.as_slice();
-    for j in 0..M {
+    for (j, column) in out.as_mut_slice().chunks_exact_mut(M).enumerate() {
         let mut acc = [0.0; Q];
         for k in 0..M {
             let c = b[(k, j)];
@@ -799,18 +842,18 @@ fn mul_constants<const M: usize, const Q: usize>(a: &SMatrix<f64, M, M>, b: &SMa
                 *o += x * c;
             }
         }
-        out.as_mut_slice()[j * M..j * M + Q].copy_from_slice(&acc);
-        if j >= Q {
-            for i in Q..M {
-                let mut s = 0.0;
+        column[..Q].copy_from_slice(&acc);
+        for (i, out) in column.iter_mut().enumerate().skip(Q) {
+            let mut s = 0.0;
+            if j >= Q {
                 for k in Q..M {
                     let c = b[(k, j)];
                     if c != 0.0 {
                         s += a[k * M + i] * c;
                     }
                 }
-                out[(i, j)] = s;
             }
+            *out = s;
         }
     }
     out
@@ -884,6 +927,7 @@ pub fn refused(source: u32, t_valid_ns: u64, sample_seq: u64, verdict: u8) -> In
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use nalgebra::Matrix2;
 
     /// Repeatable uniform numbers in [−0.5, 0.5) from `seed` (a 64-bit LCG's top 53 bits).
