@@ -224,9 +224,10 @@ impl<T: RealField + Copy> Model<T> {
             .map_or(0, |g| g.contact(self.params.arm, &x.p, &x.v_b, &x.q, &x.w).mode)
     }
 
-    /// eq. 4.1 with the motors (eq. 4.12) and the ground's reaction.
-    fn rates(&self, x: &State<T>, u: &Vector4<T>) -> Rates<T> {
-        let params = &with_propulsion(&self.params, &x.prop);
+    /// eq. 4.1 with the motors (eq. 4.12) and the ground's reaction; `params` are the model's
+    /// with x's propulsion errors applied (`with_propulsion`), which an integration keeps
+    /// constant, so it takes their exponentials once rather than at every stage.
+    fn rates(&self, params: &QuadrotorParams<T>, x: &State<T>, u: &Vector4<T>) -> Rates<T> {
         let (ground, _) = self.contact(x);
         let d = derivative(params, self.gravity, &x.q, &x.v_b, &x.w, &x.wm, u, &ground);
         Rates {
@@ -273,7 +274,8 @@ fn axpy(x: &State<f64>, k: &Rates<f64>, h: f64) -> State<f64> {
 /// RK4 over `dt` in sub-steps of the truth's 2 ms, the voltage held (zero-order hold).
 fn integrate(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, dt: f64) -> State<f64> {
     let (steps, h) = substeps(dt);
-    (0..steps).fold(*x, |s, _| rk4_step(model, &s, u, h))
+    let params = with_propulsion(&model.params, &x.prop);
+    (0..steps).fold(*x, |s, _| rk4_step(model, &params, &s, u, h))
 }
 
 /// How many of the truth's 2 ms sub-steps `dt` takes, and their length: every model the
@@ -283,12 +285,14 @@ pub(crate) fn substeps(dt: f64) -> (usize, f64) {
     (steps, dt / steps as f64)
 }
 
-fn rk4_step(model: &Model<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> State<f64> {
+/// One RK4 step of `h`; `params` as `Model::rates` takes them (x's propulsion errors, which
+/// the step keeps).
+fn rk4_step(model: &Model<f64>, params: &QuadrotorParams<f64>, x: &State<f64>, u: &Vector4<f64>, h: f64) -> State<f64> {
     let mut s = *x;
-    let k1 = model.rates(&s, u);
-    let k2 = model.rates(&axpy(&s, &k1, h / 2.0), u);
-    let k3 = model.rates(&axpy(&s, &k2, h / 2.0), u);
-    let k4 = model.rates(&axpy(&s, &k3, h), u);
+    let k1 = model.rates(params, &s, u);
+    let k2 = model.rates(params, &axpy(&s, &k1, h / 2.0), u);
+    let k3 = model.rates(params, &axpy(&s, &k2, h / 2.0), u);
+    let k4 = model.rates(params, &axpy(&s, &k3, h), u);
     let sum = |a: &dyn Fn(&Rates<f64>) -> SVector<f64, 4>| (a(&k1) + a(&k2) * 2.0 + a(&k3) * 2.0 + a(&k4)) * (h / 6.0);
     let v3 = |v: Vector3<f64>| SVector::<f64, 4>::new(v.x, v.y, v.z, 0.0);
     let dp = sum(&|k| v3(k.p));
@@ -659,17 +663,18 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             return (end, Self::full_transition(&self.model_transition(&mid, dt)), mid);
         }
         let (steps, h) = substeps(dt);
+        let params = with_propulsion(&self.model.params, &x.prop);
         let mut s = *x;
         // The product of block-diagonal [E, I] is [∏E, I]: multiplied on the model's block,
         // the first factor taken as it is (its product with I is itself, to the bit).
         let mut e: Option<SMatrix<f64, M, M>> = None;
         for step in 0..steps {
-            let mid = rk4_step(&self.model, &s, &self.input, 0.5 * h);
+            let mid = rk4_step(&self.model, &params, &s, &self.input, 0.5 * h);
             let phi = self.model_transition(&mid, h);
             e = Some(e.map_or(phi, |e| mul(&phi, &e)));
             // The last step's end is `end`, integrated above by the same steps.
             if step + 1 < steps {
-                s = rk4_step(&self.model, &s, &self.input, h);
+                s = rk4_step(&self.model, &params, &s, &self.input, h);
             }
         }
         let e = e.unwrap_or_else(SMatrix::identity);
@@ -701,9 +706,10 @@ impl<const N: usize, const M: usize> VehicleModel<N, M> {
             baro_offset_pa: DualU::from(x.baro_offset_pa),
             prop: x.prop.map(DualU::from),
         };
+        let params = with_propulsion(&model.params, &state.prop);
         let (_, jac) = jacobian(
             |u: SVector<DualU, 4>| {
-                let r = model.rates(&state, &u);
+                let r = model.rates(&params, &state, &u);
                 let mut out = SVector::<DualU, 10>::zeros();
                 out.fixed_rows_mut::<3>(0).copy_from(&r.v_b);
                 out.fixed_rows_mut::<3>(3).copy_from(&r.w);
