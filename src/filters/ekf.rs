@@ -168,7 +168,7 @@ impl<const N: usize> Ekf<N> {
     /// Q (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing)
     /// and as Φ's own nonzeros (a superset's extra terms are finite zeros added to such sums).
     pub fn propagate_structured(&mut self, phi: &SMatrix<f64, N, N>, rows: &[u64; N], q: &SVector<f64, N>) {
-        products(&mut self.p, phi, rows);
+        row_products(&mut self.p, phi, rows);
         for (i, q) in q.iter().enumerate() {
             self.p[(i, i)] += q;
         }
@@ -500,17 +500,21 @@ fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix
 
 /// Σ_k Φ[i, k] · m's column k over the columns k in `row`, Φ's row i's mask, k ascending: a
 /// column of either product of `transition_products`. Summed in a local that stays in
-/// registers (as in `mul`); f·x and x·f are the same bits.
+/// registers (as in `mul`); f·x and x·f are the same bits. On the arrays of columns, so that
+/// one test of k (a mask's bits lie below N) bounds both reads.
 #[inline(always)]
 fn weighted_columns<const N: usize>(m: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, i: usize, row: u64) -> [f64; N] {
-    let (m_s, phi_s) = (m.as_slice(), phi.as_slice());
+    let (m_c, phi_c) = (&m.data.0, &phi.data.0);
     let mut acc = [0.0; N];
     let mut rest = row;
     while rest != 0 {
         let k = rest.trailing_zeros() as usize;
         rest &= rest - 1;
-        let f = phi_s[k * N + i];
-        for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
+        let (Some(column), Some(phi_k)) = (m_c.get(k), phi_c.get(k)) else {
+            break;
+        };
+        let f = phi_k[i];
+        for (o, x) in acc.iter_mut().zip(column) {
             *o += f * x;
         }
     }
@@ -527,6 +531,44 @@ unsafe fn transition_products_avx2<const N: usize>(
     rows: &[u64; N],
 ) {
     transition_products(p, phi, rows)
+}
+
+/// P ← Φ P Φᵀ for `Ekf::propagate_structured`, compiled for AVX2 where the CPU has it.
+fn row_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { row_transition_products_avx2(p, phi, rows) };
+    }
+    row_transition_products(p, phi, rows)
+}
+
+/// `transition_products` with each row of T = Φ P stored into T as it is summed, without U
+/// and its transpose: for the strapdown's 16 states the scattered stores cost less than
+/// turning U (for the FSVD's 23 the sum was split into scalars, which cost more).
+#[inline(always)]
+fn row_transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    let mut t = SMatrix::<f64, N, N>::zeros();
+    for (i, &row) in rows.iter().enumerate() {
+        let acc = weighted_columns(p, phi, i, row);
+        for (column, v) in t.data.0.iter_mut().zip(acc) {
+            column[i] = v;
+        }
+    }
+    for (j, (&row, column)) in rows.iter().zip(p.data.0.iter_mut()).enumerate() {
+        *column = weighted_columns(&t, phi, j, row);
+    }
+}
+
+/// `row_transition_products` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_transition_products_avx2<const N: usize>(
+    p: &mut SMatrix<f64, N, N>,
+    phi: &SMatrix<f64, N, N>,
+    rows: &[u64; N],
+) {
+    row_transition_products(p, phi, rows)
 }
 
 /// Makes `p` exactly symmetric: each pair of entries becomes their mean.

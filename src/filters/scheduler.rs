@@ -5,14 +5,18 @@
 
 use super::ekf::refused;
 use super::Filter;
-use crate::messages::topics::AnyMessage;
+use crate::messages::topics::{AnyMessage, SensorRank};
 use crate::messages::{Estimate, Innovation, VERDICT_REJECTED_LATE};
+
+/// A due sample's canonical key and its place in `pending`: the place breaks ties as the
+/// stable sort of the samples themselves did, and a sample is never copied to be sorted.
+type DueKey = (u64, Option<SensorRank>, u64, usize);
 
 #[derive(Default, Clone)]
 pub struct TickScheduler {
     pending: Vec<AnyMessage>,
-    /// The samples of the tick being fused, kept so that a tick reuses its capacity.
-    due: Vec<AnyMessage>,
+    /// The keys of the tick's due samples, kept so that a tick reuses their capacity.
+    due: Vec<DueKey>,
     /// Everything valid up to here has been fused: an older sample is late.
     fused_until_ns: Option<u64>,
     pub late_samples: u64,
@@ -41,20 +45,22 @@ impl TickScheduler {
     /// Fuses every queued sample valid up to `t_k_ns` in canonical order, predicts to the tick
     /// and returns the estimate valid at it.
     pub fn tick(&mut self, filter: &mut dyn Filter, t_k_ns: u64, out: &mut Vec<Innovation>) -> Estimate {
-        let due = &mut self.due;
-        due.clear();
-        self.pending.retain(|m| {
-            if m.t_valid_ns() <= t_k_ns {
-                due.push(*m);
-                false
-            } else {
-                true
+        self.due.clear();
+        for (i, m) in self.pending.iter().enumerate() {
+            let t = m.t_valid_ns();
+            if t <= t_k_ns {
+                self.due.push((t, m.sensor_rank(), m.seq(), i));
             }
-        });
-        due.sort_by_key(|m| (m.t_valid_ns(), m.sensor_rank(), m.seq()));
-        for sample in due.iter() {
-            filter.predict_to(sample.t_valid_ns());
-            filter.fuse(sample, out);
+        }
+        self.due.sort_unstable();
+        for &(t, _, _, i) in &self.due {
+            filter.predict_to(t);
+            filter.fuse(&self.pending[i], out);
+        }
+        if self.due.len() == self.pending.len() {
+            self.pending.clear();
+        } else {
+            self.pending.retain(|m| m.t_valid_ns() > t_k_ns);
         }
         filter.predict_to(t_k_ns);
         self.fused_until_ns = Some(t_k_ns);
