@@ -268,11 +268,11 @@ impl<const N: usize> Ekf<N> {
 
     /// P v for a sparse v (an H row): only its nonzero entries' columns of P are summed.
     fn times(&self, v: &SVector<f64, N>) -> SVector<f64, N> {
+        // On the arrays: nalgebra's iterator over v cost more than the products.
         let mut acc = [0.0; N];
-        let p = self.p.as_slice();
-        for (k, &c) in v.iter().enumerate() {
+        for (&c, column) in v.as_slice().iter().zip(&self.p.data.0) {
             if c != 0.0 {
-                for (o, x) in acc.iter_mut().zip(&p[k * N..(k + 1) * N]) {
+                for (o, x) in acc.iter_mut().zip(column) {
                     *o += x * c;
                 }
             }
