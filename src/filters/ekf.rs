@@ -208,6 +208,9 @@ impl<const N: usize> Ekf<N> {
             record.verdict = VERDICT_REJECTED_NOT_FINITE;
             return (record, None);
         }
+        if dim == 1 && self.consider.is_none() {
+            return self.update_scalar(m, gated, record);
+        }
         // P Hᵀ and S = H P Hᵀ + R, padded to 3 axes with zero columns and a unit diagonal
         // (the padding leaves the used block's Cholesky factor and the NIS unchanged).
         let mut ph = SMatrix::<f64, N, MAX_DIM>::zeros();
@@ -228,13 +231,7 @@ impl<const N: usize> Ekf<N> {
             return (record, None);
         };
         let nis = y.dot(&chol.solve(&y));
-        record.test_ratio = nis / CHI2_GATE[dim - 1];
-        if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
-            record.verdict = if record.test_ratio.is_finite() {
-                VERDICT_REJECTED_GATE
-            } else {
-                VERDICT_REJECTED_NOT_FINITE
-            };
+        if !passes(&mut record, nis, gated) {
             return (record, None);
         }
         let dx = match self.consider {
@@ -248,6 +245,33 @@ impl<const N: usize> Ekf<N> {
             }
         };
         (record, Some(dx))
+    }
+
+    /// `update_gated` for one axis without consider states: the padded 3×3 Cholesky's
+    /// arithmetic on S alone, the same bits. Its factor is diag(√S, 1, 1) and its solve of
+    /// (y, 0, 0) gives ((y / √S) / √S, +0, +0); the padding's zeros add +0 to a NIS that is
+    /// y² ≥ +0, unless y / √S overflowed, when they multiplied an infinity into a NaN.
+    fn update_scalar(
+        &mut self,
+        m: &Measurement<N>,
+        gated: bool,
+        mut record: Innovation,
+    ) -> (Innovation, Option<SVector<f64, N>>) {
+        let ph = self.times(&m.h.row(0).transpose());
+        let s = m.h.row(0).dot(&ph.transpose()) + m.r[0];
+        record.innovation_var[0] = s;
+        // The Cholesky's test of its pivot: neither zero nor below zero nor NaN.
+        if s.is_nan() || s <= 0.0 {
+            record.verdict = VERDICT_REJECTED_BAD_VARIANCE;
+            return (record, None);
+        }
+        let (y, d) = (m.innovation[0], s.sqrt());
+        let c = y / d;
+        let nis = if c.is_finite() { y * (c / d) } else { c * 0.0 };
+        if !passes(&mut record, nis, gated) {
+            return (record, None);
+        }
+        (record, Some(self.sequential(m, &ph)))
     }
 
     /// The axes of `m` one after another, each against the innovation the previous ones left;
@@ -455,6 +479,21 @@ fn rank_one_joseph<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64; N], ph:
 #[target_feature(enable = "avx2")]
 unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[f64; N], ph: &[f64; N], s: f64) {
     rank_one_joseph(p, k, ph, s)
+}
+
+/// The χ² gate: sets the record's test ratio from the NIS of its `dim` axes and, on a
+/// rejection, its verdict. `gated` false passes any ratio but NaN.
+fn passes(record: &mut Innovation, nis: f64, gated: bool) -> bool {
+    record.test_ratio = nis / CHI2_GATE[usize::from(record.dim) - 1];
+    if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
+        record.verdict = if record.test_ratio.is_finite() {
+            VERDICT_REJECTED_GATE
+        } else {
+            VERDICT_REJECTED_NOT_FINITE
+        };
+        return false;
+    }
+    true
 }
 
 /// Φ's nonzeros row by row, as a mask of their columns: the only terms of both products of
