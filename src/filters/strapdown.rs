@@ -48,16 +48,22 @@ fn v3(a: [f64; 3]) -> Vector3<f64> {
 /// q̇ = ½ q ⊗ [0, ω̃ − b_ω], ṗ_n = v_n. The specific force is rotated with the mid-step
 /// attitude, which makes the step second order and exactly the map `transition` linearises.
 pub fn mechanise(x: &NavCore, imu: &Imu, gravity: f64, dt: f64) -> NavCore {
+    mechanise_mid(x, imu, gravity, dt).0
+}
+
+/// `mechanise` and its mid-step attitude, which `transition` in flight takes as C_nb.
+fn mechanise_mid(x: &NavCore, imu: &Imu, gravity: f64, dt: f64) -> (NavCore, UnitQuaternion<f64>) {
     let f = v3(imu.accel_b_mps2) - x.ba;
     let w = v3(imu.gyro_b_radps) - x.bw;
     let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))));
     let a_n = q_mid * f + Vector3::new(0.0, 0.0, gravity);
-    NavCore {
+    let nav = NavCore {
         p: x.p + x.v * dt + a_n * (0.5 * dt * dt),
         v: x.v + a_n * dt,
         q: UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * dt))),
         ..*x
-    }
+    };
+    (nav, q_mid)
 }
 
 /// Error-state transition Φ = exp(F dt) to second order, with
@@ -83,11 +89,20 @@ pub fn transition<const N: usize>(
         Some(q0) => (q0.inverse() * Vector3::new(0.0, 0.0, -gravity), Vector3::zeros()),
         None => (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw),
     };
-    let c_nb = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))))
-        .to_rotation_matrix()
-        .into_inner();
+    let q_mid = UnitQuaternion::from_quaternion(x.q.quaternion() * exp_map(&(w * (0.5 * dt))));
+    transition_at(&f, &w, &q_mid, dt)
+}
+
+/// `transition` at specific force `f`, rate `w` and mid-step attitude `q_mid`.
+fn transition_at<const N: usize>(
+    f: &Vector3<f64>,
+    w: &Vector3<f64>,
+    q_mid: &UnitQuaternion<f64>,
+    dt: f64,
+) -> SMatrix<f64, N, N> {
+    let c_nb = q_mid.to_rotation_matrix().into_inner();
     // F's blocks and F²'s (products of the nonzero blocks only), for I + F dt + F² dt²/2.
-    let (i3, cf, wx) = (Matrix3::identity(), c_nb * skew(&f), skew(&w));
+    let (i3, cf, wx) = (Matrix3::identity(), c_nb * skew(f), skew(w));
     let f1 = [
         (P, V, i3),
         (V, ATT, -cf),
@@ -487,7 +502,7 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
             if s.p.is_none() && s.t_ns < sh.t_ns {
                 let mut ekf = sh.ekf.clone();
                 let (input, dt, noise_period_s) = self.span(s, &imu, sh.t_ns);
-                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &input, dt, noise_period_s);
+                self.propagate(&sh.ctx, &mut ekf, &s.x, x, &input, None, dt, noise_period_s);
                 return Cow::Owned(ekf);
             }
         }
@@ -506,13 +521,16 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         let Some(x) = sh.x.as_ref() else {
             return;
         };
-        let after = x.with_nav(mechanise(x.nav(), &imu, sh.ctx.gravity, dt));
-        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, dt, noise_period_s);
+        let (nav, q_mid) = mechanise_mid(x.nav(), &imu, sh.ctx.gravity, dt);
+        let after = x.with_nav(nav);
+        self.propagate(&sh.ctx, &mut sh.ekf, x, &after, &imu, Some(&q_mid), dt, noise_period_s);
         sh.x = Some(after);
     }
 
     /// P over `dt` from the nominal state `before` to `after` with an IMU sample held; the
-    /// white noise of σ per sample is a density σ² T at the samples' own period T.
+    /// white noise of σ per sample is a density σ² T at the samples' own period T. `q_mid`
+    /// is the mechanisation's mid-step attitude where the caller has it, which Φ in flight
+    /// takes rather than the same exponential computed again.
     #[allow(clippy::too_many_arguments)]
     fn propagate(
         &self,
@@ -521,12 +539,20 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         before: &S,
         after: &S,
         imu: &Imu,
+        q_mid: Option<&UnitQuaternion<f64>>,
         dt: f64,
         noise_period_s: f64,
     ) {
         let g = ctx.gravity;
         let rest = self.rest_attitude.filter(|_| self.landed);
-        let phi = transition::<N>(before.nav(), imu, g, rest.as_ref(), dt);
+        let phi = match (rest, q_mid) {
+            (None, Some(q_mid)) => {
+                let x = before.nav();
+                let (f, w) = (v3(imu.accel_b_mps2) - x.ba, v3(imu.gyro_b_radps) - x.bw);
+                transition_at::<N>(&f, &w, q_mid, dt)
+            }
+            _ => transition::<N>(before.nav(), imu, g, rest.as_ref(), dt),
+        };
         let s = &ctx.sensors.imu;
         // Q is diagonal: its diagonal alone.
         let mut q = SVector::<f64, N>::zeros();
@@ -561,7 +587,7 @@ impl<S: Inertial, const N: usize> Strapdown<S, N> {
         let (input, dt, noise_period_s) = self.span(snapshot, &imu, sh.t_ns);
         let before = snapshot.x;
         let p0 = *sh.ekf.p();
-        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &input, dt, noise_period_s);
+        self.propagate(&sh.ctx, &mut sh.ekf, &before, x, &input, None, dt, noise_period_s);
         if let Some(s) = self.snapshot.as_mut() {
             s.p = Some(p0);
         }
