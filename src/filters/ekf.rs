@@ -168,7 +168,7 @@ impl<const N: usize> Ekf<N> {
     /// Q (Φ P Φᵀ never holds −0, its sums starting at +0, so adding Q's zeros changes nothing)
     /// and as Φ's own nonzeros (a superset's extra terms are finite zeros added to such sums).
     pub fn propagate_structured(&mut self, phi: &SMatrix<f64, N, N>, rows: &[u64; N], q: &SVector<f64, N>) {
-        products(&mut self.p, phi, rows);
+        row_products(&mut self.p, phi, rows);
         for (i, q) in q.iter().enumerate() {
             self.p[(i, i)] += q;
         }
@@ -208,6 +208,9 @@ impl<const N: usize> Ekf<N> {
             record.verdict = VERDICT_REJECTED_NOT_FINITE;
             return (record, None);
         }
+        if dim == 1 && self.consider.is_none() {
+            return self.update_scalar(m, gated, record);
+        }
         // P Hᵀ and S = H P Hᵀ + R, padded to 3 axes with zero columns and a unit diagonal
         // (the padding leaves the used block's Cholesky factor and the NIS unchanged).
         let mut ph = SMatrix::<f64, N, MAX_DIM>::zeros();
@@ -228,13 +231,7 @@ impl<const N: usize> Ekf<N> {
             return (record, None);
         };
         let nis = y.dot(&chol.solve(&y));
-        record.test_ratio = nis / CHI2_GATE[dim - 1];
-        if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
-            record.verdict = if record.test_ratio.is_finite() {
-                VERDICT_REJECTED_GATE
-            } else {
-                VERDICT_REJECTED_NOT_FINITE
-            };
+        if !passes(&mut record, nis, gated) {
             return (record, None);
         }
         let dx = match self.consider {
@@ -248,6 +245,33 @@ impl<const N: usize> Ekf<N> {
             }
         };
         (record, Some(dx))
+    }
+
+    /// `update_gated` for one axis without consider states: the padded 3×3 Cholesky's
+    /// arithmetic on S alone, the same bits. Its factor is diag(√S, 1, 1) and its solve of
+    /// (y, 0, 0) gives ((y / √S) / √S, +0, +0); the padding's zeros add +0 to a NIS that is
+    /// y² ≥ +0, unless y / √S overflowed, when they multiplied an infinity into a NaN.
+    fn update_scalar(
+        &mut self,
+        m: &Measurement<N>,
+        gated: bool,
+        mut record: Innovation,
+    ) -> (Innovation, Option<SVector<f64, N>>) {
+        let ph = self.times(&m.h.row(0).transpose());
+        let s = m.h.row(0).dot(&ph.transpose()) + m.r[0];
+        record.innovation_var[0] = s;
+        // The Cholesky's test of its pivot: neither zero nor below zero nor NaN.
+        if s.is_nan() || s <= 0.0 {
+            record.verdict = VERDICT_REJECTED_BAD_VARIANCE;
+            return (record, None);
+        }
+        let (y, d) = (m.innovation[0], s.sqrt());
+        let c = y / d;
+        let nis = if c.is_finite() { y * (c / d) } else { c * 0.0 };
+        if !passes(&mut record, nis, gated) {
+            return (record, None);
+        }
+        (record, Some(self.sequential(m, &ph)))
     }
 
     /// The axes of `m` one after another, each against the innovation the previous ones left;
@@ -268,11 +292,11 @@ impl<const N: usize> Ekf<N> {
 
     /// P v for a sparse v (an H row): only its nonzero entries' columns of P are summed.
     fn times(&self, v: &SVector<f64, N>) -> SVector<f64, N> {
+        // On the arrays: nalgebra's iterator over v cost more than the products.
         let mut acc = [0.0; N];
-        let p = self.p.as_slice();
-        for (k, &c) in v.iter().enumerate() {
+        for (&c, column) in v.as_slice().iter().zip(&self.p.data.0) {
             if c != 0.0 {
-                for (o, x) in acc.iter_mut().zip(&p[k * N..(k + 1) * N]) {
+                for (o, x) in acc.iter_mut().zip(column) {
                     *o += x * c;
                 }
             }
@@ -457,6 +481,21 @@ unsafe fn rank_one_joseph_avx2<const N: usize>(p: &mut SMatrix<f64, N, N>, k: &[
     rank_one_joseph(p, k, ph, s)
 }
 
+/// The χ² gate: sets the record's test ratio from the NIS of its `dim` axes and, on a
+/// rejection, its verdict. `gated` false passes any ratio but NaN.
+fn passes(record: &mut Innovation, nis: f64, gated: bool) -> bool {
+    record.test_ratio = nis / CHI2_GATE[usize::from(record.dim) - 1];
+    if record.test_ratio.is_nan() || (gated && record.test_ratio > 1.0) {
+        record.verdict = if record.test_ratio.is_finite() {
+            VERDICT_REJECTED_GATE
+        } else {
+            VERDICT_REJECTED_NOT_FINITE
+        };
+        return false;
+    }
+    true
+}
+
 /// Φ's nonzeros row by row, as a mask of their columns: the only terms of both products of
 /// `transition_products`. Built from Φ's contiguous columns without a branch, so that finding
 /// them costs a few instructions per column rather than a test and a store per entry.
@@ -500,17 +539,21 @@ fn transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix
 
 /// Σ_k Φ[i, k] · m's column k over the columns k in `row`, Φ's row i's mask, k ascending: a
 /// column of either product of `transition_products`. Summed in a local that stays in
-/// registers (as in `mul`); f·x and x·f are the same bits.
+/// registers (as in `mul`); f·x and x·f are the same bits. On the arrays of columns, so that
+/// one test of k (a mask's bits lie below N) bounds both reads.
 #[inline(always)]
 fn weighted_columns<const N: usize>(m: &SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, i: usize, row: u64) -> [f64; N] {
-    let (m_s, phi_s) = (m.as_slice(), phi.as_slice());
+    let (m_c, phi_c) = (&m.data.0, &phi.data.0);
     let mut acc = [0.0; N];
     let mut rest = row;
     while rest != 0 {
         let k = rest.trailing_zeros() as usize;
         rest &= rest - 1;
-        let f = phi_s[k * N + i];
-        for (o, x) in acc.iter_mut().zip(&m_s[k * N..(k + 1) * N]) {
+        let (Some(column), Some(phi_k)) = (m_c.get(k), phi_c.get(k)) else {
+            break;
+        };
+        let f = phi_k[i];
+        for (o, x) in acc.iter_mut().zip(column) {
             *o += f * x;
         }
     }
@@ -527,6 +570,44 @@ unsafe fn transition_products_avx2<const N: usize>(
     rows: &[u64; N],
 ) {
     transition_products(p, phi, rows)
+}
+
+/// P ← Φ P Φᵀ for `Ekf::propagate_structured`, compiled for AVX2 where the CPU has it.
+fn row_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU was just found to have AVX2.
+        return unsafe { row_transition_products_avx2(p, phi, rows) };
+    }
+    row_transition_products(p, phi, rows)
+}
+
+/// `transition_products` with each row of T = Φ P stored into T as it is summed, without U
+/// and its transpose: for the strapdown's 16 states the scattered stores cost less than
+/// turning U (for the FSVD's 23 the sum was split into scalars, which cost more).
+#[inline(always)]
+fn row_transition_products<const N: usize>(p: &mut SMatrix<f64, N, N>, phi: &SMatrix<f64, N, N>, rows: &[u64; N]) {
+    let mut t = SMatrix::<f64, N, N>::zeros();
+    for (i, &row) in rows.iter().enumerate() {
+        let acc = weighted_columns(p, phi, i, row);
+        for (column, v) in t.data.0.iter_mut().zip(acc) {
+            column[i] = v;
+        }
+    }
+    for (j, (&row, column)) in rows.iter().zip(p.data.0.iter_mut()).enumerate() {
+        *column = weighted_columns(&t, phi, j, row);
+    }
+}
+
+/// `row_transition_products` compiled for AVX2, the same bits (`transition_products_avx2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_transition_products_avx2<const N: usize>(
+    p: &mut SMatrix<f64, N, N>,
+    phi: &SMatrix<f64, N, N>,
+    rows: &[u64; N],
+) {
+    row_transition_products(p, phi, rows)
 }
 
 /// Makes `p` exactly symmetric: each pair of entries becomes their mean.
